@@ -1,0 +1,53 @@
+"""Build script of the ament_python package coman_valve_ros (colcon, ``ros2 run``, or pip)."""
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'coman_valve_ros'
+
+# One console script per executable; `ros2 run coman_valve_ros <name>` finds them in
+# lib/coman_valve_ros/ (setup.cfg), pip puts them on the venv PATH.
+EXECUTABLES = {
+    'sim_node': 'coman_valve_ros.nodes.sim_node:main',
+    'perception_node': 'coman_valve_ros.nodes.perception_node:main',
+    'walking_node': 'coman_valve_ros.nodes.walking_node:main',
+    'manipulation_node': 'coman_valve_ros.nodes.manipulation_node:main',
+    'impedance_planner_node': 'coman_valve_ros.nodes.impedance_planner_node:main',
+    'recorder_node': 'coman_valve_ros.nodes.recorder_node:main',
+    'bag_replay': 'coman_valve_ros.tools.bag_replay:main',
+    'bag_plot': 'coman_valve_ros.tools.bag_plot:main',
+    'coman-valve': 'coman_valve_ros.tools.cli:main',
+}
+
+
+def tree(source: str, target: str) -> list[tuple[str, list[str]]]:
+    """data_files entries installing every file below ``source`` into ``target`` (keeping sub-folders)."""
+    entries = []
+    for folder, _dirs, files in os.walk(source):
+        if files:
+            rel = os.path.relpath(folder, source)
+            entries.append((os.path.normpath(os.path.join(target, rel)),
+                            [os.path.join(folder, f) for f in sorted(files)]))
+    return entries
+
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
+        *tree('sim', 'share/' + PACKAGE + '/sim'),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='coman_valve_ros developers',
+    maintainer_email='dev@coman-valve.invalid',
+    description='Compliant dual-arm valve turning for a COMAN-like humanoid, ROS 2 Jazzy.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': [f'{name} = {target}' for name, target in EXECUTABLES.items()]},
+)
