@@ -1,0 +1,303 @@
+"""valveTurnModule's state machine (paper Sec. II-C / III-A, Fig. 6) as a pure transition table.
+
+No rclpy here: the manipulation node feeds it the three ports of the paper (switch, command, valve data) plus
+"motion finished" and "safety fault" events, and acts on the :class:`Decision` it returns.
+
+States come in IIT-style "-ing / -ed" pairs::
+
+    idle --reach--> reaching --done--> reached --grasp--> grasping --done--> grasped --rotate--> rotating
+      --done--> rotated --release--> releasing --done--> released --disengage--> disengaging --done--> disengaged
+      --reach--> reaching ...   (repeating the cycle turns the valve further, Fig. 6: "repeated until open")
+
+plus ``disabled`` (after ``stop``: motion halted, the current pose held compliantly) and ``fault`` (a safety limit
+tripped: held compliantly, the reason kept). The module starts ``disabled``; ``start`` enables it.
+
+Rules (each rejection carries a human-readable reason):
+
+* Commands are accepted only when enabled, not faulted, no motion is running, and the table below allows them.
+* ``stop`` is always accepted (except when already disabled). A motion interrupted by ``stop`` or a fault is
+  abandoned: the next ``start`` resumes in the stable state from which that motion was commanded (re-issue the
+  command to redo it from the current pose). A fault is acknowledged by ``start`` (or ``stop`` then ``start``).
+* Valve data is accepted only while the hands are not in contact with the valve (not grasping / grasped /
+  rotating / rotated / releasing, also when that is the state a stop or fault would resume to).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+
+class State(str, Enum):
+    """Manipulation states (the wire names of ManipulationState.state)."""
+
+    IDLE = 'idle'
+    REACHING = 'reaching'
+    REACHED = 'reached'
+    GRASPING = 'grasping'
+    GRASPED = 'grasped'
+    ROTATING = 'rotating'
+    ROTATED = 'rotated'
+    RELEASING = 'releasing'
+    RELEASED = 'released'
+    DISENGAGING = 'disengaging'
+    DISENGAGED = 'disengaged'
+    DISABLED = 'disabled'
+    FAULT = 'fault'
+
+
+class Command(str, Enum):
+    """Manipulation primitives (the wire names of ManipulationCommand.command)."""
+
+    REACH = 'reach'
+    GRASP = 'grasp'
+    ROTATE = 'rotate'
+    RELEASE = 'release'
+    DISENGAGE = 'disengage'
+
+
+#: (stable state, command) -> motion state. The whole command table: anything else is rejected.
+TRANSITIONS: dict[tuple[State, Command], State] = {
+    (State.IDLE, Command.REACH): State.REACHING,
+    (State.REACHED, Command.REACH): State.REACHING,          # re-plan after new valve data
+    (State.REACHED, Command.GRASP): State.GRASPING,
+    (State.REACHED, Command.DISENGAGE): State.DISENGAGING,  # back off without grasping
+    (State.GRASPED, Command.ROTATE): State.ROTATING,
+    (State.GRASPED, Command.RELEASE): State.RELEASING,
+    (State.ROTATED, Command.ROTATE): State.ROTATING,        # turn further while still grasped
+    (State.ROTATED, Command.RELEASE): State.RELEASING,
+    (State.RELEASED, Command.GRASP): State.GRASPING,        # re-grasp
+    (State.RELEASED, Command.DISENGAGE): State.DISENGAGING,
+    (State.DISENGAGED, Command.REACH): State.REACHING,      # next cycle of Fig. 6
+}
+
+#: motion state -> the stable state it ends in when its motion completes.
+COMPLETIONS: dict[State, State] = {
+    State.REACHING: State.REACHED,
+    State.GRASPING: State.GRASPED,
+    State.ROTATING: State.ROTATED,
+    State.RELEASING: State.RELEASED,
+    State.DISENGAGING: State.DISENGAGED,
+}
+
+MOTION_STATES: frozenset[State] = frozenset(COMPLETIONS)
+STABLE_STATES: frozenset[State] = frozenset(
+    {State.IDLE, State.REACHED, State.GRASPED, State.ROTATED, State.RELEASED, State.DISENGAGED})
+#: hands (possibly) holding the valve: valve data must not move the targets now.
+CONTACT_STATES: frozenset[State] = frozenset(
+    {State.GRASPING, State.GRASPED, State.ROTATING, State.ROTATED, State.RELEASING})
+
+#: what the operator most likely has to do first, for rejection messages.
+_HINTS: dict[Command, str] = {
+    Command.REACH: 'reach starts from idle, reached or disengaged',
+    Command.GRASP: 'reach the valve first (grasp needs reached or released)',
+    Command.ROTATE: 'grasp the valve first (rotate needs grasped or rotated)',
+    Command.RELEASE: 'release needs the valve grasped (grasped or rotated)',
+    Command.DISENGAGE: 'disengage needs reached or released (release the valve first)',
+}
+
+
+class StateMachineError(ValueError):
+    """An event the state machine cannot interpret (e.g. a completion for a motion that is not running)."""
+
+    def __init__(self, message: str, state: State, event: str) -> None:
+        super().__init__(f'{message} (state={state.value}, event={event})')
+        self.state = state
+        self.event = event
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Outcome of one event.
+
+    ``accepted``: whether the event was acted on; ``state``: the state after it; ``reason``: why it was rejected
+    (or, for a fault, the fault's reason), empty otherwise; ``motion``: the motion state entered (start the
+    corresponding motion) or None; ``halt``: stop any running motion now and hold the current pose compliantly.
+    """
+
+    accepted: bool
+    state: State
+    reason: str = ''
+    motion: State | None = None
+    halt: bool = False
+
+
+def allowed_commands(state: State) -> tuple[Command, ...]:
+    """Commands the table allows in ``state`` (ignoring the enable switch)."""
+    return tuple(c for (s, c) in TRANSITIONS if s == state)
+
+
+class ValveTurnStateMachine:
+    """The transition table plus the bookkeeping of ManipulationState (angles [rad], cycles, reasons).
+
+    ``default_rotate_angle`` [rad] is the angle a ``rotate`` with angle 0 turns until the operator re-defines it;
+    ``max_rotate_angle`` [rad] bounds |angle| of one Rotate (the grasp plan must stay reachable).
+    """
+
+    def __init__(self, default_rotate_angle: float = math.pi / 2, max_rotate_angle: float = math.pi) -> None:
+        if not (math.isfinite(default_rotate_angle) and default_rotate_angle != 0.0):
+            raise ValueError(f'default_rotate_angle must be finite and non-zero, got {default_rotate_angle}')
+        if not (math.isfinite(max_rotate_angle) and max_rotate_angle > 0.0):
+            raise ValueError(f'max_rotate_angle must be finite and > 0, got {max_rotate_angle}')
+        if abs(default_rotate_angle) > max_rotate_angle:
+            raise ValueError(f'|default_rotate_angle| {default_rotate_angle} exceeds max_rotate_angle '
+                             f'{max_rotate_angle}')
+        self.max_rotate_angle = float(max_rotate_angle)
+        self.state: State = State.DISABLED
+        self.enabled: bool = False
+        self.rotate_angle: float = float(default_rotate_angle)  # [rad] next/current Rotate
+        self.angle_turned: float = 0.0      # [rad] commanded valve angle completed by Rotate so far
+        self.rotate_progress: float = 0.0   # [rad] of the current Rotate
+        self.cycles: int = 0                # completed Reach..Disengage cycles
+        self.fault_reason: str = ''
+        self.has_valve_data: bool = False
+        self._resume: State = State.IDLE    # stable state to resume in after disabled / fault
+        self._origin: State | None = None   # stable state the running motion was commanded from
+        self._cycle_rotated: bool = False   # a Rotate completed since the last Reach
+
+    # ---------------------------------------------------------------------------------------- queries
+    @property
+    def in_motion(self) -> bool:
+        """True while a motion primitive runs."""
+        return self.state in MOTION_STATES
+
+    @property
+    def resume_state(self) -> State:
+        """The stable state ``start`` would resume in (meaningful while disabled / faulted)."""
+        return self._resume
+
+    def effective_state(self) -> State:
+        """The physical situation: the current state, or the one a stop/fault left us in."""
+        return self._resume if self.state in (State.DISABLED, State.FAULT) else self.state
+
+    def valve_data_allowed(self) -> tuple[bool, str]:
+        """Whether a new valve estimate may replace the one in use now, and why not."""
+        s = self.effective_state()
+        if s in CONTACT_STATES:
+            return False, (f'valve data ignored in state {self.state.value}: the hands are in contact with the '
+                           f'valve (grasp/rotate use the estimate they started with)')
+        return True, ''
+
+    # ----------------------------------------------------------------------------------------- events
+    def switch(self, word: str) -> Decision:
+        """The paper's switch port: ``start`` enables (or acknowledges a fault), ``stop`` halts and disables."""
+        word = word.strip().lower()
+        if word == 'start':
+            if self.state == State.FAULT:
+                self.fault_reason = ''
+                self.enabled = True
+                self.state = self._resume
+                return Decision(True, self.state)
+            if self.enabled:
+                return Decision(False, self.state, 'already started')
+            self.enabled = True
+            self.fault_reason = ''
+            self.state = self._resume
+            return Decision(True, self.state)
+        if word == 'stop':
+            if self.state == State.DISABLED:
+                return Decision(False, self.state, 'already stopped')
+            if self.state in MOTION_STATES:
+                self._abandon_motion()
+            elif self.state in STABLE_STATES:
+                self._resume = self.state
+            self.enabled = False
+            self.state = State.DISABLED
+            return Decision(True, self.state, halt=True)
+        return Decision(False, self.state, f"unknown switch word {word!r} (expected 'start' or 'stop')")
+
+    def command(self, name: str, angle: float = 0.0) -> Decision:
+        """The paper's command:i port. ``angle`` [rad] re-defines the Rotate angle when non-zero (for ``rotate``
+        and ``reach``, whose grasp plan depends on the angle to turn); 0 keeps the current one."""
+        try:
+            cmd = Command(name.strip().lower())
+        except ValueError:
+            return Decision(False, self.state, f'unknown command {name!r} (expected one of '
+                                               f'{", ".join(c.value for c in Command)})')
+        if self.state == State.FAULT:
+            return Decision(False, self.state, f"in fault ({self.fault_reason}); send 'start' on the switch "
+                                               f'to acknowledge')
+        if not self.enabled:
+            return Decision(False, self.state, "manipulation disabled: send 'start' on the switch first")
+        if self.state in MOTION_STATES:
+            return Decision(False, self.state, f'busy: {self.state.value} in progress; wait for it to finish '
+                                               f"or send 'stop'")
+        nxt = TRANSITIONS.get((self.state, cmd))
+        if nxt is None:
+            allowed = ', '.join(c.value for c in allowed_commands(self.state)) or 'none'
+            return Decision(False, self.state, f"command '{cmd.value}' not allowed in state "
+                                               f"'{self.state.value}': {_HINTS[cmd]} (allowed here: {allowed})")
+        if not math.isfinite(angle):
+            return Decision(False, self.state, f'rotation angle must be finite, got {angle}')
+        if cmd in (Command.ROTATE, Command.REACH) and angle != 0.0:
+            if abs(angle) > self.max_rotate_angle:
+                return Decision(False, self.state, f'|rotation angle| {math.degrees(abs(angle)):.1f} deg exceeds '
+                                                   f'the limit {math.degrees(self.max_rotate_angle):.1f} deg')
+        if cmd == Command.REACH and not self.has_valve_data:
+            return Decision(False, self.state, 'no confirmed valve data: cannot plan the reach')
+        if cmd in (Command.ROTATE, Command.REACH) and angle != 0.0:
+            self.rotate_angle = float(angle)
+        self._origin = self.state
+        self.state = nxt
+        if nxt == State.ROTATING:
+            self.rotate_progress = 0.0
+        if nxt == State.REACHING:
+            self._cycle_rotated = False
+        return Decision(True, self.state, motion=nxt)
+
+    def set_rotate_progress(self, progress: float) -> None:
+        """Angle [rad] of the running Rotate completed so far (from the trajectory in execution)."""
+        if self.state == State.ROTATING and math.isfinite(progress):
+            self.rotate_progress = float(progress)
+
+    def motion_done(self, motion: State) -> Decision:
+        """The running ``motion`` finished; raises :class:`StateMachineError` if it is not the one running
+        (a late completion after a stop is a caller bug, not an operator error)."""
+        if self.state != motion or motion not in MOTION_STATES:
+            raise StateMachineError(f'completion of {motion.value} but it is not running', self.state,
+                                    f'done:{motion.value}')
+        if motion == State.ROTATING:
+            self.angle_turned += self.rotate_angle
+            self.rotate_progress = self.rotate_angle
+            self._cycle_rotated = True
+        if motion == State.DISENGAGING and self._cycle_rotated:
+            self.cycles += 1
+            self._cycle_rotated = False
+        self._origin = None
+        self.state = COMPLETIONS[motion]
+        return Decision(True, self.state)
+
+    def fault(self, reason: str) -> Decision:
+        """A safety limit tripped (wrist force, joint effort, planning failure): halt and hold compliantly."""
+        if self.state == State.FAULT:
+            # Keep the first reason: it is the cause, later ones are consequences.
+            return Decision(False, self.state, self.fault_reason, halt=True)
+        if self.state in MOTION_STATES:
+            self._abandon_motion()
+        elif self.state in STABLE_STATES:
+            self._resume = self.state
+        self.fault_reason = reason or 'unspecified fault'
+        self.state = State.FAULT
+        return Decision(True, self.state, self.fault_reason, halt=True)
+
+    def set_valve_data(self, valid: bool) -> Decision:
+        """A valve estimate arrived; ``valid`` = finite, confirmed, in torso. Accepted only out of contact."""
+        ok, reason = self.valve_data_allowed()
+        if not ok:
+            return Decision(False, self.state, reason)
+        if not valid:
+            return Decision(False, self.state, 'valve data not usable (not confirmed / invalid)')
+        self.has_valve_data = True
+        return Decision(True, self.state)
+
+    # -------------------------------------------------------------------------------------- internals
+    def _abandon_motion(self) -> None:
+        origin = self._origin if self._origin is not None else State.IDLE
+        if self.state == State.ROTATING:
+            # The part already turned counts; the next rotate starts from where the hands are.
+            self.angle_turned += self.rotate_progress
+            if self.rotate_progress != 0.0:
+                self._cycle_rotated = True
+                origin = State.ROTATED
+        self._resume = origin
+        self._origin = None
