@@ -21,6 +21,8 @@ log="$MSG_BUILD/build.log"
 : > "$log"
 echo "building coman_valve_msgs ($MSG_SRC) into $MSG_PREFIX (log: $log)"
 export PATH="$VENV/bin:$PATH"
+# ament_index look-ups (e.g. the available rosidl type supports) search AMENT_PREFIX_PATH.
+export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 run() {
   if ! "$@" >>"$log" 2>&1; then
     echo "---- last lines of $log ----" >&2
