@@ -190,3 +190,14 @@ def test_bad_constructor_arguments() -> None:
         ValveTurnStateMachine(default_rotate_angle=0.0)
     with pytest.raises(ValueError):
         ValveTurnStateMachine(default_rotate_angle=2.0, max_rotate_angle=1.0)
+
+
+def test_motion_failure_returns_to_origin_with_reason() -> None:
+    sm = started()
+    run(sm, 'reach')
+    assert sm.command('grasp').accepted
+    d = sm.motion_failed(State.GRASPING, 'grasp pose unreachable')
+    assert not d.accepted and d.halt and d.reason == 'grasp pose unreachable'
+    assert sm.state == State.REACHED and sm.enabled
+    with pytest.raises(StateMachineError):
+        sm.motion_failed(State.GRASPING, 'x')

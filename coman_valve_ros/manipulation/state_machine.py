@@ -267,6 +267,16 @@ class ValveTurnStateMachine:
         self.state = COMPLETIONS[motion]
         return Decision(True, self.state)
 
+    def motion_failed(self, motion: State, reason: str) -> Decision:
+        """The running ``motion`` could not be planned or executed (e.g. unreachable target): it is abandoned
+        and the state returns to the stable state it was commanded from. Returns a rejection with ``reason``."""
+        if self.state != motion or motion not in MOTION_STATES:
+            raise StateMachineError(f'failure of {motion.value} but it is not running', self.state,
+                                    f'failed:{motion.value}')
+        self._abandon_motion()
+        self.state = self._resume
+        return Decision(False, self.state, reason, halt=True)
+
     def fault(self, reason: str) -> Decision:
         """A safety limit tripped (wrist force, joint effort, planning failure): halt and hold compliantly."""
         if self.state == State.FAULT:
