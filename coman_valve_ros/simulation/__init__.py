@@ -1,0 +1,1 @@
+"""Pure PyBullet world of the COMAN valve-turning simulation (no rclpy): robot, valve, sensors."""
