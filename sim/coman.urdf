@@ -29,7 +29,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.1"/>
-      <inertia ixx="6e-05" ixy="0" ixz="0" iyy="6e-05" iyz="0" izz="6e-05"/>
+      <inertia ixx="0.05006" ixy="0" ixz="0" iyy="0.05006" iyz="0" izz="0.05006"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -41,7 +41,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.1"/>
-      <inertia ixx="6e-05" ixy="0" ixz="0" iyy="6e-05" iyz="0" izz="6e-05"/>
+      <inertia ixx="0.05006" ixy="0" ixz="0" iyy="0.05006" iyz="0" izz="0.05006"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -53,7 +53,7 @@
     <inertial>
       <origin xyz="-0.01 0 0.08" rpy="0 0 0"/>
       <mass value="6.4"/>
-      <inertia ixx="0.0516267" ixy="0" ixz="0" iyy="0.0362667" iyz="0" izz="0.0362667"/>
+      <inertia ixx="0.101627" ixy="0" ixz="0" iyy="0.0862667" iyz="0" izz="0.0862667"/>
     </inertial>
     <visual>
       <origin xyz="-0.01 0 0.09" rpy="0 0 0"/>
@@ -69,7 +69,7 @@
     <inertial>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
       <mass value="0.1"/>
-      <inertia ixx="2.08333e-05" ixy="0" ixz="0" iyy="2.08333e-05" iyz="0" izz="2.66667e-05"/>
+      <inertia ixx="0.00502083" ixy="0" ixz="0" iyy="0.00502083" iyz="0" izz="0.00502667"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
@@ -81,7 +81,7 @@
     <inertial>
       <origin xyz="0.01 0 0.045" rpy="0 0 0"/>
       <mass value="0.3"/>
-      <inertia ixx="0.0005625" ixy="0" ixz="0" iyy="0.000405" iyz="0" izz="0.0005625"/>
+      <inertia ixx="0.0055625" ixy="0" ixz="0" iyy="0.005405" iyz="0" izz="0.0055625"/>
     </inertial>
     <visual>
       <origin xyz="0.01 0 0.045" rpy="0 0 0"/>
@@ -126,7 +126,7 @@
     <inertial>
       <origin xyz="0 -0.03 0" rpy="0 0 0"/>
       <mass value="0.57"/>
-      <inertia ixx="0.000475" ixy="0" ixz="0" iyy="0.000608" iyz="0" izz="0.000475"/>
+      <inertia ixx="0.030475" ixy="0" ixz="0" iyy="0.030608" iyz="0" izz="0.030475"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.03 0" rpy="1.57079632679 0 0"/>
@@ -138,7 +138,7 @@
     <inertial>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
       <mass value="0.78"/>
-      <inertia ixx="0.00047944" ixy="0" ixz="0" iyy="0.00047944" iyz="0" izz="0.00075088"/>
+      <inertia ixx="0.0304794" ixy="0" ixz="0" iyy="0.0304794" iyz="0" izz="0.0307509"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
@@ -150,7 +150,7 @@
     <inertial>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
       <mass value="1.05"/>
-      <inertia ixx="0.00168875" ixy="0" ixz="0" iyy="0.00168875" iyz="0" izz="0.0008575"/>
+      <inertia ixx="0.0216887" ixy="0" ixz="0" iyy="0.0216887" iyz="0" izz="0.0208575"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
@@ -166,7 +166,7 @@
     <inertial>
       <origin xyz="0 0 -0.0175" rpy="0 0 0"/>
       <mass value="0.63"/>
-      <inertia ixx="0.000836063" ixy="0" ixz="0" iyy="0.000836063" iyz="0" izz="0.0005145"/>
+      <inertia ixx="0.0208361" ixy="0" ixz="0" iyy="0.0208361" iyz="0" izz="0.0205145"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -187,7 +187,7 @@
     <inertial>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
       <mass value="0.83"/>
-      <inertia ixx="0.000310973" ixy="0" ixz="0" iyy="0.000310973" iyz="0" izz="0.000566613"/>
+      <inertia ixx="0.010311" ixy="0" ixz="0" iyy="0.010311" iyz="0" izz="0.0105666"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
@@ -219,7 +219,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.26"/>
-      <inertia ixx="0.000108333" ixy="0" ixz="0" iyy="0.000108333" iyz="0" izz="0.000108333"/>
+      <inertia ixx="0.0101083" ixy="0" ixz="0" iyy="0.0101083" iyz="0" izz="0.0101083"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -231,7 +231,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.05"/>
-      <inertia ixx="1.33333e-05" ixy="0" ixz="0" iyy="1.33333e-05" iyz="0" izz="1.33333e-05"/>
+      <inertia ixx="0.0100133" ixy="0" ixz="0" iyy="0.0100133" iyz="0" izz="0.0100133"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -323,7 +323,7 @@
     <inertial>
       <origin xyz="0 0.03 0" rpy="0 0 0"/>
       <mass value="0.57"/>
-      <inertia ixx="0.000475" ixy="0" ixz="0" iyy="0.000608" iyz="0" izz="0.000475"/>
+      <inertia ixx="0.030475" ixy="0" ixz="0" iyy="0.030608" iyz="0" izz="0.030475"/>
     </inertial>
     <visual>
       <origin xyz="0 0.03 0" rpy="1.57079632679 0 0"/>
@@ -335,7 +335,7 @@
     <inertial>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
       <mass value="0.78"/>
-      <inertia ixx="0.00047944" ixy="0" ixz="0" iyy="0.00047944" iyz="0" izz="0.00075088"/>
+      <inertia ixx="0.0304794" ixy="0" ixz="0" iyy="0.0304794" iyz="0" izz="0.0307509"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
@@ -347,7 +347,7 @@
     <inertial>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
       <mass value="1.05"/>
-      <inertia ixx="0.00168875" ixy="0" ixz="0" iyy="0.00168875" iyz="0" izz="0.0008575"/>
+      <inertia ixx="0.0216887" ixy="0" ixz="0" iyy="0.0216887" iyz="0" izz="0.0208575"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
@@ -363,7 +363,7 @@
     <inertial>
       <origin xyz="0 0 -0.0175" rpy="0 0 0"/>
       <mass value="0.63"/>
-      <inertia ixx="0.000836063" ixy="0" ixz="0" iyy="0.000836063" iyz="0" izz="0.0005145"/>
+      <inertia ixx="0.0208361" ixy="0" ixz="0" iyy="0.0208361" iyz="0" izz="0.0205145"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -384,7 +384,7 @@
     <inertial>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
       <mass value="0.83"/>
-      <inertia ixx="0.000310973" ixy="0" ixz="0" iyy="0.000310973" iyz="0" izz="0.000566613"/>
+      <inertia ixx="0.010311" ixy="0" ixz="0" iyy="0.010311" iyz="0" izz="0.0105666"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
@@ -416,7 +416,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.26"/>
-      <inertia ixx="0.000108333" ixy="0" ixz="0" iyy="0.000108333" iyz="0" izz="0.000108333"/>
+      <inertia ixx="0.0101083" ixy="0" ixz="0" iyy="0.0101083" iyz="0" izz="0.0101083"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -428,7 +428,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.05"/>
-      <inertia ixx="1.33333e-05" ixy="0" ixz="0" iyy="1.33333e-05" iyz="0" izz="1.33333e-05"/>
+      <inertia ixx="0.0100133" ixy="0" ixz="0" iyy="0.0100133" iyz="0" izz="0.0100133"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -520,7 +520,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.2"/>
-      <inertia ixx="0.00012" ixy="0" ixz="0" iyy="0.00012" iyz="0" izz="0.00012"/>
+      <inertia ixx="0.05012" ixy="0" ixz="0" iyy="0.05012" iyz="0" izz="0.05012"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -532,7 +532,7 @@
     <inertial>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
       <mass value="0.5"/>
-      <inertia ixx="0.000416667" ixy="0" ixz="0" iyy="0.000416667" iyz="0" izz="0.000533333"/>
+      <inertia ixx="0.0504167" ixy="0" ixz="0" iyy="0.0504167" iyz="0" izz="0.0505333"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
@@ -544,7 +544,7 @@
     <inertial>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
       <mass value="2.5"/>
-      <inertia ixx="0.0046875" ixy="0" ixz="0" iyy="0.0046875" iyz="0" izz="0.003375"/>
+      <inertia ixx="0.0546875" ixy="0" ixz="0" iyy="0.0546875" iyz="0" izz="0.053375"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
@@ -560,7 +560,7 @@
     <inertial>
       <origin xyz="0 0 -0.1" rpy="0 0 0"/>
       <mass value="1.8"/>
-      <inertia ixx="0.00582" ixy="0" ixz="0" iyy="0.00582" iyz="0" izz="0.00192"/>
+      <inertia ixx="0.05582" ixy="0" ixz="0" iyy="0.05582" iyz="0" izz="0.05192"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.1" rpy="0 0 0"/>
@@ -576,7 +576,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.2"/>
-      <inertia ixx="8.33333e-05" ixy="0" ixz="0" iyy="8.33333e-05" iyz="0" izz="8.33333e-05"/>
+      <inertia ixx="0.0500833" ixy="0" ixz="0" iyy="0.0500833" iyz="0" izz="0.0500833"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -588,7 +588,7 @@
     <inertial>
       <origin xyz="0.02 0 -0.045" rpy="0 0 0"/>
       <mass value="1.2"/>
-      <inertia ixx="0.00181" ixy="0" ixz="0" iyy="0.00481" iyz="0" izz="0.005"/>
+      <inertia ixx="0.05181" ixy="0" ixz="0" iyy="0.05481" iyz="0" izz="0.055"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
@@ -616,7 +616,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.2"/>
-      <inertia ixx="0.00012" ixy="0" ixz="0" iyy="0.00012" iyz="0" izz="0.00012"/>
+      <inertia ixx="0.05012" ixy="0" ixz="0" iyy="0.05012" iyz="0" izz="0.05012"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -628,7 +628,7 @@
     <inertial>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
       <mass value="0.5"/>
-      <inertia ixx="0.000416667" ixy="0" ixz="0" iyy="0.000416667" iyz="0" izz="0.000533333"/>
+      <inertia ixx="0.0504167" ixy="0" ixz="0" iyy="0.0504167" iyz="0" izz="0.0505333"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
@@ -640,7 +640,7 @@
     <inertial>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
       <mass value="2.5"/>
-      <inertia ixx="0.0046875" ixy="0" ixz="0" iyy="0.0046875" iyz="0" izz="0.003375"/>
+      <inertia ixx="0.0546875" ixy="0" ixz="0" iyy="0.0546875" iyz="0" izz="0.053375"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.06" rpy="0 0 0"/>
@@ -656,7 +656,7 @@
     <inertial>
       <origin xyz="0 0 -0.1" rpy="0 0 0"/>
       <mass value="1.8"/>
-      <inertia ixx="0.00582" ixy="0" ixz="0" iyy="0.00582" iyz="0" izz="0.00192"/>
+      <inertia ixx="0.05582" ixy="0" ixz="0" iyy="0.05582" iyz="0" izz="0.05192"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.1" rpy="0 0 0"/>
@@ -672,7 +672,7 @@
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.2"/>
-      <inertia ixx="8.33333e-05" ixy="0" ixz="0" iyy="8.33333e-05" iyz="0" izz="8.33333e-05"/>
+      <inertia ixx="0.0500833" ixy="0" ixz="0" iyy="0.0500833" iyz="0" izz="0.0500833"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -684,7 +684,7 @@
     <inertial>
       <origin xyz="0.02 0 -0.045" rpy="0 0 0"/>
       <mass value="1.2"/>
-      <inertia ixx="0.00181" ixy="0" ixz="0" iyy="0.00481" iyz="0" izz="0.005"/>
+      <inertia ixx="0.05181" ixy="0" ixz="0" iyy="0.05481" iyz="0" izz="0.055"/>
     </inertial>
     <visual>
       <origin xyz="0 0 -0.03" rpy="0 0 0"/>
@@ -717,7 +717,7 @@
     <parent link="base"/>
     <child link="waist_lat_link"/>
     <origin xyz="0.0203 0 0.1191" rpy="0 0 0"/>
-    <axis xyz="0.94 0 0.342"/>
+    <axis xyz="0.939692620786 0 0.342020143326"/>
     <limit lower="-0.52" upper="0.52" effort="60" velocity="4"/>
     <dynamics damping="0" friction="0"/>
   </joint>

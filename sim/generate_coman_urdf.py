@@ -59,6 +59,9 @@ class Link:
     mass: float
     geoms: list[Geom] = field(default_factory=list)
     com: tuple[float, float, float] | None = None   # default: centre of the geometry's bounding box
+    # Reflected rotor inertia of the joint driving this link [kg m^2] (added isotropically). COMAN's geared motors make this dominate the distal joints; it also
+    # keeps the explicit 1 kHz joint impedance stable at realistic gains (see sim/README.md).
+    armature: float = 0.0
 
 
 @dataclass
@@ -110,13 +113,18 @@ def _inertial(link: Link) -> str:
     size = [max(h - l, 0.01) for l, h in zip(lo, hi)]
     com = link.com or tuple((l + h) / 2 for l, h in zip(lo, hi))
     m = link.mass
-    ixx = m * (size[1] ** 2 + size[2] ** 2) / 12
-    iyy = m * (size[0] ** 2 + size[2] ** 2) / 12
-    izz = m * (size[0] ** 2 + size[1] ** 2) / 12
+    inertia = [[m * (size[1] ** 2 + size[2] ** 2) / 12, 0.0, 0.0],
+               [0.0, m * (size[0] ** 2 + size[2] ** 2) / 12, 0.0],
+               [0.0, 0.0, m * (size[0] ** 2 + size[1] ** 2) / 12]]
+    # The rotor inertia is added isotropically: a rank-1 term about the axis alone would break the
+    # triangle inequality of a rigid-body inertia, which Bullet rejects (it zeroes the tensor).
+    for i in range(3):
+        inertia[i][i] += link.armature
+    (ixx, ixy, ixz), (_, iyy, iyz), (_, _, izz) = inertia
     return (f'    <inertial>\n      <origin xyz="{_fmt(com)}" rpy="0 0 0"/>\n'
             f'      <mass value="{m:.6g}"/>\n'
-            f'      <inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/>\n'
-            f'    </inertial>\n')
+            f'      <inertia ixx="{ixx:.6g}" ixy="{ixy:.6g}" ixz="{ixz:.6g}" iyy="{iyy:.6g}" iyz="{iyz:.6g}"'
+            f' izz="{izz:.6g}"/>\n    </inertial>\n')
 
 
 def _geometry(g: Geom) -> str:
@@ -180,7 +188,7 @@ def build() -> tuple[list[Link], list[Joint]]:
     fixed('imu_joint', 'base', 'imu_link', (0.0, 0.0, 0.05))
     links.append(Link('waist_lat_link', 0.1, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
     links.append(Link('waist_sag_link', 0.1, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
-    rev('WaistLat', 'base', 'waist_lat_link', (0.0203, 0.0, 0.1191), (0.940, 0.0, 0.342), -0.52, 0.52,
+    rev('WaistLat', 'base', 'waist_lat_link', (0.0203, 0.0, 0.1191), (math.cos(math.radians(20)), 0.0, math.sin(math.radians(20))), -0.52, 0.52,
         WAIST_EFFORT, WAIST_VELOCITY)
     rev('WaistSag', 'waist_lat_link', 'waist_sag_link', (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), -0.35, 0.87,
         WAIST_EFFORT, WAIST_VELOCITY)
@@ -273,7 +281,25 @@ def build() -> tuple[list[Link], list[Joint]]:
         rev(f'{P}AnkSag', f'{P}_ankle', f'{P}_foot', (0.0, 0.0, 0.0), (0, 1, 0), -1.0, 0.7,
             LEG_EFFORT, LEG_VELOCITY)
         fixed(f'{P}_sole_joint', f'{P}_foot', f'{side}_sole', (0.0, 0.0, -0.09))
+    by_name = {l.name: l for l in links}
+    for j in joints:
+        if j.kind == 'revolute':
+            child = by_name[j.child]
+            child.armature = _armature(j.name)
     return links, joints
+
+
+# Reflected rotor inertia per joint [kg m^2] (geared brushless motors, COMAN-like ratios ~100).
+ARMATURE = {'Waist': 0.05, 'ShSag': 0.03, 'ShLat': 0.03, 'ShYaw': 0.02, 'Elbj': 0.02,
+            'ForearmPlate': 0.01, 'Wrj1': 0.01, 'Wrj2': 0.01, 'Neck': 0.005, 'Finger': 0.0,
+            'Hip': 0.05, 'Knee': 0.05, 'Ank': 0.05}
+
+
+def _armature(joint: str) -> float:
+    for key, value in ARMATURE.items():
+        if key in joint:
+            return value
+    raise KeyError(joint)
 
 
 def _camera_rpy() -> tuple[float, float, float]:
