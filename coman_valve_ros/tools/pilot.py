@@ -1,0 +1,229 @@
+"""The pilot's side of the robot: send switch / manipulation / walk commands and read back latched state.
+
+:class:`PilotNode` is used by the pilot CLI (``coman-valve pilot ...``) and by the scenario runner; it talks to
+the robot only through the public topics and the ApproachValve action, exactly like a person would with
+``ros2 topic pub``. Every wait is bounded: a command whose answer does not come is reported as such.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.action import ActionClient
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from coman_valve_msgs.action import ApproachValve
+from coman_valve_msgs.msg import (FlatWalkCommand, ImpedanceState, ManipulationCommand, ManipulationState,
+                                  ValveData, WalkingState)
+from coman_valve_ros import names
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+MANIPULATION_COMMANDS = ('reach', 'grasp', 'rotate', 'release', 'disengage')
+
+
+@dataclass
+class CommandOutcome:
+    """What happened to one command: ``accepted`` is None when no answer came within the timeout."""
+
+    command: str
+    accepted: bool | None
+    reason: str
+    state: str
+
+    def describe(self) -> str:
+        if self.accepted is None:
+            return f'{self.command}: no answer from manipulation_node ({self.reason})'
+        if self.accepted:
+            return f'{self.command}: accepted, state {self.state}'
+        return f'{self.command}: REJECTED in state {self.state}: {self.reason}'
+
+
+class PilotNode(Node):
+    """Publishers for the pilot's commands, subscribers keeping the latest state of each module."""
+
+    def __init__(self, node_name: str = 'pilot', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.switch_pub = self.create_publisher(String, names.MANIPULATION_SWITCH, COMMANDS)
+        self.command_pub = self.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, COMMANDS)
+        self.walk_pub = self.create_publisher(FlatWalkCommand, names.WALK_COMMAND, COMMANDS)
+        self.manipulation_state: ManipulationState | None = None
+        self.manipulation_updates = 0
+        self.walking_state: WalkingState | None = None
+        self.walking_updates = 0
+        self.valve: ValveData | None = None
+        self.impedance: ImpedanceState | None = None
+        self.create_subscription(ManipulationState, names.MANIPULATION_STATE, self._on_manipulation, LATCHED)
+        self.create_subscription(WalkingState, names.WALK_STATE, self._on_walking, LATCHED)
+        self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, 10)
+        self.create_subscription(ImpedanceState, names.IMPEDANCE_STATE, self._on_impedance, 10)
+        self.approach_client = ActionClient(self, ApproachValve, names.WALK_APPROACH_VALVE)
+
+    # --- subscriptions ---------------------------------------------------------------------------
+    def _on_manipulation(self, msg: ManipulationState) -> None:
+        self.manipulation_state = msg
+        self.manipulation_updates += 1
+
+    def _on_walking(self, msg: WalkingState) -> None:
+        self.walking_state = msg
+        self.walking_updates += 1
+
+    def _on_valve(self, msg: ValveData) -> None:
+        self.valve = msg
+
+    def _on_impedance(self, msg: ImpedanceState) -> None:
+        self.impedance = msg
+
+    # --- commands --------------------------------------------------------------------------------
+    def send_switch(self, word: str) -> None:
+        if word not in names.MANIPULATION_SWITCH_WORDS:
+            raise ValueError(f'switch takes {" or ".join(names.MANIPULATION_SWITCH_WORDS)}, not {word!r}')
+        self.switch_pub.publish(String(data=word))
+
+    def send_command(self, command: str, angle: float = 0.0) -> None:
+        """Publish a manipulation primitive; ``angle`` [rad] is used by rotate (0 keeps the node's)."""
+        if command not in MANIPULATION_COMMANDS:
+            raise ValueError(f'unknown command {command!r}; one of {", ".join(MANIPULATION_COMMANDS)}')
+        if not math.isfinite(angle):
+            raise ValueError(f'rotate angle must be finite, got {angle}')
+        msg = ManipulationCommand(command=command, angle=float(angle))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.command_pub.publish(msg)
+
+    def send_walk(self, forward: float, lateral: float, rotate: float) -> None:
+        """Publish a flatWalk command: forward, lateral [m], rotate [rad]; all zero = stop."""
+        values = (forward, lateral, rotate)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f'walk command must be finite, got {values}')
+        msg = FlatWalkCommand(forward=float(forward), lateral=float(lateral), rotate=float(rotate))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = names.FRAME_BASE
+        self.walk_pub.publish(msg)
+
+
+class Pilot:
+    """Blocking, bounded helpers on top of a :class:`PilotNode`.
+
+    ``executor``: the executor to spin while waiting, or None when another thread already spins the node
+    (then waits just poll the state the callbacks keep up to date).
+    """
+
+    def __init__(self, node: PilotNode, executor: Any | None) -> None:
+        self.node = node
+        self.executor = executor
+
+    def spin_until(self, predicate, timeout_sec: float) -> bool:
+        deadline = time.monotonic() + timeout_sec
+        while not predicate():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            if self.executor is None:
+                time.sleep(min(0.02, remaining))
+            else:
+                self.executor.spin_once(timeout_sec=min(0.05, remaining))
+        return True
+
+    def wait_for_manipulation_node(self, timeout_sec: float) -> bool:
+        return self.spin_until(lambda: self.node.command_pub.get_subscription_count() > 0, timeout_sec)
+
+    def _await_answer(self, word: str, send, timeout_sec: float) -> CommandOutcome:
+        if not self.wait_for_manipulation_node(min(timeout_sec, 5.0)):
+            return CommandOutcome(word, None, 'nobody subscribes to ' + names.MANIPULATION_COMMAND, '?')
+        before = self.node.manipulation_updates
+        send()
+
+        def answered() -> bool:
+            state = self.node.manipulation_state
+            return (self.node.manipulation_updates > before and state is not None
+                    and state.last_command == word)
+
+        if not self.spin_until(answered, timeout_sec):
+            state = self.node.manipulation_state
+            return CommandOutcome(word, None, f'no state update within {timeout_sec:.1f} s',
+                                  state.state if state else '?')
+        state = self.node.manipulation_state
+        return CommandOutcome(word, state.last_command_accepted, state.reason, state.state)
+
+    def switch(self, word: str, timeout_sec: float = 5.0) -> CommandOutcome:
+        return self._await_answer(word, lambda: self.node.send_switch(word), timeout_sec)
+
+    def command(self, command: str, angle: float = 0.0, timeout_sec: float = 5.0) -> CommandOutcome:
+        return self._await_answer(command, lambda: self.node.send_command(command, angle), timeout_sec)
+
+    def wait_for_state(self, states: set[str], timeout_sec: float, progress=None) -> ManipulationState | None:
+        """Spin until the manipulation state is one of ``states`` (or fault/disabled); returns it, or None."""
+        stop_states = set(states) | {'fault', 'disabled'}
+
+        def reached() -> bool:
+            if progress is not None:
+                progress()
+            state = self.node.manipulation_state
+            return state is not None and state.state in stop_states
+
+        return self.node.manipulation_state if self.spin_until(reached, timeout_sec) else None
+
+    def walk(self, forward: float, lateral: float, rotate: float, timeout_sec: float = 60.0) -> WalkingState | None:
+        """Send a flatWalk command and wait until walking_node reports done / rejected / stopped."""
+        before = self.node.walking_updates
+        self.node.send_walk(forward, lateral, rotate)
+
+        def finished() -> bool:
+            state = self.node.walking_state
+            return (self.node.walking_updates > before and state is not None
+                    and state.state in ('done', 'rejected', 'stopped', 'idle'))
+
+        return self.node.walking_state if self.spin_until(finished, timeout_sec) else None
+
+    def approach_valve(self, rotation_angle: float, timeout_sec: float, feedback=None):
+        """Run the ApproachValve action; returns its result, or None when no answer came in time."""
+        client = self.node.approach_client
+        if not self.spin_until(client.server_is_ready, min(timeout_sec, 10.0)):
+            return None
+        goal = ApproachValve.Goal(rotation_angle=float(rotation_angle), timeout=float(timeout_sec))
+        goal_future = client.send_goal_async(goal, feedback_callback=feedback)
+        if not self.spin_until(goal_future.done, 10.0):
+            return None
+        handle = goal_future.result()
+        if not handle.accepted:
+            return ApproachValve.Result(success=False, message='approach_valve goal rejected by walking_node')
+        result_future = handle.get_result_async()
+        if not self.spin_until(result_future.done, timeout_sec + 10.0):
+            handle.cancel_goal_async()
+            return None
+        return result_future.result().result
+
+
+def format_manipulation_state(state: ManipulationState | None) -> str:
+    if state is None:
+        return 'manipulation: no state received (is manipulation_node running?)'
+    text = (f'manipulation: state={state.state} enabled={state.enabled} '
+            f'last={state.last_command or "-"} ({"accepted" if state.last_command_accepted else "rejected"}) '
+            f'turned={math.degrees(state.angle_turned):.1f} deg cycles={state.cycles} '
+            f'rotate_angle={math.degrees(state.rotate_angle):.1f} deg')
+    if state.reason:
+        text += f'\n  reason: {state.reason}'
+    return text
+
+
+def format_valve(valve: ValveData | None) -> str:
+    if valve is None:
+        return 'valve: no estimate received (is perception_node running?)'
+    p = valve.center.position
+    return (f'valve: {"confirmed" if valve.confirmed else "unconfirmed"} confidence={valve.confidence:.2f} '
+            f'centre=({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m in {valve.header.frame_id or "?"} '
+            f'radius={valve.radius * 1000:.1f} mm inliers={valve.inlier_count} '
+            f'residual={valve.fit_residual * 1000:.2f} mm')
+
+
+def format_walking_state(state: WalkingState | None) -> str:
+    if state is None:
+        return 'walking: no state received (is walking_node running?)'
+    text = f'walking: state={state.state} steps={state.steps_taken}/{state.steps_planned}'
+    if state.reason:
+        text += f' reason: {state.reason}'
+    return text
