@@ -1,0 +1,211 @@
+"""Approach-the-valve controller: plan a stance, walk, re-observe, refine, stop within tolerance.
+
+Pure state machine (no rclpy) behind the ``/coman/walk/approach_valve`` action of ``walking_node``. The node feeds
+it the clock, the latest confirmed valve observation (valve in torso + torso in base at capture), the walk
+executor's state and the odometry; it returns walk goals (flatWalk displacements) and, at the end, the result.
+
+Cycle (one *iteration* per observation used):
+
+1. ``observing``: wait for a confirmed valve estimate captured at least ``settle_time`` after the robot stopped
+   (so it was taken standing still, in the pose the odometry knows); ``observe_timeout`` bounds the wait.
+2. ``planning`` (first observation) / ``refining`` (later ones): the stance is chosen once by the placement
+   search and kept *valve-relative* (distance, lateral, heading); each fresh estimate re-targets it. It is
+   re-planned once more when the robot first gets within ``replan_distance`` of it, because estimates from
+   close up are better than the one taken from far away.
+3. If the valve is within ``position_tolerance`` / ``heading_tolerance`` of where the stance wants it: success.
+   Otherwise ``walking``: walk toward the stance, at most ``max_leg_distance`` per iteration (a fraction of the
+   same constant-curvature arc), then observe again. ``max_iterations`` and the overall timeout bound it all.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coman_valve_ros.walking.executor import DONE, WALKING
+from coman_valve_ros.walking.placement import (PlacementConfig, PlacementError, PlacementProblem,
+                                               PlacementResult, StanceError, StanceParams, ValveEstimate,
+                                               build_placement_problem, stance_error)
+from coman_valve_ros.walking.se2 import Pose2D, se2_fraction
+
+OBSERVING = 'observing'
+PLANNING = 'planning'
+REFINING = 'refining'
+WALKING_PHASE = 'walking'
+FINISHED = 'finished'
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """Tolerances and bounds of the approach.
+
+    position_tolerance [m], heading_tolerance [rad]: success when the valve is this close to its planned place;
+    max_iterations [-]: observations used at most; observe_timeout [s]: wait for a fresh estimate;
+    settle_time [s]: estimates must be captured this long after the walk stopped; max_leg_distance [m]: walk at
+    most this far between observations; replan_distance [m]: re-plan the stance once when closer than this;
+    default_rotation [rad], default_timeout [s]: used when the goal gives 0.
+    """
+
+    position_tolerance: float = 0.01
+    heading_tolerance: float = 0.02
+    max_iterations: int = 10
+    observe_timeout: float = 6.0
+    settle_time: float = 0.5
+    max_leg_distance: float = 0.6
+    replan_distance: float = 0.6
+    default_rotation: float = math.pi / 2
+    default_timeout: float = 240.0
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+
+
+@dataclass(frozen=True)
+class ValveObservation:
+    """A confirmed valve estimate: capture time [s], valve in torso, torso pose in base (4, 4) at capture."""
+
+    stamp: float
+    valve_torso: ValveEstimate
+    T_base_torso: np.ndarray
+
+
+@dataclass(frozen=True)
+class ApproachOutput:
+    """What the node must do after an update: walk ``walk_goal`` (base frame now), or stop, or finish."""
+
+    walk_goal: Pose2D | None = None
+    stop: bool = False
+    finished: bool = False
+
+
+class ApproachController:
+    """One approach at a time; ``planner`` runs the placement search on a built problem."""
+
+    def __init__(self, planner: Callable[[PlacementProblem], PlacementResult],
+                 config: ApproachConfig | None = None) -> None:
+        self.planner = planner
+        self.config = config or ApproachConfig()
+        self.phase = FINISHED
+        self.success = False
+        self.message = ''
+        self.iterations = 0
+        self.steps_taken = 0
+        self.params: StanceParams | None = None
+        self.plan: PlacementResult | None = None
+        self.last_error: StanceError | None = None
+        self.rotation = self.config.default_rotation
+        self._timeout = self.config.default_timeout
+        self._started = 0.0
+        self._observe_after = 0.0
+        self._replanned_close = False
+        self._planned_from = math.inf
+        self._stance_odom: Pose2D | None = None
+        self._odom = Pose2D()
+
+    # --- life cycle ----------------------------------------------------------------------------
+    @property
+    def active(self) -> bool:
+        return self.phase != FINISHED
+
+    def start(self, now: float, rotation_angle: float = 0.0, timeout: float = 0.0) -> None:
+        """Begin an approach [s]; 0 takes the defaults (rotation [rad], timeout [s])."""
+        self.rotation = rotation_angle if rotation_angle != 0.0 else self.config.default_rotation
+        self._timeout = timeout if timeout > 0.0 else self.config.default_timeout
+        if not (math.isfinite(self.rotation) and math.isfinite(self._timeout)):
+            raise ValueError(f'bad approach goal: rotation={rotation_angle}, timeout={timeout}')
+        self.phase = OBSERVING
+        self.success = False
+        self.message = ''
+        self.iterations = 0
+        self.steps_taken = 0
+        self.params = None
+        self.plan = None
+        self.last_error = None
+        self._started = now
+        self._observe_after = now  # the robot may have been standing already: any estimate from now on
+        self._replanned_close = False
+        self._planned_from = math.inf
+        self._stance_odom = None
+
+    def cancel(self, message: str = 'canceled') -> ApproachOutput:
+        """Abort (cancel request, pilot override): stop walking."""
+        return self._finish(False, message, stop=True)
+
+    # --- feedback ------------------------------------------------------------------------------
+    def to_stance(self, odom: Pose2D | None = None) -> Pose2D | None:
+        """Displacement [m, m, rad] from the current base to the stance (odometry since the last estimate)."""
+        if self._stance_odom is None:
+            return None
+        return (odom or self._odom).inverse() @ self._stance_odom
+
+    # --- the state machine ---------------------------------------------------------------------
+    def update(self, now: float, observation: ValveObservation | None, walk_state: str, walk_reason: str,
+               walk_steps: int, odom: Pose2D) -> ApproachOutput:
+        """Advance [s]; ``walk_*``: the executor's state, reason and steps taken for the current walk goal."""
+        self._odom = odom
+        if not self.active:
+            return ApproachOutput()
+        if now - self._started > self._timeout:
+            return self._finish(False, f'timeout after {self._timeout:.1f} s (iteration {self.iterations})',
+                                stop=True)
+        if self.phase == WALKING_PHASE:
+            if walk_state == WALKING:
+                return ApproachOutput()
+            self.steps_taken += walk_steps
+            if walk_state != DONE:
+                return self._finish(False, f'walk ended {walk_state}: {walk_reason}', stop=True)
+            self.phase = OBSERVING
+            self._observe_after = now + self.config.settle_time
+            return ApproachOutput()
+        if self.phase == OBSERVING:
+            if observation is not None and observation.stamp >= self._observe_after:
+                return self._use(observation)
+            if now - self._observe_after > self.config.observe_timeout:
+                return self._finish(False, 'no fresh confirmed valve estimate within '
+                                           f'{self.config.observe_timeout:.1f} s')
+        return ApproachOutput()
+
+    def _use(self, observation: ValveObservation) -> ApproachOutput:
+        self.iterations += 1
+        try:
+            problem = build_placement_problem(observation.valve_torso, observation.T_base_torso, self.rotation,
+                                              self.config.placement)
+            if self.params is None:
+                self.phase = PLANNING
+                self._run_planner(problem)
+            else:
+                self.phase = REFINING
+                error = stance_error(problem, self.params)
+                if not self._replanned_close and error.displacement.distance < self.config.replan_distance:
+                    self._replanned_close = True
+                    if self.plan is not None and self._planned_from > self.config.replan_distance:
+                        self._run_planner(problem)
+        except PlacementError as err:
+            return self._finish(False, f'placement failed: {err}')
+        assert self.params is not None
+        error = stance_error(problem, self.params)
+        self.last_error = error
+        self._stance_odom = self._odom @ error.displacement
+        if error.position <= self.config.position_tolerance and abs(error.heading) <= self.config.heading_tolerance:
+            return self._finish(True, f'within tolerance: {error.position * 1000:.1f} mm, '
+                                      f'{math.degrees(error.heading):.2f} deg after {self.iterations} iterations')
+        if self.iterations >= self.config.max_iterations:
+            return self._finish(False, f'not within tolerance after {self.iterations} iterations: '
+                                       f'{error.position * 1000:.1f} mm, {math.degrees(error.heading):.2f} deg',
+                                stop=True)
+        goal = error.displacement
+        if goal.distance > self.config.max_leg_distance:
+            goal = se2_fraction(goal, self.config.max_leg_distance / goal.distance)
+        self.phase = WALKING_PHASE
+        return ApproachOutput(walk_goal=goal)
+
+    def _run_planner(self, problem: PlacementProblem) -> None:
+        self.plan = self.planner(problem)
+        self.params = self.plan.params
+        self._planned_from = self.plan.displacement.distance
+
+    def _finish(self, success: bool, message: str, stop: bool = False) -> ApproachOutput:
+        self.phase = FINISHED
+        self.success = success
+        self.message = message
+        return ApproachOutput(stop=stop, finished=True)
