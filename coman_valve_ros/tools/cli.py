@@ -1,0 +1,196 @@
+"""``coman-valve``: the command line for people.
+
+    coman-valve demo                        the default mission, recorded, plotted, summarised (make demo)
+    coman-valve scenario [options]          one mission with chosen valve / friction / start pose / seed
+    coman-valve montecarlo --trials N       randomised missions, JSON statistics
+    coman-valve pilot status                latched manipulation / walking state and the last valve estimate
+    coman-valve pilot switch start|stop     the manipulation module's switch port
+    coman-valve pilot command reach|grasp|rotate|release|disengage [--angle-deg A]
+    coman-valve pilot walk --forward F --lateral L --rotate-deg R   (flatWalk; all zero = stop)
+    coman-valve pilot approach [--angle-deg A]   walk to a stance from which the valve can be turned
+    coman-valve pilot shell                 interactive prompt with the same commands
+
+The pilot commands talk to nodes started by hand (``ros2 run coman_valve_ros <node>`` or the executables on
+the venv PATH) over their public topics; the README shows the same with ``ros2 topic pub``.
+Exit status: 0 on success, 1 when a command was rejected or unanswered, 2 on usage errors.
+"""
+from __future__ import annotations
+
+import argparse
+import cmd
+import math
+import shlex
+import sys
+from typing import Any
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:
+    sub.add_parser('status', help='show the latched states and the last valve estimate')
+    p = sub.add_parser('switch', help='start / stop the manipulation module')
+    p.add_argument('word', choices=['start', 'stop'])
+    p = sub.add_parser('command', help='send a manipulation primitive')
+    p.add_argument('primitive', choices=['reach', 'grasp', 'rotate', 'release', 'disengage'])
+    p.add_argument('--angle-deg', type=float, default=0.0,
+                   help='rotation for rotate [deg], right-handed about the valve axis (0 = keep the current)')
+    p.add_argument('--wait', action='store_true', help='wait until the motion has finished')
+    p = sub.add_parser('walk', help='flatWalk: forward / lateral [m], rotate [deg]; all zero = stop')
+    p.add_argument('--forward', type=float, default=0.0)
+    p.add_argument('--lateral', type=float, default=0.0)
+    p.add_argument('--rotate-deg', type=float, default=0.0)
+    p.add_argument('--no-wait', action='store_true', help='do not wait for the walk to finish')
+    p = sub.add_parser('approach', help='plan a stance, walk there, refine (ApproachValve action)')
+    p.add_argument('--angle-deg', type=float, default=90.0, help='valve rotation the stance must allow [deg]')
+    sub.add_parser('shell', help='interactive prompt')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='coman-valve', description=__doc__.split('\n\n')[0])
+    sub = parser.add_subparsers(dest='tool', required=True)
+    pilot = sub.add_parser('pilot', help='commands for a person driving nodes started by hand')
+    pilot.add_argument('--timeout', type=float, default=5.0, help='seconds to wait for an answer [s]')
+    _add_pilot_commands(pilot.add_subparsers(dest='action', required=True))
+    from coman_valve_ros.tools import scenario  # noqa: PLC0415 - heavy imports only when needed
+
+    scenario.add_arguments(sub.add_parser('scenario', help='run one mission'), demo=False)
+    scenario.add_arguments(sub.add_parser('demo', help='the default mission (what make demo runs)'), demo=True)
+    scenario.add_montecarlo_arguments(sub.add_parser('montecarlo', help='randomised missions, JSON statistics'))
+    return parser
+
+
+def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
+    """Execute one pilot action; returns an exit status."""
+    from coman_valve_ros.tools.pilot import (format_manipulation_state, format_valve,  # noqa: PLC0415
+                                             format_walking_state)
+
+    node = pilot.node
+    if args.action == 'status':
+        pilot.spin_until(lambda: node.manipulation_state is not None and node.valve is not None, args.timeout)
+        out(format_manipulation_state(node.manipulation_state))
+        out(format_walking_state(node.walking_state))
+        out(format_valve(node.valve))
+        if node.impedance is not None:
+            out(f'impedance: phase={node.impedance.phase} k_x_d={node.impedance.k_x_d:.1f} N/m '
+                f'e_x={node.impedance.e_x * 1000:.1f} mm')
+        return EXIT_OK
+    if args.action == 'switch':
+        outcome = pilot.switch(args.word, args.timeout)
+        out(outcome.describe())
+        return EXIT_OK if outcome.accepted else EXIT_FAILED
+    if args.action == 'command':
+        if not math.isfinite(args.angle_deg):
+            out('rotate angle must be finite')
+            return EXIT_USAGE
+        outcome = pilot.command(args.primitive, math.radians(args.angle_deg), args.timeout)
+        out(outcome.describe())
+        if not outcome.accepted:
+            return EXIT_FAILED
+        if args.wait:
+            done = {'reach': 'reached', 'grasp': 'grasped', 'rotate': 'rotated', 'release': 'released',
+                    'disengage': 'disengaged'}[args.primitive]
+            state = pilot.wait_for_state({done}, 600.0)
+            out(format_manipulation_state(state))
+            return EXIT_OK if state is not None and state.state == done else EXIT_FAILED
+        return EXIT_OK
+    if args.action == 'walk':
+        values = (args.forward, args.lateral, args.rotate_deg)
+        if not all(math.isfinite(v) for v in values):
+            out(f'walk command must be finite, got {values}')
+            return EXIT_USAGE
+        if args.no_wait:
+            node.send_walk(args.forward, args.lateral, math.radians(args.rotate_deg))
+            return EXIT_OK
+        state = pilot.walk(args.forward, args.lateral, math.radians(args.rotate_deg), timeout_sec=600.0)
+        out(format_walking_state(state))
+        return EXIT_OK if state is not None and state.state in ('done', 'stopped', 'idle') else EXIT_FAILED
+    if args.action == 'approach':
+        result = pilot.approach_valve(math.radians(args.angle_deg), timeout_sec=300.0,
+                                      feedback=lambda fb: out(f'  {fb.feedback.phase}: '
+                                                              f'{fb.feedback.distance_to_stance:.3f} m to go'))
+        if result is None:
+            out('approach_valve: no answer from walking_node')
+            return EXIT_FAILED
+        out(f'approach_valve: {"succeeded" if result.success else "FAILED"}: {result.message} '
+            f'(steps {result.steps_taken}, position error {result.stance_error_position * 1000:.1f} mm, '
+            f'heading error {math.degrees(result.stance_error_heading):.2f} deg)')
+        return EXIT_OK if result.success else EXIT_FAILED
+    if args.action == 'shell':
+        PilotShell(pilot, args.timeout).cmdloop()
+        return EXIT_OK
+    raise AssertionError(args.action)
+
+
+class PilotShell(cmd.Cmd):
+    """Interactive pilot: the same commands as ``coman-valve pilot``, without the prefix."""
+
+    intro = ('coman-valve pilot shell. Commands: status, switch start|stop, command <primitive> [--angle-deg A] '
+             '[--wait], walk --forward F --lateral L --rotate-deg R, approach [--angle-deg A], quit.')
+    prompt = 'pilot> '
+
+    def __init__(self, pilot: Any, timeout: float) -> None:
+        super().__init__()
+        self.pilot = pilot
+        self.timeout = timeout
+        self.parser = argparse.ArgumentParser(prog='', add_help=False, exit_on_error=False)
+        _add_pilot_commands(self.parser.add_subparsers(dest='action', required=True))
+
+    def default(self, line: str) -> bool:
+        if line.strip() in ('quit', 'exit', 'EOF'):
+            return True
+        try:
+            args = self.parser.parse_args(shlex.split(line))
+        except (argparse.ArgumentError, SystemExit, ValueError) as exc:
+            print(f'not understood: {line!r} ({exc})')
+            return False
+        if args.action == 'shell':
+            return False
+        args.timeout = self.timeout
+        try:
+            run_pilot_action(self.pilot, args)
+        except ValueError as exc:
+            print(f'error: {exc}')
+        return False
+
+    def emptyline(self) -> bool:
+        return False
+
+    def do_EOF(self, _line: str) -> bool:  # noqa: N802 - cmd's naming
+        return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy  # noqa: PLC0415
+    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
+
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(remove_ros_args(['coman-valve', *argv])[1:])
+    if args.tool in ('scenario', 'demo', 'montecarlo'):
+        from coman_valve_ros.tools import scenario  # noqa: PLC0415
+
+        return scenario.run_from_args(args)
+
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: PLC0415
+
+    from coman_valve_ros.tools.pilot import Pilot, PilotNode  # noqa: PLC0415
+
+    rclpy.init(args=['coman-valve', *argv])
+    node = PilotNode(parameter_overrides=[])
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        return run_pilot_action(Pilot(node, executor), args)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return EXIT_FAILED
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,595 @@
+"""The scenario runner behind ``coman-valve scenario`` / ``coman-valve demo`` / ``coman-valve montecarlo``.
+
+It plays the paper's experiment end to end like a pilot would, only through the nodes' public topics,
+services and actions: reset the world, wait for perception to confirm the valve, walk to a stance
+(ApproachValve), then repeat Reach - Grasp - Rotate - Release - Disengage (paper Fig. 6) until the valve has
+turned by the target angle. Everything is recorded to ``bags/<run-name>/`` and plotted there, and a summary is
+printed and written as JSON.
+
+The robot's nodes run either composed in this process (default) or as separate processes (``--processes``),
+the way users start them with ``ros2 run``. Ground truth (``/coman/sim/ground_truth/*``) is read only to
+*report* how far the valve really turned; nothing drives the mission from it.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coman_valve_ros import names
+
+#: The robot's nodes, in start order: executable name -> module.
+ROBOT_NODES = {
+    'sim_node': 'coman_valve_ros.nodes.sim_node',
+    'impedance_planner_node': 'coman_valve_ros.nodes.impedance_planner_node',
+    'manipulation_node': 'coman_valve_ros.nodes.manipulation_node',
+    'perception_node': 'coman_valve_ros.nodes.perception_node',
+    'walking_node': 'coman_valve_ros.nodes.walking_node',
+}
+RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
+PRIMITIVE_DONE = {'reach': 'reached', 'grasp': 'grasped', 'rotate': 'rotated', 'release': 'released',
+                  'disengage': 'disengaged'}
+
+
+@dataclass
+class ScenarioConfig:
+    """One mission. Distances [m], angles [deg] (human-facing), friction [Nm], spring [Nm/rad]."""
+
+    valve_distance: float = 1.5      # valve centre from the robot's start, horizontal [m]
+    valve_bearing: float = 15.0      # direction of the valve seen from the start, left positive [deg]
+    valve_height: float = 0.85       # valve centre above ground [m]
+    valve_radius: float = 0.15       # rim radius [m]
+    valve_face_yaw: float = 0.0      # valve face turned away from the start direction [deg]
+    friction: float = 2.0            # Coulomb friction torque of the valve joint [Nm]
+    spring: float = 0.0              # torsional spring [Nm/rad]
+    start_x: float = 0.0             # robot base start in world [m]
+    start_y: float = 0.0
+    start_yaw: float = 0.0           # [deg]
+    target_angle: float = 360.0      # total valve opening to reach [deg]
+    rotate_step: float = 90.0        # valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg]
+    seed: int = 1
+    gui: bool = False
+    processes: bool = False
+    record: bool = True
+    record_all: bool = False         # camera streams at full rate too
+    camera_record_rate: float = 1.0  # [Hz] camera streams in the default bag
+    run_name: str = ''
+    bags_dir: str = 'bags'
+    clock_mode: str = 'lockstep'     # lockstep: as fast as the nodes keep up; paced: real time
+    real_time_factor: float = 1.0
+    mission_timeout: float = 900.0   # [s] of wall time
+    step_timeout: float = 240.0      # [s] of wall time per primitive
+    progress: bool = True
+    plots: bool = True
+
+    def world_request(self) -> Any:
+        """The ResetWorld request for this mission (valve pose from distance/bearing/height/face yaw)."""
+        from geometry_msgs.msg import Pose2D  # noqa: PLC0415
+
+        from coman_valve_msgs.srv import ResetWorld  # noqa: PLC0415
+
+        yaw0 = math.radians(self.start_yaw)
+        direction = yaw0 + math.radians(self.valve_bearing)
+        centre = np.array([self.start_x + self.valve_distance * math.cos(direction),
+                           self.start_y + self.valve_distance * math.sin(direction), self.valve_height])
+        # Valve z: out of the face, toward the start position (turned by valve_face_yaw).
+        facing = direction + math.pi + math.radians(self.valve_face_yaw)
+        z_axis = np.array([math.cos(facing), math.sin(facing), 0.0])
+        x_axis = np.cross([0.0, 0.0, 1.0], z_axis)
+        x_axis /= np.linalg.norm(x_axis)
+        y_axis = np.cross(z_axis, x_axis)
+        qx, qy, qz, qw = rotation_to_quaternion(np.column_stack([x_axis, y_axis, z_axis]))
+        request = ResetWorld.Request()
+        request.valve_pose.position.x, request.valve_pose.position.y, request.valve_pose.position.z = map(
+            float, centre)
+        request.valve_pose.orientation.x = qx
+        request.valve_pose.orientation.y = qy
+        request.valve_pose.orientation.z = qz
+        request.valve_pose.orientation.w = qw
+        request.valve_radius = float(self.valve_radius)
+        request.stand_height = float(self.valve_height)
+        request.friction_torque = float(self.friction)
+        request.spring_stiffness = float(self.spring)
+        request.viscous_damping = -1.0
+        request.robot_start = Pose2D(x=float(self.start_x), y=float(self.start_y), theta=yaw0)
+        request.seed = int(self.seed)
+        return request
+
+
+def rotation_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> quaternion (x, y, z, w), numerically stable branch choice."""
+    m = np.asarray(R, dtype=float)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    return float(x), float(y), float(z), float(w)
+
+
+@dataclass
+class MissionResult:
+    """Summary of one mission (also written as summary.json beside the bag)."""
+
+    success: bool = False
+    failure_reason: str = ''
+    angle_turned_deg: float = 0.0            # ground truth valve angle change [deg]
+    angle_commanded_deg: float = 0.0         # what the manipulation module reports turned [deg]
+    target_angle_deg: float = 0.0
+    cycles: int = 0
+    peak_force_hand_y: dict[str, float] = field(default_factory=dict)  # [N] per arm, during rotate
+    peak_force_hand_z: dict[str, float] = field(default_factory=dict)
+    k_x_d_final: float = float('nan')        # [N/m] at the end of the last rotate
+    k_x_d_peak: float = float('nan')
+    sim_time: float = 0.0                    # [s]
+    wall_time: float = 0.0                   # [s]
+    real_time_factor: float = 0.0
+    approach: dict[str, Any] = field(default_factory=dict)
+    dead_nodes: list[str] = field(default_factory=list)
+    bag: str = ''
+    plots: list[str] = field(default_factory=list)
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+def node_class(module_name: str) -> type:
+    """The one rclpy Node subclass defined in ``module_name`` (one Node class per file)."""
+    from rclpy.node import Node  # noqa: PLC0415
+
+    module = importlib.import_module(module_name)
+    classes = [v for v in vars(module).values()
+               if isinstance(v, type) and issubclass(v, Node) and v.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise RuntimeError(f'{module_name} defines {len(classes)} Node classes; expected exactly one')
+    return classes[0]
+
+
+def config_file(node_name: str) -> Path | None:
+    """config/<node>.yaml from the source tree, or the installed share/coman_valve_ros/config."""
+    short = node_name.removesuffix('_node')
+    candidates = [Path(__file__).resolve().parents[2] / 'config',
+                  Path(sys.prefix) / 'share' / 'coman_valve_ros' / 'config']
+    for folder in candidates:
+        for name in (f'{node_name}.yaml', f'{short}.yaml'):
+            if (folder / name).is_file():
+                return folder / name
+    return None
+
+
+def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[str, Any]:
+    """Per-node parameter overrides for this mission (on top of config/<node>.yaml)."""
+    params: dict[str, Any] = {'use_sim_time': True}
+    if name == 'sim_node':
+        params.update(gui=config.gui, seed=int(config.seed), clock_mode=config.clock_mode,
+                      real_time_factor=float(config.real_time_factor))
+    if name == 'recorder_node':
+        params.update(output_dir=str(run_dir.parent), run_name=run_dir.name)
+        if not config.record_all:
+            params['rate_limits'] = [f'{names.CAMERA_COLOR}:{config.camera_record_rate}',
+                                     f'{names.CAMERA_DEPTH}:{config.camera_record_rate}',
+                                     f'{names.PERCEPTION_OVERLAY}:{config.camera_record_rate}']
+    return params
+
+
+class ComposedNodes:
+    """All nodes in this process, spun by one executor in a background thread."""
+
+    def __init__(self, context: Any) -> None:
+        self.context = context
+        self.nodes: dict[str, Any] = {}
+        self.errors: dict[str, str] = {}
+        from rclpy.executors import MultiThreadedExecutor  # noqa: PLC0415
+
+        # Two threads: the simulator's stepping must not starve the controllers' callbacks.
+        self.executor = MultiThreadedExecutor(num_threads=2, context=context)
+        self._thread: threading.Thread | None = None
+
+    def start(self, name: str, module: str, params: dict[str, Any]) -> None:
+        from rclpy.parameter import Parameter  # noqa: PLC0415
+
+        cls = node_class(module)
+        cli_args = []
+        path = config_file(name)
+        if path is not None:
+            cli_args = ['--ros-args', '--params-file', str(path)]
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        node = cls(context=self.context, cli_args=cli_args, parameter_overrides=overrides)
+        self.nodes[name] = node
+        self.executor.add_node(node)
+
+    def spin_in_background(self) -> None:
+        def spin() -> None:
+            try:
+                self.executor.spin()
+            except Exception as exc:  # noqa: BLE001 - reported as a dead node set
+                self.errors['executor'] = repr(exc)
+
+        self._thread = threading.Thread(target=spin, name='composed-nodes', daemon=True)
+        self._thread.start()
+
+    def dead(self) -> list[str]:
+        return sorted(self.errors)
+
+    def stop(self, name: str) -> None:
+        node = self.nodes.pop(name, None)
+        if node is not None:
+            self.executor.remove_node(node)
+            node.destroy_node()
+
+    def shutdown(self) -> None:
+        for name in reversed(list(self.nodes)):
+            self.stop(name)
+        self.executor.shutdown(timeout_sec=2.0)
+
+
+class NodeProcesses:
+    """Each node as its own process (the venv's executables, as `ros2 run` would start them)."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Any] = {}
+
+    def start(self, name: str, _module: str, params: dict[str, Any]) -> None:
+        exe = Path(sys.prefix) / 'lib' / 'coman_valve_ros' / name
+        if not exe.exists():
+            exe = Path(sys.executable).parent / name
+        cmd = [str(exe), '--ros-args']
+        path = config_file(name)
+        if path is not None:
+            cmd += ['--params-file', str(path)]
+        for key, value in params.items():
+            cmd += ['-p', f'{key}:={_ros_arg_value(value)}']
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / f'{name}.log', 'w')  # noqa: SIM115 - closed in shutdown
+        self.logs[name] = log
+        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+
+    def spin_in_background(self) -> None:
+        pass
+
+    def dead(self) -> list[str]:
+        return sorted(n for n, p in self.procs.items() if p.poll() is not None)
+
+    def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> None:
+        proc = self.procs.pop(name, None)
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.send_signal(sig)
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        log = self.logs.pop(name, None)
+        if log:
+            log.close()
+
+    def shutdown(self) -> None:
+        for name in reversed(list(self.procs)):
+            self.stop(name)
+
+
+def _ros_arg_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(f"'{v}'" if isinstance(v, str) else str(v) for v in value) + ']'
+    return str(value)
+
+
+class Observer:
+    """Subscriptions the runner uses to report (wrenches, impedance state, clock, ground truth)."""
+
+    def __init__(self, node: Any) -> None:
+        from geometry_msgs.msg import WrenchStamped  # noqa: PLC0415
+        from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+
+        from coman_valve_msgs.msg import ImpedanceState, ValveGroundTruth  # noqa: PLC0415
+
+        self.sim_time = 0.0
+        self.valve_angle: float | None = None
+        self.phase = ''
+        self.k_x_d: list[float] = []
+        self.peak_y = {'left': 0.0, 'right': 0.0}
+        self.peak_z = {'left': 0.0, 'right': 0.0}
+        self.rotating = False
+        node.create_subscription(Clock, names.CLOCK, self._on_clock, 10)
+        # Ground truth: reporting only (how far the valve really turned).
+        node.create_subscription(ValveGroundTruth, names.GROUND_TRUTH_VALVE, self._on_valve_truth, 10)
+        node.create_subscription(ImpedanceState, names.IMPEDANCE_STATE, self._on_impedance, 10)
+        for arm in ('left', 'right'):
+            node.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
+                                     lambda msg, arm=arm: self._on_wrench(arm, msg), 10)
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def _on_valve_truth(self, msg: Any) -> None:
+        self.valve_angle = msg.angle if msg.present else None
+
+    def _on_impedance(self, msg: Any) -> None:
+        self.phase = msg.phase
+        self.rotating = msg.phase == 'rotate'
+        if self.rotating:
+            self.k_x_d.append(msg.k_x_d)
+
+    def _on_wrench(self, arm: str, msg: Any) -> None:
+        # The F/T frames are aligned with the hand frames (sim/README.md), so y/z are the constrained axes.
+        if self.rotating:
+            self.peak_y[arm] = max(self.peak_y[arm], abs(msg.wrench.force.y))
+            self.peak_z[arm] = max(self.peak_z[arm], abs(msg.wrench.force.z))
+
+
+class MissionFailed(RuntimeError):
+    """The mission stopped; the message says where and why."""
+
+
+def run_mission(config: ScenarioConfig) -> MissionResult:
+    """Run one mission; never raises for mission failures (they are in the result)."""
+    import rclpy  # noqa: PLC0415
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+    from coman_valve_msgs.srv import ResetWorld  # noqa: PLC0415
+    from coman_valve_ros.tools.pilot import Pilot, PilotNode  # noqa: PLC0415
+
+    run_name = config.run_name or time.strftime('run_%Y%m%d_%H%M%S')
+    run_dir = Path(config.bags_dir).resolve() / run_name
+    result = MissionResult(target_angle_deg=config.target_angle, config=asdict(config))
+    wall_start = time.monotonic()
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    runner = (NodeProcesses(run_dir.parent / f'{run_name}_logs') if config.processes
+              else ComposedNodes(context))
+    pilot_node = PilotNode('scenario_pilot', context=context,
+                           parameter_overrides=[rclpy.parameter.Parameter('use_sim_time', value=True)])
+    observer = Observer(pilot_node)
+    if config.processes:
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(pilot_node)
+        pilot = Pilot(pilot_node, executor)
+    else:
+        runner.executor.add_node(pilot_node)
+        pilot = Pilot(pilot_node, None)
+    recorder_started = False
+    try:
+        if config.record:
+            run_dir.parent.mkdir(parents=True, exist_ok=True)
+            runner.start(*RECORDER_NODE, node_parameters(RECORDER_NODE[0], config, run_dir))
+            recorder_started = True
+        for name, module in ROBOT_NODES.items():
+            runner.start(name, module, node_parameters(name, config, run_dir))
+        runner.spin_in_background()
+        _drive_mission(config, pilot, observer, runner, result, ResetWorld, wall_start)
+        result.success = result.angle_turned_deg >= config.target_angle - 5.0 and not result.failure_reason
+    except MissionFailed as exc:
+        result.failure_reason = str(exc)
+    except KeyboardInterrupt:
+        result.failure_reason = 'interrupted by the user'
+    finally:
+        result.dead_nodes = runner.dead()
+        result.sim_time = observer.sim_time
+        result.wall_time = time.monotonic() - wall_start
+        result.real_time_factor = result.sim_time / result.wall_time if result.wall_time > 0 else 0.0
+        result.peak_force_hand_y = dict(observer.peak_y)
+        result.peak_force_hand_z = dict(observer.peak_z)
+        if observer.k_x_d:
+            result.k_x_d_final = observer.k_x_d[-1]
+            result.k_x_d_peak = max(observer.k_x_d)
+        if recorder_started:
+            runner.stop(RECORDER_NODE[0])  # finalize the bag before plotting it
+        runner.shutdown()
+        if not config.processes:
+            pass
+        pilot_node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if config.record:
+        result.bag = str(run_dir)
+        if config.plots and run_dir.exists():
+            result.plots = _plot(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / 'summary.json').write_text(json.dumps(asdict(result), indent=2, default=float))
+    return result
+
+
+def _plot(run_dir: Path) -> list[str]:
+    try:
+        from coman_valve_ros.tools.bag_plot import plot_bag  # noqa: PLC0415
+
+        return [str(p) for p in plot_bag(run_dir, run_dir)]
+    except Exception as exc:  # noqa: BLE001 - plots are a convenience; the bag is the record
+        print(f'plots failed: {exc}', file=sys.stderr)
+        return []
+
+
+def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runner: Any, result: MissionResult,
+                   reset_type: Any, wall_start: float) -> None:
+    node = pilot.node
+
+    def check_alive() -> None:
+        dead = runner.dead()
+        if dead:
+            raise MissionFailed(f'node(s) died: {", ".join(dead)}')
+        if time.monotonic() - wall_start > config.mission_timeout:
+            raise MissionFailed(f'mission timeout ({config.mission_timeout:.0f} s wall) exceeded')
+
+    def progress(text: str = '') -> None:
+        check_alive()
+        if not config.progress:
+            return
+        state = node.manipulation_state
+        angle = observer.valve_angle
+        line = (f'\r[{observer.sim_time:7.1f} s sim] {state.state if state else "-":<12} '
+                f'cycle {result.cycles + 1} valve {math.degrees(angle) if angle is not None else float("nan"):7.1f}'
+                f' / {config.target_angle:.0f} deg  k_x_d {observer.k_x_d[-1] if observer.k_x_d else float("nan"):6.1f}'
+                f' N/m {text:<30}')
+        print(line, end='', flush=True)
+
+    # 1. World.
+    reset = node.create_client(reset_type, names.SIM_RESET)
+    if not pilot.spin_until(reset.service_is_ready, 60.0):
+        raise MissionFailed('sim_node did not offer ' + names.SIM_RESET)
+    future = reset.call_async(config.world_request())
+    if not pilot.spin_until(future.done, 60.0) or not future.result().success:
+        raise MissionFailed(f'world reset failed: {future.result().message if future.done() else "no answer"}')
+    pilot.spin_until(lambda: observer.valve_angle is not None, 10.0)
+    angle0 = observer.valve_angle or 0.0
+
+    # 2. Perception must confirm the valve.
+    progress('waiting for the valve')
+    if not pilot.spin_until(lambda: (progress('waiting for the valve') or True) and node.valve is not None
+                            and node.valve.confirmed, 120.0):
+        raise MissionFailed('perception did not confirm a valve within 120 s')
+
+    # 3. Walk to a stance from which the turn is feasible.
+    progress('approaching the valve')
+    approach = pilot.approach_valve(math.radians(config.rotate_step), timeout_sec=config.step_timeout * 2,
+                                    feedback=lambda fb: progress(f'approach: {fb.feedback.phase}'))
+    if approach is None:
+        raise MissionFailed('approach_valve: no answer from walking_node')
+    result.approach = {'success': approach.success, 'message': approach.message,
+                       'steps': approach.steps_taken, 'position_error_m': approach.stance_error_position,
+                       'heading_error_rad': approach.stance_error_heading}
+    if not approach.success:
+        raise MissionFailed(f'approach_valve failed: {approach.message}')
+
+    # 4. Cycles of Fig. 6 until the valve is open.
+    outcome = pilot.switch('start', 10.0)
+    if not outcome.accepted:
+        raise MissionFailed('switch start: ' + outcome.describe())
+
+    def turned() -> float:
+        return math.degrees((observer.valve_angle or angle0) - angle0)
+
+    while turned() < config.target_angle - 5.0:
+        remaining = config.target_angle - turned()
+        step = min(config.rotate_step, max(remaining, 10.0))
+        for primitive in ('reach', 'grasp', 'rotate', 'release', 'disengage'):
+            pilot.spin_until(lambda: (progress(primitive) or True)
+                             and node.valve is not None and node.valve.confirmed, 30.0)
+            angle = math.radians(step) if primitive == 'rotate' else 0.0
+            outcome = pilot.command(primitive, angle, 10.0)
+            if not outcome.accepted:
+                raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
+            state = pilot.wait_for_state({PRIMITIVE_DONE[primitive]}, config.step_timeout,
+                                         progress=lambda: progress(primitive))
+            if state is None:
+                raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} did not finish within '
+                                    f'{config.step_timeout:.0f} s')
+            if state.state != PRIMITIVE_DONE[primitive]:
+                raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} ended in {state.state}: {state.reason}')
+        result.cycles += 1
+        result.angle_turned_deg = turned()
+        state = node.manipulation_state
+        result.angle_commanded_deg = math.degrees(state.angle_turned) if state else 0.0
+        if result.cycles > 3 * math.ceil(config.target_angle / config.rotate_step) + 2:
+            raise MissionFailed(f'the valve turned only {turned():.1f} deg in {result.cycles} cycles')
+    result.angle_turned_deg = turned()
+    if config.progress:
+        print()
+
+
+# --- command line -----------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser, demo: bool) -> None:
+    defaults = ScenarioConfig()
+    if demo:
+        parser.set_defaults(**{'demo': True})
+    for name, value in asdict(defaults).items():
+        flag = '--' + name.replace('_', '-')
+        if isinstance(value, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+        else:
+            parser.add_argument(flag, type=type(value), default=value)
+    parser.add_argument('--summary', type=str, default='', help='also write the summary JSON here')
+
+
+def add_montecarlo_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--trials', type=int, default=20)
+    parser.add_argument('--seed', type=int, default=7)
+    parser.add_argument('--target-angle', type=float, default=90.0, help='valve opening per trial [deg]')
+    parser.add_argument('--processes', action='store_true')
+    parser.add_argument('--record', action=argparse.BooleanOptionalAction, default=False)
+    parser.add_argument('--output', type=str, default='', help='write the JSON here too')
+
+
+def montecarlo_configs(trials: int, seed: int, target_angle: float) -> list[ScenarioConfig]:
+    """Randomised missions: distance 1-2 m, bearing +-30 deg, height 0.6-1.0 m, radius 0.1-0.2 m,
+    friction 0.5-3 Nm."""
+    rng = np.random.default_rng(seed)
+    configs = []
+    for k in range(trials):
+        configs.append(ScenarioConfig(
+            valve_distance=float(rng.uniform(1.0, 2.0)), valve_bearing=float(rng.uniform(-30.0, 30.0)),
+            valve_height=float(rng.uniform(0.6, 1.0)), valve_radius=float(rng.uniform(0.1, 0.2)),
+            friction=float(rng.uniform(0.5, 3.0)), target_angle=target_angle,
+            rotate_step=min(90.0, target_angle), seed=int(seed * 1000 + k), progress=False, plots=False,
+            run_name=f'montecarlo_{seed}_{k:03d}'))
+    return configs
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    if args.tool == 'montecarlo':
+        results = []
+        for config in montecarlo_configs(args.trials, args.seed, args.target_angle):
+            config.processes = args.processes
+            config.record = args.record
+            r = run_mission(config)
+            results.append(r)
+            print(json.dumps({'trial': len(results), 'success': r.success, 'reason': r.failure_reason,
+                              'angle_deg': round(r.angle_turned_deg, 1), 'wall_s': round(r.wall_time, 1)}),
+                  flush=True)
+        report = montecarlo_report(results)
+        text = json.dumps(report, indent=2, default=float)
+        print(text)
+        if args.output:
+            Path(args.output).write_text(text)
+        return 0
+    fields = {k: getattr(args, k) for k in asdict(ScenarioConfig())}
+    config = ScenarioConfig(**fields)
+    result = run_mission(config)
+    summary = json.dumps(asdict(result), indent=2, default=float)
+    print(summary)
+    if args.summary:
+        Path(args.summary).write_text(summary)
+    if not result.success:
+        print(f'MISSION FAILED: {result.failure_reason or "valve not turned far enough"}', file=sys.stderr)
+        return 1
+    return 0
+
+
+def montecarlo_report(results: list[MissionResult]) -> dict[str, Any]:
+    ok = [r for r in results if r.success]
+    return {
+        'trials': len(results),
+        'success_rate': len(ok) / len(results) if results else 0.0,
+        'time_per_trial_s': {'median': float(np.median([r.wall_time for r in results])) if results else None,
+                             'max': float(max((r.wall_time for r in results), default=0.0))},
+        'angle_error_deg': {'median': float(np.median([abs(r.angle_turned_deg - r.target_angle_deg)
+                                                       for r in results])) if results else None},
+        'peak_force_hand_y_N': float(max((max(r.peak_force_hand_y.values(), default=0.0) for r in results),
+                                         default=0.0)),
+        'peak_force_hand_z_N': float(max((max(r.peak_force_hand_z.values(), default=0.0) for r in results),
+                                         default=0.0)),
+        'failures': [{'trial': k, 'reason': r.failure_reason, 'config': r.config}
+                     for k, r in enumerate(results) if not r.success],
+    }
