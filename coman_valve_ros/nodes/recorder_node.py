@@ -1,0 +1,220 @@
+"""recorder_node: records every matching topic, serialised (no deserialisation), into a rosbag2 MCAP bag.
+
+Thin rclpy shell around :class:`coman_valve_ros.recording.Recorder`. A steady-clock timer polls the
+ROS graph every ``discovery_period`` seconds, so topics that appear later are picked up; each matching
+topic gets a ``raw=True`` subscription whose QoS is adapted to its publishers (reliable only if all are
+reliable, transient-local only if all are, as rosbag2 does). The bag is ``<output_dir>/<run_name>/``.
+
+Time axis: a message's log time is the node clock at reception (sim time under ``use_sim_time``, which
+is the default; messages received before the first /clock get time 0). Its publish time is the DDS
+source timestamp (system time), as rosbag2 stores it.
+
+SIGINT / SIGTERM: the bag is finalised (footer, summary, metadata.yaml). SIGKILL: everything received
+more than ``flush_period`` seconds (+ the 0.1 s flush-timer period) before the kill is in the file;
+``coman_valve_ros.recording.recover_bag`` (or ``bag_replay --recover``) reads it.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from coman_valve_ros import names
+from coman_valve_ros.recording import (MessageDefinitionError, Recorder, RecorderError, RecorderOptions,
+                                       adapt_subscription, default_run_name, make_qos)
+from coman_valve_ros.recording.topics import PatternError, RateLimiter, TopicFilter, parse_rate_limits
+
+DEFAULT_INCLUDE = [f'{names.NAMESPACE}/**', names.CLOCK]
+DEFAULT_RATE_LIMITS = ['/coman/camera/**=2.0', f'{names.PERCEPTION_OVERLAY}=2.0']
+FLUSH_TIMER_PERIOD = 0.1  # [s] steady clock: how late after flush_period an idle bag is flushed
+
+
+def message_class(type_name: str) -> Any:
+    """The Python message class of ``'pkg/msg/Name'``."""
+    pkg, ns, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{ns}'), name)
+
+
+def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
+    """An rclpy QoS profile as the rosbag2 v9 dict the bag stores."""
+    def word(policy: Any) -> str:
+        return policy.name.lower()
+
+    return make_qos(reliability=word(qos.reliability), durability=word(qos.durability),
+                    history=word(qos.history), depth=qos.depth, deadline_ns=qos.deadline.nanoseconds,
+                    lifespan_ns=qos.lifespan.nanoseconds, liveliness=word(qos.liveliness),
+                    lease_ns=qos.liveliness_lease_duration.nanoseconds,
+                    avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+class RecorderNode(Node):
+    """Records discovered topics matching include/exclude patterns to an MCAP bag (see module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder_node', **kwargs)
+        if not self.has_parameter('use_sim_time'):
+            self.declare_parameter('use_sim_time', True)
+        self._declare('output_dir', 'bags', 'root folder of the bags (relative: to the working dir)',
+                      read_only=True)
+        self._declare('run_name', '', 'bag folder name; empty = run_<YYYYmmdd_HHMMSS>', read_only=True)
+        self._declare('include', DEFAULT_INCLUDE, 'topic patterns to record (** any, * one level)')
+        self._declare('exclude', [''], 'topic patterns never recorded (empty entries ignored)')
+        self._declare('rate_limits', DEFAULT_RATE_LIMITS,
+                      'per-topic maximum rates "<pattern>=<Hz>" on the bag time axis; first match wins')
+        self._declare('compression', 'zstd', 'MCAP chunk compression: zstd | lz4 | none', read_only=True)
+        self._declare('chunk_size', 4 * 1024 * 1024, 'uncompressed chunk size that triggers a write [B]',
+                      read_only=True)
+        self._declare('flush_period', 1.0, 'max time a message is held in memory only [s] '
+                      '(the SIGKILL loss bound)', read_only=True)
+        self._declare('fsync', False, 'fsync at every flush (survive power loss)', read_only=True)
+        self._declare('discovery_period', 0.5, 'graph polling period for new topics [s]', read_only=True)
+        self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True)
+
+        p = self.get_parameter
+        try:
+            self._filter, self._limiter = self._make_selection(
+                p('include').value, p('exclude').value, p('rate_limits').value)
+            options = RecorderOptions(compression=p('compression').value,
+                                      chunk_size=int(p('chunk_size').value),
+                                      flush_period=float(p('flush_period').value),
+                                      fsync=bool(p('fsync').value))
+        except (PatternError, RecorderError) as err:
+            raise ValueError(f'recorder_node: bad parameter: {err}') from err
+        self._queue_depth = int(p('queue_depth').value)
+        self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or default_run_name(),
+                                        options)
+        self._subs: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self.create_timer(float(p('discovery_period').value), self.discover,
+                                                  clock=steady)
+        self._flush_timer = self.create_timer(FLUSH_TIMER_PERIOD, self.recorder.maybe_flush, clock=steady)
+        self.get_logger().info(f'recording to {self.recorder.path} ({options.compression}, flush every '
+                               f'{options.flush_period:.2f} s)')
+        self.discover()
+
+    # --- parameters ---------------------------------------------------------------------------
+    def _declare(self, name: str, default: Any, description: str, read_only: bool = False) -> None:
+        kind = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+                float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+                list: ParameterType.PARAMETER_STRING_ARRAY}[type(default)]
+        self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
+                                                                  read_only=read_only))
+
+    @staticmethod
+    def _make_selection(include: list[str], exclude: list[str],
+                        rate_limits: list[str]) -> tuple[TopicFilter, RateLimiter]:
+        topic_filter = TopicFilter([s for s in include if s], [s for s in exclude if s])
+        return topic_filter, RateLimiter(parse_rate_limits(rate_limits))
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values = {n: self.get_parameter(n).value for n in ('include', 'exclude', 'rate_limits')}
+        for param in params:
+            if param.name in values:
+                values[param.name] = param.value
+        try:
+            selection = self._make_selection(values['include'], values['exclude'], values['rate_limits'])
+        except PatternError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        # New patterns apply to topics discovered from now on; already-recorded topics stay recorded.
+        self._filter, self._limiter = selection
+        self._skipped.clear()
+        return SetParametersResult(successful=True)
+
+    # --- discovery ----------------------------------------------------------------------------
+    def discover(self) -> None:
+        """Subscribe every matching topic that has publishers and is not subscribed yet."""
+        if self.recorder.closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self._skipped or not self._filter.matches(topic):
+                continue
+            publishers = [i for i in self.get_publishers_info_by_topic(topic)
+                          if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
+            if not publishers:
+                continue  # the offered QoS is unknown until someone publishes
+            type_name = publishers[0].topic_type if publishers[0].topic_type else types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f'{topic} has several types {types}; recording {type_name}')
+            try:
+                msg_type = message_class(type_name)
+            except (ImportError, AttributeError, ValueError) as err:
+                self.get_logger().error(f'{topic}: cannot load type {type_name} ({err}); not recorded')
+                self._skipped.add(topic)
+                continue
+            offered = [qos_to_dict(i.qos_profile) for i in publishers]
+            type_hash = str(publishers[0].topic_type_hash) if publishers[0].topic_type_hash else None
+            if type_hash and not type_hash.startswith('RIHS'):
+                type_hash = None  # unknown hash representation: fall back to the installed .json
+            try:
+                self.recorder.add_topic(topic, type_name, offered, type_hash)
+            except (MessageDefinitionError, RecorderError) as err:
+                self.get_logger().error(f'{topic}: {err}; not recorded')
+                self._skipped.add(topic)
+                continue
+            for warning in self.recorder.warnings:
+                self.get_logger().warning(warning)
+            self.recorder.warnings.clear()
+            reliability, durability = adapt_subscription(offered)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self._queue_depth,
+                             reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                             else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if durability == 'transient_local'
+                             else DurabilityPolicy.VOLATILE)
+            self._subs[topic] = self.create_subscription(
+                msg_type, topic, self._make_callback(topic), qos, raw=True)
+            self.get_logger().info(f'recording {topic} [{type_name}] ({reliability}, {durability})')
+
+    def _make_callback(self, topic: str) -> Any:
+        recorder, clock = self.recorder, self.get_clock()
+
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            now = clock.now().nanoseconds
+            if recorder.closed or not self._limiter.accept(topic, now):
+                return
+            recorder.write(topic, data, now, info.get('source_timestamp', now),
+                           info.get('publication_sequence_number', 0) or 0)
+        return on_message
+
+    # --- life cycle ---------------------------------------------------------------------------
+    @property
+    def topics(self) -> list[str]:
+        """Topics being recorded."""
+        return sorted(self._subs)
+
+    def close(self) -> None:
+        """Finalise the bag (idempotent); logs per-topic counts and what rate limits dropped."""
+        if self.recorder.closed:
+            return
+        summary = self.recorder.close()
+        dropped = {t: n for t, n in self._limiter.dropped.items() if n}
+        self.get_logger().info(f'bag {summary.path}: {summary.message_count} messages '
+                               f'{summary.counts}; rate-limited away: {dropped}')
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)  # installs SIGINT and SIGTERM handlers: both end spin() and finalise the bag
+    node = RecorderNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,223 @@
+"""Plots of a recorded run (paper Figs. 7-9 and the valve angle) as PNG files; non-interactive (Agg).
+
+Pure module (no rclpy): messages are decoded from the bag's own ``ros2msg`` schemas (mcap_ros2), so any
+bag recorded by the project can be plotted without a ROS installation. Produced files:
+
+- ``fig7_wrist_forces_rotate.png``: wrist forces of both hands (/coman/wrist/{left,right}/wrench, in
+  the F/T sensor frames [N]) and the update law's ``e_x`` [mm] and ``k_x_d`` [N/m] (Eq. 6, from
+  /coman/impedance/state) during phase 'rotate' (whole run, marked as such, if no 'rotate' was seen).
+- ``fig8_stiffness_left.png``, ``fig9_stiffness_right.png``: desired vs realized translational
+  stiffness diagonal k_xx, k_yy, k_zz [N/m] of each arm (ArmImpedance.desired/realized_stiffness,
+  6x6 row-major, in ArmImpedance.frame_id).
+- ``valve_angle.png``: valve angle [deg] from /coman/sim/ground_truth/valve.
+
+Whatever a figure needs and the bag lacks is listed in :attr:`PlotReport.missing` (and no file is
+written for a figure with no data at all).
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coman_valve_ros import names
+
+from .reader import BagReader
+
+PHASE_ROTATE = 'rotate'
+DIAG = (0, 7, 14)  # k_xx, k_yy, k_zz in a row-major 6x6
+
+
+@dataclass
+class PlotReport:
+    """Files written and, in words, what was missing."""
+
+    paths: list[Path] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Series:
+    t: list[float] = field(default_factory=list)
+    v: list[Any] = field(default_factory=list)
+
+
+def _decoders(reader: BagReader, wanted: set[str]) -> dict[str, Callable[[bytes], Any]]:
+    from mcap_ros2._dynamic import generate_dynamic
+
+    out = {}
+    for topic, info in reader.summary().topics.items():
+        if topic in wanted and info.schema_encoding == 'ros2msg' and info.schema_text:
+            out[topic] = generate_dynamic(info.type_name, info.schema_text)[info.type_name]
+    return out
+
+
+def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], float, list[str], Path]:
+    """Decoded series of the topics the plots need; times in [s] from the bag's first message."""
+    wanted = {names.WRIST_WRENCH['left'], names.WRIST_WRENCH['right'], names.IMPEDANCE_STATE,
+              names.GROUND_TRUTH_VALVE}
+    reader = BagReader(path, recover=recover)
+    decoders = _decoders(reader, wanted)
+    series: dict[str, _Series] = defaultdict(_Series)
+    t0: int | None = reader.summary().start_ns
+    for raw in reader.messages(set(decoders)):
+        t0 = raw.log_time if t0 is None else t0
+        msg = decoders[raw.topic](raw.data)
+        s = series[raw.topic]
+        s.t.append((raw.log_time - t0) * 1e-9)
+        if raw.topic == names.IMPEDANCE_STATE:
+            s.v.append((msg.phase, float(msg.e_x), float(msg.k_x_d),
+                        [msg.left.desired_stiffness[i] for i in DIAG],
+                        [msg.left.realized_stiffness[i] for i in DIAG],
+                        [msg.right.desired_stiffness[i] for i in DIAG],
+                        [msg.right.realized_stiffness[i] for i in DIAG],
+                        msg.left.frame_id, msg.right.frame_id))
+        elif raw.topic == names.GROUND_TRUTH_VALVE:
+            s.v.append(float(msg.angle))
+        else:
+            f = msg.wrench.force
+            s.v.append((float(f.x), float(f.y), float(f.z)))
+    problems = [str(p) for p in reader.result.problems]
+    return dict(series), 0.0, problems, reader.mcap_path
+
+
+def _rotate_windows(t: np.ndarray, phases: list[str]) -> list[tuple[float, float]]:
+    """[start, end] [s] of every contiguous run of phase 'rotate'."""
+    windows, start = [], None
+    for ti, ph in zip(t, phases):
+        if ph == PHASE_ROTATE and start is None:
+            start = ti
+        elif ph != PHASE_ROTATE and start is not None:
+            windows.append((start, ti))
+            start = None
+    if start is not None:
+        windows.append((start, t[-1]))
+    return windows
+
+
+def _in_windows(t: np.ndarray, windows: list[tuple[float, float]]) -> np.ndarray:
+    mask = np.zeros(t.shape, bool)
+    for a, b in windows:
+        mask |= (t >= a) & (t <= b)
+    return mask
+
+
+def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
+                    recover: bool = False) -> PlotReport:
+    """Write the PNGs for the bag at ``path`` into ``out_dir`` (default ``<bag dir>/plots``)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    series, _, problems, mcap_path = _load(path, recover)
+    out = Path(out_dir) if out_dir is not None else mcap_path.parent / 'plots'
+    out.mkdir(parents=True, exist_ok=True)
+    report = PlotReport(problems=problems)
+    wl, wr = names.WRIST_WRENCH['left'], names.WRIST_WRENCH['right']
+    imp = series.get(names.IMPEDANCE_STATE)
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        target = out / name
+        fig.savefig(target, dpi=110)
+        plt.close(fig)
+        report.paths.append(target)
+
+    # --- Fig. 7: wrist forces, e_x, k_x_d during Rotate --------------------------------------
+    windows: list[tuple[float, float]] = []
+    if imp is None:
+        report.missing.append(f'Fig. 7: {names.IMPEDANCE_STATE} not in bag: no e_x / k_x_d, and the '
+                              'Rotate phase is unknown (forces shown over the whole run)')
+    else:
+        t_imp = np.asarray(imp.t)
+        windows = _rotate_windows(t_imp, [v[0] for v in imp.v])
+        if not windows:
+            report.missing.append(f'Fig. 7: no phase {PHASE_ROTATE!r} in {names.IMPEDANCE_STATE}; '
+                                  'showing the whole run')
+    for topic in (wl, wr):
+        if topic not in series:
+            report.missing.append(f'Fig. 7: {topic} not in bag')
+    if imp is not None or wl in series or wr in series:
+        fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+        title = 'Fig. 7: Rotate phase' if windows else 'Fig. 7 (no Rotate phase found: whole run)'
+        axes[0].set_title(title)
+        for ax, topic, side in ((axes[0], wl, 'left'), (axes[1], wr, 'right')):
+            s = series.get(topic)
+            if s is None:
+                ax.text(0.5, 0.5, f'{topic} not recorded', ha='center', transform=ax.transAxes)
+            else:
+                t, f = np.asarray(s.t), np.asarray(s.v)
+                mask = _in_windows(t, windows) if windows else np.ones(t.shape, bool)
+                for k, axis in enumerate('xyz'):
+                    ax.plot(t[mask], f[mask, k], '.', ms=1.5, label=f'F{axis}')
+                ax.plot(t[mask], np.linalg.norm(f[mask], axis=1), 'k.', ms=1.0, label='|F|')
+                ax.legend(loc='upper right', fontsize=8, markerscale=5)
+            ax.set_ylabel(f'{side} wrist force [N]')
+        if imp is not None:
+            t_imp = np.asarray(imp.t)
+            mask = _in_windows(t_imp, windows) if windows else np.ones(t_imp.shape, bool)
+            e_x = np.array([v[1] for v in imp.v]) * 1e3
+            k_x = np.array([v[2] for v in imp.v])
+            axes[2].plot(t_imp[mask], e_x[mask], '.', ms=2)
+            axes[3].plot(t_imp[mask], k_x[mask], '.', ms=2)
+        else:
+            for ax in axes[2:]:
+                ax.text(0.5, 0.5, f'{names.IMPEDANCE_STATE} not recorded', ha='center',
+                        transform=ax.transAxes)
+        axes[2].set_ylabel('e_x [mm]')
+        axes[3].set_ylabel('k_x_d [N/m]')
+        axes[3].set_xlabel('bag time [s]')
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+        save(fig, 'fig7_wrist_forces_rotate.png')
+
+    # --- Figs. 8-9: desired vs realized translational stiffness -------------------------------
+    if imp is None:
+        report.missing.append(f'Figs. 8-9: {names.IMPEDANCE_STATE} not in bag')
+    else:
+        t_imp = np.asarray(imp.t)
+        for fig_no, side, d_idx, r_idx, f_idx in ((8, 'left', 3, 4, 7), (9, 'right', 5, 6, 8)):
+            desired = np.array([v[d_idx] for v in imp.v])
+            realized = np.array([v[r_idx] for v in imp.v])
+            frames = sorted({v[f_idx] for v in imp.v if v[f_idx]})
+            fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+            axes[0].set_title(f'Fig. {fig_no}: {side} arm translational stiffness '
+                              f'(frame {", ".join(frames) or "?"})')
+            for k, axis in enumerate('xyz'):
+                axes[k].plot(t_imp, desired[:, k], '--', label='desired')
+                axes[k].plot(t_imp, realized[:, k], '-', label='realized')
+                for a, b in windows:
+                    axes[k].axvspan(a, b, color='0.9', zorder=0)
+                axes[k].set_ylabel(f'k_{axis}{axis} [N/m]')
+                axes[k].grid(True, alpha=0.3)
+                axes[k].legend(loc='upper right', fontsize=8)
+            axes[2].set_xlabel('bag time [s] (grey: Rotate)')
+            save(fig, f'fig{fig_no}_stiffness_{side}.png')
+
+    # --- valve angle ---------------------------------------------------------------------------
+    valve = series.get(names.GROUND_TRUTH_VALVE)
+    if valve is None:
+        report.missing.append(f'valve angle: {names.GROUND_TRUTH_VALVE} not in bag (record it to plot '
+                              'the ground-truth valve angle)')
+    else:
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        ax.plot(valve.t, np.degrees(valve.v))
+        for a, b in windows:
+            ax.axvspan(a, b, color='0.9', zorder=0)
+        ax.set_title('valve angle (simulator ground truth)')
+        ax.set_xlabel('bag time [s] (grey: Rotate)')
+        ax.set_ylabel('angle [deg]')
+        ax.grid(True, alpha=0.3)
+        save(fig, 'valve_angle.png')
+    return report
+
+
+def plot_bag(path: str | Path, out_dir: str | Path | None = None, recover: bool = False) -> list[Path]:
+    """Write the PNGs (see module docstring); returns their paths. Use :func:`plot_bag_report` to also
+    get the list of what was missing."""
+    return plot_bag_report(path, out_dir, recover).paths

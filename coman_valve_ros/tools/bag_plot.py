@@ -1,0 +1,47 @@
+"""bag_plot: PNG plots of a recorded run (paper Figs. 7-9 and the valve angle).
+
+Usage::
+
+    bag_plot BAG [--out DIR] [--recover]
+
+``BAG`` is a bag directory or ``.mcap`` file; ``DIR`` defaults to ``<bag dir>/plots``. Prints the files
+written and, for every figure, what the bag lacks. Exit status 2 if the bag cannot be read (a damaged
+bag is named with the byte offset; ``--recover`` plots its readable part).
+See :mod:`coman_valve_ros.recording.plots` for the content of each figure.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from coman_valve_ros.recording import BagCorruptError, BagError
+
+
+def main(args: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog='bag_plot', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', help='bag directory or .mcap file')
+    parser.add_argument('--out', default=None, help='output folder (default <bag dir>/plots)')
+    parser.add_argument('--recover', action='store_true', help='plot the readable part of a damaged bag')
+    options = parser.parse_args(args)
+    from coman_valve_ros.recording.plots import plot_bag_report
+
+    try:
+        report = plot_bag_report(options.bag, options.out, recover=options.recover)
+    except BagCorruptError as err:
+        print(f'bag_plot: ERROR: {err}\n  (use --recover to plot the readable part)', file=sys.stderr)
+        sys.exit(2)
+    except BagError as err:
+        print(f'bag_plot: ERROR: {err}', file=sys.stderr)
+        sys.exit(2)
+    for path in report.paths:
+        print(f'wrote {path}')
+    for line in report.missing:
+        print(f'missing: {line}')
+    for line in report.problems:
+        print(f'damaged bag (plotted the readable part): {line}')
+    if not report.paths:
+        print('bag_plot: nothing to plot: none of the topics of the figures is in the bag')
+
+
+if __name__ == '__main__':
+    main()
