@@ -1,0 +1,232 @@
+"""Valve detector: one registered RGB-D frame -> the valve rim (centre, axis, radius) in the torso frame, or a
+reason why not (pure OpenCV + numpy; the paper's perception module, Sec. II-C / III-A).
+
+Steps: red segmentation -> connected components (largest first) -> reject components touching the image border
+(partial view) -> back-project their valid depth pixels -> robust rim fit (``rim_fit.fit_rim``) -> acceptance
+tests (radius range, RMS residual, inlier count and fraction, angular coverage of the inliers around the axis,
+range) -> transform into ``torso`` with the camera pose from the robot model.
+
+Thresholds that depend on the depth noise scale with the expected noise at the candidate's median depth,
+sigma(z) = depth_noise_a + depth_noise_b z^2 [m] (structured-light sensors degrade quadratically with range).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from coman_valve_ros.perception.geometry import PinholeCamera, transform_points, valve_frame_rotation
+from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, fit_rim
+from coman_valve_ros.perception.segmentation import SegmentationParams, find_candidates, red_mask
+
+# Reasons a frame yields no valve (``Detection.reason``); 'ok' when it does.
+REASONS = ('ok', 'bad_input', 'no_red_pixels', 'no_candidate', 'partial_view', 'too_few_points',
+           'plane_fit_failed', 'circle_fit_failed', 'radius_out_of_range', 'residual_too_high',
+           'too_few_inliers', 'filled_shape', 'low_angular_coverage', 'out_of_range')
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """All detector parameters (flat, so a ROS node can declare one parameter per field).
+
+    Colour: hue_low_max, hue_high_min [0..179], sat_min, val_min [0..255], open_px [px];
+    components: min_area_px [px], max_candidates [-], border_margin_px [px];
+    valve model: tube_radius [m], radius_min, radius_max [m]; sensor: min_range, max_range [m],
+    depth_noise_a [m], depth_noise_b [1/m]; fit: max_points [-], plane_iterations, circle_iterations,
+    refine_iterations [-], visible_residual (measure residuals along the camera ray to the visible tube
+    surface, instead of the distance to the tube: removes a noise-dependent bias), band_noise_factor [-] (RANSAC bands = factor*sigma + band_floor),
+    band_floor [m]; acceptance: max_residual [m] + residual_noise_factor [-] * sigma, min_inliers [-],
+    min_inlier_fraction [0..1], min_angular_coverage [0..1], max_hole_occupancy [0..1] (sectors
+    just inside the rim holding red points: a wheel has only its spokes there); seed: RANSAC random seed [-].
+    """
+
+    hue_low_max: int = 10
+    hue_high_min: int = 170
+    sat_min: int = 120
+    val_min: int = 60
+    open_px: int = 3
+    min_area_px: int = 120
+    max_candidates: int = 3
+    border_margin_px: int = 2
+    tube_radius: float = 0.015
+    radius_min: float = 0.06
+    radius_max: float = 0.30
+    min_range: float = 0.4
+    max_range: float = 4.0
+    depth_noise_a: float = 0.001
+    depth_noise_b: float = 0.0015
+    max_points: int = 2000
+    plane_iterations: int = 120
+    circle_iterations: int = 120
+    refine_iterations: int = 10
+    visible_residual: bool = True
+    band_noise_factor: float = 3.0
+    band_floor: float = 0.002
+    max_residual: float = 0.003
+    residual_noise_factor: float = 1.5
+    min_inliers: int = 120
+    min_inlier_fraction: float = 0.5
+    min_angular_coverage: float = 0.8
+    max_hole_occupancy: float = 0.5
+    seed: int = 0
+
+    @classmethod
+    def from_mapping(cls, values: dict) -> 'DetectorParams':
+        """From a mapping holding (a superset of) the field names; missing fields keep their defaults."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+    def segmentation(self) -> SegmentationParams:
+        """The colour/component part."""
+        return SegmentationParams(hue_low_max=self.hue_low_max, hue_high_min=self.hue_high_min,
+                                  sat_min=self.sat_min, val_min=self.val_min, open_px=self.open_px,
+                                  min_area_px=self.min_area_px, max_candidates=self.max_candidates,
+                                  border_margin_px=self.border_margin_px)
+
+    def depth_sigma(self, z: float) -> float:
+        """Expected depth noise [m] at range z [m]."""
+        return self.depth_noise_a + self.depth_noise_b * z * z
+
+    def rim_fit(self, z: float, focal: float) -> RimFitParams:
+        """The rim-fit part, with bands scaled for the noise at median depth z [m] (focal length [px])."""
+        sigma = self.depth_sigma(z)
+        band = self.band_noise_factor * sigma + self.band_floor
+        return RimFitParams(tube_radius=self.tube_radius, radius_min=self.radius_min,
+                            radius_max=self.radius_max, plane_threshold=band, circle_threshold=band,
+                            plane_iterations=self.plane_iterations, circle_iterations=self.circle_iterations,
+                            refine_iterations=self.refine_iterations, inlier_threshold=band,
+                            lateral_tolerance=sigma + 2.0 * z / focal, visible_residual=self.visible_residual)
+
+
+@dataclass
+class ValveEstimate:
+    """A detected valve: centre [m] and unit axis (out of the face, toward the robot) in ``torso``, radius [m]."""
+
+    center: np.ndarray
+    axis: np.ndarray
+    radius: float
+    rms: float                 # RMS torus residual of the inliers [m]
+    inlier_count: int          # [-]
+    point_count: int           # depth points fitted [-]
+    angular_coverage: float    # [0..1]
+    range: float               # distance camera -> centre [m]
+    quality: float = 1.0       # fit quality [0..1]: residual margin x inlier share x angular coverage
+    center_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
+    axis_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
+
+    def rotation(self) -> np.ndarray:
+        """Valve frame in torso: z = axis, x horizontal where possible (see geometry.valve_frame_rotation)."""
+        return valve_frame_rotation(self.axis)
+
+
+@dataclass
+class Detection:
+    """Result of one frame: ``estimate`` or None, and ``reason`` ('ok' or one of REASONS) with detail."""
+
+    estimate: ValveEstimate | None
+    reason: str
+    detail: str = ''
+    red_pixels: int = 0
+    candidates: int = 0
+    elapsed: float = 0.0       # processing time [s]
+
+
+class ValveDetector:
+    """Finds the valve rim in registered rgb8 + 32FC1 depth frames (see module docstring)."""
+
+    def __init__(self, params: DetectorParams | None = None) -> None:
+        self.params = params or DetectorParams()
+
+    def detect(self, rgb: np.ndarray, depth: np.ndarray, camera: PinholeCamera,
+               t_torso_camera: np.ndarray) -> Detection:
+        """Detect the valve in one frame pair.
+
+        rgb: HxWx3 uint8; depth: HxW float [m] (NaN = no return), registered to rgb; camera: their
+        intrinsics; t_torso_camera: 4x4 pose of the optical frame in ``torso`` [m].
+        """
+        t0 = time.perf_counter()
+        det = self._detect(rgb, depth, camera, np.asarray(t_torso_camera, dtype=float))
+        det.elapsed = time.perf_counter() - t0
+        return det
+
+    def _detect(self, rgb: np.ndarray, depth: np.ndarray, camera: PinholeCamera,
+                t_torso_camera: np.ndarray) -> Detection:
+        p = self.params
+        if (rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or depth.shape != rgb.shape[:2]
+                or depth.shape != (camera.height, camera.width)):
+            return Detection(None, 'bad_input', f'rgb {rgb.shape} {rgb.dtype}, depth {depth.shape}, '
+                             f'camera {camera.width}x{camera.height}')
+        if t_torso_camera.shape != (4, 4) or not np.all(np.isfinite(t_torso_camera)):
+            return Detection(None, 'bad_input', 'camera pose is not a finite 4x4 transform')
+        mask = red_mask(rgb, p.segmentation())
+        red = int(np.count_nonzero(mask))
+        if red == 0:
+            return Detection(None, 'no_red_pixels', 'no red pixels in the image')
+        cands = find_candidates(mask, p.segmentation())
+        if not cands:
+            return Detection(None, 'no_candidate', f'{red} red pixels but no component >= {p.min_area_px} px',
+                             red_pixels=red)
+        first: Detection | None = None
+        for cand in cands:
+            det = self._fit_candidate(cand.u, cand.v, cand.touches_border, depth, camera, t_torso_camera)
+            det.red_pixels, det.candidates = red, len(cands)
+            if det.estimate is not None:
+                return det
+            first = first or det
+        return first
+
+    def _fit_candidate(self, u: np.ndarray, v: np.ndarray, touches_border: bool, depth: np.ndarray,
+                       camera: PinholeCamera, t_torso_camera: np.ndarray) -> Detection:
+        p = self.params
+        if touches_border:
+            return Detection(None, 'partial_view', 'red component touches the image border')
+        z = depth[v, u].astype(float)
+        ok = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
+        if ok.sum() < max(10, p.min_inliers):
+            return Detection(None, 'too_few_points',
+                             f'{int(ok.sum())} valid depth pixels in range [{p.min_range}, {p.max_range}] m')
+        u, v, z = u[ok], v[ok], z[ok]
+        rng = np.random.default_rng(p.seed)
+        if len(z) > p.max_points:
+            keep = rng.choice(len(z), p.max_points, replace=False)
+            u, v, z = u[keep], v[keep], z[keep]
+        points = camera.backproject(u.astype(float), v.astype(float), z)
+        z_med = float(np.median(z))
+        fit_params = p.rim_fit(z_med, min(camera.fx, camera.fy))
+        try:
+            fit = fit_rim(points, fit_params, rng)
+        except RimFitRejected as exc:
+            return Detection(None, exc.reason, exc.detail)
+        max_rms = p.max_residual + p.residual_noise_factor * p.depth_sigma(z_med)
+        reason = self._reject(fit, max_rms)
+        if reason is not None:
+            return Detection(None, *reason)
+        # Spokes are legitimately not rim inliers (~15-30 % of the red points): full marks from 70 % inliers.
+        quality = (1.0 - 0.5 * fit.rms / max_rms) * min(1.0, fit.inlier_fraction / 0.7) * fit.angular_coverage
+        rot = t_torso_camera[:3, :3]
+        est = ValveEstimate(center=transform_points(t_torso_camera, fit.center[None])[0], axis=rot @ fit.axis,
+                            radius=fit.radius, rms=fit.rms, inlier_count=fit.inlier_count,
+                            point_count=fit.point_count, angular_coverage=fit.angular_coverage,
+                            range=float(np.linalg.norm(fit.center)), center_camera=fit.center,
+                            axis_camera=fit.axis, quality=float(np.clip(quality, 0.0, 1.0)))
+        return Detection(est, 'ok', f'R={fit.radius:.3f} m at {est.range:.2f} m, rms {1e3 * fit.rms:.1f} mm')
+
+    def _reject(self, fit: RimFit, max_rms: float) -> tuple[str, str] | None:
+        """Acceptance tests of a fit; (reason, detail) or None when accepted."""
+        p = self.params
+        rng_m = float(np.linalg.norm(fit.center))
+        if not (p.min_range <= rng_m <= p.max_range):
+            return 'out_of_range', f'valve at {rng_m:.2f} m, outside [{p.min_range}, {p.max_range}] m'
+        if fit.rms > max_rms:
+            return 'residual_too_high', f'rms {1e3 * fit.rms:.1f} mm > {1e3 * max_rms:.1f} mm'
+        if fit.inlier_count < p.min_inliers or fit.inlier_fraction < p.min_inlier_fraction:
+            return 'too_few_inliers', (f'{fit.inlier_count} inliers ({100 * fit.inlier_fraction:.0f} %), need '
+                                       f'{p.min_inliers} and {100 * p.min_inlier_fraction:.0f} %')
+        if fit.hole_occupancy > p.max_hole_occupancy:
+            return 'filled_shape', (f'red points in {100 * fit.hole_occupancy:.0f} % of the sectors just inside '
+                                    f'the rim (> {100 * p.max_hole_occupancy:.0f} %): a disc or plate, not a wheel')
+        if fit.angular_coverage < p.min_angular_coverage:
+            return 'low_angular_coverage', (f'rim seen over {100 * fit.angular_coverage:.0f} % of its '
+                                            f'circumference, need {100 * p.min_angular_coverage:.0f} %')
+        return None
