@@ -1,0 +1,206 @@
+"""Grasp planning on the valve rim (paper Sec. III-A and Fig. 4).
+
+Pure module (no rclpy). Everything in the torso frame [m]. From the valve data (centre, axis, radius) and
+the rotation to perform, plan for each hand: pre-grasp (a small offset back from the valve), grasp (on the
+rim), release (on the rim, where the Rotate arc ends) and disengage (the offset back from the release).
+
+Grasp points are the rim points at the robot's left and right (9 and 3 o'clock as seen by the robot):
+the radial direction is torso +y (left hand) / -y (right hand) projected onto the valve plane. Hand frames
+follow Fig. 4: z into the valve face (= -valve z), x tangent to the rim, y = z x x. The tangent's sign is
+chosen per hand so that x points "up" (torso +z): for a vertical valve in front of the robot both hands
+then have the same orientation (least wrist roll), and the Eq. (6) error |x_d - x_m| is sign-independent.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coman_valve_ros.core.clik import DualArmClik
+from coman_valve_ros.core.errors import CoreError, check_finite
+from coman_valve_ros.core.kinematics import ARMS, axis_angle_matrix
+from coman_valve_ros.core.trajectories import ValveArc
+
+Pose = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class ValveModel:
+    """Valve in torso: ``center [3]`` [m], ``R [3,3]`` (z = rotation axis, out of the face toward the robot),
+    ``radius`` of the rim (tube centre line) [m]."""
+
+    center: np.ndarray
+    R: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        c = check_finite('valve center', self.center).reshape(3)
+        R = check_finite('valve rotation', self.R).reshape(3, 3)
+        if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R.T @ R - np.eye(3)).max() > 1e-3:
+            raise CoreError(f'valve R is not a rotation matrix: {R.tolist()}')
+        if not (np.isfinite(self.radius) and self.radius > 0.0):
+            raise CoreError(f'valve radius must be positive, got {self.radius!r}')
+        object.__setattr__(self, 'center', c)
+        object.__setattr__(self, 'R', R)
+
+    @property
+    def axis(self) -> np.ndarray:
+        """Rotation axis (valve z) in torso."""
+        return self.R[:, 2]
+
+    @classmethod
+    def facing_robot(cls, center: np.ndarray, radius: float) -> ValveModel:
+        """A vertical valve whose face looks at the robot (axis = torso -x), x horizontal (torso -y)."""
+        R = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return cls(np.asarray(center, dtype=float), R, float(radius))
+
+
+@dataclass(frozen=True)
+class ArmGraspPlan:
+    """Poses ``(p [3] [m], R [3,3])`` in torso of one hand through a valve turn.
+
+    Attributes: pregrasp, grasp, release, disengage; rim_angle: grasp-point angle on the rim from valve x [rad].
+    """
+
+    pregrasp: Pose
+    grasp: Pose
+    release: Pose
+    disengage: Pose
+    rim_angle: float
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """Both hands' plan for turning ``valve`` by ``rotation`` [rad] (right-handed about the valve axis).
+
+    ``arc`` is the Rotate trajectory (both hands on the rim, x tangent) lasting ``rotate_duration`` [s];
+    :meth:`make_arc` builds it with another duration.
+    """
+
+    valve: ValveModel
+    rotation: float
+    left: ArmGraspPlan
+    right: ArmGraspPlan
+    arc: ValveArc
+
+    def arm(self, arm: str) -> ArmGraspPlan:
+        """Plan of ``arm`` ('left' | 'right')."""
+        return {'left': self.left, 'right': self.right}[arm]
+
+    def poses(self, which: str) -> dict[str, Pose]:
+        """``{'left': pose, 'right': pose}`` of ``which`` in ('pregrasp', 'grasp', 'release', 'disengage')."""
+        return {a: getattr(self.arm(a), which) for a in ARMS}
+
+    def make_arc(self, T: float) -> ValveArc:
+        """The Rotate arc with duration ``T`` [s]."""
+        return ValveArc(self.valve.center, self.valve.R, self.valve.radius, self.arc.hand_angles, self.rotation,
+                        T, self.arc.hand_frames)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def plan_grasps(valve: ValveModel, rotation: float, pregrasp_offset: float = 0.08,
+                disengage_offset: float | None = None, rotate_duration: float = 6.0) -> GraspPlan:
+    """Plan grasp, pre-grasp, release and disengage poses of both hands and the Rotate arc.
+
+    Args:
+        valve: the valve in torso.
+        rotation: valve rotation to perform [rad] (positive = right-handed about the valve axis).
+        pregrasp_offset: distance [m] of the pre-grasp pose back from the grasp, along -hand z.
+        disengage_offset: distance [m] of the disengage pose back from the release (default: pregrasp_offset).
+        rotate_duration: duration of the Rotate arc [s].
+    Raises:
+        CoreError: the valve axis is (nearly) parallel to the torso y axis (no left/right grasp points).
+    """
+    rotation = float(check_finite('rotation', rotation))
+    if pregrasp_offset < 0.0:
+        raise CoreError(f'pregrasp_offset must be >= 0, got {pregrasp_offset!r}')
+    d_off = pregrasp_offset if disengage_offset is None else float(disengage_offset)
+    z_v = valve.axis
+    y_t, z_t = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    radial_left = y_t - (y_t @ z_v) * z_v
+    if np.linalg.norm(radial_left) < 0.2:
+        raise CoreError(f'valve axis {z_v.round(3).tolist()} is too close to the torso y axis for a '
+                        'left/right grasp')
+    radial_left = _unit(radial_left)
+    plans = {}
+    angles, frames = {}, {}
+    rot_end = axis_angle_matrix(z_v, rotation)
+    for arm, radial in (('left', radial_left), ('right', -radial_left)):
+        angle = float(np.arctan2(radial @ valve.R[:, 1], radial @ valve.R[:, 0]))
+        tangent = np.cross(z_v, radial)
+        # Both hands' x "up" (toward torso +z) for the least wrist roll; fall back to the rotation direction
+        # when the tangent is horizontal (valve face up/down).
+        up = tangent @ z_t
+        sign = np.sign(up) if abs(up) > 1e-6 else (1.0 if rotation >= 0.0 else -1.0)
+        x = sign * tangent
+        z = -z_v
+        R_grasp = np.column_stack((x, np.cross(z, x), z))
+        p_grasp = valve.center + valve.radius * radial
+        R_rel = rot_end @ R_grasp
+        p_rel = valve.center + rot_end @ (p_grasp - valve.center)
+        plans[arm] = ArmGraspPlan(pregrasp=(p_grasp - pregrasp_offset * z, R_grasp), grasp=(p_grasp, R_grasp),
+                                  release=(p_rel, R_rel), disengage=(p_rel - d_off * R_rel[:, 2], R_rel),
+                                  rim_angle=angle)
+        angles[arm], frames[arm] = angle, R_grasp
+    arc = ValveArc(valve.center, valve.R, valve.radius, angles, rotation, rotate_duration, frames)
+    return GraspPlan(valve, rotation, plans['left'], plans['right'], arc)
+
+
+@dataclass(frozen=True)
+class ReachabilityReport:
+    """Result of :func:`check_reachability`.
+
+    Attributes:
+        reachable: every pose (pre-grasp, grasp, arc samples, release, disengage) solved within tolerance.
+        failures: names of the poses that did not converge, e.g. ``'left arc 3'``.
+        min_margin: per arm, the smallest distance of any joint to its limit over all poses [rad].
+        margin_joint: per arm, the name of the joint with that smallest margin.
+        max_pos_err, max_rot_err: worst residuals [m], [rad].
+        q_arc: per arm ``[n_arc, 7]`` joint solutions along the arc [rad].
+    """
+
+    reachable: bool
+    failures: tuple[str, ...]
+    min_margin: dict[str, float]
+    margin_joint: dict[str, str]
+    max_pos_err: float
+    max_rot_err: float
+    q_arc: dict[str, np.ndarray]
+
+
+def check_reachability(clik: DualArmClik, plan: GraspPlan, q0: dict | None = None, n_arc: int = 13,
+                       tol_pos: float = 1e-3, tol_rot: float = np.deg2rad(0.5)) -> ReachabilityReport:
+    """Solve CLIK for every pose of ``plan`` (arc sampled at ``n_arc`` points, each warm-started from the
+    previous one, as the Rotate primitive would track it) and report joint-limit margins."""
+    from coman_valve_ros import names
+
+    q0 = q0 if q0 is not None else {a: clik.kin.arm_q(a) for a in ARMS}
+    failures: list[str] = []
+    margin = {a: np.inf for a in ARMS}
+    mj = {a: '' for a in ARMS}
+    pe_max = re_max = 0.0
+    q_arc = {a: np.empty((n_arc, 7)) for a in ARMS}
+    ts = np.linspace(0.0, plan.arc.duration, n_arc)
+    for arm in ARMS:
+        lo, hi = clik.limits[arm]
+        ap = plan.arm(arm)
+        seq = [('pregrasp', ap.pregrasp), ('grasp', ap.grasp)]
+        seq += [(f'arc {i}', plan.arc.sample_arm(arm, float(t))[:2]) for i, t in enumerate(ts)]
+        seq += [('release', ap.release), ('disengage', ap.disengage)]
+        q = clik._arm_q(q0, arm)
+        for name, pose in seq:
+            res = clik.solve({arm: q}, {arm: pose}, tol_pos, tol_rot)
+            q = res.q[arm]
+            pe_max, re_max = max(pe_max, res.pos_err[arm]), max(re_max, res.rot_err[arm])
+            if not res.converged[arm]:
+                failures.append(f'{arm} {name}')
+            m = np.minimum(q - lo, hi - q)
+            if m.min() < margin[arm]:
+                margin[arm] = float(m.min())
+                mj[arm] = names.ARM_JOINTS[arm][int(np.argmin(m))]
+            if name.startswith('arc '):
+                q_arc[arm][int(name[4:])] = q
+    return ReachabilityReport(not failures, tuple(failures), margin, mj, pe_max, re_max, q_arc)

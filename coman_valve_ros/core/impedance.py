@@ -1,0 +1,581 @@
+"""Impedance planning of both arms: paper Sec. III-B, Eqs. (1)-(8), plus the realized-stiffness mapping.
+
+Pure module (no rclpy). Units: translational stiffness [N/m], rotational [Nm/rad], joint stiffness [Nm/rad],
+damping [N s/m | Nm s/rad | Nm s/rad (joint)], wrenches [N, Nm], Jacobians as in ``kinematics`` (rows
+linear [m/rad] then angular [-]). 6x6 matrices are ordered (x y z | alpha beta gamma).
+
+Sections (grep for them):
+* Eq. (1)      :func:`joint_stiffness_paper` - diagonal joint stiffness closest (Frobenius) to J^T K_d J.
+* Eqs. (2)-(5) :func:`end_effector_stiffness`, :func:`rotate_jacobian` - the same fit in the hand frame.
+* Eq. (6)      :class:`StiffnessUpdateLaw` - the k_x update law shared by both arms.
+* Eqs. (7)-(8) :func:`double_diagonalization`, :func:`cartesian_damping`, :func:`joint_damping`.
+* Realized stiffness (Chen & Kao 2000, paper ref. [22], Figs. 8-9): :func:`realized_stiffness`,
+  :func:`geometric_stiffness`.
+* Beyond the paper: :func:`joint_stiffness_realized` / :class:`RealizedStiffnessQP` - bounded QP in joint
+  compliances that fits the stiffness the arm actually realizes; :func:`plan_joint_impedance` selects.
+* Full cycle for both arms: :class:`ImpedancePlanner` (used by impedance_planner_node and the benchmarks).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coman_valve_ros import names
+from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput, SingularConfiguration, check_finite
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+
+#: Reach / Grasp / Release / Disengage / Hold: fixed compliant stiffness in torso [N/m x3, Nm/rad x3].
+K_FIXED_DEFAULT = (200.0, 200.0, 200.0, 50.0, 50.0, 50.0)
+#: Rotate: diagonal stiffness in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]; k_x is adapted by Eq. (6).
+K_ROTATE_DEFAULT = (200.0, 100.0, 100.0, 50.0, 50.0, 50.0)
+K_JOINT_MIN_DEFAULT = 10.0    # [Nm/rad]
+K_JOINT_MAX_DEFAULT = 1000.0  # [Nm/rad]
+XI_DEFAULT = 0.7              # damping ratio of Eq. (8) [-]
+PHASE_ROTATE = 'rotate'
+MAPPINGS = ('paper', 'realized')
+
+
+def _as_stiffness_matrix(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=float)
+    if K.shape[-1:] == (6,) and (K.ndim == 1 or K.shape[-2:] != (6, 6)):
+        return K[..., :, None] * np.eye(6)
+    return K
+
+
+def _bounds(k_min: float | np.ndarray, k_max: float | np.ndarray, n: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.broadcast_to(np.asarray(k_min, dtype=float), (n,))
+    hi = np.broadcast_to(np.asarray(k_max, dtype=float), (n,))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo > 0.0) and np.all(lo <= hi)):
+        raise InfeasibleStiffness('joint stiffness bounds must satisfy 0 < k_min <= k_max < inf',
+                                  k_min=lo.tolist(), k_max=hi.tolist())
+    return lo, hi
+
+
+# ============================================================================================ Eq. (1)
+def joint_stiffness_paper(J: np.ndarray, K_d: np.ndarray, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT,
+                          k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT) -> np.ndarray:
+    """Eq. (1) (and Eq. (5) with ``J = eJ``): ``min ||K_J - J^T K_d J||_F`` over diagonal ``K_J`` in bounds.
+
+    The Frobenius norm separates over the entries and the off-diagonal ones do not depend on K_J, so the
+    exact minimiser is ``clip(diag(J^T K_d J), k_min, k_max)``.
+
+    Args:
+        J: ``[..., 6, 7]`` Jacobian in the frame of ``K_d``.
+        K_d: ``[..., 6, 6]`` desired Cartesian stiffness (or its diagonal ``[..., 6]``).
+        k_min, k_max: per-joint bounds [Nm/rad] (scalar or ``[7]``).
+    Returns:
+        ``[..., 7]`` joint stiffness [Nm/rad].
+    """
+    lo, hi = _bounds(k_min, k_max, J.shape[-1])
+    K = np.asarray(K_d, dtype=float)
+    if K.shape[-1] == 6 and K.ndim >= 1 and (K.ndim == 1 or K.shape[-2] != 6):
+        diag = np.einsum('...ai,...a,...ai->...i', J, K, J)
+    else:
+        diag = np.einsum('...ai,...ab,...bi->...i', J, K, J)
+    return np.clip(diag, lo, hi)
+
+
+# ======================================================================================= Eqs. (2)-(5)
+def end_effector_stiffness(diag6: np.ndarray) -> np.ndarray:
+    """Eq. (2): ``eK_cd = diag(k_x, k_y, k_z, k_alpha, k_beta, k_gamma)`` [N/m, Nm/rad] -> ``[6, 6]``."""
+    d = check_finite('stiffness diagonal', diag6)
+    if d.shape[-1] != 6 or np.any(d < 0.0):
+        raise InfeasibleStiffness('end-effector stiffness diagonal must have 6 non-negative entries',
+                                  diag=d.tolist())
+    return d[..., :, None] * np.eye(6)
+
+
+def rotate_jacobian(R_hand: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """Eqs. (3)-(4): ``eJ = R_hat J`` with ``R_hat = blockdiag(eR_T, eR_T)``, ``eR_T = R_hand^T``.
+
+    Args:
+        R_hand: ``[..., 3, 3]`` hand orientation in torso (``tR_e``).
+        J: ``[..., 6, 7]`` Jacobian in torso.
+    Returns:
+        ``[..., 6, 7]`` Jacobian expressed in the hand frame.
+    """
+    RT = np.swapaxes(R_hand, -1, -2)
+    return np.concatenate((RT @ J[..., :3, :], RT @ J[..., 3:, :]), axis=-2)
+
+
+def rotate_stiffness(R: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Re-express a 6x6 stiffness given in frame e (orientation ``R`` in torso) in torso: R_hat^T K R_hat."""
+    Rh = np.zeros(R.shape[:-2] + (6, 6))
+    Rh[..., :3, :3] = R
+    Rh[..., 3:, 3:] = R
+    return Rh @ K @ np.swapaxes(Rh, -1, -2)
+
+
+# ============================================================================================ Eq. (6)
+def x_error(p_d: np.ndarray, R_d: np.ndarray, p_m: np.ndarray) -> float:
+    """Signed tracking error ``x_d - x_m`` along the desired hand x axis [m] (input of Eq. (6))."""
+    return float(np.asarray(R_d)[:, 0] @ (np.asarray(p_d) - np.asarray(p_m)))
+
+
+class StiffnessUpdateLaw:
+    """Eq. (6): ``e_x = max(|x_dL - x_mL|, |x_dR - x_mR|)``; if ``e_x > eps_x``: ``k_x += c_x e_x``, saturated.
+
+    Both arms share ``k_x``. One :meth:`update` per planner cycle.
+
+    Args:
+        k_init: initial k_x [N/m] (the Rotate profile's k_x, 200 N/m in the paper).
+        eps_x: dead band on e_x [m].
+        c_x: update gain [N/m per m of error per cycle] (choose it with the cycle rate in mind).
+        k_max: saturation k_x_max [N/m] (anti wind-up).
+    """
+
+    def __init__(self, k_init: float = K_ROTATE_DEFAULT[0], eps_x: float = 0.01, c_x: float = 200.0,
+                 k_max: float = 1000.0) -> None:
+        for n, v in (('k_init', k_init), ('eps_x', eps_x), ('c_x', c_x), ('k_max', k_max)):
+            if not np.isfinite(v) or v < 0.0:
+                raise InfeasibleStiffness(f'update law {n} must be finite and >= 0', **{n: v})
+        if k_init > k_max:
+            raise InfeasibleStiffness('update law needs k_init <= k_max', k_init=k_init, k_max=k_max)
+        self.k_init, self.eps_x, self.c_x, self.k_max = float(k_init), float(eps_x), float(c_x), float(k_max)
+        self.k_x = self.k_init
+        self.e_x = 0.0
+        self.adapting = False
+
+    def reset(self, k_init: float | None = None) -> None:
+        """Restart at ``k_init`` [N/m] (a new Rotate)."""
+        if k_init is not None:
+            self.k_init = float(k_init)
+        self.k_x, self.e_x, self.adapting = self.k_init, 0.0, False
+
+    def update(self, e_left: float, e_right: float) -> float:
+        """One iteration with the hands' x errors ``x_d - x_m`` [m] (signed or absolute). Returns k_x [N/m]."""
+        if not (np.isfinite(e_left) and np.isfinite(e_right)):
+            raise NonFiniteInput('update-law errors', (e_left, e_right))
+        self.e_x = max(abs(float(e_left)), abs(float(e_right)))
+        self.adapting = self.e_x > self.eps_x and self.k_x < self.k_max
+        if self.adapting:
+            self.k_x = min(self.k_x + self.c_x * self.e_x, self.k_max)
+        return self.k_x
+
+
+# ======================================================================================= Eqs. (7)-(8)
+def cartesian_inertia(J: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Cartesian inertia ``Lambda = (J M^-1 J^T)^-1`` [kg | kg m^2] of ``J [..., 6, n]``, ``M [..., n, n]``.
+
+    Raises SingularConfiguration when J M^-1 J^T is singular (arm at a kinematic singularity).
+    """
+    C = J @ np.linalg.solve(M, np.swapaxes(J, -1, -2))
+    s = np.linalg.eigvalsh(C)
+    if np.any(s[..., 0] <= 1e-12 * np.maximum(s[..., -1], 1e-300)):
+        raise SingularConfiguration('?', float(np.min(s[..., 0])), 'J M^-1 J^T is singular')
+    return np.linalg.inv(C)
+
+
+def double_diagonalization(K_d: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (7): ``K_d = Q B Q^T`` with ``Lambda = Q Q^T`` (Albu-Schaeffer et al. 2007, ref. [26]).
+
+    Q is non-singular, B diagonal (the squared natural frequencies [1/s^2] of the decoupled modes).
+    Computed as ``Lambda = L L^T`` (Cholesky), ``L^-1 K_d L^-T = V B V^T`` (eigen), ``Q = L V``.
+
+    Returns:
+        ``(Q [..., 6, 6], B [..., 6])``.
+    """
+    K = _as_stiffness_matrix(K_d)
+    try:
+        L = np.linalg.cholesky(Lambda)
+    except np.linalg.LinAlgError as exc:
+        raise SingularConfiguration('?', 0.0, 'Cartesian inertia is not positive definite') from exc
+    Li = np.linalg.inv(L)
+    B, V = np.linalg.eigh(Li @ K @ np.swapaxes(Li, -1, -2))
+    if np.any(B < 0.0):
+        raise InfeasibleStiffness('desired stiffness is not positive semi-definite', eigenvalues=B.tolist())
+    return L @ V, B
+
+
+def cartesian_damping(K_d: np.ndarray, Lambda: np.ndarray, xi: float | np.ndarray = XI_DEFAULT) -> np.ndarray:
+    """Eq. (8): ``D_d = 2 Q D_xi B^(1/2) Q^T`` with Q, B of Eq. (7) and ``D_xi = diag(xi)``.
+
+    In the decoupled coordinates (``Q^-1 (.) Q^-T``) the inertia is I, the stiffness B and the damping
+    ``2 xi sqrt(B)``: every mode is damped with ratio xi.
+
+    Args:
+        K_d: ``[..., 6, 6]`` (or diagonal ``[..., 6]``) stiffness; Lambda: ``[..., 6, 6]`` Cartesian inertia,
+        both in the same frame. xi: damping ratio (scalar or ``[6]``) [-].
+    Returns:
+        ``[..., 6, 6]`` damping [N s/m | Nm s/rad].
+    """
+    Q, B = double_diagonalization(K_d, Lambda)
+    return 2.0 * (Q * (np.asarray(xi, dtype=float) * np.sqrt(B))[..., None, :]) @ np.swapaxes(Q, -1, -2)
+
+
+def cartesian_damping_from_mobility(K_d: np.ndarray, Lambda_inv: np.ndarray, xi: float | np.ndarray = XI_DEFAULT,
+                                    max_mass: float = 1.0e3) -> np.ndarray:
+    """Eq. (8) from the *inverse* Cartesian inertia ``Lambda^-1 = J M^-1 J^T`` (no inversion of a possibly
+    singular matrix; the fast, singularity-tolerant form used by :class:`ImpedancePlanner`).
+
+    With ``K_d = L L^T`` and ``L^T Lambda^-1 L = W S W^T``: ``Q = L W S^-1/2``, ``B = S``, so
+    ``D_d = 2 xi L W S^-1/2 W^T L^T``. Modal masses are capped at ``max_mass`` [kg] (S >= B_min) so the damping
+    stays bounded at a singularity. Requires K_d positive definite.
+    """
+    K = _as_stiffness_matrix(K_d)
+    try:
+        L = np.linalg.cholesky(K)
+    except np.linalg.LinAlgError as exc:
+        raise InfeasibleStiffness('desired stiffness must be positive definite') from exc
+    S, W = np.linalg.eigh(np.swapaxes(L, -1, -2) @ Lambda_inv @ L)
+    # S_i = k_i / m_i in the modal coordinates; cap the mass m_i = k_i / S_i  <=>  S_i >= k_min / max_mass.
+    kmin = np.linalg.eigvalsh(K)[..., :1]
+    S = np.maximum(S, kmin / max_mass)
+    LW = L @ W
+    return 2.0 * (LW * (np.asarray(xi, dtype=float) / np.sqrt(S))[..., None, :]) @ np.swapaxes(LW, -1, -2)
+
+
+def joint_damping(J: np.ndarray, D_d: np.ndarray, d_min: float = 0.0, d_max: float = np.inf) -> np.ndarray:
+    """Cartesian damping projected into joint space with the congruence ``J^T D_d J`` and reduced to its
+    diagonal, the only form the per-joint (DSP) impedance controllers accept.
+
+    Args:
+        J: ``[..., 6, 7]`` Jacobian in the frame of ``D_d``; D_d: ``[..., 6, 6]`` [N s/m | Nm s/rad].
+        d_min, d_max: joint damping bounds [Nm s/rad].
+    Returns:
+        ``[..., 7]`` joint damping [Nm s/rad].
+    """
+    return np.clip(np.einsum('...ai,...ab,...bi->...i', J, D_d, J), d_min, d_max)
+
+
+# ============================================================================ realized stiffness [22]
+def geometric_stiffness(J: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+    """``K_g = (dJ^T/dq) F`` (Chen & Kao 2000) of a serial chain of revolute joints, from J alone.
+
+    With columns ``J_i = [z_i x (p - o_i); z_i]`` ordered base -> tip: for ``j <= i``, joint j rotates both z_i
+    and p - o_i, so ``dJ_i/dq_j = [z_j x Jv_i; z_j x z_i]``; for ``j > i``, ``dJ_i/dq_j = [z_i x Jv_j; 0]``.
+
+    Args:
+        J: ``[..., 6, n]`` Jacobian (any fixed frame); wrench: ``[..., 6]`` = ``[f; m]`` [N, Nm] in the same frame,
+            moment about the hand origin, defined so that the joint torques balancing it are ``tau = J^T F``
+            (the wrench the hand exerts on the environment = minus the external wrench on the hand).
+    Returns:
+        ``[..., n, n]`` [Nm/rad].
+    """
+    F = np.asarray(wrench, dtype=float)
+    Jv, Z = J[..., :3, :], J[..., 3:, :]
+    fxZ = np.cross(F[..., None, :3], np.swapaxes(Z, -1, -2))          # [..., n, 3]: f x z_j
+    mxZ = np.cross(F[..., None, 3:], np.swapaxes(Z, -1, -2))          # m x z_j
+    A = np.swapaxes(Jv, -1, -2) @ np.swapaxes(fxZ, -1, -2)            # A_ij = Jv_i . (f x z_j) = f . (z_j x Jv_i)
+    Bm = np.swapaxes(Z, -1, -2) @ np.swapaxes(mxZ, -1, -2)           # B_ij = z_i . (m x z_j) = m . (z_j x z_i)
+    n = J.shape[-1]
+    low = np.tril(np.ones((n, n), bool))
+    return np.where(low, A + Bm, np.swapaxes(A, -1, -2))
+
+
+def realized_stiffness(J: np.ndarray, K_J: np.ndarray, wrench: np.ndarray | None = None,
+                       dJ: np.ndarray | None = None, K_g: np.ndarray | None = None) -> np.ndarray:
+    """Cartesian stiffness the arm realizes (conservative congruence transformation, Chen & Kao 2000).
+
+    ``K_J = J^T K_c J + K_g`` with ``K_g = (dJ^T/dq) F``. For a redundant arm (n > m) whose self-motion is
+    free (no null-space stiffness other than the joint springs) the Cartesian stiffness is
+    ``K_c = (J (K_J - K_g)^-1 J^T)^-1``; for n = m it equals ``J^-T (K_J - K_g) J^-1``.
+
+    Args:
+        J: ``[..., m, n]`` Jacobian (m <= n) in the frame of the result.
+        K_J: ``[..., n]`` diagonal or ``[..., n, n]`` joint stiffness [Nm/rad].
+        wrench: ``[..., 6]`` F (see :func:`geometric_stiffness`) [N, Nm], same frame as J (m = 6). None = no load.
+        dJ: optional ``[..., n, m, n]`` with ``dJ[..., j, :, :] = dJ/dq_j`` (overrides the revolute formula).
+        K_g: optional precomputed geometric term ``[..., n, n]``.
+    Returns:
+        ``[..., m, m]`` [N/m | N/rad ; Nm/m | Nm/rad].
+    """
+    K = np.asarray(K_J, dtype=float)
+    if K.shape[-1:] == (J.shape[-1],) and (K.ndim == 1 or K.shape[-2:] != (J.shape[-1],) * 2):
+        K = K[..., :, None] * np.eye(J.shape[-1])
+    if K_g is None and dJ is not None and wrench is not None:
+        K_g = np.einsum('...jai,...a->...ij', dJ, np.asarray(wrench, dtype=float))
+    elif K_g is None and wrench is not None:
+        K_g = geometric_stiffness(J, wrench)
+    if K_g is not None:
+        K = K - K_g
+    try:
+        C = J @ np.linalg.solve(K, np.swapaxes(J, -1, -2))
+        return np.linalg.inv(C)
+    except np.linalg.LinAlgError as exc:
+        raise SingularConfiguration('?', 0.0, 'J (K_J - K_g)^-1 J^T is singular') from exc
+
+
+def stiffness_fit_error(K_real: np.ndarray, K_des: np.ndarray) -> np.ndarray:
+    """Relative Frobenius error ``||K_real - K_des||_F / ||K_des||_F`` [-]."""
+    K_des = _as_stiffness_matrix(K_des)
+    return np.linalg.norm(K_real - K_des, axis=(-2, -1)) / np.linalg.norm(K_des, axis=(-2, -1))
+
+
+# ======================================================================= beyond the paper: realized fit
+def _realized_qp_terms(J: np.ndarray, K_d: np.ndarray, c_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """QP ``min 1/2 x^T P x + g^T x`` in scaled joint compliances ``x = c / c_scale`` (c = 1/k [rad/Nm]).
+
+    Objective ``||K_d^1/2 (J C J^T) K_d^1/2 - I||_F^2`` (C = diag(c)): the realized compliance J C J^T against
+    K_d^-1, normalised by K_d so N/m and Nm/rad mix consistently (to first order the relative stiffness
+    error). With ``U = K_d^1/2 J``: ``||sum_i c_i u_i u_i^T - I||^2 = c^T ((U^T U) o (U^T U)) c - 2 sum c_i |u_i|^2 + 6``.
+    """
+    K = _as_stiffness_matrix(K_d)
+    w, V = np.linalg.eigh(K)
+    if np.any(w <= 0.0):
+        raise InfeasibleStiffness('desired stiffness must be positive definite for the realized mapping',
+                                  eigenvalues=w.tolist())
+    sqrtK = (V * np.sqrt(w)[..., None, :]) @ np.swapaxes(V, -1, -2)
+    U = sqrtK @ J
+    G = np.swapaxes(U, -1, -2) @ U
+    P = 2.0 * c_scale ** 2 * G * G
+    g = -2.0 * c_scale * np.diagonal(G, axis1=-2, axis2=-1)
+    return P, g
+
+
+def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT,
+                             k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT, warm_start: np.ndarray | None = None,
+                             solver: str = 'proxqp') -> np.ndarray:
+    """Beyond the paper: diagonal joint stiffness whose *realized* Cartesian stiffness
+    ``(J K_J^-1 J^T)^-1`` best matches ``K_d``: bounded QP in joint compliances (qpsolvers, ProxQP).
+
+    Args:
+        J: ``[6, 7]`` Jacobian in the frame of K_d; K_d: ``[6, 6]`` or ``[6]`` desired stiffness.
+        k_min, k_max: joint stiffness bounds [Nm/rad]; warm_start: previous joint stiffness [Nm/rad].
+    Returns:
+        ``[7]`` joint stiffness [Nm/rad].
+    """
+    import qpsolvers  # local: only this path needs it
+
+    lo, hi = _bounds(k_min, k_max, J.shape[-1])
+    c_scale = float(1.0 / np.min(lo))
+    P, g = _realized_qp_terms(J, K_d, c_scale)
+    init = None if warm_start is None else np.clip(1.0 / (np.asarray(warm_start) * c_scale), 1 / (hi * c_scale),
+                                                   1 / (lo * c_scale))
+    x = qpsolvers.solve_qp(P, g, lb=1.0 / (hi * c_scale), ub=1.0 / (lo * c_scale), solver=solver,
+                           initvals=init, eps_abs=1e-9, eps_rel=0.0)
+    if x is None or not np.all(np.isfinite(x)):
+        raise InfeasibleStiffness('realized-stiffness QP failed', solver=solver)
+    return np.clip(1.0 / (x * c_scale), lo, hi)
+
+
+class RealizedStiffnessQP:
+    """The realized-stiffness QP of :func:`joint_stiffness_realized` for both arms as one persistent,
+    warm-started ProxQP problem (block diagonal, box constraints) - the fast path of the 1 kHz cycle.
+
+    Args:
+        k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
+    """
+
+    def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
+                 n_arms: int = 2, eps_abs: float = 1e-9) -> None:
+        import proxsuite
+
+        self.lo, self.hi = _bounds(k_min, k_max)
+        self.n_arms = n_arms
+        self.c_scale = float(1.0 / np.min(self.lo))
+        n = 7 * n_arms
+        self._lb = np.tile(1.0 / (self.hi * self.c_scale), n_arms)
+        self._ub = np.tile(1.0 / (self.lo * self.c_scale), n_arms)
+        self._P = np.zeros((n, n))
+        self._qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
+        self._qp.settings.eps_abs = eps_abs
+        self._qp.settings.eps_rel = 0.0
+        self._qp.settings.verbose = False
+        self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._initialised = False
+        self._proxsuite = proxsuite
+
+    def solve(self, J: np.ndarray, K_d: np.ndarray) -> np.ndarray:
+        """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]``, ``K_d [n_arms, 6, 6]`` (or [6])."""
+        P, g = _realized_qp_terms(J.reshape(self.n_arms, 6, 7), K_d, self.c_scale)
+        if self.n_arms == 2:
+            self._P[:7, :7], self._P[7:, 7:] = P[0], P[1]
+        else:
+            self._P[:] = P.reshape(7, 7)
+        g = g.reshape(-1)
+        qp = self._qp
+        if not self._initialised:
+            qp.init(self._P, g, None, None, None, None, None, self._lb, self._ub)
+            self._initialised = True
+        else:
+            qp.update(H=self._P, g=g, update_preconditioner=False)
+        qp.solve()
+        x = qp.results.x
+        if qp.results.info.status != self._proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or not np.all(np.isfinite(x)):
+            raise InfeasibleStiffness('realized-stiffness QP (ProxQP) did not converge',
+                                      status=str(qp.results.info.status))
+        return np.clip(1.0 / (x.reshape(self.n_arms, 7) * self.c_scale), self.lo, self.hi)
+
+
+def plan_joint_impedance(J: np.ndarray, K_d: np.ndarray, mapping: str = 'paper',
+                         k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT,
+                         k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
+                         warm_start: np.ndarray | None = None) -> np.ndarray:
+    """Joint stiffness [Nm/rad] for ``K_d`` with the selected ``mapping``: 'paper' (Eq. (1)/(5), diagonal fit of
+    J^T K_d J) or 'realized' (fit of the realized stiffness, :func:`joint_stiffness_realized`)."""
+    if mapping == 'paper':
+        return joint_stiffness_paper(J, K_d, k_min, k_max)
+    if mapping == 'realized':
+        return joint_stiffness_realized(J, K_d, k_min, k_max, warm_start)
+    raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
+
+
+# ================================================================================== full planning cycle
+@dataclass
+class ImpedanceConfig:
+    """Parameters of :class:`ImpedancePlanner` (defaults = the paper's values).
+
+    Attributes:
+        k_fixed: Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3].
+        k_rotate: Rotate stiffness, diagonal in each hand frame, Eq. (2); its k_x starts Eq. (6).
+        k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or [7]).
+        xi: damping ratio, Eq. (8) [-]; max_modal_mass: cap of the modal masses in Eq. (8) [kg].
+        d_min, d_max: joint damping bounds [Nm s/rad].
+        eps_x [m], c_x [N/m per m per cycle], k_x_max [N/m]: Eq. (6).
+        mapping: 'paper' | 'realized'.
+        use_wrench: include the measured wrench (K_g) in the realized stiffness.
+    """
+
+    k_fixed: tuple[float, ...] = K_FIXED_DEFAULT
+    k_rotate: tuple[float, ...] = K_ROTATE_DEFAULT
+    k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT
+    k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT
+    xi: float = XI_DEFAULT
+    max_modal_mass: float = 1.0e3
+    d_min: float = 0.0
+    d_max: float = 100.0
+    eps_x: float = 0.01
+    c_x: float = 2.0
+    k_x_max: float = 1000.0
+    mapping: str = 'paper'
+    use_wrench: bool = True
+
+
+@dataclass(frozen=True)
+class ImpedanceCycle:
+    """Output of one :meth:`ImpedancePlanner.cycle` (index 0 = left, 1 = right in every stacked array).
+
+    Attributes:
+        phase, mapping: as used; frames: per arm the frame of the 6x6 matrices ('torso' or the hand frame).
+        joint_names: per arm joint names; K_joint, D_joint: ``[2, 7]`` [Nm/rad], [Nm s/rad].
+        K_desired, K_realized, D_desired: ``[2, 6, 6]``; fit_error: ``[2]`` relative Frobenius error [-].
+        x_error: ``[2]`` signed error along the desired hand x [m] (0 when no target); e_x, k_x, adapting: Eq. (6).
+    """
+
+    phase: str
+    mapping: str
+    frames: tuple[str, str]
+    K_joint: np.ndarray
+    D_joint: np.ndarray
+    K_desired: np.ndarray
+    K_realized: np.ndarray
+    D_desired: np.ndarray
+    fit_error: np.ndarray
+    x_error: np.ndarray
+    e_x: float
+    k_x: float
+    adapting: bool
+    joint_names: tuple[tuple[str, ...], tuple[str, ...]] = field(
+        default=(names.ARM_JOINTS['left'], names.ARM_JOINTS['right']))
+
+    def arm(self, arm: str) -> dict:
+        """Per-arm view (dict of the fields above for ``arm``)."""
+        i = ARMS.index(arm)
+        return dict(frame=self.frames[i], joint_names=self.joint_names[i], K_joint=self.K_joint[i],
+                    D_joint=self.D_joint[i], K_desired=self.K_desired[i], K_realized=self.K_realized[i],
+                    D_desired=self.D_desired[i], fit_error=float(self.fit_error[i]),
+                    x_error=float(self.x_error[i]))
+
+
+class ImpedancePlanner:
+    """One impedance-planning cycle for both arms (paper Sec. III-B): kinematics, Jacobians, stiffness
+    mapping (Eq. (1) or Eqs. (2)-(5), or the realized fit), update law (Eq. (6)), damping (Eqs. (7)-(8)) and
+    realized stiffness.
+
+    Usage (node): ``planner.cycle(q_measured, phase, desired_hand_poses, wrenches)`` every control period;
+    ``planner.reset_adaptation()`` at the start of each Rotate.
+    """
+
+    def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None) -> None:
+        self.kin = kin
+        self.config = config if config is not None else ImpedanceConfig()
+        c = self.config
+        if c.mapping not in MAPPINGS:
+            raise ValueError(f'mapping must be one of {MAPPINGS}, got {c.mapping!r}')
+        self.k_lo, self.k_hi = _bounds(c.k_min, c.k_max)
+        self.update_law = StiffnessUpdateLaw(c.k_rotate[0], c.eps_x, c.c_x, c.k_x_max)
+        self._K_fixed = np.broadcast_to(end_effector_stiffness(np.asarray(c.k_fixed)), (2, 6, 6)).copy()
+        self._k_rot = np.asarray(c.k_rotate, dtype=float).copy()
+        self._qp: RealizedStiffnessQP | None = None
+
+    def reset_adaptation(self) -> None:
+        """Restart Eq. (6) at the Rotate profile's k_x."""
+        self.update_law.reset(self.config.k_rotate[0])
+
+    def _realized_qp(self) -> RealizedStiffnessQP:
+        if self._qp is None:
+            self._qp = RealizedStiffnessQP(self.config.k_min, self.config.k_max)
+        return self._qp
+
+    def cycle(self, q: Mapping[str, float] | None = None, phase: str = 'hold',
+              desired: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+              wrenches: Mapping[str, np.ndarray] | None = None, mapping: str | None = None,
+              adapt: bool = True) -> ImpedanceCycle:
+        """Plan both arms' joint impedance for the current configuration.
+
+        Args:
+            q: measured joint positions by name [rad] (None: use the kinematics' current state).
+            phase: ArmTargets phase; 'rotate' uses the hand-frame profile with Eq. (6), others the fixed one.
+            desired: desired hand poses ``{'left': (p_d, R_d), 'right': ...}`` in torso (needed for Eq. (6)).
+            wrenches: per arm F in torso at the hand origin [N, Nm], sign of :func:`geometric_stiffness`
+                (e.g. ``-kin.sensor_wrench_to_hand(arm, w)`` of the measured external wrench).
+            mapping: override of ``config.mapping``.
+            adapt: run the update law this cycle (Rotate only).
+        """
+        c = self.config
+        mapping = c.mapping if mapping is None else mapping
+        if q is not None:
+            self.kin.update(q)
+        p, R, J = self.kin.hands()
+        rotate = phase == PHASE_ROTATE
+        x_err = np.zeros(2)
+        if desired is not None:
+            pd = np.stack([check_finite('desired position', desired[a][0]) for a in ARMS])
+            Rd = np.stack([check_finite('desired rotation', desired[a][1]) for a in ARMS])
+            # Eq. (6) input: error along the desired hand x axis.
+            x_err = np.einsum('ai,ai->a', Rd[:, :, 0], pd - p)
+        if rotate:
+            if adapt and desired is not None:
+                self.update_law.update(x_err[0], x_err[1])
+            self._k_rot[0] = self.update_law.k_x
+            K_des = np.broadcast_to(self._k_rot[:, None] * np.eye(6), (2, 6, 6))
+            Jf = rotate_jacobian(R, J)  # Eqs. (3)-(4): eJ = R_hat J
+            frames = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
+        else:
+            K_des = self._K_fixed
+            Jf = J
+            frames = (names.FRAME_TORSO, names.FRAME_TORSO)
+        # Stiffness mapping: Eq. (1) / Eq. (5), or the realized fit.
+        if mapping == 'paper':
+            k = joint_stiffness_paper(Jf, K_des, self.k_lo, self.k_hi)
+        elif mapping == 'realized':
+            k = self._realized_qp().solve(Jf, K_des)
+        else:
+            raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
+        # Eqs. (7)-(8): damping with the Cartesian inertia (Lambda^-1 = J M^-1 J^T, same frame as K_des).
+        M = self.kin.arm_mass_matrices()
+        Lam_inv = Jf @ np.linalg.solve(M, np.swapaxes(Jf, -1, -2))
+        D_des = cartesian_damping_from_mobility(K_des, Lam_inv, c.xi, c.max_modal_mass)
+        d = joint_damping(Jf, D_des, c.d_min, c.d_max)
+        # Realized stiffness (Chen & Kao) in the frame of K_des, with the measured load if any.
+        K_g = None
+        if c.use_wrench and wrenches is not None:
+            F = np.stack([check_finite(f'{a} wrench', wrenches[a]) for a in ARMS])
+            if rotate:  # wrench into the hand frame like the Jacobian
+                RT = np.swapaxes(R, -1, -2)
+                F = np.concatenate((RT @ F[:, :3, None], RT @ F[:, 3:, None]), axis=1)[..., 0]
+            K_g = geometric_stiffness(Jf, F)
+        Kj = k[..., :, None] * np.eye(7)
+        if K_g is not None:
+            Kj = Kj - K_g
+        try:
+            K_real = np.linalg.inv(Jf @ np.linalg.solve(Kj, np.swapaxes(Jf, -1, -2)))
+        except np.linalg.LinAlgError as exc:
+            raise SingularConfiguration('both', 0.0, 'realized stiffness undefined (singular J K^-1 J^T)') from exc
+        err = np.linalg.norm(K_real - K_des, axis=(1, 2)) / np.linalg.norm(K_des, axis=(1, 2))
+        law = self.update_law
+        return ImpedanceCycle(phase, mapping, frames, k, d, np.array(K_des), K_real, D_des, err, x_err,
+                              law.e_x if rotate else 0.0, law.k_x, law.adapting if rotate else False)

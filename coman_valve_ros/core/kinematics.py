@@ -1,0 +1,368 @@
+"""Dual-arm kinematics of the COMAN-like robot in the torso frame (paper's Sigma_t), with Pinocchio.
+
+Pure module (no rclpy). Conventions (team-wide, see ARCHITECTURE.md):
+
+* every pose/Jacobian returned here is expressed in the URDF link ``torso`` (x forward, y left, z up) [m];
+* Jacobians are ``[6, 7]``: rows 0-2 the linear velocity of the hand-frame origin [m/s per rad/s], rows 3-5
+  the angular velocity [rad/s per rad/s], both expressed in ``torso``; columns follow
+  ``names.ARM_JOINTS[arm]`` (shoulder -> wrist);
+* joints of the URDF that are not in ``names.ROBOT_JOINTS`` (fingers, sensors, ...) are locked at zero;
+  waist, legs and neck are inputs (set them with :meth:`DualArmKinematics.update`), never controlled here.
+
+Two evaluation paths share one model:
+
+* :class:`DualArmKinematics` - stateful, single configuration, Pinocchio (fast per call, cached data);
+* :class:`ArmChain` - stateless, *batched* numpy forward kinematics + Jacobian of one arm for N
+  configurations at once (used by vectorised CLIK and the benchmarks). Tests check both agree.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from coman_valve_ros import names
+from coman_valve_ros.core.errors import ModelError, NonFiniteInput
+
+ARMS = ('left', 'right')
+HAND_FRAMES = {'left': names.FRAME_LEFT_HAND, 'right': names.FRAME_RIGHT_HAND}
+FT_FRAMES = {'left': 'left_ft_sensor', 'right': 'right_ft_sensor'}
+
+Pose = tuple[np.ndarray, np.ndarray]
+
+
+def default_urdf_path() -> Path:
+    """The robot URDF of the simulation package (``sim/coman.urdf``)."""
+    try:
+        from coman_valve_ros.simulation.model_path import coman_urdf_path
+    except ImportError as exc:  # the simulation package provides the path helper
+        raise ModelError('coman_valve_ros.simulation.model_path.coman_urdf_path is not available; '
+                         'pass the URDF path explicitly') from exc
+    return Path(coman_urdf_path())
+
+
+def _check_arm(arm: str) -> str:
+    if arm not in ARMS:
+        raise ValueError(f"arm must be 'left' or 'right', got {arm!r}")
+    return arm
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of ``v[..., 3]`` -> ``[..., 3, 3]``."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation matrices about unit ``axis[3]`` (or ``[..., 3]``) by ``angle[...]`` [rad]."""
+    angle = np.asarray(angle, dtype=float)
+    k = skew(np.broadcast_to(axis, angle.shape + (3,)))
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+
+
+@dataclass(frozen=True)
+class ArmChain:
+    """Serial chain torso -> 7 revolute arm joints -> hand frame, as constant transforms + joint axes.
+
+    Extracted from the Pinocchio model at construction; evaluated with numpy for N configurations at once.
+
+    Attributes:
+        arm: 'left' | 'right'.
+        joint_names: the 7 joint names (shoulder -> wrist).
+        rot0, pos0: ``[7, 3, 3]``, ``[7, 3]`` placement of joint k's frame in joint k-1's frame at q_k-1 = 0
+            (k = 0: in torso) [m].
+        axes: ``[7, 3]`` unit joint axes in their own joint frames.
+        hand_rot, hand_pos: hand frame in the last joint's frame [m].
+        lower, upper: joint limits [rad].
+    """
+
+    arm: str
+    joint_names: tuple[str, ...]
+    rot0: np.ndarray
+    pos0: np.ndarray
+    axes: np.ndarray
+    hand_rot: np.ndarray
+    hand_pos: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched forward kinematics.
+
+        Args:
+            q: ``[N, 7]`` (or ``[7]``) joint angles [rad].
+        Returns:
+            ``(p [N,3] [m], R [N,3,3], J [N,6,7])`` of the hand frame in torso (J as in the module doc).
+        """
+        q = np.asarray(q, dtype=float)
+        single = q.ndim == 1
+        q = np.atleast_2d(q)
+        n = q.shape[0]
+        R = np.broadcast_to(np.eye(3), (n, 3, 3))
+        p = np.zeros((n, 3))
+        z = np.empty((n, 7, 3))
+        o = np.empty((n, 7, 3))
+        for k in range(7):
+            p = p + R @ self.pos0[k]
+            R = R @ self.rot0[k]
+            z[:, k] = R @ self.axes[k]
+            o[:, k] = p
+            R = R @ axis_angle_matrix(self.axes[k], q[:, k])
+        p_h = p + R @ self.hand_pos
+        R_h = R @ self.hand_rot
+        J = np.empty((n, 6, 7))
+        J[:, :3, :] = np.cross(z, p_h[:, None, :] - o).transpose(0, 2, 1)
+        J[:, 3:, :] = z.transpose(0, 2, 1)
+        if single:
+            return p_h[0], R_h[0], J[0]
+        return p_h, R_h, J
+
+
+class DualArmKinematics:
+    """Kinematics of both 7-DOF arms in the torso frame (Pinocchio model of the robot URDF).
+
+    Stateful: :meth:`update` sets joint positions (any subset; the rest keep their values, initially 0 or
+    the nearest limit); every query is evaluated lazily once per update (cached Pinocchio data).
+    """
+
+    def __init__(self, model: pin.Model, urdf_path: str | None = None) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.urdf_path = urdf_path
+        self._idx_q: dict[str, int] = {}
+        self._idx_v: dict[str, int] = {}
+        for jid in range(1, model.njoints):
+            j = model.joints[jid]
+            if j.nq != 1:
+                raise ModelError(f'joint {model.names[jid]!r} has nq={j.nq}; only 1-DOF joints supported')
+            self._idx_q[model.names[jid]] = j.idx_q
+            self._idx_v[model.names[jid]] = j.idx_v
+        missing = [n for a in ARMS for n in names.ARM_JOINTS[a] if n not in self._idx_q]
+        if missing:
+            raise ModelError(f'URDF lacks arm joints {missing}')
+        self.arm_v = {a: np.array([self._idx_v[n] for n in names.ARM_JOINTS[a]]) for a in ARMS}
+        self.arm_qi = {a: np.array([self._idx_q[n] for n in names.ARM_JOINTS[a]]) for a in ARMS}
+        self.both_v = np.concatenate([self.arm_v['left'], self.arm_v['right']])
+        self._fid = {}
+        for f in (names.FRAME_TORSO, names.FRAME_BASE, *HAND_FRAMES.values(), *FT_FRAMES.values(),
+                  names.FRAME_CAMERA):
+            if model.existFrame(f):
+                self._fid[f] = model.getFrameId(f)
+        for f in (names.FRAME_TORSO, *HAND_FRAMES.values()):
+            if f not in self._fid:
+                raise ModelError(f'URDF lacks frame {f!r}')
+        lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+        self.q = np.clip(np.zeros(model.nq), np.where(np.isfinite(lo), lo, -np.inf),
+                         np.where(np.isfinite(hi), hi, np.inf))
+        self._kin_ok = False
+        self._M_ok = False
+        self.chains = {a: self._extract_chain(a) for a in ARMS}
+
+    # ----------------------------------------------------------------------------------------- build
+    @classmethod
+    def from_urdf(cls, path: str | Path | None = None) -> DualArmKinematics:
+        """Load the robot URDF (default: the simulation's ``sim/coman.urdf``) as a fixed-base model rooted at
+        ``base``, locking every joint that is not in ``names.ROBOT_JOINTS`` at 0 (or its nearest limit)."""
+        path = Path(path) if path is not None else default_urdf_path()
+        if not path.is_file():
+            raise ModelError(f'URDF not found: {path}')
+        try:
+            full = pin.buildModelFromUrdf(str(path))
+        except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError on parse errors
+            raise ModelError(f'cannot parse URDF {path}: {exc}') from exc
+        robot = set(names.ROBOT_JOINTS)
+        lock = [jid for jid in range(1, full.njoints) if full.names[jid] not in robot]
+        q_ref = np.clip(pin.neutral(full), full.lowerPositionLimit, full.upperPositionLimit)
+        model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+        return cls(model, str(path))
+
+    def _extract_chain(self, arm: str) -> ArmChain:
+        m, d = self.model, self.model.createData()
+        q = self.q.copy()
+        q[self.arm_qi[arm]] = 0.0
+        pin.forwardKinematics(m, d, q)
+        pin.updateFramePlacements(m, d)
+        pin.computeJointJacobians(m, d, q)
+        jids = [m.getJointId(n) for n in names.ARM_JOINTS[arm]]
+        for k in range(1, 7):
+            if m.parents[jids[k]] != jids[k - 1]:
+                raise ModelError(f'{names.ARM_JOINTS[arm][k]} is not a child of {names.ARM_JOINTS[arm][k - 1]}')
+        torso = d.oMf[self._fid[names.FRAME_TORSO]]
+        hand = d.oMf[self._fid[HAND_FRAMES[arm]]]
+        if m.frames[self._fid[HAND_FRAMES[arm]]].parentJoint != jids[-1]:
+            raise ModelError(f'{HAND_FRAMES[arm]} is not attached after {names.ARM_JOINTS[arm][-1]}')
+        rot0, pos0, axes = np.empty((7, 3, 3)), np.empty((7, 3)), np.empty((7, 3))
+        prev = torso
+        for k, jid in enumerate(jids):
+            rel = prev.actInv(d.oMi[jid])
+            rot0[k], pos0[k] = rel.rotation, rel.translation
+            col = pin.getJointJacobian(m, d, jid, pin.LOCAL)[:, m.joints[jid].idx_v]
+            if np.linalg.norm(col[:3]) > 1e-9 or abs(np.linalg.norm(col[3:]) - 1.0) > 1e-9:
+                raise ModelError(f'{names.ARM_JOINTS[arm][k]} is not a revolute joint')
+            axes[k] = col[3:]
+            prev = d.oMi[jid]
+        rel = prev.actInv(hand)
+        lo, hi = self.joint_limits(arm)
+        return ArmChain(arm, names.ARM_JOINTS[arm], rot0, pos0, axes, rel.rotation.copy(),
+                        rel.translation.copy(), lo, hi)
+
+    # ---------------------------------------------------------------------------------------- state
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of all unlocked joints of the model (configuration order)."""
+        return tuple(self.model.names[1:])
+
+    def update(self, q: Mapping[str, float]) -> None:
+        """Set joint positions [rad] by name (any subset; the others keep their values).
+
+        Names not in the model (e.g. ``LSoftHandSynergy``) are ignored. Raises NonFiniteInput on NaN/inf.
+        """
+        for name, value in q.items():
+            i = self._idx_q.get(name)
+            if i is None:
+                continue
+            v = float(value)
+            if not np.isfinite(v):
+                raise NonFiniteInput(f'joint position {name}', value)
+            self.q[i] = v
+        self._kin_ok = self._M_ok = False
+
+    def set_arm_q(self, arm: str, q: np.ndarray) -> None:
+        """Set the 7 joint angles [rad] of one arm (order of ``names.ARM_JOINTS[arm]``)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (7,):
+            raise ValueError(f'arm q must have shape (7,), got {q.shape}')
+        if not np.all(np.isfinite(q)):
+            raise NonFiniteInput(f'{arm} arm q', q)
+        self.q[self.arm_qi[_check_arm(arm)]] = q
+        self._kin_ok = self._M_ok = False
+
+    def arm_q(self, arm: str) -> np.ndarray:
+        """Current 7 joint angles [rad] of ``arm`` (copy)."""
+        return self.q[self.arm_qi[_check_arm(arm)]].copy()
+
+    def q_dict(self) -> dict[str, float]:
+        """All unlocked joint positions [rad] by name."""
+        return {n: float(self.q[i]) for n, i in self._idx_q.items()}
+
+    def _kin(self) -> None:
+        if not self._kin_ok:
+            # computeJointJacobians also runs the forward kinematics (oMi).
+            pin.computeJointJacobians(self.model, self.data, self.q)
+            pin.updateFramePlacements(self.model, self.data)
+            self._kin_ok = True
+
+    def _frame_in_torso(self, frame: str) -> Pose:
+        self._kin()
+        fid = self._fid.get(frame)
+        if fid is None:
+            raise ModelError(f'URDF lacks frame {frame!r}')
+        t = self.data.oMf[self._fid[names.FRAME_TORSO]]
+        f = self.data.oMf[fid]
+        Rt = t.rotation
+        return Rt.T @ (f.translation - t.translation), Rt.T @ f.rotation
+
+    # -------------------------------------------------------------------------------------- queries
+    def hand_pose(self, arm: str) -> Pose:
+        """Hand frame (``left_hand``/``right_hand``) in torso: ``(p [3] [m], R [3,3])``."""
+        return self._frame_in_torso(HAND_FRAMES[_check_arm(arm)])
+
+    def hand_jacobian(self, arm: str) -> np.ndarray:
+        """``[6, 7]`` geometric Jacobian of the hand frame w.r.t. the arm joints, in torso (see module doc)."""
+        self._kin()
+        Rt = self.data.oMf[self._fid[names.FRAME_TORSO]].rotation
+        J = pin.getFrameJacobian(self.model, self.data, self._fid[HAND_FRAMES[_check_arm(arm)]],
+                                 pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v[arm]]
+        return np.vstack((Rt.T @ J[:3], Rt.T @ J[3:]))
+
+    def hands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Both hands at once (fast path for the 1 kHz planner).
+
+        Returns ``(p [2,3] [m], R [2,3,3], J [2,6,7])`` in torso, index 0 = left, 1 = right.
+        """
+        self._kin()
+        d, m = self.data, self.model
+        t = d.oMf[self._fid[names.FRAME_TORSO]]
+        RtT = t.rotation.T
+        fl, fr = self._fid[HAND_FRAMES['left']], self._fid[HAND_FRAMES['right']]
+        p = np.stack((d.oMf[fl].translation, d.oMf[fr].translation)) - t.translation
+        R = np.stack((d.oMf[fl].rotation, d.oMf[fr].rotation))
+        Jw = np.stack((pin.getFrameJacobian(m, d, fl, pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v['left']],
+                       pin.getFrameJacobian(m, d, fr, pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v['right']]))
+        Jw = Jw.reshape(2, 2, 3, 7)
+        J = (RtT @ Jw).reshape(2, 6, 7)
+        return p @ RtT.T, RtT @ R, J
+
+    def camera_pose(self) -> Pose:
+        """Link ``camera`` (optical frame: z forward, x right, y down) in torso: ``(p [m], R)``."""
+        return self._frame_in_torso(names.FRAME_CAMERA)
+
+    def ft_sensor_pose(self, arm: str) -> Pose:
+        """Forearm F/T sensor link (``left_ft_sensor``/``right_ft_sensor``) in torso: ``(p [m], R)``."""
+        return self._frame_in_torso(FT_FRAMES[_check_arm(arm)])
+
+    def torso_pose_in_base(self) -> Pose:
+        """Link ``torso`` in link ``base`` (depends on the waist joints): ``(p [m], R)``."""
+        self._kin()
+        b = self.data.oMf[self._fid[names.FRAME_BASE]] if names.FRAME_BASE in self._fid else pin.SE3.Identity()
+        rel = b.actInv(self.data.oMf[self._fid[names.FRAME_TORSO]])
+        return rel.translation.copy(), rel.rotation.copy()
+
+    def sensor_wrench_to_hand(self, arm: str, wrench_sensor: np.ndarray) -> np.ndarray:
+        """Re-express a wrench measured in the F/T sensor frame (at its origin) in torso at the hand origin.
+
+        Args:
+            wrench_sensor: ``[fx fy fz mx my mz]`` [N, Nm] in the sensor frame.
+        Returns:
+            ``[6]`` [N, Nm]: force rotated into torso, moment about the hand-frame origin, in torso.
+        """
+        w = np.asarray(wrench_sensor, dtype=float)
+        if w.shape != (6,) or not np.all(np.isfinite(w)):
+            raise NonFiniteInput(f'{arm} wrench', wrench_sensor)
+        ps, Rs = self.ft_sensor_pose(arm)
+        ph, _ = self.hand_pose(arm)
+        f = Rs @ w[:3]
+        m = Rs @ w[3:] + np.cross(ps - ph, f)
+        return np.concatenate((f, m))
+
+    def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower [7], upper [7])`` position limits [rad] from the URDF."""
+        i = self.arm_qi[_check_arm(arm)]
+        return self.model.lowerPositionLimit[i].copy(), self.model.upperPositionLimit[i].copy()
+
+    def velocity_limits(self, arm: str) -> np.ndarray:
+        """``[7]`` joint velocity limits [rad/s] from the URDF."""
+        return self.model.velocityLimit[self.arm_v[_check_arm(arm)]].copy()
+
+    def effort_limits(self, arm: str) -> np.ndarray:
+        """``[7]`` joint effort limits [Nm] from the URDF."""
+        return self.model.effortLimit[self.arm_v[_check_arm(arm)]].copy()
+
+    def mass_matrix(self) -> np.ndarray:
+        """Full joint-space inertia matrix [kg m^2] of the fixed-base model (symmetric, cached)."""
+        if not self._M_ok:
+            pin.crba(self.model, self.data, self.q)
+            M = self.data.M
+            self._M = np.triu(M) + np.triu(M, 1).T
+            self._M_ok = True
+        return self._M
+
+    def arm_mass_matrix(self, arm: str) -> np.ndarray:
+        """``[7, 7]`` joint-space inertia [kg m^2] of ``arm`` (sub-block of the full mass matrix)."""
+        v = self.arm_v[_check_arm(arm)]
+        return self.mass_matrix()[np.ix_(v, v)]
+
+    def arm_mass_matrices(self) -> np.ndarray:
+        """``[2, 7, 7]`` arm inertias [kg m^2], 0 = left, 1 = right."""
+        M = self.mass_matrix()
+        v = self.both_v
+        B = M[np.ix_(v, v)]
+        return np.stack((B[:7, :7], B[7:, 7:]))
