@@ -39,6 +39,8 @@ class PlotReport:
     paths: list[Path] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    rotate_windows: list[tuple[float, float]] = field(default_factory=list)  # [s] bag time
+    counts: dict[str, int] = field(default_factory=dict)  # messages decoded per topic
 
 
 @dataclass
@@ -57,7 +59,7 @@ def _decoders(reader: BagReader, wanted: set[str]) -> dict[str, Callable[[bytes]
     return out
 
 
-def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], float, list[str], Path]:
+def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], list[str], Path]:
     """Decoded series of the topics the plots need; times in [s] from the bag's first message."""
     wanted = {names.WRIST_WRENCH['left'], names.WRIST_WRENCH['right'], names.IMPEDANCE_STATE,
               names.GROUND_TRUTH_VALVE}
@@ -83,7 +85,7 @@ def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], float, l
             f = msg.wrench.force
             s.v.append((float(f.x), float(f.y), float(f.z)))
     problems = [str(p) for p in reader.result.problems]
-    return dict(series), 0.0, problems, reader.mcap_path
+    return dict(series), problems, reader.mcap_path
 
 
 def _rotate_windows(t: np.ndarray, phases: list[str]) -> list[tuple[float, float]]:
@@ -114,10 +116,10 @@ def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    series, _, problems, mcap_path = _load(path, recover)
+    series, problems, mcap_path = _load(path, recover)
     out = Path(out_dir) if out_dir is not None else mcap_path.parent / 'plots'
     out.mkdir(parents=True, exist_ok=True)
-    report = PlotReport(problems=problems)
+    report = PlotReport(problems=problems, counts={t: len(v.t) for t, v in series.items()})
     wl, wr = names.WRIST_WRENCH['left'], names.WRIST_WRENCH['right']
     imp = series.get(names.IMPEDANCE_STATE)
 
@@ -136,6 +138,7 @@ def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
     else:
         t_imp = np.asarray(imp.t)
         windows = _rotate_windows(t_imp, [v[0] for v in imp.v])
+        report.rotate_windows = list(windows)
         if not windows:
             report.missing.append(f'Fig. 7: no phase {PHASE_ROTATE!r} in {names.IMPEDANCE_STATE}; '
                                   'showing the whole run')

@@ -60,14 +60,16 @@ class TopicFilter:
 
 
 def parse_rate_limits(entries: Iterable[str]) -> list[tuple[str, float]]:
-    """``['/coman/camera/**=2.0', ...]`` -> ``[(pattern, max_rate_hz), ...]`` (rate > 0 [Hz])."""
+    """``['/coman/camera/**=2.0', '/coman/imu:50', ...]`` -> ``[(pattern, max_rate_hz), ...]`` (> 0 [Hz])."""
     out = []
     for entry in entries:
         if not entry.strip():
             continue
-        pattern, sep, rate_text = entry.rpartition('=')
-        if not sep:
-            raise PatternError(entry, 'rate limit must be "<pattern>=<max rate in Hz>"')
+        # ROS names contain neither '=' nor ':', so both separators are unambiguous.
+        sep_at = max(entry.rfind('='), entry.rfind(':'))
+        if sep_at < 0:
+            raise PatternError(entry, 'rate limit must be "<pattern>=<max rate in Hz>" (or ":")')
+        pattern, rate_text = entry[:sep_at], entry[sep_at + 1:]
         try:
             rate = float(rate_text)
         except ValueError:

@@ -15,6 +15,9 @@ import argparse
 import sys
 
 from coman_valve_ros.recording import BagCorruptError, BagError
+from coman_valve_ros.recording.plots import PlotReport, plot_bag, plot_bag_report  # noqa: F401 - API
+
+__all__ = ['PlotReport', 'main', 'plot_bag', 'plot_bag_report']
 
 
 def main(args: list[str] | None = None) -> None:
@@ -23,8 +26,6 @@ def main(args: list[str] | None = None) -> None:
     parser.add_argument('--out', default=None, help='output folder (default <bag dir>/plots)')
     parser.add_argument('--recover', action='store_true', help='plot the readable part of a damaged bag')
     options = parser.parse_args(args)
-    from coman_valve_ros.recording.plots import plot_bag_report
-
     try:
         report = plot_bag_report(options.bag, options.out, recover=options.recover)
     except BagCorruptError as err:

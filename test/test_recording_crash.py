@@ -1,0 +1,103 @@
+"""recorder_node as a process: SIGINT/SIGTERM finalise the bag; after SIGKILL everything older than the
+flush period is readable (after recover_bag) and the strict reader names the damage."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from rclpy.qos import QoSProfile
+from rosbags.highlevel import AnyReader
+
+from coman_valve_ros import names
+from coman_valve_ros.recording import BagCorruptError, BagReader, recover_bag
+from sensor_msgs.msg import JointState
+
+FLUSH_PERIOD = 0.5  # [s]
+FLUSH_TIMER = 0.1   # [s] recorder_node.FLUSH_TIMER_PERIOD
+
+
+def start_recorder(out: Path, run: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, '-m', 'coman_valve_ros.nodes.recorder_node', '--ros-args',
+         '-p', 'use_sim_time:=false', '-p', f'output_dir:={out}', '-p', f'run_name:={run}',
+         '-p', f'flush_period:={FLUSH_PERIOD}', '-p', 'discovery_period:=0.1'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc: subprocess.Popen, sig: int, timeout: float = 15.0) -> str:
+    """Send ``sig``, wait (bounded) for the exit; always reaps; returns the output."""
+    try:
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=timeout)
+        return out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+@pytest.fixture
+def publisher(ros):  # noqa: ANN001, ANN201
+    node = ros.make_node('crash_publisher')
+    return node, node.create_publisher(JointState, names.JOINT_STATES, QoSProfile(depth=100))
+
+
+def wait_subscribed(ros, pub, proc: subprocess.Popen) -> None:  # noqa: ANN001
+    ros.wait_until(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 30.0,
+                   'recorder_node subscription')
+    assert proc.poll() is None, proc.communicate()[0]
+    ros.spin_for(0.3)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int) -> None:  # noqa: ANN001
+    _, pub = publisher
+    proc = start_recorder(tmp_path, 'sig')
+    try:
+        wait_subscribed(ros, pub, proc)
+        for i in range(150):
+            pub.publish(JointState(name=['x'], position=[float(i)]))
+            ros.spin_for(0.002)
+        ros.spin_for(0.5)
+    finally:
+        out = stop(proc, sig)
+    assert proc.returncode in (0, -sig), out
+    bag = tmp_path / 'sig'
+    assert (bag / 'metadata.yaml').is_file(), out
+    with AnyReader([bag]) as ar:
+        values = [ar.deserialize(raw, c.msgtype).position[0] for c, _, raw in ar.messages()]
+    assert values == [float(i) for i in range(150)]
+
+
+def test_sigkill_keeps_everything_older_than_flush_period(ros, publisher, tmp_path: Path) -> None:  # noqa: ANN001
+    _, pub = publisher
+    proc = start_recorder(tmp_path, 'kill')
+    sent: list[float] = []
+    try:
+        wait_subscribed(ros, pub, proc)
+        deadline = time.monotonic() + 2.3
+        while time.monotonic() < deadline:  # ~100 Hz, still publishing when the kill comes
+            pub.publish(JointState(name=['x'], position=[float(len(sent))]))
+            sent.append(time.monotonic())
+            ros.spin_for(0.01)
+        kill_time = time.monotonic()
+    finally:
+        stop(proc, signal.SIGKILL)
+    bag = tmp_path / 'kill'
+    assert not (bag / 'metadata.yaml').exists()
+    with pytest.raises(BagCorruptError) as info:
+        list(BagReader(bag).messages())
+    assert 'kill_0.mcap' in str(info.value)
+
+    report = recover_bag(bag)
+    with AnyReader([report.output]) as ar:
+        values = [ar.deserialize(raw, c.msgtype).position[0] for c, _, raw in ar.messages()]
+    must_have = sum(1 for t in sent if t < kill_time - FLUSH_PERIOD - FLUSH_TIMER - 0.1)
+    assert must_have > 100
+    assert values == [float(i) for i in range(len(values))]  # a gap-free prefix of what was sent
+    assert len(values) >= must_have, (len(values), must_have, len(sent))
+    print(f"SIGKILL: sent {len(sent)}, recovered {len(values)}, required {must_have}")

@@ -1,0 +1,108 @@
+"""bag_replay (the executable, as a subprocess): same sequence on a subscriber, timing, filters, and a
+clear error (file + offset) for a damaged bag unless --recover."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile
+from rosbags.typesys import Stores, get_typestore
+
+from coman_valve_ros import names
+from coman_valve_ros.recording import Recorder, RecorderOptions, make_qos
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+JS = 'sensor_msgs/msg/JointState'
+N = 200
+PERIOD_NS = 10_000_000  # 100 Hz for 2 s of bag time
+STATUS = '/coman/test/status'
+
+
+def joint_state(i: int) -> bytes:
+    T, H = TS.types['builtin_interfaces/msg/Time'], TS.types['std_msgs/msg/Header']
+    msg = TS.types[JS](header=H(stamp=T(sec=i, nanosec=0), frame_id=''), name=['LElbj'],
+                       position=np.array([float(i)]), velocity=np.zeros(0), effort=np.zeros(0))
+    return bytes(TS.serialize_cdr(msg, JS))
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp('replay') / 'bag'
+    rec = Recorder(path, RecorderOptions(chunk_size=4096))
+    rec.add_topic(names.JOINT_STATES, JS, [make_qos(depth=10)])
+    rec.add_topic(STATUS, 'std_msgs/msg/String', [make_qos(durability='transient_local', depth=1)])
+    t0 = 5_000_000_000
+    rec.write(STATUS, bytes(TS.serialize_cdr(TS.types['std_msgs/msg/String'](data='ready'),
+                                             'std_msgs/msg/String')), t0)
+    for i in range(N):
+        rec.write(names.JOINT_STATES, joint_state(i), t0 + i * PERIOD_NS)
+    rec.close()
+    return path
+
+
+def run_replay(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', 'coman_valve_ros.tools.bag_replay', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 30.0) -> tuple[int, str]:
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err
+
+
+def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:  # noqa: ANN001
+    node = ros.make_node('replay_listener')
+    got: list[tuple[float, JointState]] = []
+    node.create_subscription(JointState, names.JOINT_STATES,
+                             lambda m: got.append((time.monotonic(), m)), QoSProfile(depth=1000))
+    status = ros.collect(String, STATUS, QoSProfile(depth=10))
+    proc = run_replay(str(bag), '--rate', '4', '--delay', '1.5')
+    try:
+        ros.wait_until(lambda: len(got) >= N or proc.poll() is not None, 30.0, 'replayed messages')
+        ros.wait_until(lambda: len(got) >= N, 5.0, f'{N} messages (got {len(got)})')
+    finally:
+        code, err = finish(proc)
+    assert code == 0, err
+    assert [m.position[0] for _, m in got] == [float(i) for i in range(N)]  # count, order, content
+    assert [m.header.stamp.sec for _, m in got] == list(range(N))
+    span = got[-1][0] - got[0][0]
+    assert 0.35 < span < 0.9, span  # 1.99 s of bag time at rate 4 = 0.5 s
+    assert [s.data for s in status] == ['ready']
+
+
+def test_replay_topic_filter_and_start_offset(ros, bag: Path) -> None:  # noqa: ANN001
+    got = ros.collect(JointState, names.JOINT_STATES, QoSProfile(depth=1000))
+    status = ros.collect(String, STATUS, QoSProfile(depth=10))
+    proc = run_replay(str(bag / 'bag_0.mcap'), '--rate', '10', '--delay', '1.5', '--start-offset', '1.0',
+                      '--topics', names.JOINT_STATES)
+    try:
+        ros.wait_until(lambda: proc.poll() is not None, 30.0, 'replay to finish')
+        ros.spin_for(0.3)
+    finally:
+        code, err = finish(proc)
+    assert code == 0, err
+    assert [m.position[0] for m in got] == [float(i) for i in range(100, N)]
+    assert status == []
+
+
+def test_damaged_bag_error_and_recover(tmp_path: Path, bag: Path) -> None:
+    data = (bag / 'bag_0.mcap').read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[: len(data) // 3])
+    code, err = finish(run_replay(str(cut), '--delay', '0'))
+    assert code == 2, err
+    assert str(cut) in err and 'byte offset' in err and '--recover' in err
+    code, err = finish(run_replay(str(cut), '--delay', '0', '--rate', '50', '--recover'))
+    assert code == 0, err
+    assert 'published' in err and 'damaged bag' in err
