@@ -201,7 +201,7 @@
   </link>
   <link name="right_ft_sensor">
     <inertial>
-      <origin xyz="0 0 0.025" rpy="0 0 0"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.1"/>
       <inertia ixx="4.33333e-05" ixy="0" ixz="0" iyy="4.33333e-05" iyz="0" izz="6e-05"/>
     </inertial>
@@ -259,7 +259,7 @@
     <inertial>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="3.5525e-06" ixy="0" ixz="0" iyy="1.7125e-05" iyz="0" izz="1.45525e-05"/>
+      <inertia ixx="0.000503553" ixy="0" ixz="0" iyy="0.000517125" iyz="0" izz="0.000514552"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
@@ -275,7 +275,7 @@
     <inertial>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="1.82667e-06" ixy="0" ixz="0" iyy="1.0875e-05" iyz="0" izz="9.70167e-06"/>
+      <inertia ixx="0.000501827" ixy="0" ixz="0" iyy="0.000510875" iyz="0" izz="0.000509702"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
@@ -291,7 +291,7 @@
     <inertial>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="3.5525e-06" ixy="0" ixz="0" iyy="5.3125e-06" iyz="0" izz="2.74e-06"/>
+      <inertia ixx="0.000503553" ixy="0" ixz="0" iyy="0.000505313" iyz="0" izz="0.00050274"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
@@ -307,7 +307,7 @@
     <inertial>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="1.82667e-06" ixy="0" ixz="0" iyy="3e-06" iyz="0" izz="1.82667e-06"/>
+      <inertia ixx="0.000501827" ixy="0" ixz="0" iyy="0.000503" iyz="0" izz="0.000501827"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
@@ -398,7 +398,7 @@
   </link>
   <link name="left_ft_sensor">
     <inertial>
-      <origin xyz="0 0 0.025" rpy="0 0 0"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.1"/>
       <inertia ixx="4.33333e-05" ixy="0" ixz="0" iyy="4.33333e-05" iyz="0" izz="6e-05"/>
     </inertial>
@@ -456,7 +456,7 @@
     <inertial>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="3.5525e-06" ixy="0" ixz="0" iyy="1.7125e-05" iyz="0" izz="1.45525e-05"/>
+      <inertia ixx="0.000503553" ixy="0" ixz="0" iyy="0.000517125" iyz="0" izz="0.000514552"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
@@ -472,7 +472,7 @@
     <inertial>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="1.82667e-06" ixy="0" ixz="0" iyy="1.0875e-05" iyz="0" izz="9.70167e-06"/>
+      <inertia ixx="0.000501827" ixy="0" ixz="0" iyy="0.000510875" iyz="0" izz="0.000509702"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
@@ -488,7 +488,7 @@
     <inertial>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="3.5525e-06" ixy="0" ixz="0" iyy="5.3125e-06" iyz="0" izz="2.74e-06"/>
+      <inertia ixx="0.000503553" ixy="0" ixz="0" iyy="0.000505313" iyz="0" izz="0.00050274"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.0175" rpy="0 0 0"/>
@@ -504,7 +504,7 @@
     <inertial>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>
       <mass value="0.02"/>
-      <inertia ixx="1.82667e-06" ixy="0" ixz="0" iyy="3e-06" iyz="0" izz="1.82667e-06"/>
+      <inertia ixx="0.000501827" ixy="0" ixz="0" iyy="0.000503" iyz="0" izz="0.000501827"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0.015" rpy="0 0 0"/>

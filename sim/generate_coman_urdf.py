@@ -230,7 +230,8 @@ def build() -> tuple[list[Link], list[Joint]]:
         links.append(Link(f'{P}_elbow', 0.63, [Geom('sphere', (0.035,), rgba=GREY, collide=False),
                                                segment((0, 0, -0.02), (0, 0, -0.07), 0.032, WHITE)]))
         links.append(Link(f'{P}_forearm', 0.83, [segment((0, 0, -0.01), (0, 0, -0.03), 0.032, WHITE)]))
-        links.append(Link(f'{side}_ft_sensor', 0.10, [segment((0, 0, 0.005), (0, 0, 0.045), 0.03, BLUE)]))
+        links.append(Link(f'{side}_ft_sensor', 0.10, [segment((0, 0, 0.005), (0, 0, 0.045), 0.03, BLUE)],
+                          com=(0.0, 0.0, 0.0)))   # COM at the sensor origin (wrench reference point)
         links.append(Link(f'{P}_wrist1', 0.26, [Geom('sphere', (0.025,), rgba=DARK, collide=False)]))
         links.append(Link(f'{P}_wrist2', 0.05, [Geom('sphere', (0.02,), rgba=DARK, collide=False)]))
         rev(f'{P}ShSag', 'torso', f'{P}_shoulder_sag', (-0.015, s * 0.0825, 0.1577), (0, 1, 0), -3.40, 1.66,
@@ -291,7 +292,7 @@ def build() -> tuple[list[Link], list[Joint]]:
 
 # Reflected rotor inertia per joint [kg m^2] (geared brushless motors, COMAN-like ratios ~100).
 ARMATURE = {'Waist': 0.05, 'ShSag': 0.03, 'ShLat': 0.03, 'ShYaw': 0.02, 'Elbj': 0.02,
-            'ForearmPlate': 0.01, 'Wrj1': 0.01, 'Wrj2': 0.01, 'Neck': 0.005, 'Finger': 0.0,
+            'ForearmPlate': 0.01, 'Wrj1': 0.01, 'Wrj2': 0.01, 'Neck': 0.005, 'Finger': 0.0005,
             'Hip': 0.05, 'Knee': 0.05, 'Ank': 0.05}
 
 

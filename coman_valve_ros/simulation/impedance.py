@@ -1,0 +1,163 @@
+"""COMAN-DSP-like joint impedance controller (pure numpy, no PyBullet, no rclpy).
+
+Per joint, at the physics rate (1 kHz):
+
+    tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q)        saturated at the joint's effort limit
+
+K [Nm/rad] and D [Nm s/rad] are clamped to per-joint bounds. A command is validated as a whole: one
+bad field rejects the whole message (:class:`CommandRejected`) and the last good command is kept.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class CommandRejected(ValueError):
+    """A joint impedance command was refused; ``reason`` says why, ``joint`` names the culprit if any."""
+
+    def __init__(self, reason: str, joint: str | None = None, field_name: str | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.joint = joint
+        self.field_name = field_name
+
+
+@dataclass
+class ImpedanceCommand:
+    """One JointImpedanceCommand as numpy arrays. Empty arrays mean "keep" (position, stiffness,
+    damping) or "zero" (velocity, effort); otherwise every array has len(names)."""
+
+    names: Sequence[str]
+    position: np.ndarray                      # q_d [rad]
+    velocity: np.ndarray                      # qd_d [rad/s]
+    stiffness: np.ndarray                     # K [Nm/rad]
+    damping: np.ndarray                       # D [Nm s/rad]
+    effort: np.ndarray                        # tau_ff [Nm]
+    stamp: float = 0.0                        # [s] sim time
+
+
+@dataclass
+class ClampReport:
+    """What the controller changed while accepting a command (joint names)."""
+
+    stiffness_clamped: list[str] = field(default_factory=list)
+    damping_clamped: list[str] = field(default_factory=list)
+    position_clamped: list[str] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)       # accepted names that are not torque-driven
+
+    def any(self) -> bool:
+        return bool(self.stiffness_clamped or self.damping_clamped or self.position_clamped)
+
+
+@dataclass
+class JointBounds:
+    """Per-joint controller bounds, arrays in the controller's joint order."""
+
+    k_min: np.ndarray       # [Nm/rad]
+    k_max: np.ndarray       # [Nm/rad]
+    d_min: np.ndarray       # [Nm s/rad]
+    d_max: np.ndarray       # [Nm s/rad]
+    effort: np.ndarray      # saturation [Nm] (URDF effort limits)
+    q_min: np.ndarray       # [rad] URDF position limits (q_d is clamped into them)
+    q_max: np.ndarray       # [rad]
+
+
+class JointImpedanceController:
+    """Holds the current set-points of the torque-driven joints and computes their torques.
+
+    ``joints`` are the torque-driven joints (in order). ``accepted_names`` may add joints that are
+    valid in a command but not torque-driven here (the kinematic legs): their entries are validated and
+    stored, and reported as ``ignored``.
+    """
+
+    def __init__(self, joints: Sequence[str], bounds: JointBounds, q_init: np.ndarray,
+                 k_init: np.ndarray, d_init: np.ndarray, accepted_names: Sequence[str] = ()) -> None:
+        self.joints = tuple(joints)
+        self.index = {n: i for i, n in enumerate(self.joints)}
+        self.accepted = set(self.joints) | set(accepted_names)
+        self.bounds = bounds
+        n = len(self.joints)
+        self.q_d = np.array(q_init, dtype=float).copy()
+        self.qd_d = np.zeros(n)
+        self.k = np.clip(np.asarray(k_init, dtype=float), bounds.k_min, bounds.k_max)
+        self.d = np.clip(np.asarray(d_init, dtype=float), bounds.d_min, bounds.d_max)
+        self.tau_ff = np.zeros(n)
+        self.tau = np.zeros(n)          # last applied torque [Nm] (the "measured effort")
+        self.saturated = np.zeros(n, dtype=bool)
+        self.last_stamp = -math.inf
+
+    # -- build: validate a command against the contract --------------------------------------------
+    def validate(self, cmd: ImpedanceCommand) -> None:
+        """Raise :class:`CommandRejected` unless the whole command is acceptable."""
+        names = list(cmd.names)
+        if not names:
+            raise CommandRejected('empty name list')
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise CommandRejected(f'duplicate joint names {dup}', joint=dup[0])
+        for n in names:
+            if n not in self.accepted:
+                raise CommandRejected(f'unknown joint name {n!r}', joint=n)
+        for fname in ('position', 'velocity', 'stiffness', 'damping', 'effort'):
+            arr = np.asarray(getattr(cmd, fname), dtype=float)
+            if arr.size not in (0, len(names)) or arr.ndim > 1:
+                raise CommandRejected(f'{fname} has {arr.size} entries for {len(names)} names',
+                                      field_name=fname)
+            if arr.size and not np.all(np.isfinite(arr)):
+                bad = names[int(np.flatnonzero(~np.isfinite(arr))[0])]
+                raise CommandRejected(f'{fname} of {bad} is not finite', joint=bad, field_name=fname)
+            if fname in ('stiffness', 'damping') and arr.size and np.any(arr < 0):
+                bad = names[int(np.flatnonzero(arr < 0)[0])]
+                raise CommandRejected(f'negative {fname} for {bad}', joint=bad, field_name=fname)
+
+    # -- apply a validated command ----------------------------------------------------------------
+    def apply(self, cmd: ImpedanceCommand) -> ClampReport:
+        """Validate and take over ``cmd`` (joints not named keep their set-points)."""
+        self.validate(cmd)
+        rep = ClampReport()
+        b = self.bounds
+        pos, vel, stf, dmp, eff = (np.asarray(getattr(cmd, f), dtype=float)
+                                   for f in ('position', 'velocity', 'stiffness', 'damping', 'effort'))
+        for j, name in enumerate(cmd.names):
+            i = self.index.get(name)
+            if i is None:
+                rep.ignored.append(name)
+                continue
+            if pos.size:
+                q = float(np.clip(pos[j], b.q_min[i], b.q_max[i]))
+                if q != pos[j]:
+                    rep.position_clamped.append(name)
+                self.q_d[i] = q
+            self.qd_d[i] = vel[j] if vel.size else 0.0
+            self.tau_ff[i] = eff[j] if eff.size else 0.0
+            if stf.size:
+                k = float(np.clip(stf[j], b.k_min[i], b.k_max[i]))
+                if k != stf[j]:
+                    rep.stiffness_clamped.append(name)
+                self.k[i] = k
+            if dmp.size:
+                d = float(np.clip(dmp[j], b.d_min[i], b.d_max[i]))
+                if d != dmp[j]:
+                    rep.damping_clamped.append(name)
+                self.d[i] = d
+        self.last_stamp = cmd.stamp
+        return rep
+
+    def hold(self, q: np.ndarray) -> None:
+        """Set q_d to ``q`` (zero velocity and feed-forward), keeping K and D."""
+        self.q_d = np.clip(np.asarray(q, dtype=float), self.bounds.q_min, self.bounds.q_max)
+        self.qd_d[:] = 0.0
+        self.tau_ff[:] = 0.0
+
+    # -- solve: torques for the current state ----------------------------------------------------
+    def torque(self, q: np.ndarray, qd: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+        """tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q), saturated [Nm]."""
+        tau = self.k * (self.q_d - q) + self.d * (self.qd_d - qd) + self.tau_ff + gravity
+        lim = self.bounds.effort
+        self.saturated = np.abs(tau) > lim
+        self.tau = np.clip(tau, -lim, lim)
+        return self.tau

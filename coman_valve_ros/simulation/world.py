@@ -1,0 +1,491 @@
+"""The simulated world: COMAN-like robot + valve + sensors in PyBullet (pure, no rclpy).
+
+Step it directly (benchmarks, pure tests) or through ``sim_node``::
+
+    from coman_valve_ros.simulation.world import ComanWorld, WorldConfig, ResetOptions
+    world = ComanWorld(WorldConfig())          # DIRECT PyBullet client, default world built
+    world.set_command(cmd)                     # ImpedanceCommand; raises CommandRejected
+    world.set_hands(0.9, 0.9, 0.0)             # SoftHand closures [0..1], grip force [N]
+    world.step(5)                              # 5 physics steps (1 kHz)
+    s = world.joint_state()                    # names, q [rad], qd [rad/s], effort [Nm]
+
+Design choices (measured, see sim/README.md):
+  * Robot base: PyBullet fixed base, moved kinematically (resetBasePositionAndOrientation) by the
+    walker. Every robot joint is torque-driven (velocity motors disabled): waist, arms and neck by the
+    joint impedance law, the legs by a stiff PD toward the gait animation (kinematic legs, issue 3),
+    the fingers by the SoftHand's elastic synergy coupling.
+  * Gravity term g(q): PyBullet's calculateInverseDynamics(q, 0, 0) every physics step (~7 us).
+  * One getJointStates and one setJointMotorControlArray(TORQUE_CONTROL) per physics step.
+  * F/T sensors: reaction of the fixed joints ``*_ft_sensor_joint``, negated so that the wrench is the
+    one the hand (its weight included) and the environment exert ON the sensor, in the sensor frame.
+"""
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from .. import names
+from .camera import CameraParams, Intrinsics, depth_from_zbuffer, intrinsics, projection_matrix, \
+    sensor_depth, view_matrix
+from .impedance import ClampReport, ImpedanceCommand, JointBounds, JointImpedanceController
+from .model_path import coman_urdf_path
+from .softhand import FINGER_JOINT_SUFFIXES, HandParams, SoftHand, _quat_to_matrix
+from .valve import ValveParams, facing_rotation, write_valve_urdf
+from .walker import BaseWalker, StepEvent, WalkerLimits
+
+GRAVITY = 9.81
+STAND_BASE_HEIGHT = 0.5168       # [m] waist height with straight legs (0.1024 + 0.1234 + 0.201 + 0.09)
+GROUND_RGBA = (0.62, 0.62, 0.58, 1.0)
+TORQUE_JOINTS = (*names.WAIST_JOINTS, *names.LEFT_ARM_JOINTS, *names.RIGHT_ARM_JOINTS, *names.NECK_JOINTS)
+LEG_JOINTS = (*names.LEFT_LEG_JOINTS, *names.RIGHT_LEG_JOINTS)
+
+
+def _suffix(joint: str) -> str:
+    """Group key of a joint for per-joint settings: arm/leg joints lose their L/R prefix."""
+    if joint[:1] in 'LR' and (joint[1:] in names.ARM_JOINT_SUFFIXES or joint[1:] in names.LEG_JOINT_SUFFIXES):
+        return joint[1:]
+    return joint
+
+
+# Per-group defaults. Bounds keep the explicit 1 kHz impedance stable with the URDF's rotor inertias.
+DEFAULT_K_MAX = {'WaistLat': 1500.0, 'WaistSag': 1500.0, 'WaistYaw': 1500.0, 'ShSag': 1000.0,
+                 'ShLat': 1000.0, 'ShYaw': 600.0, 'Elbj': 600.0, 'ForearmPlate': 300.0, 'Wrj1': 300.0,
+                 'Wrj2': 300.0, 'NeckYawj': 100.0, 'NeckPitchj': 100.0}
+DEFAULT_D_MAX = {'WaistLat': 40.0, 'WaistSag': 40.0, 'WaistYaw': 40.0, 'ShSag': 20.0, 'ShLat': 20.0,
+                 'ShYaw': 12.0, 'Elbj': 12.0, 'ForearmPlate': 5.0, 'Wrj1': 5.0, 'Wrj2': 5.0,
+                 'NeckYawj': 2.0, 'NeckPitchj': 2.0}
+DEFAULT_K = {'WaistLat': 800.0, 'WaistSag': 800.0, 'WaistYaw': 800.0, 'ShSag': 200.0, 'ShLat': 200.0,
+             'ShYaw': 150.0, 'Elbj': 150.0, 'ForearmPlate': 60.0, 'Wrj1': 60.0, 'Wrj2': 60.0,
+             'NeckYawj': 20.0, 'NeckPitchj': 20.0}
+DEFAULT_D = {'WaistLat': 15.0, 'WaistSag': 15.0, 'WaistYaw': 15.0, 'ShSag': 4.0, 'ShLat': 4.0,
+             'ShYaw': 3.0, 'Elbj': 3.0, 'ForearmPlate': 1.0, 'Wrj1': 1.0, 'Wrj2': 1.0,
+             'NeckYawj': 0.5, 'NeckPitchj': 0.5}
+# Initial posture [rad]: arms slightly bent forward, hands in front of the belly (see config/sim.yaml).
+DEFAULT_POSTURE = {'LShSag': -0.3, 'LShLat': 0.15, 'LShYaw': 0.0, 'LElbj': -1.0, 'LForearmPlate': 0.0,
+                   'LWrj1': 0.0, 'LWrj2': 0.0,
+                   'RShSag': -0.3, 'RShLat': -0.15, 'RShYaw': 0.0, 'RElbj': -1.0, 'RForearmPlate': 0.0,
+                   'RWrj1': 0.0, 'RWrj2': 0.0}
+
+
+@dataclass
+class WorldConfig:
+    """Everything needed to build the world. Units: [s], [m], [rad], [Nm/rad], [Nm s/rad]."""
+
+    physics_hz: float = 1000.0
+    gui: bool = False
+    urdf_path: str = ''                                  # '' = coman_urdf_path()
+    solver_iterations: int = 50
+    k_min: float = 0.0                                   # global lower stiffness bound
+    d_min: float = 0.0                                   # global lower damping bound
+    k_max: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_K_MAX))
+    d_max: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_D_MAX))
+    k_default: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_K))
+    d_default: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_D))
+    posture: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_POSTURE))
+    valve: ValveParams | None = field(default_factory=ValveParams)
+    camera: CameraParams = field(default_factory=CameraParams)
+    hand: HandParams = field(default_factory=HandParams)
+    walker: WalkerLimits = field(default_factory=WalkerLimits)
+    robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)   # x, y [m], yaw [rad] in world
+    seed: int = 0
+    leg_stiffness: float = 2000.0                       # [Nm/rad] stiff PD tracking the gait (legs)
+    leg_damping: float = 15.0                           # [Nm s/rad]
+
+
+@dataclass
+class ResetOptions:
+    """World rebuild options; ``valve=None`` means no valve."""
+
+    robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    valve: ValveParams | None = field(default_factory=ValveParams)
+    seed: int = 0
+
+
+@dataclass
+class JointStateSample:
+    names: tuple[str, ...]
+    position: np.ndarray        # [rad] (synergies [0..1])
+    velocity: np.ndarray        # [rad/s]
+    effort: np.ndarray          # [Nm] applied (impedance torque / motor torque); synergy: grip force [N]
+
+
+@dataclass
+class CameraFrame:
+    rgb: np.ndarray             # (h, w, 3) uint8
+    depth: np.ndarray           # (h, w) float32 [m], NaN = no return
+    intrinsics: Intrinsics
+    position: np.ndarray        # optical frame origin in world [m]
+    rotation: np.ndarray        # world<-optical
+
+
+@dataclass
+class ImuSample:
+    orientation: np.ndarray     # quaternion x, y, z, w (world<-base)
+    angular_velocity: np.ndarray   # [rad/s] base frame
+    linear_acceleration: np.ndarray  # [m/s^2] specific force in the base frame (+9.81 z at rest)
+
+
+class _Valve:
+    """The valve body in the world and its joint dynamics (see valve.py)."""
+
+    def __init__(self, cid: int, params: ValveParams, folder: str) -> None:
+        params.validate()
+        self.cid = cid
+        self.params = params
+        self.position = np.asarray(params.position, dtype=float)
+        self.rotation = np.asarray(params.rotation, dtype=float)
+        quat = _matrix_to_quat(self.rotation)
+        self.body = pb.loadURDF(write_valve_urdf(params, folder), self.position.tolist(), quat,
+                                useFixedBase=True, physicsClientId=cid)
+        pb.changeDynamics(self.body, 0, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                          lateralFriction=1.0, physicsClientId=cid)
+        self.set_dynamics(params.friction_torque, params.spring_stiffness, params.viscous_damping)
+        self.angle = 0.0
+        self.velocity = 0.0
+        self.applied_torque = 0.0
+
+    def set_dynamics(self, friction: float, spring: float, damping: float) -> None:
+        """Negative values keep the current one. [Nm], [Nm/rad], [Nm s/rad]."""
+        p = self.params
+        if friction >= 0.0:
+            p.friction_torque = friction
+        if spring >= 0.0:
+            p.spring_stiffness = spring
+        if damping >= 0.0:
+            p.viscous_damping = damping
+        # Coulomb friction = velocity motor to zero with bounded force.
+        pb.setJointMotorControl2(self.body, 0, pb.VELOCITY_CONTROL, targetVelocity=0.0,
+                                 force=p.friction_torque, physicsClientId=self.cid)
+
+    def apply(self) -> None:
+        self.angle, self.velocity = pb.getJointState(self.body, 0, physicsClientId=self.cid)[:2]
+        tau = -self.params.spring_stiffness * self.angle - self.params.viscous_damping * self.velocity
+        self.applied_torque = tau
+        if tau != 0.0:
+            pb.setJointMotorControl2(self.body, 0, pb.TORQUE_CONTROL, force=tau, physicsClientId=self.cid)
+
+    def wheel_com_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        ls = pb.getLinkState(self.body, 0, computeForwardKinematics=True, physicsClientId=self.cid)
+        return np.array(ls[0]), _quat_to_matrix(ls[1])
+
+    def quaternion(self) -> list[float]:
+        return list(_matrix_to_quat(self.rotation))
+
+
+def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> quaternion (x, y, z, w)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        return ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
+    i = int(np.argmax([r[0, 0], r[1, 1], r[2, 2]]))
+    if i == 0:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        return (0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
+    if i == 1:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        return ((r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
+    s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+    return ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s)
+
+
+def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+class ComanWorld:
+    """PyBullet world with the robot, an optional valve, sensors and the joint impedance controller."""
+
+    def __init__(self, config: WorldConfig | None = None) -> None:
+        self.config = config or WorldConfig()
+        self.config.camera.validate()
+        self.dt = 1.0 / self.config.physics_hz
+        self.cid = pb.connect(pb.GUI if self.config.gui else pb.DIRECT)
+        self._tmp = tempfile.TemporaryDirectory(prefix='coman_valve_')
+        self.time = 0.0          # [s] sim time, monotonic across resets
+        self.steps = 0
+        self.events: list[str] = []          # human-readable log lines (grasp made/lost, ...)
+        self.step_events: list[StepEvent] = []
+        self.controller: JointImpedanceController | None = None
+        self.hands: dict[str, SoftHand] = {}
+        self.valve: _Valve | None = None
+        self.walker = BaseWalker(self.config.walker)
+        self.rng = np.random.default_rng(self.config.seed)
+        self.reset(ResetOptions(self.config.robot_start, self.config.valve, self.config.seed))
+
+    # ------------------------------------------------------------------------------------- build
+    def reset(self, opts: ResetOptions) -> None:
+        """Rebuild the world from scratch (bit-identical given the same options and inputs)."""
+        c = self.config
+        cid = self.cid
+        for h in self.hands.values():
+            h.forget()
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
+        pb.setTimeStep(self.dt, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSolverIterations=c.solver_iterations, deterministicOverlappingPairs=1,
+                                     physicsClientId=cid)
+        if c.gui:
+            pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=cid)
+        ground_col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[20, 20, 0.01], physicsClientId=cid)
+        ground_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[20, 20, 0.01], rgbaColor=GROUND_RGBA,
+                                          physicsClientId=cid)
+        self.ground = pb.createMultiBody(0, ground_col, ground_vis, [0, 0, -0.01], physicsClientId=cid)
+        x, y, yaw = opts.robot_start
+        self.walker.reset((x, y, yaw))
+        self.robot = pb.loadURDF(c.urdf_path or coman_urdf_path(), [x, y, STAND_BASE_HEIGHT], yaw_quat(yaw),
+                                 useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        self._index_robot()
+        self._init_robot_state()
+        self.valve = _Valve(cid, opts.valve, self._tmp.name) if opts.valve is not None else None
+        self.rng = np.random.default_rng(opts.seed)
+        self.events.clear()
+        self.step_events.clear()
+        self._state_cache_step = -1
+
+    def _index_robot(self) -> None:
+        cid, r = self.cid, self.robot
+        self.joint_index: dict[str, int] = {}
+        self.link_index: dict[str, int] = {}
+        self.effort_limit: dict[str, float] = {}
+        self.limits: dict[str, tuple[float, float]] = {}
+        for i in range(pb.getNumJoints(r, physicsClientId=cid)):
+            info = pb.getJointInfo(r, i, physicsClientId=cid)
+            jn, ln = info[1].decode(), info[12].decode()
+            self.link_index[ln] = i
+            self.joint_index[jn] = i
+            if info[2] == pb.JOINT_REVOLUTE:
+                self.effort_limit[jn] = info[10]
+                self.limits[jn] = (info[8], info[9])
+        self.rev_joints = [n for n, i in sorted(self.joint_index.items(), key=lambda kv: kv[1])
+                           if n in self.limits]
+        self.rev_ids = [self.joint_index[n] for n in self.rev_joints]
+        pos = {n: k for k, n in enumerate(self.rev_joints)}
+        self.tq_ids = [self.joint_index[n] for n in TORQUE_JOINTS]
+        self.tq_sel = np.array([pos[n] for n in TORQUE_JOINTS])
+        self.leg_ids = [self.joint_index[n] for n in LEG_JOINTS]
+        self.leg_sel = np.array([pos[n] for n in LEG_JOINTS])
+        self.rev_effort = np.array([self.effort_limit[n] for n in self.rev_joints])
+        self.robot_sel = np.array([pos[n] for n in names.ROBOT_JOINTS])
+        self.finger_sel = {s: np.array([pos[P + f] for f in FINGER_JOINT_SUFFIXES])
+                           for s, P in (('left', 'L'), ('right', 'R'))}
+        self.ft_ids = {s: self.joint_index[f'{P}_ft_sensor_joint'] for s, P in (('left', 'L'), ('right', 'R'))}
+        self.ft_com = {s: np.array(pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
+                       for s in self.ft_ids}
+        self.camera_link = self.link_index[names.FRAME_CAMERA]
+        self._zeros = [0.0] * len(self.rev_ids)
+
+    def _init_robot_state(self) -> None:
+        c, cid, r = self.config, self.cid, self.robot
+        q0 = np.array([c.posture.get(n, 0.0) for n in TORQUE_JOINTS])
+        for n, q in zip(TORQUE_JOINTS, q0):
+            pb.resetJointState(r, self.joint_index[n], float(q), 0.0, physicsClientId=cid)
+        # Every robot joint is torque-driven: PyBullet's default velocity motors must be disabled (they
+        # would also cost ~90 us per step as solver rows).
+        pb.setJointMotorControlArray(r, self.rev_ids, pb.VELOCITY_CONTROL, forces=[0.0] * len(self.rev_ids),
+                                     physicsClientId=cid)
+        for n in LEG_JOINTS:
+            pb.resetJointState(r, self.joint_index[n], 0.0, 0.0, physicsClientId=cid)
+        self._leg_targets = np.zeros(len(LEG_JOINTS))
+        for ln in self.link_index.values():     # the legs are kinematic: no foot-ground contact forces
+            pb.setCollisionFilterPair(r, self.ground, ln, -1, 0, physicsClientId=cid)
+        pb.setCollisionFilterPair(r, self.ground, -1, -1, 0, physicsClientId=cid)
+        for s in self.ft_ids.values():
+            pb.enableJointForceTorqueSensor(r, s, True, physicsClientId=cid)
+        bounds = JointBounds(
+            k_min=np.full(len(TORQUE_JOINTS), c.k_min), d_min=np.full(len(TORQUE_JOINTS), c.d_min),
+            k_max=np.array([c.k_max[_suffix(n)] for n in TORQUE_JOINTS]),
+            d_max=np.array([c.d_max[_suffix(n)] for n in TORQUE_JOINTS]),
+            effort=np.array([self.effort_limit[n] for n in TORQUE_JOINTS]),
+            q_min=np.array([self.limits[n][0] for n in TORQUE_JOINTS]),
+            q_max=np.array([self.limits[n][1] for n in TORQUE_JOINTS]))
+        self.controller = JointImpedanceController(
+            TORQUE_JOINTS, bounds, q0, np.array([c.k_default[_suffix(n)] for n in TORQUE_JOINTS]),
+            np.array([c.d_default[_suffix(n)] for n in TORQUE_JOINTS]), accepted_names=LEG_JOINTS)
+        self.hands = {}
+        for side, P in (('left', 'L'), ('right', 'R')):
+            self.hands[side] = SoftHand(pb, cid, r, side, self.link_index[f'{side}_hand'],
+                                        [self.joint_index[P + f] for f in FINGER_JOINT_SUFFIXES], c.hand)
+            self.hands[side].reset_fingers(
+                lambda j, q: pb.resetJointState(r, j, q, 0.0, physicsClientId=cid))
+        self._tau_all = np.zeros(len(self.rev_ids))
+
+    # ----------------------------------------------------------------------------------- inputs
+    def set_command(self, cmd: ImpedanceCommand) -> ClampReport:
+        """Take over a joint impedance command (raises CommandRejected, keeping the last good one)."""
+        return self.controller.apply(cmd)
+
+    def set_hands(self, left: float, right: float, max_grip_force: float = 0.0) -> None:
+        """SoftHand closure set-points [0..1] and grip force bound [N] (<= 0: default)."""
+        for side, v in (('left', left), ('right', right)):
+            if not math.isfinite(v):
+                raise ValueError(f'{side} closure is not finite')
+        if not math.isfinite(max_grip_force):
+            raise ValueError('max_grip_force is not finite')
+        self.hands['left'].set_command(left, max_grip_force)
+        self.hands['right'].set_command(right, max_grip_force)
+
+    def request_step(self, step_id: int, forward: float, lateral: float, rotate: float, duration: float,
+                     stop: bool = False) -> list[StepEvent]:
+        return self.walker.request(step_id, forward, lateral, rotate, duration, stop)
+
+    def set_valve_dynamics(self, friction: float, spring: float, damping: float) -> None:
+        if self.valve is None:
+            raise RuntimeError('no valve in the world')
+        for v in (friction, spring, damping):
+            if not math.isfinite(v):
+                raise ValueError('valve dynamics must be finite')
+        self.valve.set_dynamics(friction, spring, damping)
+
+    # ------------------------------------------------------------------------------------- step
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps: impedance torques, valve dynamics, hands, walker, physics."""
+        cid, r, ctrl = self.cid, self.robot, self.controller
+        tq_sel, rev_ids = self.tq_sel, self.rev_ids
+        for _ in range(n):
+            st = pb.getJointStates(r, self.rev_ids, physicsClientId=cid)
+            q = [s[0] for s in st]
+            g = pb.calculateInverseDynamics(r, q, self._zeros, self._zeros, physicsClientId=cid)
+            qa = np.asarray(q)
+            qda = np.fromiter((s[1] for s in st), float, len(st))
+            ga = np.asarray(g)
+            tau_all = self._tau_all
+            tau_all[tq_sel] = ctrl.torque(qa[tq_sel], qda[tq_sel], ga[tq_sel])
+            # Legs: stiff PD + gravity toward the gait animation (kinematic legs, issue 3).
+            ls = self.leg_sel
+            tau_all[ls] = (self.config.leg_stiffness * (self._leg_targets - qa[ls])
+                           - self.config.leg_damping * qda[ls] + ga[ls])
+            for side, h in self.hands.items():
+                fs = self.finger_sel[side]
+                tau_all[fs] = h.finger_torque(qa[fs], qda[fs]) + ga[fs]
+            np.clip(tau_all, -self.rev_effort, self.rev_effort, out=tau_all)
+            pb.setJointMotorControlArray(r, rev_ids, pb.TORQUE_CONTROL, forces=tau_all.tolist(),
+                                         physicsClientId=cid)
+            if self.valve is not None:
+                self.valve.apply()
+            for h in self.hands.values():
+                h.update(self.dt)
+            if self.steps % 10 == 0:
+                for h in self.hands.values():
+                    msg = h.check_grasp(self.valve)
+                    if msg:
+                        self.events.append(msg)
+            if self.walker.busy:
+                self.step_events.extend(self.walker.update(self.dt))
+                self._move_base()
+            pb.stepSimulation(physicsClientId=cid)
+            self.time += self.dt
+            self.steps += 1
+
+    def _move_base(self) -> None:
+        x, y, yaw = self.walker.pose
+        pb.resetBasePositionAndOrientation(self.robot, [x, y, STAND_BASE_HEIGHT], yaw_quat(yaw),
+                                           physicsClientId=self.cid)
+        offs = self.walker.leg_offsets()
+        self._leg_targets = np.array([offs.get(n, 0.0) for n in LEG_JOINTS])
+
+    # ---------------------------------------------------------------------------------- outputs
+    def joint_state(self) -> JointStateSample:
+        """31 robot joints (names.ROBOT_JOINTS order) + the two synergies."""
+        st = pb.getJointStates(self.robot, self.rev_ids, physicsClientId=self.cid)
+        q = np.array([s[0] for s in st])
+        qd = np.array([s[1] for s in st])
+        eff = self._tau_all.copy()
+        hq = [self.hands['left'].sigma, self.hands['right'].sigma]
+        hv = [self.hands['left'].sigma_rate, self.hands['right'].sigma_rate]
+        he = [self.hands[s].grip_force if self.hands[s].grasped else 0.0 for s in ('left', 'right')]
+        return JointStateSample(
+            names=(*names.ROBOT_JOINTS, names.HAND_SYNERGY_JOINTS['left'], names.HAND_SYNERGY_JOINTS['right']),
+            position=np.concatenate([q[self.robot_sel], hq]), velocity=np.concatenate([qd[self.robot_sel], hv]),
+            effort=np.concatenate([eff[self.robot_sel], he]))
+
+    def wrench(self, side: str) -> np.ndarray:
+        """[Fx Fy Fz Mx My Mz] ([N], [Nm]) the hand + environment exert on the ``side`` F/T sensor,
+        in the sensor frame, moments about the sensor origin."""
+        rf = np.array(pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2])
+        f = -rf[:3]
+        m = -rf[3:] + np.cross(self.ft_com[side], f)    # PyBullet reports moments about the child COM
+        return np.concatenate([f, m])
+
+    def imu(self) -> ImuSample:
+        x, y, yaw = self.walker.pose
+        rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        a = np.array([self.walker.acceleration[0], self.walker.acceleration[1], GRAVITY])
+        return ImuSample(np.array(yaw_quat(yaw)), np.array([0.0, 0.0, self.walker.velocity[2]]), rz.T @ a)
+
+    def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ground-truth base (waist) position [m] and quaternion (x, y, z, w) in world."""
+        pos, quat = pb.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)
+        return np.array(pos), np.array(quat)
+
+    def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position [m] and rotation matrix of a URDF link frame."""
+        if link == names.FRAME_BASE:
+            p, q = self.base_pose()
+            return p, _quat_to_matrix(q)
+        ls = pb.getLinkState(self.robot, self.link_index[link], computeForwardKinematics=True,
+                             physicsClientId=self.cid)
+        return np.array(ls[4]), _quat_to_matrix(ls[5])
+
+    def camera_intrinsics(self) -> Intrinsics:
+        return intrinsics(self.config.camera)
+
+    def render_camera(self) -> CameraFrame:
+        """Render RGB + registered depth from the torso camera (TinyRenderer, no shadows)."""
+        cp = self.config.camera
+        pos, rot = self.link_pose(names.FRAME_CAMERA)
+        _, _, rgba, zbuf, _ = pb.getCameraImage(
+            cp.width, cp.height, view_matrix(pos, rot), projection_matrix(cp), shadow=0,
+            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cp.height, cp.width, 4)[:, :, :3].copy()
+        depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cp.height, cp.width), cp)
+        return CameraFrame(rgb, sensor_depth(depth, cp, self.rng), intrinsics(cp), pos, rot)
+
+    def grasped(self, side: str) -> bool:
+        return self.hands[side].grasped
+
+    def close(self) -> None:
+        try:
+            pb.disconnect(physicsClientId=self.cid)
+        except Exception:  # noqa: BLE001 - already disconnected
+            pass
+        self._tmp.cleanup()
+
+
+def valve_from_request(position: np.ndarray | None, quat_xyzw: np.ndarray | None, stand_height: float,
+                       robot_start: tuple[float, float, float], base: ValveParams) -> ValveParams:
+    """Valve params from a ResetWorld-like request (see sim/README.md for the rules).
+
+    * position all zero and identity orientation -> ``base`` (the configured default) pose;
+    * ``stand_height`` > 0 overrides the hub height;
+    * identity orientation -> the valve faces the robot start (z horizontal, toward the robot);
+      otherwise the quaternion (normalised) is the hub orientation.
+    """
+    import copy
+    v = copy.deepcopy(base)
+    pos = np.zeros(3) if position is None else np.asarray(position, dtype=float)
+    q = np.array([0.0, 0.0, 0.0, 1.0]) if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
+    identity = np.allclose(q, [0, 0, 0, 1]) or np.allclose(q, [0, 0, 0, 0])
+    if np.allclose(pos, 0.0) and identity:
+        pos = np.asarray(base.position, dtype=float).copy()
+        if not np.allclose(robot_start, (0.0, 0.0, 0.0)):
+            # keep the default placement relative to the robot
+            x, y, yaw = robot_start
+            c, s = math.cos(yaw), math.sin(yaw)
+            pos = np.array([x + c * pos[0] - s * pos[1], y + s * pos[0] + c * pos[1], pos[2]])
+    if stand_height > 0.0:
+        pos[2] = stand_height
+    v.position = tuple(float(x) for x in pos)
+    if identity:
+        rot = facing_rotation(pos, np.array(robot_start[:2]))
+    else:
+        n = np.linalg.norm(q)
+        if not np.isfinite(n) or n < 1e-9:
+            raise ValueError('valve orientation quaternion is not finite / zero')
+        rot = _quat_to_matrix(q / n)
+    v.rotation = tuple(tuple(float(x) for x in row) for row in rot)
+    return v
