@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -106,3 +107,31 @@ def test_damaged_bag_error_and_recover(tmp_path: Path, bag: Path) -> None:
     code, err = finish(run_replay(str(cut), '--delay', '0', '--rate', '50', '--recover'))
     assert code == 0, err
     assert 'published' in err and 'damaged bag' in err
+
+
+def test_python_api_loop_and_clock(ros, bag: Path) -> None:  # noqa: ANN001
+    """replay_bag from a node of this process: --loop repeats, --clock publishes bag time."""
+    from rosgraph_msgs.msg import Clock
+
+    from coman_valve_ros.tools.bag_replay import replay_bag
+
+    got = ros.collect(JointState, names.JOINT_STATES, QoSProfile(depth=1000))
+    clocks = ros.collect(Clock, names.CLOCK, QoSProfile(depth=1000))
+    node = ros.make_node('replayer')
+    stop = threading.Event()
+    result: dict = {}
+    worker = threading.Thread(target=lambda: result.update(stats=replay_bag(
+        bag, node, rate=8.0, loop=True, clock=True, clock_rate=50.0, delay=0.5, stop=stop)))
+    worker.start()
+    try:
+        ros.wait_until(lambda: len(got) >= 2 * N, 20.0, 'two passes of the bag')
+    finally:
+        stop.set()
+        worker.join(timeout=10.0)
+    assert not worker.is_alive()
+    assert result['stats'].loops >= 2
+    values = [m.position[0] for m in got]
+    assert values[: 2 * N] == [float(i) for i in range(N)] * 2
+    bag_times = [c.clock.sec + c.clock.nanosec * 1e-9 for c in clocks]
+    assert len(bag_times) > 10
+    assert all(5.0 <= t <= 7.1 for t in bag_times)  # the bag spans 5.00 .. 6.99 s

@@ -59,8 +59,10 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder_node', **kwargs)
-        if not self.has_parameter('use_sim_time'):
-            self.declare_parameter('use_sim_time', True)
+        # rclpy always pre-declares use_sim_time (default False), so "declare if absent" would never
+        # apply our default: set True unless the user overrode it (kwargs or --ros-args -p).
+        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
+            self.set_parameters([Parameter('use_sim_time', value=True)])
         self._declare('output_dir', 'bags', 'root folder of the bags (relative: to the working dir)',
                       read_only=True)
         self._declare('run_name', '', 'bag folder name; empty = run_<YYYYmmdd_HHMMSS>', read_only=True)
