@@ -1,0 +1,136 @@
+"""perception_node over DDS with synthetic RGB-D frames (no simulator): pairing, output frame, no-valve, stale."""
+from __future__ import annotations
+
+import numpy as np
+import yaml
+from builtin_interfaces.msg import Time
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+
+from coman_valve_msgs.msg import ValveData
+from coman_valve_ros import names
+from coman_valve_ros.nodes.perception_node import DETECTOR_PARAMS, NODE_PARAMS, TRACKER_PARAMS, PerceptionNode
+from coman_valve_ros.perception import DetectorParams, PinholeCamera
+from coman_valve_ros.perception.camera_pose import CameraPoseSource
+from coman_valve_ros.perception.geometry import quaternion_to_rotation
+from coman_valve_ros.perception.synthetic import Scene, SceneValve, render
+
+CAM = PinholeCamera.from_fov(640, 480, 58.0, 45.0)
+
+
+def frame_msgs(rgb: np.ndarray, depth: np.ndarray, sec: int, nanosec: int = 0) -> tuple[Image, Image, CameraInfo]:
+    stamp = Time(sec=sec, nanosec=nanosec)
+    col, dep, info = Image(), Image(), CameraInfo()
+    for m in (col, dep, info):
+        m.header.stamp, m.header.frame_id = stamp, names.FRAME_CAMERA
+    col.height, col.width, col.encoding, col.step, col.data = 480, 640, 'rgb8', 640 * 3, rgb.tobytes()
+    dep.height, dep.width, dep.encoding, dep.step = 480, 640, '32FC1', 640 * 4
+    dep.data = depth.astype('<f4').tobytes()
+    info.height, info.width, info.k = 480, 640, CAM.k.ravel().tolist()
+    return col, dep, info
+
+
+def start(ros, **params):
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
+    pub_node = ros.make_node('frames')
+    pubs = [pub_node.create_publisher(t, n, qos_profile_sensor_data)
+            for t, n in ((Image, names.CAMERA_COLOR), (Image, names.CAMERA_DEPTH), (CameraInfo, names.CAMERA_INFO))]
+    got = ros.collect(ValveData, names.VALVE_DATA)
+    overlays = ros.collect(Image, names.PERCEPTION_OVERLAY, qos_profile_sensor_data)
+    ros.wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), 5.0, 'perception subscriptions')
+    info = frame_msgs(np.zeros((480, 640, 3), np.uint8), np.zeros((480, 640), np.float32), 0)[2]
+
+    def info_received() -> bool:
+        pubs[2].publish(info)
+        return node._camera is not None
+
+    ros.wait_until(info_received, 5.0, 'camera_info at the node')
+    return node, pub_node, pubs, got, overlays
+
+
+def send(ros, pubs, msgs, got, count):
+    n0 = len(got)
+    pubs[2].publish(msgs[2])
+    pubs[1].publish(msgs[1])       # depth first: pairing must not depend on order
+    pubs[0].publish(msgs[0])
+    ros.wait_until(lambda: len(got) >= n0 + count, 5.0, 'ValveData')
+
+
+def test_valve_confirmed_in_torso_frame(ros):
+    c_cam, ax_cam = np.array([0.05, 0.1, 1.3]), np.array([0.2, -0.5, -0.85])
+    ax_cam /= np.linalg.norm(ax_cam)
+    rgb, depth = render(CAM, Scene([SceneValve(c_cam, ax_cam, 0.15, spokes=3)], wall_depth=1.8), seed=2)
+    node, _, pubs, got, overlays = start(ros, confirm_detections=3)
+    for k in range(3):
+        send(ros, pubs, frame_msgs(rgb, depth, 10 + k), got, 1)
+    assert [m.confirmed for m in got] == [False, False, True], node._last_detail
+    assert got[0].confidence <= 0.5 < got[2].confidence
+    msg = got[-1]
+    t = CameraPoseSource().pose()
+    c_t = t[:3, :3] @ c_cam + t[:3, 3]
+    ax_t = t[:3, :3] @ ax_cam
+    p = msg.center.position
+    assert msg.header.frame_id == names.FRAME_TORSO and msg.header.stamp.sec == 12
+    assert np.linalg.norm(np.array([p.x, p.y, p.z]) - c_t) < 0.005
+    o = msg.center.orientation
+    rot = quaternion_to_rotation([o.x, o.y, o.z, o.w])
+    assert np.degrees(np.arccos(np.clip(rot[:, 2] @ ax_t, -1, 1))) < 2.0
+    assert abs(rot[2, 0]) < 1e-6                       # x horizontal in torso
+    assert abs(msg.radius - 0.15) < 0.003 and msg.inlier_count > 100 and msg.detections == 3
+    ros.wait_until(lambda: len(overlays) >= 3, 5.0, 'overlay images')
+    ov = np.frombuffer(overlays[-1].data, np.uint8).reshape(480, 640, 3)
+    assert overlays[-1].encoding == 'rgb8' and np.any(ov != rgb)     # something was drawn
+
+
+def test_no_valve_publishes_zero_confidence(ros):
+    rgb, depth = render(CAM, Scene([], wall_depth=2.0), seed=0)
+    node, _, pubs, got, _ = start(ros)
+    for k in range(3):
+        send(ros, pubs, frame_msgs(rgb, depth, 5 + k), got, 1)
+    assert all(m.confidence == 0.0 and not m.confirmed for m in got)
+    assert node.last_detection.reason == 'no_red_pixels'
+
+
+def test_unpaired_and_stale_frames_are_dropped(ros):
+    c_cam = np.array([0.0, 0.0, 1.2])
+    rgb, depth = render(CAM, Scene([SceneValve(c_cam, np.array([0.0, 0.0, -1.0]), 0.15)]), seed=0)
+    node, pub_node, pubs, got, _ = start(ros, max_frame_age=0.5)
+    col, _, info = frame_msgs(rgb, depth, 3)
+    _, dep, _ = frame_msgs(rgb, depth, 3, nanosec=50_000_000)       # 50 ms apart: not a pair
+    pubs[2].publish(info)
+    pubs[0].publish(col)
+    pubs[1].publish(dep)
+    ros.spin_for(0.5)
+    assert got == []
+    # Sim time 20 s: a frame stamped 3 s is stale.
+    clock = pub_node.create_publisher(Clock, names.CLOCK, 10)
+    ros.wait_until(lambda: clock.get_subscription_count() > 0, 5.0, '/clock subscription')
+    clock.publish(Clock(clock=Time(sec=20)))
+    ros.wait_until(lambda: node.get_clock().now().nanoseconds >= 20_000_000_000, 5.0, 'sim time')
+    send(ros, pubs, frame_msgs(rgb, depth, 3), got, 1)
+    assert got[-1].confidence == 0.0 and node._last_detail.startswith('stale_frame')
+    send(ros, pubs, frame_msgs(rgb, depth, 20), got, 1)
+    assert node.last_detection.reason == 'ok'
+
+
+def test_bad_parameters_rejected(ros):
+    node, *_ = start(ros)
+    res = node.set_parameters([Parameter('radius_min', value=0.5)])       # > radius_max
+    assert not res[0].successful
+    assert node.set_parameters([Parameter('radius_max', value=0.4)])[0].successful
+    assert node.detector.params.radius_max == 0.4
+
+
+def test_yaml_matches_declared_defaults():
+    with open('config/perception.yaml') as f:
+        values = yaml.safe_load(f)['perception_node']['ros__parameters']
+    defaults = DetectorParams()
+    for name in DETECTOR_PARAMS:
+        assert values[name] == getattr(defaults, name), name
+    for table in (TRACKER_PARAMS, NODE_PARAMS):
+        for name, (default, _, _) in table.items():
+            assert values[name] == default, name
+    assert set(values) == {'use_sim_time', *DETECTOR_PARAMS, *TRACKER_PARAMS, *NODE_PARAMS}
