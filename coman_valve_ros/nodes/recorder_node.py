@@ -27,8 +27,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from coman_valve_ros import names
-from coman_valve_ros.recording import (MessageDefinitionError, Recorder, RecorderError, RecorderOptions,
-                                       adapt_subscription, default_run_name, make_qos)
+from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
+                                       RecorderOptions, adapt_subscription, default_run_name, make_qos)
 from coman_valve_ros.recording.topics import PatternError, RateLimiter, TopicFilter, parse_rate_limits
 
 DEFAULT_INCLUDE = [f'{names.NAMESPACE}/**', names.CLOCK]
@@ -192,14 +192,15 @@ class RecorderNode(Node):
         """Topics being recorded."""
         return sorted(self._subs)
 
-    def close(self) -> None:
+    def close(self) -> BagSummary:
         """Finalise the bag (idempotent); logs per-topic counts and what rate limits dropped."""
         if self.recorder.closed:
-            return
+            return self.recorder.summary()
         summary = self.recorder.close()
         dropped = {t: n for t, n in self._limiter.dropped.items() if n}
         self.get_logger().info(f'bag {summary.path}: {summary.message_count} messages '
                                f'{summary.counts}; rate-limited away: {dropped}')
+        return summary
 
     def destroy_node(self) -> None:
         self.close()
@@ -208,7 +209,12 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)  # installs SIGINT and SIGTERM handlers: both end spin() and finalise the bag
-    node = RecorderNode()
+    try:
+        node = RecorderNode()
+    except (ValueError, RecorderError, OSError) as err:
+        rclpy.logging.get_logger('recorder_node').error(f'cannot start recording: {err}')
+        rclpy.try_shutdown()
+        raise SystemExit(1) from None
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -121,6 +121,7 @@ class Recorder:
         self._writer = Writer(self._file, chunk_size=self.options.chunk_size,
                               compression=COMPRESSIONS[self.options.compression])
         self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._writer.add_metadata('rosbag2', {'ROS_DISTRO': ROS_DISTRO})  # as rosbag2 writes it
         self._file.flush()
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, TopicRecord] = {}
