@@ -14,7 +14,7 @@ perception_node:
     max_candidates: 3             # largest components tried per frame
     border_margin_px: 2           # [px] a component touching the border is a partial view -> rejected
     # --- valve model and sensor ---
-    tube_radius: 0.015            # [m] rim tube radius of the valve model (depth sees the tube's front)
+    tube_radius: 0.012            # [m] rim tube radius of the valve model (sim: ValveParams.tube_radius)
     radius_min: 0.06              # [m] accepted rim radius range
     radius_max: 0.30
     min_range: 0.4                # [m] Xtion-like working range, for depth pixels and the valve centre

@@ -55,7 +55,7 @@ def test_detects_valve_within_tolerance(center, yaw, tilt, radius):
 def test_tube_model_removes_front_surface_bias():
     """The depth camera sees the tube's front: a bare circle (tube radius 0) lands in front of the rim."""
     c, ax = np.array([0.0, 0.0, 1.0]), axis_from(0.0, 0.0)
-    rgb, depth = render(CAM, Scene([SceneValve(c, ax, 0.15, tube_radius=0.015)]), SceneNoise(depth_a=0.0005,
+    rgb, depth = render(CAM, Scene([SceneValve(c, ax, 0.15, tube_radius=0.012)]), SceneNoise(depth_a=0.0005,
                                                                                               depth_b=0.0),
                         seed=1)
     with_tube = ValveDetector().detect(rgb, depth, CAM, np.eye(4)).estimate

@@ -49,7 +49,7 @@ class DetectorParams:
     min_area_px: int = 120
     max_candidates: int = 3
     border_margin_px: int = 2
-    tube_radius: float = 0.015
+    tube_radius: float = 0.012
     radius_min: float = 0.06
     radius_max: float = 0.30
     min_range: float = 0.4

@@ -10,7 +10,7 @@ Pure numpy. The pipeline (``fit_rim``) is:
    residual d_i = sqrt((rho_i - R)^2 + h_i^2) - r_tube, where h_i is the height of point i above the rim
    plane and rho_i its distance from the axis. Modelling the tube (instead of fitting a circle to the points)
    matters: a depth camera only sees the tube's front surface, which lies about (pi/4) r_tube in front of the
-   rim centre line, so a bare circle fit is biased toward the camera by ~12 mm for a 15 mm tube. The tube
+   rim centre line, so a bare circle fit is biased toward the camera (up to ~9 mm for the 12 mm tube). The tube
    radius is a known property of the valve model (a parameter), not estimated.
 
 All lengths in metres, angles in radians. Points are Nx3 in the camera optical frame.
@@ -46,7 +46,7 @@ class RimFitParams:
     uncertainty of a point [m] (where the rim's hole begins); min_scale: floor of the robust scale [m].
     """
 
-    tube_radius: float = 0.015
+    tube_radius: float = 0.012
     radius_min: float = 0.06
     radius_max: float = 0.30
     plane_threshold: float = 0.01
@@ -246,7 +246,7 @@ def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
         axis = axis + step[3] * e1 + step[4] * e2
         axis /= np.linalg.norm(axis)
         radius = float(radius + step[5])
-        if np.linalg.norm(step[:3]) < 1e-6 and abs(step[5]) < 1e-6 and np.hypot(step[3], step[4]) < 1e-6:
+        if np.linalg.norm(step[:3]) < 1e-5 and abs(step[5]) < 1e-5 and np.hypot(step[3], step[4]) < 1e-5:
             break
     return center, axis, radius, scale
 

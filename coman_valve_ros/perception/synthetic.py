@@ -26,7 +26,7 @@ class SceneValve:
     center: np.ndarray
     axis: np.ndarray
     radius: float = 0.15
-    tube_radius: float = 0.015
+    tube_radius: float = 0.012
     spokes: int = 3
     spoke_radius: float = 0.008
     hub_radius: float = 0.03
