@@ -68,6 +68,11 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
     ros.wait_until(lambda: all(rec.recorder.counts.get(t, 0) >= n for t, n in want.items()), 10.0,
                    f'recorded counts {want}')
     t_end = time.time_ns()
+    # A best-effort publisher joining the reliable /coman/joint_states cannot be matched: warned.
+    pub_node.create_publisher(JointState, names.JOINT_STATES,
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    ros.wait_until(lambda: names.JOINT_STATES in rec.qos_mismatches, 5.0, 'QoS mismatch warning')
+    assert names.IMPEDANCE_STATE not in rec.qos_mismatches
     rec.close()
     counts = rec.recorder.counts
     assert {t: counts[t] for t in want} == want

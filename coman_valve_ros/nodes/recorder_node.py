@@ -94,6 +94,8 @@ class RecorderNode(Node):
                                         options)
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        self._sub_qos: dict[str, tuple[str, str]] = {}
+        self.qos_mismatches: set[str] = set()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._discovery_timer = self.create_timer(float(p('discovery_period').value), self.discover,
@@ -137,10 +139,13 @@ class RecorderNode(Node):
         if self.recorder.closed:
             return
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subs or topic in self._skipped or not self._filter.matches(topic):
+            if topic in self._skipped or (topic not in self._subs and not self._filter.matches(topic)):
                 continue
             publishers = [i for i in self.get_publishers_info_by_topic(topic)
                           if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
+            if topic in self._subs:
+                self._check_late_publishers(topic, publishers)
+                continue
             if not publishers:
                 continue  # the offered QoS is unknown until someone publishes
             type_name = publishers[0].topic_type if publishers[0].topic_type else types[0]
@@ -173,7 +178,29 @@ class RecorderNode(Node):
                              else DurabilityPolicy.VOLATILE)
             self._subs[topic] = self.create_subscription(
                 msg_type, topic, self._make_callback(topic), qos, raw=True)
+            self._sub_qos[topic] = (reliability, durability)
             self.get_logger().info(f'recording {topic} [{type_name}] ({reliability}, {durability})')
+
+    def _check_late_publishers(self, topic: str, publishers: list[Any]) -> None:
+        """Warn (once) if a publisher that appeared after subscribing cannot match our QoS.
+
+        The subscription QoS is fixed when a topic is first seen (re-subscribing would duplicate
+        latched samples); a later best-effort publisher does not match a reliable subscription, and a
+        later volatile one does not match a transient-local subscription: its messages are not recorded.
+        """
+        if topic in self.qos_mismatches or not publishers:
+            return
+        reliability, durability = self._sub_qos[topic]
+        offered = [qos_to_dict(i.qos_profile) for i in publishers]
+        bad = [p for p in offered
+               if (reliability == 'reliable' and p['reliability'] != 'reliable')
+               or (durability == 'transient_local' and p['durability'] != 'transient_local')]
+        if bad:
+            self.qos_mismatches.add(topic)
+            self.get_logger().warning(
+                f'{topic}: a publisher offers {bad[0]["reliability"]}/{bad[0]["durability"]}, which does '
+                f'not match the recording subscription ({reliability}/{durability}, chosen when the topic '
+                'appeared): its messages are NOT recorded')
 
     def _make_callback(self, topic: str) -> Any:
         recorder, clock = self.recorder, self.get_clock()

@@ -36,6 +36,14 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def peak_rss_mb(pid: int) -> float:
+    """Peak resident memory (VmHWM) of a process [MB]."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmHWM:'):
+            return int(line.split()[1]) / 1024.0
+    return float('nan')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument('--duration', type=float, default=10.0, help='publishing time [s]')
@@ -109,6 +117,7 @@ def main() -> None:
             time.sleep(max(0.0, min(next_js, next_img) - time.monotonic()))
         time.sleep(1.5)  # let the recorder drain its queues
         cpu1, wall1 = cpu_seconds(proc.pid), time.monotonic()
+        rss = peak_rss_mb(proc.pid)
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=30)
     finally:
@@ -156,6 +165,7 @@ def main() -> None:
         'raw_mcap_writer_MB_per_cpu_s': round(payload / 1e6 / raw_cpu, 1) if raw_cpu > 0 else None,
         'recorder_MB_per_cpu_s': round(payload / 1e6 / rec_cpu, 1) if rec_cpu > 0 else None,
         'cpu_ratio_to_raw_writer': round(rec_cpu / raw_cpu, 2) if raw_cpu > 0 else None,
+        'recorder_peak_rss_MB': round(rss, 1),
         'publisher_max_lateness_ms': round(late_max * 1e3, 2),
         'cpu_window_s': round(window, 2),
         'bag': str(out / 'bench') if args.keep else None,
