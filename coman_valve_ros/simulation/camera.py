@@ -1,9 +1,10 @@
 """RGB-D camera model (Xtion-like) for the simulator: intrinsics, OpenGL matrices, depth noise.
 
 Pure numpy (PyBullet is called by :mod:`coman_valve_ros.simulation.world`). Pinhole model with square
-pixels: fy = fx = (h/2) / tan(fov_v/2), principal point at the image centre in the ROS/OpenCV pixel
-convention (pixel centres at integer coordinates): cx = w/2 - 0.5, cy = h/2 - 0.5. This is exactly the
-OpenGL projection PyBullet renders with, so CameraInfo reprojects rendered geometry to the right pixel.
+pixels: fy = fx = (h/2) / tan(fov_v/2). Principal point (ROS/OpenCV convention, pixel centres at
+integer coordinates) as PyBullet's TinyRenderer actually rasterises: it samples pixel column i at
+NDC x = 2 i / w - 1 and row v at NDC y = 1 - 2 (v + 1) / h, so cx = w/2 and cy = h/2 - 1 (measured with
+markers at known points, test/test_sim_camera.py; within 0.1 px).
 Depth is z-depth along the optical axis [m] (what a 32FC1 depth image holds), registered to colour.
 """
 from __future__ import annotations
@@ -62,7 +63,7 @@ class Intrinsics:
 
 def intrinsics(p: CameraParams) -> Intrinsics:
     f = (p.height / 2.0) / math.tan(math.radians(p.fov_vertical_deg) / 2.0)
-    return Intrinsics(p.width, p.height, f, f, p.width / 2.0 - 0.5, p.height / 2.0 - 0.5)
+    return Intrinsics(p.width, p.height, f, f, p.width / 2.0, p.height / 2.0 - 1.0)
 
 
 def view_matrix(position: np.ndarray, rotation: np.ndarray) -> list[float]:

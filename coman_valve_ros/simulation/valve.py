@@ -150,7 +150,9 @@ def valve_urdf(p: ValveParams) -> str:
     joint = ('<joint name="valve_joint" type="continuous"><parent link="stand"/><child link="wheel"/>'
              '<origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>'
              '<dynamics damping="0" friction="0"/></joint>')
-    return f'<?xml version="1.0"?><robot name="valve">{link_stand}{link_wheel}{joint}</robot>\n'
+    text = f'<robot name="valve">{link_stand}{link_wheel}{joint}</robot>'
+    # One element per line: PyBullet's URDF reader fails on very long lines.
+    return '<?xml version="1.0"?>\n' + text.replace('><', '>\n<') + '\n'
 
 
 def write_valve_urdf(p: ValveParams, folder: str) -> str:

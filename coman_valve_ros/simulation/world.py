@@ -215,6 +215,7 @@ class ComanWorld:
         self.valve: _Valve | None = None
         self.walker = BaseWalker(self.config.walker)
         self.rng = np.random.default_rng(self.config.seed)
+        self._ext_forces: dict[str, tuple[int, list[float], np.ndarray]] = {}
         self.reset(ResetOptions(self.config.robot_start, self.config.valve, self.config.seed))
 
     # ------------------------------------------------------------------------------------- build
@@ -245,7 +246,7 @@ class ComanWorld:
         self.rng = np.random.default_rng(opts.seed)
         self.events.clear()
         self.step_events.clear()
-        self._state_cache_step = -1
+        self._ext_forces.clear()
 
     def _index_robot(self) -> None:
         cid, r = self.cid, self.robot
@@ -333,6 +334,24 @@ class ComanWorld:
                      stop: bool = False) -> list[StepEvent]:
         return self.walker.request(step_id, forward, lateral, rotate, duration, stop)
 
+    def set_external_force(self, link: str, force_world: np.ndarray | None,
+                           point_local: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Apply ``force_world`` [N] (world frame) at ``point_local`` [m] (in the URDF link frame) of
+        ``link`` at every physics step until cleared with None (test disturbances, benchmarks)."""
+        if force_world is None:
+            self._ext_forces.pop(link, None)
+            return
+        f = np.asarray(force_world, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise ValueError('force must be 3 finite numbers')
+        self._ext_forces[link] = (self.link_index[link], f.tolist(), np.asarray(point_local, dtype=float))
+
+    def _apply_external_forces(self) -> None:
+        for li, f, pl in self._ext_forces.values():
+            ls = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=self.cid)
+            p = np.array(ls[4]) + _quat_to_matrix(ls[5]) @ pl
+            pb.applyExternalForce(self.robot, li, f, p.tolist(), pb.WORLD_FRAME, physicsClientId=self.cid)
+
     def set_valve_dynamics(self, friction: float, spring: float, damping: float) -> None:
         if self.valve is None:
             raise RuntimeError('no valve in the world')
@@ -377,6 +396,8 @@ class ComanWorld:
             if self.walker.busy:
                 self.step_events.extend(self.walker.update(self.dt))
                 self._move_base()
+            if self._ext_forces:
+                self._apply_external_forces()
             pb.stepSimulation(physicsClientId=cid)
             self.time += self.dt
             self.steps += 1

@@ -1,0 +1,90 @@
+"""Camera acceptance (issue 3): intrinsics reproject a known 3D point within 1 px; depth at the valve rim
+matches the geometric distance (ray cast) within the configured noise; the valve is the only red."""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from coman_valve_ros.simulation.camera import CameraParams
+from coman_valve_ros.simulation.valve import ValveParams
+from coman_valve_ros.simulation.world import ComanWorld, ResetOptions, WorldConfig, valve_from_request
+
+
+@pytest.fixture(scope='module')
+def world():
+    w = ComanWorld(WorldConfig(camera=CameraParams(width=320, height=240, depth_dropout=0.0)))
+    yield w
+    w.close()
+
+
+def _to_cam(frame, p_world: np.ndarray) -> np.ndarray:
+    return frame.rotation.T @ (p_world - frame.position)
+
+
+def test_known_point_reprojects_within_one_pixel(world):
+    world.reset(ResetOptions(valve=None))
+    f0 = world.render_camera()
+    # A small green sphere at a known world point ahead of and below the camera, off the optical axis.
+    target = f0.position + f0.rotation @ np.array([0.12, -0.07, 1.1])
+    vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=0.015, rgbaColor=[0.0, 1.0, 0.0, 1.0],
+                               physicsClientId=world.cid)
+    body = pb.createMultiBody(0, -1, vis, target.tolist(), physicsClientId=world.cid)
+    try:
+        f = world.render_camera()
+        rgb = f.rgb.astype(int)
+        mask = (rgb[:, :, 1] > 150) & (rgb[:, :, 0] < 80) & (rgb[:, :, 2] < 80)
+        assert mask.sum() > 10
+        vs, us = np.nonzero(mask)
+        centroid = np.array([us.mean(), vs.mean()])
+        expected = f.intrinsics.project(_to_cam(f, target))
+        assert np.linalg.norm(centroid - expected) < 1.0, (centroid, expected)
+        k = f.intrinsics
+        assert k.width == 320 and k.height == 240
+        assert abs(np.degrees(2 * np.arctan(k.height / 2 / k.fy)) - 45.0) < 1e-6
+    finally:
+        pb.removeBody(body, physicsClientId=world.cid)
+
+
+def test_rim_depth_matches_ray_cast_within_noise(world):
+    world.reset(ResetOptions(valve=ValveParams(), seed=3))
+    f = world.render_camera()
+    rgb = f.rgb.astype(int)
+    red = (rgb[:, :, 0] > 120) & (rgb[:, :, 1] < 60) & (rgb[:, :, 2] < 60)
+    assert red.sum() > 200, 'valve rim not in view'
+    vs, us = np.nonzero(red)
+    k = f.intrinsics
+    errs, sigmas = [], []
+    for u, v in list(zip(us, vs))[::max(1, len(us) // 60)]:
+        ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
+        d_world = f.rotation @ (ray / np.linalg.norm(ray))
+        hit = pb.rayTest(f.position.tolist(), (f.position + 6.0 * d_world).tolist(), physicsClientId=world.cid)[0]
+        if hit[0] != world.valve.body:
+            continue
+        z_geo = float(_to_cam(f, np.array(hit[3]))[2])
+        if not np.isfinite(f.depth[v, u]):
+            continue
+        errs.append(f.depth[v, u] - z_geo)
+        sigmas.append(world.config.camera.depth_noise_std_1m * z_geo ** 2)
+    assert len(errs) > 20
+    errs, sigmas = np.array(errs), np.array(sigmas)
+    # Noise model: N(0, sigma(z)); allow a few mm for the rim's curvature within one pixel.
+    assert np.all(np.abs(errs) < 4 * sigmas + 0.004), np.max(np.abs(errs))
+    assert abs(np.mean(errs)) < 0.003
+
+
+def test_only_the_valve_is_red_and_valve_in_view_at_working_distance(world):
+    world.reset(ResetOptions(valve=None))
+    f = world.render_camera()
+    rgb = f.rgb.astype(int)
+    red = (rgb[:, :, 0] > 120) & (rgb[:, :, 0] - rgb[:, :, 1] > 80) & (rgb[:, :, 0] - rgb[:, :, 2] > 80)
+    assert red.sum() == 0
+    # Valve 0.45 m ahead of the torso at shoulder height (the manipulation distance): whole rim in view.
+    torso, _ = world.link_pose('torso')
+    v = valve_from_request(np.array([torso[0] + 0.45, 0.0, 0.84]), None, 0.0, (0.0, 0.0, 0.0), ValveParams())
+    world.reset(ResetOptions(valve=v))
+    f = world.render_camera()
+    for ang in np.linspace(0, 2 * np.pi, 12, endpoint=False):
+        p = np.asarray(v.position) + np.asarray(v.rotation) @ (v.radius * np.array([np.cos(ang), np.sin(ang), 0]))
+        u, vv = f.intrinsics.project(_to_cam(f, p))
+        assert 0 <= u < f.intrinsics.width and 0 <= vv < f.intrinsics.height, (ang, u, vv)

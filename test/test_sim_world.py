@@ -1,0 +1,219 @@
+"""Acceptance tests of the pure simulation (issue 3): impedance, valve, commands, grasp, determinism.
+
+The world is stepped directly (no ROS): ComanWorld.step() runs the 1 kHz joint impedance law.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coman_valve_ros import names
+from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
+from coman_valve_ros.simulation.model_path import coman_urdf_path
+from coman_valve_ros.simulation.valve import ValveParams
+from coman_valve_ros.simulation.world import ComanWorld, ResetOptions, WorldConfig, valve_from_request
+
+ARM = names.LEFT_ARM_JOINTS
+# Arm bent so the Jacobian is well conditioned (no joint near a limit).
+BENT = {'LShSag': -0.6, 'LShLat': 0.3, 'LShYaw': 0.2, 'LElbj': -1.2, 'LForearmPlate': 0.1, 'LWrj1': 0.1,
+        'LWrj2': 0.1}
+
+
+def _cmd(q: dict[str, float], k: float | list[float], d: float = 5.0, stamp: float = 0.0) -> ImpedanceCommand:
+    n = list(q)
+    kk = np.full(len(n), k) if np.isscalar(k) else np.asarray(k, dtype=float)
+    return ImpedanceCommand(n, np.array([q[j] for j in n]), np.zeros(len(n)), kk, np.full(len(n), d),
+                            np.zeros(len(n)), stamp)
+
+
+@pytest.fixture(scope='module')
+def world():
+    w = ComanWorld(WorldConfig(valve=None))
+    yield w
+    w.close()
+
+
+def _pin_jacobian(q_world: dict[str, float]) -> np.ndarray:
+    """3x7 linear Jacobian of the left hand origin (world-aligned) w.r.t. the left arm joints."""
+    pin = pytest.importorskip('pinocchio')
+    model = pin.buildModelFromUrdf(coman_urdf_path())
+    data = model.createData()
+    q = pin.neutral(model)
+    for name, v in q_world.items():
+        q[model.joints[model.getJointId(name)].idx_q] = v
+    fid = model.getFrameId('left_hand')
+    j = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    cols = [model.joints[model.getJointId(n)].idx_v for n in ARM]
+    return j[:3, cols]
+
+
+def _deflection(world: ComanWorld, k: float, force: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+    world.reset(ResetOptions(valve=None))
+    world.set_command(_cmd(BENT, k, d=4.0))
+    # The waist and neck stay as stiff as allowed so that only the arm deflects.
+    world.set_command(_cmd({'WaistLat': 0.0, 'WaistSag': 0.0, 'WaistYaw': 0.0}, 1500.0, d=30.0))
+    world.step(1500)
+    q0 = world.joint_state()
+    world.set_external_force('left_hand', force)
+    world.step(2500)
+    world.set_external_force('left_hand', None)
+    q1 = world.joint_state()
+    sel = [q0.names.index(n) for n in ARM]
+    at = {n: float(q0.position[q0.names.index(n)]) for n in (*ARM, *names.WAIST_JOINTS)}
+    return q1.position[sel] - q0.position[sel], at
+
+
+def test_impedance_deflection_matches_compliance_and_halves_with_double_k(world):
+    force = np.array([0.0, 3.0, -6.0])      # [N] world frame at the left hand origin
+    dq, at = _deflection(world, 150.0, force)
+    jac = _pin_jacobian(at)
+    expected = (jac.T @ force) / 150.0
+    err = np.linalg.norm(dq - expected) / np.linalg.norm(expected)
+    assert err < 0.10, (dq, expected, err)
+    dq2, _ = _deflection(world, 300.0, force)
+    ratio = np.linalg.norm(dq2) / np.linalg.norm(dq)
+    assert abs(ratio - 0.5) < 0.05, ratio
+
+
+def test_initial_posture_is_held_with_gravity_compensation(world):
+    world.reset(ResetOptions(valve=None))
+    s0 = world.joint_state()
+    world.step(1000)
+    s1 = world.joint_state()
+    sel = [s0.names.index(n) for n in (*ARM, *names.RIGHT_ARM_JOINTS, *names.WAIST_JOINTS)]
+    assert np.max(np.abs(s1.position[sel] - s0.position[sel])) < 2e-3
+    assert np.max(np.abs(s1.velocity[sel])) < 1e-2
+
+
+def test_bad_commands_are_rejected_and_last_good_kept(world):
+    world.reset(ResetOptions(valve=None))
+    good = _cmd({'LElbj': -0.8}, 200.0)
+    world.set_command(good)
+    before = (world.controller.q_d.copy(), world.controller.k.copy())
+    bad = [
+        _cmd({'LElbow': -0.5}, 200.0),                                         # unknown name
+        _cmd({'LElbj': float('nan')}, 200.0),                                  # NaN
+        ImpedanceCommand(['LElbj', 'RElbj'], np.array([-0.5]), np.zeros(2), np.full(2, 100.0),
+                         np.ones(2), np.zeros(2)),                              # length mismatch
+        _cmd({'LElbj': -0.5, 'RElbj': -0.5}, [100.0, float('inf')]),            # inf stiffness
+        _cmd({'LFingerMainProx': 0.5}, 1.0),                                    # fingers: not a robot joint
+    ]
+    for cmd in bad:
+        with pytest.raises(CommandRejected) as info:
+            world.set_command(cmd)
+        assert info.value.reason
+        np.testing.assert_array_equal(world.controller.q_d, before[0])
+        np.testing.assert_array_equal(world.controller.k, before[1])
+    # Out-of-bounds gains are clamped (and reported), not rejected.
+    rep = world.set_command(_cmd({'LWrj1': 0.0}, 1e6, d=1e3))
+    assert rep.stiffness_clamped == ['LWrj1'] and rep.damping_clamped == ['LWrj1']
+    i = world.controller.index['LWrj1']
+    assert world.controller.k[i] == world.controller.bounds.k_max[i]
+
+
+def test_max_gains_are_stable(world):
+    """At the configured upper bounds the explicit 1 kHz impedance must not oscillate or blow up."""
+    world.reset(ResetOptions(valve=None))
+    b = world.controller.bounds
+    n = list(world.controller.joints)
+    world.set_command(ImpedanceCommand(n, world.controller.q_d.copy(), np.zeros(len(n)), b.k_max.copy(),
+                                       b.d_max.copy(), np.zeros(len(n))))
+    world.set_external_force('right_hand', np.array([5.0, 0.0, 0.0]))
+    world.step(300)
+    world.set_external_force('right_hand', None)
+    world.step(700)
+    s = world.joint_state()
+    assert np.all(np.isfinite(s.position))
+    assert np.max(np.abs(s.velocity[:31])) < 0.05
+
+
+def _valve_world_torque(world: ComanWorld, torque: float, steps: int) -> None:
+    axis = world.valve.rotation[:, 2]
+    import pybullet as pb
+    for _ in range(steps):
+        pb.applyExternalTorque(world.valve.body, 0, (torque * axis).tolist(), pb.WORLD_FRAME,
+                               physicsClientId=world.cid)
+        world.step(1)
+
+
+def test_valve_friction_and_spring(world):
+    world.reset(ResetOptions(valve=ValveParams(friction_torque=2.0, spring_stiffness=0.0, viscous_damping=0.0)))
+    _valve_world_torque(world, 1.5, 500)            # below the friction torque: stays still
+    assert abs(world.valve.angle) < 1e-3
+    _valve_world_torque(world, 3.0, 500)            # above: turns, accelerated by (3 - 2) Nm / I
+    inertia = world.valve.params.wheel_mass * world.valve.params.radius ** 2
+    expected = 0.5 * (1.0 / inertia) * 0.5 ** 2
+    assert world.valve.angle > 0.5 * expected, (world.valve.angle, expected)
+    world.set_valve_dynamics(0.1, 5.0, 0.3)         # spring returns it (to within friction / k)
+    world.step(4000)
+    assert abs(world.valve.angle) < 0.1 / 5.0 + 0.01, world.valve.angle
+
+
+def test_valve_request_faces_robot_and_validates():
+    base = ValveParams()
+    v = valve_from_request(np.array([0.6, 0.2, 0.0]), None, 0.9, (0.0, 0.0, 0.0), base)
+    z = np.asarray(v.rotation)[:, 2]
+    to_robot = -np.array([0.6, 0.2]) / np.linalg.norm([0.6, 0.2])
+    np.testing.assert_allclose(z[:2], to_robot, atol=1e-9)
+    assert v.position[2] == 0.9
+    with pytest.raises(ValueError):
+        ValveParams(radius=0.5).validate()
+
+
+def test_grasp_constraint_only_when_closed_on_the_rim():
+    """Arms forward, valve rim through both palms: closing grasps, the arms then turn the valve."""
+    w = ComanWorld(WorldConfig(valve=None))
+    try:
+        fwd = {'LShSag': -1.5708, 'LShLat': 0.0, 'LElbj': 0.0, 'RShSag': -1.5708, 'RShLat': 0.0, 'RElbj': 0.0}
+        for n, v in fwd.items():
+            w.config.posture[n] = v
+        w.reset(ResetOptions(valve=None))
+        pl, rl = w.link_pose('left_hand')
+        pr, _ = w.link_pose('right_hand')
+        hub = (pl + pr) / 2
+        radius = float(np.linalg.norm(pl - pr) / 2)
+        valve = valve_from_request(hub, None, 0.0, (0.0, 0.0, 0.0),
+                                   ValveParams(radius=radius, friction_torque=0.5))
+        w.reset(ResetOptions(valve=valve))
+        w.step(200)
+        assert not w.grasped('left') and not w.grasped('right')     # open hands: no grasp
+        w.set_hands(1.0, 1.0, 60.0)
+        w.step(800)
+        assert w.grasped('left') and w.grasped('right'), w.events
+        # Turn: left hand down, right hand up = positive rotation about the valve z (= -x world).
+        w.set_external_force('left_hand', np.array([0.0, 0.0, -15.0]))
+        w.set_external_force('right_hand', np.array([0.0, 0.0, 15.0]))
+        w.step(600)
+        w.set_external_force('left_hand', None)
+        w.set_external_force('right_hand', None)
+        assert w.valve.angle > 0.05, w.valve.angle
+        w.set_hands(0.0, 0.0)
+        w.step(600)
+        assert not w.grasped('left') and not w.grasped('right')
+    finally:
+        w.close()
+
+
+def test_hand_far_from_rim_does_not_grasp(world):
+    world.reset(ResetOptions())                    # default valve, 1 m ahead: out of reach
+    world.set_hands(1.0, 1.0)
+    world.step(600)
+    assert not world.grasped('left') and not world.grasped('right')
+
+
+def test_pure_world_is_deterministic():
+    def run() -> np.ndarray:
+        w = ComanWorld(WorldConfig())
+        try:
+            w.set_command(_cmd(BENT, 150.0))
+            w.set_hands(0.7, 0.3)
+            out = []
+            for _ in range(40):
+                w.step(5)
+                out.append(w.joint_state().position.copy())
+            out.append(w.render_camera().depth.ravel()[::97].astype(float))
+            return np.concatenate(out)
+        finally:
+            w.close()
+    a, b = run(), run()
+    assert np.array_equal(a, b, equal_nan=True)
