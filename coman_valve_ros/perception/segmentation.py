@@ -56,8 +56,15 @@ def red_mask(rgb: np.ndarray, params: SegmentationParams) -> np.ndarray:
 
 def find_candidates(mask: np.ndarray, params: SegmentationParams) -> list[Candidate]:
     """The ``max_candidates`` largest 8-connected components of ``mask`` with area >= ``min_area_px``."""
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     h, w = mask.shape
+    # Label only the bounding box of all red pixels: the valve is usually a small part of the image.
+    x0, y0, bw0, bh0 = cv2.boundingRect(mask)
+    if bw0 == 0 or bh0 == 0:
+        return []
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask[y0:y0 + bh0, x0:x0 + bw0], connectivity=8)
+    stats = stats.copy()
+    stats[:, cv2.CC_STAT_LEFT] += x0
+    stats[:, cv2.CC_STAT_TOP] += y0
     m = params.border_margin_px
     order = sorted(range(1, count), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
     out: list[Candidate] = []
@@ -65,7 +72,7 @@ def find_candidates(mask: np.ndarray, params: SegmentationParams) -> list[Candid
         x, y, bw, bh, area = (int(s) for s in stats[i])
         if area < params.min_area_px:
             break
-        v, u = np.nonzero(labels[y:y + bh, x:x + bw] == i)
+        v, u = np.nonzero(labels[y - y0:y - y0 + bh, x - x0:x - x0 + bw] == i)
         touches = x <= m or y <= m or x + bw >= w - m or y + bh >= h - m
         out.append(Candidate(u=u + x, v=v + y, bbox=(x, y, bw, bh), area=area, touches_border=touches))
     return out

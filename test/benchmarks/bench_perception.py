@@ -1,0 +1,227 @@
+"""Benchmark of the valve detector on frames rendered by the simulator (PyBullet, 640x480, default noise).
+
+Drives the pure simulation module directly (no ROS): for each randomised valve pose (distance 0.5-2.0 m,
+lateral +-0.4 m, centre height 0.6-1.0 m, yaw and tilt of the face +-30 deg, radius 0.08-0.25 m) the world is
+reset, one RGB-D frame is rendered from the torso camera, and the detector's single-frame estimate is compared
+with the simulator's true valve pose expressed in ``torso`` (ground truth: allowed here, never in perception).
+
+"Whole rim in view": >= 97 % of the true rim's centre-line points project inside the image onto red pixels
+(so rims cut by the image border or hidden behind the robot's own arms do not count as visible).
+Besides the detection rate on visible rims, it reports how often a partly visible rim was accepted anyway
+(``partial_accepted``; a partial view should be rejected) and false detections on frames without a valve.
+
+Times: wall time of ``detect`` per frame (all frames, and frames with the whole rim in view, where the full
+fit runs), plus its CPU time: on a shared machine the wall time includes waiting for a core.
+
+Also measured (``--compare-bare``): the same frames fitted with a bare circle (tube radius 0, plain distance
+residual), which shows the bias the tube model removes.
+
+Usage: .venv/bin/python test/benchmarks/bench_perception.py [--poses 120] [--seed 1] [--compare-bare]
+(PyBullet's warnings go to stderr; stdout is the JSON alone.) About 40 % of the issue's
+pose distribution shows the whole rim (the torso camera looks 35 deg down; near or high valves leave the view).
+Prints one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from coman_valve_ros.perception import DetectorParams, PinholeCamera, ValveDetector
+from coman_valve_ros.perception.camera_pose import CameraPoseSource
+from coman_valve_ros.simulation.camera import CameraParams
+from coman_valve_ros.simulation.valve import ValveParams
+from coman_valve_ros.simulation.world import ComanWorld, ResetOptions, WorldConfig
+
+FACING = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # hub z toward the robot (-x world)
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def random_valve(rng: np.random.Generator) -> ValveParams:
+    """A valve pose/size from the issue's distribution (world frame, robot at the origin facing +x)."""
+    dist, lateral, height = rng.uniform(0.5, 2.0), rng.uniform(-0.4, 0.4), rng.uniform(0.6, 1.0)
+    yaw, tilt = np.radians(rng.uniform(-30.0, 30.0)), np.radians(rng.uniform(-30.0, 30.0))
+    rot = rot_z(yaw) @ FACING @ rot_x(tilt)          # yaw about the vertical, tilt about the face's x
+    return ValveParams(position=(float(dist), float(lateral), float(height)),
+                       rotation=tuple(tuple(float(v) for v in row) for row in rot),
+                       radius=float(rng.uniform(0.08, 0.25)))
+
+
+def truth_in_torso(world: ComanWorld, valve: ValveParams) -> tuple[np.ndarray, np.ndarray]:
+    p_t, r_t = world.link_pose('torso')
+    return r_t.T @ (np.asarray(valve.position) - p_t), r_t.T @ np.asarray(valve.rotation)[:, 2]
+
+
+def rim_visible_fraction(frame, cam: PinholeCamera, t_torso_cam: np.ndarray, center_t: np.ndarray,
+                         axis_t: np.ndarray, radius: float, tube_radius: float) -> float:
+    """Share of the true rim centre line that projects onto a red pixel, with the whole tube inside the image."""
+    t_cam_torso = np.linalg.inv(t_torso_cam)
+    c = t_cam_torso[:3, :3] @ center_t + t_cam_torso[:3, 3]
+    n = t_cam_torso[:3, :3] @ axis_t
+    e1 = np.cross(n, [1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.cross(n, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    t = np.linspace(0.0, 2.0 * np.pi, 144, endpoint=False)
+    pts = c + radius * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
+    if np.any(pts[:, 2] <= 0.05):
+        return 0.0
+    uv = np.round(cam.project(pts)).astype(int)
+    m = np.ceil(tube_radius * cam.fx / pts[:, 2]).astype(int) + 3      # tube half-width + 3 px [px]
+    inside = (uv[:, 0] >= m) & (uv[:, 0] < cam.width - m) & (uv[:, 1] >= m) & (uv[:, 1] < cam.height - m)
+    rgb = frame.rgb
+    red = np.zeros(len(pts), bool)
+    u, v = uv[inside, 0], uv[inside, 1]
+    px = rgb[v, u].astype(int)
+    red[inside] = (px[:, 0] > 90) & (px[:, 0] > 2.5 * px[:, 1]) & (px[:, 0] > 2.5 * px[:, 2])
+    return float(red.mean())
+
+
+def errors(est, center_t: np.ndarray, axis_t: np.ndarray, radius: float) -> dict[str, float]:
+    d = est.center - center_t
+    return {'center_mm': 1e3 * float(np.linalg.norm(d)),
+            'center_along_axis_mm': 1e3 * float(d @ axis_t),       # + = toward the robot (the camera side)
+            'axis_deg': float(np.degrees(np.arccos(np.clip(est.axis @ axis_t, -1.0, 1.0)))),
+            'radius_mm': 1e3 * float(est.radius - radius)}
+
+
+def summary(rows: list[dict[str, float]]) -> dict[str, float]:
+    if not rows:
+        return {}
+    c = np.array([r['center_mm'] for r in rows])
+    a = np.array([r['axis_deg'] for r in rows])
+    r = np.array([r['radius_mm'] for r in rows])
+    along = np.array([r['center_along_axis_mm'] for r in rows])
+    return {'n': len(rows), 'center_err_median_mm': float(np.median(c)), 'center_err_p95_mm': float(np.percentile(c, 95)),
+            'center_err_max_mm': float(c.max()), 'center_bias_along_axis_mean_mm': float(along.mean()),
+            'axis_err_median_deg': float(np.median(a)), 'axis_err_p95_deg': float(np.percentile(a, 95)),
+            'radius_err_median_abs_mm': float(np.median(np.abs(r))), 'radius_err_p95_abs_mm': float(np.percentile(np.abs(r), 95)),
+            'radius_bias_mean_mm': float(r.mean())}
+
+
+class CStdoutToStderr:
+    """PyBullet's C code prints warnings on fd 1; send them to stderr so stdout is only the JSON."""
+
+    def __enter__(self) -> 'CStdoutToStderr':
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(2, 1)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        sys.stdout.flush()
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--poses', type=int, default=120)
+    ap.add_argument('--empty', type=int, default=6, help='frames without a valve / valve behind the robot')
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--compare-bare', action='store_true', help='also fit a bare circle (no tube model)')
+    args = ap.parse_args()
+    with CStdoutToStderr():
+        out = run(args)
+    json.dump(out, sys.stdout, indent=1)
+    print()
+
+
+def run(args: argparse.Namespace) -> dict:
+    """The benchmark proper; returns the JSON object."""
+    rng = np.random.default_rng(args.seed)
+    world = ComanWorld(WorldConfig(camera=CameraParams(width=640, height=480)))
+    k = world.camera_intrinsics()
+    cam = PinholeCamera.from_k(k.k, k.width, k.height)
+    t_torso_cam = CameraPoseSource().pose()
+    detector = ValveDetector()
+    bare = ValveDetector(DetectorParams(tube_radius=0.0, visible_residual=False, band_floor=0.015,
+                                        max_residual=0.015, max_hole_occupancy=1.0))
+    visible_rows, visible_bare, times, times_visible, cpu_visible, reasons_missed = [], [], [], [], [], {}
+    n_visible = n_detected = n_partial = n_partial_accepted = 0
+    partial_rows = []
+    for i in range(args.poses):
+        valve = random_valve(rng)
+        world.reset(ResetOptions(valve=valve, seed=args.seed * 1000 + i))
+        world.step(1)
+        frame = world.render_camera()
+        center_t, axis_t = truth_in_torso(world, valve)
+        vis = rim_visible_fraction(frame, cam, t_torso_cam, center_t, axis_t, valve.radius, valve.tube_radius)
+        c0 = time.process_time()
+        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+        cpu = time.process_time() - c0
+        times.append(det.elapsed)
+        if vis >= 0.97:
+            n_visible += 1
+            times_visible.append(det.elapsed)
+            cpu_visible.append(cpu)
+            if det.estimate is not None:
+                n_detected += 1
+                visible_rows.append(errors(det.estimate, center_t, axis_t, valve.radius))
+            else:
+                reasons_missed[det.reason] = reasons_missed.get(det.reason, 0) + 1
+            if args.compare_bare:
+                b = bare.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+                if b.estimate is not None:
+                    visible_bare.append(errors(b.estimate, center_t, axis_t, valve.radius))
+        elif vis > 0.05:
+            n_partial += 1
+            if det.estimate is not None:
+                n_partial_accepted += 1
+                partial_rows.append(errors(det.estimate, center_t, axis_t, valve.radius))
+    false_detections = 0
+    for j in range(args.empty):
+        if j % 2 == 0:
+            opts = ResetOptions(valve=None, seed=j)
+        else:   # a valve behind the robot
+            rot = rot_z(math.pi) @ FACING
+            opts = ResetOptions(valve=ValveParams(position=(-1.0, 0.1 * j, 0.8),
+                                                  rotation=tuple(tuple(float(v) for v in r) for r in rot)), seed=j)
+        world.reset(opts)
+        world.step(1)
+        frame = world.render_camera()
+        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+        false_detections += int(det.estimate is not None)
+    world.close()
+    t = np.array(times) * 1e3
+    tv = np.array(times_visible or [np.nan]) * 1e3
+    out = {
+        'benchmark': 'perception', 'poses': args.poses, 'seed': args.seed,
+        'image': f'{cam.width}x{cam.height}', 'noise': {'depth_noise_std_1m': CameraParams().depth_noise_std_1m,
+                                                        'dropout': CameraParams().depth_dropout},
+        'whole_rim_visible': n_visible, 'detected_when_visible': n_detected,
+        'detection_rate_visible': n_detected / max(1, n_visible), 'missed_reasons': reasons_missed,
+        **summary(visible_rows),
+        'partial_views': n_partial, 'partial_accepted': n_partial_accepted,
+        'partial_accepted_center_err_max_mm': max((r['center_mm'] for r in partial_rows), default=None),
+        'empty_frames': args.empty, 'false_detections': false_detections,
+        'time_per_frame_median_ms': float(np.median(t)), 'time_per_frame_p95_ms': float(np.percentile(t, 95)),
+        'time_per_frame_min_ms': float(t.min()),
+        'time_visible_rim_median_ms': float(np.median(tv)), 'time_visible_rim_p95_ms': float(np.percentile(tv, 95)),
+        'cpu_time_visible_rim_median_ms': 1e3 * float(np.median(cpu_visible or [np.nan])),
+        'load_average_1min': os.getloadavg()[0],
+        'targets': {'center_err_median_mm': 5.0, 'center_err_p95_mm': 10.0, 'axis_err_median_deg': 2.0,
+                    'radius_err_median_abs_mm': 3.0, 'detection_rate_visible': 0.95, 'time_per_frame_ms': 30.0},
+    }
+    if args.compare_bare:
+        out['bare_circle'] = summary(visible_bare)
+    return out
+
+
+if __name__ == '__main__':
+    t0 = time.time()
+    main()
+    print(f'# wall time {time.time() - t0:.1f} s', file=sys.stderr)
