@@ -1,0 +1,563 @@
+"""sim_node: plays the robot (comanInterface + DSP boards) and the world, in PyBullet.
+
+Topics (names from coman_valve_ros.names; QoS RELIABLE unless noted):
+  publishes  /clock, /coman/joint_states (31 joints + LSoftHandSynergy/RSoftHandSynergy),
+             /coman/wrist/{left,right}/wrench (sensor frame {left,right}_ft_sensor, see sim/README.md),
+             /coman/imu (frame base), camera colour rgb8 / depth 32FC1 / camera_info (BEST_EFFORT, depth 5:
+             subscribe with qos_profile_sensor_data), /coman/base/step_status,
+             ground truth /coman/sim/ground_truth/{valve,base_pose} (tests and benchmarks only)
+  subscribes /coman/joint_impedance_cmd, /coman/hands/command, /coman/base/step
+  services   /coman/sim/reset (ResetWorld), /coman/sim/set_valve_dynamics (SetValveDynamics)
+
+Clock modes (parameter ``clock_mode``):
+  * ``paced``: the sim advances in chunks of physics_rate / joint_states_rate physics steps (2 at the
+    defaults -> joint_states at 500 Hz sim time) to track ``real_time_factor`` x wall time
+    (0 = as fast as possible).
+  * ``lockstep``: one tick = ``steps_per_tick`` physics steps (5 -> 200 Hz ticks, joint_states and
+    wrenches published once per tick). After publishing a tick the sim waits for a
+    JointImpedanceCommand whose header.stamp >= that tick's stamp, but only while a publisher of
+    /coman/joint_impedance_cmd is matched (alone, it free-runs); after ``lockstep_timeout`` wall seconds
+    it advances anyway (throttled warning). Controllers: stamp your command with the header.stamp of the
+    joint_states it answers. Timers and callbacks never block, so the sim can share a
+    SingleThreadedExecutor with other nodes. Same seed + lockstep = bit-identical trajectories.
+
+The sim owns time: its own timer runs on the steady (wall) clock whatever use_sim_time says.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
+
+from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand, SoftHandCommand, \
+    ValveGroundTruth
+from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
+from coman_valve_ros import names
+from coman_valve_ros.simulation.camera import CameraParams
+from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
+from coman_valve_ros.simulation.softhand import HandParams
+from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, facing_rotation
+from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
+from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX,
+                                              DEFAULT_POSTURE, TORQUE_JOINTS, ComanWorld, ResetOptions,
+                                              WorldConfig, _suffix, valve_from_request)
+
+# name: (default, description, (min, max) or choices or None, read_only)
+PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
+    'clock_mode': ('paced', "'paced' (real-time factor) or 'lockstep' (driven by the controller)",
+                   ('paced', 'lockstep'), False),
+    'real_time_factor': (1.0, 'paced mode: sim seconds per wall second; 0 = as fast as possible',
+                         (0.0, 100.0), False),
+    'steps_per_tick': (5, 'lockstep: physics steps per control tick (5 at 1 kHz = 200 Hz)', (1, 100), True),
+    'lockstep_timeout': (2.0, '[s wall] lockstep: advance anyway if no command answers a tick', (0.001, 600.0),
+                         False),
+    'physics_rate': (1000.0, '[Hz] physics and joint impedance rate', (200.0, 5000.0), True),
+    'joint_states_rate': (500.0, '[Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)',
+                          (10.0, 1000.0), True),
+    'imu_rate': (200.0, '[Hz sim] IMU rate', (1.0, 1000.0), True),
+    'ground_truth_rate': (50.0, '[Hz sim] ground-truth topics rate', (1.0, 1000.0), True),
+    'step_status_rate': (20.0, '[Hz sim] BaseStepStatus EXECUTING rate while walking', (1.0, 200.0), True),
+    'camera_enabled': (True, 'render and publish the RGB-D camera', None, False),
+    'camera_rate': (10.0, '[Hz sim] camera rate', (0.5, 30.0), True),
+    'camera_width': (320, '[px] image width (640x480 renders ~4x slower, see sim/README.md)', (16, 1280), True),
+    'camera_height': (240, '[px] image height', (16, 960), True),
+    'camera_fov_vertical_deg': (45.0, '[deg] vertical field of view (Xtion-like 58x45 at 4:3)', (10.0, 120.0),
+                                True),
+    'depth_min_range': (0.4, '[m] nearer depth -> NaN', (0.0, 10.0), False),
+    'depth_max_range': (4.0, '[m] farther depth -> NaN', (0.1, 20.0), False),
+    'depth_noise_std_1m': (0.0015, '[m] depth noise std at 1 m (scales with z^2)', (0.0, 0.1), False),
+    'depth_dropout': (0.01, 'probability that a valid depth pixel is NaN', (0.0, 0.99), False),
+    'gui': (False, 'PyBullet GUI instead of DIRECT', None, True),
+    'seed': (0, 'random seed (sensor noise) of the initial world; ResetWorld sets its own', (0, 2 ** 31 - 1),
+             True),
+    'robot_start.x': (0.0, '[m] initial base x in world', (-50.0, 50.0), True),
+    'robot_start.y': (0.0, '[m] initial base y in world', (-50.0, 50.0), True),
+    'robot_start.yaw': (0.0, '[rad] initial base yaw in world', (-math.pi, math.pi), True),
+    'valve.present': (True, 'initial world has a valve', None, True),
+    'valve.x': (1.0, '[m] default valve hub x in world', (-50.0, 50.0), True),
+    'valve.y': (0.0, '[m] default valve hub y in world', (-50.0, 50.0), True),
+    'valve.height': (0.85, '[m] default valve centre height', (0.6, 1.0), True),
+    'valve.radius': (0.15, '[m] default rim radius', (0.08, 0.25), True),
+    'valve.tube_radius': (0.012, '[m] rim tube radius', (0.005, 0.03), True),
+    'valve.friction_torque': (2.0, '[Nm] default Coulomb friction', (0.0, 100.0), True),
+    'valve.spring_stiffness': (0.0, '[Nm/rad] default torsional spring', (0.0, 1000.0), True),
+    'valve.viscous_damping': (0.05, '[Nm s/rad] default viscous damping', (0.0, 100.0), True),
+    'impedance.k_min': (0.0, '[Nm/rad] lower stiffness bound of every joint', (0.0, 100.0), True),
+    'impedance.d_min': (0.0, '[Nm s/rad] lower damping bound of every joint', (0.0, 10.0), True),
+    'hand.default_grip_force': (40.0, '[N] grip force bound when SoftHandCommand.max_grip_force <= 0',
+                                (1.0, 200.0), True),
+    'hand.max_grip_force': (100.0, '[N] upper bound on requested grip force', (1.0, 500.0), True),
+    'hand.time_constant': (0.15, '[s] synergy first-order lag', (0.01, 5.0), True),
+    'hand.grasp_threshold': (0.6, 'synergy at/above which a grasp can be made', (0.05, 1.0), True),
+    'hand.release_threshold': (0.4, 'synergy below which a grasp is released', (0.0, 1.0), True),
+    'hand.capture_distance': (0.02, '[m] max rim distance from the palm centre to grasp', (0.001, 0.1), True),
+    'hand.break_distance': (0.04, '[m] grasp lost when its attachment points drift apart more', (0.005, 0.5),
+                            True),
+    'walk.max_linear_velocity': (0.25, '[m/s] base speed limit', (0.01, 2.0), True),
+    'walk.max_linear_acceleration': (0.5, '[m/s^2] base acceleration limit', (0.01, 10.0), True),
+    'walk.max_angular_velocity': (0.6, '[rad/s] base yaw rate limit', (0.01, 5.0), True),
+    'walk.max_angular_acceleration': (1.5, '[rad/s^2] base yaw acceleration limit', (0.01, 20.0), True),
+    'walk.max_step_forward': (0.5, '[m] larger |forward| per step is rejected', (0.01, 5.0), True),
+    'walk.max_step_lateral': (0.3, '[m] larger |lateral| per step is rejected', (0.01, 5.0), True),
+    'walk.max_step_rotate': (0.8, '[rad] larger |rotate| per step is rejected', (0.01, 3.2), True),
+}
+for _s, _v in DEFAULT_K_MAX.items():
+    PARAMS[f'impedance.k_max.{_s}'] = (_v, f'[Nm/rad] stiffness upper bound of {_s}', (0.0, 10000.0), True)
+    PARAMS[f'impedance.d_max.{_s}'] = (DEFAULT_D_MAX[_s], f'[Nm s/rad] damping upper bound of {_s}',
+                                       (0.0, 500.0), True)
+    PARAMS[f'impedance.k_default.{_s}'] = (DEFAULT_K[_s], f'[Nm/rad] initial stiffness of {_s}', (0.0, 10000.0),
+                                           True)
+    PARAMS[f'impedance.d_default.{_s}'] = (DEFAULT_D[_s], f'[Nm s/rad] initial damping of {_s}', (0.0, 500.0),
+                                           True)
+for _j in TORQUE_JOINTS:
+    PARAMS[f'initial_posture.{_j}'] = (DEFAULT_POSTURE.get(_j, 0.0), f'[rad] initial position of {_j}',
+                                       (-3.5, 3.5), True)
+
+RELIABLE = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _stamp(t: float) -> TimeMsg:
+    ns = int(round(t * 1e9))
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _ns(stamp: TimeMsg) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class SimNode(Node):
+    """The simulated COMAN and its world."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sim_node', **kwargs)
+        for name, (default, description, bounds, read_only) in PARAMS.items():
+            self._declare(name, default, description, bounds, read_only)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        g = self.get_parameter
+        self.physics_hz = float(g('physics_rate').value)
+        self.mode = str(g('clock_mode').value)
+        self.world = ComanWorld(self._world_config())
+        self.dt = self.world.dt
+        self.steps_per_tick = int(g('steps_per_tick').value)
+        self.paced_chunk = max(1, int(round(self.physics_hz / float(g('joint_states_rate').value))))
+        self._joint_names = list(self.world.joint_state().names)
+
+        self.pub_js = self.create_publisher(JointState, names.JOINT_STATES, RELIABLE)
+        self.pub_clock = self.create_publisher(ClockMsg, names.CLOCK, RELIABLE)
+        self.pub_wrench = {s: self.create_publisher(WrenchStamped, names.WRIST_WRENCH[s], RELIABLE)
+                           for s in ('left', 'right')}
+        self.pub_imu = self.create_publisher(Imu, names.IMU, RELIABLE)
+        self.pub_rgb = self.create_publisher(Image, names.CAMERA_COLOR, qos_profile_sensor_data)
+        self.pub_depth = self.create_publisher(Image, names.CAMERA_DEPTH, qos_profile_sensor_data)
+        self.pub_info = self.create_publisher(CameraInfo, names.CAMERA_INFO, qos_profile_sensor_data)
+        self.pub_status = self.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, RELIABLE)
+        self.pub_gt_valve = self.create_publisher(ValveGroundTruth, names.GROUND_TRUTH_VALVE, RELIABLE)
+        self.pub_gt_base = self.create_publisher(PoseStamped, names.GROUND_TRUTH_BASE, RELIABLE)
+        self.sub_cmd = self.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, self._on_cmd,
+                                                RELIABLE)
+        self.create_subscription(SoftHandCommand, names.HANDS_COMMAND, self._on_hands, RELIABLE)
+        self.create_subscription(BaseStep, names.BASE_STEP, self._on_step, RELIABLE)
+        self.create_service(ResetWorld, names.SIM_RESET, self._on_reset)
+        self.create_service(SetValveDynamics, names.SIM_SET_VALVE_DYNAMICS, self._on_set_valve)
+
+        self._next = {'imu': 0.0, 'gt': 0.0, 'cam': 0.0, 'status': 0.0}
+        self._last_tick_ns: int | None = None
+        self._last_cmd_ns = -1
+        self._wait_start = 0.0
+        self._pub_count = 0
+        self._pub_count_checked = -1.0
+        self._wall_anchor = time.monotonic()
+        self._sim_anchor = self.world.time
+        self._rejected = 0
+        self.ticks = 0
+        # The sim owns time: its loop runs on the steady clock, never on /clock.
+        self._timer = self.create_timer(0.001, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'sim_node up: {self.mode} clock, physics {self.physics_hz:.0f} Hz, camera '
+            f'{"on" if g("camera_enabled").value else "off"} '
+            f'({self.world.config.camera.width}x{self.world.config.camera.height})')
+
+    # ------------------------------------------------------------------------------ parameters
+    def _declare(self, name: str, default: Any, description: str, bounds: Any, read_only: bool) -> None:
+        kind = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+                float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}[type(default)]
+        desc = ParameterDescriptor(description=description, type=kind, read_only=read_only)
+        if isinstance(bounds, tuple) and len(bounds) == 2 and not isinstance(bounds[0], str):
+            if kind == ParameterType.PARAMETER_INTEGER:
+                desc.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]), step=1)]
+            else:
+                desc.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                                to_value=float(bounds[1]), step=0.0)]
+        elif bounds is not None:
+            desc.additional_constraints = f'one of {list(bounds)}'
+        value = self.declare_parameter(name, default, desc).value
+        reason = self._check(name, value)
+        if reason:
+            raise ValueError(f'parameter {name}: {reason}')
+
+    @staticmethod
+    def _check(name: str, value: Any) -> str:
+        spec = PARAMS.get(name)
+        if spec is None:
+            return ''
+        bounds = spec[2]
+        if isinstance(bounds, tuple) and bounds and isinstance(bounds[0], str):
+            return '' if value in bounds else f'{value!r} not in {list(bounds)}'
+        if isinstance(bounds, tuple) and isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not (math.isfinite(float(value)) and bounds[0] <= value <= bounds[1]):
+                return f'{value} outside [{bounds[0]}, {bounds[1]}]'
+        return ''
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            reason = self._check(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=f'{p.name}: {reason}')
+        if hasattr(self, 'world'):
+            for p in params:
+                self._apply_runtime(p.name, p.value)
+        return SetParametersResult(successful=True)
+
+    def _apply_runtime(self, name: str, value: Any) -> None:
+        cam = self.world.config.camera
+        if name == 'clock_mode':
+            self.mode = value
+            self._last_tick_ns = None
+        elif name == 'real_time_factor':
+            self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
+        elif name == 'depth_min_range':
+            cam.min_range = float(value)
+        elif name == 'depth_max_range':
+            cam.max_range = float(value)
+        elif name == 'depth_noise_std_1m':
+            cam.depth_noise_std_1m = float(value)
+        elif name == 'depth_dropout':
+            cam.depth_dropout = float(value)
+
+    def _world_config(self) -> WorldConfig:
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        rs = (float(g('robot_start.x')), float(g('robot_start.y')), float(g('robot_start.yaw')))
+        valve = None
+        if g('valve.present'):
+            pos = np.array([g('valve.x'), g('valve.y'), g('valve.height')], dtype=float)
+            valve = ValveParams(position=tuple(pos), rotation=tuple(map(tuple, facing_rotation(pos, np.array(rs[:2])))),
+                                radius=float(g('valve.radius')), tube_radius=float(g('valve.tube_radius')),
+                                friction_torque=float(g('valve.friction_torque')),
+                                spring_stiffness=float(g('valve.spring_stiffness')),
+                                viscous_damping=float(g('valve.viscous_damping')))
+        suffixes = list(DEFAULT_K_MAX)
+        cam = CameraParams(width=int(g('camera_width')), height=int(g('camera_height')),
+                           fov_vertical_deg=float(g('camera_fov_vertical_deg')),
+                           min_range=float(g('depth_min_range')), max_range=float(g('depth_max_range')),
+                           depth_noise_std_1m=float(g('depth_noise_std_1m')), depth_dropout=float(g('depth_dropout')))
+        hand = HandParams(default_grip_force=float(g('hand.default_grip_force')),
+                          max_grip_force=float(g('hand.max_grip_force')), time_constant=float(g('hand.time_constant')),
+                          grasp_threshold=float(g('hand.grasp_threshold')),
+                          release_threshold=float(g('hand.release_threshold')),
+                          capture_distance=float(g('hand.capture_distance')),
+                          break_distance=float(g('hand.break_distance')))
+        walk = WalkerLimits(**{k: float(g(f'walk.{k}')) for k in (
+            'max_linear_velocity', 'max_linear_acceleration', 'max_angular_velocity', 'max_angular_acceleration',
+            'max_step_forward', 'max_step_lateral', 'max_step_rotate')})
+        self._default_valve = valve or ValveParams(
+            radius=float(g('valve.radius')), friction_torque=float(g('valve.friction_torque')),
+            spring_stiffness=float(g('valve.spring_stiffness')), viscous_damping=float(g('valve.viscous_damping')))
+        self._default_valve_xy = (float(g('valve.x')), float(g('valve.y')), float(g('valve.height')))
+        return WorldConfig(
+            physics_hz=float(g('physics_rate')), gui=bool(g('gui')), valve=valve, camera=cam, hand=hand, walker=walk,
+            robot_start=rs, seed=int(g('seed')),
+            k_min=float(g('impedance.k_min')), d_min=float(g('impedance.d_min')),
+            k_max={s: float(g(f'impedance.k_max.{s}')) for s in suffixes},
+            d_max={s: float(g(f'impedance.d_max.{s}')) for s in suffixes},
+            k_default={s: float(g(f'impedance.k_default.{s}')) for s in suffixes},
+            d_default={s: float(g(f'impedance.d_default.{s}')) for s in suffixes},
+            posture={j: float(g(f'initial_posture.{j}')) for j in TORQUE_JOINTS})
+
+    # ---------------------------------------------------------------------------------- loop
+    def _on_timer(self) -> None:
+        budget_end = time.monotonic() + 0.015      # leave the executor to other callbacks regularly
+        if self.mode == 'lockstep':
+            self._run_lockstep(budget_end)
+            return
+        rtf = float(self.get_parameter('real_time_factor').value)
+        now = time.monotonic()
+        target = math.inf if rtf <= 0.0 else self._sim_anchor + rtf * (now - self._wall_anchor)
+        chunk_t = self.paced_chunk * self.dt
+        if target - self.world.time > 0.25:        # fell behind: do not try to catch up forever
+            self.get_logger().warn(f'cannot keep real_time_factor {rtf:g}; running slower',
+                                   throttle_duration_sec=5.0)
+            self._wall_anchor, self._sim_anchor = now, self.world.time
+            target = self.world.time + chunk_t
+        while self.world.time + chunk_t <= target + 1e-12 and time.monotonic() < budget_end:
+            self._tick(self.paced_chunk)
+
+    def _run_lockstep(self, budget_end: float) -> None:
+        while time.monotonic() < budget_end:
+            if self._blocked():
+                return
+            self._tick(self.steps_per_tick)
+            self._wait_start = time.monotonic()
+
+    def _blocked(self) -> bool:
+        """Lockstep: is the last tick still unanswered by a matched controller?"""
+        if self._last_tick_ns is None:
+            return False
+        now = time.monotonic()
+        if now - self._pub_count_checked > 0.05 or self._pub_count == 0:
+            self._pub_count = self.sub_cmd.get_publisher_count()
+            self._pub_count_checked = now
+        if self._pub_count == 0 or self._last_cmd_ns >= self._last_tick_ns:
+            return False
+        timeout = float(self.get_parameter('lockstep_timeout').value)
+        if now - self._wait_start > timeout:
+            self.get_logger().warn(
+                f'lockstep: no JointImpedanceCommand stamped >= {self._last_tick_ns * 1e-9:.3f} s within '
+                f'{timeout:g} s wall; advancing anyway', throttle_duration_sec=2.0)
+            return False
+        return True
+
+    def _tick(self, n: int) -> None:
+        w = self.world
+        w.step(n)
+        self.ticks += 1
+        t = w.time
+        stamp = _stamp(t)
+        self._last_tick_ns = _ns(stamp)
+        self.pub_clock.publish(ClockMsg(clock=stamp))
+        self._publish_state(stamp)
+        if t + 1e-9 >= self._next['imu']:
+            self._next['imu'] = t + 1.0 / float(self.get_parameter('imu_rate').value)
+            self._publish_imu(stamp)
+        if t + 1e-9 >= self._next['gt']:
+            self._next['gt'] = t + 1.0 / float(self.get_parameter('ground_truth_rate').value)
+            self._publish_ground_truth(stamp)
+        if self.get_parameter('camera_enabled').value and t + 1e-9 >= self._next['cam']:
+            self._next['cam'] = t + 1.0 / float(self.get_parameter('camera_rate').value)
+            self._publish_camera(stamp)
+        for line in w.events:
+            self.get_logger().info(line)
+        w.events.clear()
+        for ev in w.step_events:
+            self._publish_status(stamp, ev.step_id, ev.status, ev.reason, ev.done)
+        w.step_events.clear()
+        if w.walker.busy and t + 1e-9 >= self._next['status']:
+            self._next['status'] = t + 1.0 / float(self.get_parameter('step_status_rate').value)
+            self._publish_status(stamp, w.walker.active.step_id, EXECUTING, '', w.walker.done())
+
+    # ------------------------------------------------------------------------------ publishers
+    def _publish_state(self, stamp: TimeMsg) -> None:
+        s = self.world.joint_state()
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.name = self._joint_names
+        msg.position = s.position.tolist()
+        msg.velocity = s.velocity.tolist()
+        msg.effort = s.effort.tolist()
+        self.pub_js.publish(msg)
+        for side in ('left', 'right'):
+            f = self.world.wrench(side)
+            wm = WrenchStamped()
+            wm.header.stamp = stamp
+            wm.header.frame_id = f'{side}_ft_sensor'
+            wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in f[:3])
+            wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x) for x in f[3:])
+            self.pub_wrench[side].publish(wm)
+
+    def _publish_imu(self, stamp: TimeMsg) -> None:
+        s = self.world.imu()
+        m = Imu()
+        m.header.stamp = stamp
+        m.header.frame_id = names.FRAME_BASE
+        m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(x) for x in s.orientation)
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(x) for x in s.angular_velocity)
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
+            float(x) for x in s.linear_acceleration)
+        self.pub_imu.publish(m)
+
+    def _publish_ground_truth(self, stamp: TimeMsg) -> None:
+        pos, quat = self.world.base_pose()
+        b = PoseStamped()
+        b.header.stamp = stamp
+        b.header.frame_id = names.FRAME_WORLD
+        b.pose.position.x, b.pose.position.y, b.pose.position.z = (float(x) for x in pos)
+        b.pose.orientation.x, b.pose.orientation.y, b.pose.orientation.z, b.pose.orientation.w = (
+            float(x) for x in quat)
+        self.pub_gt_base.publish(b)
+        v = ValveGroundTruth()
+        v.header.stamp = stamp
+        v.header.frame_id = names.FRAME_WORLD
+        valve = self.world.valve
+        v.present = valve is not None
+        if valve is not None:
+            v.pose.position.x, v.pose.position.y, v.pose.position.z = (float(x) for x in valve.position)
+            q = valve.quaternion()
+            v.pose.orientation.x, v.pose.orientation.y, v.pose.orientation.z, v.pose.orientation.w = (
+                float(x) for x in q)
+            v.radius = float(valve.params.radius)
+            v.angle = float(valve.angle)
+            v.velocity = float(valve.velocity)
+            v.friction_torque = float(valve.params.friction_torque)
+            v.spring_stiffness = float(valve.params.spring_stiffness)
+            v.viscous_damping = float(valve.params.viscous_damping)
+        self.pub_gt_valve.publish(v)
+
+    def _publish_camera(self, stamp: TimeMsg) -> None:
+        f = self.world.render_camera()
+        k = f.intrinsics
+        rgb = Image()
+        rgb.header.stamp = stamp
+        rgb.header.frame_id = names.FRAME_CAMERA
+        rgb.height, rgb.width, rgb.encoding, rgb.is_bigendian, rgb.step = k.height, k.width, 'rgb8', 0, 3 * k.width
+        rgb.data = f.rgb.tobytes()
+        depth = Image()
+        depth.header = rgb.header
+        depth.height, depth.width, depth.encoding, depth.is_bigendian, depth.step = (
+            k.height, k.width, '32FC1', 0, 4 * k.width)
+        depth.data = np.ascontiguousarray(f.depth, dtype='<f4').tobytes()
+        info = CameraInfo()
+        info.header = rgb.header
+        info.height, info.width = k.height, k.width
+        info.distortion_model = 'plumb_bob'
+        info.d = [0.0] * 5
+        info.k = [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]
+        info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        info.p = [k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        self.pub_rgb.publish(rgb)
+        self.pub_depth.publish(depth)
+        self.pub_info.publish(info)
+
+    def _publish_status(self, stamp: TimeMsg, step_id: int, status: int, reason: str,
+                        done: tuple[float, float, float]) -> None:
+        m = BaseStepStatus()
+        m.header.stamp = stamp
+        m.step_id = int(step_id)
+        m.status = int(status)
+        m.reason = reason
+        m.forward_done, m.lateral_done, m.rotate_done = (float(x) for x in done)
+        self.pub_status.publish(m)
+
+    # ------------------------------------------------------------------------------ inputs
+    def _on_cmd(self, msg: JointImpedanceCommand) -> None:
+        self._last_cmd_ns = max(self._last_cmd_ns, _ns(msg.header.stamp))   # any answer unblocks the tick
+        cmd = ImpedanceCommand(list(msg.name), np.asarray(msg.position, dtype=float),
+                               np.asarray(msg.velocity, dtype=float), np.asarray(msg.stiffness, dtype=float),
+                               np.asarray(msg.damping, dtype=float), np.asarray(msg.effort, dtype=float),
+                               _ns(msg.header.stamp) * 1e-9)
+        try:
+            rep = self.world.set_command(cmd)
+        except CommandRejected as exc:
+            self._rejected += 1
+            self.get_logger().warn(f'JointImpedanceCommand rejected ({exc.reason}); keeping the last good command '
+                                   f'[{self._rejected} rejected so far]', throttle_duration_sec=1.0)
+        else:
+            if rep.any():
+                self.get_logger().warn(
+                    f'JointImpedanceCommand clamped: stiffness {rep.stiffness_clamped}, damping '
+                    f'{rep.damping_clamped}, position {rep.position_clamped}', throttle_duration_sec=2.0)
+        if self.mode == 'lockstep':
+            self._run_lockstep(time.monotonic() + 0.015)
+
+    @property
+    def rejected_commands(self) -> int:
+        return self._rejected
+
+    def _on_hands(self, msg: SoftHandCommand) -> None:
+        vals = (msg.left_closure, msg.right_closure)
+        if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in vals) or not math.isfinite(msg.max_grip_force):
+            self.get_logger().warn(f'SoftHandCommand rejected: closures {vals} must be in [0, 1] and '
+                                   f'max_grip_force finite ({msg.max_grip_force})', throttle_duration_sec=1.0)
+            return
+        self.world.set_hands(msg.left_closure, msg.right_closure, msg.max_grip_force)
+
+    def _on_step(self, msg: BaseStep) -> None:
+        stamp = _stamp(self.world.time)
+        for ev in self.world.request_step(msg.step_id, msg.forward, msg.lateral, msg.rotate, msg.duration,
+                                          msg.stop):
+            if ev.reason:
+                self.get_logger().info(f'BaseStep {ev.step_id}: status {ev.status} ({ev.reason})')
+            self._publish_status(stamp, ev.step_id, ev.status, ev.reason, ev.done)
+        self._next['status'] = self.world.time
+
+    def _on_reset(self, req: ResetWorld.Request, res: ResetWorld.Response) -> ResetWorld.Response:
+        try:
+            start = (float(req.robot_start.x), float(req.robot_start.y), float(req.robot_start.theta))
+            if not all(math.isfinite(v) for v in start):
+                raise ValueError('robot_start is not finite')
+            valve = None
+            if not req.remove_valve:
+                base = ValveParams(**{**self._default_valve.__dict__})
+                base.position = self._default_valve_xy
+                if req.valve_radius > 0.0:
+                    base.radius = float(req.valve_radius)
+                for field_name in ('friction_torque', 'spring_stiffness', 'viscous_damping'):
+                    v = float(getattr(req, field_name))
+                    if v >= 0.0:
+                        setattr(base, field_name, v)
+                p, o = req.valve_pose.position, req.valve_pose.orientation
+                valve = valve_from_request(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]),
+                                           float(req.stand_height), start, base)
+                valve.validate()
+            if self.world.walker.busy:
+                a = self.world.walker.active
+                self._publish_status(_stamp(self.world.time), a.step_id, 4, 'world reset', self.world.walker.done())
+            self.world.reset(ResetOptions(robot_start=start, valve=valve, seed=int(req.seed)))
+            self._next = {k: self.world.time for k in self._next}
+            res.success = True
+            res.message = ('world reset: ' + (f'valve r={valve.radius:.3f} m at '
+                                              f'{tuple(round(x, 3) for x in valve.position)}' if valve else 'no valve')
+                           + f', robot at {start}, seed {req.seed}')
+            self.get_logger().info(res.message)
+        except (ValueError, ValveConfigError) as exc:
+            res.success = False
+            res.message = f'reset refused: {exc}'
+            self.get_logger().warn(res.message)
+        return res
+
+    def _on_set_valve(self, req: SetValveDynamics.Request, res: SetValveDynamics.Response):
+        try:
+            self.world.set_valve_dynamics(float(req.friction_torque), float(req.spring_stiffness),
+                                          float(req.viscous_damping))
+            p = self.world.valve.params
+            res.success = True
+            res.message = (f'valve friction {p.friction_torque:g} Nm, spring {p.spring_stiffness:g} Nm/rad, '
+                           f'damping {p.viscous_damping:g} Nm s/rad')
+        except (RuntimeError, ValueError) as exc:
+            res.success = False
+            res.message = str(exc)
+            self.get_logger().warn(f'set_valve_dynamics refused: {exc}')
+        return res
+
+    def destroy_node(self) -> None:
+        try:
+            self.world.close()
+        finally:
+            super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = SimNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,170 @@
+"""sim_node over ROS: lockstep determinism, bad commands, reset, base steps, camera topics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+
+from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand, ValveGroundTruth
+from coman_valve_msgs.srv import ResetWorld
+from coman_valve_ros import names
+from coman_valve_ros.nodes.sim_node import SimNode
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+
+
+def _sim(ros, camera: bool = False, **params) -> SimNode:
+    overrides = [Parameter('clock_mode', value='lockstep'), Parameter('camera_enabled', value=camera)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(SimNode(context=ros.context, parameter_overrides=overrides))
+
+
+def _run_controlled(ros, n_ticks: int) -> np.ndarray:
+    """Lockstep with an in-process controller answering every tick; returns the joint trajectory."""
+    sim = _sim(ros)
+    ctl = ros.make_node('test_controller')
+    pub = ctl.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+    traj: list[list[float]] = []
+
+    def on_js(msg: JointState) -> None:
+        traj.append(list(msg.position) + list(msg.velocity))
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        cmd = JointImpedanceCommand()
+        cmd.header.stamp = msg.header.stamp            # answer exactly this tick
+        cmd.name = ['LElbj', 'RShSag']
+        cmd.position = [-1.0 + 0.4 * math.sin(2 * math.pi * 2.0 * t), -0.3 - 0.3 * math.sin(2 * math.pi * t)]
+        cmd.velocity = [0.0, 0.0]
+        cmd.stiffness = [120.0, 200.0]
+        cmd.damping = [2.0, 3.0]
+        cmd.effort = [0.0, 0.0]
+        pub.publish(cmd)
+
+    ctl.create_subscription(JointState, names.JOINT_STATES, on_js, 50)
+    ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'controller matched')
+    ros.wait_until(lambda: len(traj) >= n_ticks, 60.0, f'{n_ticks} lockstep ticks')
+    # Lockstep really waited for the controller: every tick was answered, none skipped by timeout.
+    assert sim.ticks <= len(traj) + 2
+    return np.array(traj[:n_ticks])
+
+
+def test_lockstep_runs_are_bit_identical(ros):
+    a = _run_controlled(ros, 150)
+    ros.shutdown()
+    from coman_valve_ros.testing.ros_harness import RosHarness
+    ros2 = RosHarness.create()
+    try:
+        b = _run_controlled(ros2, 150)
+    finally:
+        ros2.shutdown()
+    assert a.shape == b.shape
+    assert np.array_equal(a, b)
+    moved = np.ptp(a[:, names.ROBOT_JOINTS.index('LElbj')])
+    assert moved > 0.05                    # the commands really drove the arm
+
+
+def test_alone_free_runs_and_publishes_contract(ros):
+    sim = _sim(ros)
+    js = ros.collect(JointState, names.JOINT_STATES)
+    clock = ros.collect(Clock, names.CLOCK)
+    gt = ros.collect(ValveGroundTruth, names.GROUND_TRUTH_VALVE)
+    ros.wait_for_messages(js, 50, 20.0, 'joint_states')
+    ros.wait_for_messages(gt, 1, 10.0, 'valve ground truth')
+    m = js[-1]
+    assert list(m.name) == [*names.ROBOT_JOINTS, 'LSoftHandSynergy', 'RSoftHandSynergy']
+    assert len(m.position) == len(m.velocity) == len(m.effort) == 33
+    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in js[:20]]
+    ticks = np.diff(stamps) / 0.005                     # lockstep: joint_states once per 5 ms tick
+    assert np.allclose(ticks, np.round(ticks)) and np.all(ticks >= 1)   # (free-run: slow readers drop some)
+    assert clock and clock[-1].clock.sec * 1e9 + clock[-1].clock.nanosec > 0
+    assert gt[-1].present and abs(gt[-1].radius - 0.15) < 1e-9
+    del sim
+
+
+def test_bad_commands_rejected_last_good_kept(ros):
+    sim = _sim(ros)
+    node = ros.make_node('bad_cmd_sender')
+    pub = node.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+    ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'matched')
+
+    def send(names_, pos, k):
+        c = JointImpedanceCommand()
+        c.header.stamp.sec = 10_000          # far in the future: never blocks the lockstep
+        c.name, c.position, c.stiffness = names_, pos, k
+        pub.publish(c)
+
+    send(['LElbj'], [-0.7], [150.0])
+    ros.wait_until(lambda: abs(sim.world.controller.q_d[sim.world.controller.index['LElbj']] + 0.7) < 1e-12,
+                   5.0, 'good command applied')
+    good = sim.world.controller.q_d.copy()
+    send(['LElbj'], [float('nan')], [150.0])
+    send(['LElbow'], [-0.2], [150.0])
+    send(['LElbj', 'RElbj'], [-0.2], [150.0, 150.0])
+    ros.wait_until(lambda: sim.rejected_commands >= 3, 5.0, '3 rejections')
+    np.testing.assert_array_equal(sim.world.controller.q_d, good)
+
+
+def test_reset_places_valve_and_robot_and_base_step_walks(ros):
+    sim = _sim(ros)
+    node = ros.make_node('reset_client')
+    cli = node.create_client(ResetWorld, names.SIM_RESET)
+    req = ResetWorld.Request()
+    req.robot_start.x, req.robot_start.y, req.robot_start.theta = 1.0, 2.0, 0.5
+    req.valve_pose.position.x, req.valve_pose.position.y = 1.0 + 0.6 * math.cos(0.5), 2.0 + 0.6 * math.sin(0.5)
+    req.stand_height = 0.8
+    req.valve_radius = 0.12
+    req.friction_torque = 1.0
+    req.spring_stiffness = req.viscous_damping = -1.0
+    res = ros.call_service(cli, req, 10.0)
+    assert res.success, res.message
+    v = sim.world.valve
+    assert abs(v.params.radius - 0.12) < 1e-12 and abs(v.position[2] - 0.8) < 1e-12
+    assert abs(v.params.friction_torque - 1.0) < 1e-12
+    np.testing.assert_allclose(v.rotation[:2, 2], [-math.cos(0.5), -math.sin(0.5)], atol=1e-9)  # faces robot
+    bad = ResetWorld.Request()
+    bad.valve_radius = 0.5
+    assert not ros.call_service(cli, bad, 10.0).success
+
+    status = ros.collect(BaseStepStatus, names.BASE_STEP_STATUS)
+    base = ros.collect(PoseStamped, names.GROUND_TRUTH_BASE)
+    pub = node.create_publisher(BaseStep, names.BASE_STEP, 10)
+    ros.wait_until(lambda: pub.get_subscription_count() > 0, 5.0, 'sim subscribed to steps')
+    step = BaseStep()
+    step.step_id, step.forward, step.lateral, step.rotate, step.duration = 7, 0.2, 0.05, 0.1, 1.0
+    pub.publish(step)
+    ros.wait_until(lambda: any(s.status == BaseStepStatus.DONE for s in status), 30.0, 'step DONE')
+    codes = [s.status for s in status if s.step_id == 7]
+    assert codes[0] == BaseStepStatus.ACCEPTED and BaseStepStatus.EXECUTING in codes
+    done = [s for s in status if s.status == BaseStepStatus.DONE][0]
+    assert (done.forward_done, done.lateral_done, done.rotate_done) == pytest.approx((0.2, 0.05, 0.1))
+    ros.wait_until(lambda: base and base[-1].header.stamp.sec * 1e9 + base[-1].header.stamp.nanosec
+                   > done.header.stamp.sec * 1e9 + done.header.stamp.nanosec, 10.0, 'base pose after step')
+    p = base[-1].pose.position
+    c, s = math.cos(0.5), math.sin(0.5)
+    assert (p.x, p.y) == pytest.approx((1.0 + c * 0.2 - s * 0.05, 2.0 + s * 0.2 + c * 0.05), abs=1e-6)
+    too_big = BaseStep()
+    too_big.step_id, too_big.forward = 8, 3.0
+    pub.publish(too_big)
+    ros.wait_until(lambda: any(s.step_id == 8 for s in status), 10.0, 'step 8 answered')
+    assert [s.status for s in status if s.step_id == 8] == [BaseStepStatus.REJECTED]
+
+
+def test_camera_topics_share_stamp_and_intrinsics(ros):
+    _sim(ros, camera=True)
+    rgb = ros.collect(Image, names.CAMERA_COLOR, qos_profile_sensor_data)
+    depth = ros.collect(Image, names.CAMERA_DEPTH, qos_profile_sensor_data)
+    info = ros.collect(CameraInfo, names.CAMERA_INFO, qos_profile_sensor_data)
+    ros.wait_until(lambda: rgb and depth and info and {m.header.stamp.nanosec for m in rgb}
+                   & {m.header.stamp.nanosec for m in depth} & {m.header.stamp.nanosec for m in info},
+                   30.0, 'a camera triple with one stamp')
+    m = rgb[-1]
+    assert m.encoding == 'rgb8' and m.width == 320 and m.height == 240 and len(m.data) == 320 * 240 * 3
+    d = depth[-1]
+    assert d.encoding == '32FC1' and len(d.data) == 320 * 240 * 4
+    k = info[-1]
+    assert k.k[0] == pytest.approx(120.0 / math.tan(math.radians(22.5))) and k.k[2] == 160.0
+    arr = np.frombuffer(bytes(d.data), dtype='<f4')
+    assert np.isfinite(arr).mean() > 0.3
