@@ -22,7 +22,7 @@ perception_node:
     depth_noise_a: 0.001          # [m]   expected depth noise sigma(z) = a + b z^2 (scales the bands)
     depth_noise_b: 0.0015         # [1/m]
     # --- fit ---
-    max_points: 2000              # depth points fitted per candidate (random subsample)
+    max_points: 1500              # depth points fitted per candidate (random subsample)
     plane_iterations: 120         # RANSAC hypotheses
     circle_iterations: 120
     refine_iterations: 10         # Gauss-Newton iterations per robust pass (Huber, then Tukey)

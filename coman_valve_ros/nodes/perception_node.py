@@ -159,6 +159,7 @@ class PerceptionNode(Node):
         self._published_confirmed = 0
         self.last_detection = None           # the latest Detection (for tests and tools)
         self._pose_source: CameraPoseSource | None = None
+        self._joints: JointState | None = None
         self._pose_error = ''
         try:
             self._pose_source = CameraPoseSource(self.get_parameter('urdf_path').value or None)
@@ -234,12 +235,18 @@ class PerceptionNode(Node):
         self._camera = cam
 
     def _on_joints(self, msg: JointState) -> None:
-        if self._pose_source is None or len(msg.name) != len(msg.position):
-            return
-        try:
-            self._pose_source.update(dict(zip(msg.name, msg.position)))
-        except Exception as exc:  # noqa: BLE001 - NaN joint values: keep the last pose, report
-            self._note('bad_joint_states', str(exc))
+        # 500 Hz: only keep the latest; the model is evaluated once per processed frame.
+        self._joints = msg
+
+    def _camera_pose(self) -> np.ndarray:
+        """T_torso_camera at the latest joint state (rigid in our URDF; kept general)."""
+        msg, self._joints = self._joints, None
+        if msg is not None and len(msg.name) == len(msg.position):
+            try:
+                self._pose_source.update(dict(zip(msg.name, msg.position)))
+            except Exception as exc:  # noqa: BLE001 - NaN joint values: keep the last pose, report
+                self._note('bad_joint_states', str(exc))
+        return self._pose_source.pose()
 
     def _on_colour(self, msg: Image) -> None:
         self._pair(msg, self._colour, self._depth, colour_first=True)
@@ -280,7 +287,7 @@ class PerceptionNode(Node):
             self._note('bad_image', str(exc))
             self._publish(colour, None, None)
             return
-        t_torso_camera = self._pose_source.pose()
+        t_torso_camera = self._camera_pose()
         det = self.detector.detect(rgb, dep, self._camera, t_torso_camera)
         self.last_detection = det
         state = self.tracker.update(det.estimate)

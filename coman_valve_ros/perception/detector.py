@@ -56,7 +56,7 @@ class DetectorParams:
     max_range: float = 4.0
     depth_noise_a: float = 0.001
     depth_noise_b: float = 0.0015
-    max_points: int = 2000
+    max_points: int = 1500
     plane_iterations: int = 120
     circle_iterations: int = 120
     refine_iterations: int = 10

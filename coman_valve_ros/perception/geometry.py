@@ -78,10 +78,12 @@ def transform_points(t_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
 
 def orthonormal_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors completing unit ``axis`` to an orthonormal basis (any rotation about it)."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(axis, e1)
+    x, y, z = float(axis[0]), float(axis[1]), float(axis[2])
+    # axis x helper, with helper = x-axis (or y-axis when axis is close to x); written out (np.cross is slow
+    # for single vectors and this runs in every Gauss-Newton iteration).
+    e1 = np.array([0.0, z, -y]) if abs(x) < 0.9 else np.array([-z, 0.0, x])
+    e1 /= np.sqrt(e1 @ e1)
+    return e1, np.array([y * e1[2] - z * e1[1], z * e1[0] - x * e1[2], x * e1[1] - y * e1[0]])
 
 
 def valve_frame_rotation(axis: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:

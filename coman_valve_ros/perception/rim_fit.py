@@ -209,19 +209,19 @@ def _torus_terms(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
 
 
 def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float,
-                 params: RimFitParams, loss: str = 'huber',
-                 visible: bool = False) -> tuple[np.ndarray, np.ndarray, float, float]:
+                 params: RimFitParams, loss: str = 'huber', visible: bool = False,
+                 iterations: int = 0) -> tuple[np.ndarray, np.ndarray, float, float]:
     """IRLS Gauss-Newton of the torus model over (centre, axis direction, R).
 
     loss 'huber' (convex, for the first pass from the RANSAC guess) or 'tukey' (redescending: points beyond
     tukey_k robust scales get zero weight, e.g. the spokes where they join the rim); visible: residual model
-    (see ``_torus_terms``). The axis is updated on its tangent plane (2 parameters), so it stays a unit vector.
+    (see ``_torus_terms``); iterations: cap (0 = params.refine_iterations). The axis is updated on its tangent plane (2 parameters), so it stays a unit vector.
     Returns (centre, axis, radius, robust scale [m]).
     """
     r_t = params.tube_radius
     center, axis = center.astype(float).copy(), axis / np.linalg.norm(axis)
     scale = params.min_scale
-    for _ in range(params.refine_iterations):
+    for _ in range(iterations or params.refine_iterations):
         d, g1, g2, h, rho, q, v_hat = _torus_terms(points, center, axis, radius, r_t, visible)
         scale = max(params.min_scale, 1.4826 * float(np.median(np.abs(d - np.median(d)))))
         if loss == 'huber':
@@ -291,7 +291,9 @@ def fit_rim(points: np.ndarray, params: RimFitParams, rng: np.random.Generator) 
     gate = np.abs(d0) < (r_t + params.circle_threshold + params.plane_threshold)
     if gate.sum() < 10:
         raise RimFitRejected('circle_fit_failed', 'too few points near the RANSAC circle', near=int(gate.sum()))
-    center, axis, radius, _ = refine_torus(points[gate], center0, normal, radius, params, 'huber')
+    # The convex first pass only has to bring the RANSAC guess into the redescending pass's basin.
+    center, axis, radius, _ = refine_torus(points[gate], center0, normal, radius, params, 'huber',
+                                           iterations=min(4, params.refine_iterations))
     center, axis, radius, _ = refine_torus(points[gate], center, axis, radius, params, 'tukey',
                                            params.visible_residual)
     if axis @ center > 0.0:
