@@ -77,8 +77,8 @@ def make_bag(ts, path: Path, with_impedance: bool = True) -> Path:  # noqa: ANN0
 def test_all_figures(ts, tmp_path: Path) -> None:  # noqa: ANN001
     bag = make_bag(ts, tmp_path / 'bag')
     report = plot_bag_report(bag, tmp_path / 'plots')
-    assert [p.name for p in report.paths] == ['fig7_wrist_forces_rotate.png', 'fig8_stiffness_left.png',
-                                              'fig9_stiffness_right.png', 'valve_angle.png']
+    assert [p.name for p in report.paths] == ['fig7_wrist_forces_rotate.png', 'fig8_stiffness_right.png',
+                                              'fig9_stiffness_left.png', 'valve_angle.png']
     assert report.missing == []
     assert report.counts[names.IMPEDANCE_STATE] == 300
     ((start, end),) = report.rotate_windows

@@ -2,6 +2,7 @@
 clear error (file + offset) for a damaged bag unless --recover."""
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import threading
@@ -15,6 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from coman_valve_ros import names
 from coman_valve_ros.recording import Recorder, RecorderOptions, make_qos
+from coman_valve_ros.testing.ros_harness import WaitTimeout
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -68,13 +70,14 @@ def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:  # noqa:
     node.create_subscription(JointState, names.JOINT_STATES,
                              lambda m: got.append((time.monotonic(), m)), QoSProfile(depth=1000))
     status = ros.collect(String, STATUS, QoSProfile(depth=10))
-    proc = run_replay(str(bag), '--rate', '4', '--delay', '1.5')
+    proc = run_replay(str(bag), '--rate', '4', '--delay', '0.5', '--wait-for-subscribers', '20')
     try:
         ros.wait_until(lambda: len(got) >= N or proc.poll() is not None, 30.0, 'replayed messages')
-        ros.wait_until(lambda: len(got) >= N, 5.0, f'{N} messages (got {len(got)})')
+        with contextlib.suppress(WaitTimeout):  # the last samples may still be in flight
+            ros.wait_until(lambda: len(got) >= N, 3.0)
     finally:
         code, err = finish(proc)
-    assert code == 0, err
+    assert code == 0 and len(got) == N, (len(got), err)
     assert [m.position[0] for _, m in got] == [float(i) for i in range(N)]  # count, order, content
     assert [m.header.stamp.sec for _, m in got] == list(range(N))
     span = got[-1][0] - got[0][0]
@@ -85,8 +88,8 @@ def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:  # noqa:
 def test_replay_topic_filter_and_start_offset(ros, bag: Path) -> None:  # noqa: ANN001
     got = ros.collect(JointState, names.JOINT_STATES, QoSProfile(depth=1000))
     status = ros.collect(String, STATUS, QoSProfile(depth=10))
-    proc = run_replay(str(bag / 'bag_0.mcap'), '--rate', '10', '--delay', '1.5', '--start-offset', '1.0',
-                      '--topics', names.JOINT_STATES)
+    proc = run_replay(str(bag / 'bag_0.mcap'), '--rate', '10', '--delay', '0.5', '--start-offset', '1.0',
+                      '--topics', names.JOINT_STATES, '--wait-for-subscribers', '20')
     try:
         ros.wait_until(lambda: proc.poll() is not None, 30.0, 'replay to finish')
         ros.spin_for(0.3)
@@ -121,7 +124,9 @@ def test_python_api_loop_and_clock(ros, bag: Path) -> None:  # noqa: ANN001
     stop = threading.Event()
     result: dict = {}
     worker = threading.Thread(target=lambda: result.update(stats=replay_bag(
-        bag, node, rate=8.0, loop=True, clock=True, clock_rate=50.0, delay=0.5, stop=stop)))
+        bag, node, rate=8.0, loop=True, clock=True, clock_rate=50.0, delay=0.3, wait_for_subscribers=10.0,
+        topics=[names.JOINT_STATES],
+        stop=stop)))
     worker.start()
     try:
         ros.wait_until(lambda: len(got) >= 2 * N, 20.0, 'two passes of the bag')

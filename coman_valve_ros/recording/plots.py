@@ -6,9 +6,9 @@ bag recorded by the project can be plotted without a ROS installation. Produced 
 - ``fig7_wrist_forces_rotate.png``: wrist forces of both hands (/coman/wrist/{left,right}/wrench, in
   the F/T sensor frames [N]) and the update law's ``e_x`` [mm] and ``k_x_d`` [N/m] (Eq. 6, from
   /coman/impedance/state) during phase 'rotate' (whole run, marked as such, if no 'rotate' was seen).
-- ``fig8_stiffness_left.png``, ``fig9_stiffness_right.png``: desired vs realized translational
-  stiffness diagonal k_xx, k_yy, k_zz [N/m] of each arm (ArmImpedance.desired/realized_stiffness,
-  6x6 row-major, in ArmImpedance.frame_id).
+- ``fig8_stiffness_right.png``, ``fig9_stiffness_left.png`` (the paper's order): desired (blue, dashed)
+  vs realized (red, solid) translational stiffness diagonal k_xx, k_yy, k_zz [N/m] of each arm
+  (ArmImpedance.desired/realized_stiffness, 6x6 row-major, in ArmImpedance.frame_id), Rotate shaded.
 - ``valve_angle.png``: valve angle [deg] from /coman/sim/ground_truth/valve.
 
 Whatever a figure needs and the bag lacks is listed in :attr:`PlotReport.missing` (and no file is
@@ -184,7 +184,8 @@ def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
         report.missing.append(f'Figs. 8-9: {names.IMPEDANCE_STATE} not in bag')
     else:
         t_imp = np.asarray(imp.t)
-        for fig_no, side, d_idx, r_idx, f_idx in ((8, 'left', 3, 4, 7), (9, 'right', 5, 6, 8)):
+        # Paper: Fig. 8 = right arm (Sigma_R), Fig. 9 = left arm; desired blue dashed, realized red solid.
+        for fig_no, side, d_idx, r_idx, f_idx in ((8, 'right', 5, 6, 8), (9, 'left', 3, 4, 7)):
             desired = np.array([v[d_idx] for v in imp.v])
             realized = np.array([v[r_idx] for v in imp.v])
             frames = sorted({v[f_idx] for v in imp.v if v[f_idx]})
@@ -192,8 +193,8 @@ def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
             axes[0].set_title(f'Fig. {fig_no}: {side} arm translational stiffness '
                               f'(frame {", ".join(frames) or "?"})')
             for k, axis in enumerate('xyz'):
-                axes[k].plot(t_imp, desired[:, k], '--', label='desired')
-                axes[k].plot(t_imp, realized[:, k], '-', label='realized')
+                axes[k].plot(t_imp, desired[:, k], 'b--', label='desired')
+                axes[k].plot(t_imp, realized[:, k], 'r-', label='realized')
                 for a, b in windows:
                     axes[k].axvspan(a, b, color='0.9', zorder=0)
                 axes[k].set_ylabel(f'k_{axis}{axis} [N/m]')

@@ -3,7 +3,7 @@
 Usage::
 
     bag_replay BAG [--rate R] [--start-offset S] [--topics T [T ...]] [--loop] [--clock [HZ]]
-               [--recover] [--delay SEC]
+               [--recover] [--delay SEC] [--wait-for-subscribers SEC]
 
 ``BAG`` is a bag directory (rosbag2 layout) or an ``.mcap`` file. Messages are published serialised
 (no deserialisation) in file order (= recording order), at ``t_wall = start + (t_log - t_first -
@@ -85,13 +85,15 @@ def _sleep_until(target: float, stop: threading.Event, tick: Any) -> None:
 def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: float = 0.0,
                topics: Sequence[str] | None = None, loop: bool = False, clock: bool = False,
                clock_rate: float = 100.0, recover: bool = False, delay: float = 0.5,
-               stop: threading.Event | None = None, log: Any = None) -> ReplayStats:
+               wait_for_subscribers: float = 0.0, stop: threading.Event | None = None,
+               log: Any = None) -> ReplayStats:
     """Publish the bag's messages from ``node`` (an rclpy Node) with the recorded timing.
 
     rate: time scale (2.0 = twice as fast) [-]; start_offset: bag time skipped at the start [s];
     topics: only these topics (None = all); loop: repeat until ``stop`` is set; clock: publish /clock
     with bag time at ``clock_rate`` [Hz]; recover: replay the readable part of a damaged bag instead of
-    raising :class:`BagCorruptError`; delay: wait after creating publishers so subscribers match [s].
+    raising :class:`BagCorruptError`; delay: wait after creating publishers so subscribers match [s];
+    wait_for_subscribers: first wait up to this long until every publisher has a subscriber [s].
     """
     from rosgraph_msgs.msg import Clock
 
@@ -115,9 +117,14 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
         wanted = {t: i for t, i in wanted.items() if t in set(topics)}
     if clock:
         wanted.pop(names.CLOCK, None)  # we are the clock now
-    publishers = {name: node.create_publisher(_message_class(t.type_name), name,
-                                              publisher_qos(t.offered_qos))
-                  for name, t in wanted.items()}
+    publishers = {}
+    for name, topic in wanted.items():
+        try:
+            msg_class = _message_class(topic.type_name)
+        except ReplayError as err:
+            log(f'bag_replay: WARNING: {name} not replayed: {err}')
+            continue
+        publishers[name] = node.create_publisher(msg_class, name, publisher_qos(topic.offered_qos))
     clock_pub = node.create_publisher(Clock, names.CLOCK, 10) if clock else None
     stats = ReplayStats(counts=dict.fromkeys(publishers, 0))
     if info.start_ns is None or not publishers:
@@ -125,6 +132,14 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
         return stats
     t_first = info.start_ns + int(start_offset * 1e9)
     started = time.monotonic()
+    if wait_for_subscribers > 0.0:
+        deadline = started + wait_for_subscribers
+        while not stop.is_set() and time.monotonic() < deadline and any(
+                p.get_subscription_count() == 0 for p in publishers.values()):
+            stop.wait(0.02)
+        lonely = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
+        if lonely:
+            log(f'bag_replay: no subscriber after {wait_for_subscribers:.1f} s for {lonely}; going on')
     stop.wait(max(0.0, delay))
 
     while not stop.is_set():
@@ -180,15 +195,39 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--recover', action='store_true', help='replay the readable part of a damaged bag')
     parser.add_argument('--delay', type=float, default=0.5,
                         help='wait after creating publishers, for subscribers to match [s]')
+    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SEC',
+                        help='before the delay, wait up to SEC until every topic has a subscriber')
     return parser
 
 
-def main(args: list[str] | None = None) -> None:
-    import rclpy
-    from rclpy.utilities import remove_ros_args
+def _ros_free_args(argv: list[str]) -> list[str]:
+    """``argv`` without a ``--ros-args ... [--]`` section (rclpy not imported yet)."""
+    out, inside = [], False
+    for arg in argv:
+        if arg == '--ros-args':
+            inside = True
+        elif inside and arg == '--':
+            inside = False
+        elif not inside:
+            out.append(arg)
+    return out
 
+
+def main(args: list[str] | None = None) -> None:
     argv = sys.argv[1:] if args is None else args
-    options = build_parser().parse_args(remove_ros_args(['bag_replay', *argv])[1:])
+    options = build_parser().parse_args(_ros_free_args(argv))
+    if not options.recover:  # fail fast, before starting ROS, on a damaged or missing bag
+        try:
+            BagReader(options.bag).summary()
+        except BagCorruptError as err:
+            print(f'bag_replay: ERROR: {err}\n  (use --recover to replay the readable part)',
+                  file=sys.stderr)
+            sys.exit(2)
+        except BagError as err:
+            print(f'bag_replay: ERROR: {err}', file=sys.stderr)
+            sys.exit(2)
+    import rclpy
+
     rclpy.init(args=['bag_replay', *argv])
     node = rclpy.create_node('bag_replay')
     stop = threading.Event()
@@ -197,7 +236,8 @@ def main(args: list[str] | None = None) -> None:
         stats = replay_bag(options.bag, node, rate=options.rate, start_offset=options.start_offset,
                            topics=options.topics, loop=options.loop, clock=options.clock is not None,
                            clock_rate=options.clock or 100.0, recover=options.recover,
-                           delay=options.delay, stop=stop)
+                           delay=options.delay, wait_for_subscribers=options.wait_for_subscribers,
+                           stop=stop)
         print(f'bag_replay: published {stats.published} messages {stats.counts} in '
               f'{stats.wall_time:.2f} s ({stats.loops} pass(es))', file=sys.stderr)
         for problem in stats.problems:
