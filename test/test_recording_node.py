@@ -42,6 +42,7 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
     imp_pub = pub_node.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, 10)
     img_pub = pub_node.create_publisher(Image, names.CAMERA_COLOR, 10)
     gt_pub = pub_node.create_publisher(ValveGroundTruth, names.GROUND_TRUTH_VALVE, 10)  # excluded
+    hidden_pub = pub_node.create_publisher(String, '/coman/walk/_action/status_x', 10)  # hidden: skipped
 
     rec = recorder(ros, tmp_path)
     expected = {names.MANIPULATION_STATE, names.JOINT_STATES, names.WRIST_WRENCH['left'],
@@ -60,6 +61,7 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
         if i % 4 == 0:
             gt_pub.publish(ValveGroundTruth(angle=0.1 * i))
         late_pub.publish(String(data=f'late {i}'))
+        hidden_pub.publish(String(data='hidden'))
         ros.spin_for(0.02)
     for i in range(10):  # 10 Hz camera for 1 s, rate-limited to 5 Hz
         img_pub.publish(Image(height=2, width=2, encoding='rgb8', step=6, data=bytes(range(12))))
@@ -79,6 +81,7 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
     assert 18 <= counts[names.WRIST_WRENCH['left']] <= 20  # best effort: localhost rarely drops
     assert 4 <= counts[names.CAMERA_COLOR] <= 6, counts  # 10 Hz -> 5 Hz
     assert names.GROUND_TRUTH_VALVE not in counts and '/rosout' not in counts
+    assert not any('_action' in t for t in counts)
 
     bag = tmp_path / 'run'
     mcap_file = bag / 'run_0.mcap'

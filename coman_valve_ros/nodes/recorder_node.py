@@ -78,6 +78,9 @@ class RecorderNode(Node):
         self._declare('fsync', False, 'fsync at every flush (survive power loss)', read_only=True)
         self._declare('discovery_period', 0.5, 'graph polling period for new topics [s]', read_only=True)
         self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True)
+        self._declare('include_hidden_topics', False, 'also record hidden topics (a name part starting '
+                      'with "_", e.g. action feedback/status), like rosbag2 --include-hidden-topics',
+                      read_only=True)
 
         p = self.get_parameter
         try:
@@ -90,6 +93,7 @@ class RecorderNode(Node):
         except (PatternError, RecorderError) as err:
             raise ValueError(f'recorder_node: bad parameter: {err}') from err
         self._queue_depth = int(p('queue_depth').value)
+        self._hidden = bool(p('include_hidden_topics').value)
         self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or default_run_name(),
                                         options)
         self._subs: dict[str, Any] = {}
@@ -140,6 +144,8 @@ class RecorderNode(Node):
             return
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or (topic not in self._subs and not self._filter.matches(topic)):
+                continue
+            if not self._hidden and any(part.startswith('_') for part in topic.split('/')):
                 continue
             publishers = [i for i in self.get_publishers_info_by_topic(topic)
                           if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
