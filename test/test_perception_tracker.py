@@ -41,9 +41,18 @@ def test_misses_decay_then_drop():
     full = tr.update(est()).confidence
     s1 = tr.update(None)
     s2 = tr.update(None)
-    assert s1.confirmed and s1.missed == 1 and 0.0 < s2.confidence < s1.confidence < full
+    assert not s1.confirmed and s1.missed == 1 and 0.0 < s2.confidence < s1.confidence <= 0.5 < full
     s3 = tr.update(None)
     assert s3.estimate is None and s3.confidence == 0.0 and not s3.confirmed
+
+
+def test_detection_after_a_miss_continues_the_track():
+    tr = ValveTracker(TrackerParams(confirm_detections=2, max_missed=2))
+    tr.update(est())
+    tr.update(est())
+    assert not tr.update(None).confirmed
+    s = tr.update(est())
+    assert s.confirmed and s.detections == 3 and s.missed == 0
 
 
 def test_no_detection_ever_is_no_track():

@@ -3,7 +3,9 @@
 Pure numpy. A detection is *consistent* with the track when its centre, axis and radius are within the
 configured tolerances of the filtered estimate. An inconsistent detection restarts the track from it (the
 count goes back to 1), so a valve that jumps (another valve, a reset) is confirmed again only after N frames.
-Frames without a detection are misses; after ``max_missed`` consecutive misses the track is dropped.
+Frames without a detection are misses: the held estimate is reported unconfirmed with decaying confidence,
+and after ``max_missed`` consecutive misses the track is dropped; a detection consistent with a live track
+continues its count (confirmed again at once).
 Positions are in ``torso``: when the robot walks, the valve moves in this frame, which the smoothing follows
 with a lag of about (1 - alpha) / alpha frames.
 """
@@ -93,7 +95,9 @@ class ValveTracker:
             return TrackState(None, 0, False, 0, 0.0)
         progress = min(1.0, self._count / p.confirm_detections)
         fresh = 1.0 - self._missed / (p.max_missed + 1)
-        confirmed = self._count >= p.confirm_detections
+        # Confirmed only when seen in this frame too: a valve that vanished is never reported as confirmed;
+        # the track itself survives a few misses, so one bad frame does not restart the count.
+        confirmed = self._count >= p.confirm_detections and self._missed == 0
         # Unconfirmed tracks never report more than 0.5, so "high confidence" always implies confirmation.
         conf = self._quality * fresh * (progress if confirmed else 0.5 * progress)
         return TrackState(self._est, self._count, confirmed, self._missed, float(np.clip(conf, 0.0, 1.0)))
