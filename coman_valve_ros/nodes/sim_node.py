@@ -25,6 +25,7 @@ The sim owns time: its own timer runs on the steady (wall) clock whatever use_si
 """
 from __future__ import annotations
 
+import array
 import math
 import time
 from typing import Any
@@ -134,6 +135,12 @@ def _stamp(t: float) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def _darray(values: np.ndarray) -> array.array:
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
 def _ns(stamp: TimeMsg) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -154,6 +161,11 @@ class SimNode(Node):
         self.steps_per_tick = int(g('steps_per_tick').value)
         self.paced_chunk = max(1, int(round(self.physics_hz / float(g('joint_states_rate').value))))
         self._joint_names = list(self.world.joint_state().names)
+        self._js_msg = JointState(name=self._joint_names)
+        self._wrench_msg = {}
+        for side in ('left', 'right'):
+            self._wrench_msg[side] = WrenchStamped()
+            self._wrench_msg[side].header.frame_id = f'{side}_ft_sensor'
 
         self.pub_js = self.create_publisher(JointState, names.JOINT_STATES, RELIABLE)
         self.pub_clock = self.create_publisher(ClockMsg, names.CLOCK, RELIABLE)
@@ -174,6 +186,11 @@ class SimNode(Node):
         self.create_service(SetValveDynamics, names.SIM_SET_VALVE_DYNAMICS, self._on_set_valve)
 
         self._next = {'imu': 0.0, 'gt': 0.0, 'cam': 0.0, 'status': 0.0}
+        # Rates are read-only parameters: cache the periods (get_parameter in the 1 kHz loop costs).
+        self._period = {'imu': 1.0 / float(g('imu_rate').value), 'gt': 1.0 / float(g('ground_truth_rate').value),
+                        'cam': 1.0 / float(g('camera_rate').value),
+                        'status': 1.0 / float(g('step_status_rate').value)}
+        self._camera_on = bool(g('camera_enabled').value)
         self._last_tick_ns: int | None = None
         self._last_cmd_ns = -1
         self._wait_start = 0.0
@@ -182,6 +199,7 @@ class SimNode(Node):
         self._wall_anchor = time.monotonic()
         self._sim_anchor = self.world.time
         self._rejected = 0
+        self._warned: dict[str, float] = {}
         self.ticks = 0
         # The sim owns time: its loop runs on the steady clock, never on /clock.
         self._timer = self.create_timer(0.001, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -233,7 +251,9 @@ class SimNode(Node):
 
     def _apply_runtime(self, name: str, value: Any) -> None:
         cam = self.world.config.camera
-        if name == 'clock_mode':
+        if name == 'camera_enabled':
+            self._camera_on = bool(value)
+        elif name == 'clock_mode':
             self.mode = value
             self._last_tick_ns = None
         elif name == 'real_time_factor':
@@ -294,13 +314,15 @@ class SimNode(Node):
             return
         rtf = float(self.get_parameter('real_time_factor').value)
         now = time.monotonic()
-        target = math.inf if rtf <= 0.0 else self._sim_anchor + rtf * (now - self._wall_anchor)
         chunk_t = self.paced_chunk * self.dt
-        if target - self.world.time > 0.25:        # fell behind: do not try to catch up forever
-            self.get_logger().warn(f'cannot keep real_time_factor {rtf:g}; running slower',
-                                   throttle_duration_sec=5.0)
-            self._wall_anchor, self._sim_anchor = now, self.world.time
-            target = self.world.time + chunk_t
+        if rtf <= 0.0:
+            target = math.inf                      # as fast as possible
+        else:
+            target = self._sim_anchor + rtf * (now - self._wall_anchor)
+            if target - self.world.time > 0.25:    # fell behind: do not try to catch up forever
+                self._warn_throttled('rtf', 5.0, f'cannot keep real_time_factor {rtf:g}; running slower')
+                self._wall_anchor, self._sim_anchor = now, self.world.time
+                target = self.world.time + chunk_t
         while self.world.time + chunk_t <= target + 1e-12 and time.monotonic() < budget_end:
             self._tick(self.paced_chunk)
 
@@ -323,11 +345,18 @@ class SimNode(Node):
             return False
         timeout = float(self.get_parameter('lockstep_timeout').value)
         if now - self._wait_start > timeout:
-            self.get_logger().warn(
-                f'lockstep: no JointImpedanceCommand stamped >= {self._last_tick_ns * 1e-9:.3f} s within '
-                f'{timeout:g} s wall; advancing anyway', throttle_duration_sec=2.0)
+            self._warn_throttled('lockstep', 2.0,
+                                 f'lockstep: no JointImpedanceCommand stamped >= {self._last_tick_ns * 1e-9:.3f} s '
+                                 f'within {timeout:g} s wall; advancing anyway')
             return False
         return True
+
+    def _warn_throttled(self, key: str, period: float, text: str) -> None:
+        # Own throttle: rclpy's throttled logging inspects the caller's frame on every call (slow in a loop).
+        now = time.monotonic()
+        if now - self._warned.get(key, -math.inf) >= period:
+            self._warned[key] = now
+            self.get_logger().warn(text)
 
     def _tick(self, n: int) -> None:
         w = self.world
@@ -338,14 +367,15 @@ class SimNode(Node):
         self._last_tick_ns = _ns(stamp)
         self.pub_clock.publish(ClockMsg(clock=stamp))
         self._publish_state(stamp)
-        if t + 1e-9 >= self._next['imu']:
-            self._next['imu'] = t + 1.0 / float(self.get_parameter('imu_rate').value)
+        nxt = self._next
+        if t + 1e-9 >= nxt['imu']:
+            nxt['imu'] = t + self._period['imu']
             self._publish_imu(stamp)
-        if t + 1e-9 >= self._next['gt']:
-            self._next['gt'] = t + 1.0 / float(self.get_parameter('ground_truth_rate').value)
+        if t + 1e-9 >= nxt['gt']:
+            nxt['gt'] = t + self._period['gt']
             self._publish_ground_truth(stamp)
-        if self.get_parameter('camera_enabled').value and t + 1e-9 >= self._next['cam']:
-            self._next['cam'] = t + 1.0 / float(self.get_parameter('camera_rate').value)
+        if self._camera_on and t + 1e-9 >= nxt['cam']:
+            nxt['cam'] = t + self._period['cam']
             self._publish_camera(stamp)
         for line in w.events:
             self.get_logger().info(line)
@@ -353,27 +383,27 @@ class SimNode(Node):
         for ev in w.step_events:
             self._publish_status(stamp, ev.step_id, ev.status, ev.reason, ev.done)
         w.step_events.clear()
-        if w.walker.busy and t + 1e-9 >= self._next['status']:
-            self._next['status'] = t + 1.0 / float(self.get_parameter('step_status_rate').value)
+        if w.walker.busy and t + 1e-9 >= nxt['status']:
+            nxt['status'] = t + self._period['status']
             self._publish_status(stamp, w.walker.active.step_id, EXECUTING, '', w.walker.done())
 
     # ------------------------------------------------------------------------------ publishers
     def _publish_state(self, stamp: TimeMsg) -> None:
+        # Messages are reused and arrays handed over as array('d'): rclpy then skips its per-element
+        # checks (this runs at 500 Hz; see sim/README.md for the measured cost).
         s = self.world.joint_state()
-        msg = JointState()
+        msg = self._js_msg
         msg.header.stamp = stamp
-        msg.name = self._joint_names
-        msg.position = s.position.tolist()
-        msg.velocity = s.velocity.tolist()
-        msg.effort = s.effort.tolist()
+        msg.position = _darray(s.position)
+        msg.velocity = _darray(s.velocity)
+        msg.effort = _darray(s.effort)
         self.pub_js.publish(msg)
         for side in ('left', 'right'):
-            f = self.world.wrench(side)
-            wm = WrenchStamped()
+            f = self.world.wrench(side).tolist()
+            wm = self._wrench_msg[side]
             wm.header.stamp = stamp
-            wm.header.frame_id = f'{side}_ft_sensor'
-            wm.wrench.force.x, wm.wrench.force.y, wm.wrench.force.z = (float(x) for x in f[:3])
-            wm.wrench.torque.x, wm.wrench.torque.y, wm.wrench.torque.z = (float(x) for x in f[3:])
+            force, torque = wm.wrench.force, wm.wrench.torque
+            force.x, force.y, force.z, torque.x, torque.y, torque.z = f
             self.pub_wrench[side].publish(wm)
 
     def _publish_imu(self, stamp: TimeMsg) -> None:

@@ -159,5 +159,5 @@ class JointImpedanceController:
         tau = self.k * (self.q_d - q) + self.d * (self.qd_d - qd) + self.tau_ff + gravity
         lim = self.bounds.effort
         self.saturated = np.abs(tau) > lim
-        self.tau = np.clip(tau, -lim, lim)
+        self.tau = np.minimum(np.maximum(tau, -lim), lim)
         return self.tau

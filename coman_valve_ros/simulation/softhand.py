@@ -102,7 +102,7 @@ class SoftHand:
         tau_max = self.grip_force * p.finger_lever
         k = tau_max / p.elastic_span
         tau = k * (self.finger_targets() - q) - p.finger_damping * qd
-        return np.clip(tau, -tau_max, tau_max)
+        return np.minimum(np.maximum(tau, -tau_max), tau_max)
 
     def reset_fingers(self, pb_reset) -> None:
         """Put the finger joints at their targets (``pb_reset(joint_index, q)``)."""

@@ -291,7 +291,6 @@ class ComanWorld:
                                      physicsClientId=cid)
         for n in LEG_JOINTS:
             pb.resetJointState(r, self.joint_index[n], 0.0, 0.0, physicsClientId=cid)
-        self._leg_targets = np.zeros(len(LEG_JOINTS))
         for ln in self.link_index.values():     # the legs are kinematic: no foot-ground contact forces
             pb.setCollisionFilterPair(r, self.ground, ln, -1, 0, physicsClientId=cid)
         pb.setCollisionFilterPair(r, self.ground, -1, -1, 0, physicsClientId=cid)
@@ -313,12 +312,36 @@ class ComanWorld:
                                         [self.joint_index[P + f] for f in FINGER_JOINT_SUFFIXES], c.hand)
             self.hands[side].reset_fingers(
                 lambda j, q: pb.resetJointState(r, j, q, 0.0, physicsClientId=cid))
-        self._tau_all = np.zeros(len(self.rev_ids))
+        nj = len(self.rev_ids)
+        self._tau_all = np.zeros(nj)
+        self._k_all, self._d_all, self._ff_all = np.zeros(nj), np.zeros(nj), np.zeros(nj)
+        self._qref_all, self._qdref_all = np.zeros(nj), np.zeros(nj)
+        self._lim_all = self.rev_effort.copy()
+        self._sync_gains()
+
+    def _sync_gains(self) -> None:
+        """Copy the set-points of the controller, the legs and the hands into the fused 39-joint arrays."""
+        c, ctrl, ts = self.config, self.controller, self.tq_sel
+        self._k_all[ts], self._d_all[ts] = ctrl.k, ctrl.d
+        self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = ctrl.q_d, ctrl.qd_d, ctrl.tau_ff
+        ls = self.leg_sel
+        self._k_all[ls], self._d_all[ls], self._qdref_all[ls], self._ff_all[ls] = \
+            c.leg_stiffness, c.leg_damping, 0.0, 0.0
+        for side, h in self.hands.items():
+            fs = self.finger_sel[side]
+            tau_max = min(h.grip_force * h.params.finger_lever, float(np.min(self.rev_effort[fs])))
+            self._k_all[fs] = tau_max / h.params.elastic_span
+            self._d_all[fs] = h.params.finger_damping
+            self._qref_all[fs] = h.finger_targets()
+            self._qdref_all[fs], self._ff_all[fs] = 0.0, 0.0
+            self._lim_all[fs] = tau_max
 
     # ----------------------------------------------------------------------------------- inputs
     def set_command(self, cmd: ImpedanceCommand) -> ClampReport:
         """Take over a joint impedance command (raises CommandRejected, keeping the last good one)."""
-        return self.controller.apply(cmd)
+        rep = self.controller.apply(cmd)
+        self._sync_gains()
+        return rep
 
     def set_hands(self, left: float, right: float, max_grip_force: float = 0.0) -> None:
         """SoftHand closure set-points [0..1] and grip force bound [N] (<= 0: default)."""
@@ -329,6 +352,7 @@ class ComanWorld:
             raise ValueError('max_grip_force is not finite')
         self.hands['left'].set_command(left, max_grip_force)
         self.hands['right'].set_command(right, max_grip_force)
+        self._sync_gains()
 
     def request_step(self, step_id: int, forward: float, lateral: float, rotate: float, duration: float,
                      stop: bool = False) -> list[StepEvent]:
@@ -363,31 +387,28 @@ class ComanWorld:
     # ------------------------------------------------------------------------------------- step
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps: impedance torques, valve dynamics, hands, walker, physics."""
-        cid, r, ctrl = self.cid, self.robot, self.controller
-        tq_sel, rev_ids = self.tq_sel, self.rev_ids
+        cid, r = self.cid, self.robot
+        rev_ids, zeros, nj = self.rev_ids, self._zeros, len(self.rev_ids)
         for _ in range(n):
-            st = pb.getJointStates(r, self.rev_ids, physicsClientId=cid)
+            st = pb.getJointStates(r, rev_ids, physicsClientId=cid)
             q = [s[0] for s in st]
-            g = pb.calculateInverseDynamics(r, q, self._zeros, self._zeros, physicsClientId=cid)
-            qa = np.asarray(q)
-            qda = np.fromiter((s[1] for s in st), float, len(st))
-            ga = np.asarray(g)
-            tau_all = self._tau_all
-            tau_all[tq_sel] = ctrl.torque(qa[tq_sel], qda[tq_sel], ga[tq_sel])
-            # Legs: stiff PD + gravity toward the gait animation (kinematic legs, issue 3).
-            ls = self.leg_sel
-            tau_all[ls] = (self.config.leg_stiffness * (self._leg_targets - qa[ls])
-                           - self.config.leg_damping * qda[ls] + ga[ls])
-            for side, h in self.hands.items():
-                fs = self.finger_sel[side]
-                tau_all[fs] = h.finger_torque(qa[fs], qda[fs]) + ga[fs]
-            np.clip(tau_all, -self.rev_effort, self.rev_effort, out=tau_all)
-            pb.setJointMotorControlArray(r, rev_ids, pb.TORQUE_CONTROL, forces=tau_all.tolist(),
-                                         physicsClientId=cid)
+            g = pb.calculateInverseDynamics(r, q, zeros, zeros, physicsClientId=cid)
+            # One fused law for all 39 joints (impedance joints, leg PD, finger elastic coupling):
+            # tau = K (q_ref - q) + D (qd_ref - qd) + tau_ff + g(q), saturated.
+            tau = (self._k_all * (self._qref_all - np.asarray(q))
+                   + self._d_all * (self._qdref_all - np.fromiter((s[1] for s in st), float, nj))
+                   + self._ff_all + np.asarray(g))
+            np.minimum(tau, self._lim_all, out=tau)
+            np.maximum(tau, -self._lim_all, out=tau)
+            self._tau_all = tau
+            pb.setJointMotorControlArray(r, rev_ids, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             if self.valve is not None:
                 self.valve.apply()
-            for h in self.hands.values():
+            for side, h in self.hands.items():
+                s0 = h.sigma
                 h.update(self.dt)
+                if h.sigma != s0:
+                    self._qref_all[self.finger_sel[side]] = h.finger_targets()
             if self.steps % 10 == 0:
                 for h in self.hands.values():
                     msg = h.check_grasp(self.valve)
@@ -407,7 +428,7 @@ class ComanWorld:
         pb.resetBasePositionAndOrientation(self.robot, [x, y, STAND_BASE_HEIGHT], yaw_quat(yaw),
                                            physicsClientId=self.cid)
         offs = self.walker.leg_offsets()
-        self._leg_targets = np.array([offs.get(n, 0.0) for n in LEG_JOINTS])
+        self._qref_all[self.leg_sel] = [offs.get(n, 0.0) for n in LEG_JOINTS]
 
     # ---------------------------------------------------------------------------------- outputs
     def joint_state(self) -> JointStateSample:
@@ -416,6 +437,7 @@ class ComanWorld:
         q = np.array([s[0] for s in st])
         qd = np.array([s[1] for s in st])
         eff = self._tau_all.copy()
+        self.controller.tau = eff[self.tq_sel]
         hq = [self.hands['left'].sigma, self.hands['right'].sigma]
         hv = [self.hands['left'].sigma_rate, self.hands['right'].sigma_rate]
         he = [self.hands[s].grip_force if self.hands[s].grasped else 0.0 for s in ('left', 'right')]
@@ -429,7 +451,10 @@ class ComanWorld:
         in the sensor frame, moments about the sensor origin."""
         rf = np.array(pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2])
         f = -rf[:3]
-        m = -rf[3:] + np.cross(self.ft_com[side], f)    # PyBullet reports moments about the child COM
+        m = -rf[3:]
+        c = self.ft_com[side]
+        if c.any():                     # PyBullet reports moments about the child COM (URDF: at the origin)
+            m = m + np.cross(c, f)
         return np.concatenate([f, m])
 
     def imu(self) -> ImuSample:
