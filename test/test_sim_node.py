@@ -168,3 +168,26 @@ def test_camera_topics_share_stamp_and_intrinsics(ros):
     assert k.k[0] == pytest.approx(120.0 / math.tan(math.radians(22.5))) and k.k[2] == 160.0
     arr = np.frombuffer(bytes(d.data), dtype='<f4')
     assert np.isfinite(arr).mean() > 0.3
+
+
+def test_lockstep_timeout_advances_without_answers(ros):
+    sim = _sim(ros, lockstep_timeout=0.05)
+    silent = ros.make_node('silent_controller')
+    silent.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)   # matched, never answers
+    ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'matched')
+    t0 = sim.ticks
+    ros.spin_for(0.6)
+    n = sim.ticks - t0
+    assert 3 <= n <= 20, n          # ~one tick per 50 ms timeout, not free-running (hundreds)
+
+
+def test_paced_mode_tracks_wall_time(ros):
+    import time
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
+        Parameter('clock_mode', value='paced'), Parameter('real_time_factor', value=1.0),
+        Parameter('camera_enabled', value=False)]))
+    ros.spin_for(0.2)
+    s0, w0 = sim.world.time, time.monotonic()
+    ros.spin_for(1.0)
+    sim_dt, wall_dt = sim.world.time - s0, time.monotonic() - w0
+    assert 0.2 * wall_dt < sim_dt <= 1.05 * wall_dt + 0.01, (sim_dt, wall_dt)

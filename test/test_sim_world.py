@@ -217,3 +217,47 @@ def test_pure_world_is_deterministic():
             w.close()
     a, b = run(), run()
     assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_wrench_sign_and_imu_at_rest(world):
+    """Hanging hand: the sensor feels the distal weight along +z (sensor z points to the fingers at zero
+    wrist angles); an environment push on the hand along +x world shows up as +x force."""
+    world.reset(ResetOptions(valve=None))
+    arm0 = {n: 0.0 for n in ARM}
+    world.set_command(_cmd(arm0, 300.0, d=5.0))
+    world.step(2000)
+    f0 = world.wrench('left')
+    distal = 0.91                                     # [kg] sensor link + wrist + hand + fingers (URDF)
+    assert abs(f0[2] - distal * 9.81) < 0.3, f0
+    assert np.linalg.norm(f0[:2]) < 0.3
+    world.set_external_force('left_hand', np.array([4.0, 0.0, 0.0]))
+    world.step(1500)
+    f1 = world.wrench('left')
+    world.set_external_force('left_hand', None)
+    _, r_sensor = world.link_pose('left_ft_sensor')
+    f1_world = r_sensor @ f1[:3]
+    f0_world = r_sensor @ f0[:3]
+    assert abs((f1_world - f0_world)[0] - 4.0) < 0.4, (f1_world, f0_world)
+    imu = world.imu()
+    np.testing.assert_allclose(imu.linear_acceleration, [0.0, 0.0, 9.81], atol=1e-9)
+
+
+def test_walker_respects_limits():
+    from coman_valve_ros.simulation.walker import ACCEPTED, DONE, REJECTED, BaseWalker, WalkerLimits
+    lim = WalkerLimits(max_linear_velocity=0.2, max_linear_acceleration=0.5)
+    w = BaseWalker(lim)
+    w.reset((0.0, 0.0, 0.0))
+    assert w.request(1, 0.3, 0.0, 0.0, 0.1)[0].status == ACCEPTED
+    assert w.request(2, 0.1, 0.0, 0.0, 0.1)[0].status == REJECTED        # busy
+    vmax = amax = 0.0
+    events = []
+    for _ in range(10000):
+        events += w.update(0.001)
+        vmax = max(vmax, float(np.hypot(*w.velocity[:2])))
+        amax = max(amax, float(np.hypot(*w.acceleration[:2])))
+        if events:
+            break
+    assert events and events[0].status == DONE
+    assert vmax <= 0.2 + 1e-6 and amax <= 0.5 + 1e-6
+    np.testing.assert_allclose(w.pose, [0.3, 0.0, 0.0], atol=1e-12)
+    assert w.request(3, float('nan'), 0.0, 0.0, 1.0)[0].status == REJECTED
