@@ -16,6 +16,7 @@ more than ``flush_period`` seconds (+ the 0.1 s flush-timer period) before the k
 from __future__ import annotations
 
 import importlib
+import sys
 from typing import Any
 
 import rclpy
@@ -231,8 +232,12 @@ class RecorderNode(Node):
             return self.recorder.summary()
         summary = self.recorder.close()
         dropped = {t: n for t, n in self._limiter.dropped.items() if n}
-        self.get_logger().info(f'bag {summary.path}: {summary.message_count} messages '
-                               f'{summary.counts}; rate-limited away: {dropped}')
+        text = (f'bag {summary.path}: {summary.message_count} messages {summary.counts}; '
+                f'rate-limited away: {dropped}')
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:  # after SIGINT/SIGTERM the context is gone and /rosout with it
+            print(f'[recorder_node] {text}', file=sys.stderr)
         return summary
 
     def destroy_node(self) -> None:
