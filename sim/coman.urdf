@@ -761,7 +761,7 @@
   <joint name="camera_joint" type="fixed">
     <parent link="torso"/>
     <child link="camera"/>
-    <origin xyz="-0.03 0 0.597" rpy="-2.18166156499 -0 -1.57079632679"/>
+    <origin xyz="-0.03 0 0.597" rpy="-2.09439510239 -0 -1.57079632679"/>
   </joint>
   <joint name="RShSag" type="revolute">
     <parent link="torso"/>

@@ -38,7 +38,7 @@ FINGER_VELOCITY = 10.0
 # Camera: optical frame fixed to the torso on a mast. With the default stance the torso origin is
 # 0.5168 + 0.1666 = 0.683 m above ground, so z = 0.597 puts the camera at ~1.28 m.
 CAMERA_XYZ = (-0.03, 0.0, 0.597)
-CAMERA_PITCH_DOWN = math.radians(35.0)
+CAMERA_PITCH_DOWN = math.radians(30.0)   # coverage table in sim/README.md
 
 
 @dataclass
