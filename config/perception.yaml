@@ -36,6 +36,8 @@ perception_node:
     min_inliers: 120
     min_inlier_fraction: 0.5      # spokes are not rim inliers (~15-30 % of the red points)
     min_angular_coverage: 0.8     # share of 10-deg rim sectors with inliers (partial/occluded rims fail)
+    allow_partial_views: false    # true: rims cut by the image border are fitted too (use e.g. with
+                                  # min_angular_coverage 0.5 at close range, where the rim leaves the view)
     max_hole_occupancy: 0.5       # share of sectors just inside the rim with red points (spokes only)
     # --- temporal filter ---
     confirm_detections: 3         # consistent detections before "confirmed"

@@ -104,6 +104,12 @@ def test_partial_view_rejected():
     rgb, depth = render(CAM, Scene([SceneValve(c, axis_from(0, 0), 0.15)], wall_depth=1.6), seed=0)
     det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
     assert det.estimate is None and det.reason == 'partial_view'
+    # Opt-in: the visible arc alone still gives the circle.
+    lenient = ValveDetector(DetectorParams(allow_partial_views=True, min_angular_coverage=0.5))
+    det = lenient.detect(rgb, depth, CAM, np.eye(4))
+    assert det.reason == 'ok', det.detail
+    assert np.linalg.norm(det.estimate.center - c) < 0.005 and abs(det.estimate.radius - 0.15) < 0.003
+    assert 0.5 <= det.estimate.angular_coverage < 0.95
 
 
 def test_red_patch_is_not_a_valve():

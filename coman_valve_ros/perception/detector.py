@@ -37,7 +37,8 @@ class DetectorParams:
     refine_iterations [-], visible_residual (measure residuals along the camera ray to the visible tube
     surface, instead of the distance to the tube: removes a noise-dependent bias), band_noise_factor [-] (RANSAC bands = factor*sigma + band_floor),
     band_floor [m]; acceptance: max_residual [m] + residual_noise_factor [-] * sigma, min_inliers [-],
-    min_inlier_fraction [0..1], min_angular_coverage [0..1], max_hole_occupancy [0..1] (sectors
+    min_inlier_fraction [0..1], min_angular_coverage [0..1], allow_partial_views (fit rims that touch the
+    image border too; then only min_angular_coverage limits how much of the rim must be seen), max_hole_occupancy [0..1] (sectors
     just inside the rim holding red points: a wheel has only its spokes there); seed: RANSAC random seed [-].
     """
 
@@ -68,6 +69,7 @@ class DetectorParams:
     min_inliers: int = 120
     min_inlier_fraction: float = 0.5
     min_angular_coverage: float = 0.8
+    allow_partial_views: bool = False
     max_hole_occupancy: float = 0.5
     seed: int = 0
 
@@ -179,7 +181,7 @@ class ValveDetector:
     def _fit_candidate(self, u: np.ndarray, v: np.ndarray, touches_border: bool, depth: np.ndarray,
                        camera: PinholeCamera, t_torso_camera: np.ndarray) -> Detection:
         p = self.params
-        if touches_border:
+        if touches_border and not p.allow_partial_views:
             return Detection(None, 'partial_view', 'red component touches the image border')
         z = depth[v, u].astype(float)
         ok = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
