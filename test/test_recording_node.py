@@ -119,3 +119,17 @@ def test_bad_parameters_are_refused(ros, tmp_path: Path) -> None:  # noqa: ANN00
     assert not result.successful and 'absolute' in result.reason
     assert rec.set_parameters([Parameter('rate_limits', value=['/coman/imu:50'])])[0].successful
     rec.close()
+
+
+def test_config_yaml_matches_declared_defaults(ros, tmp_path: Path) -> None:  # noqa: ANN001
+    import yaml
+
+    config = yaml.safe_load((Path(__file__).parents[1] / 'config' / 'recorder.yaml').read_text())
+    params = config['recorder_node']['ros__parameters']
+    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path))]))
+    for name, value in params.items():
+        if name != 'output_dir':
+            assert rec.get_parameter(name).value == value, name
+    assert rec.recorder.path.parent == tmp_path and rec.recorder.path.name.startswith('run_')
+    rec.close()

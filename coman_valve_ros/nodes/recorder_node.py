@@ -20,7 +20,8 @@ import sys
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -73,12 +74,14 @@ class RecorderNode(Node):
                       'per-topic maximum rates "<pattern>=<Hz>" on the bag time axis; first match wins')
         self._declare('compression', 'zstd', 'MCAP chunk compression: zstd | lz4 | none', read_only=True)
         self._declare('chunk_size', 4 * 1024 * 1024, 'uncompressed chunk size that triggers a write [B]',
-                      read_only=True)
+                      read_only=True, limits=(1024, 1 << 30))
         self._declare('flush_period', 1.0, 'max time a message is held in memory only [s] '
-                      '(the SIGKILL loss bound)', read_only=True)
+                      '(the SIGKILL loss bound)', read_only=True, limits=(0.01, 3600.0))
         self._declare('fsync', False, 'fsync at every flush (survive power loss)', read_only=True)
-        self._declare('discovery_period', 0.5, 'graph polling period for new topics [s]', read_only=True)
-        self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True)
+        self._declare('discovery_period', 0.5, 'graph polling period for new topics [s]', read_only=True,
+                      limits=(0.01, 60.0))
+        self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True,
+                      limits=(1, 100000))
         self._declare('include_hidden_topics', False, 'also record hidden topics (a name part starting '
                       'with "_", e.g. action feedback/status), like rosbag2 --include-hidden-topics',
                       read_only=True)
@@ -111,12 +114,17 @@ class RecorderNode(Node):
         self.discover()
 
     # --- parameters ---------------------------------------------------------------------------
-    def _declare(self, name: str, default: Any, description: str, read_only: bool = False) -> None:
+    def _declare(self, name: str, default: Any, description: str, read_only: bool = False,
+                 limits: tuple[float, float] | None = None) -> None:
         kind = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
                 float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
                 list: ParameterType.PARAMETER_STRING_ARRAY}[type(default)]
-        self.declare_parameter(name, default, ParameterDescriptor(description=description, type=kind,
-                                                                  read_only=read_only))
+        descriptor = ParameterDescriptor(description=description, type=kind, read_only=read_only)
+        if limits is not None and kind == ParameterType.PARAMETER_INTEGER:
+            descriptor.integer_range = [IntegerRange(from_value=int(limits[0]), to_value=int(limits[1]))]
+        elif limits is not None:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=limits[0], to_value=limits[1])]
+        self.declare_parameter(name, default, descriptor)
 
     @staticmethod
     def _make_selection(include: list[str], exclude: list[str],
