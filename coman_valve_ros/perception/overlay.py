@@ -34,5 +34,7 @@ def draw_overlay(rgb: np.ndarray, camera: PinholeCamera, center: np.ndarray | No
                             tipLength=0.2)
             cv2.circle(out, tuple(int(x) for x in a), 3, colour, -1, cv2.LINE_AA)
     for i, text in enumerate(lines):
+        # Dark outline first: readable on any background.
+        cv2.putText(out, text, (8, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(out, text, (8, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, WHITE, 1, cv2.LINE_AA)
     return out
