@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coman_valve_ros.perception import DetectorParams, PinholeCamera, ValveDetector, valve_frame_rotation
+from coman_valve_ros.perception import REASONS, DetectorParams, PinholeCamera, ValveDetector, valve_frame_rotation
 from coman_valve_ros.perception.geometry import quaternion_to_rotation, rotation_to_quaternion
 from coman_valve_ros.perception.segmentation import SegmentationParams, red_mask
 from coman_valve_ros.perception.synthetic import Scene, SceneNoise, SceneValve, render
@@ -138,6 +138,7 @@ def test_heavy_noise_is_rejected_not_hallucinated():
     rgb, depth = render(CAM, Scene([SceneValve(c, axis_from(0, 0), 0.15)], wall_depth=2.0), noise, seed=0)
     det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
     assert det.estimate is None, det.detail
+    assert det.reason in REASONS
 
 
 def test_bad_input():

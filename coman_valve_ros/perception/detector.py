@@ -12,7 +12,7 @@ sigma(z) = depth_noise_a + depth_noise_b z^2 [m] (structured-light sensors degra
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -72,12 +72,6 @@ class DetectorParams:
     allow_partial_views: bool = False
     max_hole_occupancy: float = 0.5
     seed: int = 0
-
-    @classmethod
-    def from_mapping(cls, values: dict) -> 'DetectorParams':
-        """From a mapping holding (a superset of) the field names; missing fields keep their defaults."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in names})
 
     def segmentation(self) -> SegmentationParams:
         """The colour/component part."""

@@ -17,7 +17,7 @@ All lengths in metres, angles in radians. Points are Nx3 in the camera optical f
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -75,7 +75,6 @@ class RimFit:
     point_count: int              # points given to the fit [-]
     angular_coverage: float       # fraction of 10-deg sectors around the axis holding inliers [0..1]
     hole_occupancy: float         # fraction of 10-deg sectors just inside the rim holding red points [0..1]
-    inliers: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, dtype=bool))
 
     @property
     def inlier_fraction(self) -> float:
@@ -275,8 +274,7 @@ def fit_rim(points: np.ndarray, params: RimFitParams, rng: np.random.Generator) 
     # Hypotheses are scored on a subsample: a few hundred points rank them as well as thousands.
     sub = points if len(points) <= params.ransac_points else points[
         rng.choice(len(points), params.ransac_points, replace=False)]
-    normal, origin, _ = fit_plane_ransac(sub, r_t + params.plane_threshold, params.plane_iterations, rng)
-    plane_in = np.abs((sub - origin) @ normal) < r_t + params.plane_threshold
+    normal, origin, plane_in = fit_plane_ransac(sub, r_t + params.plane_threshold, params.plane_iterations, rng)
     if normal @ origin > 0.0:       # sign the normal toward the camera (the origin of the optical frame)
         normal = -normal
     e1, e2 = orthonormal_basis(normal)
@@ -315,4 +313,4 @@ def fit_rim(points: np.ndarray, params: RimFitParams, rng: np.random.Generator) 
             & (np.abs(h) < r_t + params.plane_threshold))
     return RimFit(center=center, axis=axis, radius=radius, rms=rms, inlier_count=n_in,
                   point_count=len(points), angular_coverage=angular_coverage(points[inliers], center, axis),
-                  hole_occupancy=angular_coverage(points[ring], center, axis), inliers=inliers)
+                  hole_occupancy=angular_coverage(points[ring], center, axis))
