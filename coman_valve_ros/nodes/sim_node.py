@@ -202,7 +202,11 @@ class SimNode(Node):
         self._warned: dict[str, float] = {}
         self.ticks = 0
         # The sim owns time: its loop runs on the steady clock, never on /clock.
-        self._timer = self.create_timer(0.001, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = self.create_timer(0.001, self._on_timer, clock=steady)
+        # Lockstep: while waiting for the controller the fast timer is cancelled (its wake-ups would cost
+        # executor time); this slow one handles the timeout and a controller that went away.
+        self._watchdog = self.create_timer(0.01, self._on_watchdog, clock=steady)
         self.get_logger().info(
             f'sim_node up: {self.mode} clock, physics {self.physics_hz:.0f} Hz, camera '
             f'{"on" if g("camera_enabled").value else "off"} '
@@ -329,9 +333,20 @@ class SimNode(Node):
     def _run_lockstep(self, budget_end: float) -> None:
         while time.monotonic() < budget_end:
             if self._blocked():
+                if not self._timer.is_canceled():
+                    self._timer.cancel()
                 return
             self._tick(self.steps_per_tick)
             self._wait_start = time.monotonic()
+        if self._timer.is_canceled():          # budget used up, not blocked: keep going on the fast timer
+            self._timer.reset()
+
+    def _on_watchdog(self) -> None:
+        if self.mode == 'lockstep':
+            if self._timer.is_canceled():
+                self._run_lockstep(time.monotonic() + 0.015)
+        elif self._timer.is_canceled():
+            self._timer.reset()
 
     def _blocked(self) -> bool:
         """Lockstep: is the last tick still unanswered by a matched controller?"""

@@ -271,6 +271,7 @@ class ComanWorld:
         self.leg_ids = [self.joint_index[n] for n in LEG_JOINTS]
         self.leg_sel = np.array([pos[n] for n in LEG_JOINTS])
         self.rev_effort = np.array([self.effort_limit[n] for n in self.rev_joints])
+        self._vel_all = np.array([pb.getJointInfo(r, i, physicsClientId=cid)[11] for i in self.rev_ids])
         self.robot_sel = np.array([pos[n] for n in names.ROBOT_JOINTS])
         self.finger_sel = {s: np.array([pos[P + f] for f in FINGER_JOINT_SUFFIXES])
                            for s, P in (('left', 'L'), ('right', 'R'))}
@@ -395,11 +396,13 @@ class ComanWorld:
             g = pb.calculateInverseDynamics(r, q, zeros, zeros, physicsClientId=cid)
             # One fused law for all 39 joints (impedance joints, leg PD, finger elastic coupling):
             # tau = K (q_ref - q) + D (qd_ref - qd) + tau_ff + g(q), saturated.
-            tau = (self._k_all * (self._qref_all - np.asarray(q))
-                   + self._d_all * (self._qdref_all - np.fromiter((s[1] for s in st), float, nj))
+            qd = np.fromiter((s[1] for s in st), float, nj)
+            tau = (self._k_all * (self._qref_all - np.asarray(q)) + self._d_all * (self._qdref_all - qd)
                    + self._ff_all + np.asarray(g))
             np.minimum(tau, self._lim_all, out=tau)
             np.maximum(tau, -self._lim_all, out=tau)
+            # Motor speed limit (URDF velocity): beyond it no torque that would accelerate further.
+            tau[(np.abs(qd) > self._vel_all) & (tau * qd > 0.0)] = 0.0
             self._tau_all = tau
             pb.setJointMotorControlArray(r, rev_ids, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
             if self.valve is not None:

@@ -67,6 +67,54 @@ def bench_node(seconds: float, camera: bool, mode: str) -> dict:
         rclpy.try_shutdown(context=ctx)
 
 
+def bench_lockstep_controller(seconds: float) -> dict:
+    """Lockstep with a trivial in-process controller answering every tick (what integration tests see)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from coman_valve_msgs.msg import JointImpedanceCommand
+    from coman_valve_ros import names
+    from coman_valve_ros.nodes.sim_node import SimNode
+    from coman_valve_ros.testing.ros_harness import isolate_dds
+    isolate_dds()
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    sim = SimNode(context=ctx, parameter_overrides=[Parameter('clock_mode', value='lockstep'),
+                                                    Parameter('camera_enabled', value=False)])
+    ctl = Node('bench_controller', context=ctx)
+    pub = ctl.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+
+    def answer(msg: JointState) -> None:
+        c = JointImpedanceCommand()
+        c.header.stamp = msg.header.stamp
+        c.name, c.position = ['LElbj'], [-1.0]
+        pub.publish(c)
+
+    ctl.create_subscription(JointState, names.JOINT_STATES, answer, 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim)
+    ex.add_node(ctl)
+    try:
+        t_end = time.monotonic() + 5.0
+        while sim.sub_cmd.get_publisher_count() == 0 and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+        t0, c0, s0, k0 = time.monotonic(), time.process_time(), sim.world.time, sim.ticks
+        while time.monotonic() - t0 < seconds:
+            ex.spin_once(timeout_sec=0.01)
+        sim_t = sim.world.time - s0
+        return {'rtf': sim_t / (time.monotonic() - t0), 'cpu_rtf': sim_t / (time.process_time() - c0),
+                'ticks_per_wall_s': (sim.ticks - k0) / (time.monotonic() - t0)}
+    finally:
+        for n in (sim, ctl):
+            ex.remove_node(n)
+            n.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=ctx)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--seconds', type=float, default=4.0, help='wall seconds per case')
@@ -81,6 +129,7 @@ def main() -> None:
     out['node_lockstep_camera_10hz'] = bench_node(args.seconds, True, 'lockstep')
     out['node_paced_rtf0_no_camera'] = bench_node(args.seconds, False, 'paced')
     out['node_paced_rtf0_camera_10hz'] = bench_node(args.seconds, True, 'paced')
+    out['node_lockstep_with_controller_no_camera'] = bench_lockstep_controller(args.seconds)
     print(json.dumps(out, indent=2))
 
 
