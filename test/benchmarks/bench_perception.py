@@ -17,6 +17,7 @@ Also measured (``--compare-bare``): the same frames fitted with a bare circle (t
 residual), which shows the bias the tube model removes.
 
 Usage: .venv/bin/python test/benchmarks/bench_perception.py [--poses 120] [--seed 1] [--compare-bare]
+       [--width 640 --height 480]
 (PyBullet's warnings go to stderr; stdout is the JSON alone.) About 40 % of the issue's
 pose distribution shows the whole rim (the torso camera looks 35 deg down; near or high valves leave the view).
 Prints one JSON object.
@@ -132,6 +133,8 @@ def main() -> None:
     ap.add_argument('--poses', type=int, default=120)
     ap.add_argument('--empty', type=int, default=6, help='frames without a valve / valve behind the robot')
     ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--width', type=int, default=640, help='image width [px] (sim_node default: 320)')
+    ap.add_argument('--height', type=int, default=480, help='image height [px] (sim_node default: 240)')
     ap.add_argument('--compare-bare', action='store_true', help='also fit a bare circle (no tube model)')
     args = ap.parse_args()
     with CStdoutToStderr():
@@ -143,7 +146,7 @@ def main() -> None:
 def run(args: argparse.Namespace) -> dict:
     """The benchmark proper; returns the JSON object."""
     rng = np.random.default_rng(args.seed)
-    world = ComanWorld(WorldConfig(camera=CameraParams(width=640, height=480)))
+    world = ComanWorld(WorldConfig(camera=CameraParams(width=args.width, height=args.height)))
     k = world.camera_intrinsics()
     cam = PinholeCamera.from_k(k.k, k.width, k.height)
     t_torso_cam = CameraPoseSource().pose()
