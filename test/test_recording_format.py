@@ -199,3 +199,13 @@ def test_topic_filter_and_rate_limits() -> None:
                for k in range(100))
     assert kept == 20
     assert all(limiter.accept(names.JOINT_STATES, k) for k in range(100))
+
+
+def test_default_run_names_do_not_collide(tmp_path: Path) -> None:
+    first, second = Recorder.create(tmp_path), Recorder.create(tmp_path)
+    assert first.path != second.path and first.path.name.startswith('run_')
+    assert first.mcap_path.name == f'{first.path.name}_0.mcap'
+    first.close()
+    second.close()
+    with pytest.raises(RecorderError):
+        Recorder.create(tmp_path, first.path.name)  # an explicit name is never overwritten

@@ -118,7 +118,14 @@ def test_bad_parameters_are_refused(ros, tmp_path: Path) -> None:  # noqa: ANN00
     result = rec.set_parameters([Parameter('include', value=['no_slash/**'])])[0]
     assert not result.successful and 'absolute' in result.reason
     assert rec.set_parameters([Parameter('rate_limits', value=['/coman/imu:50'])])[0].successful
-    rec.close()
+    pub = ros.make_node('p').create_publisher(JointState, names.JOINT_STATES, 10)
+    ros.wait_until(lambda: names.JOINT_STATES in rec.topics, 10.0, 'subscription')
+    rec._fail('simulated disk error')  # what an OSError in write/flush triggers
+    assert rec.failure and rec.topics == [] and pub.get_subscription_count() == 0
+    rec.discover()
+    assert rec.topics == []  # no resubscription after a failure
+    assert rec.close().counts == {names.JOINT_STATES: 0}
+    assert (tmp_path / 'ok' / 'run' / 'metadata.yaml').is_file()
 
 
 def test_config_yaml_matches_declared_defaults(ros, tmp_path: Path) -> None:  # noqa: ANN001

@@ -30,7 +30,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from coman_valve_ros import names
 from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
-                                       RecorderOptions, adapt_subscription, default_run_name, make_qos)
+                                       RecorderOptions, adapt_subscription, make_qos)
 from coman_valve_ros.recording.topics import PatternError, RateLimiter, TopicFilter, parse_rate_limits
 
 DEFAULT_INCLUDE = [f'{names.NAMESPACE}/**', names.CLOCK]
@@ -98,17 +98,18 @@ class RecorderNode(Node):
             raise ValueError(f'recorder_node: bad parameter: {err}') from err
         self._queue_depth = int(p('queue_depth').value)
         self._hidden = bool(p('include_hidden_topics').value)
-        self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or default_run_name(),
+        self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or None,
                                         options)
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._sub_qos: dict[str, tuple[str, str]] = {}
+        self.failure = ''  # set when an I/O error stopped the recording
         self.qos_mismatches: set[str] = set()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._discovery_timer = self.create_timer(float(p('discovery_period').value), self.discover,
                                                   clock=steady)
-        self._flush_timer = self.create_timer(FLUSH_TIMER_PERIOD, self.recorder.maybe_flush, clock=steady)
+        self._flush_timer = self.create_timer(FLUSH_TIMER_PERIOD, self._flush_if_due, clock=steady)
         self.get_logger().info(f'recording to {self.recorder.path} ({options.compression}, flush every '
                                f'{options.flush_period:.2f} s)')
         self.discover()
@@ -149,7 +150,7 @@ class RecorderNode(Node):
     # --- discovery ----------------------------------------------------------------------------
     def discover(self) -> None:
         """Subscribe every matching topic that has publishers and is not subscribed yet."""
-        if self.recorder.closed:
+        if self.recorder.closed or self.failure:
             return
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or (topic not in self._subs and not self._filter.matches(topic)):
@@ -222,11 +223,32 @@ class RecorderNode(Node):
 
         def on_message(data: bytes, info: dict[str, Any]) -> None:
             now = clock.now().nanoseconds
-            if recorder.closed or not self._limiter.accept(topic, now):
+            if recorder.closed or self.failure or not self._limiter.accept(topic, now):
                 return
-            recorder.write(topic, data, now, info.get('source_timestamp', now),
-                           info.get('publication_sequence_number', 0) or 0)
+            try:
+                recorder.write(topic, data, now, info.get('source_timestamp', now),
+                               info.get('publication_sequence_number', 0) or 0)
+            except OSError as err:  # disk full, folder removed...: stop cleanly, keep what is on disk
+                self._fail(f'writing {topic} failed: {err}')
         return on_message
+
+    def _flush_if_due(self) -> None:
+        if self.failure:
+            return
+        try:
+            self.recorder.maybe_flush()
+        except OSError as err:
+            self._fail(f'flushing failed: {err}')
+
+    def _fail(self, reason: str) -> None:
+        """Stop recording after an I/O error (logged once); the flushed part of the bag stays readable."""
+        self.failure = reason
+        self.get_logger().error(f'recording stopped: {reason}. The bag holds what was flushed before; '
+                                'read it with recover_bag / bag_replay --recover')
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self._skipped.update(t for t, _ in self.get_topic_names_and_types())
 
     # --- life cycle ---------------------------------------------------------------------------
     @property
@@ -238,7 +260,11 @@ class RecorderNode(Node):
         """Finalise the bag (idempotent); logs per-topic counts and what rate limits dropped."""
         if self.recorder.closed:
             return self.recorder.summary()
-        summary = self.recorder.close()
+        try:
+            summary = self.recorder.close()
+        except OSError as err:
+            self.get_logger().error(f'finalising {self.recorder.path} failed: {err}')
+            return self.recorder.summary()
         dropped = {t: n for t, n in self._limiter.dropped.items() if n}
         text = (f'bag {summary.path}: {summary.message_count} messages {summary.counts}; '
                 f'rate-limited away: {dropped}')

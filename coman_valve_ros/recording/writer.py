@@ -135,8 +135,20 @@ class Recorder:
     @classmethod
     def create(cls, output_dir: str | Path = 'bags', run_name: str | None = None,
                options: RecorderOptions | None = None) -> 'Recorder':
-        """A recorder writing ``<output_dir>/<run_name>/`` (run name defaults to a timestamp)."""
-        return cls(Path(output_dir) / (run_name or default_run_name()), options)
+        """A recorder writing ``<output_dir>/<run_name>/``.
+
+        Without a run name: ``run_<YYYYmmdd_HHMMSS>``, with ``_1``, ``_2``... appended if that folder
+        already exists (two runs started in the same second). An explicit name that exists and is not
+        empty is refused (:class:`RecorderError`), never overwritten.
+        """
+        if run_name:
+            return cls(Path(output_dir) / run_name, options)
+        base = default_run_name()
+        candidate, k = Path(output_dir) / base, 0
+        while candidate.exists():
+            k += 1
+            candidate = Path(output_dir) / f'{base}_{k}'
+        return cls(candidate, options)
 
     # --- topics -------------------------------------------------------------------------------
     @property
