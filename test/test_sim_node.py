@@ -191,3 +191,31 @@ def test_paced_mode_tracks_wall_time(ros):
     ros.spin_for(1.0)
     sim_dt, wall_dt = sim.world.time - s0, time.monotonic() - w0
     assert 0.2 * wall_dt < sim_dt <= 1.05 * wall_dt + 0.01, (sim_dt, wall_dt)
+
+
+def test_hands_command_and_valve_dynamics_service(ros):
+    from coman_valve_msgs.msg import SoftHandCommand
+    from coman_valve_msgs.srv import SetValveDynamics
+    sim = _sim(ros)
+    node = ros.make_node('hands_client')
+    pub = node.create_publisher(SoftHandCommand, names.HANDS_COMMAND, 10)
+    ros.wait_until(lambda: pub.get_subscription_count() > 0, 5.0, 'sim subscribed to hands')
+    bad = SoftHandCommand()
+    bad.left_closure, bad.right_closure = 1.5, 0.0            # out of [0, 1]: rejected
+    pub.publish(bad)
+    good = SoftHandCommand()
+    good.left_closure, good.right_closure = 0.8, 0.2
+    pub.publish(good)
+    js = ros.collect(JointState, names.JOINT_STATES)
+    i = names.HAND_SYNERGY_JOINTS
+    ros.wait_until(lambda: js and js[-1].position[list(js[-1].name).index(i['left'])] > 0.75, 20.0,
+                   'left synergy closes')
+    last = js[-1]
+    assert 0.15 < last.position[list(last.name).index(i['right'])] < 0.25
+    cli = node.create_client(SetValveDynamics, names.SIM_SET_VALVE_DYNAMICS)
+    req = SetValveDynamics.Request()
+    req.friction_torque, req.spring_stiffness, req.viscous_damping = 3.5, -1.0, 0.2
+    res = ros.call_service(cli, req, 10.0)
+    assert res.success, res.message
+    p = sim.world.valve.params
+    assert (p.friction_torque, p.spring_stiffness, p.viscous_damping) == (3.5, 0.0, 0.2)

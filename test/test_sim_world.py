@@ -261,3 +261,25 @@ def test_walker_respects_limits():
     assert vmax <= 0.2 + 1e-6 and amax <= 0.5 + 1e-6
     np.testing.assert_allclose(w.pose, [0.3, 0.0, 0.0], atol=1e-12)
     assert w.request(3, float('nan'), 0.0, 0.0, 1.0)[0].status == REJECTED
+
+
+def test_closed_hand_across_the_rim_does_not_grasp():
+    """Palm centre on the rim but the hand rolled 90 deg about its approach axis (the tube runs along the
+    fingers' closing direction y instead of along x_hand): the alignment condition refuses the grasp."""
+    w = ComanWorld(WorldConfig(valve=None))
+    try:
+        fwd = {'LShSag': -1.5708, 'LElbj': 0.0, 'LForearmPlate': 1.5708, 'RShSag': -1.5708, 'RElbj': 0.0,
+               'RForearmPlate': -1.5708}
+        w.config.posture.update(fwd)
+        w.reset(ResetOptions(valve=None))
+        pl, _ = w.link_pose('left_hand')
+        pr, _ = w.link_pose('right_hand')
+        valve = valve_from_request((pl + pr) / 2, None, 0.0, (0.0, 0.0, 0.0),
+                                   ValveParams(radius=float(np.linalg.norm(pl - pr) / 2)))
+        w.reset(ResetOptions(valve=valve))
+        w.set_hands(1.0, 1.0)
+        w.step(800)
+        assert not w.grasped('left') and not w.grasped('right')
+        assert w.hands['left'].sigma > 0.9
+    finally:
+        w.close()
