@@ -16,7 +16,8 @@ The constraint attaches the two bodies at the rim point as it is at creation (no
 bounded by the grip force (PyBullet maxForce, per constraint row), it transmits forces but no torques
 (the hand may roll about the tube, like a real power grasp with slip), and it is removed when sigma
 drops below ``release_threshold`` or when the attachment points drift apart by more than
-``break_distance`` (the grasp slipped).
+``break_distance`` (the grasp slipped). While it exists, finger-rim contacts are disabled (the constraint
+is the molded grasp; the palm still collides).
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ class HandParams:
     max_rate: float = 3.0              # [1/s] synergy rate limit
     default_grip_force: float = 40.0   # [N]
     max_grip_force: float = 100.0      # [N] requests above are clamped
-    finger_lever: float = 0.04         # [m] grip force -> finger torque
+    finger_lever: float = 0.02         # [m] grip force -> finger joint torque bound
     elastic_span: float = 0.5          # [rad] finger deflection at which the grip torque bound is reached
     finger_damping: float = 0.02       # [Nm s/rad]
     grasp_threshold: float = 0.6       # sigma to create the grasp
@@ -65,6 +66,8 @@ class SoftHand:
         self.pb, self.cid, self.robot, self.side = pb, cid, robot, side
         self.hand_link = hand_link
         self.finger_joints = finger_joints
+        self.finger_links = finger_joints          # PyBullet: link index == index of its parent joint
+        self._valve_body = -1
         self.params = params
         self.sigma = 0.0
         self.sigma_rate = 0.0
@@ -155,13 +158,24 @@ class SoftHand:
             local_hand.tolist(), local_wheel.tolist(), physicsClientId=self.cid)
         self.pb.changeConstraint(self.constraint, maxForce=self.grip_force, physicsClientId=self.cid)
         self._attach = (local_hand, local_wheel)
+        self._valve_body = valve.body
+        self._finger_collisions(False)
         return (f'{self.side} hand grasped the rim (tube {dist * 1000:.1f} mm from the palm centre, '
                 f'max force {self.grip_force:.0f} N)')
+
+    def _finger_collisions(self, enable: bool) -> None:
+        # While the constraint emulates the molded grasp, finger-rim contacts are off: otherwise the
+        # closed fingers would squeeze the tube against the constraint and show up as large internal
+        # forces at the wrist F/T sensor. Open hands (no constraint) collide with the valve normally.
+        for link in self.finger_links:
+            self.pb.setCollisionFilterPair(self.robot, self._valve_body, link, 0, int(enable),
+                                           physicsClientId=self.cid)
 
     def _remove(self) -> None:
         if self.constraint is not None:
             try:
                 self.pb.removeConstraint(self.constraint, physicsClientId=self.cid)
+                self._finger_collisions(True)
             except Exception:  # noqa: BLE001 - world was already reset
                 pass
         self.constraint = None
