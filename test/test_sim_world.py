@@ -180,13 +180,12 @@ def test_grasp_constraint_only_when_closed_on_the_rim():
         w.set_hands(1.0, 1.0, 60.0)
         w.step(800)
         assert w.grasped('left') and w.grasped('right'), w.events
-        # Turn: left hand down, right hand up = positive rotation about the valve z (= -x world).
-        w.set_external_force('left_hand', np.array([0.0, 0.0, -15.0]))
-        w.set_external_force('right_hand', np.array([0.0, 0.0, 15.0]))
-        w.step(600)
-        w.set_external_force('left_hand', None)
-        w.set_external_force('right_hand', None)
-        assert w.valve.angle > 0.05, w.valve.angle
+        # Turn with the arms' joint impedance: left hand down, right hand up = positive rotation about the
+        # valve z (= -x world) against 0.5 Nm friction; both grasps must hold.
+        w.set_command(_cmd({'LShSag': -1.5708 + 0.1, 'RShSag': -1.5708 - 0.1}, 200.0, d=4.0))
+        w.step(1500)
+        assert w.valve.angle > 0.15, w.valve.angle
+        assert w.grasped('left') and w.grasped('right'), w.events
         w.set_hands(0.0, 0.0)
         w.step(600)
         assert not w.grasped('left') and not w.grasped('right')
