@@ -5,8 +5,9 @@ lateral +-0.4 m, centre height 0.6-1.0 m, yaw and tilt of the face +-30 deg, rad
 reset, one RGB-D frame is rendered from the torso camera, and the detector's single-frame estimate is compared
 with the simulator's true valve pose expressed in ``torso`` (ground truth: allowed here, never in perception).
 
-"Whole rim in view": >= 97 % of the true rim's centre-line points project inside the image onto red pixels
-(so rims cut by the image border or hidden behind the robot's own arms do not count as visible).
+"Whole rim in view": >= 97 % of the true rim's centre-line points project onto red pixels with the whole tube
+cross-section >= 3 px inside the image (so rims cut by the image border or hidden behind the robot's own arms
+do not count as visible).
 Besides the detection rate on visible rims, it reports how often a partly visible rim was accepted anyway
 (``partial_accepted``; a partial view should be rejected) and false detections on frames without a valve.
 
@@ -69,7 +70,8 @@ def truth_in_torso(world: ComanWorld, valve: ValveParams) -> tuple[np.ndarray, n
 
 def rim_visible_fraction(frame, cam: PinholeCamera, t_torso_cam: np.ndarray, center_t: np.ndarray,
                          axis_t: np.ndarray, radius: float, tube_radius: float) -> float:
-    """Share of the true rim centre line that projects onto a red pixel, with the whole tube inside the image."""
+    """Share of the true rim centre line that projects onto a red pixel AND whose whole tube cross-section
+    (the simulator's rim is 24 capsules: their ends stick out by up to ~0.9 % of R) lies >= 3 px inside."""
     t_cam_torso = np.linalg.inv(t_torso_cam)
     c = t_cam_torso[:3, :3] @ center_t + t_cam_torso[:3, 3]
     n = t_cam_torso[:3, :3] @ axis_t
@@ -77,16 +79,22 @@ def rim_visible_fraction(frame, cam: PinholeCamera, t_torso_cam: np.ndarray, cen
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
     t = np.linspace(0.0, 2.0 * np.pi, 144, endpoint=False)
-    pts = c + radius * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
-    if np.any(pts[:, 2] <= 0.05):
+    u = np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
+    pts = c + radius * u
+    extent = tube_radius + 0.009 * radius
+    section = [c + (radius + a * extent) * u + b * extent * n for a in (-1, 0, 1) for b in (-1, 0, 1)]
+    if any(np.any(p[:, 2] <= 0.05) for p in section):
         return 0.0
+    inside = np.ones(len(pts), bool)
+    for p in section:
+        uv_s = cam.project(p)
+        inside &= ((uv_s[:, 0] >= 3) & (uv_s[:, 0] <= cam.width - 4) & (uv_s[:, 1] >= 3)
+                   & (uv_s[:, 1] <= cam.height - 4))
     uv = np.round(cam.project(pts)).astype(int)
-    m = np.ceil(tube_radius * cam.fx / pts[:, 2]).astype(int) + 3      # tube half-width + 3 px [px]
-    inside = (uv[:, 0] >= m) & (uv[:, 0] < cam.width - m) & (uv[:, 1] >= m) & (uv[:, 1] < cam.height - m)
     rgb = frame.rgb
     red = np.zeros(len(pts), bool)
-    u, v = uv[inside, 0], uv[inside, 1]
-    px = rgb[v, u].astype(int)
+    u_px, v_px = uv[inside, 0], uv[inside, 1]
+    px = rgb[v_px, u_px].astype(int)
     red[inside] = (px[:, 0] > 90) & (px[:, 0] > 2.5 * px[:, 1]) & (px[:, 0] > 2.5 * px[:, 2])
     return float(red.mean())
 
