@@ -85,13 +85,16 @@ def test_valve_confirmed_in_torso_frame(ros):
     assert overlays[-1].encoding == 'rgb8' and np.any(ov != rgb)     # something was drawn
 
 
-def test_no_valve_publishes_zero_confidence(ros):
+def test_no_valve_publishes_zero_confidence_and_says_why(ros, capfd):
     rgb, depth = render(CAM, Scene([], wall_depth=2.0), seed=0)
-    node, _, pubs, got, _ = start(ros)
+    node, _, pubs, got, _ = start(ros, diagnostics_period=0.1)
     for k in range(3):
         send(ros, pubs, frame_msgs(rgb, depth, 5 + k), got, 1)
+        ros.spin_for(0.12)
     assert all(m.confidence == 0.0 and not m.confirmed for m in got)
     assert node.last_detection.reason == 'no_red_pixels'
+    err = capfd.readouterr().err
+    assert 'not confirmed because: no_red_pixels' in err and '0 confirmed' in err
 
 
 def test_unpaired_and_stale_frames_are_dropped(ros):
