@@ -282,3 +282,12 @@ def test_closed_hand_across_the_rim_does_not_grasp():
         assert w.hands['left'].sigma > 0.9
     finally:
         w.close()
+
+
+def test_valve_position_ahead_of_torso(world):
+    from coman_valve_ros.simulation.world import valve_position_ahead_of_torso
+    start = (0.5, -0.3, 0.7)
+    world.reset(ResetOptions(robot_start=start, valve=None))
+    p = valve_position_ahead_of_torso(start, 0.4, 0.84)
+    torso, r = world.link_pose('torso')
+    np.testing.assert_allclose(r.T @ (p - torso), [0.4, 0.0, 0.84 - torso[2]], atol=1e-6)

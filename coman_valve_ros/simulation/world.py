@@ -538,3 +538,17 @@ def valve_from_request(position: np.ndarray | None, quat_xyzw: np.ndarray | None
         rot = _quat_to_matrix(q / n)
     v.rotation = tuple(tuple(float(x) for x in row) for row in rot)
     return v
+
+
+TORSO_X_IN_BASE = 0.0203    # [m] torso origin ahead of the base (waist) origin at zero waist angles
+
+
+def valve_position_ahead_of_torso(robot_start: tuple[float, float, float], distance: float, height: float,
+                                  lateral: float = 0.0) -> np.ndarray:
+    """World hub position [m] ``distance`` ahead of (and ``lateral`` left of) the torso origin of a robot
+    standing at ``robot_start`` (x, y [m], yaw [rad]), at ``height`` above ground. With identity
+    orientation in ResetWorld the valve then faces the robot. Reach: grasping needs distance <~ 0.43 m."""
+    x, y, yaw = robot_start
+    fwd = TORSO_X_IN_BASE + distance
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([x + c * fwd - s * lateral, y + s * fwd + c * lateral, height])
