@@ -113,8 +113,10 @@ def test_unpaired_and_stale_frames_are_dropped(ros):
     ros.wait_until(lambda: clock.get_subscription_count() > 0, 5.0, '/clock subscription')
     clock.publish(Clock(clock=Time(sec=20)))
     ros.wait_until(lambda: node.get_clock().now().nanoseconds >= 20_000_000_000, 5.0, 'sim time')
-    send(ros, pubs, frame_msgs(rgb, depth, 3), got, 1)
-    assert got[-1].confidence == 0.0 and node._last_detail.startswith('stale_frame')
+    for pub, msg in zip(pubs, frame_msgs(rgb, depth, 3)):
+        pub.publish(msg)
+    ros.wait_until(lambda: node._last_detail.startswith('stale_frame'), 5.0, 'stale frame noticed')
+    assert got == [] and node.last_detection is None          # nothing published, nothing evaluated
     send(ros, pubs, frame_msgs(rgb, depth, 20), got, 1)
     assert node.last_detection.reason == 'ok'
 

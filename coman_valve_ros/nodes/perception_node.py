@@ -8,8 +8,10 @@ Thin rclpy shell around :mod:`coman_valve_ros.perception`:
   of the camera (``CameraPoseSource``; rigid on the torso in our URDF);
 * per pair: ``ValveDetector.detect`` -> ``ValveTracker.update`` -> publishes ``ValveData`` on
   ``/coman/valve/data`` (frame ``torso``, stamp = capture time) and the overlay image on
-  ``/coman/perception/overlay``. With ``publish_empty`` a frame without a track still publishes a
-  ValveData with confidence 0 and confirmed false, so consumers see "no valve" rather than silence;
+  ``/coman/perception/overlay``. With ``publish_empty`` an evaluated frame without a track still
+  publishes a ValveData with confidence 0 and confirmed false, so consumers see "no valve" rather than
+  silence. Frames that cannot be evaluated (no camera_info yet, wrong frame_id, stale, bad encoding)
+  publish nothing;
 * a throttled diagnostic (every ``diagnostics_period`` s of wall time) says why nothing is confirmed:
   the counts of the rejection reasons since the last report and the last detail.
 
@@ -277,16 +279,16 @@ class PerceptionNode(Node):
     def process(self, colour: Image, depth: Image) -> None:
         """Detect, track, publish for one colour/depth pair."""
         self._frames += 1
+        # A frame that cannot be evaluated carries no news about the valve: nothing is published for it
+        # (the tracker is not touched either), only the diagnostic says why.
         reason = self._check_frame(colour)
         if reason is not None:
             self._note(*reason)
-            self._publish(colour, None, None)
             return
         try:
             rgb, dep = image_to_rgb(colour), image_to_depth(depth)
         except ValueError as exc:
             self._note('bad_image', str(exc))
-            self._publish(colour, None, None)
             return
         t_torso_camera = self._camera_pose()
         det = self.detector.detect(rgb, dep, self._camera, t_torso_camera)
@@ -313,13 +315,13 @@ class PerceptionNode(Node):
             return 'stale_frame', f'frame is {age:.3f} s old'
         return None
 
-    def _publish(self, colour: Image, state: Any, det: Any, rgb: np.ndarray | None = None,
-                 t_torso_camera: np.ndarray | None = None) -> None:
+    def _publish(self, colour: Image, state: Any, det: Any, rgb: np.ndarray,
+                 t_torso_camera: np.ndarray) -> None:
         msg = ValveData()
         msg.header.stamp = colour.header.stamp
         msg.header.frame_id = names.FRAME_TORSO
         msg.center.orientation.w = 1.0
-        est = state.estimate if state is not None else None
+        est = state.estimate
         if est is not None:
             msg.center.position.x, msg.center.position.y, msg.center.position.z = (float(v) for v in est.center)
             qx, qy, qz, qw = rotation_to_quaternion(est.rotation())
@@ -334,7 +336,7 @@ class PerceptionNode(Node):
             self._published_confirmed += int(state.confirmed)
         if est is not None or self.get_parameter('publish_empty').value:
             self.pub_valve.publish(msg)
-        if rgb is not None and self.get_parameter('publish_overlay').value:
+        if self.get_parameter('publish_overlay').value:
             self.pub_overlay.publish(self._overlay(colour, rgb, state, det, t_torso_camera))
         self._maybe_report()
 
@@ -343,7 +345,7 @@ class PerceptionNode(Node):
         lines = []
         center = axis = None
         radius = 0.0
-        if state is not None and state.estimate is not None:
+        if state.estimate is not None:
             # Draw the filtered estimate, mapped back into the camera frame.
             t_cam_torso = np.linalg.inv(t_torso_camera)
             est = state.estimate
@@ -353,12 +355,10 @@ class PerceptionNode(Node):
             status = 'CONFIRMED' if state.confirmed else f'tracking {state.detections}'
             lines.append(f'valve {status}  conf {state.confidence:.2f}')
             lines.append(f'R {1e3 * est.radius:.0f} mm  range {est.range:.2f} m  rms {1e3 * est.rms:.1f} mm')
-        if det is not None and det.estimate is None:
+        if det.estimate is None:
             lines.append(f'frame: {det.reason}')
-        if det is not None:
-            lines.append(f'{1e3 * det.elapsed:.1f} ms')
-        img = draw_overlay(rgb, self._camera, center, axis, radius, lines,
-                           confirmed=bool(state is not None and state.confirmed))
+        lines.append(f'{1e3 * det.elapsed:.1f} ms')
+        img = draw_overlay(rgb, self._camera, center, axis, radius, lines, confirmed=state.confirmed)
         out = Image()
         out.header = colour.header
         out.height, out.width = img.shape[:2]
