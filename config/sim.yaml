@@ -20,6 +20,7 @@ sim_node:
     camera_width: 320                       # [px] image width (640x480 renders ~4x slower, see sim/README.md)
     camera_height: 240                      # [px] image height
     camera_fov_vertical_deg: 45.0           # [deg] vertical field of view (Xtion-like 58x45 at 4:3)
+    camera_render_ground: true              # draw the floor in the camera images (false: white, NaN depth; ~3.5x cheaper frames)
     depth_min_range: 0.4                    # [m] nearer depth -> NaN
     depth_max_range: 4.0                    # [m] farther depth -> NaN
     depth_noise_std_1m: 0.0015              # [m] depth noise std at 1 m (scales with z^2)

@@ -88,3 +88,15 @@ def test_only_the_valve_is_red_and_valve_in_view_at_working_distance(world):
         p = np.asarray(v.position) + np.asarray(v.rotation) @ (v.radius * np.array([np.cos(ang), np.sin(ang), 0]))
         u, vv = f.intrinsics.project(_to_cam(f, p))
         assert 0 <= u < f.intrinsics.width and 0 <= vv < f.intrinsics.height, (ang, u, vv)
+
+
+def test_floor_can_be_hidden_from_the_camera(world):
+    world.reset(ResetOptions(valve=None))
+    with_floor = np.isfinite(world.render_camera().depth).mean()
+    world.set_ground_visible(False)
+    try:
+        f = world.render_camera()
+        assert np.isfinite(f.depth).mean() < 0.5 * with_floor
+        assert f.rgb[-1, 0].tolist() == [255, 255, 255]
+    finally:
+        world.set_ground_visible(True)

@@ -77,6 +77,8 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'camera_height': (240, '[px] image height', (16, 960), True),
     'camera_fov_vertical_deg': (45.0, '[deg] vertical field of view (Xtion-like 58x45 at 4:3)', (10.0, 120.0),
                                 True),
+    'camera_render_ground': (True, 'draw the floor in the camera images (false: white, NaN depth; ~3.5x '
+                             'cheaper frames)', None, False),
     'depth_min_range': (0.4, '[m] nearer depth -> NaN', (0.0, 10.0), False),
     'depth_max_range': (4.0, '[m] farther depth -> NaN', (0.1, 20.0), False),
     'depth_noise_std_1m': (0.0015, '[m] depth noise std at 1 m (scales with z^2)', (0.0, 0.1), False),
@@ -262,6 +264,8 @@ class SimNode(Node):
             self._last_tick_ns = None
         elif name == 'real_time_factor':
             self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
+        elif name == 'camera_render_ground':
+            self.world.set_ground_visible(bool(value))
         elif name == 'depth_min_range':
             cam.min_range = float(value)
         elif name == 'depth_max_range':
@@ -286,7 +290,8 @@ class SimNode(Node):
         cam = CameraParams(width=int(g('camera_width')), height=int(g('camera_height')),
                            fov_vertical_deg=float(g('camera_fov_vertical_deg')),
                            min_range=float(g('depth_min_range')), max_range=float(g('depth_max_range')),
-                           depth_noise_std_1m=float(g('depth_noise_std_1m')), depth_dropout=float(g('depth_dropout')))
+                           depth_noise_std_1m=float(g('depth_noise_std_1m')), depth_dropout=float(g('depth_dropout')),
+                           render_ground=bool(g('camera_render_ground')))
         hand = HandParams(default_grip_force=float(g('hand.default_grip_force')),
                           max_grip_force=float(g('hand.max_grip_force')), time_constant=float(g('hand.time_constant')),
                           grasp_threshold=float(g('hand.grasp_threshold')),

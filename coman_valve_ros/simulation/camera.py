@@ -28,6 +28,9 @@ class CameraParams:
     depth_dropout: float = 0.01          # probability that a valid pixel returns NaN
     near_plane: float = 0.05             # [m] OpenGL clip planes (not sensor limits)
     far_plane: float = 8.0               # [m]
+    # TinyRenderer's cost is mostly pixel fill and the floor fills a third of the image: hiding the floor
+    # from the camera (white background, NaN depth there) makes a frame ~3.5x cheaper (24 -> 7 ms).
+    render_ground: bool = True
 
     def validate(self) -> None:
         if not (16 <= self.width <= 1280 and 16 <= self.height <= 960):

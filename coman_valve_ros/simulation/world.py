@@ -236,6 +236,7 @@ class ComanWorld:
         ground_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[20, 20, 0.01], rgbaColor=GROUND_RGBA,
                                           physicsClientId=cid)
         self.ground = pb.createMultiBody(0, ground_col, ground_vis, [0, 0, -0.01], physicsClientId=cid)
+        self.set_ground_visible(c.camera.render_ground)
         x, y, yaw = opts.robot_start
         self.walker.reset((x, y, yaw))
         self.robot = pb.loadURDF(c.urdf_path or coman_urdf_path(), [x, y, STAND_BASE_HEIGHT], yaw_quat(yaw),
@@ -479,6 +480,12 @@ class ComanWorld:
         ls = pb.getLinkState(self.robot, self.link_index[link], computeForwardKinematics=True,
                              physicsClientId=self.cid)
         return np.array(ls[4]), _quat_to_matrix(ls[5])
+
+    def set_ground_visible(self, visible: bool) -> None:
+        """Show or hide the floor from the camera (alpha 0 is skipped by TinyRenderer)."""
+        self.config.camera.render_ground = bool(visible)
+        rgba = [*GROUND_RGBA[:3], 1.0 if visible else 0.0]
+        pb.changeVisualShape(self.ground, -1, rgbaColor=rgba, physicsClientId=self.cid)
 
     def camera_intrinsics(self) -> Intrinsics:
         return intrinsics(self.config.camera)

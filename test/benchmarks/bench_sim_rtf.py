@@ -36,7 +36,7 @@ def bench_world(seconds: float, camera: bool) -> dict:
         w.close()
 
 
-def bench_node(seconds: float, camera: bool, mode: str) -> dict:
+def bench_node(seconds: float, camera: bool, mode: str, ground: bool = True) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -48,7 +48,8 @@ def bench_node(seconds: float, camera: bool, mode: str) -> dict:
     rclpy.init(context=ctx)
     node = SimNode(context=ctx, parameter_overrides=[
         Parameter('clock_mode', value=mode), Parameter('real_time_factor', value=0.0),
-        Parameter('camera_enabled', value=camera), Parameter('camera_rate', value=10.0)])
+        Parameter('camera_enabled', value=camera), Parameter('camera_rate', value=10.0),
+        Parameter('camera_render_ground', value=ground)])
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     try:
@@ -127,6 +128,7 @@ def main() -> None:
     out['world_camera_10hz'] = bench_world(args.seconds, True)
     out['node_lockstep_no_camera'] = bench_node(args.seconds, False, 'lockstep')
     out['node_lockstep_camera_10hz'] = bench_node(args.seconds, True, 'lockstep')
+    out['node_lockstep_camera_10hz_no_floor'] = bench_node(args.seconds, True, 'lockstep', ground=False)
     out['node_paced_rtf0_no_camera'] = bench_node(args.seconds, False, 'paced')
     out['node_paced_rtf0_camera_10hz'] = bench_node(args.seconds, True, 'paced')
     out['node_lockstep_with_controller_no_camera'] = bench_lockstep_controller(args.seconds)
