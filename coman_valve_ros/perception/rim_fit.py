@@ -11,7 +11,9 @@ Pure numpy. The pipeline (``fit_rim``) is:
    plane and rho_i its distance from the axis. Modelling the tube (instead of fitting a circle to the points)
    matters: a depth camera only sees the tube's front surface, which lies about (pi/4) r_tube in front of the
    rim centre line, so a bare circle fit is biased toward the camera (up to ~9 mm for the 12 mm tube). The tube
-   radius is a known property of the valve model (a parameter), not estimated.
+   radius is a known property of the valve model (a parameter), not estimated. Measured on 82 simulator frames
+   (test/benchmarks/bench_perception.py --compare-bare): centre error along the axis +10.3 mm (toward the
+   camera) for a bare circle, +1.0 mm with this model (median total centre error 13.1 mm vs 1.2 mm).
 
 All lengths in metres, angles in radians. Points are Nx3 in the camera optical frame.
 """
