@@ -120,6 +120,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--seconds', type=float, default=4.0, help='wall seconds per case')
     args = ap.parse_args()
+    # PyBullet's C code prints banners/warnings on stdout: send fd 1 to stderr so that stdout is pure JSON.
+    json_out = os.fdopen(os.dup(1), 'w')
+    os.dup2(2, 1)
     out = {'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
                        'load_avg_1min': os.getloadavg()[0]},
            'targets': {'rtf_no_camera': 3.0, 'rtf_camera_10hz': 1.0},
@@ -132,7 +135,8 @@ def main() -> None:
     out['node_paced_rtf0_no_camera'] = bench_node(args.seconds, False, 'paced')
     out['node_paced_rtf0_camera_10hz'] = bench_node(args.seconds, True, 'paced')
     out['node_lockstep_with_controller_no_camera'] = bench_lockstep_controller(args.seconds)
-    print(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=2), file=json_out)
+    json_out.flush()
 
 
 if __name__ == '__main__':
