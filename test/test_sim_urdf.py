@@ -74,3 +74,18 @@ def test_pybullet_loads_and_matches_pinocchio():
             np.testing.assert_allclose(pos, data.oMf[model.getFrameId(frame)].translation, atol=1e-6)
     finally:
         p.disconnect(cid)
+
+
+def test_model_path_env_override_and_missing(tmp_path, monkeypatch):
+    from coman_valve_ros.simulation import model_path
+    (tmp_path / 'coman.urdf').write_text('<robot name="x"/>')
+    monkeypatch.setenv('COMAN_VALVE_SIM_DIR', str(tmp_path))
+    assert model_path.coman_urdf_path() == str(tmp_path / 'coman.urdf')
+    monkeypatch.setenv('COMAN_VALVE_SIM_DIR', str(tmp_path / 'nowhere'))
+    monkeypatch.setattr(model_path, '__file__', str(tmp_path / 'a' / 'b' / 'model_path.py'))
+    monkeypatch.setattr(model_path.sys, 'prefix', str(tmp_path / 'prefix'))
+    monkeypatch.setitem(__import__('sys').modules, 'ament_index_python', None)
+    monkeypatch.setitem(__import__('sys').modules, 'ament_index_python.packages', None)
+    with pytest.raises(model_path.ModelNotFoundError) as info:
+        model_path.coman_urdf_path()
+    assert len(info.value.searched) >= 3

@@ -21,6 +21,7 @@ Design choices (measured, see sim/README.md):
 """
 from __future__ import annotations
 
+import copy
 import math
 import tempfile
 from dataclasses import dataclass, field
@@ -135,7 +136,7 @@ class _Valve:
     def __init__(self, cid: int, params: ValveParams, folder: str) -> None:
         params.validate()
         self.cid = cid
-        self.params = params
+        self.params = copy.deepcopy(params)     # runtime changes must not leak into the caller's defaults
         self.position = np.asarray(params.position, dtype=float)
         self.rotation = np.asarray(params.rotation, dtype=float)
         quat = _matrix_to_quat(self.rotation)
@@ -521,7 +522,6 @@ def valve_from_request(position: np.ndarray | None, quat_xyzw: np.ndarray | None
     * identity orientation -> the valve faces the robot start (z horizontal, toward the robot);
       otherwise the quaternion (normalised) is the hub orientation.
     """
-    import copy
     v = copy.deepcopy(base)
     pos = np.zeros(3) if position is None else np.asarray(position, dtype=float)
     q = np.array([0.0, 0.0, 0.0, 1.0]) if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
