@@ -51,12 +51,26 @@ def start(ros, **params):
     return node, pub_node, pubs, got, overlays
 
 
+def publish_until(ros, pubs, msgs, done, what, attempts=4):
+    """Publish a frame triple (depth first: pairing must not depend on order) until ``done()``.
+
+    Camera topics are best effort: on a loaded machine a 1 MB frame can be dropped, so it is re-sent
+    (same stamps) when nothing happened within 1.5 s."""
+    for attempt in range(attempts):
+        pubs[2].publish(msgs[2])
+        pubs[1].publish(msgs[1])
+        pubs[0].publish(msgs[0])
+        try:
+            ros.wait_until(done, 1.5, what)
+            return
+        except AssertionError:
+            if attempt == attempts - 1:
+                raise
+
+
 def send(ros, pubs, msgs, got, count):
     n0 = len(got)
-    pubs[2].publish(msgs[2])
-    pubs[1].publish(msgs[1])       # depth first: pairing must not depend on order
-    pubs[0].publish(msgs[0])
-    ros.wait_until(lambda: len(got) >= n0 + count, 5.0, 'ValveData')
+    publish_until(ros, pubs, msgs, lambda: len(got) >= n0 + count, 'ValveData')
 
 
 def test_valve_confirmed_in_torso_frame(ros):
@@ -113,9 +127,8 @@ def test_unpaired_and_stale_frames_are_dropped(ros):
     ros.wait_until(lambda: clock.get_subscription_count() > 0, 5.0, '/clock subscription')
     clock.publish(Clock(clock=Time(sec=20)))
     ros.wait_until(lambda: node.get_clock().now().nanoseconds >= 20_000_000_000, 5.0, 'sim time')
-    for pub, msg in zip(pubs, frame_msgs(rgb, depth, 3)):
-        pub.publish(msg)
-    ros.wait_until(lambda: node._last_detail.startswith('stale_frame'), 5.0, 'stale frame noticed')
+    publish_until(ros, pubs, frame_msgs(rgb, depth, 3), lambda: node._last_detail.startswith('stale_frame'),
+                  'stale frame noticed')
     assert got == [] and node.last_detection is None          # nothing published, nothing evaluated
     send(ros, pubs, frame_msgs(rgb, depth, 20), got, 1)
     assert node.last_detection.reason == 'ok'
