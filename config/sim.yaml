@@ -10,6 +10,7 @@ sim_node:
     real_time_factor: 1.0                   # paced mode: sim seconds per wall second; 0 = as fast as possible
     steps_per_tick: 5                       # lockstep: physics steps per control tick (5 at 1 kHz = 200 Hz)
     lockstep_timeout: 2.0                   # [s wall] lockstep: advance anyway if no command answers a tick
+    lockstep_wait_for_controller: false     # lockstep: do not start before a command publisher and a joint_states subscriber are matched (reproducible starts in tests)
     physics_rate: 1000.0                    # [Hz] physics and joint impedance rate
     joint_states_rate: 500.0                # [Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)
     imu_rate: 200.0                         # [Hz sim] IMU rate

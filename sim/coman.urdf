@@ -241,18 +241,18 @@
   </link>
   <link name="right_hand">
     <inertial>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
       <mass value="0.4"/>
-      <inertia ixx="9.75e-05" ixy="0" ixz="0" iyy="0.000308333" iyz="0" izz="0.000270833"/>
+      <inertia ixx="0.0001383" ixy="0" ixz="0" iyy="0.000349133" iyz="0" izz="0.000270833"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
-      <geometry><box size="0.085 0.03 0.045"/></geometry>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.057"/></geometry>
       <material name="c0.15_0.15_0.17_1"><color rgba="0.15 0.15 0.17 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
-      <geometry><box size="0.085 0.03 0.045"/></geometry>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.057"/></geometry>
     </collision>
   </link>
   <link name="R_finger_main_prox">
@@ -438,18 +438,18 @@
   </link>
   <link name="left_hand">
     <inertial>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
       <mass value="0.4"/>
-      <inertia ixx="9.75e-05" ixy="0" ixz="0" iyy="0.000308333" iyz="0" izz="0.000270833"/>
+      <inertia ixx="0.0001383" ixy="0" ixz="0" iyy="0.000349133" iyz="0" izz="0.000270833"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
-      <geometry><box size="0.085 0.03 0.045"/></geometry>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.057"/></geometry>
       <material name="c0.15_0.15_0.17_1"><color rgba="0.15 0.15 0.17 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.0475" rpy="0 0 0"/>
-      <geometry><box size="0.085 0.03 0.045"/></geometry>
+      <origin xyz="0 0 -0.0415" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.057"/></geometry>
     </collision>
   </link>
   <link name="L_finger_main_prox">

@@ -319,8 +319,8 @@ def _camera_rpy() -> tuple[float, float, float]:
 
 # SoftHand geometry in the hand frame (z approach, x across the palm / along the grasped tube, y the
 # closing direction). The grasped tube sits at the hand-frame origin, 0.07 m below the wrist.
-PALM_SIZE = (0.085, 0.03, 0.045)          # [m] x, y, z
-PALM_CENTRE_Z = -0.0475                    # palm spans z in [-0.07, -0.025]
+PALM_SIZE = (0.085, 0.03, 0.057)          # [m] x, y, z
+PALM_CENTRE_Z = -0.0415                    # palm spans z in [-0.07, -0.013]: a 12 mm tube resting on it is centred at the hand origin
 KNUCKLE_Y = 0.03                           # finger bases at y = -+0.03 (main fingers at -y, thumb at +y)
 KNUCKLE_Z = -0.025
 PROX_LEN = 0.035

@@ -25,14 +25,13 @@ def _sim(ros, camera: bool = False, **params) -> SimNode:
 
 def _run_controlled(ros, n_ticks: int) -> np.ndarray:
     """Lockstep with an in-process controller answering every tick; returns the joint trajectory."""
-    sim = _sim(ros)
     ctl = ros.make_node('test_controller')
     pub = ctl.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
     traj: list[list[float]] = []
 
     def on_js(msg: JointState) -> None:
-        traj.append(list(msg.position) + list(msg.velocity))
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        traj.append([t, *msg.position, *msg.velocity])
         cmd = JointImpedanceCommand()
         cmd.header.stamp = msg.header.stamp            # answer exactly this tick
         cmd.name = ['LElbj', 'RShSag']
@@ -44,10 +43,12 @@ def _run_controlled(ros, n_ticks: int) -> np.ndarray:
         pub.publish(cmd)
 
     ctl.create_subscription(JointState, names.JOINT_STATES, on_js, 50)
-    ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'controller matched')
+    # The sim starts only when the controller is matched both ways: tick 1 is the first one it answers.
+    sim = _sim(ros, lockstep_wait_for_controller=True)
     ros.wait_until(lambda: len(traj) >= n_ticks, 60.0, f'{n_ticks} lockstep ticks')
     # Lockstep really waited for the controller: every tick was answered, none skipped by timeout.
     assert sim.ticks <= len(traj) + 2
+    assert traj[0][0] == pytest.approx(0.005)        # the controller saw (and answered) the very first tick
     return np.array(traj[:n_ticks])
 
 
@@ -62,7 +63,7 @@ def test_lockstep_runs_are_bit_identical(ros):
         ros2.shutdown()
     assert a.shape == b.shape
     assert np.array_equal(a, b)
-    moved = np.ptp(a[:, names.ROBOT_JOINTS.index('LElbj')])
+    moved = np.ptp(a[:, 1 + names.ROBOT_JOINTS.index('LElbj')])
     assert moved > 0.05                    # the commands really drove the arm
 
 

@@ -65,6 +65,8 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'steps_per_tick': (5, 'lockstep: physics steps per control tick (5 at 1 kHz = 200 Hz)', (1, 100), True),
     'lockstep_timeout': (2.0, '[s wall] lockstep: advance anyway if no command answers a tick', (0.001, 600.0),
                          False),
+    'lockstep_wait_for_controller': (False, 'lockstep: do not start before a command publisher and a joint_states '
+                                     'subscriber are matched (reproducible starts in tests)', None, False),
     'physics_rate': (1000.0, '[Hz] physics and joint impedance rate', (200.0, 5000.0), True),
     'joint_states_rate': (500.0, '[Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)',
                           (10.0, 1000.0), True),
@@ -261,7 +263,6 @@ class SimNode(Node):
             self._camera_on = bool(value)
         elif name == 'clock_mode':
             self.mode = value
-            self._last_tick_ns = None
         elif name == 'real_time_factor':
             self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
         elif name == 'camera_render_ground':
@@ -355,9 +356,12 @@ class SimNode(Node):
 
     def _blocked(self) -> bool:
         """Lockstep: is the last tick still unanswered by a matched controller?"""
-        if self._last_tick_ns is None:
-            return False
         now = time.monotonic()
+        if self._last_tick_ns is None:
+            if not self.get_parameter('lockstep_wait_for_controller').value:
+                return False
+            # Start only once the controller can hear the first tick and answer it.
+            return not (self.sub_cmd.get_publisher_count() > 0 and self.pub_js.get_subscription_count() > 0)
         if now - self._pub_count_checked > 0.05 or self._pub_count == 0:
             self._pub_count = self.sub_cmd.get_publisher_count()
             self._pub_count_checked = now
