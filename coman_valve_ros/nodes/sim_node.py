@@ -54,7 +54,7 @@ from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, faci
 from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
 from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX,
                                               DEFAULT_POSTURE, TORQUE_JOINTS, ComanWorld, ResetOptions,
-                                              WorldConfig, _suffix, valve_from_request)
+                                              WorldConfig, valve_from_request)
 
 # name: (default, description, (min, max) or choices or None, read_only)
 PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
