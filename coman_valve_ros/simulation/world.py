@@ -249,6 +249,12 @@ class ComanWorld:
         self.events.clear()
         self.step_events.clear()
         self._ext_forces.clear()
+        if self.valve is not None:
+            pb.performCollisionDetection(physicsClientId=cid)
+            hits = pb.getContactPoints(self.robot, self.valve.body, physicsClientId=cid)
+            if hits:   # tests placing the valve: tell why the arm jumps at the first step
+                links = sorted({self._link_name(h[3]) for h in hits})
+                self.events.append(f'warning: the valve intersects the robot at reset (links {links})')
 
     def _index_robot(self) -> None:
         cid, r = self.cid, self.robot
@@ -281,6 +287,19 @@ class ComanWorld:
         self.ft_com = {s: np.array(pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
                        for s in self.ft_ids}
         self.camera_link = self.link_index[names.FRAME_CAMERA]
+        # Upper body = every link whose chain passes through the torso (for the walking pseudo-forces).
+        parent = {i: pb.getJointInfo(r, i, physicsClientId=cid)[16]
+                  for i in range(pb.getNumJoints(r, physicsClientId=cid))}
+        torso = self.link_index[names.FRAME_TORSO]
+
+        def above_torso(i: int) -> bool:
+            while i != -1:
+                if i == torso:
+                    return True
+                i = parent[i]
+            return False
+        self._upper_links = [i for i in parent if above_torso(i)]
+        self._upper_masses = np.array([pb.getDynamicsInfo(r, i, physicsClientId=cid)[0] for i in self._upper_links])
         self._zeros = [0.0] * len(self.rev_ids)
 
     def _init_robot_state(self) -> None:
@@ -428,12 +447,37 @@ class ComanWorld:
             self.time += self.dt
             self.steps += 1
 
+    def _link_name(self, index: int) -> str:
+        if index < 0:
+            return names.FRAME_BASE
+        return next((n for n, i in self.link_index.items() if i == index), str(index))
+
     def _move_base(self) -> None:
         x, y, yaw = self.walker.pose
         pb.resetBasePositionAndOrientation(self.robot, [x, y, STAND_BASE_HEIGHT], yaw_quat(yaw),
                                            physicsClientId=self.cid)
         offs = self.walker.leg_offsets()
         self._qref_all[self.leg_sel] = [offs.get(n, 0.0) for n in LEG_JOINTS]
+        self._apply_frame_inertia()
+
+    def _apply_frame_inertia(self) -> None:
+        """The base is moved kinematically (PyBullet sees it at rest), so the upper body would not feel the
+        base's acceleration: apply the fictitious forces -m (a + alpha x r + omega x (omega x r)) at every
+        upper-body link COM (r from the base origin; Coriolis neglected)."""
+        ax, ay, alpha = self.walker.acceleration
+        omega = self.walker.velocity[2]
+        if ax == 0.0 and ay == 0.0 and alpha == 0.0 and omega == 0.0:
+            return
+        states = pb.getLinkStates(self.robot, self._upper_links, computeForwardKinematics=1,
+                                  physicsClientId=self.cid)
+        com = np.array([ls[0] for ls in states])
+        rx, ry = com[:, 0] - self.walker.pose[0], com[:, 1] - self.walker.pose[1]
+        # a + alpha z x r + omega z x (omega z x r), all planar (closed form: np.cross is slow).
+        acc_x = ax - alpha * ry - omega * omega * rx
+        acc_y = ay + alpha * rx - omega * omega * ry
+        fx, fy = -self._upper_masses * acc_x, -self._upper_masses * acc_y
+        for li, p, f_x, f_y in zip(self._upper_links, com.tolist(), fx.tolist(), fy.tolist()):
+            pb.applyExternalForce(self.robot, li, [f_x, f_y, 0.0], p, pb.WORLD_FRAME, physicsClientId=self.cid)
 
     # ---------------------------------------------------------------------------------- outputs
     def joint_state(self) -> JointStateSample:
