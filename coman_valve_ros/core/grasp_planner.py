@@ -102,7 +102,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def plan_grasps(valve: ValveModel, rotation: float, pregrasp_offset: float = 0.08,
-                disengage_offset: float | None = None, rotate_duration: float = 6.0) -> GraspPlan:
+                disengage_offset: float | None = None, rotate_duration: float = 6.0,
+                grasp_angle_offset: float | str = 0.0) -> GraspPlan:
     """Plan grasp, pre-grasp, release and disengage poses of both hands and the Rotate arc.
 
     Args:
@@ -111,6 +112,10 @@ def plan_grasps(valve: ValveModel, rotation: float, pregrasp_offset: float = 0.0
         pregrasp_offset: distance [m] of the pre-grasp pose back from the grasp, along -hand z.
         disengage_offset: distance [m] of the disengage pose back from the release (default: pregrasp_offset).
         rotate_duration: duration of the Rotate arc [s].
+        grasp_angle_offset: rotation [rad] of both grasp points along the rim (about the valve axis) away from
+            9/3 o'clock; ``'centered'`` = ``-rotation / 2``, so the arc is symmetric about 9/3 o'clock and each
+            wrist rolls only +-rotation/2 from its neutral (a 90 deg turn needs 45 deg of forearm roll
+            instead of 90).
     Raises:
         CoreError: the valve axis is (nearly) parallel to the torso y axis (no left/right grasp points).
     """
@@ -125,6 +130,8 @@ def plan_grasps(valve: ValveModel, rotation: float, pregrasp_offset: float = 0.0
         raise CoreError(f'valve axis {z_v.round(3).tolist()} is too close to the torso y axis for a '
                         'left/right grasp')
     radial_left = _unit(radial_left)
+    offset = -0.5 * rotation if grasp_angle_offset == 'centered' else float(grasp_angle_offset)
+    radial_left = axis_angle_matrix(z_v, offset) @ radial_left
     plans = {}
     angles, frames = {}, {}
     rot_end = axis_angle_matrix(z_v, rotation)
@@ -132,8 +139,9 @@ def plan_grasps(valve: ValveModel, rotation: float, pregrasp_offset: float = 0.0
         angle = float(np.arctan2(radial @ valve.R[:, 1], radial @ valve.R[:, 0]))
         tangent = np.cross(z_v, radial)
         # Both hands' x "up" (toward torso +z) for the least wrist roll; fall back to the rotation direction
-        # when the tangent is horizontal (valve face up/down).
-        up = tangent @ z_t
+        # when the tangent is horizontal (valve face up/down). With an offset grasp the sign is that of the
+        # 9/3 o'clock tangent carried along, so both hands keep the same convention.
+        up = axis_angle_matrix(z_v, -offset) @ tangent @ z_t
         sign = np.sign(up) if abs(up) > 1e-6 else (1.0 if rotation >= 0.0 else -1.0)
         x = sign * tangent
         z = -z_v
@@ -173,8 +181,9 @@ class ReachabilityReport:
 
 def check_reachability(clik: DualArmClik, plan: GraspPlan, q0: dict | None = None, n_arc: int = 13,
                        tol_pos: float = 1e-3, tol_rot: float = np.deg2rad(0.5)) -> ReachabilityReport:
-    """Solve CLIK for every pose of ``plan`` (arc sampled at ``n_arc`` points, each warm-started from the
-    previous one, as the Rotate primitive would track it) and report joint-limit margins."""
+    """Solve CLIK for every pose of ``plan`` in order (pre-grasp, grasp, ``n_arc`` arc samples, release,
+    disengage), each warm-started from the previous one as the primitives would move, and report the
+    joint-limit margins. ``q0``: start configuration per arm (default: the kinematics' current one)."""
     from coman_valve_ros import names
 
     q0 = q0 if q0 is not None else {a: clik.kin.arm_q(a) for a in ARMS}
@@ -192,7 +201,10 @@ def check_reachability(clik: DualArmClik, plan: GraspPlan, q0: dict | None = Non
         seq += [('release', ap.release), ('disengage', ap.disengage)]
         q = clik._arm_q(q0, arm)
         for name, pose in seq:
-            res = clik.solve({arm: q}, {arm: pose}, tol_pos, tol_rot)
+            # Random restarts only to find the first configurations; afterwards each pose is solved from the
+            # previous one without restarts, as the arm moves continuously (no branch jumps).
+            res = clik.solve({arm: q}, {arm: pose}, tol_pos, tol_rot,
+                             restarts=5 if name in ('pregrasp', 'grasp') else 0)
             q = res.q[arm]
             pe_max, re_max = max(pe_max, res.pos_err[arm]), max(re_max, res.rot_err[arm])
             if not res.converged[arm]:
@@ -204,3 +216,33 @@ def check_reachability(clik: DualArmClik, plan: GraspPlan, q0: dict | None = Non
             if name.startswith('arc '):
                 q_arc[arm][int(name[4:])] = q
     return ReachabilityReport(not failures, tuple(failures), margin, mj, pe_max, re_max, q_arc)
+
+
+def max_reachable_rotation(clik: DualArmClik, valve: ValveModel, direction: float = 1.0,
+                           limit: float = np.pi / 2, step: float = np.deg2rad(2.5), q0: dict | None = None,
+                           tol_pos: float = 1e-3, tol_rot: float = np.deg2rad(0.5),
+                           grasp_angle_offset: float | str = 0.0) -> tuple[float, dict]:
+    """Largest valve rotation [rad] (sign of ``direction``, up to ``limit``) both hands can follow
+    continuously from the planned grasp: each arc point is solved warm-started from the previous one without
+    random restarts (as a tracking controller would move), so a branch jump does not count as reachable.
+
+    Returns ``(angle [rad] with the sign of direction, {'left': q [7], 'right': q [7]} at that angle)``.
+    """
+    plan = plan_grasps(valve, float(np.sign(direction)) * limit, grasp_angle_offset=grasp_angle_offset)
+    q = q0 if q0 is not None else {a: clik.kin.arm_q(a) for a in ARMS}
+    res = clik.solve(q, plan.poses('grasp'), tol_pos, tol_rot)
+    if not res.all_converged:
+        return 0.0, res.q
+    q = res.q
+    reached = 0.0
+    n = int(np.ceil(limit / step))
+    for i in range(1, n + 1):
+        th = float(np.sign(direction)) * min(i * step, limit)
+        rot = axis_angle_matrix(valve.axis, th)
+        targets = {a: (valve.center + rot @ (plan.arm(a).grasp[0] - valve.center), rot @ plan.arm(a).grasp[1])
+                   for a in ARMS}
+        r = clik.solve(q, targets, tol_pos, tol_rot, max_iter=100, restarts=0)
+        if not r.all_converged:
+            break
+        q, reached = r.q, th
+    return reached, q

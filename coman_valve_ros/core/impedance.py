@@ -206,12 +206,12 @@ def cartesian_damping(K_d: np.ndarray, Lambda: np.ndarray, xi: float | np.ndarra
 
 
 def cartesian_damping_from_mobility(K_d: np.ndarray, Lambda_inv: np.ndarray, xi: float | np.ndarray = XI_DEFAULT,
-                                    max_mass: float = 1.0e3) -> np.ndarray:
+                                    max_modal_mass: float = 1.0e3) -> np.ndarray:
     """Eq. (8) from the *inverse* Cartesian inertia ``Lambda^-1 = J M^-1 J^T`` (no inversion of a possibly
     singular matrix; the fast, singularity-tolerant form used by :class:`ImpedancePlanner`).
 
     With ``K_d = L L^T`` and ``L^T Lambda^-1 L = W S W^T``: ``Q = L W S^-1/2``, ``B = S``, so
-    ``D_d = 2 xi L W S^-1/2 W^T L^T``. Modal masses are capped at ``max_mass`` [kg] (S >= B_min) so the damping
+    ``D_d = 2 xi L W S^-1/2 W^T L^T``. Modal masses are capped at ``max_modal_mass`` [kg] (S >= B_min) so the damping
     stays bounded at a singularity. Requires K_d positive definite.
     """
     K = _as_stiffness_matrix(K_d)
@@ -220,9 +220,9 @@ def cartesian_damping_from_mobility(K_d: np.ndarray, Lambda_inv: np.ndarray, xi:
     except np.linalg.LinAlgError as exc:
         raise InfeasibleStiffness('desired stiffness must be positive definite') from exc
     S, W = np.linalg.eigh(np.swapaxes(L, -1, -2) @ Lambda_inv @ L)
-    # S_i = k_i / m_i in the modal coordinates; cap the mass m_i = k_i / S_i  <=>  S_i >= k_min / max_mass.
+    # S_i = k_i / m_i in the modal coordinates; cap the mass m_i = k_i / S_i  <=>  S_i >= k_min / max_modal_mass.
     kmin = np.linalg.eigvalsh(K)[..., :1]
-    S = np.maximum(S, kmin / max_mass)
+    S = np.maximum(S, kmin / max_modal_mass)
     LW = L @ W
     return 2.0 * (LW * (np.asarray(xi, dtype=float) / np.sqrt(S))[..., None, :]) @ np.swapaxes(LW, -1, -2)
 
@@ -305,99 +305,214 @@ def stiffness_fit_error(K_real: np.ndarray, K_des: np.ndarray) -> np.ndarray:
 
 
 # ======================================================================= beyond the paper: realized fit
-def _realized_qp_terms(J: np.ndarray, K_d: np.ndarray, c_scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """QP ``min 1/2 x^T P x + g^T x`` in scaled joint compliances ``x = c / c_scale`` (c = 1/k [rad/Nm]).
+# A redundant arm with diagonal joint stiffness realizes K_c(c) = (J diag(c) J^T)^-1 (c = 1/k, joint
+# compliances [rad/Nm]), not J^T K_d J. We minimise the error that matters,
+#     f(c) = ||K_c(c) - K_d||_F^2 / ||K_d||_F^2   s.t.  1/k_max <= c <= 1/k_min,
+# by Gauss-Newton: dK_c/dc_i = -w_i w_i^T with w_i = K_c j_i, so each step is a bounded QP in c
+#     min ||r - sum_i (c_i' - c_i) w_i w_i^T||^2,  r = K_c(c) - K_d,
+# whose Hessian is (W^T W) o (W^T W) - solved with ProxQP, warm-started, followed by a backtracking line
+# search on the true f. It starts from the better of the paper's solution (Eq. (1)) and the previous
+# solution, so it is never worse than the paper's mapping.
+def _realized_objective(J: np.ndarray, c: np.ndarray, K_d: np.ndarray, nrm2: np.ndarray) -> np.ndarray:
+    try:
+        Kc = np.linalg.inv((J * c[..., None, :]) @ np.swapaxes(J, -1, -2))
+    except np.linalg.LinAlgError:
+        return np.full(c.shape[:-1], np.inf)
+    return np.sum((Kc - K_d) ** 2, axis=(-2, -1)) / nrm2
 
-    Objective ``||K_d^1/2 (J C J^T) K_d^1/2 - I||_F^2`` (C = diag(c)): the realized compliance J C J^T against
-    K_d^-1, normalised by K_d so N/m and Nm/rad mix consistently (to first order the relative stiffness
-    error). With ``U = K_d^1/2 J``: ``||sum_i c_i u_i u_i^T - I||^2 = c^T ((U^T U) o (U^T U)) c - 2 sum c_i |u_i|^2 + 6``.
-    """
-    K = _as_stiffness_matrix(K_d)
-    w, V = np.linalg.eigh(K)
-    if np.any(w <= 0.0):
-        raise InfeasibleStiffness('desired stiffness must be positive definite for the realized mapping',
-                                  eigenvalues=w.tolist())
-    sqrtK = (V * np.sqrt(w)[..., None, :]) @ np.swapaxes(V, -1, -2)
-    U = sqrtK @ J
-    G = np.swapaxes(U, -1, -2) @ U
-    P = 2.0 * c_scale ** 2 * G * G
-    g = -2.0 * c_scale * np.diagonal(G, axis1=-2, axis2=-1)
-    return P, g
+
+def _gauss_newton_qp(J: np.ndarray, c: np.ndarray, K_d: np.ndarray, nrm2: np.ndarray,
+                     c_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """QP terms ``(P, g)`` of one Gauss-Newton step in the scaled absolute variable ``x = c' / c_scale``."""
+    Kc = np.linalg.inv((J * c[..., None, :]) @ np.swapaxes(J, -1, -2))
+    W = Kc @ J                                            # columns w_i = K_c j_i
+    G = np.swapaxes(W, -1, -2) @ W
+    H = 2.0 * (G * G) / nrm2[..., None, None]
+    r = Kc - K_d
+    lin = -2.0 * np.einsum('...ai,...ab,...bi->...i', W, r, W) / nrm2[..., None]
+    g = lin - np.einsum('...ij,...j->...i', H, c)
+    H, g = H * c_scale ** 2, g * c_scale
+    # Normalise (same minimiser) so ProxQP's absolute tolerances mean the same near singularities,
+    # where K_c and hence H grow by orders of magnitude.
+    s = np.max(np.diagonal(H, axis1=-2, axis2=-1), axis=-1)[..., None]
+    s = np.where(s > 0.0, s, 1.0)
+    return H / s[..., None], g / s
+
+
+def _line_search(J: np.ndarray, c: np.ndarray, c_new: np.ndarray, K_d: np.ndarray, nrm2: np.ndarray,
+                 f0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Backtracking on the true objective (alpha = 1, 1/2, 1/4, 1/8; keep c if none improves)."""
+    best_c, best_f = c.copy(), f0.copy()
+    alpha = 1.0
+    for _ in range(4):
+        cand = c + alpha * (c_new - c)
+        f = _realized_objective(J, cand, K_d, nrm2)
+        better = f < best_f
+        best_c = np.where(better[..., None], cand, best_c)
+        best_f = np.where(better, f, best_f)
+        if np.all(better | (best_f < f0)):
+            break
+        alpha *= 0.5
+    return best_c, best_f
 
 
 def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT,
                              k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT, warm_start: np.ndarray | None = None,
-                             solver: str = 'proxqp') -> np.ndarray:
+                             solver: str = 'proxqp', iterations: int = 15, tol: float = 1e-10) -> np.ndarray:
     """Beyond the paper: diagonal joint stiffness whose *realized* Cartesian stiffness
-    ``(J K_J^-1 J^T)^-1`` best matches ``K_d``: bounded QP in joint compliances (qpsolvers, ProxQP).
+    ``(J K_J^-1 J^T)^-1`` best matches ``K_d`` (relative Frobenius error), by Gauss-Newton steps, each a
+    bounded QP in joint compliances solved through qpsolvers (default ProxQP), warm-started.
 
     Args:
         J: ``[6, 7]`` Jacobian in the frame of K_d; K_d: ``[6, 6]`` or ``[6]`` desired stiffness.
-        k_min, k_max: joint stiffness bounds [Nm/rad]; warm_start: previous joint stiffness [Nm/rad].
+        k_min, k_max: joint stiffness bounds [Nm/rad]; warm_start: previous joint stiffness [Nm/rad]
+            (the better of it and the paper's Eq. (1) solution starts the iterations).
+        iterations: maximum Gauss-Newton steps; tol: stop when f decreases by less than this.
     Returns:
         ``[7]`` joint stiffness [Nm/rad].
     """
     import qpsolvers  # local: only this path needs it
 
     lo, hi = _bounds(k_min, k_max, J.shape[-1])
+    K = _as_stiffness_matrix(K_d)
+    J = check_finite('Jacobian', J)
+    nrm2 = np.asarray(np.sum(K ** 2))
     c_scale = float(1.0 / np.min(lo))
-    P, g = _realized_qp_terms(J, K_d, c_scale)
-    init = None if warm_start is None else np.clip(1.0 / (np.asarray(warm_start) * c_scale), 1 / (hi * c_scale),
-                                                   1 / (lo * c_scale))
-    x = qpsolvers.solve_qp(P, g, lb=1.0 / (hi * c_scale), ub=1.0 / (lo * c_scale), solver=solver,
-                           initvals=init, eps_abs=1e-9, eps_rel=0.0)
-    if x is None or not np.all(np.isfinite(x)):
-        raise InfeasibleStiffness('realized-stiffness QP failed', solver=solver)
-    return np.clip(1.0 / (x * c_scale), lo, hi)
+    lb, ub = 1.0 / (hi * c_scale), 1.0 / (lo * c_scale)
+    c = 1.0 / joint_stiffness_paper(J, K, lo, hi)
+    f = _realized_objective(J, c, K, nrm2)
+    if warm_start is not None:
+        c_w = 1.0 / np.clip(np.asarray(warm_start, dtype=float), lo, hi)
+        f_w = _realized_objective(J, c_w, K, nrm2)
+        if f_w < f:
+            c, f = c_w, f_w
+    for _ in range(iterations):
+        P, g = _gauss_newton_qp(J, c, K, nrm2, c_scale)
+        x = qpsolvers.solve_qp(P, g, lb=lb, ub=ub, solver=solver, initvals=c / c_scale, eps_abs=1e-10,
+                               eps_rel=0.0)
+        if x is None or not np.all(np.isfinite(x)):  # retry cold with a looser tolerance
+            x = qpsolvers.solve_qp(P, g, lb=lb, ub=ub, solver=solver, eps_abs=1e-7, eps_rel=0.0)
+        if x is None or not np.all(np.isfinite(x)):
+            break  # keep the best iterate so far (never worse than the start)
+        c_new, f_new = _line_search(J, c, np.clip(x * c_scale, lb * c_scale, ub * c_scale), K, nrm2, f)
+        done = f - f_new < tol
+        c, f = c_new, f_new
+        if done:
+            break
+    return np.clip(1.0 / c, lo, hi)
 
 
 class RealizedStiffnessQP:
-    """The realized-stiffness QP of :func:`joint_stiffness_realized` for both arms as one persistent,
+    """The realized-stiffness fit of :func:`joint_stiffness_realized` for both arms as one persistent,
     warm-started ProxQP problem (block diagonal, box constraints) - the fast path of the 1 kHz cycle.
+
+    Each :meth:`solve` runs ``iterations`` Gauss-Newton steps starting from the better of the previous
+    cycle's solution and the paper's Eq. (1) solution (a real-time iteration: as the configuration changes
+    slowly between cycles, the solution keeps tracking the optimum).
 
     Args:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
+        iterations: Gauss-Newton steps per :meth:`solve`.
     """
 
     def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
-                 n_arms: int = 2, eps_abs: float = 1e-9) -> None:
+                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-8) -> None:
         import proxsuite
 
         self.lo, self.hi = _bounds(k_min, k_max)
         self.n_arms = n_arms
+        self.iterations = int(iterations)
         self.c_scale = float(1.0 / np.min(self.lo))
         n = 7 * n_arms
         self._lb = np.tile(1.0 / (self.hi * self.c_scale), n_arms)
         self._ub = np.tile(1.0 / (self.lo * self.c_scale), n_arms)
+        self._c_lo, self._c_hi = 1.0 / self.hi, 1.0 / self.lo
         self._P = np.zeros((n, n))
         self._qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
         self._qp.settings.eps_abs = eps_abs
         self._qp.settings.eps_rel = 0.0
         self._qp.settings.verbose = False
+        # Set before init: warm start from the previous QP result.
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialised = False
-        self._proxsuite = proxsuite
+        self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._c_prev: np.ndarray | None = None
+        self.last_status = None
 
-    def solve(self, J: np.ndarray, K_d: np.ndarray) -> np.ndarray:
-        """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]``, ``K_d [n_arms, 6, 6]`` (or [6])."""
-        P, g = _realized_qp_terms(J.reshape(self.n_arms, 6, 7), K_d, self.c_scale)
-        if self.n_arms == 2:
-            self._P[:7, :7], self._P[7:, 7:] = P[0], P[1]
-        else:
-            self._P[:] = P.reshape(7, 7)
-        g = g.reshape(-1)
+    def reset(self) -> None:
+        """Forget the previous solution (e.g. after a jump in configuration)."""
+        self._c_prev = None
+
+    def solve(self, J: np.ndarray, K_d: np.ndarray, k_paper: np.ndarray | None = None,
+              iterations: int | None = None) -> np.ndarray:
+        """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]`` and ``K_d [n_arms, 6, 6]``.
+
+        ``k_paper``: the Eq. (1) solution if already computed (saves work). After the call,
+        ``self.last_realized`` holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution
+        (without external load) and ``self.last_objective`` the squared relative errors.
+        """
+        na = self.n_arms
+        J = J.reshape(na, 6, 7)
+        K = _as_stiffness_matrix(K_d)
+        K = np.broadcast_to(K, (na, 6, 6))
+        nrm2 = np.sum(K * K, axis=(-2, -1))
+        if k_paper is None:
+            k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
+        c_paper = 1.0 / k_paper
+        # Start from the better of the previous solution and the paper's (one batched inverse).
+        cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
+        JT = np.swapaxes(J, -1, -2)
+        Kc_all = np.linalg.inv((J * cands[..., None, :]) @ JT)
+        f_all = np.sum((Kc_all - K) ** 2, axis=(-2, -1)) / nrm2
+        best = np.argmin(f_all, axis=0)
+        idx = np.arange(na)
+        c, f, Kc = cands[best, idx], f_all[best, idx], Kc_all[best, idx]
         qp = self._qp
-        if not self._initialised:
-            qp.init(self._P, g, None, None, None, None, None, self._lb, self._ub)
-            self._initialised = True
-        else:
-            qp.update(H=self._P, g=g, update_preconditioner=False)
-        qp.solve()
-        x = qp.results.x
-        if qp.results.info.status != self._proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED or not np.all(np.isfinite(x)):
-            raise InfeasibleStiffness('realized-stiffness QP (ProxQP) did not converge',
-                                      status=str(qp.results.info.status))
-        return np.clip(1.0 / (x.reshape(self.n_arms, 7) * self.c_scale), self.lo, self.hi)
+        cs = self.c_scale
+        for _ in range(self.iterations if iterations is None else iterations):
+            W = Kc @ J
+            G = np.swapaxes(W, -1, -2) @ W
+            H = (2.0 * cs * cs) * (G * G) / nrm2[:, None, None]
+            lin = (-2.0 * cs) * np.einsum('nai,nai->ni', W, (Kc - K) @ W) / nrm2[:, None]
+            g = lin - np.einsum('nij,nj->ni', H, c / cs)
+            sc = np.max(np.diagonal(H, axis1=-2, axis2=-1), axis=-1)[:, None]  # same minimiser, tame scale
+            H = H / sc[:, :, None]
+            g = g / sc
+            if na == 2:
+                self._P[:7, :7], self._P[7:, 7:] = H[0], H[1]
+            else:
+                self._P[:] = H[0]
+            if not self._initialised:
+                qp.init(self._P, g.reshape(-1), None, None, None, None, None, self._lb, self._ub)
+                self._initialised = True
+            else:
+                qp.update(H=self._P, g=g.reshape(-1), update_preconditioner=False)
+            qp.solve()
+            self.last_status = qp.results.info.status
+            x = qp.results.x
+            if not np.all(np.isfinite(x)):
+                break  # keep the best iterate (the line search never accepts a worse one)
+            # A not fully converged QP (max iterations) still gives a usable direction; the line search on
+            # the true objective decides (alpha = 1, 1/2, 1/4).
+            c_new = np.clip(x.reshape(na, 7) * cs, self._c_lo, self._c_hi)
+            alpha = 1.0
+            for _ls in range(3):
+                cand = c + alpha * (c_new - c)
+                Kn = np.linalg.inv((J * cand[:, None, :]) @ JT)
+                fn = np.sum((Kn - K) ** 2, axis=(-2, -1)) / nrm2
+                better = fn < f
+                if np.all(better):
+                    c, f, Kc = cand, fn, Kn
+                    break
+                if np.any(better):
+                    c = np.where(better[:, None], cand, c)
+                    f = np.where(better, fn, f)
+                    Kc = np.where(better[:, None, None], Kn, Kc)
+                alpha *= 0.5
+        self._c_prev = c
+        self.last_realized = Kc
+        self.last_objective = f
+        return np.clip(1.0 / c, self.lo, self.hi)
 
 
 def plan_joint_impedance(J: np.ndarray, K_d: np.ndarray, mapping: str = 'paper',
@@ -486,7 +601,8 @@ class ImpedancePlanner:
     realized stiffness.
 
     Usage (node): ``planner.cycle(q_measured, phase, desired_hand_poses, wrenches)`` every control period;
-    ``planner.reset_adaptation()`` at the start of each Rotate.
+    ``planner.reset_adaptation()`` at the start of each Rotate. Both arms are processed as stacked arrays
+    (index 0 = left, 1 = right) so one cycle costs a few tens of numpy/Pinocchio calls.
     """
 
     def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None) -> None:
@@ -497,8 +613,20 @@ class ImpedancePlanner:
             raise ValueError(f'mapping must be one of {MAPPINGS}, got {c.mapping!r}')
         self.k_lo, self.k_hi = _bounds(c.k_min, c.k_max)
         self.update_law = StiffnessUpdateLaw(c.k_rotate[0], c.eps_x, c.c_x, c.k_x_max)
-        self._K_fixed = np.broadcast_to(end_effector_stiffness(np.asarray(c.k_fixed)), (2, 6, 6)).copy()
-        self._k_rot = np.asarray(c.k_rotate, dtype=float).copy()
+        kf = check_finite('k_fixed', c.k_fixed)
+        kr = check_finite('k_rotate', c.k_rotate)
+        if kf.shape != (6,) or kr.shape != (6,) or np.any(kf <= 0.0) or np.any(kr <= 0.0):
+            raise InfeasibleStiffness('k_fixed and k_rotate need 6 positive entries', k_fixed=kf.tolist(),
+                                      k_rotate=kr.tolist())
+        self._kd_fixed = np.stack((kf, kf))
+        self._k_rot = kr.copy()
+        self._eye6 = np.eye(6)
+        self._eye7 = np.eye(7)
+        self._tril = np.tril(np.ones((7, 7), bool))
+        # Levi-Civita tensor: skew(v) = einsum('k,kij->ij', v, _LC)
+        lc = np.zeros((3, 3, 3))
+        lc[0, 2, 1], lc[0, 1, 2], lc[1, 0, 2], lc[1, 2, 0], lc[2, 1, 0], lc[2, 0, 1] = 1, -1, 1, -1, 1, -1
+        self._lc = lc
         self._qp: RealizedStiffnessQP | None = None
 
     def reset_adaptation(self) -> None:
@@ -510,72 +638,101 @@ class ImpedancePlanner:
             self._qp = RealizedStiffnessQP(self.config.k_min, self.config.k_max)
         return self._qp
 
-    def cycle(self, q: Mapping[str, float] | None = None, phase: str = 'hold',
+    def cycle(self, q: Mapping[str, float] | tuple | None = None, phase: str = 'hold',
               desired: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
               wrenches: Mapping[str, np.ndarray] | None = None, mapping: str | None = None,
               adapt: bool = True) -> ImpedanceCycle:
         """Plan both arms' joint impedance for the current configuration.
 
         Args:
-            q: measured joint positions by name [rad] (None: use the kinematics' current state).
+            q: measured joint positions [rad]: a mapping name -> value, or ``(names, positions)`` arrays (fast
+                path, e.g. straight from a JointState), or None (keep the kinematics' current state).
             phase: ArmTargets phase; 'rotate' uses the hand-frame profile with Eq. (6), others the fixed one.
             desired: desired hand poses ``{'left': (p_d, R_d), 'right': ...}`` in torso (needed for Eq. (6)).
             wrenches: per arm F in torso at the hand origin [N, Nm], sign of :func:`geometric_stiffness`
                 (e.g. ``-kin.sensor_wrench_to_hand(arm, w)`` of the measured external wrench).
-            mapping: override of ``config.mapping``.
+            mapping: override of ``config.mapping`` ('paper' | 'realized').
             adapt: run the update law this cycle (Rotate only).
+        Raises:
+            NonFiniteInput, SingularConfiguration, ValueError (unknown mapping).
         """
         c = self.config
         mapping = c.mapping if mapping is None else mapping
-        if q is not None:
-            self.kin.update(q)
-        p, R, J = self.kin.hands()
+        if mapping not in MAPPINGS:
+            raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
+        kin = self.kin
+        if isinstance(q, tuple):
+            kin.update_positions(q[0], q[1])
+        elif q is not None:
+            kin.update(q)
+        p, R, J = kin.hands()
         rotate = phase == PHASE_ROTATE
         x_err = np.zeros(2)
         if desired is not None:
-            pd = np.stack([check_finite('desired position', desired[a][0]) for a in ARMS])
-            Rd = np.stack([check_finite('desired rotation', desired[a][1]) for a in ARMS])
+            pd = np.array((desired['left'][0], desired['right'][0]), dtype=float)
+            Rd = np.array((desired['left'][1], desired['right'][1]), dtype=float)
+            if not (np.all(np.isfinite(pd)) and np.all(np.isfinite(Rd))):
+                raise NonFiniteInput('desired hand poses', (pd, Rd))
             # Eq. (6) input: error along the desired hand x axis.
             x_err = np.einsum('ai,ai->a', Rd[:, :, 0], pd - p)
+        RT = None
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
             self._k_rot[0] = self.update_law.k_x
-            K_des = np.broadcast_to(self._k_rot[:, None] * np.eye(6), (2, 6, 6))
-            Jf = rotate_jacobian(R, J)  # Eqs. (3)-(4): eJ = R_hat J
+            kd = np.stack((self._k_rot, self._k_rot))
+            # Eqs. (3)-(4): eJ = R_hat J (torso -> hand frame, both blocks in one product).
+            RT = np.swapaxes(R, -1, -2)
+            Jf = (RT[:, None] @ J.reshape(2, 2, 3, 7)).reshape(2, 6, 7)
             frames = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
         else:
-            K_des = self._K_fixed
+            kd = self._kd_fixed
             Jf = J
             frames = (names.FRAME_TORSO, names.FRAME_TORSO)
-        # Stiffness mapping: Eq. (1) / Eq. (5), or the realized fit.
-        if mapping == 'paper':
-            k = joint_stiffness_paper(Jf, K_des, self.k_lo, self.k_hi)
-        elif mapping == 'realized':
-            k = self._realized_qp().solve(Jf, K_des)
-        else:
-            raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
-        # Eqs. (7)-(8): damping with the Cartesian inertia (Lambda^-1 = J M^-1 J^T, same frame as K_des).
-        M = self.kin.arm_mass_matrices()
-        Lam_inv = Jf @ np.linalg.solve(M, np.swapaxes(Jf, -1, -2))
-        D_des = cartesian_damping_from_mobility(K_des, Lam_inv, c.xi, c.max_modal_mass)
-        d = joint_damping(Jf, D_des, c.d_min, c.d_max)
-        # Realized stiffness (Chen & Kao) in the frame of K_des, with the measured load if any.
-        K_g = None
+        JfT = np.swapaxes(Jf, -1, -2)
+        # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
+        k = np.clip(np.einsum('nai,na->ni', Jf * Jf, kd), self.k_lo, self.k_hi)
+        if mapping == 'realized':
+            K_des = kd[:, :, None] * self._eye6
+            k = self._realized_qp().solve(Jf, K_des, k)
+        # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame).
+        M = kin.arm_mass_matrices()
+        Lam_inv = Jf @ np.linalg.solve(M, JfT)
+        sq = np.sqrt(kd)
+        S, W = np.linalg.eigh(Lam_inv * (sq[:, :, None] * sq[:, None, :]))
+        S = np.maximum(S, kd.min(axis=1, keepdims=True) / c.max_modal_mass)  # modal mass cap
+        LW = sq[:, :, None] * W
+        LWs = LW * (2.0 * c.xi / np.sqrt(S))[:, None, :]
+        D_des = LWs @ np.swapaxes(LW, -1, -2)
+        d = np.clip(np.einsum('nai,nai->ni', Jf, D_des @ Jf), c.d_min, c.d_max)
+        # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
         if c.use_wrench and wrenches is not None:
-            F = np.stack([check_finite(f'{a} wrench', wrenches[a]) for a in ARMS])
-            if rotate:  # wrench into the hand frame like the Jacobian
-                RT = np.swapaxes(R, -1, -2)
-                F = np.concatenate((RT @ F[:, :3, None], RT @ F[:, 3:, None]), axis=1)[..., 0]
-            K_g = geometric_stiffness(Jf, F)
-        Kj = k[..., :, None] * np.eye(7)
-        if K_g is not None:
-            Kj = Kj - K_g
+            F = np.array((wrenches['left'], wrenches['right']), dtype=float)
+            if F.shape != (2, 6) or not np.all(np.isfinite(F)):
+                raise NonFiniteInput('wrenches', F)
+            F = F.reshape(2, 2, 3)
+            if RT is not None:  # into the hand frame like the Jacobian
+                F = (RT[:, None] @ F[..., None])[..., 0]
+            Sk = np.einsum('nsk,kij->nsij', F, self._lc)       # skew(f), skew(m)
+            Z = Jf[:, 3:, :]
+            SZ = Sk @ Z[:, None]                                 # [n, 2, 3, 7]: f x z_j, m x z_j
+            A = JfT[:, :, :3] @ SZ[:, 0]
+            Bm = JfT[:, :, 3:] @ SZ[:, 1]
+            K_g = np.where(self._tril, A + Bm, np.swapaxes(A, -1, -2))
+            X = np.linalg.solve(k[:, :, None] * self._eye7 - K_g, JfT)
+        else:
+            X = None
         try:
-            K_real = np.linalg.inv(Jf @ np.linalg.solve(Kj, np.swapaxes(Jf, -1, -2)))
+            if X is not None:
+                K_real = np.linalg.inv(Jf @ X)
+            elif mapping == 'realized':
+                K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
+            else:
+                K_real = np.linalg.inv(Jf @ (JfT / k[:, :, None]))
         except np.linalg.LinAlgError as exc:
             raise SingularConfiguration('both', 0.0, 'realized stiffness undefined (singular J K^-1 J^T)') from exc
-        err = np.linalg.norm(K_real - K_des, axis=(1, 2)) / np.linalg.norm(K_des, axis=(1, 2))
+        K_des = kd[:, :, None] * self._eye6
+        err = np.sqrt(np.sum((K_real - K_des) ** 2, axis=(1, 2)) / np.sum(kd * kd, axis=1))
         law = self.update_law
-        return ImpedanceCycle(phase, mapping, frames, k, d, np.array(K_des), K_real, D_des, err, x_err,
+        return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
                               law.e_x if rotate else 0.0, law.k_x, law.adapting if rotate else False)

@@ -17,7 +17,7 @@ Two evaluation paths share one model:
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +32,7 @@ HAND_FRAMES = {'left': names.FRAME_LEFT_HAND, 'right': names.FRAME_RIGHT_HAND}
 FT_FRAMES = {'left': 'left_ft_sensor', 'right': 'right_ft_sensor'}
 
 Pose = tuple[np.ndarray, np.ndarray]
+_TRIU7 = np.triu(np.ones((7, 7), bool))  # crba fills the upper triangle only
 
 
 def default_urdf_path() -> Path:
@@ -151,6 +152,10 @@ class DualArmKinematics:
         self.arm_v = {a: np.array([self._idx_v[n] for n in names.ARM_JOINTS[a]]) for a in ARMS}
         self.arm_qi = {a: np.array([self._idx_q[n] for n in names.ARM_JOINTS[a]]) for a in ARMS}
         self.both_v = np.concatenate([self.arm_v['left'], self.arm_v['right']])
+        # Column selectors: slices when an arm's joints are contiguous in v (faster than fancy indexing).
+        self._sel = {a: (slice(int(v[0]), int(v[0]) + 7) if np.all(np.diff(v) == 1) else v)
+                     for a, v in self.arm_v.items()}
+        self._name_maps: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
         self._fid = {}
         for f in (names.FRAME_TORSO, names.FRAME_BASE, *HAND_FRAMES.values(), *FT_FRAMES.values(),
                   names.FRAME_CAMERA):
@@ -164,6 +169,7 @@ class DualArmKinematics:
                          np.where(np.isfinite(hi), hi, np.inf))
         self._kin_ok = False
         self._M_ok = False
+        self._M: np.ndarray | None = None
         self.chains = {a: self._extract_chain(a) for a in ARMS}
 
     # ----------------------------------------------------------------------------------------- build
@@ -235,6 +241,24 @@ class DualArmKinematics:
             self.q[i] = v
         self._kin_ok = self._M_ok = False
 
+    def update_positions(self, joint_names: Sequence[str], positions: np.ndarray) -> None:
+        """Fast :meth:`update` from parallel arrays (e.g. a JointState's ``name`` and ``position``) [rad].
+
+        The name -> index map is cached per distinct name list; unknown names are ignored.
+        """
+        key = tuple(joint_names)
+        maps = self._name_maps.get(key)
+        if maps is None:
+            pairs = [(self._idx_q[n], i) for i, n in enumerate(key) if n in self._idx_q]
+            maps = (np.array([a for a, _ in pairs], int), np.array([b for _, b in pairs], int))
+            self._name_maps[key] = maps
+        vals = np.asarray(positions, dtype=float)[maps[1]]
+        if not np.all(np.isfinite(vals)):
+            bad = [key[int(i)] for i, v in zip(maps[1], vals) if not np.isfinite(v)]
+            raise NonFiniteInput(f'joint positions {bad}', vals)
+        self.q[maps[0]] = vals
+        self._kin_ok = self._M_ok = False
+
     def set_arm_q(self, arm: str, q: np.ndarray) -> None:
         """Set the 7 joint angles [rad] of one arm (order of ``names.ARM_JOINTS[arm]``)."""
         q = np.asarray(q, dtype=float)
@@ -293,13 +317,16 @@ class DualArmKinematics:
         t = d.oMf[self._fid[names.FRAME_TORSO]]
         RtT = t.rotation.T
         fl, fr = self._fid[HAND_FRAMES['left']], self._fid[HAND_FRAMES['right']]
-        p = np.stack((d.oMf[fl].translation, d.oMf[fr].translation)) - t.translation
-        R = np.stack((d.oMf[fl].rotation, d.oMf[fr].rotation))
-        Jw = np.stack((pin.getFrameJacobian(m, d, fl, pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v['left']],
-                       pin.getFrameJacobian(m, d, fr, pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v['right']]))
-        Jw = Jw.reshape(2, 2, 3, 7)
-        J = (RtT @ Jw).reshape(2, 6, 7)
-        return p @ RtT.T, RtT @ R, J
+        Ml, Mr = d.oMf[fl], d.oMf[fr]
+        P = np.empty((2, 3))
+        P[0], P[1] = Ml.translation, Mr.translation
+        Rw = np.empty((2, 3, 3))
+        Rw[0], Rw[1] = Ml.rotation, Mr.rotation
+        Jw = np.empty((2, 6, 7))
+        Jw[0] = pin.getFrameJacobian(m, d, fl, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['left']]
+        Jw[1] = pin.getFrameJacobian(m, d, fr, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['right']]
+        J = (RtT @ Jw.reshape(4, 3, 7)).reshape(2, 6, 7)
+        return (P - t.translation) @ RtT.T, RtT @ Rw, J
 
     def camera_pose(self) -> Pose:
         """Link ``camera`` (optical frame: z forward, x right, y down) in torso: ``(p [m], R)``."""
@@ -350,9 +377,11 @@ class DualArmKinematics:
         """Full joint-space inertia matrix [kg m^2] of the fixed-base model (symmetric, cached)."""
         if not self._M_ok:
             pin.crba(self.model, self.data, self.q)
+            self._M_ok = True
+            self._M = None
+        if self._M is None:
             M = self.data.M
             self._M = np.triu(M) + np.triu(M, 1).T
-            self._M_ok = True
         return self._M
 
     def arm_mass_matrix(self, arm: str) -> np.ndarray:
@@ -362,7 +391,15 @@ class DualArmKinematics:
 
     def arm_mass_matrices(self) -> np.ndarray:
         """``[2, 7, 7]`` arm inertias [kg m^2], 0 = left, 1 = right."""
-        M = self.mass_matrix()
-        v = self.both_v
-        B = M[np.ix_(v, v)]
-        return np.stack((B[:7, :7], B[7:, 7:]))
+        if not self._M_ok:
+            pin.crba(self.model, self.data, self.q)
+            self._M_ok = True
+            self._M = None
+        M = self.data.M  # upper triangle filled by crba
+        B = np.empty((2, 7, 7))
+        sl, sr = self._sel['left'], self._sel['right']
+        if isinstance(sl, slice) and isinstance(sr, slice):
+            B[0], B[1] = M[sl, sl], M[sr, sr]
+        else:
+            B[0], B[1] = M[np.ix_(self.arm_v['left'], self.arm_v['left'])], M[np.ix_(sr, sr)]
+        return np.where(_TRIU7, B, np.swapaxes(B, -1, -2))

@@ -1,0 +1,229 @@
+"""Control core: impedance planning, paper Eqs. (1)-(8), realized stiffness, the realized-fit mapping."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput
+from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, ImpedanceConfig, ImpedancePlanner,
+                                            RealizedStiffnessQP, StiffnessUpdateLaw, cartesian_damping,
+                                            cartesian_damping_from_mobility, cartesian_inertia,
+                                            double_diagonalization, end_effector_stiffness, geometric_stiffness,
+                                            joint_damping, joint_stiffness_paper, joint_stiffness_realized,
+                                            plan_joint_impedance, realized_stiffness, rotate_jacobian,
+                                            rotate_stiffness, stiffness_fit_error, x_error)
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
+
+KD = np.diag(K_FIXED_DEFAULT)
+
+
+@pytest.fixture(scope='module')
+def kin() -> DualArmKinematics:
+    return DualArmKinematics.from_urdf()
+
+
+def _random_J(kin, rng, arm='left'):
+    lo, hi = kin.joint_limits(arm)
+    q = rng.uniform(lo + 0.1, hi - 0.1)
+    return q, kin.chains[arm].fk(q)[2]
+
+
+# ----------------------------------------------------------------------------------------- Eq. (1), (5)
+def test_eq1_closed_form_is_the_bounded_frobenius_minimiser(kin):
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        _, J = _random_J(kin, rng)
+        k = joint_stiffness_paper(J, KD, 10.0, 1000.0)
+        assert np.all(k >= 10.0) and np.all(k <= 1000.0)
+        A = J.T @ KD @ J
+        f0 = np.linalg.norm(np.diag(k) - A)
+        for _ in range(50):  # no feasible diagonal does better
+            k2 = np.clip(k + rng.normal(scale=5.0, size=7), 10.0, 1000.0)
+            assert np.linalg.norm(np.diag(k2) - A) >= f0 - 1e-9
+        np.testing.assert_allclose(k, np.clip(np.diag(A), 10, 1000))
+    with pytest.raises(InfeasibleStiffness):
+        joint_stiffness_paper(J, KD, 100.0, 10.0)
+
+
+def test_eqs2_5_hand_frame_fit_equals_the_rotated_torso_fit(kin):
+    rng = np.random.default_rng(1)
+    _, J = _random_J(kin, rng)
+    R = axis_angle_matrix(np.array([0.3, 0.4, 0.5]) / np.linalg.norm([0.3, 0.4, 0.5]), 0.9)
+    K_e = end_effector_stiffness(np.array([200.0, 100.0, 100.0, 50.0, 50.0, 50.0]))
+    eJ = rotate_jacobian(R, J)
+    np.testing.assert_allclose(eJ[:3], R.T @ J[:3])
+    np.testing.assert_allclose(eJ.T @ K_e @ eJ, J.T @ rotate_stiffness(R, K_e) @ J, atol=1e-9)
+    np.testing.assert_allclose(joint_stiffness_paper(eJ, K_e), joint_stiffness_paper(J, rotate_stiffness(R, K_e)))
+    with pytest.raises(InfeasibleStiffness):
+        end_effector_stiffness(np.array([1.0, -1.0, 1.0, 1.0, 1.0, 1.0]))
+
+
+# -------------------------------------------------------------------------------------------- Eq. (6)
+def test_eq6_update_law():
+    law = StiffnessUpdateLaw(k_init=200.0, eps_x=0.01, c_x=500.0, k_max=400.0)
+    assert law.update(0.005, -0.009) == 200.0 and not law.adapting           # below eps: nothing
+    assert law.update(0.0, 0.01) == 200.0                                    # at eps: nothing (strict)
+    k = law.update(-0.02, 0.015)                                             # max(|.|) = 0.02
+    assert law.e_x == pytest.approx(0.02) and k == pytest.approx(210.0) and law.adapting
+    assert law.update(0.04, 0.0) == pytest.approx(230.0)                     # grows with e_x
+    for _ in range(100):
+        assert law.update(0.05, 0.05) <= 400.0
+    assert law.k_x == 400.0 and not law.adapting                             # saturated, never exceeds
+    law.reset()
+    assert law.k_x == 200.0
+    with pytest.raises(NonFiniteInput):
+        law.update(float('nan'), 0.0)
+    with pytest.raises(InfeasibleStiffness):
+        StiffnessUpdateLaw(k_init=500.0, k_max=400.0)
+    assert x_error(np.array([1.0, 2.0, 0.0]), np.eye(3), np.array([0.5, 0.0, 0.0])) == pytest.approx(0.5)
+
+
+# --------------------------------------------------------------------------------------- Eqs. (7)-(8)
+def test_eqs7_8_damping_is_2xi_sqrtK_in_decoupled_coordinates(kin):
+    rng = np.random.default_rng(2)
+    kin.update({n: v for n, v in zip(kin.joint_names, rng.uniform(-0.3, 0.3, len(kin.joint_names)))})
+    kin.update({'LElbj': -1.2})
+    J = kin.hand_jacobian('left')
+    M = kin.arm_mass_matrix('left')
+    Lam = cartesian_inertia(J, M)
+    K = rotate_stiffness(axis_angle_matrix(np.array([0.0, 0.0, 1.0]), 0.4), end_effector_stiffness(
+        np.array([300.0, 100.0, 150.0, 50.0, 40.0, 30.0])))                # non-diagonal in torso
+    Q, B = double_diagonalization(K, Lam)
+    np.testing.assert_allclose(Q @ Q.T, Lam, rtol=1e-9, atol=1e-9)         # Lambda = Q Q^T
+    np.testing.assert_allclose(Q @ np.diag(B) @ Q.T, K, rtol=1e-9, atol=1e-7)  # K = Q B Q^T, Eq. (7)
+    D = cartesian_damping(K, Lam, xi=0.7)
+    Qi = np.linalg.inv(Q)
+    np.testing.assert_allclose(Qi @ D @ Qi.T, np.diag(2 * 0.7 * np.sqrt(B)), atol=1e-6)  # Eq. (8)
+    # the singularity-tolerant form used by the planner gives the same matrix
+    D2 = cartesian_damping_from_mobility(K, J @ np.linalg.solve(M, J.T), xi=0.7, max_modal_mass=1e9)
+    np.testing.assert_allclose(D2, D, rtol=1e-6, atol=1e-6)
+    d = joint_damping(J, D)
+    np.testing.assert_allclose(d, np.diag(J.T @ D @ J))
+    assert np.all(d > 0.0)
+
+
+# ------------------------------------------------------------------------------ realized stiffness [22]
+def test_realized_stiffness_planar_2r_analytic():
+    """2R planar arm, l1 = l2 = 1, q = (0, 90 deg): K_c = [[k2, k2], [k2, k1 + k2]] exactly."""
+    k1, k2 = 300.0, 120.0
+    J = np.array([[-1.0, -1.0], [1.0, 0.0]])
+    np.testing.assert_allclose(realized_stiffness(J, np.array([k1, k2])), [[k2, k2], [k2, k1 + k2]], atol=1e-12)
+
+
+def test_geometric_stiffness_planar_2r_with_load():
+    """K_g from J alone against the hand-derived d(J^T F)/dq of the 2R arm (embedded in 3D)."""
+    l1, l2, q1, q2 = 0.4, 0.3, 0.3, 0.8
+    fx, fy = 5.0, -7.0
+    s1, c1, s12, c12 = np.sin(q1), np.cos(q1), np.sin(q1 + q2), np.cos(q1 + q2)
+    J6 = np.zeros((6, 2))
+    J6[0] = [-l1 * s1 - l2 * s12, -l2 * s12]
+    J6[1] = [l1 * c1 + l2 * c12, l2 * c12]
+    J6[5] = [1.0, 1.0]
+    a = -fx * l2 * c12 - fy * l2 * s12
+    K_g_true = np.array([[fx * (-l1 * c1 - l2 * c12) + fy * (-l1 * s1 - l2 * s12), a], [a, a]])
+    K_g = geometric_stiffness(J6, np.array([fx, fy, 0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(K_g, K_g_true, atol=1e-12)
+    KJ = np.array([200.0, 80.0])
+    J2 = J6[:2]
+    np.testing.assert_allclose(realized_stiffness(J2, KJ, K_g=K_g),
+                               np.linalg.inv(J2).T @ (np.diag(KJ) - K_g_true) @ np.linalg.inv(J2), atol=1e-9)
+
+
+def test_geometric_stiffness_matches_finite_differences_on_the_robot_arm(kin):
+    rng = np.random.default_rng(3)
+    q, J = _random_J(kin, rng)
+    F = np.array([10.0, -5.0, 20.0, 1.0, 2.0, -0.5])
+    K_g = geometric_stiffness(J, F)
+    eps = 1e-6
+    K_fd = np.zeros((7, 7))
+    for j in range(7):
+        dq = q.copy()
+        dq[j] += eps
+        K_fd[:, j] = (kin.chains['left'].fk(dq)[2].T @ F - J.T @ F) / eps
+    np.testing.assert_allclose(K_g, K_fd, atol=1e-4)
+
+
+def test_realized_stiffness_inverts_the_congruence_for_a_square_jacobian(kin):
+    rng = np.random.default_rng(4)
+    _, J7 = _random_J(kin, rng)
+    J = J7[:, :6]                                  # 6-DOF sub-chain
+    A = rng.normal(size=(6, 6))
+    K_c = A @ A.T + 50 * np.eye(6)
+    F = rng.normal(size=6) * 5
+    K_g = geometric_stiffness(J, F)
+    K_J = J.T @ K_c @ J + K_g                      # Chen & Kao forward map
+    np.testing.assert_allclose(realized_stiffness(J, K_J, F), K_c, rtol=1e-7, atol=1e-6)
+
+
+# ------------------------------------------------------------------------ beyond the paper: realized fit
+def test_realized_mapping_beats_the_paper_and_both_solvers_agree(kin):
+    rng = np.random.default_rng(5)
+    qp = RealizedStiffnessQP(n_arms=1, iterations=15)
+    wins = 0
+    for _ in range(10):
+        _, J = _random_J(kin, rng)
+        k_p = plan_joint_impedance(J, KD, 'paper')
+        k_r = plan_joint_impedance(J, KD, 'realized')
+        assert np.all(k_r >= 10.0 - 1e-9) and np.all(k_r <= 1000.0 + 1e-9)
+        e_p = stiffness_fit_error(realized_stiffness(J, k_p), KD)
+        e_r = stiffness_fit_error(realized_stiffness(J, k_r), KD)
+        assert e_r <= e_p + 1e-12
+        wins += e_r < e_p
+        qp.reset()
+        k_q = qp.solve(J[None], KD)[0]
+        e_q = stiffness_fit_error(realized_stiffness(J, k_q), KD)
+        assert e_q == pytest.approx(e_r, rel=0.05, abs=1e-3)
+    assert wins >= 9
+    with pytest.raises(ValueError):
+        plan_joint_impedance(J, KD, 'nonsense')
+
+
+def test_realized_fit_recovers_an_achievable_stiffness(kin):
+    """If K_d is exactly realizable by some bounded diagonal K_J, the realized fit finds it (error ~ 0)."""
+    rng = np.random.default_rng(6)
+    _, J = _random_J(kin, rng)
+    k_true = rng.uniform(50.0, 400.0, 7)
+    K_d = realized_stiffness(J, k_true)
+    k = joint_stiffness_realized(J, K_d, iterations=40)
+    assert stiffness_fit_error(realized_stiffness(J, k), K_d) < 1e-3
+    assert stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, K_d)), K_d) > 0.05
+
+
+# ------------------------------------------------------------------------------------------ full cycle
+@pytest.mark.parametrize('mapping', ['paper', 'realized'])
+def test_planner_cycle_both_arms(kin, mapping):
+    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping, eps_x=0.005, c_x=100.0))
+    q = {n: 0.0 for n in kin.joint_names}
+    q.update({'LElbj': -1.2, 'RElbj': -1.2, 'LShSag': -0.4, 'RShSag': -0.4})
+    out = planner.cycle(q, 'reach')
+    assert out.frames == ('torso', 'torso') and out.K_joint.shape == (2, 7) and out.D_joint.shape == (2, 7)
+    assert np.all(out.K_joint >= 10.0 - 1e-9) and np.all(out.K_joint <= 1000.0 + 1e-9)
+    assert np.all(out.D_joint >= 0.0) and np.all(np.isfinite(out.K_realized))
+    np.testing.assert_allclose(out.K_desired[0], KD)
+    for i, arm in enumerate(ARMS):
+        J = kin.hand_jacobian(arm)
+        np.testing.assert_allclose(out.K_realized[i], realized_stiffness(J, out.K_joint[i]), rtol=1e-6, atol=1e-6)
+        assert out.fit_error[i] == pytest.approx(stiffness_fit_error(out.K_realized[i], KD), rel=1e-6)
+        D_ref = cartesian_damping(KD, cartesian_inertia(J, kin.arm_mass_matrix(arm)), 0.7)
+        np.testing.assert_allclose(out.D_desired[i], D_ref, rtol=1e-6, atol=1e-6)   # Eqs. (7)-(8)
+        np.testing.assert_allclose(out.D_joint[i], np.diag(J.T @ D_ref @ J), rtol=1e-6)
+    if mapping == 'paper':
+        np.testing.assert_allclose(out.K_joint[0], joint_stiffness_paper(kin.hand_jacobian('left'), KD))
+    # Rotate: hand-frame profile, the update law raises k_x when the hands lag along x
+    planner.reset_adaptation()
+    p, R, _ = kin.hands()
+    desired = {a: (p[i] + 0.02 * R[i][:, 0], R[i]) for i, a in enumerate(ARMS)}
+    out = planner.cycle(None, 'rotate', desired)
+    assert out.frames == ('left_hand', 'right_hand')
+    assert out.e_x == pytest.approx(0.02) and out.adapting and out.k_x == pytest.approx(202.0)
+    assert out.K_desired[0, 0, 0] == pytest.approx(202.0) and out.K_desired[0, 1, 1] == pytest.approx(100.0)
+    # with a wrench the realized stiffness changes (geometric term), still finite
+    w = {a: np.array([0.0, 0.0, -10.0, 0.0, 0.0, 0.0]) for a in ARMS}
+    out_w = planner.cycle(None, 'rotate', desired, wrenches=w, adapt=False)
+    assert out_w.k_x == pytest.approx(202.0)
+    assert np.abs(out_w.K_realized - out.K_realized).max() > 1e-3
+    with pytest.raises(NonFiniteInput):
+        planner.cycle({'LShSag': float('nan')}, 'reach')
+    names_ = list(kin.joint_names)
+    out2 = planner.cycle((names_, np.array([q.get(n, 0.0) for n in names_])), 'reach')
+    assert out2.arm('left')['frame'] == 'torso'
