@@ -291,3 +291,28 @@ def test_valve_position_ahead_of_torso(world):
     p = valve_position_ahead_of_torso(start, 0.4, 0.84)
     torso, r = world.link_pose('torso')
     np.testing.assert_allclose(r.T @ (p - torso), [0.4, 0.0, 0.84 - torso[2]], atol=1e-6)
+
+
+def test_walking_acceleration_is_felt_by_the_arms(world):
+    world.reset(ResetOptions(valve=None))
+    world.set_command(_cmd({'LShSag': -0.3, 'LElbj': -1.0}, 20.0, d=1.0))    # a soft arm
+    world.step(500)
+    s0 = world.joint_state()
+    i = s0.names.index('LShSag')
+    world.request_step(1, 0.4, 0.0, 0.0, 0.5)            # lengthened to 3 s by the speed limit
+    dev = []
+    for _ in range(62):
+        world.step(50)
+        dev.append(world.joint_state().position[i] - s0.position[i])
+    dev = np.array(dev)
+    assert dev[:30].max() > 0.004          # accelerating forward: the arm lags (swings back, ShSag > 0)
+    assert dev[30:].min() < -0.004         # braking: it swings forward
+    np.testing.assert_allclose(world.base_pose()[0][:2], [0.4, 0.0], atol=1e-6)
+
+
+def test_valve_intersecting_the_robot_is_reported(world):
+    world.reset(ResetOptions(valve=None))
+    hand, _ = world.link_pose('left_hand')
+    v = valve_from_request(hand, None, 0.6, (0.0, 0.0, 0.0), ValveParams(radius=0.15))   # hub in the palm
+    world.reset(ResetOptions(valve=v))
+    assert any('intersects the robot' in e for e in world.events), world.events
