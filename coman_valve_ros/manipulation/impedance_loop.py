@@ -1,0 +1,250 @@
+"""The impedance planner's per-cycle logic (pure, no rclpy): phase profile -> joint impedance, safety, fault latch.
+
+impedance_planner_node is a thin shell around :class:`ImpedanceLoop`; benchmarks drive it directly against the
+pure simulator. One :meth:`ImpedanceLoop.cycle` per joint_states sample:
+
+1. the control core's :class:`~coman_valve_ros.core.impedance.ImpedancePlanner` plans both arms: fixed compliant
+   stiffness in torso (Eq. (1)) for hold/reach/grasp/release/disengage, the hand-frame profile (Eqs. (2)-(5))
+   with the update law (Eq. (6)) for rotate, damping by Eqs. (7)-(8), realized stiffness (Chen & Kao);
+2. the joint stiffness is clipped to the per-joint bounds (never outside them, whatever the planner did);
+3. safety: the wrist force along hand y or z (the constrained directions during Rotate; low-pass filtered) and
+   the joint efforts are compared with their limits; a violation *trips* the loop: from then on it holds the
+   measured pose of that instant with the compliant fixed profile and zero velocity, until the manipulation
+   module acknowledged the fault (a ``hold`` target) and then commands a new motion.
+
+Eq. (6) gain: ``c_x`` here is per second of adaptation [N/m per m of e_x per s]; each cycle applies
+``c_x * dt`` so the behaviour does not depend on the joint_states rate (the paper's per-iteration gain at 1 kHz
+is ``c_x / 1000``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coman_valve_ros import names
+from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+
+ARM_JOINTS: tuple[str, ...] = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
+PHASES = ('hold', 'reach', 'grasp', 'rotate', 'release', 'disengage')
+#: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
+K_JOINT_MIN = (10.0,) * 7
+K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+
+
+class TargetError(ValueError):
+    """Arm targets that cannot be used (wrong joints, lengths, NaN, phase); ``field`` names the culprit."""
+
+    def __init__(self, message: str, field: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class Targets:
+    """Desired motion of both arms (from ArmTargets), in :data:`ARM_JOINTS` order.
+
+    ``q_d`` [14] [rad], ``qd_d`` [14] [rad/s], ``desired`` {'left'|'right': (p [m], R)} hand poses in torso,
+    ``phase`` one of :data:`PHASES`, ``stamp`` [s] sim time received, ``reset`` restart Eq. (6).
+    """
+
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    desired: dict[str, tuple[np.ndarray, np.ndarray]]
+    phase: str
+    stamp: float
+    reset: bool = False
+
+    @staticmethod
+    def build(joint_names: list[str], position: list[float], velocity: list[float],
+              desired: dict[str, tuple[np.ndarray, np.ndarray]], phase: str, stamp: float,
+              reset: bool = False) -> 'Targets':
+        """Validated targets from per-name arrays (any order of the 14 arm joints); raises TargetError."""
+        n = len(joint_names)
+        if len(position) != n or len(velocity) != n:
+            raise TargetError(f'array lengths differ (names {n}, position {len(position)}, velocity '
+                              f'{len(velocity)})', 'position')
+        if sorted(joint_names) != sorted(ARM_JOINTS):
+            raise TargetError(f'joint_names must be the 14 arm joints, got {list(joint_names)}', 'joint_names')
+        if phase not in PHASES:
+            raise TargetError(f'unknown phase {phase!r} (expected one of {PHASES})', 'phase')
+        idx = {j: i for i, j in enumerate(ARM_JOINTS)}
+        q_d, qd_d = np.empty(14), np.empty(14)
+        for j, p, v in zip(joint_names, position, velocity):
+            q_d[idx[j]], qd_d[idx[j]] = p, v
+        if not (np.all(np.isfinite(q_d)) and np.all(np.isfinite(qd_d))):
+            raise TargetError('non-finite joint set-points', 'position')
+        for a in ARMS:
+            p, R = desired[a]
+            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+                raise TargetError(f'non-finite {a} hand pose', f'{a}_hand')
+        return Targets(q_d, qd_d, desired, phase, stamp, reset)
+
+
+@dataclass
+class SafetyLimits:
+    """``wrist_force_limit`` [N] along hand y and z; ``force_filter`` low-pass time constant [s] applied after a
+    running median over ``median_window`` samples (single-sample contact impulses of the rigid-body simulator,
+    hundreds of N for one step, are not interaction forces); ``effort_fraction`` [-] of the URDF effort limit;
+    ``effort_duration`` [s] it must be exceeded."""
+
+    wrist_force_limit: float = 30.0
+    force_filter: float = 0.02
+    effort_fraction: float = 0.95
+    effort_duration: float = 0.05
+    median_window: int = 5
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """A JointImpedanceCommand for the 14 arm joints (:data:`ARM_JOINTS` order): q_d [rad], qd_d [rad/s],
+    K [Nm/rad], D [Nm s/rad]; ``cycle`` = the planner output (None for a keep-alive)."""
+
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    cycle: ImpedanceCycle | None
+    phase: str
+
+
+@dataclass
+class LoopStats:
+    """Running maxima for benchmarks and tests (reset with :meth:`ImpedanceLoop.reset_stats`)."""
+
+    peak_force_yz: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))   # filtered [N], arm x (y, z)
+    peak_e_x: float = 0.0
+
+
+class ImpedanceLoop:
+    """Per-cycle impedance planning + safety for both arms (see module docstring)."""
+
+    def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None,
+                 limits: SafetyLimits | None = None, c_x_per_second: float = 50000.0,
+                 target_timeout: float = 0.5) -> None:
+        self.kin = kin
+        self.config = config if config is not None else ImpedanceConfig(
+            k_min=np.array(K_JOINT_MIN), k_max=np.array(K_JOINT_MAX))
+        self.limits = limits if limits is not None else SafetyLimits()
+        self.c_x_per_second = float(c_x_per_second)
+        self.target_timeout = float(target_timeout)
+        self.planner = ImpedancePlanner(kin, self.config)
+        self.k_lo = np.tile(np.broadcast_to(np.asarray(self.config.k_min, float), (7,)), 2)
+        self.k_hi = np.tile(np.broadcast_to(np.asarray(self.config.k_max, float), (7,)), 2)
+        self.effort_limit = np.concatenate([kin.effort_limits(a) for a in ARMS])
+        self.targets: Targets | None = None
+        self.fault = ''
+        self._fault_q: np.ndarray | None = None
+        self._fault_acked = False
+        self._force_filt = np.zeros((2, 2))
+        self._force_hist: list[np.ndarray] = []
+        self._effort_since: float | None = None
+        self._t_last: float | None = None
+        self._prev_phase = ''
+        self.stats = LoopStats()
+        self.last_hand_force = np.zeros((2, 3))   # measured wrist force in the hand frames [N]
+
+    # ---------------------------------------------------------------------------------- inputs
+    def set_targets(self, targets: Targets) -> str | None:
+        """New targets. Returns a log line when the fault latch changed (cleared), else None."""
+        if targets.reset or (targets.phase == 'rotate' and self._prev_phase != 'rotate'):
+            self.planner.reset_adaptation()
+        self._prev_phase = targets.phase
+        self.targets = targets
+        if self.fault:
+            # Handshake: manipulation acknowledges with 'hold'; a later motion clears the fault.
+            if targets.phase == 'hold':
+                self._fault_acked = True
+            elif self._fault_acked:
+                msg = f'fault cleared by a new {targets.phase} motion (was: {self.fault})'
+                self.fault, self._fault_q, self._fault_acked = '', None, False
+                return msg
+        return None
+
+    def reset_stats(self) -> None:
+        self.stats = LoopStats()
+
+    # ---------------------------------------------------------------------------------- the cycle
+    def cycle(self, q_by_name: dict[str, float], t: float, effort: np.ndarray | None = None,
+              wrench_sensor: dict[str, np.ndarray] | None = None) -> tuple[JointCommand | None, str | None]:
+        """One planning cycle at sim time ``t`` [s].
+
+        Args:
+            q_by_name: measured joint positions [rad] (all joints of joint_states; the arms are used).
+            effort: measured efforts [Nm] of :data:`ARM_JOINTS` (or None).
+            wrench_sensor: per arm the F/T wrench [N, Nm] in the sensor frame, as the simulator reports it
+                (what hand + environment exert on the sensor).
+        Returns:
+            ``(command or None when nothing is commanded yet, fault reason when this cycle tripped or None)``.
+        """
+        dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
+        self._t_last = t
+        self.kin.update(q_by_name)
+        q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
+        tripped = self._safety(q, t, dt, effort, wrench_sensor)
+        if self.targets is None and not self.fault:
+            return None, tripped
+        if self.fault and self._fault_q is not None:
+            phase, q_d, qd_d, desired = 'hold', self._fault_q, np.zeros(14), None
+        else:
+            tg = self.targets
+            assert tg is not None
+            phase, q_d, qd_d, desired = tg.phase, tg.q_d, tg.qd_d, tg.desired
+            if t - tg.stamp > self.target_timeout:
+                qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
+        wrenches = None
+        if wrench_sensor is not None and len(wrench_sensor) == 2:
+            # Core convention: the wrench the hand exerts on the environment = minus the measured load.
+            wrenches = {a: -self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+        self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
+        cyc = self.planner.cycle(None, phase, desired, wrenches)
+        K = np.clip(cyc.K_joint.reshape(14), self.k_lo, self.k_hi)
+        D = np.clip(cyc.D_joint.reshape(14), self.config.d_min, self.config.d_max)
+        if phase == 'rotate':
+            self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
+        return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped
+
+    def _safety(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
+                wrench_sensor: dict[str, np.ndarray] | None) -> str | None:
+        lim = self.limits
+        reason = None
+        if wrench_sensor is not None and all(np.all(np.isfinite(wrench_sensor.get(a, np.nan))) for a in ARMS):
+            alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
+            for k, arm in enumerate(ARMS):
+                f_torso = self.kin.sensor_wrench_to_hand(arm, wrench_sensor[arm])[:3]
+                _, R = self.kin.hand_pose(arm)
+                self.last_hand_force[k] = R.T @ f_torso
+            self._force_hist.append(np.abs(self.last_hand_force[:, 1:3]))
+            del self._force_hist[:-max(1, lim.median_window)]
+            med = np.median(np.stack(self._force_hist), axis=0)
+            for k, arm in enumerate(ARMS):
+                self._force_filt[k] += alpha * (med[k] - self._force_filt[k])
+                self.stats.peak_force_yz[k] = np.maximum(self.stats.peak_force_yz[k], self._force_filt[k])
+                for j, axis in ((0, 'y'), (1, 'z')):
+                    if reason is None and self._force_filt[k, j] > lim.wrist_force_limit:
+                        reason = (f'wrist force {self._force_filt[k, j]:.1f} N along {arm} hand {axis} exceeds '
+                                  f'{lim.wrist_force_limit:.1f} N')
+        if effort is not None and np.all(np.isfinite(effort)):
+            ratio = np.abs(effort) / self.effort_limit
+            if np.any(ratio > lim.effort_fraction):
+                if self._effort_since is None:
+                    self._effort_since = t
+                if t - self._effort_since >= lim.effort_duration and reason is None:
+                    i = int(np.argmax(ratio))
+                    reason = (f'joint effort {effort[i]:.1f} Nm of {ARM_JOINTS[i]} exceeds '
+                              f'{lim.effort_fraction:.2f} x {self.effort_limit[i]:.0f} Nm')
+            else:
+                self._effort_since = None
+        if reason is not None and not self.fault:
+            self.fault = reason
+            self._fault_q = q.copy()
+            self._fault_acked = False
+            return reason
+        return None
+
+
+def finite_or(value: float, default: float) -> float:
+    """``value`` if finite else ``default`` (parameter hygiene helper)."""
+    return value if math.isfinite(value) else default

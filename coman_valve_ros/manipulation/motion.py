@@ -1,0 +1,555 @@
+"""Phase motions of valveTurnModule on top of the control core (paper Sec. III-A): pure, no rclpy.
+
+Each primitive becomes a :class:`PhaseMotion`: a timeline of Cartesian segments for both hands (quintic
+point-to-point for Reach/Disengage and the Grasp approach, the valve arc of Fig. 4 for Rotate, holds while the
+SoftHands close or open) plus the SoftHand synergy set-points. :meth:`PhaseMotion.step` integrates streaming CLIK
+(SR inverse + Chan & Dubey null space, :class:`~coman_valve_ros.core.clik.DualArmClik`) on the *desired* joint
+configuration ``q_d``, so the compliant arm's lag never feeds back into the equilibrium it is pulled toward - the
+impedance (planner node) turns the difference into force.
+
+Joint vectors here are 14 long: left arm then right arm, each in ``names.ARM_JOINTS`` order. Poses are 4x4
+homogeneous matrices in torso [m].
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from coman_valve_ros import names
+from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
+from coman_valve_ros.core.errors import CoreError
+from coman_valve_ros.core.grasp_planner import ValveModel, plan_grasps
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
+from coman_valve_ros.core.trajectories import CartesianQuintic, ValveArc, quintic_profile
+from coman_valve_ros.manipulation.state_machine import State
+
+ARM_JOINT_NAMES: tuple[str, ...] = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
+
+#: ArmTargets.phase for each motion state (string constants of coman_valve_msgs/ArmTargets).
+PHASES: dict[State, str] = {
+    State.REACHING: 'reach', State.GRASPING: 'grasp', State.ROTATING: 'rotate',
+    State.RELEASING: 'release', State.DISENGAGING: 'disengage',
+}
+PHASE_HOLD = 'hold'
+
+Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v [m/s], w [rad/s])
+
+
+class MotionPlanningError(RuntimeError):
+    """A phase motion cannot be planned or continued (unreachable pose, missing valve data, NaN).
+
+    Attributes: ``motion`` (the motion state), ``detail`` (text), ``data`` (dict of the offending values).
+    """
+
+    def __init__(self, motion: State, detail: str, **data: object) -> None:
+        super().__init__(f'{motion.value}: {detail}' + (f' {data!r}' if data else ''))
+        self.motion = motion
+        self.detail = detail
+        self.data = data
+
+
+@dataclass(frozen=True)
+class ValveEstimate:
+    """The valve in torso: ``center [3]`` [m], ``R [3,3]`` (z = rotation axis, out of the face toward the robot),
+    ``radius`` [m]."""
+
+    center: np.ndarray
+    R: np.ndarray
+    radius: float
+
+
+def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (x, y, z, w); raises ValueError if it is not normalisable."""
+    q = np.array([x, y, z, w], dtype=float)
+    n = float(np.linalg.norm(q))
+    if not np.all(np.isfinite(q)) or n < 1e-6:
+        raise ValueError(f'invalid quaternion {q.tolist()}')
+    x, y, z, w = q / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method, numerically safe)."""
+    m = np.asarray(R, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    return float(x), float(y), float(z), float(w)
+
+
+def valve_estimate(position: np.ndarray, quaternion_xyzw: np.ndarray, radius: float) -> ValveEstimate:
+    """Validated :class:`ValveEstimate` from a pose (position [m], quaternion x y z w) and radius [m]."""
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f'valve centre must be 3 finite numbers, got {p.tolist()}')
+    if not (math.isfinite(radius) and radius > 0.0):
+        raise ValueError(f'valve radius must be finite and > 0, got {radius}')
+    return ValveEstimate(p, quaternion_to_matrix(*quaternion_xyzw), float(radius))
+
+
+def homogeneous(p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """4x4 pose from position [m] and rotation."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, p
+    return T
+
+
+@dataclass
+class MotionConfig:
+    """Timing and geometry of the phase motions (defaults = config/manipulation.yaml).
+
+    Attributes: ``reach_speed`` mean hand speed of Reach/Disengage [m/s]; ``reach_min_duration`` [s];
+    ``pregrasp_offset`` pre-grasp standoff along -approach [m]; ``approach_duration`` [s]; ``close_duration``
+    [s]; ``grasp_settle`` [s]; ``grasp_closure`` synergy when grasped [0..1]; ``rotate_speed`` mean valve speed
+    [rad/s]; ``rotate_settle`` [s]; ``open_duration`` [s]; ``release_settle`` [s]; ``disengage_retreat``
+    retreat along -approach [m]; ``clik_gain`` task-error gain [1/s]; ``grasp_squeeze`` how far past the rim
+    centre line the grasp set-point sits along the approach [m] (pre-load toward the valve, paper Fig. 5.2);
+    Reach first bends an elbow straighter than ``min_elbow_bend`` [rad] to ``preshape_elbow`` [rad] in
+    ``preshape_duration`` [s] (joint space: CLIK cannot leave the stretched-arm singularity along the arm);
+    ``approach_closure`` [0..1] SoftHand pre-shape during Reach and the Grasp approach (fingers nearly straight,
+    not splayed, tips not yet curled in: the narrowest envelope that still clears the rim tube);
+    ``start_from_measured``: Rotate, Release and Disengage start from the measured arm pose (no pre-load);
+    ``reach_standoff`` [m] Reach passes through the pre-grasp pose moved this much further back first;
+    ``arc_centering`` [-] fraction of the planned rotation the grasp points are moved back (0.5 = centred arc).
+    """
+
+    reach_speed: float = 0.12
+    reach_min_duration: float = 1.5
+    pregrasp_offset: float = 0.08
+    approach_duration: float = 1.5
+    close_duration: float = 1.0
+    grasp_settle: float = 0.5
+    grasp_closure: float = 1.0
+    rotate_speed: float = 0.5
+    rotate_settle: float = 0.5
+    open_duration: float = 0.8
+    release_settle: float = 0.3
+    disengage_retreat: float = 0.12
+    clik_gain: float = 20.0
+    grasp_squeeze: float = 0.0
+    min_elbow_bend: float = 0.3
+    preshape_elbow: float = -0.6
+    preshape_duration: float = 1.0
+    arc_centering: float = 0.5
+    approach_closure: float = 0.15
+    start_from_measured: bool = True
+    reach_standoff: float = 0.08
+
+
+@dataclass
+class Segment:
+    """One piece of a phase timeline: ``duration`` [s], hand ``sampler(t) -> {'left': Sample, 'right': ...}``
+    (local time), SoftHand set-points ``closure(t) -> (left, right)`` and valve ``progress(t)`` [rad]."""
+
+    duration: float
+    sampler: Callable[[float], Mapping[str, Sample]]
+    closure: Callable[[float], tuple[float, float]]
+    progress: Callable[[float], float] = field(default=lambda t: 0.0)
+    #: joint-space segment: ``joint(t) -> (q [14] [rad], qd [14] [rad/s])`` replaces CLIK (``sampler`` = its FK)
+    joint: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
+
+
+@dataclass(frozen=True)
+class ArmSetpoint:
+    """What :meth:`PhaseMotion.step` streams: ``q_d``/``qd_d`` [14] [rad, rad/s], desired hand poses
+    ``left``/``right`` (4x4, torso), SoftHand ``closure`` (left, right) [0..1], valve ``progress`` [rad]."""
+
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    closure: tuple[float, float]
+    progress: float
+
+
+def _hold(p: np.ndarray, R: np.ndarray) -> Sample:
+    return p, R, np.zeros(3), np.zeros(3)
+
+
+def _ramp(a: float, b: float, T: float) -> Callable[[float], float]:
+    """Smooth (quintic) ramp from a to b over T [s]."""
+    def f(t: float) -> float:
+        tau = min(max(t / T, 0.0), 1.0) if T > 0 else 1.0
+        return a + (b - a) * tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    return f
+
+
+class PhaseMotion:
+    """A running primitive: a timeline of :class:`Segment` and the CLIK-integrated joint set-point."""
+
+    def __init__(self, state: State, segments: list[Segment], q_d0: np.ndarray, clik: DualArmClik) -> None:
+        if not segments:
+            raise MotionPlanningError(state, 'empty motion')
+        self.state = state
+        self.phase = PHASES[state]
+        self.segments = segments
+        self.duration = float(sum(s.duration for s in segments))
+        self._clik = clik
+        self._q = {'left': np.array(q_d0[:7], float), 'right': np.array(q_d0[7:], float)}
+        self._t_last: float | None = None
+        self._reset_flag = state == State.ROTATING
+        self.final: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        last = segments[-1].sampler(segments[-1].duration)
+        self.final = {a: (last[a][0].copy(), last[a][1].copy()) for a in ARMS}
+
+    def _locate(self, t: float) -> tuple[Segment, float, float]:
+        """(segment, local time, progress offset of earlier segments) at phase time ``t`` [s]."""
+        t0 = 0.0
+        for seg in self.segments:
+            if t < t0 + seg.duration:
+                return seg, max(0.0, t - t0), 0.0
+            t0 += seg.duration
+        seg = self.segments[-1]
+        return seg, seg.duration, 0.0
+
+    def targets(self, t: float) -> tuple[dict[str, Sample], tuple[float, float], float]:
+        """Hand targets, SoftHand set-points and valve progress [rad] at phase time ``t`` [s]."""
+        seg, tl, _ = self._locate(t)
+        return dict(seg.sampler(tl)), seg.closure(tl), float(seg.progress(tl))
+
+    def step(self, t: float) -> ArmSetpoint:
+        """Advance CLIK to phase time ``t`` [s] (first call: integrate nothing) and return the set-point."""
+        seg, tl, _ = self._locate(t)
+        dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
+        self._t_last = t
+        if seg.joint is not None:
+            q, qd = seg.joint(tl)
+            self._q = {'left': q[:7].copy(), 'right': q[7:].copy()}
+            tgt = seg.sampler(tl)
+            return ArmSetpoint(q.copy(), qd.copy(), homogeneous(*tgt['left'][:2]), homogeneous(*tgt['right'][:2]),
+                               seg.closure(tl), float(seg.progress(tl)))
+        tgt, closure, progress = dict(seg.sampler(tl)), seg.closure(tl), float(seg.progress(tl))
+        qdot = {}
+        kin = self._clik.kin
+        kin.set_arm_q('left', self._q['left'])
+        kin.set_arm_q('right', self._q['right'])
+        P, Rs, Js = kin.hands()
+        for k, a in enumerate(ARMS):
+            p_d, R_d, v, w = tgt[a]
+            if not (np.all(np.isfinite(p_d)) and np.all(np.isfinite(R_d))):
+                raise MotionPlanningError(self.state, f'non-finite {a} hand target')
+            qdot[a] = clamped_clik_velocity(self._clik, a, self._q[a], (P[k], Rs[k], Js[k]), p_d, R_d,
+                                            np.concatenate((v, w)), dt)
+            lo, hi = self._clik.limits[a]
+            self._q[a] = np.clip(self._q[a] + dt * qdot[a], lo, hi)
+        q = np.concatenate((self._q['left'], self._q['right']))
+        qd = np.concatenate((qdot['left'], qdot['right']))
+        return ArmSetpoint(q, qd, homogeneous(*tgt['left'][:2]), homogeneous(*tgt['right'][:2]), closure,
+                           progress)
+
+    def done(self, t: float) -> bool:
+        """True once phase time ``t`` [s] passed the end of the timeline."""
+        return t >= self.duration
+
+    def take_reset_flag(self) -> bool:
+        """True exactly once for a Rotate (ArmTargets.reset_stiffness_adaptation on its first message)."""
+        flag, self._reset_flag = self._reset_flag, False
+        return flag
+
+
+def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[np.ndarray, np.ndarray, np.ndarray],
+                          p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float) -> np.ndarray:
+    """Streaming CLIK joint velocity [rad/s] of one arm with joint-limit clamping.
+
+    ``qdot = J# (xdot_ff + K e) + N qdot_0`` as in :meth:`DualArmClik.velocity` (SR inverse of Chiaverini,
+    Chan & Dubey gradient in the null space), but a joint that sits at a limit and would be driven outward is
+    removed from the Jacobian and the step recomputed, so the other joints take over instead of the clipped
+    integration drifting away from the target. ``fk`` = (p [m], R, J [6,7]) of the hand at ``q`` in torso.
+    """
+    g = clik.gains
+    lo, hi = clik.limits[arm]
+    p, R, J = fk
+    e = np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
+    xdot = twist_ff + np.concatenate((g.k_pos * e[:3], g.k_rot * e[3:]))
+    qd0_full = np.clip(-g.k_null * chan_dubey_gradient(q, lo, hi), -g.null_max, g.null_max)
+    free = np.ones(7)
+    margin = max(dt, 1e-3)
+    qdot = np.zeros(7)
+    for _ in range(3):
+        Jf = J * free
+        Jp, _smin, N = sr_inverse(Jf, g.sigma_eps, g.lambda_max)
+        # A removed joint keeps only its null-space (limit-avoidance) motion, which points inward: that is
+        # what lets a stretched arm at the elbow limit bend out of the singularity.
+        qdot = Jp @ xdot + N @ qd0_full
+        nxt = q + margin * qdot
+        out = ((nxt < lo) & (qdot < 0)) | ((nxt > hi) & (qdot > 0))
+        if not np.any(out & (free > 0)):
+            break
+        free[out] = 0.0
+    at_lo, at_hi = q <= lo + 1e-9, q >= hi - 1e-9
+    qdot = np.where((at_lo & (qdot < 0)) | (at_hi & (qdot > 0)), 0.0, qdot)
+    lim = g.velocity_scale * clik.qdot_max[arm]
+    ratio = float(np.max(np.abs(qdot) / np.maximum(lim, 1e-9)))
+    return qdot / ratio if ratio > 1.0 else qdot
+
+
+@dataclass
+class GraspGeometry:
+    """Where the hands go on the rim (torso): per arm ``pregrasp``/``grasp``/``retreat`` (p [m], R) and the rim
+    ``angle`` [rad] of the grasp point in the valve x-y plane (from valve x, right-handed about valve z)."""
+
+    pregrasp: dict[str, tuple[np.ndarray, np.ndarray]]
+    grasp: dict[str, tuple[np.ndarray, np.ndarray]]
+    angles: dict[str, float]
+
+
+class MotionPlanner:
+    """Builds the :class:`PhaseMotion` of each primitive from the valve estimate and the current set-points.
+
+    Keeps between primitives the desired hand poses the last motion ended in (``hand_goal``), so that a Rotate
+    continues from the Grasp set-point (the squeeze is kept) and repeated Rotates continue along the rim.
+    """
+
+    def __init__(self, config: MotionConfig | None = None, kin: DualArmKinematics | None = None) -> None:
+        self.config = config if config is not None else MotionConfig()
+        self.kin = kin if kin is not None else DualArmKinematics.from_urdf()
+        self.clik = DualArmClik(self.kin, ClikGains(k_pos=self.config.clik_gain, k_rot=self.config.clik_gain))
+        self.arm_joint_names = ARM_JOINT_NAMES
+        self.hand_goal: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+        self.geometry: GraspGeometry | None = None
+        self.valve: ValveEstimate | None = None
+
+    # ---------------------------------------------------------------------------------- kinematics
+    def hand_poses(self, q14: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hand poses (4x4, torso) of a 14-joint arm configuration [rad]."""
+        out = []
+        for k, a in enumerate(ARMS):
+            p, R, _ = self.kin.chains[a].fk(np.asarray(q14[7 * k:7 * k + 7], float))
+            out.append(homogeneous(p, R))
+        return out[0], out[1]
+
+    def _fk(self, q14: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        L, R = self.hand_poses(q14)
+        return {'left': (L[:3, 3].copy(), L[:3, :3].copy()), 'right': (R[:3, 3].copy(), R[:3, :3].copy())}
+
+    def _check_reachable(self, motion: State, q14: np.ndarray, goals: dict[str, tuple[np.ndarray, np.ndarray]],
+                         what: str, tol_pos: float = 0.01, tol_rot: float = math.radians(5.0)) -> None:
+        res = self.clik.solve({'left': q14[:7], 'right': q14[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
+        if not res.all_converged:
+            bad = [a for a, c in res.converged.items() if not c]
+            raise MotionPlanningError(motion, f'{what} not reachable by the {"/".join(bad)} arm',
+                                      pos_err={a: round(res.pos_err[a], 4) for a in bad},
+                                      rot_err_deg={a: round(math.degrees(res.rot_err[a]), 1) for a in bad})
+
+    # ------------------------------------------------------------------------------------ planning
+    def plan(self, motion: State, q_meas: np.ndarray | None, q_d: np.ndarray | None,
+             valve: ValveEstimate | None, rotate_angle: float,
+             closure: tuple[float, float] = (0.0, 0.0)) -> PhaseMotion:
+        """The :class:`PhaseMotion` for ``motion`` (a motion state), starting from the set-point ``q_d`` [14]
+        when one is in force, else from the measured ``q_meas`` [14]. Raises :class:`MotionPlanningError`."""
+        q0 = q_d if q_d is not None else q_meas
+        if q0 is None or not np.all(np.isfinite(q0)):
+            raise MotionPlanningError(motion, 'no valid joint configuration to start from')
+        q0 = np.asarray(q0, float)
+        c = self.config
+        if motion in (State.ROTATING, State.RELEASING, State.DISENGAGING) and q_meas is not None \
+                and c.start_from_measured:
+            # In contact the grasp holds the hands where the rim is, not where they were commanded: start from
+            # the measured pose so no spring pre-load (Cartesian stiffness x offset) squeezes the grasp.
+            q0 = np.asarray(q_meas, float)
+            self.hand_goal = self._fk(q0)
+        if motion == State.REACHING:
+            # Reach always starts from where the arms are (measured), not from a stale set-point.
+            if q_meas is not None:
+                q0 = np.asarray(q_meas, float)
+            if valve is None:
+                raise MotionPlanningError(motion, 'no valve data')
+            geo = self.grasp_geometry(valve, rotate_angle)
+            self._check_reachable(motion, q0, geo.pregrasp, 'pre-grasp pose')
+            self._check_reachable(motion, q0, geo.grasp, 'grasp pose')
+            self.valve, self.geometry = valve, geo
+            segs = []
+            q_ready = self._ready_posture(q0)
+            if q_ready is not None:
+                segs.append(self._joint_quintic(q0, q_ready, c.preshape_duration,
+                                                (c.approach_closure, c.approach_closure)))
+                q0_cart = q_ready
+            else:
+                q0_cart = q0
+            start = self._fk(q0_cart)
+            pre = (c.approach_closure, c.approach_closure)
+            if c.reach_standoff > 0.0:
+                # Turn the hands to the grasp orientation well back from the rim first, so that the fingers
+                # never sweep through the wheel on the way up from the start posture.
+                far = {a: (geo.pregrasp[a][0] - c.reach_standoff * geo.pregrasp[a][1][:, 2], geo.pregrasp[a][1])
+                       for a in ARMS}
+                segs.append(self._quintic(start, far, self._travel_time(start, far), pre))
+                start = far
+            segs.append(self._quintic(start, geo.pregrasp, self._travel_time(start, geo.pregrasp), pre))
+        elif motion == State.GRASPING:
+            geo = self._need_geometry(motion)
+            start = self.hand_goal or self._fk(q0)
+            g = self._squeezed(geo.grasp)
+            closed = (c.grasp_closure, c.grasp_closure)
+            pre = (c.approach_closure, c.approach_closure)
+            segs = [self._quintic(start, g, c.approach_duration, pre),
+                    Segment(c.close_duration, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
+                            lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
+                                       _ramp(pre[1], closed[1], c.close_duration)(t)))]
+            if c.grasp_settle > 0:
+                segs.append(Segment(c.grasp_settle, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
+                                    lambda t: closed))
+        elif motion == State.ROTATING:
+            if self.valve is None:
+                raise MotionPlanningError(motion, 'no valve estimate from the reach')
+            start = self.hand_goal or self._fk(q0)
+            if not (math.isfinite(rotate_angle) and rotate_angle != 0.0):
+                raise MotionPlanningError(motion, f'invalid rotation angle {rotate_angle}')
+            arc = self._arc(start, rotate_angle)
+            end = arc.sample(arc.duration)
+            self._check_reachable(motion, q0, {a: (end[a][0], end[a][1]) for a in ARMS}, 'end of the arc')
+            segs = [Segment(arc.duration, arc.sample, lambda t: closure,
+                            lambda t, arc=arc: arc.angle(t)[0])]
+            if c.rotate_settle > 0:
+                fin = {a: (end[a][0], end[a][1]) for a in ARMS}
+                segs.append(Segment(c.rotate_settle, lambda t, f=fin: {a: _hold(*f[a]) for a in ARMS},
+                                    lambda t: closure, lambda t: float(rotate_angle)))
+        elif motion == State.RELEASING:
+            start = self.hand_goal or self._fk(q0)
+            segs = [Segment(c.open_duration, lambda t, s=start: {a: _hold(*s[a]) for a in ARMS},
+                            lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
+                                       _ramp(closure[1], 0.0, c.open_duration)(t)))]
+            if c.release_settle > 0:
+                segs.append(Segment(c.release_settle, lambda t, s=start: {a: _hold(*s[a]) for a in ARMS},
+                                    lambda t: (0.0, 0.0)))
+        elif motion == State.DISENGAGING:
+            start = self.hand_goal or self._fk(q0)
+            # Back off along each hand's approach axis (-z_hand), hands open (opening again is harmless).
+            goal = {a: (start[a][0] - c.disengage_retreat * start[a][1][:, 2], start[a][1]) for a in ARMS}
+            segs = [self._quintic(start, goal, self._travel_time(start, goal), (0.0, 0.0))]
+        else:
+            raise MotionPlanningError(motion, 'not a motion state')
+        pm = PhaseMotion(motion, segs, q0, self.clik)
+        self.hand_goal = pm.final
+        return pm
+
+    def abandon(self, q_hold: np.ndarray | None) -> None:
+        """A motion was halted: the next primitive starts from the held pose (re-read from ``q_hold``)."""
+        self.hand_goal = self._fk(q_hold) if q_hold is not None else None
+
+    # ------------------------------------------------------------------------------------- helpers
+    def _ready_posture(self, q14: np.ndarray) -> np.ndarray | None:
+        """Elbows bent to ``preshape_elbow`` [rad] when a stretched arm would start CLIK at its singularity."""
+        c = self.config
+        q = np.asarray(q14, float).copy()
+        idx = [ARM_JOINT_NAMES.index('LElbj'), ARM_JOINT_NAMES.index('RElbj')]
+        if all(q[i] <= -c.min_elbow_bend for i in idx):
+            return None
+        for i in idx:
+            q[i] = min(q[i], c.preshape_elbow)
+        return q
+
+    def _joint_quintic(self, q0: np.ndarray, q1: np.ndarray, T: float, closure: tuple[float, float]) -> Segment:
+        q0, q1 = np.asarray(q0, float).copy(), np.asarray(q1, float).copy()
+
+        def joint(t: float) -> tuple[np.ndarray, np.ndarray]:
+            s, sd, _ = quintic_profile(t, T)
+            return q0 + float(s) * (q1 - q0), float(sd) * (q1 - q0)
+
+        def sampler(t: float) -> dict[str, Sample]:
+            return {a: _hold(*self._fk(joint(t)[0])[a]) for a in ARMS}
+
+        return Segment(T, sampler, lambda t: closure, joint=joint)
+
+    def _need_geometry(self, motion: State) -> GraspGeometry:
+        if self.geometry is None:
+            raise MotionPlanningError(motion, 'no grasp plan: reach the valve first')
+        return self.geometry
+
+    def _travel_time(self, a: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                     b: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> float:
+        d = max(float(np.linalg.norm(b[k][0] - a[k][0])) for k in ARMS)
+        return max(self.config.reach_min_duration, d / self.config.reach_speed)
+
+    @staticmethod
+    def _quintic(start: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                 goal: Mapping[str, tuple[np.ndarray, np.ndarray]], T: float,
+                 closure: tuple[float, float]) -> Segment:
+        trajs = {a: CartesianQuintic(start[a][0], start[a][1], goal[a][0], goal[a][1], T) for a in ARMS}
+        return Segment(T, lambda t: {a: trajs[a].sample(t) for a in ARMS}, lambda t: closure)
+
+    def _squeezed(self, grasp: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        s = self.config.grasp_squeeze
+        return {a: (grasp[a][0] + s * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
+
+    def _arc(self, start: Mapping[str, tuple[np.ndarray, np.ndarray]], rotation: float) -> ValveArc:
+        """Arc of both hands from their current desired poses, about the valve axis by ``rotation`` [rad]."""
+        v = self.valve
+        assert v is not None
+        angles = {}
+        for a in ARMS:
+            d = start[a][0] - v.center
+            angles[a] = math.atan2(float(d @ v.R[:, 1]), float(d @ v.R[:, 0]))
+        T = max(0.5, abs(rotation) / self.config.rotate_speed)
+        arc = ValveArc(v.center, v.R, v.radius, angles, rotation, T,
+                       hand_frames={a: start[a][1] for a in ARMS})
+        # ValveArc puts the hand on the rim circle at its angle; keep the hands' actual offset from it
+        # (e.g. the squeeze along the approach) by rotating the start pose rigidly instead.
+        return _RigidArc(arc, start)
+
+    def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float) -> GraspGeometry:
+        """Grasp, pre-grasp poses on the rim for both hands (delegates to the control core's grasp planner)."""
+        return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering)
+
+
+class _RigidArc:
+    """Both hands' start poses carried rigidly about the valve axis by the ValveArc's angle profile."""
+
+    def __init__(self, arc: ValveArc, start: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        self.arc = arc
+        self.start = {a: (np.asarray(start[a][0], float), np.asarray(start[a][1], float)) for a in ARMS}
+        self.duration = arc.duration
+
+    def angle(self, t: float) -> tuple[float, float, float]:
+        return self.arc.angle(t)
+
+    def sample(self, t: float) -> dict[str, Sample]:
+        from coman_valve_ros.core.kinematics import axis_angle_matrix
+        th, thd, _ = self.arc.angle(t)
+        axis, c = self.arc.axis, self.arc.center
+        rot = axis_angle_matrix(axis, th)
+        out = {}
+        for a in ARMS:
+            p = c + rot @ (self.start[a][0] - c)
+            w = axis * thd
+            out[a] = (p, rot @ self.start[a][1], np.cross(w, p - c), w)
+        return out
+
+
+def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offset: float,
+                        arc_centering: float = 0.5) -> GraspGeometry:
+    """Grasp and pre-grasp poses of both hands from the control core's grasp planner
+    (:func:`coman_valve_ros.core.grasp_planner.plan_grasps`: rim points at the robot's left/right, hand z into
+    the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back about the
+    valve axis by ``arc_centering`` x ``rotate_angle`` [rad] so that the Rotate arc is centred on the 3 and
+    9 o'clock points (0 = start there as the core plans). Centred, a 90 deg turn stays within COMAN's wrist
+    and shoulder ranges; starting at 3/9 o'clock it does not (measured with the core's reachability check).
+    """
+    try:
+        plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
+    except CoreError as exc:
+        raise MotionPlanningError(State.REACHING, f'grasp planning failed: {exc}') from exc
+    shift = -arc_centering * rotate_angle
+    Rs = axis_angle_matrix(valve.R[:, 2], shift)
+
+    def turn(pose: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        return valve.center + Rs @ (pose[0] - valve.center), Rs @ pose[1]
+
+    return GraspGeometry({a: turn(plan.arm(a).pregrasp) for a in ARMS}, {a: turn(plan.arm(a).grasp) for a in ARMS},
+                         {a: plan.arm(a).rim_angle + shift for a in ARMS})

@@ -1,0 +1,303 @@
+"""impedance_planner_node: per-phase arm impedance (paper Sec. III-B, Eqs. (1)-(8)) -> joint impedance commands.
+
+Data path: ArmTargets (phase, q_d, qd_d, desired hand poses; from manipulation_node) + joint_states + wrist
+wrenches -> :class:`coman_valve_ros.core.impedance.ImpedancePlanner` -> JointImpedanceCommand for the 14 arm
+joints (legs, waist, neck are never commanded here: the simulator holds them) and ImpedanceState.
+
+* Reach / Grasp / Release / Disengage / Hold: fixed compliant Cartesian stiffness in torso (200 N/m, 50 Nm/rad),
+  joint stiffness by Eq. (1) (``mapping: paper``) or the realized-stiffness fit (``mapping: realized``).
+* Rotate: diagonal stiffness in each hand frame (Eq. (2), [200 100 100] N/m, 50 Nm/rad), Eqs. (3)-(5), with the
+  update law Eq. (6) raising k_x_d from the measured e_x of both hands (restarted on every new Rotate).
+* Damping: Eqs. (7)-(8) with the arm's Cartesian inertia, projected to the joints.
+* One command per joint_states message, stamped with that message's stamp: in lockstep that is what advances
+  the simulator (an empty command answers while nothing is commanded yet).
+* Safety: joint stiffness clipped to [k_joint_min, k_joint_max]; a wrist force along hand y or z above
+  ``wrist_force_limit`` or a joint effort above ``effort_limit_fraction`` x the URDF limit trips a fault: the
+  planner at once holds the measured pose with the compliant fixed profile (zero velocity), publishes the reason
+  on ``/coman/impedance/fault`` (std_msgs/String, latched; '' = no fault) for manipulation_node, and clears the
+  fault only after manipulation_node acknowledged it (a ``hold`` ArmTargets) and then starts a new motion.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
+
+from coman_valve_ros import names
+from coman_valve_ros.core.errors import CoreError
+from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
+                                                         JointCommand, SafetyLimits, TargetError, Targets)
+from coman_valve_ros.manipulation.motion import quaternion_to_matrix
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
+    'xi': (0.7, 'damping ratio of Eq. (8) [-]', (0.0, 2.0)),
+    'd_joint_min': (0.0, 'lower joint damping bound [Nm s/rad]', (0.0, 100.0)),
+    'd_joint_max': (12.0, 'upper joint damping bound [Nm s/rad]', (0.0, 500.0)),
+    'max_modal_mass': (1000.0, 'cap of the modal masses in Eq. (8) [kg]', (0.01, 1e6)),
+    'eps_x': (0.01, 'Eq. (6) dead band on e_x [m]', (0.0, 0.5)),
+    'c_x': (50000.0, 'Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)',
+            (0.0, 1e7)),
+    'k_x_max': (3000.0, 'Eq. (6) saturation of k_x_d [N/m]', (1.0, 1e5)),
+    'wrist_force_limit': (30.0, 'fault above this wrist force along hand y or z [N]', (0.1, 1000.0)),
+    'wrist_force_filter': (0.02, 'low-pass time constant of the force check (after a 5-sample median) [s]',
+                           (0.0, 1.0)),
+    'effort_limit_fraction': (0.95, 'fault when |effort| exceeds this fraction of the URDF limit [-]', (0.05, 2.0)),
+    'effort_limit_duration': (0.05, 'how long the effort must exceed the limit to fault [s]', (0.0, 5.0)),
+    'target_timeout': (0.5, 'ArmTargets older than this: hold q_d with zero velocity [s] (sim time)', (0.01, 60.0)),
+}
+ARRAY_PARAMS: dict[str, tuple[list[float], str, int]] = {
+    'k_fixed': ([200.0, 200.0, 200.0, 50.0, 50.0, 50.0],
+                'Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3]', 6),
+    'k_rotate': ([200.0, 100.0, 100.0, 50.0, 50.0, 50.0],
+                 'Rotate stiffness, diagonal in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]', 6),
+    'k_joint_min': (list(K_JOINT_MIN), 'lower joint stiffness bound per arm joint, shoulder->wrist [Nm/rad]', 7),
+    'k_joint_max': (list(K_JOINT_MAX), 'upper joint stiffness bound per arm joint (controller stability), '
+                    'shoulder->wrist [Nm/rad]', 7),
+}
+
+
+class ImpedancePlannerNode(Node):
+    """Turns ArmTargets into JointImpedanceCommand with the paper's impedance planning (see module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('impedance_planner_node', **kwargs)
+        # rclpy always pre-declares use_sim_time (default False): set True unless the user overrode it.
+        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
+            self.set_parameters([Parameter('use_sim_time', value=True)])
+        for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
+            self.declare_parameter(name, float(default), ParameterDescriptor(
+                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+        for name, (default, desc, _n) in ARRAY_PARAMS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=desc, type=ParameterType.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('mapping', 'paper', ParameterDescriptor(
+            description="joint stiffness mapping: 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized "
+                        'stiffness, beyond the paper)'))
+        self.declare_parameter('use_wrench', True, ParameterDescriptor(
+            description='include the measured wrist wrench in the realized stiffness (Chen & Kao)'))
+        self.declare_parameter('state_every', 1, ParameterDescriptor(
+            description='publish ImpedanceState every N planner cycles [-]',
+            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)]))
+        self.declare_parameter('keepalive', True, ParameterDescriptor(
+            description='answer joint_states with an empty command while nothing is commanded (drives lockstep)'))
+        bad = self._check(dict(self._values()))
+        if bad:
+            raise ValueError(f'impedance_planner_node: invalid parameters: {bad}')
+        self._dirty = False
+        self.add_on_set_parameters_callback(self._validate)
+
+        self._kin = DualArmKinematics.from_urdf()
+        self.loop = self._build_loop()
+        self._wrench: dict[str, np.ndarray] = {}
+        self._cycles = 0
+        self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
+
+        self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, COMMANDS)
+        self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, COMMANDS)
+        self._pub_fault = self.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
+        self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, STREAM)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
+        for arm in ARMS:
+            self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
+                                     lambda m, a=arm: self._on_wrench(a, m), qos_profile_sensor_data)
+        self._pub_fault.publish(String(data=''))
+
+    # ------------------------------------------------------------------------------------ parameters
+    def _p(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _values(self) -> dict[str, Any]:
+        return {n: self._p(n) for n in (*FLOAT_PARAMS, *ARRAY_PARAMS, 'mapping')}
+
+    def _build_loop(self) -> ImpedanceLoop:
+        cfg = ImpedanceConfig(
+            k_fixed=tuple(float(v) for v in self._p('k_fixed')), k_rotate=tuple(float(v) for v in self._p('k_rotate')),
+            k_min=np.array(self._p('k_joint_min'), float), k_max=np.array(self._p('k_joint_max'), float),
+            xi=float(self._p('xi')), max_modal_mass=float(self._p('max_modal_mass')),
+            d_min=float(self._p('d_joint_min')), d_max=float(self._p('d_joint_max')), eps_x=float(self._p('eps_x')),
+            k_x_max=float(self._p('k_x_max')), mapping=str(self._p('mapping')), use_wrench=bool(self._p('use_wrench')))
+        limits = SafetyLimits(float(self._p('wrist_force_limit')), float(self._p('wrist_force_filter')),
+                              float(self._p('effort_limit_fraction')), float(self._p('effort_limit_duration')))
+        loop = ImpedanceLoop(self._kin, cfg, limits, float(self._p('c_x')), float(self._p('target_timeout')))
+        old = getattr(self, 'loop', None)
+        if old is not None:  # keep targets and the fault latch across a parameter change
+            loop.targets, loop.fault = old.targets, old.fault
+            loop._fault_q, loop._fault_acked = old._fault_q, old._fault_acked
+        return loop
+
+    @staticmethod
+    def _check(values: dict[str, Any]) -> str:
+        for n, (_d, _desc, size) in ARRAY_PARAMS.items():
+            v = list(values[n])
+            if len(v) != size or not all(math.isfinite(float(x)) and float(x) > 0.0 for x in v):
+                return f'{n} needs {size} finite positive values'
+        if values['mapping'] not in MAPPINGS:
+            return f'mapping must be one of {MAPPINGS}'
+        if any(float(a) > float(b) for a, b in zip(values['k_joint_min'], values['k_joint_max'])):
+            return 'k_joint_min must be <= k_joint_max for every joint'
+        if float(values['d_joint_min']) > float(values['d_joint_max']):
+            return 'd_joint_min must be <= d_joint_max'
+        if float(list(values['k_rotate'])[0]) > float(values['k_x_max']):
+            return 'k_rotate[0] must be <= k_x_max'
+        for n, (_d, _desc, (lo, hi)) in FLOAT_PARAMS.items():
+            v = float(values[n])
+            if not (math.isfinite(v) and lo <= v <= hi):
+                return f'{n}={v} outside [{lo}, {hi}]'
+        return ''
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        values = self._values()
+        for prm in params:
+            values[prm.name] = prm.value
+        bad = self._check(values)
+        if bad:
+            return SetParametersResult(successful=False, reason=bad)
+        # Takes effect at the next cycle (a rebuilt planner restarts Eq. (6) at k_rotate[0]).
+        self._dirty = True
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------------------------ inputs
+    def _on_targets(self, msg: ArmTargets) -> None:
+        if msg.header.frame_id not in ('', names.FRAME_TORSO):
+            self.get_logger().warning(f'ArmTargets rejected: frame {msg.header.frame_id!r} is not torso',
+                                      throttle_duration_sec=2.0)
+            return
+        try:
+            desired = {a: _pose(getattr(msg, f'{a}_hand')) for a in ARMS}
+            tg = Targets.build(list(msg.joint_names), list(msg.position), list(msg.velocity), desired, msg.phase,
+                               self._t_js, bool(msg.reset_stiffness_adaptation))
+        except (TargetError, ValueError) as exc:
+            self.get_logger().warning(f'ArmTargets rejected: {exc}', throttle_duration_sec=2.0)
+            return
+        note = self.loop.set_targets(tg)
+        if note:
+            self.get_logger().info(note)
+            self._pub_fault.publish(String(data=''))
+
+    def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
+        f, m = msg.wrench.force, msg.wrench.torque
+        w = np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
+        if np.all(np.isfinite(w)):
+            self._wrench[arm] = w
+
+    # ------------------------------------------------------------------------------------ the cycle
+    def _on_joint_states(self, msg: JointState) -> None:
+        if len(msg.position) != len(msg.name):
+            return
+        pos = dict(zip(msg.name, msg.position))
+        if any(j not in pos for j in ARM_JOINTS):
+            return
+        if not all(math.isfinite(pos[j]) for j in ARM_JOINTS):
+            self.get_logger().error('non-finite joint_states: keeping the last command', throttle_duration_sec=2.0)
+            return
+        effort = None
+        if len(msg.effort) == len(msg.name):
+            eff = dict(zip(msg.name, msg.effort))
+            effort = np.array([eff[j] for j in ARM_JOINTS], dtype=float)
+        if self._dirty:
+            self._dirty = False
+            self.loop = self._build_loop()
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self._t_js = t
+        try:
+            cmd, tripped = self.loop.cycle(pos, t, effort, self._wrench if len(self._wrench) == 2 else None)
+        except CoreError as exc:
+            # A planning failure is a fault like any other: hold compliantly and tell manipulation.
+            q = np.array([pos[j] for j in ARM_JOINTS])
+            self.loop.fault, self.loop._fault_q, self.loop._fault_acked = f'impedance planning failed: {exc}', q, False
+            tripped = self.loop.fault
+            cmd, _ = self.loop.cycle(pos, t, effort, None)
+        if tripped:
+            self.get_logger().error(f'SAFETY: {tripped}; holding the measured pose compliantly')
+            self._pub_fault.publish(String(data=tripped))
+        if cmd is None:
+            if bool(self._p('keepalive')):
+                # Arm names with empty arrays = "keep position, stiffness, damping" (the simulator's own hold):
+                # a valid answer that advances lockstep without commanding anything.
+                out = JointImpedanceCommand()
+                out.header.stamp = msg.header.stamp
+                out.name = list(ARM_JOINTS)
+                self._pub_cmd.publish(out)
+            return
+        self._publish_command(cmd, msg.header.stamp)
+        self._cycles += 1
+        if cmd.cycle is not None and self._cycles % int(self._p('state_every')) == 0:
+            self._publish_state(cmd, msg.header.stamp)
+
+    def _publish_command(self, cmd: JointCommand, stamp: Any) -> None:
+        out = JointImpedanceCommand()
+        out.header.stamp = stamp          # lockstep: the sim waits for the command answering its tick
+        out.name = list(ARM_JOINTS)
+        out.position = cmd.q_d.tolist()
+        out.velocity = cmd.qd_d.tolist()
+        out.stiffness = cmd.K.tolist()
+        out.damping = cmd.D.tolist()
+        out.effort = [0.0] * 14
+        self._pub_cmd.publish(out)
+
+    def _publish_state(self, cmd: JointCommand, stamp: Any) -> None:
+        cyc: ImpedanceCycle = cmd.cycle  # type: ignore[assignment]
+        msg = ImpedanceState()
+        msg.header.stamp = stamp
+        msg.phase, msg.mapping = cyc.phase, cyc.mapping
+        for k, arm in enumerate(ARMS):
+            a = ArmImpedance()
+            a.frame_id = cyc.frames[k]
+            a.desired_stiffness = cyc.K_desired[k].reshape(36).tolist()
+            a.realized_stiffness = cyc.K_realized[k].reshape(36).tolist()
+            a.desired_damping = cyc.D_desired[k].reshape(36).tolist()
+            a.joint_names = list(names.ARM_JOINTS[arm])
+            a.joint_stiffness = cmd.K[7 * k:7 * k + 7].tolist()
+            a.joint_damping = cmd.D[7 * k:7 * k + 7].tolist()
+            a.tracking_error_x = abs(float(cyc.x_error[k]))
+            a.stiffness_fit_error = float(cyc.fit_error[k])
+            setattr(msg, arm, a)
+        msg.e_x, msg.k_x_d, msg.adapting = float(cyc.e_x), float(cyc.k_x), bool(cyc.adapting)
+        self._pub_state.publish(msg)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+
+def _pose(pose: Any) -> tuple[np.ndarray, np.ndarray]:
+    p = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=float)
+    if not np.all(np.isfinite(p)):
+        raise ValueError('non-finite hand position')
+    o = pose.orientation
+    return p, quaternion_to_matrix(o.x, o.y, o.z, o.w)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = ImpedancePlannerNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

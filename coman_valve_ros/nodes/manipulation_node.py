@@ -1,0 +1,372 @@
+"""manipulation_node: the paper's valveTurnModule (Sec. II-C, III-A, Fig. 6) as a ROS 2 node.
+
+Ports (names from :mod:`coman_valve_ros.names`):
+
+* ``/coman/manipulation/switch`` (std_msgs/String ``start`` | ``stop``): start enables the module (or acknowledges
+  a fault); stop halts the motion at once and holds the current pose compliantly (phase ``hold``).
+* ``/coman/valve/data`` (ValveData, torso frame): accepted while the hands are not in contact with the valve.
+* ``/coman/manipulation/command`` (ManipulationCommand): reach / grasp / rotate [angle] / release / disengage.
+* ``/coman/manipulation/state`` (ManipulationState, latched): state, last command, accepted?, reason, angles.
+* ``/coman/impedance/fault`` (std_msgs/String, latched, from impedance_planner_node): non-empty = a safety limit
+  tripped (the planner already went compliant); the module enters ``fault``.
+
+Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` (sim time) - quintic + CLIK for
+Reach/Disengage, approach + SoftHand closing for Grasp, the valve arc for Rotate, opening for Release, a fixed
+compliant hold after stop/fault - and SoftHandCommand on ``/coman/hands/command``. impedance_planner_node turns
+ArmTargets into joint impedance commands.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
+
+from coman_valve_ros import names
+from geometry_msgs.msg import Pose
+
+from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
+                                                 ValveEstimate, matrix_to_quaternion, valve_estimate)
+from coman_valve_ros.manipulation.state_machine import State, StateMachineError, ValveTurnStateMachine
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Valve estimates: best-effort subscription matches both reliable and best-effort publishers; only the latest counts.
+ESTIMATES = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+# name: (default, description, (min, max)); defaults mirror config/manipulation.yaml.
+FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
+    'control_rate': (200.0, 'ArmTargets streaming rate [Hz] (sim time)', (10.0, 2000.0)),
+    'default_rotate_angle': (math.pi / 2, 'Rotate angle when the command gives 0 [rad]', (-math.pi, math.pi)),
+    'max_rotate_angle': (math.pi, 'bound on |angle| of one Rotate [rad]', (0.05, 2 * math.pi)),
+    'reach_speed': (0.12, 'mean Cartesian hand speed of Reach/Disengage quintics [m/s]', (0.01, 1.0)),
+    'reach_min_duration': (1.5, 'shortest Reach/Disengage [s]', (0.1, 30.0)),
+    'pregrasp_offset': (0.08, 'pre-grasp distance of the hands from the rim along the approach [m]', (0.0, 0.3)),
+    'approach_duration': (1.5, 'Grasp: approach from pre-grasp to grasp pose [s]', (0.1, 30.0)),
+    'close_duration': (1.0, 'Grasp: SoftHand closing ramp [s]', (0.05, 10.0)),
+    'grasp_settle': (0.5, 'Grasp: wait after closing before grasped [s]', (0.0, 10.0)),
+    'grasp_closure': (1.0, 'SoftHand synergy set-point when grasping [0..1]', (0.0, 1.0)),
+    'grip_force': (0.0, 'SoftHand grip force bound [N]; <= 0 = simulator default', (-1.0, 500.0)),
+    'rotate_speed': (0.5, 'mean valve angular speed of Rotate [rad/s]', (0.01, 3.0)),
+    'rotate_settle': (0.5, 'Rotate: hold at the arc end before rotated [s]', (0.0, 10.0)),
+    'open_duration': (0.8, 'Release: SoftHand opening ramp [s]', (0.05, 10.0)),
+    'release_settle': (0.3, 'Release: wait after opening [s]', (0.0, 10.0)),
+    'disengage_retreat': (0.12, 'Disengage: retreat from the rim along -approach [m]', (0.0, 0.5)),
+    'clik_gain': (20.0, 'CLIK task-error gain [1/s]', (0.1, 500.0)),
+    'arc_centering': (0.5, 'grasp points moved back by this fraction of the planned rotation (0.5 = arc '
+                      'centred on 3/9 o\'clock, 0 = start there) [-]', (-1.0, 1.0)),
+    'approach_closure': (0.15, 'SoftHand pre-shape during Reach and the Grasp approach [0..1]', (0.0, 0.55)),
+    'reach_standoff': (0.08, 'Reach passes this far behind the pre-grasp pose first [m]', (0.0, 0.3)),
+    'grasp_squeeze': (0.0, 'grasp set-point beyond the rim centre line along the approach [m]', (-0.05, 0.05)),
+    'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
+}
+
+
+class ManipulationNode(Node):
+    """valveTurnModule: state machine + phase motions streaming ArmTargets (see module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('manipulation_node', **kwargs)
+        # rclpy always pre-declares use_sim_time (default False): set True unless the user overrode it.
+        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
+            self.set_parameters([Parameter('use_sim_time', value=True)])
+        for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
+            self.declare_parameter(name, float(default), ParameterDescriptor(
+                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+        self.add_on_set_parameters_callback(self._validate_params)
+        p = self._params()
+
+        self._sm = ValveTurnStateMachine(p['default_rotate_angle'], p['max_rotate_angle'])
+        self._planner = MotionPlanner(self._motion_config(p))
+        self._joint_names = self._planner.arm_joint_names
+        self._q_meas: np.ndarray | None = None      # measured arm joints [rad], planner order
+        self._synergy = {'left': math.nan, 'right': math.nan}
+        self._valve: ValveEstimate | None = None
+        self._valve_msg = ValveData()
+        self._motion: PhaseMotion | None = None
+        self._motion_t0 = 0.0
+        self._hold_q: np.ndarray | None = None      # compliant hold set-point [rad] after stop/fault/completion
+        self._closure = (0.0, 0.0)                  # last hand set-points
+        self._last = ('', False, '')                # last command, accepted, reason
+        self._ignored_valve_logged = False
+
+        self._pub_state = self.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
+        self._pub_targets = self.create_publisher(ArmTargets, names.ARM_TARGETS, STREAM)
+        self._pub_hands = self.create_publisher(SoftHandCommand, names.HANDS_COMMAND, COMMANDS)
+        self.create_subscription(String, names.MANIPULATION_SWITCH, self._on_switch, COMMANDS)
+        self.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, self._on_command, COMMANDS)
+        self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
+        self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
+        self._timer = self.create_timer(1.0 / p['control_rate'], self._tick)
+        self._publish_state()
+
+    # ------------------------------------------------------------------------------------ parameters
+    def _params(self) -> dict[str, float]:
+        return {n: float(self.get_parameter(n).value) for n in FLOAT_PARAMS}
+
+    @staticmethod
+    def _motion_config(p: dict[str, float]) -> MotionConfig:
+        return MotionConfig(
+            reach_speed=p['reach_speed'], reach_min_duration=p['reach_min_duration'],
+            pregrasp_offset=p['pregrasp_offset'], approach_duration=p['approach_duration'],
+            close_duration=p['close_duration'], grasp_settle=p['grasp_settle'], grasp_closure=p['grasp_closure'],
+            rotate_speed=p['rotate_speed'], rotate_settle=p['rotate_settle'], open_duration=p['open_duration'],
+            release_settle=p['release_settle'], disengage_retreat=p['disengage_retreat'],
+            clik_gain=p['clik_gain'], arc_centering=p['arc_centering'], approach_closure=p['approach_closure'],
+            reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'])
+
+    def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
+        for prm in params:
+            if prm.name in FLOAT_PARAMS:
+                v = prm.value
+                if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+                    return SetParametersResult(successful=False, reason=f'{prm.name} must be a finite number')
+                if prm.name == 'default_rotate_angle' and float(v) == 0.0:
+                    return SetParametersResult(successful=False, reason='default_rotate_angle must be non-zero')
+        return SetParametersResult(successful=True)
+
+    def _apply_runtime_params(self) -> None:
+        # Motion parameters take effect at the next planned motion (never in the middle of one).
+        p = self._params()
+        self._planner.config = self._motion_config(p)
+        self._sm.max_rotate_angle = p['max_rotate_angle']
+
+    # ------------------------------------------------------------------------------------ ports
+    def _on_switch(self, msg: String) -> None:
+        word = msg.data.strip().lower()
+        d = self._sm.switch(word)
+        if d.halt:
+            self._halt()
+        if d.accepted and word == 'start':
+            self._enter_stable_hold()
+        self._report(word, d.accepted, d.reason)
+
+    def _on_command(self, msg: ManipulationCommand) -> None:
+        self._apply_runtime_params()
+        cmd = msg.command.strip().lower()
+        d = self._sm.command(cmd, float(msg.angle))
+        if not d.accepted:
+            self._report(cmd, False, d.reason)
+            return
+        assert d.motion is not None
+        if self._q_meas is None:
+            fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan')
+            self._report(cmd, False, fail.reason)
+            return
+        try:
+            motion = self._planner.plan(d.motion, self._q_meas, self._current_q_d(), self._valve,
+                                        self._sm.rotate_angle, self._closure)
+        except MotionPlanningError as exc:
+            fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}')
+            self._halt()
+            self._report(cmd, False, fail.reason)
+            return
+        self._motion = motion
+        self._motion_t0 = self._now()
+        self._hold_q = None
+        self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from t={self._motion_t0:.3f}')
+        self._report(cmd, True, '')
+
+    def _on_valve(self, msg: ValveData) -> None:
+        valve, why = self._convert_valve(msg)
+        ok, reason = self._sm.valve_data_allowed()
+        if not ok:
+            if not self._ignored_valve_logged:
+                self.get_logger().info(reason)
+                self._ignored_valve_logged = True
+            return
+        self._ignored_valve_logged = False
+        d = self._sm.set_valve_data(valve is not None)
+        if valve is None:
+            self.get_logger().warning(f'valve data rejected: {why}', throttle_duration_sec=5.0)
+            return
+        if d.accepted:
+            first = self._valve is None
+            self._valve, self._valve_msg = valve, msg
+            if first:
+                self._publish_state()
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        if len(msg.position) != len(msg.name):
+            return
+        pos = dict(zip(msg.name, msg.position))
+        try:
+            q = np.array([pos[n] for n in self._joint_names], dtype=float)
+        except KeyError:
+            return
+        if np.all(np.isfinite(q)):
+            self._q_meas = q
+        for side, jn in names.HAND_SYNERGY_JOINTS.items():
+            if jn in pos:
+                self._synergy[side] = float(pos[jn])
+
+    def _on_fault(self, msg: String) -> None:
+        if not msg.data:
+            return
+        d = self._sm.fault(msg.data)
+        if d.accepted:
+            self.get_logger().error(f'safety fault: {msg.data}; holding compliantly')
+            self._halt()
+            self._report('fault', False, d.reason)
+
+    # ------------------------------------------------------------------------------------ streaming
+    def _tick(self) -> None:
+        if self._motion is not None:
+            t = self._now() - self._motion_t0
+            motion = self._motion
+            try:
+                sp = motion.step(t)
+            except MotionPlanningError as exc:
+                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} failed: {exc}')
+                self._halt()
+                self._report(self._last[0], False, fail.reason)
+                return
+            self._sm.set_rotate_progress(sp.progress)
+            self._send_hands(sp.closure)
+            self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
+            if motion.done(t):
+                self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
+                self._motion = None
+                self._hold_q = sp.q_d.copy()
+                try:
+                    self._sm.motion_done(motion.state)
+                except StateMachineError as exc:  # a stop raced the completion: nothing to do
+                    self.get_logger().debug(str(exc))
+                self._publish_state()
+            elif motion.state == State.ROTATING:
+                self._publish_state_throttled()
+            return
+        if self._hold_q is not None:
+            left, right = self._planner.hand_poses(self._hold_q)
+            phase = ArmTargets.PHASE_HOLD
+            self._publish_targets(phase, self._hold_q, np.zeros_like(self._hold_q), left, right, False)
+
+    def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
+                         right: np.ndarray, reset: bool) -> None:
+        msg = ArmTargets()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = names.FRAME_TORSO
+        msg.phase = phase
+        msg.joint_names = list(self._joint_names)
+        msg.position = [float(v) for v in q_d]
+        msg.velocity = [float(v) for v in qd_d]
+        msg.left_hand = matrix_to_pose(left)
+        msg.right_hand = matrix_to_pose(right)
+        msg.reset_stiffness_adaptation = bool(reset)
+        self._pub_targets.publish(msg)
+
+    def _send_hands(self, closure: tuple[float, float]) -> None:
+        if closure == self._closure:
+            return
+        self._closure = closure
+        msg = SoftHandCommand()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.left_closure, msg.right_closure = float(closure[0]), float(closure[1])
+        msg.max_grip_force = float(self.get_parameter('grip_force').value)
+        self._pub_hands.publish(msg)
+
+    # ------------------------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _current_q_d(self) -> np.ndarray | None:
+        """The joint set-point in force now (keeps the grasp squeeze across phases), else None."""
+        return None if self._hold_q is None else self._hold_q.copy()
+
+    def _halt(self) -> None:
+        """Stop the motion at once; hold the measured pose compliantly (no spring pre-load)."""
+        self._motion = None
+        if self._q_meas is not None:
+            self._hold_q = self._q_meas.copy()
+        self._planner.abandon(self._hold_q)
+
+    def _enter_stable_hold(self) -> None:
+        if self._hold_q is None and self._q_meas is not None:
+            self._hold_q = self._q_meas.copy()
+
+    def _convert_valve(self, msg: ValveData) -> tuple[ValveEstimate | None, str]:
+        if msg.header.frame_id not in ('', names.FRAME_TORSO):
+            return None, f"frame {msg.header.frame_id!r} is not '{names.FRAME_TORSO}'"
+        if not msg.confirmed:
+            return None, 'estimate not confirmed yet'
+        c = msg.center
+        try:
+            valve = valve_estimate(np.array([c.position.x, c.position.y, c.position.z]),
+                                   np.array([c.orientation.x, c.orientation.y, c.orientation.z, c.orientation.w]),
+                                   float(msg.radius))
+        except ValueError as exc:
+            return None, str(exc)
+        if valve.radius > float(self.get_parameter('max_valve_radius').value):
+            return None, f'radius {valve.radius:.3f} m larger than max_valve_radius'
+        return valve, ''
+
+    def _report(self, command: str, accepted: bool, reason: str) -> None:
+        self._last = (command, accepted, reason)
+        if accepted:
+            self.get_logger().info(f'{command}: accepted -> {self._sm.state.value}')
+        else:
+            self.get_logger().warning(f'{command}: rejected ({reason}) in state {self._sm.state.value}')
+        self._publish_state()
+
+    _last_progress_pub = -1.0
+
+    def _publish_state_throttled(self) -> None:
+        now = self._now()
+        if now - self._last_progress_pub >= 0.1:
+            self._last_progress_pub = now
+            self._publish_state()
+
+    def _publish_state(self) -> None:
+        msg = ManipulationState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.state = self._sm.state.value
+        msg.enabled = self._sm.enabled
+        msg.last_command, msg.last_command_accepted, msg.reason = self._last
+        if self._sm.state == State.FAULT and not msg.reason:
+            msg.reason = self._sm.fault_reason
+        msg.rotate_angle = float(self._sm.rotate_angle)
+        msg.angle_turned = float(self._sm.angle_turned + (self._sm.rotate_progress
+                                                           if self._sm.state == State.ROTATING else 0.0))
+        msg.rotate_progress = float(self._sm.rotate_progress)
+        msg.cycles = int(self._sm.cycles)
+        msg.valve_data_valid = self._valve is not None
+        msg.valve = self._valve_msg
+        self._pub_state.publish(msg)
+
+
+def matrix_to_pose(T: np.ndarray) -> Pose:
+    """geometry_msgs/Pose of a 4x4 homogeneous matrix [m]."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = matrix_to_quaternion(T[:3, :3])
+    return pose
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = ManipulationNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,28 @@
+# manipulation_node defaults (coman_valve_ros/nodes/manipulation_node.py declares the same values;
+# test/test_manipulation_node.py checks they agree). Paper: Ajoudani et al., Sec. III-A.
+# Run: manipulation_node --ros-args --params-file config/manipulation.yaml
+manipulation_node:
+  ros__parameters:
+    use_sim_time: true
+    control_rate: 200.0                 # ArmTargets streaming rate [Hz] (sim time)
+    default_rotate_angle: 1.5707963267948966 # Rotate angle when the command gives 0 [rad]
+    max_rotate_angle: 3.141592653589793 # bound on |angle| of one Rotate [rad]
+    reach_speed: 0.12                   # mean Cartesian hand speed of Reach/Disengage quintics [m/s]
+    reach_min_duration: 1.5             # shortest Reach/Disengage [s]
+    pregrasp_offset: 0.08               # pre-grasp distance of the hands from the rim along the approach [m]
+    approach_duration: 1.5              # Grasp: approach from pre-grasp to grasp pose [s]
+    close_duration: 1.0                 # Grasp: SoftHand closing ramp [s]
+    grasp_settle: 0.5                   # Grasp: wait after closing before grasped [s]
+    grasp_closure: 1.0                  # SoftHand synergy set-point when grasping [0..1]
+    grip_force: 0.0                     # SoftHand grip force bound [N]; <= 0 = simulator default
+    rotate_speed: 0.5                   # mean valve angular speed of Rotate [rad/s]
+    rotate_settle: 0.5                  # Rotate: hold at the arc end before rotated [s]
+    open_duration: 0.8                  # Release: SoftHand opening ramp [s]
+    release_settle: 0.3                 # Release: wait after opening [s]
+    disengage_retreat: 0.12             # Disengage: retreat from the rim along -approach [m]
+    clik_gain: 20.0                     # CLIK task-error gain [1/s]
+    arc_centering: 0.5                  # grasp points moved back by this fraction of the planned rotation (0.5 = arc centred on 3/9 o'clock, 0 = start there) [-]
+    approach_closure: 0.15              # SoftHand pre-shape during Reach and the Grasp approach [0..1]
+    reach_standoff: 0.08                # Reach passes this far behind the pre-grasp pose first [m]
+    grasp_squeeze: 0.0                  # grasp set-point beyond the rim centre line along the approach [m]
+    max_valve_radius: 0.3               # valve data with a larger radius is rejected [m]

@@ -1,0 +1,173 @@
+"""impedance_planner_node over ROS (no simulator): lockstep answers, commands within bounds, the safety fault
+latch and its handshake, Eq. (6) adaptation in Rotate, bad targets rejected, config file = declared defaults."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+from geometry_msgs.msg import WrenchStamped
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
+from coman_valve_ros import names
+from coman_valve_ros.manipulation.impedance_loop import ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN
+from coman_valve_ros.manipulation.motion import MotionPlanner, matrix_to_quaternion
+from coman_valve_ros.nodes.impedance_planner_node import ARRAY_PARAMS, FLOAT_PARAMS, LATCHED, ImpedancePlannerNode
+from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+ROOT = Path(__file__).resolve().parents[1]
+Q0 = np.array([DEFAULT_POSTURE[j] for j in ARM_JOINTS])
+
+
+class Bench:
+    def __init__(self, ros, **params) -> None:
+        self.ros = ros
+        self.node = ros.add(ImpedancePlannerNode(context=ros.context, parameter_overrides=[
+            Parameter('use_sim_time', value=False), *(Parameter(k, value=v) for k, v in params.items())]))
+        h = ros.make_node('planner_bench')
+        self.pub_js = h.create_publisher(JointState, names.JOINT_STATES, 10)
+        self.pub_tg = h.create_publisher(ArmTargets, names.ARM_TARGETS, 10)
+        self.pub_w = {a: h.create_publisher(WrenchStamped, names.WRIST_WRENCH[a], 10) for a in ('left', 'right')}
+        self.cmds = ros.collect(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD)
+        self.states = ros.collect(ImpedanceState, names.IMPEDANCE_STATE)
+        self.faults: list[String] = []
+        h.create_subscription(String, names.IMPEDANCE_FAULT, self.faults.append, LATCHED)
+        self.t = 1.0
+        self.kin = MotionPlanner().kin
+        ros.wait_until(lambda: self.pub_js.get_subscription_count() > 0 and self.faults, 10.0, 'planner up')
+
+    def tick(self, q: np.ndarray = Q0, wrench: np.ndarray | None = None) -> JointImpedanceCommand:
+        self.t += 0.005
+        sec, ns = int(self.t), int(round((self.t % 1) * 1e9))
+        for a in ('left', 'right'):
+            w = WrenchStamped()
+            f = wrench if wrench is not None else np.array([0.0, 0.0, 0.0])
+            w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = (float(v) for v in f)
+            self.pub_w[a].publish(w)
+        self.ros.spin_for(0.01)
+        js = JointState(name=list(ARM_JOINTS), position=[float(v) for v in q], velocity=[0.0] * 14,
+                        effort=[0.0] * 14)
+        js.header.stamp.sec, js.header.stamp.nanosec = sec, ns
+        n = len(self.cmds)
+        self.pub_js.publish(js)
+        self.ros.wait_until(lambda: len(self.cmds) > n, 5.0, 'command answering joint_states')
+        self.ros.spin_for(0.01)                           # let ImpedanceState arrive too
+        cmd = self.cmds[-1]
+        assert (cmd.header.stamp.sec, cmd.header.stamp.nanosec) == (sec, ns)   # lockstep contract
+        return cmd
+
+    def targets(self, phase: str, q_d: np.ndarray = Q0, x_offset: float = 0.0, reset: bool = False) -> None:
+        L, R = _fk(self.kin, q_d)
+        msg = ArmTargets(phase=phase, joint_names=list(ARM_JOINTS), position=[float(v) for v in q_d],
+                         velocity=[0.0] * 14, reset_stiffness_adaptation=reset)
+        msg.header.frame_id = names.FRAME_TORSO
+        for T, pose in ((L, msg.left_hand), (R, msg.right_hand)):
+            p = T[:3, 3] + x_offset * T[:3, 0]          # desired hand ahead along its own x
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+            o = pose.orientation
+            o.x, o.y, o.z, o.w = matrix_to_quaternion(T[:3, :3])
+        self.pub_tg.publish(msg)
+        self.ros.spin_for(0.05)
+
+
+def _fk(kin, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    out = []
+    for k, a in enumerate(('left', 'right')):
+        p, R, _ = kin.chains[a].fk(q[7 * k:7 * k + 7])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, p
+        out.append(T)
+    return out[0], out[1]
+
+
+def test_config_file_matches_declared_defaults() -> None:
+    cfg = yaml.safe_load((ROOT / 'config' / 'impedance.yaml').read_text())['impedance_planner_node']['ros__parameters']
+    for n, (d, _desc, _r) in FLOAT_PARAMS.items():
+        assert cfg[n] == d, n
+    for n, (d, _desc, _s) in ARRAY_PARAMS.items():
+        assert cfg[n] == d, n
+    assert cfg['mapping'] == 'paper' and cfg['use_sim_time'] is True
+
+
+def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:
+    b = Bench(ros)
+    cmd = b.tick()
+    # Nothing commanded yet: arm names with empty arrays ("keep") - advances lockstep, commands nothing.
+    assert list(cmd.name) == list(ARM_JOINTS) and len(cmd.position) == 0 and len(cmd.stiffness) == 0
+    b.targets('hold')
+    cmd = b.tick()
+    K = np.array(cmd.stiffness)
+    assert np.all(K >= np.tile(K_JOINT_MIN, 2) - 1e-9) and np.all(K <= np.tile(K_JOINT_MAX, 2) + 1e-9)
+    np.testing.assert_allclose(cmd.position, Q0)
+    assert np.all(np.array(cmd.damping) >= 0.0)
+    assert b.states and b.states[-1].phase == 'hold' and b.states[-1].left.frame_id == 'torso'
+
+    # 60 N along the hand z of both hands, sustained: fault, hold the measured pose compliantly.
+    q_moved = Q0 + 0.05
+    for _ in range(12):
+        cmd = b.tick(q_moved, wrench=np.array([0.0, 0.0, 60.0]))
+    ros.wait_until(lambda: b.faults[-1].data != '', 5.0, 'fault published')
+    assert 'wrist force' in b.faults[-1].data and 'exceeds 30.0 N' in b.faults[-1].data
+    for _ in range(15):                    # the force decays below the limit: the latch stays
+        cmd = b.tick(q_moved, wrench=np.zeros(3))
+    np.testing.assert_allclose(cmd.position, q_moved, atol=1e-12)       # no spring pre-load
+    assert np.allclose(cmd.velocity, 0.0)
+    # New motion targets alone do not clear it: manipulation must acknowledge with 'hold' first.
+    b.targets('reach')
+    cmd = b.tick(q_moved)
+    np.testing.assert_allclose(cmd.position, q_moved, atol=1e-12)
+    assert b.faults[-1].data != ''
+    b.targets('hold', q_moved)
+    b.targets('reach', q_moved)
+    ros.wait_until(lambda: b.faults[-1].data == '', 5.0, 'fault cleared')
+    cmd = b.tick(q_moved)
+    assert b.states[-1].phase == 'reach'
+
+
+def test_rotate_profile_and_update_law_raise_k_x(ros) -> None:
+    b = Bench(ros, eps_x=0.005)
+    b.targets('rotate', x_offset=0.03, reset=True)    # desired 3 cm ahead along hand x: e_x = 0.03 m
+    b.tick()
+    s0 = b.states[-1]
+    assert s0.left.frame_id == names.FRAME_LEFT_HAND and s0.right.frame_id == names.FRAME_RIGHT_HAND
+    desired = np.array(s0.left.desired_stiffness).reshape(6, 6)
+    np.testing.assert_allclose(np.diag(desired)[1:], [100.0, 100.0, 50.0, 50.0, 50.0])
+    for _ in range(10):
+        b.tick()
+    s = b.states[-1]
+    assert abs(s.e_x - 0.03) < 1e-3 and s.adapting
+    assert s.k_x_d > s0.k_x_d + 10.0             # Eq. (6): k_x grows while e_x > eps_x
+    # A new Rotate restarts the adaptation at the profile's k_x.
+    b.targets('rotate', x_offset=0.0, reset=True)
+    b.tick()
+    assert b.states[-1].k_x_d == 200.0 and not b.states[-1].adapting
+
+
+def test_bad_targets_are_rejected_and_last_good_kept(ros) -> None:
+    b = Bench(ros)
+    b.targets('hold')
+    good = b.tick()
+    bad = ArmTargets(phase='hold', joint_names=['LShSag'], position=[0.0], velocity=[0.0])
+    b.pub_tg.publish(bad)
+    nan = ArmTargets(phase='dance', joint_names=list(ARM_JOINTS), position=[0.0] * 14, velocity=[0.0] * 14)
+    b.pub_tg.publish(nan)
+    ros.spin_for(0.05)
+    cmd = b.tick()
+    np.testing.assert_allclose(cmd.position, good.position)
+    assert b.states[-1].phase == 'hold'
+
+
+def test_invalid_parameter_is_refused(ros) -> None:
+    b = Bench(ros)
+    res = b.node.set_parameters([Parameter('mapping', value='magic')])
+    assert not res[0].successful and 'mapping' in res[0].reason
+    res = b.node.set_parameters([Parameter('k_rotate', value=[1.0, 2.0])])
+    assert not res[0].successful
+    assert b.node.set_parameters([Parameter('mapping', value='realized')])[0].successful
+    b.targets('hold')
+    b.tick()
+    b.tick()
+    assert b.states[-1].mapping == 'realized'

@@ -1,0 +1,171 @@
+"""manipulation_node over ROS without the simulator: a fake robot publishes /clock and joint_states.
+
+Checks the three ports (switch, valve data, command), rejections with reasons on the latched state, ArmTargets
+streaming at the control rate, SoftHand commands, stop = compliant hold at the measured pose, the impedance
+fault topic, and that config/manipulation.yaml equals the declared defaults.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
+from coman_valve_ros import names
+from coman_valve_ros.manipulation.motion import matrix_to_quaternion
+from coman_valve_ros.nodes.manipulation_node import FLOAT_PARAMS, LATCHED, ManipulationNode
+from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
+# A valve 0.30 m in front of the torso, facing the robot (z = torso -x, x = torso -y, y = torso +z).
+VALVE_R = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+class FakeRobot:
+    def __init__(self, ros, **params) -> None:
+        self.ros = ros
+        self.node = ros.add(ManipulationNode(context=ros.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()]))
+        h = ros.make_node('fake_robot')
+        self.pub_clock = h.create_publisher(Clock, names.CLOCK, 10)
+        self.pub_js = h.create_publisher(JointState, names.JOINT_STATES, 10)
+        self.pub_switch = h.create_publisher(String, names.MANIPULATION_SWITCH, 10)
+        self.pub_cmd = h.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
+        self.pub_valve = h.create_publisher(ValveData, names.VALVE_DATA, 10)
+        self.pub_fault = h.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
+        self.states: list[ManipulationState] = []
+        h.create_subscription(ManipulationState, names.MANIPULATION_STATE, self.states.append, LATCHED)
+        self.targets = ros.collect(ArmTargets, names.ARM_TARGETS)
+        self.hands = ros.collect(SoftHandCommand, names.HANDS_COMMAND)
+        self.t = 10.0
+        self.q = np.array([DEFAULT_POSTURE[j] for j in ARM])
+        ros.wait_until(lambda: self.states and self.pub_js.get_subscription_count() > 0, 10.0, 'node up')
+
+    def advance(self, seconds: float, dt: float = 0.005) -> None:
+        for _ in range(int(round(seconds / dt))):
+            self.t += dt
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = int(self.t), int(round((self.t % 1) * 1e9))
+            self.pub_clock.publish(c)
+            js = JointState(name=list(ARM), position=[float(v) for v in self.q])
+            js.header.stamp = c.clock
+            self.pub_js.publish(js)
+            for _ in range(6):
+                self.ros.executor.spin_once(timeout_sec=0.001)
+
+    @property
+    def state(self) -> ManipulationState:
+        return self.states[-1]
+
+    def say(self, topic: str, value, cmd: str | None = None) -> ManipulationState:
+        n = len(self.states)
+        if topic == 'switch':
+            self.pub_switch.publish(String(data=value))
+        else:
+            self.pub_cmd.publish(ManipulationCommand(command=value, angle=cmd or 0.0))
+        self.ros.wait_until(lambda: len(self.states) > n, 5.0, f'answer to {value}')
+        return self.state
+
+    def valve(self, confirmed: bool = True, frame: str = names.FRAME_TORSO) -> None:
+        msg = ValveData(radius=0.15, confidence=1.0, confirmed=confirmed)
+        msg.header.frame_id = frame
+        msg.center.position.x, msg.center.position.z = 0.30, 0.0
+        o = msg.center.orientation
+        o.x, o.y, o.z, o.w = matrix_to_quaternion(VALVE_R)
+        self.pub_valve.publish(msg)
+        self.advance(0.05)
+
+
+def test_config_file_matches_declared_defaults() -> None:
+    cfg = yaml.safe_load((ROOT / 'config' / 'manipulation.yaml').read_text())['manipulation_node']['ros__parameters']
+    assert cfg.pop('use_sim_time') is True
+    assert cfg == {n: d for n, (d, _desc, _r) in FLOAT_PARAMS.items()}
+
+
+def test_ports_rejections_streaming_and_stop(ros) -> None:
+    r = FakeRobot(ros)
+    assert r.state.state == 'disabled'
+    st = r.say('cmd', 'reach')
+    assert not st.last_command_accepted and 'start' in st.reason
+    assert r.say('switch', 'start').state == 'idle'
+    assert 'unknown switch word' in r.say('switch', 'go').reason
+    assert 'unknown command' in r.say('cmd', 'dance').reason
+    st = r.say('cmd', 'reach')
+    assert not st.last_command_accepted and 'valve data' in st.reason
+    r.valve(confirmed=False)
+    r.valve(frame='camera')
+    assert not r.state.valve_data_valid
+    r.valve()
+    ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
+    st = r.say('cmd', 'grasp')
+    assert not st.last_command_accepted and "not allowed in state 'idle'" in st.reason
+
+    st = r.say('cmd', 'reach', math.pi / 2)
+    assert st.last_command_accepted and st.state == 'reaching'
+    n0 = len(r.targets)
+    r.advance(0.5)
+    got = r.targets[n0:]
+    assert 60 <= len(got) <= 101                       # <= 200 Hz of sim time over 0.5 s
+    assert all(m.phase == 'reach' and m.header.frame_id == 'torso' and len(m.position) == 14 for m in got)
+    assert r.hands and 0.0 < r.hands[-1].left_closure < 0.6    # pre-shaped, below the grasp threshold
+    st = r.say('cmd', 'grasp')
+    assert not st.last_command_accepted and 'busy' in st.reason
+
+    # stop: halts at once, holds the measured pose compliantly
+    r.q = r.q + 0.01
+    r.advance(0.02)
+    assert r.say('switch', 'stop').state == 'disabled'
+    n1 = len(r.targets)
+    r.advance(0.1)
+    held = r.targets[n1:]
+    assert held and all(m.phase == 'hold' for m in held)
+    np.testing.assert_allclose(held[-1].position, r.q, atol=1e-9)
+    np.testing.assert_allclose(held[-1].velocity, 0.0)
+    assert not r.say('cmd', 'reach').last_command_accepted
+    assert r.say('switch', 'start').state == 'idle'    # the abandoned reach resumes where it was commanded
+
+
+def test_impedance_fault_enters_fault_and_start_acknowledges(ros) -> None:
+    r = FakeRobot(ros)
+    r.say('switch', 'start')
+    r.valve()
+    r.say('cmd', 'reach')
+    r.advance(0.2)
+    r.pub_fault.publish(String(data='wrist force 41.0 N along left hand y exceeds 30.0 N'))
+    ros.wait_until(lambda: r.state.state == 'fault', 5.0, 'fault state')
+    assert 'wrist force' in r.state.reason
+    n = len(r.targets)
+    r.advance(0.05)
+    assert all(m.phase == 'hold' for m in r.targets[n:])
+    st = r.say('cmd', 'reach')
+    assert not st.last_command_accepted and 'fault' in st.reason
+    assert r.say('switch', 'start').state == 'idle'
+
+
+def test_valve_data_ignored_in_contact_and_angle_bounds(ros) -> None:
+    r = FakeRobot(ros, reach_min_duration=0.2, reach_speed=1.0, reach_standoff=0.0, approach_duration=0.2,
+                  close_duration=0.1, grasp_settle=0.0)
+    r.say('switch', 'start')
+    r.valve()
+    st = r.say('cmd', 'reach', 10.0)
+    assert not st.last_command_accepted and 'exceeds' in st.reason
+    r.say('cmd', 'reach')
+    ros.wait_until(lambda: (r.advance(0.1) or True) and r.state.state == 'reached', 20.0, 'reached')
+    r.say('cmd', 'grasp')
+    ros.wait_until(lambda: (r.advance(0.1) or True) and r.state.state == 'grasped', 20.0, 'grasped')
+    assert r.hands[-1].left_closure == 1.0 and r.hands[-1].right_closure == 1.0
+    before = r.state.valve.center.position.x
+    msg = ValveData(radius=0.15, confidence=1.0, confirmed=True)
+    msg.header.frame_id = 'torso'
+    msg.center.position.x = 0.5
+    msg.center.orientation.w = 1.0
+    r.pub_valve.publish(msg)
+    r.advance(0.05)
+    assert r.state.valve.center.position.x == before     # in contact: the estimate in use is kept
