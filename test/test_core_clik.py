@@ -90,11 +90,11 @@ def test_velocity_bounded_when_driven_into_the_stretched_arm_singularity(kin):
     p, R, _ = clik.chains['left'].fk(q)
     target = (p_sh + np.array([0.0, 0.0, -0.55]), R)
     qd_max, smin = 0.0, np.inf
-    for _ in range(3000):
+    for _ in range(800):
         qd = clik.velocity({'left': q}, {'left': target})['left']
         qd_max = max(qd_max, float(np.abs(qd).max()))
         smin = min(smin, clik.last_sigma_min['left'])
-        q = np.clip(q + 1e-3 * qd, *kin.joint_limits('left'))
+        q = np.clip(q + 4e-3 * qd, *kin.joint_limits('left'))
     assert smin < 0.04                      # the damping region was reached
     assert qd_max < 30.0, qd_max             # bounded [rad/s]
     assert np.linalg.norm(clik.chains['left'].fk(q)[0] - target[0]) > 0.05  # still unreachable, no blow-up

@@ -26,6 +26,22 @@ from coman_valve_ros import names
 from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput, SingularConfiguration, check_finite
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
+# Batched LAPACK gufuncs without numpy.linalg's Python wrappers (about half the cost on 6x6/7x7 stacks, which
+# matters at 1 kHz). Failures give NaN instead of LinAlgError; the planner checks its outputs for finiteness.
+try:
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _ul.solve(a, b, signature='dd->d')
+
+    def _inv(a: np.ndarray) -> np.ndarray:
+        return _ul.inv(a, signature='d->d')
+
+    def _eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _ul.eigh_lo(a, signature='d->dd')
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _solve, _inv, _eigh = np.linalg.solve, np.linalg.inv, np.linalg.eigh
+
 #: Reach / Grasp / Release / Disengage / Hold: fixed compliant stiffness in torso [N/m x3, Nm/rad x3].
 K_FIXED_DEFAULT = (200.0, 200.0, 200.0, 50.0, 50.0, 50.0)
 #: Rotate: diagonal stiffness in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]; k_x is adapted by Eq. (6).
@@ -416,7 +432,7 @@ class RealizedStiffnessQP:
     """
 
     def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
-                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-8) -> None:
+                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6) -> None:
         import proxsuite
 
         self.lo, self.hi = _bounds(k_min, k_max)
@@ -437,6 +453,7 @@ class RealizedStiffnessQP:
         self._initialised = False
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
         self._c_prev: np.ndarray | None = None
+        self._arm_idx = np.arange(n_arms)
         self.last_status = None
 
     def reset(self) -> None:
@@ -453,31 +470,35 @@ class RealizedStiffnessQP:
         """
         na = self.n_arms
         J = J.reshape(na, 6, 7)
-        K = _as_stiffness_matrix(K_d)
-        K = np.broadcast_to(K, (na, 6, 6))
-        nrm2 = np.sum(K * K, axis=(-2, -1))
+        K = np.broadcast_to(_as_stiffness_matrix(K_d), (na, 6, 6))
+        nrm2 = np.einsum('nij,nij->n', K, K)
         if k_paper is None:
             k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
         c_paper = 1.0 / k_paper
         # Start from the better of the previous solution and the paper's (one batched inverse).
         cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
-        JT = np.swapaxes(J, -1, -2)
-        Kc_all = np.linalg.inv((J * cands[..., None, :]) @ JT)
-        f_all = np.sum((Kc_all - K) ** 2, axis=(-2, -1)) / nrm2
-        best = np.argmin(f_all, axis=0)
-        idx = np.arange(na)
+        JT = J.transpose(0, 2, 1)
+        Kc_all = _inv((J * cands[..., None, :]) @ JT)
+        dK = Kc_all - K
+        f_all = np.einsum('...ij,...ij->...', dK, dK) / nrm2
+        if not np.isfinite(f_all).all():
+            f_all = np.where(np.isfinite(f_all), f_all, np.inf)
+        best = f_all.argmin(axis=0)
+        idx = self._arm_idx
         c, f, Kc = cands[best, idx], f_all[best, idx], Kc_all[best, idx]
         qp = self._qp
         cs = self.c_scale
         for _ in range(self.iterations if iterations is None else iterations):
+            if not np.isfinite(f).all():
+                break
             W = Kc @ J
-            G = np.swapaxes(W, -1, -2) @ W
-            H = (2.0 * cs * cs) * (G * G) / nrm2[:, None, None]
-            lin = (-2.0 * cs) * np.einsum('nai,nai->ni', W, (Kc - K) @ W) / nrm2[:, None]
-            g = lin - np.einsum('nij,nj->ni', H, c / cs)
-            sc = np.max(np.diagonal(H, axis1=-2, axis2=-1), axis=-1)[:, None]  # same minimiser, tame scale
-            H = H / sc[:, :, None]
-            g = g / sc
+            G = W.transpose(0, 2, 1) @ W
+            H = G * G
+            lin = np.einsum('nai,nai->ni', W, (Kc - K) @ W)
+            # Scaled, normalised QP (same minimiser): P = H / max diag(H), g accordingly, x = c / cs.
+            sc = H.diagonal(axis1=1, axis2=2).max(axis=1)
+            H = H / sc[:, None, None]
+            g = -lin / (cs * sc[:, None]) - np.einsum('nij,nj->ni', H, c / cs)
             if na == 2:
                 self._P[:7, :7], self._P[7:, 7:] = H[0], H[1]
             else:
@@ -490,21 +511,22 @@ class RealizedStiffnessQP:
             qp.solve()
             self.last_status = qp.results.info.status
             x = qp.results.x
-            if not np.all(np.isfinite(x)):
+            if not np.isfinite(x).all():
                 break  # keep the best iterate (the line search never accepts a worse one)
             # A not fully converged QP (max iterations) still gives a usable direction; the line search on
-            # the true objective decides (alpha = 1, 1/2, 1/4).
+            # the true objective decides (alpha = 1, then 1/2).
             c_new = np.clip(x.reshape(na, 7) * cs, self._c_lo, self._c_hi)
             alpha = 1.0
-            for _ls in range(3):
+            for _ls in range(2):
                 cand = c + alpha * (c_new - c)
-                Kn = np.linalg.inv((J * cand[:, None, :]) @ JT)
-                fn = np.sum((Kn - K) ** 2, axis=(-2, -1)) / nrm2
+                Kn = _inv((J * cand[:, None, :]) @ JT)
+                dK = Kn - K
+                fn = np.einsum('nij,nij->n', dK, dK) / nrm2
                 better = fn < f
-                if np.all(better):
+                if better.all():
                     c, f, Kc = cand, fn, Kn
                     break
-                if np.any(better):
+                if better.any():
                     c = np.where(better[:, None], cand, c)
                     f = np.where(better, fn, f)
                     Kc = np.where(better[:, None, None], Kn, Kc)
@@ -559,7 +581,7 @@ class ImpedanceConfig:
     use_wrench: bool = True
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ImpedanceCycle:
     """Output of one :meth:`ImpedancePlanner.cycle` (index 0 = left, 1 = right in every stacked array).
 
@@ -619,7 +641,10 @@ class ImpedancePlanner:
             raise InfeasibleStiffness('k_fixed and k_rotate need 6 positive entries', k_fixed=kf.tolist(),
                                       k_rotate=kr.tolist())
         self._kd_fixed = np.stack((kf, kf))
-        self._k_rot = kr.copy()
+        self._kd_rot = np.stack((kr, kr))
+        self._zeros2 = np.zeros(2)
+        self._frames_fixed = (names.FRAME_TORSO, names.FRAME_TORSO)
+        self._frames_rot = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
         self._eye6 = np.eye(6)
         self._eye7 = np.eye(7)
         self._tril = np.tril(np.ones((7, 7), bool))
@@ -669,70 +694,61 @@ class ImpedancePlanner:
         rotate = phase == PHASE_ROTATE
         x_err = np.zeros(2)
         if desired is not None:
-            pd = np.array((desired['left'][0], desired['right'][0]), dtype=float)
-            Rd = np.array((desired['left'][1], desired['right'][1]), dtype=float)
-            if not (np.all(np.isfinite(pd)) and np.all(np.isfinite(Rd))):
-                raise NonFiniteInput('desired hand poses', (pd, Rd))
+            dl, dr = desired['left'], desired['right']
+            pd = np.array((dl[0], dr[0]), dtype=float)
+            xd = np.array((dl[1], dr[1]), dtype=float)[:, :, 0]   # desired hand x axes
             # Eq. (6) input: error along the desired hand x axis.
-            x_err = np.einsum('ai,ai->a', Rd[:, :, 0], pd - p)
+            x_err = np.einsum('ai,ai->a', xd, pd - p)
+            if not np.isfinite(x_err).all():
+                raise NonFiniteInput('desired hand poses', desired)
         RT = None
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
-            self._k_rot[0] = self.update_law.k_x
-            kd = np.stack((self._k_rot, self._k_rot))
+            self._kd_rot[:, 0] = self.update_law.k_x
+            kd = self._kd_rot.copy()
             # Eqs. (3)-(4): eJ = R_hat J (torso -> hand frame, both blocks in one product).
-            RT = np.swapaxes(R, -1, -2)
+            RT = R.transpose(0, 2, 1)
             Jf = (RT[:, None] @ J.reshape(2, 2, 3, 7)).reshape(2, 6, 7)
-            frames = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
+            frames = self._frames_rot
         else:
             kd = self._kd_fixed
             Jf = J
-            frames = (names.FRAME_TORSO, names.FRAME_TORSO)
-        JfT = np.swapaxes(Jf, -1, -2)
+            frames = self._frames_fixed
+        JfT = Jf.transpose(0, 2, 1)
         # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
-        k = np.clip(np.einsum('nai,na->ni', Jf * Jf, kd), self.k_lo, self.k_hi)
+        k = np.einsum('nai,na,nai->ni', Jf, kd, Jf).clip(self.k_lo, self.k_hi)
+        K_des = kd[:, :, None] * self._eye6
         if mapping == 'realized':
-            K_des = kd[:, :, None] * self._eye6
             k = self._realized_qp().solve(Jf, K_des, k)
-        # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame).
-        M = kin.arm_mass_matrices()
-        Lam_inv = Jf @ np.linalg.solve(M, JfT)
+        # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
+        # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L.
         sq = np.sqrt(kd)
-        S, W = np.linalg.eigh(Lam_inv * (sq[:, :, None] * sq[:, None, :]))
-        S = np.maximum(S, kd.min(axis=1, keepdims=True) / c.max_modal_mass)  # modal mass cap
+        S, W = _eigh(Jf @ _solve(kin.arm_mass_matrices(), JfT) * (sq[:, :, None] * sq[:, None, :]))
         LW = sq[:, :, None] * W
-        LWs = LW * (2.0 * c.xi / np.sqrt(S))[:, None, :]
-        D_des = LWs @ np.swapaxes(LW, -1, -2)
-        d = np.clip(np.einsum('nai,nai->ni', Jf, D_des @ Jf), c.d_min, c.d_max)
+        # modal mass cap (S >= min k / max mass) keeps D bounded at singularities
+        LWs = LW * ((2.0 * c.xi) / np.sqrt(np.maximum(S, kd.min(axis=1)[:, None] / c.max_modal_mass)))[:, None, :]
+        D_des = LWs @ LW.transpose(0, 2, 1)
+        d = np.einsum('nai,nai->ni', Jf, D_des @ Jf).clip(c.d_min, c.d_max)
         # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
         if c.use_wrench and wrenches is not None:
-            F = np.array((wrenches['left'], wrenches['right']), dtype=float)
-            if F.shape != (2, 6) or not np.all(np.isfinite(F)):
-                raise NonFiniteInput('wrenches', F)
-            F = F.reshape(2, 2, 3)
+            F = np.array((wrenches['left'], wrenches['right']), dtype=float).reshape(2, 2, 3)
+            if not np.isfinite(F).all():
+                raise NonFiniteInput('wrenches', wrenches)
             if RT is not None:  # into the hand frame like the Jacobian
-                F = (RT[:, None] @ F[..., None])[..., 0]
-            Sk = np.einsum('nsk,kij->nsij', F, self._lc)       # skew(f), skew(m)
-            Z = Jf[:, 3:, :]
-            SZ = Sk @ Z[:, None]                                 # [n, 2, 3, 7]: f x z_j, m x z_j
-            A = JfT[:, :, :3] @ SZ[:, 0]
-            Bm = JfT[:, :, 3:] @ SZ[:, 1]
-            K_g = np.where(self._tril, A + Bm, np.swapaxes(A, -1, -2))
-            X = np.linalg.solve(k[:, :, None] * self._eye7 - K_g, JfT)
+                F = F @ R                                          # rows: R^T f, R^T m
+            SZ = np.einsum('nsk,kij->nsij', F, self._lc) @ Jf[:, None, 3:, :]  # f x z_j, m x z_j
+            A = JfT[:, :, :3] @ SZ[:, 0]                           # A_ij = f . (z_j x Jv_i)
+            K_g = np.where(self._tril, A + JfT[:, :, 3:] @ SZ[:, 1], A.transpose(0, 2, 1))
+            K_real = _inv(Jf @ _solve(k[:, :, None] * self._eye7 - K_g, JfT))
+        elif mapping == 'realized':
+            K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
         else:
-            X = None
-        try:
-            if X is not None:
-                K_real = np.linalg.inv(Jf @ X)
-            elif mapping == 'realized':
-                K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
-            else:
-                K_real = np.linalg.inv(Jf @ (JfT / k[:, :, None]))
-        except np.linalg.LinAlgError as exc:
-            raise SingularConfiguration('both', 0.0, 'realized stiffness undefined (singular J K^-1 J^T)') from exc
-        K_des = kd[:, :, None] * self._eye6
-        err = np.sqrt(np.sum((K_real - K_des) ** 2, axis=(1, 2)) / np.sum(kd * kd, axis=1))
+            K_real = _inv(Jf @ (JfT / k[:, :, None]))
+        dK = K_real - K_des
+        err = np.sqrt(np.einsum('nij,nij->n', dK, dK) / np.einsum('ni,ni->n', kd, kd))
+        if not (np.isfinite(err).all() and np.isfinite(d).all()):
+            raise SingularConfiguration('both', 0.0, 'realized stiffness or damping undefined (singular)')
         law = self.update_law
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
                               law.e_x if rotate else 0.0, law.k_x, law.adapting if rotate else False)

@@ -1,0 +1,66 @@
+"""Benchmark: one full impedance-planning cycle for both arms (paper's 1 kHz budget).
+
+A cycle = joint-state update, kinematics + both Jacobians, stiffness mapping (paper Eq. (1)/(5) or the
+realized fit), update law Eq. (6), damping Eqs. (7)-(8) with the Cartesian inertia, realized stiffness with
+the measured wrench. The configuration follows a slow random walk (as in a real control loop, so warm starts
+are representative). Prints JSON. Target: median <= 100 us, p99 <= 300 us per mapping.
+
+    .venv/bin/python test/benchmarks/bench_core_speed.py [--cycles 5000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from coman_valve_ros import names
+from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedancePlanner
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+
+
+def run(mapping: str, phase: str, cycles: int, seed: int = 0) -> dict:
+    kin = DualArmKinematics.from_urdf()
+    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping))
+    rng = np.random.default_rng(seed)
+    joint_names = list(kin.joint_names) + ['LSoftHandSynergy', 'RSoftHandSynergy']  # as in joint_states
+    q = np.zeros(len(joint_names))
+    idx = {n: i for i, n in enumerate(joint_names)}
+    for arm, s in (('left', 1.0), ('right', -1.0)):
+        for n, v in zip(names.ARM_JOINTS[arm], (-0.3, 0.1 * s, 0.0, -1.4, 0.0, 0.0, 0.0)):
+            q[idx[n]] = v
+    kin.update_positions(joint_names, q)
+    p, R, _ = kin.hands()
+    desired = {a: (p[i] + 0.01 * R[i][:, 0], R[i]) for i, a in enumerate(ARMS)}
+    wrench = {a: np.array([1.0, -2.0, -5.0, 0.1, 0.0, 0.2]) for a in ARMS}
+    planner.reset_adaptation()
+    times = np.empty(cycles)
+    for i in range(cycles):
+        q[:31] += rng.normal(scale=2e-4, size=31)          # ~0.2 rad/s of joint motion at 1 kHz
+        t0 = time.perf_counter()
+        planner.cycle((joint_names, q), phase, desired, wrench)
+        times[i] = time.perf_counter() - t0
+    t = times[cycles // 10:] * 1e6                           # drop warm-up
+    return {'mapping': mapping, 'phase': phase, 'cycles': int(t.size), 'median_us': round(float(np.median(t)), 1),
+            'p99_us': round(float(np.percentile(t, 99)), 1), 'mean_us': round(float(t.mean()), 1),
+            'min_us': round(float(t.min()), 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--cycles', type=int, default=5000)
+    args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    results = [run(m, ph, args.cycles) for m in ('paper', 'realized') for ph in ('reach', 'rotate')]
+    targets = {'median_us': 100.0, 'p99_us': 300.0}
+    out = {'benchmark': 'core_speed', 'targets': targets, 'results': results,
+           'meets_targets': {f"{r['mapping']}/{r['phase']}": r['median_us'] <= 100.0 and r['p99_us'] <= 300.0
+                             for r in results},
+           'loadavg_1min': [round(load0, 2), round(os.getloadavg()[0], 2)], 'cpu_count': os.cpu_count()}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,79 @@
+"""Benchmark: fidelity of the realized Cartesian stiffness, paper mapping vs ours ("beyond the paper").
+
+For random arm configurations (uniform within the URDF joint limits, both arms of sim/coman.urdf) and both
+stiffness profiles (Reach/Disengage: diag(200, 200, 200, 50, 50, 50) in torso, Eq. (1); Rotate:
+diag(200, 100, 100, 50, 50, 50) in the hand frame, Eqs. (2)-(5)), compute the joint stiffness with
+  * 'paper':    clip(diag(J^T K_d J), k_min, k_max)                 (Eq. (1)/(5)),
+  * 'realized': bounded Gauss-Newton QPs in joint compliances (ProxQP) minimising the realized error,
+then the realized stiffness K_c = (J K_J^-1 J^T)^-1 (Chen & Kao, no load) and the relative Frobenius error
+||K_c - K_d||_F / ||K_d||_F (full 6x6; the translational 3x3 block, which the paper's Figs. 8-9 plot, is
+reported too). Acceptance: ours lower on >= 95 % of the configurations. Prints JSON.
+
+    .venv/bin/python test/benchmarks/bench_core_stiffness_fidelity.py [--configs 200]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, K_ROTATE_DEFAULT, joint_stiffness_paper,
+                                            joint_stiffness_realized, realized_stiffness, rotate_jacobian,
+                                            stiffness_fit_error)
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+
+
+def stats(x: np.ndarray) -> dict:
+    return {'median': round(float(np.median(x)), 4), 'p10': round(float(np.percentile(x, 10)), 4),
+            'p90': round(float(np.percentile(x, 90)), 4)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--configs', type=int, default=200, help='configurations per arm and profile')
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--k-min', type=float, default=10.0)
+    ap.add_argument('--k-max', type=float, default=1000.0)
+    args = ap.parse_args()
+    kin = DualArmKinematics.from_urdf()
+    rng = np.random.default_rng(args.seed)
+    out = {'benchmark': 'core_stiffness_fidelity', 'k_min': args.k_min, 'k_max': args.k_max, 'profiles': {}}
+    all_p, all_r = [], []
+    for profile, kd, in_hand in (('reach_torso', K_FIXED_DEFAULT, False), ('rotate_hand', K_ROTATE_DEFAULT, True)):
+        K_d = np.diag(kd)
+        e_p, e_r, t_p, t_r = [], [], [], []
+        for arm in ARMS:
+            lo, hi = kin.joint_limits(arm)
+            q = rng.uniform(lo, hi, (args.configs, 7))
+            _, R, J = kin.chains[arm].fk(q)
+            if in_hand:
+                J = rotate_jacobian(R, J)
+            for n in range(args.configs):
+                k_p = joint_stiffness_paper(J[n], K_d, args.k_min, args.k_max)
+                k_r = joint_stiffness_realized(J[n], K_d, args.k_min, args.k_max)
+                Kc_p, Kc_r = realized_stiffness(J[n], k_p), realized_stiffness(J[n], k_r)
+                e_p.append(float(stiffness_fit_error(Kc_p, K_d)))
+                e_r.append(float(stiffness_fit_error(Kc_r, K_d)))
+                # translational 3x3 block only (what the paper's Figs. 8-9 plot)
+                t_p.append(float(stiffness_fit_error(Kc_p[:3, :3], K_d[:3, :3])))
+                t_r.append(float(stiffness_fit_error(Kc_r[:3, :3], K_d[:3, :3])))
+        e_p, e_r = np.array(e_p), np.array(e_r)
+        all_p.append(e_p)
+        all_r.append(e_r)
+        out['profiles'][profile] = {
+            'configs': int(e_p.size), 'paper_rel_frobenius_error': stats(e_p),
+            'realized_rel_frobenius_error': stats(e_r), 'ours_lower_fraction': round(float(np.mean(e_r < e_p)), 4),
+            'median_improvement_factor': round(float(np.median(e_p / np.maximum(e_r, 1e-12))), 2),
+            'translational_block_error_paper': stats(np.array(t_p)),
+            'translational_block_error_realized': stats(np.array(t_r))}
+    e_p, e_r = np.concatenate(all_p), np.concatenate(all_r)
+    frac = float(np.mean(e_r < e_p))
+    out.update({'configs_total': int(e_p.size), 'median_error_paper': round(float(np.median(e_p)), 4),
+                'median_error_realized': round(float(np.median(e_r)), 4),
+                'ours_lower_fraction': round(frac, 4), 'pass_ours_lower_ge_95pct': frac >= 0.95})
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == '__main__':
+    main()
