@@ -642,6 +642,8 @@ class ImpedancePlanner:
                                       k_rotate=kr.tolist())
         self._kd_fixed = np.stack((kf, kf))
         self._kd_rot = np.stack((kr, kr))
+        self._fixed_prof = self._profile(self._kd_fixed)
+        self._rot_prof: tuple | None = None
         self._zeros2 = np.zeros(2)
         self._frames_fixed = (names.FRAME_TORSO, names.FRAME_TORSO)
         self._frames_rot = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
@@ -653,6 +655,16 @@ class ImpedancePlanner:
         lc[0, 2, 1], lc[0, 1, 2], lc[1, 0, 2], lc[1, 2, 0], lc[2, 1, 0], lc[2, 0, 1] = 1, -1, 1, -1, 1, -1
         self._lc = lc
         self._qp: RealizedStiffnessQP | None = None
+
+    def _profile(self, kd: np.ndarray) -> tuple:
+        """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], sqrt(kd), outer
+        sqrt(kd) sqrt(kd)^T, modal floor min(kd)/max_modal_mass [1/s^2], ||K_des||_F^2)."""
+        sq = np.sqrt(kd)
+        out = (kd, kd[:, :, None] * np.eye(6), sq, sq[:, :, None] * sq[:, None, :],
+               kd.min(axis=1)[:, None] / self.config.max_modal_mass, np.einsum('ni,ni->n', kd, kd))
+        for a in out:  # shared by every ImpedanceCycle of this profile: read-only
+            a.setflags(write=False)
+        return out
 
     def reset_adaptation(self) -> None:
         """Restart Eq. (6) at the Rotate profile's k_x."""
@@ -705,29 +717,29 @@ class ImpedancePlanner:
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
-            self._kd_rot[:, 0] = self.update_law.k_x
-            kd = self._kd_rot.copy()
+            if self._rot_prof is None or self._rot_prof[0][0, 0] != self.update_law.k_x:
+                self._kd_rot[:, 0] = self.update_law.k_x
+                self._rot_prof = self._profile(self._kd_rot.copy())
+            kd, K_des, sq, sq2, s_floor, nrm2 = self._rot_prof
             # Eqs. (3)-(4): eJ = R_hat J (torso -> hand frame, both blocks in one product).
             RT = R.transpose(0, 2, 1)
             Jf = (RT[:, None] @ J.reshape(2, 2, 3, 7)).reshape(2, 6, 7)
             frames = self._frames_rot
         else:
-            kd = self._kd_fixed
+            kd, K_des, sq, sq2, s_floor, nrm2 = self._fixed_prof
             Jf = J
             frames = self._frames_fixed
         JfT = Jf.transpose(0, 2, 1)
         # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
         k = np.einsum('nai,na,nai->ni', Jf, kd, Jf).clip(self.k_lo, self.k_hi)
-        K_des = kd[:, :, None] * self._eye6
         if mapping == 'realized':
             k = self._realized_qp().solve(Jf, K_des, k)
         # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
         # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L.
-        sq = np.sqrt(kd)
-        S, W = _eigh(Jf @ _solve(kin.arm_mass_matrices(), JfT) * (sq[:, :, None] * sq[:, None, :]))
+        S, W = _eigh(Jf @ _solve(kin.arm_mass_matrices(), JfT) * sq2)
         LW = sq[:, :, None] * W
         # modal mass cap (S >= min k / max mass) keeps D bounded at singularities
-        LWs = LW * ((2.0 * c.xi) / np.sqrt(np.maximum(S, kd.min(axis=1)[:, None] / c.max_modal_mass)))[:, None, :]
+        LWs = LW * ((2.0 * c.xi) / np.sqrt(np.maximum(S, s_floor)))[:, None, :]
         D_des = LWs @ LW.transpose(0, 2, 1)
         d = np.einsum('nai,nai->ni', Jf, D_des @ Jf).clip(c.d_min, c.d_max)
         # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
@@ -746,8 +758,8 @@ class ImpedancePlanner:
         else:
             K_real = _inv(Jf @ (JfT / k[:, :, None]))
         dK = K_real - K_des
-        err = np.sqrt(np.einsum('nij,nij->n', dK, dK) / np.einsum('ni,ni->n', kd, kd))
-        if not (np.isfinite(err).all() and np.isfinite(d).all()):
+        err = np.sqrt(np.einsum('nij,nij->n', dK, dK) / nrm2)
+        if not np.isfinite(err.sum() + d.sum()):  # NaN/inf anywhere propagates into the sum
             raise SingularConfiguration('both', 0.0, 'realized stiffness or damping undefined (singular)')
         law = self.update_law
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
