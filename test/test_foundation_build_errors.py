@@ -27,7 +27,7 @@ def run_make_msgs(tmp_path: Path, msg_src: Path, extra_env: dict[str, str] | Non
 def fresh_copy(tmp_path: Path) -> Path:
     """A copy of msg_defs/ newer than the set-up stamp, so make must rebuild it."""
     src = tmp_path / 'msg_defs'
-    shutil.copytree(REPO / 'msg_defs', src)
+    shutil.copytree(REPO / 'msg_defs', src, copy_function=shutil.copyfile)  # copyfile: new mtimes
     return src
 
 
