@@ -66,4 +66,4 @@ ROBOT_JOINTS = (*WAIST_JOINTS, *LEFT_LEG_JOINTS, *RIGHT_LEG_JOINTS, *LEFT_ARM_JO
 HAND_SYNERGY_JOINTS = {'left': 'LSoftHandSynergy', 'right': 'RSoftHandSynergy'}
 
 MANIPULATION_SWITCH_WORDS = ('start', 'stop')
-SIM_WATCHDOG = '/coman/sim/watchdog'                      # std_msgs/String (latched): 'ok' | 'disabled' | 'tripped: <reason>'
+SIM_WATCHDOG = '/coman/sim/watchdog'                      # std_msgs/String (latched): ok|disabled|tripped: why
