@@ -35,6 +35,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from coman_valve_msgs.msg import ValveData
+from coman_valve_ros.nodes.common import prefer_sim_time
 from coman_valve_ros import names
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
                                         ValveTracker)
@@ -138,9 +139,7 @@ class PerceptionNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('perception_node', **kwargs)
-        # rclpy always pre-declares use_sim_time (default False): set True unless the user overrode it.
-        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
-            self.set_parameters([Parameter('use_sim_time', value=True)])
+        prefer_sim_time(self)
         defaults = DetectorParams()
         for name, (description, bounds) in DETECTOR_PARAMS.items():
             self._declare(name, getattr(defaults, name), description, bounds)

@@ -28,6 +28,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from coman_valve_ros.nodes.common import prefer_sim_time
 from coman_valve_ros import names
 from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
                                        RecorderOptions, adapt_subscription, make_qos)
@@ -61,10 +62,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder_node', **kwargs)
-        # rclpy always pre-declares use_sim_time (default False), so "declare if absent" would never
-        # apply our default: set True unless the user overrode it (kwargs or --ros-args -p).
-        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
-            self.set_parameters([Parameter('use_sim_time', value=True)])
+        prefer_sim_time(self)
         self._declare('output_dir', 'bags', 'root folder of the bags (relative: to the working dir)',
                       read_only=True)
         self._declare('run_name', '', 'bag folder name; empty = run_<YYYYmmdd_HHMMSS>', read_only=True)
