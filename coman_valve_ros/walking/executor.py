@@ -86,9 +86,10 @@ class StepRequest:
 
 @dataclass(frozen=True)
 class StopRequest:
-    """Send a stop to the base (abort the step in flight, stand still)."""
+    """Send a stop to the base (abort the step in flight, stand still); ``step_id`` is a fresh id for it."""
 
     reason: str
+    step_id: int = 0
 
 
 Action = StepRequest | StopRequest
@@ -230,7 +231,7 @@ class WalkExecutor:
             return []
         if status != STATUS_DONE:
             self._set(STOPPED, f'unknown step status {status} for step {step_id}')
-            return [StopRequest(self.reason)]
+            return [StopRequest(self.reason, self._take_id())]
         deviation = active.planned_end.inverse() @ self.odom
         if (not self._queue or deviation.distance > self.config.replan_position
                 or abs(deviation.theta) > self.config.replan_heading):
@@ -254,7 +255,7 @@ class WalkExecutor:
             return []
         self._goal_odom = None
         self._set(STOPPED, f'no status for step {active.request.step_id} within {limit:.1f} s')
-        return [StopRequest(self.reason)]
+        return [StopRequest(self.reason, self._take_id())]
 
     # --- internals -----------------------------------------------------------------------------
     def _set(self, state: str, reason: str) -> None:
@@ -262,13 +263,18 @@ class WalkExecutor:
         self.reason = reason
         self.version += 1
 
+    def _take_id(self) -> int:
+        step_id = self._next_id
+        self._next_id += 1
+        return step_id
+
     def _halt(self, now: float, force: bool = False) -> list[Action]:
         self._queue = []
         if self._active is not None:
             self._stop_pending = True
             self._active.last_heard = now
-            return [StopRequest('stop')]
-        return [StopRequest('stop')] if force else []
+            return [StopRequest('stop', self._take_id())]
+        return [StopRequest('stop', self._take_id())] if force else []
 
     def _plan_and_send(self, now: float) -> list[Action]:
         assert self._goal_odom is not None
@@ -299,8 +305,7 @@ class WalkExecutor:
         if not self._queue:
             return self._plan_and_send(now)
         step = self._queue.pop(0)
-        request = StepRequest(self._next_id, step.forward, step.lateral, step.rotate, step.duration)
-        self._next_id += 1
+        request = StepRequest(self._take_id(), step.forward, step.lateral, step.rotate, step.duration)
         planned_end = self.odom @ step.displacement
         self._active = _ActiveStep(request, self.odom, planned_end, now)
         return [request]

@@ -13,7 +13,8 @@ squarely, psi > 0: turned counter-clockwise). When the valve axis is within ``ve
 (a valve lying flat) ``a`` falls back to the direction from the valve to the robot.
 
 **Score** of a candidate: infeasible candidates (an IK target missed anywhere: pre-grasp, grasp or a sample of
-the arc, either hand) are never chosen; feasible ones score
+the arc, either hand) are chosen only if no candidate is feasible and ``allow_partial`` is set, ranked by the
+share of the rotation they allow (then :attr:`PlacementResult.feasible` is False); feasible ones score
 ``w_margin * margin / 0.5 + w_manip * min(1, manip / manip_ref) - w_offset * (|s| / s_max + |psi| / psi_max)``
 with ``margin`` the smallest normalised joint-limit distance over every sample and joint (0..0.5) and
 ``manip`` the smallest Yoshikawa manipulability ``sqrt(det(J J^T))`` over every sample and both arms.
@@ -79,7 +80,9 @@ class CandidateEvaluation:
 
     feasible: every target of both hands reached; joint_limit_margin [-]: smallest normalised distance to a
     joint limit over all samples (0 = at a limit, 0.5 = mid-range); manipulability [m^3-ish]: smallest
-    sqrt(det(J J^T)) over samples and arms; samples [-]: IK targets solved; reason: why infeasible.
+    sqrt(det(J J^T)) over samples and arms; samples [-]: IK targets solved; reason: why infeasible;
+    arc_fraction [-]: share of the rotation both hands can follow from the grasp (1 when feasible; 0 when
+    the grasp itself fails).
     """
 
     feasible: bool
@@ -88,10 +91,15 @@ class CandidateEvaluation:
     samples: int = 0
     reason: str = ''
     joint_solutions: tuple[np.ndarray, ...] = ()
+    arc_fraction: float = 0.0
 
 
 class StanceEvaluator(Protocol):
-    """Checks a stance: can both hands do the whole task with the valve at ``valve`` (in the torso frame)?"""
+    """Checks a stance: can both hands do the whole task with the valve at ``valve`` (in the torso frame)?
+
+    An evaluator may also offer ``evaluate_batch(valves, rotation_angle) -> list[CandidateEvaluation]``
+    (vectorised over candidates); :func:`plan_placement` uses it for each sweep when present.
+    """
 
     def evaluate(self, valve: ValveEstimate, rotation_angle: float) -> CandidateEvaluation:
         """``rotation_angle`` [rad] right-handed about the valve axis."""
@@ -105,7 +113,9 @@ class PlacementConfig:
     distance_min/max/step [m], lateral_max/step [m], heading_max/step [rad]: the candidate grid;
     nominal_distance [m]: where the coordinate search starts; w_margin, w_manip, w_offset [-], manip_ref:
     score weights/normaliser; search: 'coordinate' | 'grid'; max_rounds [-]: coordinate-search rounds;
-    vertical_axis_deg [deg]: valve axes steeper than this use the bearing as approach direction.
+    vertical_axis_deg [deg]: valve axes steeper than this use the bearing as approach direction;
+    allow_partial: when no stance allows the whole rotation, return the one allowing the largest part of it
+    (:attr:`PlacementResult.feasible` is then False) instead of raising.
     """
 
     distance_min: float = 0.15
@@ -123,6 +133,7 @@ class PlacementConfig:
     search: str = 'coordinate'
     max_rounds: int = 3
     vertical_axis_deg: float = 75.0
+    allow_partial: bool = True
 
     def grids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The distance [m], lateral [m] and heading [rad] grids (symmetric ones include 0)."""
@@ -178,6 +189,11 @@ class PlacementResult:
     feasible_count: int
     elapsed: float
     candidates: list[ScoredCandidate] = field(default_factory=list, repr=False)
+
+    @property
+    def feasible(self) -> bool:
+        """The whole task (grasps and the whole arc, both hands) is IK-feasible from the stance."""
+        return self.evaluation.feasible
 
 
 def _check_valve(valve: ValveEstimate, what: str) -> None:
@@ -246,6 +262,9 @@ def valve_in_stance_base(problem: PlacementProblem, stance: Pose2D) -> ValveEsti
 def score_candidate(evaluation: CandidateEvaluation, params: StanceParams, config: PlacementConfig) -> float:
     """The score of the module docstring; -inf when infeasible."""
     if not evaluation.feasible:
+        # Partial stances rank below every feasible one (feasible scores are > -2 * w_offset), by arc share.
+        if config.allow_partial and evaluation.arc_fraction > 0.0:
+            return -10.0 + 5.0 * evaluation.arc_fraction
         return -math.inf
     offset = ((abs(params.lateral) / config.lateral_max if config.lateral_max > 0 else 0.0)
               + (abs(params.heading) / config.heading_max if config.heading_max > 0 else 0.0))
@@ -263,21 +282,24 @@ def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
     started = time.perf_counter()
     D, S, H = config.grids()
     cache: dict[tuple[int, int, int], ScoredCandidate] = {}
+    batch = getattr(evaluator, 'evaluate_batch', None)
 
-    def evaluate(i: int, j: int, k: int) -> ScoredCandidate:
-        key = (i, j, k)
-        if key not in cache:
-            params = StanceParams(float(D[i]), float(S[j]), float(H[k]))
-            stance = stance_pose(problem, params)
-            evaluation = evaluator.evaluate(valve_in_stance_torso(problem, stance), problem.rotation_angle)
-            cache[key] = ScoredCandidate(params, stance, evaluation, score_candidate(evaluation, params, config))
-        return cache[key]
+    def evaluate(keys: list[tuple[int, int, int]]) -> None:
+        todo = [k for k in dict.fromkeys(keys) if k not in cache]
+        if not todo:
+            return
+        params = [StanceParams(float(D[i]), float(S[j]), float(H[k])) for i, j, k in todo]
+        stances = [stance_pose(problem, p) for p in params]
+        valves = [valve_in_stance_torso(problem, s) for s in stances]
+        if batch is not None:
+            evaluations = batch(valves, problem.rotation_angle)
+        else:
+            evaluations = [evaluator.evaluate(v, problem.rotation_angle) for v in valves]
+        for key, p, s, e in zip(todo, params, stances, evaluations):
+            cache[key] = ScoredCandidate(p, s, e, score_candidate(e, p, config))
 
     def full_grid() -> None:
-        for i in range(len(D)):
-            for j in range(len(S)):
-                for k in range(len(H)):
-                    evaluate(i, j, k)
+        evaluate([(i, j, k) for i in range(len(D)) for j in range(len(S)) for k in range(len(H))])
 
     if config.search == 'grid':
         full_grid()
@@ -287,17 +309,24 @@ def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
         for _ in range(max(1, config.max_rounds)):
             previous = best
             for axis, grid in ((0, D), (1, S), (2, H)):
+                keys = []
                 for index in range(len(grid)):
                     key = list(best)
                     key[axis] = index
-                    evaluate(*key)
+                    keys.append(tuple(key))
+                evaluate(keys)
                 best = max(((key, c) for key, c in cache.items()), key=lambda kc: kc[1].score)[0]
             if best == previous:
                 break
-        if not any(c.evaluation.feasible for c in cache.values()):
+        if not any(c.score > -math.inf for c in cache.values()):
             full_grid()
     ranked = sorted(cache.values(), key=lambda c: c.score, reverse=True)
     feasible = [c for c in ranked if c.evaluation.feasible]
+    if not feasible and config.allow_partial and ranked and ranked[0].score > -math.inf:
+        chosen = ranked[0]
+        return PlacementResult(chosen.params, chosen.stance, chosen.evaluation, chosen.score,
+                               valve_in_stance_base(problem, chosen.stance), len(cache), 0,
+                               time.perf_counter() - started, ranked)
     if not feasible:
         reasons: dict[str, int] = {}
         for c in ranked:
