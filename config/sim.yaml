@@ -113,6 +113,10 @@ sim_node:
       max_step_forward: 0.5                 # [m] larger |forward| per step is rejected
       max_step_lateral: 0.3                 # [m] larger |lateral| per step is rejected
       max_step_rotate: 0.8                  # [rad] larger |rotate| per step is rejected
+    watchdog:
+      command_timeout: 0.25                 # [s sim] no valid JointImpedanceCommand for this long: hold the measured posture compliantly; 0 = watchdog off
+      hold_stiffness: 40.0                  # [Nm/rad] watchdog hold: K = min(commanded K, this), then clamped to the joint's bounds
+      hold_damping: 4.0                     # [Nm s/rad] watchdog hold damping (clamped to the joint's bounds)
     initial_posture:
       WaistLat: 0.0                         # [rad] initial position of WaistLat
       WaistSag: 0.0                         # [rad] initial position of WaistSag

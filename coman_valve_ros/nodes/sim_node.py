@@ -5,7 +5,8 @@ Topics (names from coman_valve_ros.names; QoS RELIABLE unless noted):
              /coman/wrist/{left,right}/wrench (sensor frame {left,right}_ft_sensor, see sim/README.md),
              /coman/imu (frame base), camera colour rgb8 / depth 32FC1 / camera_info (BEST_EFFORT, depth 5:
              subscribe with qos_profile_sensor_data), /coman/base/step_status,
-             ground truth /coman/sim/ground_truth/{valve,base_pose} (tests and benchmarks only)
+             ground truth /coman/sim/ground_truth/{valve,base_pose} (tests and benchmarks only),
+             /coman/sim/watchdog (std_msgs/String, latched: 'ok' | 'disabled' | 'tripped: <reason> ...')
   subscribes /coman/joint_impedance_cmd, /coman/hands/command, /coman/base/step
   services   /coman/sim/reset (ResetWorld), /coman/sim/set_valve_dynamics (SetValveDynamics)
 
@@ -20,6 +21,12 @@ Clock modes (parameter ``clock_mode``):
     it advances anyway (throttled warning). Controllers: stamp your command with the header.stamp of the
     joint_states it answers. Timers and callbacks never block, so the sim can share a
     SingleThreadedExecutor with other nodes. Same seed + lockstep = bit-identical trajectories.
+
+Controller watchdog (``watchdog.*``, simulation/watchdog.py): once a first valid command arrived, if none
+follows for ``command_timeout`` sim seconds, the command publisher disappears, or (lockstep) a tick stays
+unanswered for ``lockstep_timeout``, the commanded joints hold the measured posture compliantly (K <=
+hold_stiffness, D = hold_damping, tau_ff = 0, gravity compensated; SoftHands keep their closure) until valid
+commands resume. See sim/README.md.
 
 The sim owns time: its own timer runs on the steady (wall) clock whatever use_sim_time says.
 """
@@ -39,9 +46,10 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
+from std_msgs.msg import String
 
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand, SoftHandCommand, \
     ValveGroundTruth
@@ -52,6 +60,7 @@ from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceComma
 from coman_valve_ros.simulation.softhand import HandParams
 from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, facing_rotation
 from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
+from coman_valve_ros.simulation.watchdog import CommandWatchdog, WatchdogConfig
 from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX,
                                               DEFAULT_POSTURE, TORQUE_JOINTS, ComanWorld, ResetOptions,
                                               WorldConfig, valve_from_request)
@@ -118,6 +127,12 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'walk.max_step_forward': (0.5, '[m] larger |forward| per step is rejected', (0.01, 5.0), True),
     'walk.max_step_lateral': (0.3, '[m] larger |lateral| per step is rejected', (0.01, 5.0), True),
     'walk.max_step_rotate': (0.8, '[rad] larger |rotate| per step is rejected', (0.01, 3.2), True),
+    'watchdog.command_timeout': (0.25, '[s sim] no valid JointImpedanceCommand for this long: hold the measured '
+                                 'posture compliantly; 0 = watchdog off', (0.0, 60.0), False),
+    'watchdog.hold_stiffness': (40.0, '[Nm/rad] watchdog hold: K = min(commanded K, this), then clamped to the '
+                                "joint's bounds", (0.0, 1000.0), False),
+    'watchdog.hold_damping': (4.0, "[Nm s/rad] watchdog hold damping (clamped to the joint's bounds)",
+                              (0.0, 100.0), False),
 }
 for _s, _v in DEFAULT_K_MAX.items():
     PARAMS[f'impedance.k_max.{_s}'] = (_v, f'[Nm/rad] stiffness upper bound of {_s}', (0.0, 10000.0), True)
@@ -132,6 +147,7 @@ for _j in TORQUE_JOINTS:
                                        (-3.5, 3.5), True)
 
 RELIABLE = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _stamp(t: float) -> TimeMsg:
@@ -182,6 +198,8 @@ class SimNode(Node):
         self.pub_status = self.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, RELIABLE)
         self.pub_gt_valve = self.create_publisher(ValveGroundTruth, names.GROUND_TRUTH_VALVE, RELIABLE)
         self.pub_gt_base = self.create_publisher(PoseStamped, names.GROUND_TRUTH_BASE, RELIABLE)
+        # Latched: a supervisor joining late still sees whether the robot is in the watchdog hold.
+        self.pub_watchdog = self.create_publisher(String, names.SIM_WATCHDOG, LATCHED)
         self.sub_cmd = self.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, self._on_cmd,
                                                 RELIABLE)
         self.create_subscription(SoftHandCommand, names.HANDS_COMMAND, self._on_hands, RELIABLE)
@@ -205,12 +223,18 @@ class SimNode(Node):
         self._rejected = 0
         self._warned: dict[str, float] = {}
         self.ticks = 0
+        self.watchdog = CommandWatchdog(WatchdogConfig(
+            command_timeout=float(g('watchdog.command_timeout').value),
+            hold_stiffness=float(g('watchdog.hold_stiffness').value),
+            hold_damping=float(g('watchdog.hold_damping').value)))
+        self._lockstep_unanswered: float | None = None    # lockstep timeout [s wall] that just expired
+        self._publish_watchdog()
         # The sim owns time: its loop runs on the steady clock, never on /clock.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(0.001, self._on_timer, clock=steady)
         # Lockstep: while waiting for the controller the fast timer is cancelled (its wake-ups would cost
         # executor time); this slow one handles the timeout and a controller that went away.
-        self._watchdog = self.create_timer(0.01, self._on_watchdog, clock=steady)
+        self._slow_timer = self.create_timer(0.01, self._on_slow_timer, clock=steady)
         self.get_logger().info(
             f'sim_node up: {self.mode} clock, physics {self.physics_hz:.0f} Hz, camera '
             f'{"on" if g("camera_enabled").value else "off"} '
@@ -265,6 +289,9 @@ class SimNode(Node):
             self.mode = value
         elif name == 'real_time_factor':
             self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
+        elif name.startswith('watchdog.'):
+            setattr(self.watchdog.config, name.split('.', 1)[1], float(value))
+            self._publish_watchdog()
         elif name == 'camera_render_ground':
             self.world.set_ground_visible(bool(value))
         elif name == 'depth_min_range':
@@ -347,7 +374,7 @@ class SimNode(Node):
         if self._timer.is_canceled():          # budget used up, not blocked: keep going on the fast timer
             self._timer.reset()
 
-    def _on_watchdog(self) -> None:
+    def _on_slow_timer(self) -> None:
         if self.mode == 'lockstep':
             if self._timer.is_canceled():
                 self._run_lockstep(time.monotonic() + 0.015)
@@ -362,18 +389,46 @@ class SimNode(Node):
                 return False
             # Start only once the controller can hear the first tick and answer it.
             return not (self.sub_cmd.get_publisher_count() > 0 and self.pub_js.get_subscription_count() > 0)
-        if now - self._pub_count_checked > 0.05 or self._pub_count == 0:
-            self._pub_count = self.sub_cmd.get_publisher_count()
-            self._pub_count_checked = now
-        if self._pub_count == 0 or self._last_cmd_ns >= self._last_tick_ns:
+        if self._command_publishers(now) == 0 or self._last_cmd_ns >= self._last_tick_ns:
             return False
         timeout = float(self.get_parameter('lockstep_timeout').value)
         if now - self._wait_start > timeout:
             self._warn_throttled('lockstep', 2.0,
                                  f'lockstep: no JointImpedanceCommand stamped >= {self._last_tick_ns * 1e-9:.3f} s '
                                  f'within {timeout:g} s wall; advancing anyway')
+            self._lockstep_unanswered = timeout     # the controller is stuck or dead: the watchdog holds
             return False
         return True
+
+    def _command_publishers(self, now: float) -> int:
+        """Matched JointImpedanceCommand publishers, polled at most every 50 ms (always while 0: a new
+        controller is noticed at once)."""
+        if now - self._pub_count_checked > 0.05 or self._pub_count == 0:
+            self._pub_count = self.sub_cmd.get_publisher_count()
+            self._pub_count_checked = now
+        return self._pub_count
+
+    def _check_watchdog(self) -> None:
+        """Before each tick: trip into the compliant hold if the controller went silent or away."""
+        unanswered, self._lockstep_unanswered = self._lockstep_unanswered, None
+        wd = self.watchdog
+        if not wd.watching:
+            return
+        reason = wd.check(self.world.time, self._command_publishers(time.monotonic()), unanswered)
+        if not reason:
+            return
+        cfg = wd.config
+        self.world.hold_compliant(cfg.hold_stiffness, cfg.hold_damping)
+        joints = [n for n, c in zip(self.world.controller.joints, self.world.controller.commanded) if c]
+        self.get_logger().warn(
+            f'WATCHDOG tripped at sim time {self.world.time:.3f} s: {reason}. Holding the measured posture '
+            f'compliantly (K <= {cfg.hold_stiffness:g} Nm/rad, D {cfg.hold_damping:g} Nm s/rad, gravity '
+            f'compensated) on {len(joints)} commanded joints; SoftHands keep their closure. The next valid '
+            f'JointImpedanceCommand is followed again.')
+        self._publish_watchdog()
+
+    def _publish_watchdog(self) -> None:
+        self.pub_watchdog.publish(String(data=self.watchdog.status()))
 
     def _warn_throttled(self, key: str, period: float, text: str) -> None:
         # Own throttle: rclpy's throttled logging inspects the caller's frame on every call (slow in a loop).
@@ -384,6 +439,7 @@ class SimNode(Node):
 
     def _tick(self, n: int) -> None:
         w = self.world
+        self._check_watchdog()
         w.step(n)
         self.ticks += 1
         t = w.time
@@ -517,6 +573,10 @@ class SimNode(Node):
             self.get_logger().warn(f'JointImpedanceCommand rejected ({exc.reason}); keeping the last good command '
                                    f'[{self._rejected} rejected so far]', throttle_duration_sec=1.0)
         else:
+            if self.watchdog.command_accepted(self.world.time):
+                self.get_logger().info(f'WATCHDOG cleared at sim time {self.world.time:.3f} s: valid '
+                                       f'JointImpedanceCommands again, following them')
+                self._publish_watchdog()
             if rep.any():
                 self.get_logger().warn(
                     f'JointImpedanceCommand clamped: stiffness {rep.stiffness_clamped}, damping '
@@ -568,6 +628,9 @@ class SimNode(Node):
                 a = self.world.walker.active
                 self._publish_status(_stamp(self.world.time), a.step_id, 4, 'world reset', self.world.walker.done())
             self.world.reset(ResetOptions(robot_start=start, valve=valve, seed=int(req.seed)))
+            # A fresh robot holds its initial posture until the next command arms the watchdog again.
+            self.watchdog.reset()
+            self._publish_watchdog()
             self._next = {k: self.world.time for k in self._next}
             res.success = True
             res.message = ('world reset: ' + (f'valve r={valve.radius:.3f} m at '

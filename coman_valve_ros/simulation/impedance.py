@@ -89,6 +89,7 @@ class JointImpedanceController:
         self.tau = np.zeros(n)          # last applied torque [Nm] (the "measured effort")
         self.saturated = np.zeros(n, dtype=bool)
         self.last_stamp = -math.inf
+        self.commanded = np.zeros(n, dtype=bool)   # named in an accepted command since construction
 
     # -- build: validate a command against the contract --------------------------------------------
     def validate(self, cmd: ImpedanceCommand) -> None:
@@ -127,6 +128,7 @@ class JointImpedanceController:
             if i is None:
                 rep.ignored.append(name)
                 continue
+            self.commanded[i] = True
             if pos.size:
                 q = float(np.clip(pos[j], b.q_min[i], b.q_max[i]))
                 if q != pos[j]:
@@ -152,6 +154,22 @@ class JointImpedanceController:
         self.q_d = np.clip(np.asarray(q, dtype=float), self.bounds.q_min, self.bounds.q_max)
         self.qd_d[:] = 0.0
         self.tau_ff[:] = 0.0
+
+    def compliant_hold(self, q: np.ndarray, k_hold: float, d_hold: float,
+                       mask: np.ndarray | None = None) -> np.ndarray:
+        """Watchdog hold of the joints in ``mask`` (default: :attr:`commanded`): q_d = measured ``q`` [rad]
+        (clamped into the URDF limits), qd_d = 0, tau_ff = 0, K = min(K, ``k_hold`` [Nm/rad]) and
+        D = ``d_hold`` [Nm s/rad], both clamped to the joint's bounds. Other joints are untouched (never
+        commanded: they still hold the initial posture at their default gains). Returns the held mask."""
+        m = self.commanded.copy() if mask is None else np.asarray(mask, dtype=bool)
+        b = self.bounds
+        q = np.clip(np.asarray(q, dtype=float), b.q_min, b.q_max)
+        self.q_d[m] = q[m]
+        self.qd_d[m] = 0.0
+        self.tau_ff[m] = 0.0
+        self.k[m] = np.clip(np.minimum(self.k, k_hold), b.k_min, b.k_max)[m]
+        self.d[m] = np.clip(np.full(len(self.joints), float(d_hold)), b.d_min, b.d_max)[m]
+        return m
 
     # -- solve: torques for the current state ----------------------------------------------------
     def torque(self, q: np.ndarray, qd: np.ndarray, gravity: np.ndarray) -> np.ndarray:

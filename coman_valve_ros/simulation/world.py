@@ -365,6 +365,16 @@ class ComanWorld:
         self._sync_gains()
         return rep
 
+    def hold_compliant(self, k_hold: float, d_hold: float, mask: np.ndarray | None = None) -> np.ndarray:
+        """Controller watchdog: hold the commanded impedance joints (or ``mask``, TORQUE_JOINTS order) where
+        they are measured now, compliantly (see JointImpedanceController.compliant_hold; gravity stays
+        compensated). The SoftHands keep their closure. Returns the measured q [rad] (TORQUE_JOINTS order)."""
+        st = pb.getJointStates(self.robot, self.tq_ids, physicsClientId=self.cid)
+        q = np.array([s[0] for s in st])
+        self.controller.compliant_hold(q, k_hold, d_hold, mask)
+        self._sync_gains()
+        return q
+
     def set_hands(self, left: float, right: float, max_grip_force: float = 0.0) -> None:
         """SoftHand closure set-points [0..1] and grip force bound [N] (<= 0: default)."""
         for side, v in (('left', left), ('right', right)):
