@@ -422,9 +422,10 @@ class RealizedStiffnessQP:
     """The realized-stiffness fit of :func:`joint_stiffness_realized` for both arms as one persistent,
     warm-started ProxQP problem (block diagonal, box constraints) - the fast path of the 1 kHz cycle.
 
-    Each :meth:`solve` runs ``iterations`` Gauss-Newton steps starting from the better of the previous
-    cycle's solution and the paper's Eq. (1) solution (a real-time iteration: as the configuration changes
-    slowly between cycles, the solution keeps tracking the optimum).
+    Each :meth:`solve` runs ``iterations`` Gauss-Newton steps from the previous cycle's solution (a real-time
+    iteration: as the configuration changes slowly between cycles, the solution keeps tracking the optimum).
+    On the first call, after :meth:`reset` and every ``paper_check_every`` calls it starts from the better of
+    that and the paper's Eq. (1) solution, so it cannot drift into something worse than the paper's mapping.
 
     Args:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
@@ -432,7 +433,7 @@ class RealizedStiffnessQP:
     """
 
     def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
-                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6) -> None:
+                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6, paper_check_every: int = 10) -> None:
         import proxsuite
 
         self.lo, self.hi = _bounds(k_min, k_max)
@@ -453,12 +454,15 @@ class RealizedStiffnessQP:
         self._initialised = False
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
         self._c_prev: np.ndarray | None = None
+        self._calls = 0
+        self.paper_check_every = int(paper_check_every)
         self._arm_idx = np.arange(n_arms)
         self.last_status = None
 
     def reset(self) -> None:
-        """Forget the previous solution (e.g. after a jump in configuration)."""
+        """Forget the previous solution (e.g. after a jump in configuration or a profile change)."""
         self._c_prev = None
+        self._calls = 0
 
     def solve(self, J: np.ndarray, K_d: np.ndarray, k_paper: np.ndarray | None = None,
               iterations: int | None = None) -> np.ndarray:
@@ -474,18 +478,27 @@ class RealizedStiffnessQP:
         nrm2 = np.einsum('nij,nij->n', K, K)
         if k_paper is None:
             k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
-        c_paper = 1.0 / k_paper
-        # Start from the better of the previous solution and the paper's (one batched inverse).
-        cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
         JT = J.transpose(0, 2, 1)
-        Kc_all = _inv((J * cands[..., None, :]) @ JT)
-        dK = Kc_all - K
-        f_all = np.einsum('...ij,...ij->...', dK, dK) / nrm2
-        if not np.isfinite(f_all).all():
-            f_all = np.where(np.isfinite(f_all), f_all, np.inf)
-        best = f_all.argmin(axis=0)
-        idx = self._arm_idx
-        c, f, Kc = cands[best, idx], f_all[best, idx], Kc_all[best, idx]
+        self._calls += 1
+        check = self._c_prev is None or self._calls % self.paper_check_every == 0
+        if not check:  # continue from the previous solution (the configuration moved little)
+            c = self._c_prev
+            Kc = _inv((J * c[:, None, :]) @ JT)
+            dK = Kc - K
+            f = np.einsum('nij,nij->n', dK, dK) / nrm2
+            check = not np.isfinite(f).all()
+        if check:
+            # Start from the better of the previous solution and the paper's (one batched inverse).
+            c_paper = 1.0 / k_paper
+            cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
+            Kc_all = _inv((J * cands[..., None, :]) @ JT)
+            dK = Kc_all - K
+            f_all = np.einsum('...ij,...ij->...', dK, dK) / nrm2
+            if not np.isfinite(f_all).all():
+                f_all = np.where(np.isfinite(f_all), f_all, np.inf)
+            best = f_all.argmin(axis=0)
+            idx = self._arm_idx
+            c, f, Kc = cands[best, idx], f_all[best, idx], Kc_all[best, idx]
         qp = self._qp
         cs = self.c_scale
         for _ in range(self.iterations if iterations is None else iterations):
@@ -655,6 +668,7 @@ class ImpedancePlanner:
         lc[0, 2, 1], lc[0, 1, 2], lc[1, 0, 2], lc[1, 2, 0], lc[2, 1, 0], lc[2, 0, 1] = 1, -1, 1, -1, 1, -1
         self._lc = lc
         self._qp: RealizedStiffnessQP | None = None
+        self._last_rotate: bool | None = None
 
     def _profile(self, kd: np.ndarray) -> tuple:
         """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], sqrt(kd), outer
@@ -733,7 +747,11 @@ class ImpedancePlanner:
         # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
         k = np.einsum('nai,na,nai->ni', Jf, kd, Jf).clip(self.k_lo, self.k_hi)
         if mapping == 'realized':
-            k = self._realized_qp().solve(Jf, K_des, k)
+            qp = self._realized_qp()
+            if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
+                qp.reset()
+            k = qp.solve(Jf, K_des, k)
+        self._last_rotate = rotate
         # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
         # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L.
         S, W = _eigh(Jf @ _solve(kin.arm_mass_matrices(), JfT) * sq2)

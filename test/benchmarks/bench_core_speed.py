@@ -37,15 +37,24 @@ def run(mapping: str, phase: str, cycles: int, seed: int = 0) -> dict:
     wrench = {a: np.array([1.0, -2.0, -5.0, 0.1, 0.0, 0.2]) for a in ARMS}
     planner.reset_adaptation()
     times = np.empty(cycles)
+    cpu = np.empty(cycles)
     for i in range(cycles):
         q[:31] += rng.normal(scale=2e-4, size=31)          # ~0.2 rad/s of joint motion at 1 kHz
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter()
         planner.cycle((joint_names, q), phase, desired, wrench)
         times[i] = time.perf_counter() - t0
+        cpu[i] = (time.thread_time_ns() - c0) * 1e-9
     t = times[cycles // 10:] * 1e6                           # drop warm-up
-    return {'mapping': mapping, 'phase': phase, 'cycles': int(t.size), 'median_us': round(float(np.median(t)), 1),
-            'p99_us': round(float(np.percentile(t, 99)), 1), 'mean_us': round(float(t.mean()), 1),
-            'min_us': round(float(t.min()), 1)}
+    c = cpu[cycles // 10:] * 1e6
+
+    def r(x: float) -> float:
+        return round(float(x), 1)
+    # wall clock = what a 1 kHz loop sees; thread CPU time excludes preemption by other processes on a busy
+    # machine (both reported so a loaded host does not hide or fake the cost of the code itself).
+    return {'mapping': mapping, 'phase': phase, 'cycles': int(t.size), 'median_us': r(np.median(t)),
+            'p99_us': r(np.percentile(t, 99)), 'mean_us': r(t.mean()), 'min_us': r(t.min()),
+            'cpu_median_us': r(np.median(c)), 'cpu_p99_us': r(np.percentile(c, 99))}
 
 
 def main() -> None:
