@@ -227,3 +227,14 @@ def test_planner_cycle_both_arms(kin, mapping):
     names_ = list(kin.joint_names)
     out2 = planner.cycle((names_, np.array([q.get(n, 0.0) for n in names_])), 'reach')
     assert out2.arm('left')['frame'] == 'torso'
+
+
+@pytest.mark.parametrize('mapping', ['paper', 'realized'])
+def test_planner_at_the_zero_configuration_is_finite_and_bounded(kin, mapping):
+    """Arms hanging straight (near the stretched-arm singularity, how the sim starts): finite, bounded output."""
+    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping))
+    out = planner.cycle({n: 0.0 for n in kin.joint_names}, 'hold',
+                        wrenches={a: np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0]) for a in ARMS})
+    for arr in (out.K_joint, out.D_joint, out.K_realized, out.D_desired, out.fit_error):
+        assert np.all(np.isfinite(arr))
+    assert np.all(out.K_joint <= 1000.0 + 1e-9) and np.all(out.D_joint <= planner.config.d_max)

@@ -172,7 +172,7 @@ class StiffnessUpdateLaw:
 
 
 # ======================================================================================= Eqs. (7)-(8)
-def cartesian_inertia(J: np.ndarray, M: np.ndarray) -> np.ndarray:
+def cartesian_inertia(J: np.ndarray, M: np.ndarray, arm: str = '') -> np.ndarray:
     """Cartesian inertia ``Lambda = (J M^-1 J^T)^-1`` [kg | kg m^2] of ``J [..., 6, n]``, ``M [..., n, n]``.
 
     Raises SingularConfiguration when J M^-1 J^T is singular (arm at a kinematic singularity).
@@ -180,11 +180,11 @@ def cartesian_inertia(J: np.ndarray, M: np.ndarray) -> np.ndarray:
     C = J @ np.linalg.solve(M, np.swapaxes(J, -1, -2))
     s = np.linalg.eigvalsh(C)
     if np.any(s[..., 0] <= 1e-12 * np.maximum(s[..., -1], 1e-300)):
-        raise SingularConfiguration('?', float(np.min(s[..., 0])), 'J M^-1 J^T is singular')
+        raise SingularConfiguration(arm, float(np.min(s[..., 0])), 'J M^-1 J^T is singular')
     return np.linalg.inv(C)
 
 
-def double_diagonalization(K_d: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def double_diagonalization(K_d: np.ndarray, Lambda: np.ndarray, arm: str = '') -> tuple[np.ndarray, np.ndarray]:
     """Eq. (7): ``K_d = Q B Q^T`` with ``Lambda = Q Q^T`` (Albu-Schaeffer et al. 2007, ref. [26]).
 
     Q is non-singular, B diagonal (the squared natural frequencies [1/s^2] of the decoupled modes).
@@ -197,7 +197,7 @@ def double_diagonalization(K_d: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndar
     try:
         L = np.linalg.cholesky(Lambda)
     except np.linalg.LinAlgError as exc:
-        raise SingularConfiguration('?', 0.0, 'Cartesian inertia is not positive definite') from exc
+        raise SingularConfiguration(arm, 0.0, 'Cartesian inertia is not positive definite') from exc
     Li = np.linalg.inv(L)
     B, V = np.linalg.eigh(Li @ K @ np.swapaxes(Li, -1, -2))
     if np.any(B < 0.0):
@@ -311,7 +311,7 @@ def realized_stiffness(J: np.ndarray, K_J: np.ndarray, wrench: np.ndarray | None
         C = J @ np.linalg.solve(K, np.swapaxes(J, -1, -2))
         return np.linalg.inv(C)
     except np.linalg.LinAlgError as exc:
-        raise SingularConfiguration('?', 0.0, 'J (K_J - K_g)^-1 J^T is singular') from exc
+        raise SingularConfiguration('', 0.0, 'J (K_J - K_g)^-1 J^T is singular') from exc
 
 
 def stiffness_fit_error(K_real: np.ndarray, K_des: np.ndarray) -> np.ndarray:
