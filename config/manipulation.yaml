@@ -16,7 +16,7 @@ manipulation_node:
     grasp_closure: 1.0                  # SoftHand synergy set-point when grasping [0..1]
     grip_force: 0.0                     # SoftHand grip force bound [N]; <= 0 = simulator default
     rotate_speed: 0.5                   # mean valve angular speed of Rotate [rad/s]
-    rotate_settle: 0.5                  # Rotate: hold at the arc end before rotated [s]
+    rotate_settle: 1.0                  # Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]
     open_duration: 0.8                  # Release: SoftHand opening ramp [s]
     release_settle: 0.3                 # Release: wait after opening [s]
     disengage_retreat: 0.12             # Disengage: retreat from the rim along -approach [m]
@@ -24,5 +24,7 @@ manipulation_node:
     arc_centering: 0.5                  # grasp points moved back by this fraction of the planned rotation (0.5 = arc centred on 3/9 o'clock, 0 = start there) [-]
     approach_closure: 0.15              # SoftHand pre-shape during Reach and the Grasp approach [0..1]
     reach_standoff: 0.08                # Reach passes this far behind the pre-grasp pose first [m]
-    grasp_squeeze: 0.0                  # grasp set-point beyond the rim centre line along the approach [m]
+    grasp_squeeze: -0.008               # approach end beyond the rim centre line along hand z [m] (< 0: stop short, the closing fingers pull the hand on)
+    grasp_pitch: 0.17                   # hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch range on the Rotate arc [rad]
+    null_gain: 0.5                      # CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]
     max_valve_radius: 0.3               # valve data with a larger radius is rejected [m]

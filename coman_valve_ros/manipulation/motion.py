@@ -118,7 +118,8 @@ class MotionConfig:
     ``pregrasp_offset`` pre-grasp standoff along -approach [m]; ``approach_duration`` [s]; ``close_duration``
     [s]; ``grasp_settle`` [s]; ``grasp_closure`` synergy when grasped [0..1]; ``rotate_speed`` mean valve speed
     [rad/s]; ``rotate_settle`` [s]; ``open_duration`` [s]; ``release_settle`` [s]; ``disengage_retreat``
-    retreat along -approach [m]; ``clik_gain`` task-error gain [1/s]; ``grasp_squeeze`` how far past the rim
+    retreat along -approach [m]; ``clik_gain`` task-error gain [1/s]; ``null_gain`` [rad^2/s] and
+    ``null_max`` [rad/s]: Chan & Dubey joint-limit gradient gain and clamp of its null-space velocity; ``grasp_squeeze`` how far past the rim
     centre line the grasp set-point sits along the approach [m] (pre-load toward the valve, paper Fig. 5.2);
     Reach first bends an elbow straighter than ``min_elbow_bend`` [rad] to ``preshape_elbow`` [rad] in
     ``preshape_duration`` [s] (joint space: CLIK cannot leave the stretched-arm singularity along the arm);
@@ -126,7 +127,10 @@ class MotionConfig:
     not splayed, tips not yet curled in: the narrowest envelope that still clears the rim tube);
     ``start_from_measured``: Rotate, Release and Disengage start from the measured arm pose (no pre-load);
     ``reach_standoff`` [m] Reach passes through the pre-grasp pose moved this much further back first;
-    ``arc_centering`` [-] fraction of the planned rotation the grasp points are moved back (0.5 = centred arc).
+    ``arc_centering`` [-] fraction of the planned rotation the grasp points are moved back (0.5 = centred arc);
+    ``grasp_pitch`` [rad] hand tilt about its y axis at the grasp (see :func:`plan_grasp_geometry`);
+    ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
+    arm, so the impedance does not fight the hand being dragged onto the rim.
     """
 
     reach_speed: float = 0.12
@@ -137,16 +141,20 @@ class MotionConfig:
     grasp_settle: float = 0.5
     grasp_closure: float = 1.0
     rotate_speed: float = 0.5
-    rotate_settle: float = 0.5
+    rotate_settle: float = 1.0
     open_duration: float = 0.8
     release_settle: float = 0.3
     disengage_retreat: float = 0.12
     clik_gain: float = 20.0
-    grasp_squeeze: float = 0.0
+    null_gain: float = 0.5
+    null_max: float = 0.5
+    grasp_squeeze: float = -0.008
     min_elbow_bend: float = 0.3
     preshape_elbow: float = -0.6
     preshape_duration: float = 1.0
     arc_centering: float = 0.5
+    grasp_pitch: float = 0.17
+    follow_while_closing: bool = True
     approach_closure: float = 0.15
     start_from_measured: bool = True
     reach_standoff: float = 0.08
@@ -163,6 +171,8 @@ class Segment:
     progress: Callable[[float], float] = field(default=lambda t: 0.0)
     #: joint-space segment: ``joint(t) -> (q [14] [rad], qd [14] [rad/s])`` replaces CLIK (``sampler`` = its FK)
     joint: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
+    #: the set-point follows the measured arm (when :meth:`PhaseMotion.step` is given it)
+    follow: bool = False
 
 
 @dataclass(frozen=True)
@@ -223,11 +233,19 @@ class PhaseMotion:
         seg, tl, _ = self._locate(t)
         return dict(seg.sampler(tl)), seg.closure(tl), float(seg.progress(tl))
 
-    def step(self, t: float) -> ArmSetpoint:
-        """Advance CLIK to phase time ``t`` [s] (first call: integrate nothing) and return the set-point."""
+    def step(self, t: float, q_meas: np.ndarray | None = None) -> ArmSetpoint:
+        """Advance CLIK to phase time ``t`` [s] (first call: integrate nothing) and return the set-point.
+        ``q_meas`` [14] [rad]: the measured arm, used by ``follow`` segments."""
         seg, tl, _ = self._locate(t)
         dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
         self._t_last = t
+        if seg.follow and q_meas is not None and np.all(np.isfinite(q_meas)):
+            q = np.asarray(q_meas, float).copy()
+            self._q = {'left': q[:7].copy(), 'right': q[7:].copy()}
+            P, Rs, _ = self._fk_both(q)
+            self.final = {a: (P[k].copy(), Rs[k].copy()) for k, a in enumerate(ARMS)}
+            return ArmSetpoint(q, np.zeros(14), homogeneous(P[0], Rs[0]), homogeneous(P[1], Rs[1]),
+                               seg.closure(tl), float(seg.progress(tl)))
         if seg.joint is not None:
             q, qd = seg.joint(tl)
             self._q = {'left': q[:7].copy(), 'right': q[7:].copy()}
@@ -252,6 +270,12 @@ class PhaseMotion:
         qd = np.concatenate((qdot['left'], qdot['right']))
         return ArmSetpoint(q, qd, homogeneous(*tgt['left'][:2]), homogeneous(*tgt['right'][:2]), closure,
                            progress)
+
+    def _fk_both(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        kin = self._clik.kin
+        kin.set_arm_q('left', q[:7])
+        kin.set_arm_q('right', q[7:])
+        return kin.hands()
 
     def done(self, t: float) -> bool:
         """True once phase time ``t`` [s] passed the end of the timeline."""
@@ -319,9 +343,11 @@ class MotionPlanner:
     def __init__(self, config: MotionConfig | None = None, kin: DualArmKinematics | None = None) -> None:
         self.config = config if config is not None else MotionConfig()
         self.kin = kin if kin is not None else DualArmKinematics.from_urdf()
-        self.clik = DualArmClik(self.kin, ClikGains(k_pos=self.config.clik_gain, k_rot=self.config.clik_gain))
+        self.clik = DualArmClik(self.kin, ClikGains(k_pos=self.config.clik_gain, k_rot=self.config.clik_gain,
+                                                    k_null=self.config.null_gain, null_max=self.config.null_max))
         self.arm_joint_names = ARM_JOINT_NAMES
         self.hand_goal: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+        self._last_motion: PhaseMotion | None = None
         self.geometry: GraspGeometry | None = None
         self.valve: ValveEstimate | None = None
 
@@ -353,6 +379,8 @@ class MotionPlanner:
              closure: tuple[float, float] = (0.0, 0.0)) -> PhaseMotion:
         """The :class:`PhaseMotion` for ``motion`` (a motion state), starting from the set-point ``q_d`` [14]
         when one is in force, else from the measured ``q_meas`` [14]. Raises :class:`MotionPlanningError`."""
+        if self._last_motion is not None:          # where the last motion ended (follow segments update it)
+            self.hand_goal = self._last_motion.final
         q0 = q_d if q_d is not None else q_meas
         if q0 is None or not np.all(np.isfinite(q0)):
             raise MotionPlanningError(motion, 'no valid joint configuration to start from')
@@ -398,13 +426,16 @@ class MotionPlanner:
             g = self._squeezed(geo.grasp)
             closed = (c.grasp_closure, c.grasp_closure)
             pre = (c.approach_closure, c.approach_closure)
+            # While the fingers close they drag the hand onto the rim tube (about 1 cm): the set-point follows
+            # the measured arm (``follow``) so the arm spring does not fight the grasp being formed.
+            follow = c.follow_while_closing
             segs = [self._quintic(start, g, c.approach_duration, pre),
                     Segment(c.close_duration, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
                             lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
-                                       _ramp(pre[1], closed[1], c.close_duration)(t)))]
+                                       _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
             if c.grasp_settle > 0:
                 segs.append(Segment(c.grasp_settle, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
-                                    lambda t: closed))
+                                    lambda t: closed, follow=follow))
         elif motion == State.ROTATING:
             if self.valve is None:
                 raise MotionPlanningError(motion, 'no valve estimate from the reach')
@@ -436,12 +467,14 @@ class MotionPlanner:
         else:
             raise MotionPlanningError(motion, 'not a motion state')
         pm = PhaseMotion(motion, segs, q0, self.clik)
+        self._last_motion = pm
         self.hand_goal = pm.final
         return pm
 
     def abandon(self, q_hold: np.ndarray | None) -> None:
         """A motion was halted: the next primitive starts from the held pose (re-read from ``q_hold``)."""
         self.hand_goal = self._fk(q_hold) if q_hold is not None else None
+        self._last_motion = None
 
     # ------------------------------------------------------------------------------------- helpers
     def _ready_posture(self, q14: np.ndarray) -> np.ndarray | None:
@@ -505,7 +538,8 @@ class MotionPlanner:
 
     def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float) -> GraspGeometry:
         """Grasp, pre-grasp poses on the rim for both hands (delegates to the control core's grasp planner)."""
-        return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering)
+        return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering,
+                                   self.config.grasp_pitch)
 
 
 class _RigidArc:
@@ -533,13 +567,16 @@ class _RigidArc:
 
 
 def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offset: float,
-                        arc_centering: float = 0.5) -> GraspGeometry:
+                        arc_centering: float = 0.5, grasp_pitch: float = 0.0) -> GraspGeometry:
     """Grasp and pre-grasp poses of both hands from the control core's grasp planner
     (:func:`coman_valve_ros.core.grasp_planner.plan_grasps`: rim points at the robot's left/right, hand z into
     the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back about the
     valve axis by ``arc_centering`` x ``rotate_angle`` [rad] so that the Rotate arc is centred on the 3 and
     9 o'clock points (0 = start there as the core plans). Centred, a 90 deg turn stays within COMAN's wrist
     and shoulder ranges; starting at 3/9 o'clock it does not (measured with the core's reachability check).
+    ``grasp_pitch`` [rad] tilts each hand about its own y axis (mirrored: +left, -right) so that the wrist
+    pitch joint Wrj1 (+-0.52 rad), which a 90 deg turn sweeps over ~1 rad, starts away from its limit; the rim
+    tangent stays within cos(pitch) of hand x (the SoftHand captures up to 45 deg).
     """
     try:
         plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
@@ -548,8 +585,11 @@ def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offs
     shift = -arc_centering * rotate_angle
     Rs = axis_angle_matrix(valve.R[:, 2], shift)
 
-    def turn(pose: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        return valve.center + Rs @ (pose[0] - valve.center), Rs @ pose[1]
+    def turn(pose: tuple[np.ndarray, np.ndarray], arm: str) -> tuple[np.ndarray, np.ndarray]:
+        tilt = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), grasp_pitch if arm == 'left' else -grasp_pitch)
+        return valve.center + Rs @ (pose[0] - valve.center), Rs @ pose[1] @ tilt
 
-    return GraspGeometry({a: turn(plan.arm(a).pregrasp) for a in ARMS}, {a: turn(plan.arm(a).grasp) for a in ARMS},
-                         {a: plan.arm(a).rim_angle + shift for a in ARMS})
+    grasp = {a: turn(plan.arm(a).grasp, a) for a in ARMS}
+    # Pre-grasp straight back along the (tilted) approach axis, so the approach is a pure z motion.
+    pre = {a: (grasp[a][0] - pregrasp_offset * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
+    return GraspGeometry(pre, grasp, {a: plan.arm(a).rim_angle + shift for a in ARMS})

@@ -60,7 +60,7 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'grasp_closure': (1.0, 'SoftHand synergy set-point when grasping [0..1]', (0.0, 1.0)),
     'grip_force': (0.0, 'SoftHand grip force bound [N]; <= 0 = simulator default', (-1.0, 500.0)),
     'rotate_speed': (0.5, 'mean valve angular speed of Rotate [rad/s]', (0.01, 3.0)),
-    'rotate_settle': (0.5, 'Rotate: hold at the arc end before rotated [s]', (0.0, 10.0)),
+    'rotate_settle': (1.0, 'Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]', (0.0, 10.0)),
     'open_duration': (0.8, 'Release: SoftHand opening ramp [s]', (0.05, 10.0)),
     'release_settle': (0.3, 'Release: wait after opening [s]', (0.0, 10.0)),
     'disengage_retreat': (0.12, 'Disengage: retreat from the rim along -approach [m]', (0.0, 0.5)),
@@ -69,7 +69,11 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
                       'centred on 3/9 o\'clock, 0 = start there) [-]', (-1.0, 1.0)),
     'approach_closure': (0.15, 'SoftHand pre-shape during Reach and the Grasp approach [0..1]', (0.0, 0.55)),
     'reach_standoff': (0.08, 'Reach passes this far behind the pre-grasp pose first [m]', (0.0, 0.3)),
-    'grasp_squeeze': (0.0, 'grasp set-point beyond the rim centre line along the approach [m]', (-0.05, 0.05)),
+    'grasp_squeeze': (-0.008, 'approach end beyond the rim centre line along hand z [m] (< 0: stop short, '
+                      'the closing fingers pull the hand on)', (-0.02, 0.02)),
+    'grasp_pitch': (0.17, 'hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch '
+                    'range on the Rotate arc [rad]', (-0.5, 0.5)),
+    'null_gain': (0.5, 'CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]', (0.0, 50.0)),
     'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
 }
 
@@ -126,7 +130,8 @@ class ManipulationNode(Node):
             rotate_speed=p['rotate_speed'], rotate_settle=p['rotate_settle'], open_duration=p['open_duration'],
             release_settle=p['release_settle'], disengage_retreat=p['disengage_retreat'],
             clik_gain=p['clik_gain'], arc_centering=p['arc_centering'], approach_closure=p['approach_closure'],
-            reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'])
+            reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'], grasp_pitch=p['grasp_pitch'],
+            null_gain=p['null_gain'])
 
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
@@ -228,7 +233,7 @@ class ManipulationNode(Node):
             t = self._now() - self._motion_t0
             motion = self._motion
             try:
-                sp = motion.step(t)
+                sp = motion.step(t, self._q_meas)
             except MotionPlanningError as exc:
                 fail = self._sm.motion_failed(motion.state, f'{motion.state.value} failed: {exc}')
                 self._halt()
