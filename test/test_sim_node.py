@@ -86,7 +86,9 @@ def test_alone_free_runs_and_publishes_contract(ros):
 
 
 def test_bad_commands_rejected_last_good_kept(ros):
-    sim = _sim(ros)
+    # Rejected commands do not feed the controller watchdog (test_sim_watchdog.py): it would soon replace the
+    # last good command by its compliant hold; here only the rejection is under test.
+    sim = _sim(ros, **{'watchdog.command_timeout': 0.0})
     node = ros.make_node('bad_cmd_sender')
     pub = node.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
     ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'matched')
