@@ -238,3 +238,15 @@ def test_planner_at_the_zero_configuration_is_finite_and_bounded(kin, mapping):
     for arr in (out.K_joint, out.D_joint, out.K_realized, out.D_desired, out.fit_error):
         assert np.all(np.isfinite(arr))
     assert np.all(out.K_joint <= 1000.0 + 1e-9) and np.all(out.D_joint <= planner.config.d_max)
+
+
+@pytest.mark.filterwarnings('ignore::RuntimeWarning')  # LAPACK on NaN input, before the check names the culprit
+def test_planner_rejects_non_finite_targets_and_wrenches(kin):
+    planner = ImpedancePlanner(kin)
+    p, R, _ = kin.hands()
+    bad = {'left': (np.array([np.nan, 0.0, 0.0]), R[0]), 'right': (p[1], R[1])}
+    for phase in ('reach', 'rotate'):
+        with pytest.raises(NonFiniteInput):
+            planner.cycle(None, phase, bad)
+    with pytest.raises(NonFiniteInput):
+        planner.cycle(None, 'reach', wrenches={'left': np.full(6, np.inf), 'right': np.zeros(6)})

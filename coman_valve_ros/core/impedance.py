@@ -17,6 +17,7 @@ Sections (grep for them):
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -162,9 +163,10 @@ class StiffnessUpdateLaw:
 
     def update(self, e_left: float, e_right: float) -> float:
         """One iteration with the hands' x errors ``x_d - x_m`` [m] (signed or absolute). Returns k_x [N/m]."""
-        if not (np.isfinite(e_left) and np.isfinite(e_right)):
+        e_l, e_r = float(e_left), float(e_right)
+        if not (math.isfinite(e_l) and math.isfinite(e_r)):
             raise NonFiniteInput('update-law errors', (e_left, e_right))
-        self.e_x = max(abs(float(e_left)), abs(float(e_right)))
+        self.e_x = max(abs(e_l), abs(e_r))
         self.adapting = self.e_x > self.eps_x and self.k_x < self.k_max
         if self.adapting:
             self.k_x = min(self.k_x + self.c_x * self.e_x, self.k_max)
@@ -666,7 +668,7 @@ class ImpedancePlanner:
         # Levi-Civita tensor: skew(v) = einsum('k,kij->ij', v, _LC)
         lc = np.zeros((3, 3, 3))
         lc[0, 2, 1], lc[0, 1, 2], lc[1, 0, 2], lc[1, 2, 0], lc[2, 1, 0], lc[2, 0, 1] = 1, -1, 1, -1, 1, -1
-        self._lc = lc
+        self._lc9 = lc.reshape(3, 9)
         self._qp: RealizedStiffnessQP | None = None
         self._last_rotate: bool | None = None
 
@@ -679,6 +681,15 @@ class ImpedancePlanner:
         for a in out:  # shared by every ImpedanceCycle of this profile: read-only
             a.setflags(write=False)
         return out
+
+    @staticmethod
+    def _raise_non_finite(x_err: np.ndarray, wrenches: Mapping[str, np.ndarray] | None) -> None:
+        """Name the culprit of a non-finite cycle (inputs are checked only on this failure path)."""
+        if not np.isfinite(x_err).all():
+            raise NonFiniteInput('desired hand poses', x_err)
+        if wrenches is not None and not all(np.isfinite(np.asarray(w, dtype=float)).all() for w in wrenches.values()):
+            raise NonFiniteInput('wrenches', wrenches)
+        raise SingularConfiguration('both', 0.0, 'realized stiffness or damping undefined (singular)')
 
     def reset_adaptation(self) -> None:
         """Restart Eq. (6) at the Rotate profile's k_x."""
@@ -723,10 +734,8 @@ class ImpedancePlanner:
             dl, dr = desired['left'], desired['right']
             pd = np.array((dl[0], dr[0]), dtype=float)
             xd = np.array((dl[1], dr[1]), dtype=float)[:, :, 0]   # desired hand x axes
-            # Eq. (6) input: error along the desired hand x axis.
+            # Eq. (6) input: error along the desired hand x axis (NaN is caught by the law / the final check).
             x_err = np.einsum('ai,ai->a', xd, pd - p)
-            if not np.isfinite(x_err).all():
-                raise NonFiniteInput('desired hand poses', desired)
         RT = None
         if rotate:
             if adapt and desired is not None:
@@ -763,11 +772,10 @@ class ImpedancePlanner:
         # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
         if c.use_wrench and wrenches is not None:
             F = np.array((wrenches['left'], wrenches['right']), dtype=float).reshape(2, 2, 3)
-            if not np.isfinite(F).all():
-                raise NonFiniteInput('wrenches', wrenches)
             if RT is not None:  # into the hand frame like the Jacobian
                 F = F @ R                                          # rows: R^T f, R^T m
-            SZ = np.einsum('nsk,kij->nsij', F, self._lc) @ Jf[:, None, 3:, :]  # f x z_j, m x z_j
+            # skew(f), skew(m) as one product with the Levi-Civita tensor; then f x z_j, m x z_j
+            SZ = (F.reshape(4, 3) @ self._lc9).reshape(2, 2, 3, 3) @ Jf[:, None, 3:, :]
             A = JfT[:, :, :3] @ SZ[:, 0]                           # A_ij = f . (z_j x Jv_i)
             K_g = np.where(self._tril, A + JfT[:, :, 3:] @ SZ[:, 1], A.transpose(0, 2, 1))
             K_real = _inv(Jf @ _solve(k[:, :, None] * self._eye7 - K_g, JfT))
@@ -777,8 +785,8 @@ class ImpedancePlanner:
             K_real = _inv(Jf @ (JfT / k[:, :, None]))
         dK = K_real - K_des
         err = np.sqrt(np.einsum('nij,nij->n', dK, dK) / nrm2)
-        if not np.isfinite(err.sum() + d.sum()):  # NaN/inf anywhere propagates into the sum
-            raise SingularConfiguration('both', 0.0, 'realized stiffness or damping undefined (singular)')
+        if not math.isfinite(err.sum() + d.sum() + x_err.sum()):  # NaN/inf anywhere propagates into the sum
+            self._raise_non_finite(x_err, wrenches if c.use_wrench else None)
         law = self.update_law
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
                               law.e_x if rotate else 0.0, law.k_x, law.adapting if rotate else False)

@@ -164,6 +164,8 @@ class DualArmKinematics:
         for f in (names.FRAME_TORSO, *HAND_FRAMES.values()):
             if f not in self._fid:
                 raise ModelError(f'URDF lacks frame {f!r}')
+        self._fid_t = self._fid[names.FRAME_TORSO]
+        self._fid_lh, self._fid_rh = self._fid[HAND_FRAMES['left']], self._fid[HAND_FRAMES['right']]
         lo, hi = model.lowerPositionLimit, model.upperPositionLimit
         self.q = np.clip(np.zeros(model.nq), np.where(np.isfinite(lo), lo, -np.inf),
                          np.where(np.isfinite(hi), hi, np.inf))
@@ -314,19 +316,16 @@ class DualArmKinematics:
         """
         self._kin()
         d, m = self.data, self.model
-        t = d.oMf[self._fid[names.FRAME_TORSO]]
+        oMf = d.oMf
+        t = oMf[self._fid_t]
         RtT = t.rotation.T
-        fl, fr = self._fid[HAND_FRAMES['left']], self._fid[HAND_FRAMES['right']]
-        Ml, Mr = d.oMf[fl], d.oMf[fr]
-        P = np.empty((2, 3))
-        P[0], P[1] = Ml.translation, Mr.translation
-        Rw = np.empty((2, 3, 3))
-        Rw[0], Rw[1] = Ml.rotation, Mr.rotation
+        fl, fr = self._fid_lh, self._fid_rh
+        Ml, Mr = oMf[fl], oMf[fr]
         Jw = np.empty((2, 6, 7))
         Jw[0] = pin.getFrameJacobian(m, d, fl, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['left']]
         Jw[1] = pin.getFrameJacobian(m, d, fr, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['right']]
-        J = (RtT @ Jw.reshape(4, 3, 7)).reshape(2, 6, 7)
-        return (P - t.translation) @ RtT.T, RtT @ Rw, J
+        return ((np.array((Ml.translation, Mr.translation)) - t.translation) @ RtT.T,
+                RtT @ np.array((Ml.rotation, Mr.rotation)), (RtT @ Jw.reshape(4, 3, 7)).reshape(2, 6, 7))
 
     def camera_pose(self) -> Pose:
         """Link ``camera`` (optical frame: z forward, x right, y down) in torso: ``(p [m], R)``."""
