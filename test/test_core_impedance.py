@@ -250,3 +250,41 @@ def test_planner_rejects_non_finite_targets_and_wrenches(kin):
             planner.cycle(None, phase, bad)
     with pytest.raises(NonFiniteInput):
         planner.cycle(None, 'reach', wrenches={'left': np.full(6, np.inf), 'right': np.zeros(6)})
+
+
+def test_realized_stiffness_with_load_matches_the_loaded_spring_arm_equilibrium(kin):
+    """Physics check of the Chen & Kao term and its sign: a 7-DOF arm of joint springs K_J holding an external
+    wrench F (environment -> hand) in equilibrium; perturb F, solve the new equilibrium with the nonlinear FK,
+    and compare the measured compliance dx/dF with realized_stiffness(J, K_J, F)."""
+    ch = kin.chains['left']
+    q_s = np.array([-0.4, 0.3, 0.2, -1.2, 0.3, 0.2, 0.1])
+    K_J = np.array([60.0, 50.0, 40.0, 40.0, 20.0, 15.0, 15.0])
+    F = np.array([20.0, -10.0, -30.0, 2.0, 1.0, -1.5])
+    _, _, J0 = ch.fk(q_s)
+    q_rest = q_s - (J0.T @ F) / K_J                       # springs preloaded so q_s is the equilibrium
+
+    def equilibrium(Fe: np.ndarray) -> np.ndarray:        # solve J(q)^T Fe = K_J (q - q_rest)
+        q = q_s.copy()
+        for _ in range(8):
+            J = ch.fk(q)[2]
+            r = J.T @ Fe - K_J * (q - q_rest)
+            Jac = geometric_stiffness(J, Fe) - np.diag(K_J)   # d r / d q
+            q = q - np.linalg.solve(Jac, r)
+        return q
+
+    np.testing.assert_allclose(equilibrium(F), q_s, atol=1e-12)
+    C = np.zeros((6, 6))
+    h = 1e-3
+    for i in range(6):
+        dF = np.zeros(6)
+        dF[i] = h
+        pp, Rp, _ = ch.fk(equilibrium(F + dF))
+        pm, Rm, _ = ch.fk(equilibrium(F - dF))
+        C[:3, i] = (pp - pm) / (2 * h)
+        d = Rp @ Rm.T
+        C[3:, i] = np.array([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]]) / (4 * h)
+    K_num = np.linalg.inv(C)
+    scale = np.abs(K_num).max()
+    assert np.abs(realized_stiffness(J0, K_J, wrench=F) - K_num).max() / scale < 1e-5
+    assert np.abs(realized_stiffness(J0, K_J, wrench=-F) - K_num).max() / scale > 1e-2   # the sign matters
+    assert np.abs(realized_stiffness(J0, K_J) - K_num).max() / scale > 1e-2              # so does the load

@@ -267,8 +267,10 @@ def geometric_stiffness(J: np.ndarray, wrench: np.ndarray) -> np.ndarray:
 
     Args:
         J: ``[..., 6, n]`` Jacobian (any fixed frame); wrench: ``[..., 6]`` = ``[f; m]`` [N, Nm] in the same frame,
-            moment about the hand origin, defined so that the joint torques balancing it are ``tau = J^T F``
-            (the wrench the hand exerts on the environment = minus the external wrench on the hand).
+            moment about the hand origin: the EXTERNAL wrench the environment applies to the hand (the load the
+            joint springs hold: ``K_J (q - q0) = J^T F`` at equilibrium). With this sign
+            ``K_J = J^T K_c J + K_g`` gives the stiffness ``K_c = dF/dx`` felt by whoever displaces the hand
+            (checked against a quasi-static equilibrium of the loaded spring arm in the tests).
     Returns:
         ``[..., n, n]`` [Nm/rad].
     """
@@ -294,7 +296,8 @@ def realized_stiffness(J: np.ndarray, K_J: np.ndarray, wrench: np.ndarray | None
     Args:
         J: ``[..., m, n]`` Jacobian (m <= n) in the frame of the result.
         K_J: ``[..., n]`` diagonal or ``[..., n, n]`` joint stiffness [Nm/rad].
-        wrench: ``[..., 6]`` F (see :func:`geometric_stiffness`) [N, Nm], same frame as J (m = 6). None = no load.
+        wrench: ``[..., 6]`` F = external wrench on the hand (see :func:`geometric_stiffness`) [N, Nm], same frame
+            as J (m = 6). None = no load.
         dJ: optional ``[..., n, m, n]`` with ``dJ[..., j, :, :] = dJ/dq_j`` (overrides the revolute formula).
         K_g: optional precomputed geometric term ``[..., n, n]``.
     Returns:
@@ -711,8 +714,10 @@ class ImpedancePlanner:
                 path, e.g. straight from a JointState), or None (keep the kinematics' current state).
             phase: ArmTargets phase; 'rotate' uses the hand-frame profile with Eq. (6), others the fixed one.
             desired: desired hand poses ``{'left': (p_d, R_d), 'right': ...}`` in torso (needed for Eq. (6)).
-            wrenches: per arm F in torso at the hand origin [N, Nm], sign of :func:`geometric_stiffness`
-                (e.g. ``-kin.sensor_wrench_to_hand(arm, w)`` of the measured external wrench).
+            wrenches: per arm the external wrench ON the hand (environment -> hand), in torso at the hand origin
+                [N, Nm], as in :func:`geometric_stiffness`; from a forearm F/T reading that reports the force the
+                hand side exerts on the sensor: ``kin.sensor_wrench_to_hand(arm, w)`` (no sign change; the
+                hand's own weight is part of it unless compensated).
             mapping: override of ``config.mapping`` ('paper' | 'realized').
             adapt: run the update law this cycle (Rotate only).
         Raises:
