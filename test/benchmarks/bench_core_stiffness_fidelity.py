@@ -18,15 +18,47 @@ import json
 
 import numpy as np
 
-from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, K_ROTATE_DEFAULT, joint_stiffness_paper,
-                                            joint_stiffness_realized, realized_stiffness, rotate_jacobian,
-                                            stiffness_fit_error)
+from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, K_ROTATE_DEFAULT, RealizedStiffnessQP,
+                                            joint_stiffness_paper, joint_stiffness_realized, realized_stiffness,
+                                            rotate_jacobian, stiffness_fit_error)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
 
 def stats(x: np.ndarray) -> dict:
     return {'median': round(float(np.median(x)), 4), 'p10': round(float(np.percentile(x, 10)), 4),
             'p90': round(float(np.percentile(x, 90)), 4)}
+
+
+def realtime_tracking(kin: DualArmKinematics, rng: np.random.Generator, k_min: float, k_max: float,
+                      cycles: int = 2000, every: int = 100) -> dict:
+    """The planner's real-time variant (one warm-started Gauss-Newton QP per 1 kHz cycle) along a slow random
+    walk of both arms (about 0.3 rad/s per joint), against the converged fit every ``every`` cycles."""
+    K_d = np.diag(K_FIXED_DEFAULT)
+    qp = RealizedStiffnessQP(k_min, k_max, n_arms=2, iterations=1)
+    lims = [kin.joint_limits(a) for a in ARMS]
+    q = np.stack([lo + 0.5 * (hi - lo) for lo, hi in lims])
+    step = np.stack([0.0003 * (hi - lo) for lo, hi in lims])
+    ratios, e_rt_all, e_full_all, e_pap_all = [], [], [], []
+    for i in range(cycles):
+        q = np.clip(q + step * rng.normal(size=q.shape), [lo for lo, _ in lims], [hi for _, hi in lims])
+        J = np.stack([kin.chains[a].fk(q[n])[2] for n, a in enumerate(ARMS)])
+        k_rt = qp.solve(J, K_d)
+        if i % every == every - 1:
+            for n in range(2):
+                e_rt = float(stiffness_fit_error(realized_stiffness(J[n], k_rt[n]), K_d))
+                e_full = float(stiffness_fit_error(realized_stiffness(J[n], joint_stiffness_realized(
+                    J[n], K_d, k_min, k_max, iterations=30)), K_d))
+                e_pap = float(stiffness_fit_error(realized_stiffness(J[n], joint_stiffness_paper(
+                    J[n], K_d, k_min, k_max)), K_d))
+                ratios.append(e_rt / max(e_full, 1e-12))
+                e_rt_all.append(e_rt)
+                e_full_all.append(e_full)
+                e_pap_all.append(e_pap)
+    return {'cycles': cycles, 'samples': len(ratios),
+            'median_error_realtime': round(float(np.median(e_rt_all)), 4),
+            'median_error_converged': round(float(np.median(e_full_all)), 4),
+            'median_error_paper': round(float(np.median(e_pap_all)), 4),
+            'realtime_over_converged_ratio': stats(np.array(ratios))}
 
 
 def main() -> None:
@@ -67,6 +99,7 @@ def main() -> None:
             'median_improvement_factor': round(float(np.median(e_p / np.maximum(e_r, 1e-12))), 2),
             'translational_block_error_paper': stats(np.array(t_p)),
             'translational_block_error_realized': stats(np.array(t_r))}
+    out['realtime_iteration'] = realtime_tracking(kin, rng, args.k_min, args.k_max)
     e_p, e_r = np.concatenate(all_p), np.concatenate(all_r)
     frac = float(np.mean(e_r < e_p))
     out.update({'configs_total': int(e_p.size), 'median_error_paper': round(float(np.median(e_p)), 4),
