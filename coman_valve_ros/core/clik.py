@@ -196,7 +196,8 @@ class DualArmClik:
             q0: start configuration (see module doc).
             trajectory: object with ``sample(t) -> {'left': (p, R, v, w), 'right': ...}`` and ``duration`` [s]
                 (e.g. :class:`~coman_valve_ros.core.trajectories.ValveArc`, ``DualArmTrajectory``).
-            dt: integration step [s]; t_end: end time [s] (default duration + settle).
+            dt: integration step [s] (dt * k_pos and dt * k_rot must be < 1); t_end: end time [s]
+                (default duration + settle).
             settle: extra time [s] holding the final target so the CLIK error decays.
         Returns:
             :class:`JointTrajectory` with ``t [N]``, per arm ``q [N, 7]``, ``qd [N, 7]``, and the Cartesian
@@ -204,6 +205,8 @@ class DualArmClik:
         """
         if not dt > 0.0:
             raise ValueError(f'dt must be positive, got {dt!r}')
+        if dt * max(self.gains.k_pos, self.gains.k_rot) >= 1.0:  # discrete CLIK would overshoot / diverge
+            raise ValueError(f'dt * gain must be < 1 (dt={dt} s, k_pos={self.gains.k_pos}, k_rot={self.gains.k_rot})')
         t_end = trajectory.duration + settle if t_end is None else t_end
         ts = np.arange(0.0, t_end + 0.5 * dt, dt)
         first = trajectory.sample(0.0)
