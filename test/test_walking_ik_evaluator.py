@@ -56,6 +56,7 @@ def test_out_of_reach_and_partial_arcs_are_reported(kin):
     # far: out of reach; close: the right hand cannot follow the end of a 90 deg arc (measured: 5/6 of it)
     far, high = facing_valve([1.0, 0.0, 0.0], 0.0), facing_valve([0.3, 0.0, 0.0], 0.0)
     out = evaluator.evaluate_batch([far, high], math.pi / 2)
-    assert not out[0].feasible and 'pre-grasp' in out[0].reason and out[0].arc_fraction == 0.0
+    assert not out[0].feasible and 'target 1 beyond the stretched arm' in out[0].reason
+    assert out[0].arc_fraction == 0.0
     assert not out[1].feasible and 0.0 < out[1].arc_fraction < 1.0, out[1]
     assert set(TASK_TARGETS) == {'manipulation', 'core'}

@@ -117,6 +117,14 @@ class IkStanceEvaluator:
         self.config = config or IkEvaluatorConfig()
         self.task_targets = task_targets or manipulation_task_targets
         self.limits = {a: kin.joint_limits(a) for a in ARMS}
+        # Cheap pre-filter: a target farther from the shoulder than the stretched arm is out of reach.
+        self.shoulder: dict[str, np.ndarray] = {}
+        self.reach: dict[str, float] = {}
+        for arm in ARMS:
+            chain = kin.chains[arm]
+            self.shoulder[arm] = chain.pos0[0].copy()
+            links = [float(np.linalg.norm(v)) for v in chain.pos0[1:]] + [float(np.linalg.norm(chain.hand_pos))]
+            self.reach[arm] = sum(links) + 0.005
 
     def evaluate(self, valve: ValveEstimate, rotation_angle: float) -> CandidateEvaluation:
         return self.evaluate_batch([valve], rotation_angle)[0]
@@ -136,13 +144,20 @@ class IkStanceEvaluator:
         margin = np.full(n, np.inf)
         manip = np.full(n, np.inf)
         solutions: list[dict[str, list[np.ndarray]]] = [{a: [] for a in ARMS} for _ in range(n)]
+        for i in range(n):
+            for arm in ARMS:
+                far = [k for k, (p, _) in enumerate(targets[i][arm])
+                       if np.linalg.norm(p - self.shoulder[arm]) > self.reach[arm]]
+                if far and feasible[i]:
+                    feasible[i] = False
+                    reasons[i] = f'{arm} arm: target {far[0] + 1} beyond the stretched arm ({self.reach[arm]:.3f} m)'
         for a_idx, arm in enumerate(ARMS):
             lo, hi = self.limits[arm]
             m = len(targets[0][arm])
             q = np.broadcast_to(cfg.seed[arm], (n, 7)).copy()
             # The second arm is still solved where the first failed on the arc (partial arc share);
             # where the first could not even grasp the candidate is out.
-            alive = np.ones(n, bool) if a_idx == 0 else reached[:, 0] >= 2
+            alive = feasible.copy() if a_idx == 0 else (reached[:, 0] >= 2) & (feasible | (reached[:, 0] > 2))
             for k in range(m):
                 rows = np.nonzero(alive)[0]
                 if rows.size == 0:

@@ -22,7 +22,7 @@ with ``margin`` the smallest normalised joint-limit distance over every sample a
 **Search**: ``coordinate`` (default): sweep the distance grid at (s, psi) = (0, 0), then the lateral grid, then
 the heading grid at the best point, and repeat until nothing improves (cached, typically ~40 evaluations);
 ``grid``: every grid point (for benchmarks and checks). If the coordinate search finds nothing feasible it falls
-back to the full grid.
+back to the full grid (``exhaustive_fallback``; otherwise only when not even a partial stance was found).
 """
 from __future__ import annotations
 
@@ -115,7 +115,8 @@ class PlacementConfig:
     score weights/normaliser; search: 'coordinate' | 'grid'; max_rounds [-]: coordinate-search rounds;
     vertical_axis_deg [deg]: valve axes steeper than this use the bearing as approach direction;
     allow_partial: when no stance allows the whole rotation, return the one allowing the largest part of it
-    (:attr:`PlacementResult.feasible` is then False) instead of raising.
+    (:attr:`PlacementResult.feasible` is then False) instead of raising; exhaustive_fallback: when the
+    coordinate search finds no fully feasible stance, evaluate the whole grid (feasible stances can be isolated).
     """
 
     distance_min: float = 0.15
@@ -134,6 +135,7 @@ class PlacementConfig:
     max_rounds: int = 3
     vertical_axis_deg: float = 75.0
     allow_partial: bool = True
+    exhaustive_fallback: bool = True
 
     def grids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The distance [m], lateral [m] and heading [rad] grids (symmetric ones include 0)."""
@@ -318,7 +320,8 @@ def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
                 best = max(((key, c) for key, c in cache.items()), key=lambda kc: kc[1].score)[0]
             if best == previous:
                 break
-        if not any(c.score > -math.inf for c in cache.values()):
+        if not any(c.evaluation.feasible for c in cache.values()) and (
+                config.exhaustive_fallback or not any(c.score > -math.inf for c in cache.values())):
             full_grid()
     ranked = sorted(cache.values(), key=lambda c: c.score, reverse=True)
     feasible = [c for c in ranked if c.evaluation.feasible]

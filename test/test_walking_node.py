@@ -1,0 +1,205 @@
+"""walking_node with the simulator in-process (lockstep, no camera): flatWalk commands, rejections, stop, and
+the approach_valve action.
+
+Ground truth (robot and valve poses) is read from the in-process simulator object by the TEST only. In
+``test_approach_valve_with_ground_truth_valve_data`` the ValveData is published BY THE TEST from ground truth
+(a stand-in for perception, clearly not the perception node); test_walking_integration.py runs the real
+perception node instead.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from rclpy.action import ActionClient
+from rclpy.parameter import Parameter
+
+from coman_valve_msgs.action import ApproachValve
+from coman_valve_msgs.msg import FlatWalkCommand, ValveData, WalkingState
+from coman_valve_msgs.srv import ResetWorld
+from coman_valve_ros import names
+from coman_valve_ros.nodes.sim_node import SimNode
+from coman_valve_ros.nodes.walking_node import LATCHED, WalkingNode
+from coman_valve_ros.walking.placement import ValveEstimate
+
+TORSO_HEIGHT = 0.52 + 0.1666   # [m] torso origin above ground at zero waist joints (base 0.52 m + waist chain)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def truth_valve_in(sim: SimNode, link: str) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth (TEST ONLY): valve centre and rotation in the frame of robot link ``link``."""
+    p_l, R_l = sim.world.link_pose(link)
+    v = sim.world.valve
+    return R_l.T @ (v.position - p_l), R_l.T @ v.rotation
+
+
+def reset(ros, client, **fields) -> None:
+    req = ResetWorld.Request()
+    req.valve_pose.orientation.w = 1.0
+    req.spring_stiffness = req.viscous_damping = req.friction_torque = -1.0
+    for key, value in fields.items():
+        if key == 'valve_xy':
+            req.valve_pose.position.x, req.valve_pose.position.y = value
+        elif key == 'start':
+            req.robot_start.x, req.robot_start.y, req.robot_start.theta = value
+        else:
+            setattr(req, key, value)
+    res = ros.call_service(client, req, 10.0)
+    assert res.success, res.message
+
+
+@pytest.fixture
+def graph(ros):
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
+        Parameter('clock_mode', value='lockstep'), Parameter('camera_enabled', value=False)]))
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('walk_test_helper')
+    client = helper.create_client(ResetWorld, names.SIM_RESET)
+    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
+    states: list[WalkingState] = []
+    helper.create_subscription(WalkingState, names.WALK_STATE, states.append, LATCHED)
+    return sim, walking, helper, client, pub, states
+
+
+def command(pub, forward: float, lateral: float, rotate: float) -> None:
+    msg = FlatWalkCommand()
+    msg.forward, msg.lateral, msg.rotate = forward, lateral, rotate
+    pub.publish(msg)
+
+
+def wait_state(ros, states, state: str, after: int, timeout: float = 30.0) -> WalkingState:
+    ros.wait_until(lambda: any(s.state == state for s in states[after:]), timeout, f'walking state {state}')
+    return next(s for s in states[after:] if s.state == state)
+
+
+def test_walk_command_reaches_goal_and_odometry_matches_truth(ros, graph):
+    sim, walking, helper, client, pub, states = graph
+    reset(ros, client, remove_valve=True)
+    ros.wait_until(lambda: states and states[-1].state == 'idle', 10.0, 'initial latched state')
+    p0, R0 = sim.world.link_pose(names.FRAME_BASE)
+    n = len(states)
+    command(pub, 0.30, 0.10, 0.30)
+    done = wait_state(ros, states, 'done', n, 40.0)
+    p1, R1 = sim.world.link_pose(names.FRAME_BASE)
+    # the true base moved by the command, expressed in the start base frame
+    d = R0.T @ (p1 - p0)
+    assert d[0] == pytest.approx(0.30, abs=0.005) and d[1] == pytest.approx(0.10, abs=0.005)
+    assert yaw_of(R0.T @ R1) == pytest.approx(0.30, abs=0.006)
+    assert done.steps_taken == done.steps_planned >= 4          # 0.3 rad / 0.2 rad per step, 0.1/0.05 m lateral
+    odom = walking._executor.odom
+    assert (odom.x, odom.y) == pytest.approx((d[0], d[1]), abs=0.003)
+    walking_states = [s for s in states[n:] if s.state == 'walking']
+    assert walking_states and walking_states[0].steps_planned >= 4
+
+
+def test_bad_commands_rejected_and_stop_always_honoured(ros, graph):
+    sim, walking, helper, client, pub, states = graph
+    reset(ros, client, remove_valve=True)
+    ros.wait_until(lambda: bool(states), 10.0, 'latched state')
+    n = len(states)
+    command(pub, math.nan, 0.0, 0.0)
+    assert 'NaN' in wait_state(ros, states, 'rejected', n).reason
+    n = len(states)
+    command(pub, 50.0, 0.0, 0.0)
+    assert 'max_distance' in wait_state(ros, states, 'rejected', n).reason
+    # walk, then stop after two steps: the base stops and stays
+    n = len(states)
+    command(pub, 1.0, 0.0, 0.0)
+    ros.wait_until(lambda: any(s.state == 'walking' and s.steps_taken >= 2 for s in states[n:]), 30.0,
+                   'two steps')
+    command(pub, 0.0, 0.0, 0.0)
+    stopped = wait_state(ros, states, 'stopped', n)
+    assert stopped.reason == 'stop command'
+    ros.wait_until(lambda: not sim.world.walker.busy, 5.0, 'base standing')
+    p_stop, _ = sim.world.link_pose(names.FRAME_BASE)
+    t = sim.world.time
+    ros.wait_until(lambda: sim.world.time > t + 1.5, 20.0, '1.5 s of sim time')
+    p_later, _ = sim.world.link_pose(names.FRAME_BASE)
+    assert np.linalg.norm(p_later[:2] - p_stop[:2]) < 1e-6
+    assert 0.1 < p_stop[0] < 0.5                  # walked some, far from the 1 m goal
+
+
+class TruthValvePublisher:
+    """TEST STAND-IN FOR PERCEPTION: publishes ValveData computed from the simulator's ground truth."""
+
+    def __init__(self, helper, sim: SimNode, period: float = 0.2) -> None:
+        self.sim = sim
+        self.pub = helper.create_publisher(ValveData, names.VALVE_DATA, 10)
+        self.next_t = 0.0
+        self.period = period
+        helper.create_timer(0.01, self.tick)   # wall timer; publishes every `period` of sim time
+
+    def tick(self) -> None:
+        t = self.sim.world.time
+        if t < self.next_t or self.sim.world.valve is None:
+            return
+        self.next_t = t + self.period
+        p, R = truth_valve_in(self.sim, names.FRAME_TORSO)
+        msg = ValveData()
+        msg.header.frame_id = names.FRAME_TORSO
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int(round((t - int(t)) * 1e9)) % 1000000000
+        msg.center.position.x, msg.center.position.y, msg.center.position.z = (float(v) for v in p)
+        from coman_valve_ros.perception.geometry import rotation_to_quaternion
+        q = rotation_to_quaternion(R)
+        o = msg.center.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        msg.radius = float(self.sim.world.valve.params.radius)
+        msg.confidence = 1.0
+        msg.confirmed = True
+        self.pub.publish(msg)
+
+
+def run_approach(ros, helper, rotation: float, timeout_wall: float = 120.0):
+    client = ActionClient(helper, ApproachValve, names.WALK_APPROACH_VALVE)
+    ros.wait_until(lambda: client.server_is_ready(), 10.0, 'approach action server')
+    goal = ApproachValve.Goal()
+    goal.rotation_angle = rotation
+    feedback: list = []
+    future = client.send_goal_async(goal, feedback_callback=feedback.append)
+    ros.wait_until(future.done, 10.0, 'goal response')
+    handle = future.result()
+    assert handle.accepted
+    result_future = handle.get_result_async()
+    ros.wait_until(result_future.done, timeout_wall, 'approach result')
+    return result_future.result().result, feedback
+
+
+def placement_errors(sim: SimNode, walking: WalkingNode) -> tuple[float, float]:
+    """Ground truth (TEST ONLY): |valve centre - planned| in the base plane [m], heading error [rad]."""
+    planned = walking._approach.plan.valve_in_stance          # valve in the stance base frame, as planned
+    p, R = truth_valve_in(sim, names.FRAME_BASE)
+    pos = float(np.linalg.norm(p[:2] - planned.center[:2]))
+    axis_now, axis_plan = R[:, 2], planned.rotation[:, 2]
+    head = math.remainder(math.atan2(axis_now[1], axis_now[0]) - math.atan2(axis_plan[1], axis_plan[0]),
+                          2 * math.pi)
+    return pos, head
+
+
+def test_approach_valve_with_ground_truth_valve_data(ros, graph):
+    """ValveData here comes from ground truth, published by the test (not perception)."""
+    sim, walking, helper, client, pub, states = graph
+    bearing = math.radians(20.0)
+    # 1.5 m away, 20 deg off the robot's heading, valve facing the robot start; centre at torso height.
+    reset(ros, client, valve_xy=(1.5 * math.cos(bearing), 1.5 * math.sin(bearing)),
+          stand_height=TORSO_HEIGHT, seed=3)
+    TruthValvePublisher(helper, sim)
+    started = time.monotonic()
+    result, feedback = run_approach(ros, helper, math.pi / 2)
+    wall = time.monotonic() - started
+    pos_err, head_err = placement_errors(sim, walking)
+    print(f'approach: {result.message}; steps {result.steps_taken}, iterations {result.iterations}, '
+          f'truth error {pos_err * 1000:.1f} mm / {math.degrees(head_err):.2f} deg, wall {wall:.1f} s')
+    assert result.success, result.message
+    assert pos_err < 0.02 and abs(head_err) < math.radians(3.0)
+    assert result.steps_taken >= 10 and result.iterations >= 2
+    assert feedback and {f.feedback.phase for f in feedback} >= {'walking'}
+    # The 90 deg arc is IK-feasible from where the robot really stands (true valve in the true torso frame).
+    p, R = truth_valve_in(sim, names.FRAME_TORSO)
+    check = walking._evaluator.evaluate(ValveEstimate(p, R, sim.world.valve.params.radius), math.pi / 2)
+    assert check.feasible, check.reason
