@@ -22,7 +22,7 @@ impedance_planner_node:
     d_joint_max: 12.0                   # upper joint damping bound [Nm s/rad]
     max_modal_mass: 1000.0              # cap of the modal masses in Eq. (8) [kg]
     eps_x: 0.005                        # Eq. (6) dead band on e_x [m]
-    c_x: 50000.0                        # Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)
+    c_x: 100000.0                        # Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)
     k_x_max: 3000.0                     # Eq. (6) saturation of k_x_d [N/m]
     wrist_force_limit: 30.0             # fault above this wrist force along hand y or z [N]
     wrist_force_filter: 0.02            # low-pass time constant of the force check (after a 5-sample median) [s]

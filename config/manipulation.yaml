@@ -16,7 +16,7 @@ manipulation_node:
     grasp_closure: 1.0                  # SoftHand synergy set-point when grasping [0..1]
     grip_force: 0.0                     # SoftHand grip force bound [N]; <= 0 = simulator default
     rotate_speed: 0.5                   # mean valve angular speed of Rotate [rad/s]
-    rotate_settle: 1.0                  # Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]
+    rotate_settle: 2.0                  # Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]
     open_duration: 0.8                  # Release: SoftHand opening ramp [s]
     release_settle: 0.3                 # Release: wait after opening [s]
     disengage_retreat: 0.12             # Disengage: retreat from the rim along -approach [m]

@@ -122,7 +122,7 @@ class ImpedanceLoop:
     """Per-cycle impedance planning + safety for both arms (see module docstring)."""
 
     def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None,
-                 limits: SafetyLimits | None = None, c_x_per_second: float = 50000.0,
+                 limits: SafetyLimits | None = None, c_x_per_second: float = 100000.0,
                  target_timeout: float = 0.5) -> None:
         self.kin = kin
         self.config = config if config is not None else ImpedanceConfig(

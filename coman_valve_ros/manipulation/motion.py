@@ -141,7 +141,7 @@ class MotionConfig:
     grasp_settle: float = 0.5
     grasp_closure: float = 1.0
     rotate_speed: float = 0.5
-    rotate_settle: float = 1.0
+    rotate_settle: float = 2.0
     open_duration: float = 0.8
     release_settle: float = 0.3
     disengage_retreat: float = 0.12

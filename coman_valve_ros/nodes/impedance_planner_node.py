@@ -55,7 +55,7 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'd_joint_max': (12.0, 'upper joint damping bound [Nm s/rad]', (0.0, 500.0)),
     'max_modal_mass': (1000.0, 'cap of the modal masses in Eq. (8) [kg]', (0.01, 1e6)),
     'eps_x': (0.005, 'Eq. (6) dead band on e_x [m]', (0.0, 0.5)),
-    'c_x': (50000.0, 'Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)',
+    'c_x': (100000.0, 'Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)',
             (0.0, 1e7)),
     'k_x_max': (3000.0, 'Eq. (6) saturation of k_x_d [N/m]', (1.0, 1e5)),
     'wrist_force_limit': (30.0, 'fault above this wrist force along hand y or z [N]', (0.1, 1000.0)),

@@ -60,7 +60,7 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'grasp_closure': (1.0, 'SoftHand synergy set-point when grasping [0..1]', (0.0, 1.0)),
     'grip_force': (0.0, 'SoftHand grip force bound [N]; <= 0 = simulator default', (-1.0, 500.0)),
     'rotate_speed': (0.5, 'mean valve angular speed of Rotate [rad/s]', (0.01, 3.0)),
-    'rotate_settle': (1.0, 'Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]', (0.0, 10.0)),
+    'rotate_settle': (2.0, 'Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]', (0.0, 10.0)),
     'open_duration': (0.8, 'Release: SoftHand opening ramp [s]', (0.05, 10.0)),
     'release_settle': (0.3, 'Release: wait after opening [s]', (0.0, 10.0)),
     'disengage_retreat': (0.12, 'Disengage: retreat from the rim along -approach [m]', (0.0, 0.5)),
