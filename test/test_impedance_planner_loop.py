@@ -1,0 +1,113 @@
+"""ImpedanceLoop (the impedance planner node's cycle, pure): bounds, safety filter/latch, Eq. (6) rate."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
+                                                         SafetyLimits, TargetError, Targets)
+from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+Q0 = np.array([DEFAULT_POSTURE[j] for j in ARM_JOINTS])
+
+
+@pytest.fixture(scope='module')
+def kin() -> DualArmKinematics:
+    return DualArmKinematics.from_urdf()
+
+
+def targets(kin, phase: str, t: float, x_offset: float = 0.0, reset: bool = False) -> Targets:
+    des = {}
+    for k, a in enumerate(ARMS):
+        p, R, _ = kin.chains[a].fk(Q0[7 * k:7 * k + 7])
+        des[a] = (p + x_offset * R[:, 0], R)
+    return Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, phase, t, reset)
+
+
+def q_by() -> dict[str, float]:
+    return dict(zip(ARM_JOINTS, Q0))
+
+
+def sensor_force_for_hand_z(kin, arm: str, f_hand_z: float) -> np.ndarray:
+    """Sensor-frame wrench whose force is f_hand_z along the hand z axis (at the default posture)."""
+    kin.update(q_by())
+    _, Rs = kin.ft_sensor_pose(arm)
+    _, Rh = kin.hand_pose(arm)
+    f = Rs.T @ (Rh[:, 2] * f_hand_z)
+    return np.concatenate((f, np.zeros(3)))
+
+
+def test_target_validation(kin) -> None:
+    with pytest.raises(TargetError, match='14 arm joints'):
+        Targets.build(['LShSag'], [0.0], [0.0], {}, 'hold', 0.0)
+    with pytest.raises(TargetError, match='unknown phase'):
+        targets(kin, 'dance', 0.0)
+    with pytest.raises(TargetError, match='lengths'):
+        Targets.build(list(ARM_JOINTS), [0.0], [0.0] * 14, {}, 'hold', 0.0)
+    des = {a: (np.array([np.nan, 0, 0]), np.eye(3)) for a in ARMS}
+    with pytest.raises(TargetError, match='non-finite'):
+        Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, 'hold', 0.0)
+
+
+def test_nothing_before_targets_then_bounded_command(kin) -> None:
+    loop = ImpedanceLoop(kin)
+    assert loop.cycle(q_by(), 0.0)[0] is None
+    loop.set_targets(targets(kin, 'reach', 0.0))
+    cmd, trip = loop.cycle(q_by(), 0.005)
+    assert trip is None and cmd.phase == 'reach'
+    assert np.all(cmd.K >= np.tile(K_JOINT_MIN, 2) - 1e-9) and np.all(cmd.K <= np.tile(K_JOINT_MAX, 2) + 1e-9)
+    np.testing.assert_allclose(cmd.q_d, Q0)
+
+
+def test_single_spike_ignored_sustained_force_trips_and_latch_handshake(kin) -> None:
+    loop = ImpedanceLoop(kin, limits=SafetyLimits(wrist_force_limit=30.0))
+    loop.set_targets(targets(kin, 'grasp', 0.0))
+    quiet = {a: sensor_force_for_hand_z(kin, a, 0.0) for a in ARMS}
+    spike = dict(quiet, left=sensor_force_for_hand_z(kin, 'left', 400.0))
+    t = 0.0
+    for w in (quiet, quiet, spike, quiet, quiet, quiet):
+        t += 0.005
+        assert loop.cycle(q_by(), t, None, w)[1] is None          # one 400 N sample: a contact impulse
+    push = dict(quiet, right=sensor_force_for_hand_z(kin, 'right', 45.0))
+    reasons = []
+    for _ in range(30):
+        t += 0.005
+        reasons.append(loop.cycle(q_by(), t, None, push)[1])
+    tripped = [r for r in reasons if r]
+    assert len(tripped) == 1 and 'right hand z' in tripped[0]
+    q_moved = {j: v + 0.03 for j, v in q_by().items()}
+    cmd, _ = loop.cycle(q_moved, t + 0.005, None, quiet)
+    assert cmd.phase == 'hold'
+    np.testing.assert_allclose(cmd.q_d, Q0)         # the pose measured when it tripped, not a later one
+    assert loop.set_targets(targets(kin, 'rotate', t)) is None and loop.fault
+    assert loop.set_targets(targets(kin, 'hold', t)) is None and loop.fault
+    assert 'cleared' in loop.set_targets(targets(kin, 'reach', t)) and not loop.fault
+
+
+def test_effort_limit_needs_duration(kin) -> None:
+    loop = ImpedanceLoop(kin, limits=SafetyLimits(effort_fraction=0.9, effort_duration=0.05))
+    loop.set_targets(targets(kin, 'hold', 0.0))
+    eff = np.zeros(14)
+    eff[3] = 0.95 * loop.effort_limit[3]
+    trips = [loop.cycle(q_by(), 0.005 * (i + 1), eff)[1] for i in range(20)]
+    first = next(i for i, r in enumerate(trips) if r)
+    assert 9 <= first <= 11 and 'LElbj' in trips[first]
+
+
+def test_update_law_gain_is_per_second(kin) -> None:
+    """Eq. (6) with c_x per second: the same e_x for the same time raises k_x alike at 200 Hz and 1 kHz."""
+    out = []
+    for dt in (0.005, 0.001):
+        loop = ImpedanceLoop(kin, c_x_per_second=10000.0)
+        loop.config.eps_x = 0.005
+        loop.planner.update_law.eps_x = 0.005
+        loop.set_targets(targets(kin, 'rotate', 0.0, x_offset=0.02, reset=True))
+        t = 0.0
+        for _ in range(int(round(0.2 / dt)) + 1):
+            cmd, _ = loop.cycle(q_by(), t)
+            t += dt
+        out.append(cmd.cycle.k_x)
+        assert cmd.cycle.e_x == pytest.approx(0.02, abs=1e-6)
+    assert out[0] == pytest.approx(200.0 + 10000.0 * 0.02 * 0.2, rel=0.05)
+    assert out[0] == pytest.approx(out[1], rel=0.05)

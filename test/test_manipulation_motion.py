@@ -1,0 +1,137 @@
+"""Phase motions on top of the control core (pure): grasp geometry, CLIK streaming, arcs, follow, errors."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coman_valve_ros.core.kinematics import ARMS
+from coman_valve_ros.manipulation.motion import (ARM_JOINT_NAMES, MotionConfig, MotionPlanner, MotionPlanningError,
+                                                 ValveEstimate, matrix_to_quaternion, plan_grasp_geometry,
+                                                 quaternion_to_matrix, valve_estimate)
+from coman_valve_ros.manipulation.state_machine import State
+from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+R_FACING = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])   # valve z = torso -x
+VALVE = ValveEstimate(np.array([0.30, 0.0, 0.0]), R_FACING, 0.15)
+Q0 = np.array([DEFAULT_POSTURE[j] for j in ARM_JOINT_NAMES])
+
+
+@pytest.fixture(scope='module')
+def planner() -> MotionPlanner:
+    return MotionPlanner(MotionConfig(arc_centering=2.0 / 3.0))
+
+
+def run(motion, q_meas=None, dt: float = 0.005):
+    t, sp = 0.0, None
+    while True:
+        sp = motion.step(t, q_meas)
+        if motion.done(t):
+            return sp
+        t += dt
+
+
+def test_quaternion_round_trip_and_valve_validation() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        R = quaternion_to_matrix(*q)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(quaternion_to_matrix(*matrix_to_quaternion(R)), R, atol=1e-12)
+    with pytest.raises(ValueError):
+        valve_estimate(np.array([np.nan, 0, 0]), np.array([0, 0, 0, 1.0]), 0.15)
+    with pytest.raises(ValueError):
+        valve_estimate(np.zeros(3), np.zeros(4), 0.15)
+    with pytest.raises(ValueError):
+        valve_estimate(np.zeros(3), np.array([0, 0, 0, 1.0]), -1.0)
+
+
+def test_grasp_geometry_on_rim_tangent_centred_and_tilted() -> None:
+    rot = math.pi / 2
+    for cen, pitch in ((0.0, 0.0), (0.5, 0.0), (2 / 3, 0.17)):
+        geo = plan_grasp_geometry(VALVE, rot, 0.08, cen, pitch)
+        for a in ARMS:
+            p, R = geo.grasp[a]
+            d = p - VALVE.center
+            assert abs(np.linalg.norm(d) - 0.15) < 1e-9 and abs(d @ VALVE.R[:, 2]) < 1e-9     # on the rim
+            tangent = np.cross(VALVE.R[:, 2], d / np.linalg.norm(d))
+            assert abs(abs(tangent @ R[:, 0]) - math.cos(pitch)) < 1e-9                   # x along the tangent
+            assert R[:, 2] @ (-VALVE.R[:, 2]) == pytest.approx(math.cos(pitch))              # z into the face
+            np.testing.assert_allclose(geo.pregrasp[a][0], p - 0.08 * R[:, 2], atol=1e-12)
+        nominal = {'left': math.atan2(np.array([0, 1.0, 0]) @ VALVE.R[:, 1], np.array([0, 1.0, 0]) @ VALVE.R[:, 0])}
+        assert geo.angles['left'] == pytest.approx(nominal['left'] - cen * rot)
+
+
+def test_reach_from_the_start_posture_ends_at_the_pregrasp(planner) -> None:
+    m = planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)
+    assert m.phase == 'reach' and m.duration > 1.5
+    sp = run(m)
+    L, R = planner.hand_poses(sp.q_d)
+    for T, a in ((L, 'left'), (R, 'right')):
+        np.testing.assert_allclose(T[:3, 3], planner.geometry.pregrasp[a][0], atol=2e-3)
+    lo = np.concatenate([planner.clik.limits[a][0] for a in ARMS])
+    hi = np.concatenate([planner.clik.limits[a][1] for a in ARMS])
+    assert np.all(sp.q_d >= lo - 1e-9) and np.all(sp.q_d <= hi + 1e-9)
+    assert 0.0 < sp.closure[0] < 0.6      # fingers pre-shaped, below the simulator's grasp threshold
+
+
+def test_stretched_arm_is_preshaped_in_joint_space(planner) -> None:
+    m = planner.plan(State.REACHING, np.zeros(14), None, VALVE, math.pi / 2)
+    assert m.segments[0].joint is not None
+    sp = run(m)
+    L, _ = planner.hand_poses(sp.q_d)
+    np.testing.assert_allclose(L[:3, 3], planner.geometry.pregrasp['left'][0], atol=3e-3)
+
+
+def test_grasp_rotate_release_disengage_sequence(planner) -> None:
+    m = planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)
+    q = run(m).q_d
+    g = planner.plan(State.GRASPING, q, q, VALVE, math.pi / 2)
+    sp = run(g)                                   # no measurement given: follow segments keep the plan
+    assert sp.closure == (1.0, 1.0)
+    q = sp.q_d
+    r = planner.plan(State.ROTATING, q, q, VALVE, math.pi / 2, sp.closure)
+    assert r.take_reset_flag() and not r.take_reset_flag()
+    start = {a: planner.hand_goal[a][0].copy() for a in ARMS}
+    half = r.step(r.segments[0].duration / 2)
+    for T, a in ((half.left, 'left'), (half.right, 'right')):
+        # hands carried rigidly about the valve axis: same distance from the axis, same axial offset
+        d0, d1 = start[a] - VALVE.center, T[:3, 3] - VALVE.center
+        assert np.linalg.norm(d1) == pytest.approx(np.linalg.norm(d0), abs=1e-9)
+        assert d1 @ VALVE.R[:, 2] == pytest.approx(d0 @ VALVE.R[:, 2], abs=1e-9)
+    assert half.progress == pytest.approx(math.pi / 4, abs=1e-6)
+    end = run(r)
+    assert end.progress == pytest.approx(math.pi / 2) and end.closure == (1.0, 1.0)
+    rel = run(planner.plan(State.RELEASING, end.q_d, end.q_d, VALVE, math.pi / 2, end.closure))
+    assert rel.closure == (0.0, 0.0)
+    dis = planner.plan(State.DISENGAGING, rel.q_d, rel.q_d, VALVE, math.pi / 2)
+    before = {a: planner.hand_poses(rel.q_d)[k][:3, 3] for k, a in enumerate(ARMS)}
+    fin = dis.final
+    for a in ARMS:
+        assert np.linalg.norm(fin[a][0] - before[a]) == pytest.approx(0.12, abs=1e-6)   # retreat distance
+
+
+def test_follow_segment_tracks_the_measured_arm(planner) -> None:
+    m = planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)
+    q = run(m).q_d
+    g = planner.plan(State.GRASPING, q, q, VALVE, math.pi / 2)
+    t_close = g.segments[0].duration + 0.1
+    q_meas = q + 0.02
+    sp = g.step(t_close, q_meas)
+    np.testing.assert_allclose(sp.q_d, q_meas)
+    np.testing.assert_allclose(sp.qd_d, 0.0)
+
+
+def test_unreachable_and_missing_inputs_raise(planner) -> None:
+    far = ValveEstimate(np.array([1.5, 0.0, 0.0]), R_FACING, 0.15)
+    with pytest.raises(MotionPlanningError, match='not reachable'):
+        planner.plan(State.REACHING, Q0, None, far, math.pi / 2)
+    with pytest.raises(MotionPlanningError, match='no valve data'):
+        planner.plan(State.REACHING, Q0, None, None, math.pi / 2)
+    with pytest.raises(MotionPlanningError, match='no valid joint configuration'):
+        planner.plan(State.GRASPING, None, None, VALVE, math.pi / 2)
+    fresh = MotionPlanner(kin=planner.kin)
+    with pytest.raises(MotionPlanningError, match='reach the valve first'):
+        fresh.plan(State.GRASPING, Q0, None, VALVE, math.pi / 2)
