@@ -450,6 +450,9 @@ class RealizedStiffnessQP:
         self._ub = np.tile(1.0 / (self.lo * self.c_scale), n_arms)
         self._c_lo, self._c_hi = 1.0 / self.hi, 1.0 / self.lo
         self._P = np.zeros((n, n))
+        # the diagonal 7x7 blocks of P as one [n_arms, 7, 7] view (one assignment per cycle)
+        st = self._P.strides
+        self._P_blocks = np.lib.stride_tricks.as_strided(self._P, (n_arms, 7, 7), (7 * (st[0] + st[1]), *st))
         self._qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
         self._qp.settings.eps_abs = eps_abs
         self._qp.settings.eps_rel = 0.0
@@ -470,19 +473,19 @@ class RealizedStiffnessQP:
         self._calls = 0
 
     def solve(self, J: np.ndarray, K_d: np.ndarray, k_paper: np.ndarray | None = None,
-              iterations: int | None = None) -> np.ndarray:
+              iterations: int | None = None, nrm2: np.ndarray | None = None) -> np.ndarray:
         """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]`` and ``K_d [n_arms, 6, 6]``.
 
-        ``k_paper``: the Eq. (1) solution if already computed (saves work). After the call,
-        ``self.last_realized`` holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution
-        (without external load) and ``self.last_objective`` the squared relative errors.
+        ``k_paper``: the Eq. (1) solution and ``nrm2``: ``||K_d||_F^2`` per arm, if already computed (saves
+        work). After the call, ``self.last_realized`` holds the realized stiffness ``[n_arms, 6, 6]`` of the
+        returned solution (without external load) and ``self.last_objective`` the squared relative errors.
         """
         na = self.n_arms
         J = J.reshape(na, 6, 7)
-        K = np.broadcast_to(_as_stiffness_matrix(K_d), (na, 6, 6))
-        nrm2 = np.einsum('nij,nij->n', K, K)
-        if k_paper is None:
-            k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
+        K = K_d if (isinstance(K_d, np.ndarray) and K_d.shape == (na, 6, 6)) else \
+            np.broadcast_to(_as_stiffness_matrix(K_d), (na, 6, 6))
+        if nrm2 is None:
+            nrm2 = np.einsum('nij,nij->n', K, K)
         JT = J.transpose(0, 2, 1)
         self._calls += 1
         check = self._c_prev is None or self._calls % self.paper_check_every == 0
@@ -491,36 +494,33 @@ class RealizedStiffnessQP:
             Kc = _inv((J * c[:, None, :]) @ JT)
             dK = Kc - K
             f = np.einsum('nij,nij->n', dK, dK) / nrm2
-            check = not np.isfinite(f).all()
+            check = not math.isfinite(f.sum())
         if check:
             # Start from the better of the previous solution and the paper's (one batched inverse).
+            if k_paper is None:
+                k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
             c_paper = 1.0 / k_paper
             cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
             Kc_all = _inv((J * cands[..., None, :]) @ JT)
-            dK = Kc_all - K
-            f_all = np.einsum('...ij,...ij->...', dK, dK) / nrm2
+            dK_all = Kc_all - K
+            f_all = np.einsum('...ij,...ij->...', dK_all, dK_all) / nrm2
             if not np.isfinite(f_all).all():
                 f_all = np.where(np.isfinite(f_all), f_all, np.inf)
             best = f_all.argmin(axis=0)
             idx = self._arm_idx
-            c, f, Kc = cands[best, idx], f_all[best, idx], Kc_all[best, idx]
+            c, f, Kc, dK = cands[best, idx], f_all[best, idx], Kc_all[best, idx], dK_all[best, idx]
         qp = self._qp
         cs = self.c_scale
         for _ in range(self.iterations if iterations is None else iterations):
-            if not np.isfinite(f).all():
-                break
-            W = Kc @ J
+            W = Kc @ J                                     # columns w_i = K_c j_i
             G = W.transpose(0, 2, 1) @ W
             H = G * G
-            lin = np.einsum('nai,nai->ni', W, (Kc - K) @ W)
-            # Scaled, normalised QP (same minimiser): P = H / max diag(H), g accordingly, x = c / cs.
-            sc = H.diagonal(axis1=1, axis2=2).max(axis=1)
-            H = H / sc[:, None, None]
-            g = -lin / (cs * sc[:, None]) - np.einsum('nij,nj->ni', H, c / cs)
-            if na == 2:
-                self._P[:7, :7], self._P[7:, 7:] = H[0], H[1]
-            else:
-                self._P[:] = H[0]
+            lin = np.einsum('nai,nai->ni', W, dK @ W)      # w_i^T (K_c - K_d) w_i
+            # Scaled (x = c / cs), normalised (by the trace: same minimiser, tame magnitudes) QP.
+            tr = np.einsum('nii->n', H)[:, None]
+            H = H / tr[:, :, None]
+            g = lin / (-cs * tr) - np.einsum('nij,nj->ni', H, c / cs)
+            self._P_blocks[...] = H
             if not self._initialised:
                 qp.init(self._P, g.reshape(-1), None, None, None, None, None, self._lb, self._ub)
                 self._initialised = True
@@ -528,26 +528,25 @@ class RealizedStiffnessQP:
                 qp.update(H=self._P, g=g.reshape(-1), update_preconditioner=False)
             qp.solve()
             self.last_status = qp.results.info.status
-            x = qp.results.x
-            if not np.isfinite(x).all():
-                break  # keep the best iterate (the line search never accepts a worse one)
-            # A not fully converged QP (max iterations) still gives a usable direction; the line search on
-            # the true objective decides (alpha = 1, then 1/2).
-            c_new = np.clip(x.reshape(na, 7) * cs, self._c_lo, self._c_hi)
+            # A not fully converged QP (or NaN) is harmless: the step is only taken if it lowers the true
+            # objective (alpha = 1, 1/2, 1/4, 1/8); ProxQP already keeps x inside the box (up to its tolerance).
+            c_new = qp.results.x.reshape(na, 7) * cs
             alpha = 1.0
-            for _ls in range(2):
-                cand = c + alpha * (c_new - c)
+            for _ls in range(4):
+                cand = c_new if alpha == 1.0 else c + alpha * (c_new - c)
                 Kn = _inv((J * cand[:, None, :]) @ JT)
-                dK = Kn - K
-                fn = np.einsum('nij,nij->n', dK, dK) / nrm2
+                dKn = Kn - K
+                fn = np.einsum('nij,nij->n', dKn, dKn) / nrm2
                 better = fn < f
                 if better.all():
-                    c, f, Kc = cand, fn, Kn
+                    c, f, Kc, dK = cand, fn, Kn, dKn
                     break
                 if better.any():
-                    c = np.where(better[:, None], cand, c)
+                    b = better[:, None]
+                    c = np.where(b, cand, c)
                     f = np.where(better, fn, f)
-                    Kc = np.where(better[:, None, None], Kn, Kc)
+                    Kc = np.where(b[:, :, None], Kn, Kc)
+                    dK = np.where(b[:, :, None], dKn, dK)
                 alpha *= 0.5
         self._c_prev = c
         self.last_realized = Kc
@@ -764,7 +763,7 @@ class ImpedancePlanner:
             qp = self._realized_qp()
             if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
                 qp.reset()
-            k = qp.solve(Jf, K_des, k)
+            k = qp.solve(Jf, K_des, k, nrm2=nrm2)
         self._last_rotate = rotate
         # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
         # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L.
