@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from coman_valve_ros import names
-from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
+from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, pose_error, sr_inverse
 from coman_valve_ros.core.errors import NonFiniteInput, UnreachableTarget
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.core.trajectories import dual_quintic
@@ -82,21 +82,27 @@ def test_sr_inverse_gain_bounded_as_sigma_vanishes():
 
 
 def test_velocity_bounded_when_driven_into_the_stretched_arm_singularity(kin):
-    """Target 10 cm beyond reach straight below the shoulder: integrate CLIK; the arm stretches toward the
-    boundary singularity while the joint velocities stay bounded (no output scaling to hide it)."""
-    clik = DualArmClik(kin, ClikGains(velocity_scale=1e9, k_null=0.0))
+    """Target 10 cm beyond reach straight below the shoulder: integrate CLIK; the arm stretches into the
+    boundary singularity (sigma_min -> 0) while the joint-velocity gain |qdot| / |xdot| stays within the SR
+    bound 1 / lambda_max (no output scaling to hide it); the pseudo-inverse gain 1 / sigma_min explodes."""
+    g = ClikGains(velocity_scale=1e9, k_null=0.0)
+    clik = DualArmClik(kin, g)
     q = np.array([0.0, 0.1, 0.0, -0.6, 0.0, 0.0, 0.0])
     p_sh = clik.chains['left'].pos0[:2].sum(axis=0)
     p, R, _ = clik.chains['left'].fk(q)
     target = (p_sh + np.array([0.0, 0.0, -0.55]), R)
-    qd_max, smin = 0.0, np.inf
+    gain_max, smin = 0.0, np.inf
     for _ in range(800):
+        p, Rm, _ = clik.chains['left'].fk(q)
+        xdot = g.k_pos * pose_error(p, Rm, target[0], target[1])
         qd = clik.velocity({'left': q}, {'left': target})['left']
-        qd_max = max(qd_max, float(np.abs(qd).max()))
+        assert np.all(np.isfinite(qd))
+        gain_max = max(gain_max, float(np.linalg.norm(qd) / np.linalg.norm(xdot)))
         smin = min(smin, clik.last_sigma_min['left'])
         q = np.clip(q + 4e-3 * qd, *kin.joint_limits('left'))
-    assert smin < 0.04                      # the damping region was reached
-    assert qd_max < 30.0, qd_max             # bounded [rad/s]
+    assert smin < 1e-3                                   # deep in the singular region
+    assert gain_max <= 1.0 / g.lambda_max + 1e-6         # bounded (sigma_eps = lambda_max here)
+    assert 1.0 / smin > 100.0 * gain_max                 # what the plain pseudo-inverse would do
     assert np.linalg.norm(clik.chains['left'].fk(q)[0] - target[0]) > 0.05  # still unreachable, no blow-up
 
 
