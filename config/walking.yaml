@@ -26,6 +26,7 @@ walking_node:
     approach.replan_distance: 0.6           # re-plan the stance once when closer than this [m]
     approach.default_rotation: 1.570796327  # rotation the stance must allow when the goal gives 0 [rad]
     approach.default_timeout: 240.0         # approach timeout when the goal gives 0 [s] (sim time)
+    approach.blind_distance: 0.6            # no fresh estimate: walk at most this far on odometry (once) [m]
     placement.distance_min: 0.15            # stance search: nearest base-to-valve distance [m]
     placement.distance_max: 0.6             # stance search: farthest base-to-valve distance [m]
     placement.distance_step: 0.025          # stance search: distance grid step [m]

@@ -89,3 +89,38 @@ def test_approach_bad_goal_and_timeout():
     assert controller.rotation == pytest.approx(math.pi / 2)
     out = controller.update(6.0, None, 'idle', '', 0, Pose2D())
     assert out.finished and out.stop and 'timeout' in controller.message
+
+
+def test_approach_finishes_on_odometry_when_the_valve_leaves_the_view():
+    """Perception sees the valve only from farther than 0.5 m (camera looks forward and down)."""
+    config = ApproachConfig(observe_timeout=2.0)
+    valve_world = facing_valve([2.0, 0.3, 0.85], yaw=0.2)
+    evaluator = BoxEvaluator()
+    controller = ApproachController(lambda problem: plan_placement(problem, evaluator, config.placement), config)
+    executor = WalkExecutor()
+    truth, now, pending = Pose2D(0.5, -0.2, 0.3), 0.0, []
+    controller.start(now)
+    while controller.active and now < 1000.0:
+        now += 0.1
+        for action in pending:
+            if isinstance(action, StepRequest):
+                step = Pose2D(action.forward, action.lateral, action.rotate)
+                truth = truth @ step
+                now += action.duration
+                pending = executor.on_status(action.step_id, STATUS_DONE, step, '', now)
+                break
+        else:
+            pending = []
+        T_base_valve = np.linalg.inv(planar_matrix(truth)) @ valve_world.matrix()
+        obs = None
+        if np.linalg.norm(T_base_valve[:2, 3]) > 0.5:
+            valve_torso = valve_world.transformed(np.linalg.inv(T_BT) @ T_base_valve
+                                                  @ np.linalg.inv(valve_world.matrix()))
+            obs = ValveObservation(now, valve_torso, T_BT)
+        out = controller.update(now, obs, executor.state, executor.reason, executor.steps_taken, executor.odom)
+        if out.walk_goal is not None:
+            pending += executor.command(out.walk_goal.x, out.walk_goal.y, out.walk_goal.theta, now)
+    assert controller.success, controller.message
+    assert 'on odometry' in controller.message
+    seen = np.linalg.inv(planar_matrix(truth)) @ valve_world.matrix()
+    assert np.linalg.norm(seen[:2, 3] - controller.plan.valve_in_stance.center[:2]) < 0.01

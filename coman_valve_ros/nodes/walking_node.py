@@ -44,7 +44,8 @@ from coman_valve_ros.nodes.common import prefer_sim_time
 from coman_valve_ros.walking.approach import (ApproachConfig, ApproachController, ApproachOutput,
                                               ValveObservation)
 from coman_valve_ros.walking.executor import ExecutorConfig, StepRequest, StopRequest, WalkExecutor
-from coman_valve_ros.walking.placement import PlacementConfig, ValveEstimate, plan_placement
+from coman_valve_ros.walking.placement import (PlacementConfig, PlacementProblem, StanceParams, ValveEstimate,
+                                               plan_placement, stance_pose, valve_in_stance_torso)
 from coman_valve_ros.walking.se2 import Pose2D
 from coman_valve_ros.walking.step_planner import AUTO, STRATEGIES, StepLimits, StepPlanningError
 
@@ -85,6 +86,7 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'approach.default_rotation': (math.pi / 2, 'rotation the stance must allow when the goal gives 0 [rad]',
                                   (-2 * math.pi, 2 * math.pi)),
     'approach.default_timeout': (240.0, 'approach timeout when the goal gives 0 [s] (sim time)', (1.0, 3600.0)),
+    'approach.blind_distance': (0.6, 'no fresh estimate: walk at most this far on odometry (once) [m]', (0.0, 3.0)),
     'placement.distance_min': (0.15, 'stance search: nearest base-to-valve distance [m]', (0.0, 2.0)),
     'placement.distance_max': (0.60, 'stance search: farthest base-to-valve distance [m]', (0.05, 3.0)),
     'placement.distance_step': (0.025, 'stance search: distance grid step [m]', (0.001, 0.5)),
@@ -233,7 +235,8 @@ class WalkingNode(Node):
             max_leg_distance=self._f('approach.max_leg_distance'),
             replan_distance=self._f('approach.replan_distance'),
             default_rotation=self._f('approach.default_rotation'),
-            default_timeout=self._f('approach.default_timeout'), placement=placement)
+            default_timeout=self._f('approach.default_timeout'), blind_distance=self._f('approach.blind_distance'),
+            placement=placement)
 
     # ------------------------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -372,8 +375,12 @@ class WalkingNode(Node):
     async def _execute_approach(self, goal_handle: Any) -> ApproachValve.Result:
         config = self._approach_config()
         evaluator = self._evaluator
+        def still_feasible(problem: PlacementProblem, params: StanceParams) -> bool:
+            valve = valve_in_stance_torso(problem, stance_pose(problem, params))
+            return evaluator.evaluate(valve, problem.rotation_angle).feasible
+
         controller = ApproachController(lambda problem: plan_placement(problem, evaluator, config.placement),
-                                        config)
+                                        config, still_feasible)
         controller.start(self._now(), goal_handle.request.rotation_angle, goal_handle.request.timeout)
         # A walk in progress (pilot) is replaced by the approach's own goals.
         self._send(self._executor.stop('approach_valve started', self._now())
@@ -417,9 +424,9 @@ class WalkingNode(Node):
             self._finish_approach(controller.cancel('canceled'))
             return
         ex = self._executor
-        phase_before = controller.phase
+        plan_before = controller.plan
         out = controller.update(now, self._valve, ex.state, ex.reason, ex.steps_taken, ex.estimate())
-        if controller.plan is not None and controller.phase != phase_before and phase_before in ('observing',):
+        if controller.plan is not None and controller.plan is not plan_before:
             plan = controller.plan
             self.get_logger().info(
                 f'approach_valve: stance d={plan.params.distance:.3f} m, s={plan.params.lateral:.3f} m, '

@@ -10,11 +10,14 @@ Cycle (one *iteration* per observation used):
    (so it was taken standing still, in the pose the odometry knows); ``observe_timeout`` bounds the wait.
 2. ``planning`` (first observation) / ``refining`` (later ones): the stance is chosen once by the placement
    search and kept *valve-relative* (distance, lateral, heading); each fresh estimate re-targets it. It is
-   re-planned once more when the robot first gets within ``replan_distance`` of it, because estimates from
-   close up are better than the one taken from far away.
+   re-checked once more when the robot first gets within ``replan_distance`` of it, because estimates from
+   close up are better than the one taken from far away: kept if still feasible (``checker``), else re-planned.
 3. If the valve is within ``position_tolerance`` / ``heading_tolerance`` of where the stance wants it: success.
    Otherwise ``walking``: walk toward the stance, at most ``max_leg_distance`` per iteration (a fraction of the
    same constant-curvature arc), then observe again. ``max_iterations`` and the overall timeout bound it all.
+4. No fresh estimate within ``observe_timeout`` (close up the valve can leave the camera's field of view): the
+   rest (at most ``blind_distance``) is walked once on leg odometry from the last estimate, and the approach
+   ends on the odometry's error (the message says so).
 """
 from __future__ import annotations
 
@@ -45,7 +48,9 @@ class ApproachConfig:
     max_iterations [-]: observations used at most; observe_timeout [s]: wait for a fresh estimate;
     settle_time [s]: estimates must be captured this long after the walk stopped; max_leg_distance [m]: walk at
     most this far between observations; replan_distance [m]: re-plan the stance once when closer than this;
-    default_rotation [rad], default_timeout [s]: used when the goal gives 0.
+    default_rotation [rad], default_timeout [s]: used when the goal gives 0; blind_distance [m]: when no fresh
+    estimate comes (close up the valve may be out of the camera's view), walk at most this far on odometry
+    from the last estimate (once), then finish on odometry.
     """
 
     position_tolerance: float = 0.01
@@ -57,6 +62,7 @@ class ApproachConfig:
     replan_distance: float = 0.6
     default_rotation: float = math.pi / 2
     default_timeout: float = 240.0
+    blind_distance: float = 0.6
     placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 
@@ -82,8 +88,10 @@ class ApproachController:
     """One approach at a time; ``planner`` runs the placement search on a built problem."""
 
     def __init__(self, planner: Callable[[PlacementProblem], PlacementResult],
-                 config: ApproachConfig | None = None) -> None:
+                 config: ApproachConfig | None = None,
+                 checker: Callable[[PlacementProblem, StanceParams], bool] | None = None) -> None:
         self.planner = planner
+        self.checker = checker   # optional: is the kept stance still feasible with this estimate?
         self.config = config or ApproachConfig()
         self.phase = FINISHED
         self.success = False
@@ -99,6 +107,7 @@ class ApproachController:
         self._observe_after = 0.0
         self._replanned_close = False
         self._planned_from = math.inf
+        self._blind_legs = 0
         self._stance_odom: Pose2D | None = None
         self._odom = Pose2D()
 
@@ -126,6 +135,7 @@ class ApproachController:
         self._replanned_close = False
         self._planned_from = math.inf
         self._stance_odom = None
+        self._blind_legs = 0
 
     def cancel(self, message: str = 'canceled') -> ApproachOutput:
         """Abort (cancel request, pilot override): stop walking."""
@@ -161,9 +171,28 @@ class ApproachController:
             if observation is not None and observation.stamp >= self._observe_after:
                 return self._use(observation)
             if now - self._observe_after > self.config.observe_timeout:
-                return self._finish(False, 'no fresh confirmed valve estimate within '
-                                           f'{self.config.observe_timeout:.1f} s')
+                return self._blind(now)
         return ApproachOutput()
+
+    def _blind(self, now: float) -> ApproachOutput:
+        """No fresh estimate (close up the valve can leave the camera's view): finish on odometry."""
+        why = f'no fresh confirmed valve estimate within {self.config.observe_timeout:.1f} s'
+        to = self.to_stance()
+        if to is None or self.last_error is None:
+            return self._finish(False, why)
+        planned = self.last_error
+        if to.distance <= self.config.position_tolerance and abs(to.theta) <= self.config.heading_tolerance:
+            self.last_error = StanceError(to.distance, to.theta, to)
+            return self._finish(True, f'within tolerance on odometry since the last estimate: '
+                                      f'{to.distance * 1000:.1f} mm, {math.degrees(to.theta):.2f} deg '
+                                      f'({why}; {self.iterations} iterations)')
+        if self._blind_legs >= 1 or to.distance > self.config.blind_distance:
+            return self._finish(False, f'{why}; {to.distance * 1000:.0f} mm from the stance '
+                                       f'(last estimate error {planned.position * 1000:.0f} mm)', stop=True)
+        # Walk the rest on odometry (the last estimate was taken from farther away, where the valve was in view).
+        self._blind_legs += 1
+        self.phase = WALKING_PHASE
+        return ApproachOutput(walk_goal=to)
 
     def _use(self, observation: ValveObservation) -> ApproachOutput:
         self.iterations += 1
@@ -179,7 +208,10 @@ class ApproachController:
                 if not self._replanned_close and error.displacement.distance < self.config.replan_distance:
                     self._replanned_close = True
                     if self.plan is not None and self._planned_from > self.config.replan_distance:
-                        self._run_planner(problem)
+                        # A closer (better) estimate: keep the stance if it is still feasible, else search again.
+                        if not (self.plan.feasible and self.checker is not None
+                                and self.checker(problem, self.params)):
+                            self._run_planner(problem)
         except PlacementError as err:
             return self._finish(False, f'placement failed: {err}')
         assert self.params is not None

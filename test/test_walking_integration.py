@@ -1,0 +1,44 @@
+"""sim_node + perception_node + walking_node in one process (sim in lockstep, camera on): approach_valve from
+1.5 m away and 20 deg off; the valve ends where the planned stance wants it (2 cm / 3 deg) and the 90 deg arc is
+IK-feasible from there. Ground truth (robot and valve poses) is read from the in-process simulator object by
+the TEST only; the walking node sees only perception's ValveData, leg odometry and joint states.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from rclpy.parameter import Parameter
+
+from coman_valve_msgs.srv import ResetWorld
+from coman_valve_ros import names
+from coman_valve_ros.nodes.perception_node import PerceptionNode
+from coman_valve_ros.nodes.sim_node import SimNode
+from coman_valve_ros.nodes.walking_node import WalkingNode
+from coman_valve_ros.walking.placement import ValveEstimate
+from test_walking_node import TORSO_HEIGHT, placement_errors, reset, run_approach, truth_valve_in
+
+
+def test_approach_valve_with_perception(ros):
+    sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
+        Parameter('clock_mode', value='lockstep'), Parameter('camera_enabled', value=True),
+        Parameter('camera_rate', value=10.0), Parameter('camera_render_ground', value=False)]))
+    ros.add(PerceptionNode(context=ros.context))
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('walk_integration_helper')
+    client = helper.create_client(ResetWorld, names.SIM_RESET)
+    bearing = math.radians(20.0)
+    reset(ros, client, valve_xy=(1.5 * math.cos(bearing), 1.5 * math.sin(bearing)),
+          stand_height=TORSO_HEIGHT, seed=5)
+    started = time.monotonic()
+    result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
+    wall = time.monotonic() - started
+    pos_err, head_err = placement_errors(sim, walking)
+    print(f'approach (perception): {result.message}; steps {result.steps_taken}, iterations '
+          f'{result.iterations}, truth error {pos_err * 1000:.1f} mm / {math.degrees(head_err):.2f} deg, '
+          f'sim {sim.world.time:.1f} s, wall {wall:.1f} s')
+    assert pos_err < 0.02 and abs(head_err) < math.radians(3.0)
+    p, R = truth_valve_in(sim, names.FRAME_TORSO)
+    check = walking._evaluator.evaluate(ValveEstimate(p, R, sim.world.valve.params.radius), math.pi / 2)
+    assert check.feasible, check.reason
+    assert result.success, result.message
