@@ -7,7 +7,7 @@ impedance_planner_node:
     use_sim_time: true
     mapping: paper                      # 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized stiffness)
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
-    state_every: 1                      # ImpedanceState every N planner cycles
+    state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)
     keepalive: true                     # answer joint_states while nothing is commanded (lockstep)
     k_fixed: [200.0, 200.0, 200.0, 50.0, 50.0, 50.0]
       # Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3]

@@ -25,6 +25,7 @@ Q0 = np.array([DEFAULT_POSTURE[j] for j in ARM_JOINTS])
 class Bench:
     def __init__(self, ros, **params) -> None:
         self.ros = ros
+        params.setdefault('state_rate', 2000.0)        # a state per cycle, to check each one
         self.node = ros.add(ImpedancePlannerNode(context=ros.context, parameter_overrides=[
             Parameter('use_sim_time', value=False), *(Parameter(k, value=v) for k, v in params.items())]))
         h = ros.make_node('planner_bench')
@@ -89,7 +90,7 @@ def test_config_file_matches_declared_defaults() -> None:
         assert cfg[n] == d, n
     for n, (d, _desc, _s) in ARRAY_PARAMS.items():
         assert cfg[n] == d, n
-    assert cfg['mapping'] == 'paper' and cfg['use_sim_time'] is True
+    assert cfg['mapping'] == 'paper' and cfg['use_sim_time'] is True and cfg['state_rate'] == 100.0
 
 
 def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:

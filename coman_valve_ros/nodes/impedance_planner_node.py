@@ -19,6 +19,7 @@ joints (legs, waist, neck are never commanded here: the simulator holds them) an
 """
 from __future__ import annotations
 
+import array
 import math
 from typing import Any
 
@@ -95,9 +96,9 @@ class ImpedancePlannerNode(Node):
                         'stiffness, beyond the paper)'))
         self.declare_parameter('use_wrench', True, ParameterDescriptor(
             description='include the measured wrist wrench in the realized stiffness (Chen & Kao)'))
-        self.declare_parameter('state_every', 1, ParameterDescriptor(
-            description='publish ImpedanceState every N planner cycles [-]',
-            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)]))
+        self.declare_parameter('state_rate', 100.0, ParameterDescriptor(
+            description='ImpedanceState rate [Hz] (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
+            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=2000.0)]))
         self.declare_parameter('keepalive', True, ParameterDescriptor(
             description='answer joint_states with an empty command while nothing is commanded (drives lockstep)'))
         bad = self._check(dict(self._values()))
@@ -111,6 +112,9 @@ class ImpedancePlannerNode(Node):
         self._wrench: dict[str, np.ndarray] = {}
         self._cycles = 0
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
+        self._t_state = -math.inf
+        self._names = list(ARM_JOINTS)
+        self._zeros = array.array('d', bytes(8 * 14))
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, COMMANDS)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, COMMANDS)
@@ -241,18 +245,19 @@ class ImpedancePlannerNode(Node):
             return
         self._publish_command(cmd, msg.header.stamp)
         self._cycles += 1
-        if cmd.cycle is not None and self._cycles % int(self._p('state_every')) == 0:
+        if cmd.cycle is not None and t - self._t_state >= 1.0 / float(self._p('state_rate')) - 1e-9:
+            self._t_state = t
             self._publish_state(cmd, msg.header.stamp)
 
     def _publish_command(self, cmd: JointCommand, stamp: Any) -> None:
         out = JointImpedanceCommand()
         out.header.stamp = stamp          # lockstep: the sim waits for the command answering its tick
-        out.name = list(ARM_JOINTS)
-        out.position = cmd.q_d.tolist()
-        out.velocity = cmd.qd_d.tolist()
-        out.stiffness = cmd.K.tolist()
-        out.damping = cmd.D.tolist()
-        out.effort = [0.0] * 14
+        out.name = self._names
+        out.position = _darray(cmd.q_d)
+        out.velocity = _darray(cmd.qd_d)
+        out.stiffness = _darray(cmd.K)
+        out.damping = _darray(cmd.D)
+        out.effort = self._zeros
         self._pub_cmd.publish(out)
 
     def _publish_state(self, cmd: JointCommand, stamp: Any) -> None:
@@ -277,6 +282,13 @@ class ImpedancePlannerNode(Node):
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
+
+
+def _darray(v: np.ndarray) -> array.array:
+    """float64[] field from numpy without a Python list (cheaper at 1 kHz)."""
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+    return out
 
 
 def _pose(pose: Any) -> tuple[np.ndarray, np.ndarray]:

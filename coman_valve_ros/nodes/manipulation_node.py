@@ -17,6 +17,7 @@ ArmTargets into joint impedance commands.
 """
 from __future__ import annotations
 
+import array
 import math
 from typing import Any
 
@@ -95,6 +96,7 @@ class ManipulationNode(Node):
         self._sm = ValveTurnStateMachine(p['default_rotate_angle'], p['max_rotate_angle'])
         self._planner = MotionPlanner(self._motion_config(p))
         self._joint_names = self._planner.arm_joint_names
+        self._names_list = list(self._joint_names)
         self._q_meas: np.ndarray | None = None      # measured arm joints [rad], planner order
         self._synergy = {'left': math.nan, 'right': math.nan}
         self._valve: ValveEstimate | None = None
@@ -265,9 +267,9 @@ class ManipulationNode(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = names.FRAME_TORSO
         msg.phase = phase
-        msg.joint_names = list(self._joint_names)
-        msg.position = [float(v) for v in q_d]
-        msg.velocity = [float(v) for v in qd_d]
+        msg.joint_names = self._names_list
+        msg.position = _darray(q_d)
+        msg.velocity = _darray(qd_d)
         msg.left_hand = matrix_to_pose(left)
         msg.right_hand = matrix_to_pose(right)
         msg.reset_stiffness_adaptation = bool(reset)
@@ -350,6 +352,13 @@ class ManipulationNode(Node):
         msg.valve_data_valid = self._valve is not None
         msg.valve = self._valve_msg
         self._pub_state.publish(msg)
+
+
+def _darray(v: np.ndarray) -> array.array:
+    """float64[] field from numpy without a Python list (cheaper at 1 kHz)."""
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+    return out
 
 
 def matrix_to_pose(T: np.ndarray) -> Pose:
