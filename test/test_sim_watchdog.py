@@ -36,6 +36,7 @@ def test_rules_timeout_resume_and_not_before_first_command():
     assert wd.tripped and wd.trip_time == 1.25
     assert wd.status().startswith('tripped: no joint impedance command for 0.25 s')
     assert wd.check(5.0, publishers=0) == ''                       # latched: one trip, one log
+    assert wd.stale(1.2499) and not wd.stale(1.25) and not wd.stale(7.0)   # computed before the trip: stale
     assert wd.command_accepted(5.0)                                 # resume clears it
     assert wd.status() == 'ok' and not wd.tripped
     assert not wd.command_accepted(5.001)                           # only the first one is a "resume"
@@ -261,3 +262,26 @@ def test_sim_node_lockstep_controller_gone_trips_and_free_runs(ros):
     assert np.all(sim.world.controller.k[ix] <= 40.0)
     assert np.abs(sim.world.joint_state().velocity[[names.ROBOT_JOINTS.index(j) for j in ARMS]]).max() < 0.05
     assert [j for j in TORQUE_JOINTS if sim.world.controller.commanded[sim.world.controller.index[j]]] == list(ARMS)
+    assert sim.watchdog.tripped and status[-1].data.startswith('tripped: joint impedance command publisher gone')
+
+
+def test_sim_node_lockstep_silent_controller_trips_free_runs_and_resumes(ros):
+    ctl = _FakeController(ros)
+    status = ros.collect(String, names.SIM_WATCHDOG, LATCHED)
+    sim = _sim(ros, clock_mode='lockstep', lockstep_wait_for_controller=True, lockstep_timeout=0.1)
+    ctl.q = _stiff_target(sim.world.controller)
+    ros.wait_until(lambda: ctl.last_sent >= 0.2, 30.0, 'stiff lockstep commands')
+    ctl.on = False                                 # hung: still matched, never answers (like a SIGKILLed process)
+    ros.wait_until(lambda: status and status[-1].data.startswith('tripped'), 10.0, 'watchdog trip')
+    assert status[-1].data.startswith('tripped: lockstep: no joint impedance command answered a tick within 0.1 s')
+    t_trip = sim.watchdog.trip_time
+    # Tripped, lockstep free-runs: 0.5 s of sim (100 ticks) would take 10 s at one tick per lockstep_timeout.
+    ros.wait_until(lambda: sim.world.time > t_trip + 0.5, 5.0, 'free-run while tripped')
+    # From here a loaded machine must not let a 0.1 s stall advance (and trip) the sim.
+    assert sim.set_parameters([Parameter('lockstep_timeout', value=5.0)])[0].successful
+    ctl.on = True
+    ros.wait_until(lambda: status[-1].data == 'ok', 10.0, 'watchdog cleared by a fresh command')
+    ros.wait_until(lambda: ctl.last_sent > t_trip + 0.6, 10.0, 'commands after the resume')
+    ros.spin_for(0.3)
+    # Lockstep waits for the controller again: every tick is answered (the sim is at most a tick ahead).
+    assert sim.world.time - ctl.last_sent <= 0.005 + 1e-9, (sim.world.time, ctl.last_sent)

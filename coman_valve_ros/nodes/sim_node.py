@@ -26,7 +26,7 @@ Controller watchdog (``watchdog.*``, simulation/watchdog.py): once a first valid
 follows for ``command_timeout`` sim seconds, the command publisher disappears, or (lockstep) a tick stays
 unanswered for ``lockstep_timeout``, the commanded joints hold the measured posture compliantly (K <=
 hold_stiffness, D = hold_damping, tau_ff = 0, gravity compensated; SoftHands keep their closure) until valid
-commands resume. See sim/README.md.
+commands resume; lockstep free-runs while tripped. See sim/README.md.
 
 The sim owns time: its own timer runs on the steady (wall) clock whatever use_sim_time says.
 """
@@ -389,6 +389,8 @@ class SimNode(Node):
                 return False
             # Start only once the controller can hear the first tick and answer it.
             return not (self.sub_cmd.get_publisher_count() > 0 and self.pub_js.get_subscription_count() > 0)
+        if self.watchdog.tripped:
+            return False            # holding without a controller: free-run until a fresh command answers
         if self._command_publishers(now) == 0 or self._last_cmd_ns >= self._last_tick_ns:
             return False
         timeout = float(self.get_parameter('lockstep_timeout').value)
@@ -562,6 +564,13 @@ class SimNode(Node):
     # ------------------------------------------------------------------------------ inputs
     def _on_cmd(self, msg: JointImpedanceCommand) -> None:
         self._last_cmd_ns = max(self._last_cmd_ns, _ns(msg.header.stamp))   # any answer unblocks the tick
+        if self.watchdog.stale(_ns(msg.header.stamp) * 1e-9):
+            self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand stamped '
+                                 f'{_ns(msg.header.stamp) * 1e-9:.3f} s, before the trip at '
+                                 f'{self.watchdog.trip_time:.3f} s (still holding)')
+            if self.mode == 'lockstep':
+                self._run_lockstep(time.monotonic() + 0.015)
+            return
         cmd = ImpedanceCommand(list(msg.name), np.asarray(msg.position, dtype=float),
                                np.asarray(msg.velocity, dtype=float), np.asarray(msg.stiffness, dtype=float),
                                np.asarray(msg.damping, dtype=float), np.asarray(msg.effort, dtype=float),

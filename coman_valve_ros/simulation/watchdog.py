@@ -15,8 +15,10 @@ posture, as always):
 * lockstep only: a tick stayed unanswered for the whole ``lockstep_timeout`` (wall) although a publisher is
   matched (a SIGKILLed process stays "matched" until its DDS lease expires, ~20 s with Fast DDS).
 
-The next valid command clears the trip and is followed as usual (the controller is responsible for not
-jumping: a resumed command may raise the stiffness at once).
+The next valid command stamped at or after the trip instant clears the trip and is followed as usual (the
+controller is responsible for not jumping: a resumed command may raise the stiffness at once). Commands
+stamped before the trip are stale (queued from a dead publisher, or a stalled controller catching up on old
+joint_states) and are ignored while tripped.
 """
 from __future__ import annotations
 
@@ -90,6 +92,12 @@ class CommandWatchdog:
             self.reason = ''
             return True
         return False
+
+    def stale(self, stamp: float) -> bool:
+        """While tripped: is a command stamped ``stamp`` [s sim] older than the trip? Such a command was computed
+        before the trip (still queued from a dead publisher, or a stalled controller catching up) and must not
+        end the hold; the first command answering a state from the trip on does."""
+        return self.tripped and stamp < self.trip_time - 5e-10
 
     def check(self, t: float, publishers: int | None = None, lockstep_unanswered: float | None = None) -> str:
         """Should the sim trip at sim time ``t`` [s]? ``publishers``: matched command publishers now (None =
