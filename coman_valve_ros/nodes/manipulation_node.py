@@ -89,7 +89,8 @@ class ManipulationNode(Node):
             self.set_parameters([Parameter('use_sim_time', value=True)])
         for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
             self.declare_parameter(name, float(default), ParameterDescriptor(
-                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)],
+                read_only=name == 'control_rate'))   # the streaming timer is built once
         self.add_on_set_parameters_callback(self._validate_params)
         p = self._params()
 

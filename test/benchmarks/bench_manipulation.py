@@ -118,7 +118,7 @@ class Runner:
             self.sm.motion_done(motion.state)
         c = out.cycle
         return dict(command=cmd, turned_deg=round(math.degrees(self.world.valve.angle - a0), 2),
-                    k_x_d=round(float(c.k_x), 1), e_x_end=round(float(c.e_x), 5),
+                    k_x_d=round(float(c.k_x), 1), e_x_end=None if fault else round(float(c.e_x), 5),
                     e_x_peak=round(self.loop.stats.peak_e_x, 5),
                     peak_force_yz={'left': [round(float(v), 1) for v in self.loop.stats.peak_force_yz[0]],
                                    'right': [round(float(v), 1) for v in self.loop.stats.peak_force_yz[1]]},
@@ -128,7 +128,7 @@ class Runner:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--figs', type=float, nargs='*', default=[1.0, 4.0], help='frictions of Figs. 7/10 [Nm]')
-    ap.add_argument('--sweep', type=float, nargs='*', default=[0.5, 1.5, 2.5, 3.0, 3.5, 5.0],
+    ap.add_argument('--sweep', type=float, nargs='*', default=[0.5, 1.5, 2.5, 3.0, 3.5, 4.5, 5.0],
                     help='frictions of the sweep [Nm] (the Figs. values are included in the summary)')
     ap.add_argument('--mapping', default='paper', choices=('paper', 'realized'))
     ap.add_argument('--eps-x', type=float, default=0.005, help='Eq. (6) dead band [m]')
