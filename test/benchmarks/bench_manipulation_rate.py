@@ -7,6 +7,9 @@
    1 ms of sim time as fast as the graph answers; manipulation_node streams at control_rate = 1000 Hz (Reach),
    impedance_planner_node answers every joint_states. Reported: sim ms processed per wall second (>= 1000 means
    the pair sustains 1 kHz in real time), ArmTargets and commands per sim second.
+3. With ``--processes``: both nodes as separate processes (their console scripts), the fake robot paced at
+   1 kHz of wall time in this process; reported: ticks published per wall second and, per wall second, the
+   ArmTargets and commands received, and the fraction of ticks answered.
 
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--ticks 2000]
 """
@@ -168,10 +171,110 @@ def through_ros(ticks: int) -> dict:
     return res
 
 
+def separate_processes(seconds: float) -> dict:
+    import subprocess
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand, ManipulationCommand, ValveData
+    from coman_valve_ros import names
+    from coman_valve_ros.manipulation.motion import ARM_JOINT_NAMES, matrix_to_quaternion
+    from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+    from coman_valve_ros.testing.ros_harness import isolate_dds
+
+    isolate_dds()
+    bindir = os.path.dirname(sys.executable)
+    procs = [subprocess.Popen([os.path.join(bindir, 'manipulation_node'), '--ros-args', '-p', 'control_rate:=1000.0',
+                               '--log-level', 'warn'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+             subprocess.Popen([os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    robot = Node('fake_robot_rt', context=ctx)
+    ex.add_node(robot)
+    pub_clock = robot.create_publisher(Clock, names.CLOCK, 10)
+    pub_js = robot.create_publisher(JointState, names.JOINT_STATES, 10)
+    pub_sw = robot.create_publisher(String, names.MANIPULATION_SWITCH, 10)
+    pub_cmd = robot.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
+    pub_valve = robot.create_publisher(ValveData, names.VALVE_DATA, 10)
+    got = {'targets': 0, 'cmds': 0, 'full_cmds': 0}
+    robot.create_subscription(ArmTargets, names.ARM_TARGETS, lambda m: got.__setitem__('targets', got['targets'] + 1),
+                              100)
+
+    def on_cmd(m):
+        got['cmds'] += 1
+        got['full_cmds'] += bool(len(m.stiffness))
+    robot.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_cmd, 100)
+    q = [DEFAULT_POSTURE[j] for j in ARM_JOINT_NAMES]
+    t_ns = 10 * 10 ** 9
+    sent = 0
+    try:
+        deadline = time.monotonic() + 30.0
+        while (pub_js.get_subscription_count() < 2 or pub_cmd.get_subscription_count() < 1) \
+                and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+
+        def run(wall_s: float) -> None:
+            nonlocal t_ns, sent
+            w0 = time.monotonic()
+            k = 0
+            while time.monotonic() - w0 < wall_s:
+                if time.monotonic() - w0 >= k * 1e-3:      # 1 kHz of wall time, sim time = wall time
+                    k += 1
+                    t_ns += 10 ** 6
+                    c = Clock()
+                    c.clock.sec, c.clock.nanosec = t_ns // 10 ** 9, t_ns % 10 ** 9
+                    pub_clock.publish(c)
+                    js = JointState(name=list(ARM_JOINT_NAMES), position=q)
+                    js.header.stamp = c.clock
+                    pub_js.publish(js)
+                    sent += 1
+                ex.spin_once(timeout_sec=0.0)
+
+        run(1.0)
+        pub_sw.publish(String(data='start'))
+        v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
+        v.header.frame_id = 'torso'
+        v.center.position.x = 0.30
+        o = v.center.orientation
+        o.x, o.y, o.z, o.w = matrix_to_quaternion(np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+        pub_valve.publish(v)
+        run(0.5)
+        pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
+        run(1.0)
+        n0, c0, f0, s0 = got['targets'], got['cmds'], got['full_cmds'], sent
+        run(seconds)
+        return {'ticks_per_wall_s': round((sent - s0) / seconds, 1),
+                'arm_targets_per_wall_s': round((got['targets'] - n0) / seconds, 1),
+                'commands_per_wall_s': round((got['cmds'] - c0) / seconds, 1),
+                'fraction_of_ticks_answered': round((got['cmds'] - c0) / max(1, sent - s0), 3),
+                'full_commands': got['full_cmds'] - f0}
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        ex.remove_node(robot)
+        robot.destroy_node()
+        ex.shutdown()
+        rclpy.try_shutdown(context=ctx)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--calls', type=int, default=2000, help='calls per pure timing')
     ap.add_argument('--ticks', type=int, default=2000, help='1 ms sim ticks through ROS')
+    ap.add_argument('--processes', type=float, default=0.0,
+                    help='also run both nodes as processes, paced at 1 kHz, for this many wall seconds')
     args = ap.parse_args()
     sys.stdout.flush()
     fd = os.dup(1)
@@ -179,6 +282,8 @@ def main() -> None:
     out = {'benchmark': 'bench_manipulation_rate', 'budget_us': 1000.0, 'pure': pure(args.calls),
            'ros_1khz': through_ros(args.ticks)}
     out['sustains_1khz'] = out['ros_1khz']['sim_ms_per_wall_s'] >= 1000.0
+    if args.processes > 0:
+        out['separate_processes_1khz'] = separate_processes(args.processes)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
