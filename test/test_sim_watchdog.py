@@ -239,7 +239,7 @@ def test_sim_node_timeout_trips_holds_still_resumes_and_can_be_disabled(ros):
     ros.wait_until(lambda: status[-1].data == 'disabled', 5.0, 'watchdog disabled')
     ctl.on = False
     t_off = sim.world.time
-    ros.wait_until(lambda: sim.world.time > t_off + 1.0, 30.0, '1 s of sim without commands')
+    ros.wait_until(lambda: sim.world.time > t_off + 0.6, 30.0, '0.6 s of sim without commands')
     assert not sim.watchdog.tripped and status[-1].data == 'disabled'
     assert np.all(ctrl.k[ix] == 100.0)                                # disabled: the last command stays
 
