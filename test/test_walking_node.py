@@ -122,6 +122,10 @@ def test_bad_commands_rejected_and_stop_always_honoured(ros, graph):
     p_later, _ = sim.world.link_pose(names.FRAME_BASE)
     assert np.linalg.norm(p_later[:2] - p_stop[:2]) < 1e-6
     assert 0.1 < p_stop[0] < 0.5                  # walked some, far from the 1 m goal
+    # parameters are validated: out of range / unknown strategy refused, a valid one applies to the next command
+    assert not walking.set_parameters([Parameter('step.max_forward', value=-1.0)])[0].successful
+    assert not walking.set_parameters([Parameter('step.strategy', value='moonwalk')])[0].successful
+    assert walking.set_parameters([Parameter('step.max_forward', value=0.05)])[0].successful
 
 
 class TruthValvePublisher:

@@ -110,6 +110,9 @@ STRING_PARAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     'urdf_path': ('', 'robot URDF; empty = the simulation package model', ()),
 }
 
+# Read once at start-up (model, IK evaluator, timer); everything else applies to the next command / approach.
+READ_ONLY = ('urdf_path', 'ik.arc_samples', 'ik.grasp_model', 'control_rate')
+
 
 def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """Unit quaternion (normalised here) -> rotation matrix; raises ValueError when not finite / zero."""
@@ -131,13 +134,15 @@ class WalkingNode(Node):
         prefer_sim_time(self)
         for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
             self.declare_parameter(name, float(default), ParameterDescriptor(
-                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+                description=desc, read_only=name in READ_ONLY,
+                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
         for name, (default, desc, (lo, hi)) in INT_PARAMS.items():
             self.declare_parameter(name, int(default), ParameterDescriptor(
-                description=desc, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)]))
+                description=desc, read_only=name in READ_ONLY,
+                integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)]))
         for name, (default, desc, choices) in STRING_PARAMS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
-                description=desc + (f' ({" | ".join(choices)})' if choices else '')))
+                description=desc + (f' ({" | ".join(choices)})' if choices else ''), read_only=name in READ_ONLY))
         self.add_on_set_parameters_callback(self._validate_params)
         bad = self._check_all({n: self.get_parameter(n).value for n in
                                (*FLOAT_PARAMS, *INT_PARAMS, *STRING_PARAMS)})
