@@ -18,7 +18,6 @@ is ``c_x / 1000``).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -244,7 +243,3 @@ class ImpedanceLoop:
             return reason
         return None
 
-
-def finite_or(value: float, default: float) -> float:
-    """``value`` if finite else ``default`` (parameter hygiene helper)."""
-    return value if math.isfinite(value) else default

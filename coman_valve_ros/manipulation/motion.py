@@ -119,8 +119,9 @@ class MotionConfig:
     [s]; ``grasp_settle`` [s]; ``grasp_closure`` synergy when grasped [0..1]; ``rotate_speed`` mean valve speed
     [rad/s]; ``rotate_settle`` [s]; ``open_duration`` [s]; ``release_settle`` [s]; ``disengage_retreat``
     retreat along -approach [m]; ``clik_gain`` task-error gain [1/s]; ``null_gain`` [rad^2/s] and
-    ``null_max`` [rad/s]: Chan & Dubey joint-limit gradient gain and clamp of its null-space velocity; ``grasp_squeeze`` how far past the rim
-    centre line the grasp set-point sits along the approach [m] (pre-load toward the valve, paper Fig. 5.2);
+    ``null_max`` [rad/s]: Chan & Dubey joint-limit gradient gain and clamp of its null-space velocity;
+    ``grasp_squeeze`` how far past the rim centre line the approach ends along hand z [m] (< 0: stop short,
+    the closing fingers pull the hand onto the tube);
     Reach first bends an elbow straighter than ``min_elbow_bend`` [rad] to ``preshape_elbow`` [rad] in
     ``preshape_duration`` [s] (joint space: CLIK cannot leave the stretched-arm singularity along the arm);
     ``approach_closure`` [0..1] SoftHand pre-shape during Reach and the Grasp approach (fingers nearly straight,

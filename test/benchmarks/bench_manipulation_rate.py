@@ -118,7 +118,8 @@ def through_ros(ticks: int) -> dict:
     pub_cmd = robot.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
     pub_valve = robot.create_publisher(ValveData, names.VALVE_DATA, 10)
     got = {'targets': 0, 'cmds': 0, 'last_cmd_ns': -1}
-    robot.create_subscription(ArmTargets, names.ARM_TARGETS, lambda m: got.__setitem__('targets', got['targets'] + 1), 10)
+    robot.create_subscription(ArmTargets, names.ARM_TARGETS,
+                              lambda m: got.__setitem__('targets', got['targets'] + 1), 10)
 
     def on_cmd(m):
         got['cmds'] += 1
