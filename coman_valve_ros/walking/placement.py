@@ -331,9 +331,12 @@ def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
                                valve_in_stance_base(problem, chosen.stance), len(cache), 0,
                                time.perf_counter() - started, ranked)
     if not feasible:
-        reasons: dict[str, int] = {}
+        # Summarise by kind (text before the first '(' holds no numbers), most frequent first.
+        counts: dict[str, int] = {}
         for c in ranked:
-            reasons[c.evaluation.reason] = reasons.get(c.evaluation.reason, 0) + 1
+            kind = c.evaluation.reason.split('(')[0].strip()
+            counts[kind] = counts.get(kind, 0) + 1
+        reasons = dict(sorted(counts.items(), key=lambda kv: -kv[1])[:5])
         raise PlacementError('no feasible stance in the search grid', evaluated=len(cache), reasons=reasons)
     chosen = feasible[0]
     return PlacementResult(chosen.params, chosen.stance, chosen.evaluation, chosen.score,
