@@ -207,3 +207,33 @@ def test_approach_valve_with_ground_truth_valve_data(ros, graph):
     p, R = truth_valve_in(sim, names.FRAME_TORSO)
     check = walking._evaluator.evaluate(ValveEstimate(p, R, sim.world.valve.params.radius), math.pi / 2)
     assert check.feasible, check.reason
+
+
+def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
+    """ValveData from ground truth, published by the test (not perception)."""
+    sim, walking, helper, client, pub, states = graph
+    reset(ros, client, valve_xy=(1.4, 0.0), stand_height=TORSO_HEIGHT, seed=4)
+    TruthValvePublisher(helper, sim)
+    action = ActionClient(helper, ApproachValve, names.WALK_APPROACH_VALVE)
+    ros.wait_until(lambda: action.server_is_ready(), 10.0, 'approach action server')
+    feedback: list = []
+    goal_future = action.send_goal_async(ApproachValve.Goal(), feedback_callback=feedback.append)
+    ros.wait_until(goal_future.done, 10.0, 'goal response')
+    handle = goal_future.result()
+    assert handle.accepted
+    second = action.send_goal_async(ApproachValve.Goal())
+    ros.wait_until(second.done, 10.0, 'second goal response')
+    assert not second.result().accepted                       # one approach at a time
+    ros.wait_until(lambda: walking._executor.steps_taken >= 2 and walking._executor.state == 'walking', 60.0,
+                   'walking toward the stance')
+    cancel = handle.cancel_goal_async()
+    ros.wait_until(cancel.done, 10.0, 'cancel response')
+    result_future = handle.get_result_async()
+    ros.wait_until(result_future.done, 10.0, 'canceled result')
+    assert result_future.result().status == 5                  # GoalStatus.STATUS_CANCELED
+    assert walking._executor.state == 'stopped'
+    ros.wait_until(lambda: not sim.world.walker.busy, 5.0, 'base standing')
+    p_stop, _ = sim.world.link_pose(names.FRAME_BASE)
+    t = sim.world.time
+    ros.wait_until(lambda: sim.world.time > t + 1.0, 20.0, '1 s of sim time')
+    assert np.linalg.norm(sim.world.link_pose(names.FRAME_BASE)[0][:2] - p_stop[:2]) < 1e-6
