@@ -229,16 +229,14 @@ class ComposedNodes:
     def dead(self) -> list[str]:
         return sorted(self.errors)
 
-    def stop(self, name: str) -> None:
-        node = self.nodes.pop(name, None)
-        if node is not None:
-            self.executor.remove_node(node)
-            node.destroy_node()
-
     def shutdown(self) -> None:
+        """Stop spinning first (no callback may run on a node being destroyed), then destroy every node
+        (the recorder finalizes its bag in destroy_node)."""
+        self.executor.shutdown(timeout_sec=5.0)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
         for name in reversed(list(self.nodes)):
-            self.stop(name)
-        self.executor.shutdown(timeout_sec=2.0)
+            self.nodes.pop(name).destroy_node()
 
 
 class NodeProcesses:
@@ -396,11 +394,9 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         if observer.k_x_d:
             result.k_x_d_final = observer.k_x_d[-1]
             result.k_x_d_peak = max(observer.k_x_d)
-        if recorder_started:
-            runner.stop(RECORDER_NODE[0])  # finalize the bag before plotting it
+        if recorder_started and config.processes:
+            runner.stop(RECORDER_NODE[0])  # SIGINT: the recorder finalizes the bag while the robot still runs
         runner.shutdown()
-        if not config.processes:
-            pass
         pilot_node.destroy_node()
         rclpy.try_shutdown(context=context)
     if config.record:
