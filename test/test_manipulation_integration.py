@@ -51,11 +51,9 @@ class Rig:
         res = ros.call_service(cli, req, 20.0)
         assert res.success, res.message
         self.planner = ros.add(ImpedancePlannerNode(context=ros.context))
-        # The grasp planner does not know where the spokes are: with the default 3-spoke wheel at angle 0
-        # (spokes at 90/210/330 deg) a +90 deg turn centred on 3/9 o'clock puts the right hand 15 deg from
-        # the 330 deg spoke; starting 60 deg before 3/9 o'clock keeps both hands 30 deg clear.
-        self.manip = ros.add(ManipulationNode(context=ros.context, parameter_overrides=[
-            Parameter('arc_centering', value=2.0 / 3.0)]))
+        # Default parameters: the first Grasp (arc centred on 3/9 o'clock) puts the right hand 15 deg from the
+        # default wheel's 330 deg spoke; the approach feels it and re-grasps 15 deg further along the rim.
+        self.manip = ros.add(ManipulationNode(context=ros.context))
         self.states: list[ManipulationState] = []
         helper.create_subscription(ManipulationState, names.MANIPULATION_STATE, self.states.append, LATCHED)
         self.gt: list[ValveGroundTruth] = ros.collect(ValveGroundTruth, names.GROUND_TRUTH_VALVE)

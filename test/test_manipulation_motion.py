@@ -135,3 +135,22 @@ def test_unreachable_and_missing_inputs_raise(planner) -> None:
     fresh = MotionPlanner(kin=planner.kin)
     with pytest.raises(MotionPlanningError, match='reach the valve first'):
         fresh.plan(State.GRASPING, Q0, None, VALVE, math.pi / 2)
+
+
+def test_regrasp_moves_the_grasp_along_the_rim_and_keeps_an_approach(planner) -> None:
+    planner = MotionPlanner(kin=planner.kin)        # default: arc centred on 3/9 o'clock
+    m = planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)
+    q = run(m).q_d
+    g = planner.plan(State.GRASPING, q, q, VALVE, math.pi / 2)
+    assert g.in_approach(0.1) and not g.in_approach(g.duration - 0.01)
+    before = dict(planner.geometry.angles)
+    r = planner.regrasp(q, math.pi / 2, 1)
+    after = planner.geometry.angles
+    for a in ARMS:      # first against the turn (the arc stays reachable), by regrasp_shift
+        assert after[a] - before[a] == pytest.approx(-planner.config.regrasp_shift)
+    assert r.state == State.GRASPING and len(r.segments) == len(g.segments) + 2
+    t_app = sum(s.duration for s in r.segments[:3])
+    assert r.in_approach(t_app - 0.05) and not r.in_approach(0.1)
+    sp = run(r)
+    L, _ = planner.hand_poses(sp.q_d)
+    np.testing.assert_allclose(L[:3, 3], planner._squeezed(planner.geometry.grasp)['left'][0], atol=3e-3)

@@ -130,6 +130,9 @@ class MotionConfig:
     ``reach_standoff`` [m] Reach passes through the pre-grasp pose moved this much further back first;
     ``arc_centering`` [-] fraction of the planned rotation the grasp points are moved back (0.5 = centred arc);
     ``grasp_pitch`` [rad] hand tilt about its y axis at the grasp (see :func:`plan_grasp_geometry`);
+    ``approach_contact_force`` [N]: a change of the wrist force along hand y or z larger than this during the
+    Grasp approach means the fingers hit something before the rim (a spoke): re-grasp ``regrasp_shift`` [rad]
+    along the rim, at most ``max_regrasps`` times;
     ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
     arm, so the impedance does not fight the hand being dragged onto the rim.
     """
@@ -156,6 +159,9 @@ class MotionConfig:
     arc_centering: float = 0.5
     grasp_pitch: float = 0.17
     follow_while_closing: bool = True
+    approach_contact_force: float = 6.0
+    regrasp_shift: float = math.radians(15.0)
+    max_regrasps: int = 2
     approach_closure: float = 0.15
     start_from_measured: bool = True
     reach_standoff: float = 0.08
@@ -215,6 +221,7 @@ class PhaseMotion:
         self._q = {'left': np.array(q_d0[:7], float), 'right': np.array(q_d0[7:], float)}
         self._t_last: float | None = None
         self._reset_flag = state == State.ROTATING
+        self._approach_index: int | None = None    # Grasp: index of the approach segment (set by the planner)
         self.final: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         last = segments[-1].sampler(segments[-1].duration)
         self.final = {a: (last[a][0].copy(), last[a][1].copy()) for a in ARMS}
@@ -277,6 +284,17 @@ class PhaseMotion:
         kin.set_arm_q('left', q[:7])
         kin.set_arm_q('right', q[7:])
         return kin.hands()
+
+    def in_approach(self, t: float) -> bool:
+        """True while a Grasp is in its approach (the segment before the SoftHands close)."""
+        if self._approach_index is None:
+            return False
+        t0 = 0.0
+        for i, seg in enumerate(self.segments):
+            if t < t0 + seg.duration:
+                return i == self._approach_index
+            t0 += seg.duration
+        return False
 
     def done(self, t: float) -> bool:
         """True once phase time ``t`` [s] passed the end of the timeline."""
@@ -369,6 +387,13 @@ class MotionPlanner:
                          what: str, tol_pos: float = 0.01, tol_rot: float = math.radians(5.0)) -> None:
         res = self.clik.solve({'left': q14[:7], 'right': q14[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
         if not res.all_converged:
+            # A local solver from a poor seed (an arm pressed against something, at a limit): retry from a
+            # neutral bent-elbow posture before calling the pose unreachable.
+            seed = self._ready_posture(np.zeros(14))
+            res2 = self.clik.solve({'left': seed[:7], 'right': seed[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
+            if res2.all_converged:
+                return
+        if not res.all_converged:
             bad = [a for a, c in res.converged.items() if not c]
             raise MotionPlanningError(motion, f'{what} not reachable by the {"/".join(bad)} arm',
                                       pos_err={a: round(res.pos_err[a], 4) for a in bad},
@@ -377,7 +402,8 @@ class MotionPlanner:
     # ------------------------------------------------------------------------------------ planning
     def plan(self, motion: State, q_meas: np.ndarray | None, q_d: np.ndarray | None,
              valve: ValveEstimate | None, rotate_angle: float,
-             closure: tuple[float, float] = (0.0, 0.0)) -> PhaseMotion:
+             closure: tuple[float, float] = (0.0, 0.0),
+             regrasp_from: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> PhaseMotion:
         """The :class:`PhaseMotion` for ``motion`` (a motion state), starting from the set-point ``q_d`` [14]
         when one is in force, else from the measured ``q_meas`` [14]. Raises :class:`MotionPlanningError`."""
         if self._last_motion is not None:          # where the last motion ended (follow segments update it)
@@ -425,15 +451,24 @@ class MotionPlanner:
             geo = self._need_geometry(motion)
             start = self.hand_goal or self._fk(q0)
             g = self._squeezed(geo.grasp)
+            segs = []
+            if regrasp_from is not None:
+                # Re-grasp: back out to the old pre-grasp, slide along the rim at the stand-off, approach again.
+                back, pre_new = regrasp_from, geo.pregrasp
+                segs += [self._quintic(start, back, max(0.6, self._travel_time(start, back) * 0.5),
+                                       (c.approach_closure,) * 2),
+                         self._quintic(back, pre_new, self._travel_time(back, pre_new), (c.approach_closure,) * 2)]
+                start = pre_new
             closed = (c.grasp_closure, c.grasp_closure)
             pre = (c.approach_closure, c.approach_closure)
             # While the fingers close they drag the hand onto the rim tube (about 1 cm): the set-point follows
             # the measured arm (``follow``) so the arm spring does not fight the grasp being formed.
             follow = c.follow_while_closing
-            segs = [self._quintic(start, g, c.approach_duration, pre),
-                    Segment(c.close_duration, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
-                            lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
-                                       _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
+            approach_idx = len(segs)
+            segs += [self._quintic(start, g, c.approach_duration, pre),
+                     Segment(c.close_duration, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
+                             lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
+                                        _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
             if c.grasp_settle > 0:
                 segs.append(Segment(c.grasp_settle, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
                                     lambda t: closed, follow=follow))
@@ -468,9 +503,58 @@ class MotionPlanner:
         else:
             raise MotionPlanningError(motion, 'not a motion state')
         pm = PhaseMotion(motion, segs, q0, self.clik)
+        if motion == State.GRASPING:
+            pm._approach_index = approach_idx
         self._last_motion = pm
         self.hand_goal = pm.final
         return pm
+
+    def hand_forces(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``[2, 3]`` wrist forces [N] in the hand frames (0 = left) from the F/T wrenches in the sensor frames,
+        at the measured arm configuration ``q_meas`` [14] [rad]."""
+        kin = self.kin
+        kin.set_arm_q('left', q_meas[:7])
+        kin.set_arm_q('right', q_meas[7:])
+        out = np.zeros((2, 3))
+        for k, a in enumerate(ARMS):
+            _, R = kin.hand_pose(a)
+            out[k] = R.T @ kin.sensor_wrench_to_hand(a, np.asarray(wrench_sensor[a], float))[:3]
+        return out
+
+    def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int) -> PhaseMotion:
+        """A Grasp whose approach was blocked (contact before the rim, e.g. a finger on a spoke): move the grasp
+        points ``regrasp_shift`` [rad] along the rim (first against the turn, else with it; repeated attempts
+        move further), keep the whole Rotate arc reachable, and return the new Grasp motion (back out, slide at
+        the stand-off, approach, close).
+        Raises :class:`MotionPlanningError` when no shifted grasp is reachable."""
+        c = self.config
+        if self.geometry is None or self.valve is None:
+            raise MotionPlanningError(State.GRASPING, 'no grasp plan to shift')
+        old = self.geometry
+        v = self.valve
+        q0 = np.asarray(q_meas, float)
+        sgn = 1.0 if rotate_angle >= 0 else -1.0
+        errors = []
+        for shift in (-sgn * c.regrasp_shift, sgn * c.regrasp_shift):   # back against the turn first
+            Rs = axis_angle_matrix(v.R[:, 2], shift)
+            geo = GraspGeometry(*({a: (v.center + Rs @ (d[a][0] - v.center), Rs @ d[a][1]) for a in ARMS}
+                                  for d in (old.pregrasp, old.grasp)), {a: old.angles[a] + shift for a in ARMS})
+            Re = axis_angle_matrix(v.R[:, 2], rotate_angle)
+            end = {a: (v.center + Re @ (geo.grasp[a][0] - v.center), Re @ geo.grasp[a][1]) for a in ARMS}
+            try:
+                self._check_reachable(State.GRASPING, q0, geo.grasp, f'grasp shifted by {math.degrees(shift):.0f} deg')
+                self._check_reachable(State.GRASPING, q0, end, f'arc end after a {math.degrees(shift):.0f} deg shift')
+            except MotionPlanningError as exc:
+                errors.append(str(exc))
+                continue
+            break
+        else:
+            raise MotionPlanningError(State.GRASPING, '; '.join(errors))
+        back = old.pregrasp
+        self.geometry = geo
+        self.hand_goal = self._fk(q0)
+        self._last_motion = None
+        return self.plan(State.GRASPING, q0, q0, v, rotate_angle, (c.approach_closure,) * 2, regrasp_from=back)
 
     def abandon(self, q_hold: np.ndarray | None) -> None:
         """A motion was halted: the next primitive starts from the held pose (re-read from ``q_hold``)."""

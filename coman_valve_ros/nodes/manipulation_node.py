@@ -34,7 +34,7 @@ from std_msgs.msg import String
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
 from coman_valve_ros import names
-from geometry_msgs.msg import Pose
+from geometry_msgs.msg import Pose, WrenchStamped
 
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
                                                  ValveEstimate, matrix_to_quaternion, valve_estimate)
@@ -75,6 +75,11 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'grasp_pitch': (0.17, 'hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch '
                     'range on the Rotate arc [rad]', (-0.5, 0.5)),
     'null_gain': (0.5, 'CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]', (0.0, 50.0)),
+    'approach_contact_force': (6.0, 'Grasp approach: a wrist force change along hand y/z above this = blocked '
+                               '(e.g. a finger on a spoke): re-grasp further along the rim [N]', (0.5, 100.0)),
+    'regrasp_shift': (math.radians(15.0), 'how far along the rim a re-grasp moves the grasp points [rad]',
+                      (0.05, 1.5)),
+    'max_regrasps': (2.0, 're-grasps before Grasp gives up [-]', (0.0, 10.0)),
     'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
 }
 
@@ -117,6 +122,13 @@ class ManipulationNode(Node):
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
+        self._wrench: dict[str, np.ndarray] = {}
+        for side in ('left', 'right'):
+            self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
+                                     lambda m, a=side: self._on_wrench(a, m), qos_profile_sensor_data)
+        self._contact_base: np.ndarray | None = None    # hand-frame wrist forces at the approach start [N]
+        self._contact_ticks = 0
+        self._regrasps = 0
         self._timer = self.create_timer(1.0 / p['control_rate'], self._tick)
         self._publish_state()
 
@@ -134,7 +146,8 @@ class ManipulationNode(Node):
             release_settle=p['release_settle'], disengage_retreat=p['disengage_retreat'],
             clik_gain=p['clik_gain'], arc_centering=p['arc_centering'], approach_closure=p['approach_closure'],
             reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'], grasp_pitch=p['grasp_pitch'],
-            null_gain=p['null_gain'])
+            null_gain=p['null_gain'], approach_contact_force=p['approach_contact_force'],
+            regrasp_shift=p['regrasp_shift'], max_regrasps=int(p['max_regrasps']))
 
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
@@ -185,6 +198,8 @@ class ManipulationNode(Node):
         self._motion = motion
         self._motion_t0 = self._now()
         self._hold_q = None
+        self._regrasps = 0
+        self._contact_base, self._contact_ticks = None, 0
         self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from t={self._motion_t0:.3f}')
         self._report(cmd, True, '')
 
@@ -221,6 +236,32 @@ class ManipulationNode(Node):
             if jn in pos:
                 self._synergy[side] = float(pos[jn])
 
+    def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
+        f, m = msg.wrench.force, msg.wrench.torque
+        w = np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
+        if np.all(np.isfinite(w)):
+            self._wrench[arm] = w
+
+    def _approach_blocked(self) -> str:
+        """During the Grasp approach: the wrist force (hand frame) changed by more than approach_contact_force
+        along y or z for 3 ticks -> the reason, else ''."""
+        if self._q_meas is None or len(self._wrench) < 2:
+            return ''
+        f = self._planner.hand_forces(self._q_meas, self._wrench)
+        if self._contact_base is None:
+            self._contact_base = f
+            return ''
+        d = np.abs(f - self._contact_base)[:, 1:3]
+        lim = float(self.get_parameter('approach_contact_force').value)
+        if d.max() > lim:
+            self._contact_ticks += 1
+        else:
+            self._contact_ticks = 0
+        if self._contact_ticks < 3:
+            return ''
+        k, j = np.unravel_index(int(np.argmax(d)), d.shape)
+        return f"{d[k, j]:.1f} N along {('left', 'right')[k]} hand {'yz'[j]} before the rim"
+
     def _on_fault(self, msg: String) -> None:
         if not msg.data:
             return
@@ -242,6 +283,13 @@ class ManipulationNode(Node):
                 self._halt()
                 self._report(self._last[0], False, fail.reason)
                 return
+            if motion.in_approach(t):
+                blocked = self._approach_blocked()
+                if blocked:
+                    self._regrasp(motion, blocked)
+                    return
+            else:
+                self._contact_base, self._contact_ticks = None, 0
             self._sm.set_rotate_progress(sp.progress)
             self._send_hands(sp.closure)
             self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
@@ -261,6 +309,27 @@ class ManipulationNode(Node):
             left, right = self._planner.hand_poses(self._hold_q)
             phase = ArmTargets.PHASE_HOLD
             self._publish_targets(phase, self._hold_q, np.zeros_like(self._hold_q), left, right, False)
+
+    def _regrasp(self, motion: PhaseMotion, blocked: str) -> None:
+        self._contact_base, self._contact_ticks = None, 0
+        self._regrasps += 1
+        if self._regrasps > int(self.get_parameter('max_regrasps').value):
+            fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}) after '
+                                                        f'{self._regrasps - 1} re-grasps')
+            self._halt()
+            self._report('grasp', False, fail.reason)
+            return
+        try:
+            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps)
+        except MotionPlanningError as exc:
+            fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}); no reachable '
+                                                        f're-grasp: {exc}')
+            self._halt()
+            self._report('grasp', False, fail.reason)
+            return
+        self._motion_t0 = self._now()
+        self.get_logger().warning(f'grasp approach blocked ({blocked}): re-grasp {self._regrasps}, grasp points '
+                                  f'moved along the rim')
 
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
