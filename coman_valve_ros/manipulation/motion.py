@@ -509,21 +509,45 @@ class MotionPlanner:
         self.hand_goal = pm.final
         return pm
 
-    def hand_forces(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
-        """``[2, 3]`` wrist forces [N] in the hand frames (0 = left) from the F/T wrenches in the sensor frames,
-        at the measured arm configuration ``q_meas`` [14] [rad]."""
+    def hand_wrenches(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``[2, 6]`` wrist wrenches (force [N], moment about the hand origin [Nm]) in the hand frames
+        (0 = left) from the F/T wrenches in the sensor frames, at the measured arm ``q_meas`` [14] [rad]."""
         kin = self.kin
         kin.set_arm_q('left', q_meas[:7])
         kin.set_arm_q('right', q_meas[7:])
-        out = np.zeros((2, 3))
+        out = np.zeros((2, 6))
         for k, a in enumerate(ARMS):
             _, R = kin.hand_pose(a)
-            out[k] = R.T @ kin.sensor_wrench_to_hand(a, np.asarray(wrench_sensor[a], float))[:3]
+            w = kin.sensor_wrench_to_hand(a, np.asarray(wrench_sensor[a], float))
+            out[k] = np.concatenate((R.T @ w[:3], R.T @ w[3:]))
         return out
 
-    def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int) -> PhaseMotion:
+    def hand_forces(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``[2, 3]`` wrist forces [N] in the hand frames (see :meth:`hand_wrenches`)."""
+        return self.hand_wrenches(q_meas, wrench_sensor)[:, :3]
+
+    def regrasp_direction(self, arm: str, dwrench_hand: np.ndarray) -> float:
+        """+1 / -1: the rim direction (right-handed about the valve axis) away from an obstacle felt by ``arm``
+        during the approach, from the change of its wrench in the hand frame: an approach force F_z at a
+        contact point offset x_c along hand x gives M_y = -x_c F_z, so x_c = -M_y / F_z; 0 when unclear."""
+        if self.valve is None or self.geometry is None:
+            return 0.0
+        fz, my = float(dwrench_hand[2]), float(dwrench_hand[4])
+        if abs(fz) < 1e-6:
+            return 0.0
+        x_c = -my / fz
+        if abs(x_c) < 0.005:
+            return 0.0
+        p, R = self.geometry.grasp[arm]
+        radial = (p - self.valve.center) / max(np.linalg.norm(p - self.valve.center), 1e-9)
+        t = np.cross(self.valve.R[:, 2], radial)
+        s = 1.0 if float(R[:, 0] @ t) >= 0.0 else -1.0    # hand x = s * rim tangent
+        return -s * float(np.sign(x_c))
+
+    def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int, direction: float = 0.0) -> PhaseMotion:
         """A Grasp whose approach was blocked (contact before the rim, e.g. a finger on a spoke): move the grasp
-        points ``regrasp_shift`` [rad] along the rim (first against the turn, else with it; repeated attempts
+        points ``regrasp_shift`` [rad] along the rim (first in ``direction`` (+1/-1 about the valve axis, from
+        :meth:`regrasp_direction`), or against the turn when 0; the other way if unreachable; repeated attempts
         move further), keep the whole Rotate arc reachable, and return the new Grasp motion (back out, slide at
         the stand-off, approach, close).
         Raises :class:`MotionPlanningError` when no shifted grasp is reachable."""
@@ -535,7 +559,8 @@ class MotionPlanner:
         q0 = np.asarray(q_meas, float)
         sgn = 1.0 if rotate_angle >= 0 else -1.0
         errors = []
-        for shift in (-sgn * c.regrasp_shift, sgn * c.regrasp_shift):   # back against the turn first
+        first = direction if direction != 0.0 else -sgn    # away from the obstacle, else back against the turn
+        for shift in (first * c.regrasp_shift, -first * c.regrasp_shift):
             Rs = axis_angle_matrix(v.R[:, 2], shift)
             geo = GraspGeometry(*({a: (v.center + Rs @ (d[a][0] - v.center), Rs @ d[a][1]) for a in ARMS}
                                   for d in (old.pregrasp, old.grasp)), {a: old.angles[a] + shift for a in ARMS})

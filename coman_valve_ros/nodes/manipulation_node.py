@@ -247,11 +247,12 @@ class ManipulationNode(Node):
         along y or z for 3 ticks -> the reason, else ''."""
         if self._q_meas is None or len(self._wrench) < 2:
             return ''
-        f = self._planner.hand_forces(self._q_meas, self._wrench)
+        w = self._planner.hand_wrenches(self._q_meas, self._wrench)
         if self._contact_base is None:
-            self._contact_base = f
+            self._contact_base = w
             return ''
-        d = np.abs(f - self._contact_base)[:, 1:3]
+        self._contact_delta = w - self._contact_base
+        d = np.abs(self._contact_delta)[:, 1:3]
         lim = float(self.get_parameter('approach_contact_force').value)
         if d.max() > lim:
             self._contact_ticks += 1
@@ -260,7 +261,8 @@ class ManipulationNode(Node):
         if self._contact_ticks < 3:
             return ''
         k, j = np.unravel_index(int(np.argmax(d)), d.shape)
-        return f"{d[k, j]:.1f} N along {('left', 'right')[k]} hand {'yz'[j]} before the rim"
+        self._contact_arm = ('left', 'right')[k]
+        return f"{d[k, j]:.1f} N along {self._contact_arm} hand {'yz'[j]} before the rim"
 
     def _on_fault(self, msg: String) -> None:
         if not msg.data:
@@ -320,7 +322,9 @@ class ManipulationNode(Node):
             self._report('grasp', False, fail.reason)
             return
         try:
-            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps)
+            arm = getattr(self, '_contact_arm', 'left')
+            direction = self._planner.regrasp_direction(arm, self._contact_delta[('left', 'right').index(arm)])
+            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps, direction)
         except MotionPlanningError as exc:
             fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}); no reachable '
                                                         f're-grasp: {exc}')
@@ -328,8 +332,10 @@ class ManipulationNode(Node):
             self._report('grasp', False, fail.reason)
             return
         self._motion_t0 = self._now()
+        dw = self._contact_delta[('left', 'right').index(arm)]
         self.get_logger().warning(f'grasp approach blocked ({blocked}): re-grasp {self._regrasps}, grasp points '
-                                  f'moved along the rim')
+                                  f'moved along the rim (obstacle side {direction:+.0f}; dF_z {dw[2]:.1f} N, '
+                                  f'dM_y {dw[4]:.2f} Nm)')
 
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
