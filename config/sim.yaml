@@ -1,8 +1,9 @@
 # sim_node defaults (coman_valve_ros/nodes/sim_node.py declares the same values with descriptions
 # and ranges; test/test_sim_config.py checks that they agree). Units: m, rad, s, N, Nm.
 # Run: sim_node --ros-args --params-file config/sim.yaml
-# Initial arm posture (initial_posture.*): shoulders slightly forward (ShSag -0.3) and out (ShLat +-0.15),
-# elbows bent (Elbj -1.0): hands ~0.32 m ahead of the waist, 0.59 m above ground, held by the default
+# Initial arm posture (initial_posture.*): arms down (ShSag 0), slightly out (ShLat +-0.15), elbows a little
+# bent (Elbj -0.5): hands ~0.11 m ahead of the torso, 0.43 m above ground, clear of a valve the robot walks up
+# to (the manipulation stance puts the valve ~0.30 m ahead of the torso), held by the default
 # joint impedance (impedance.k_default.*, 150-200 Nm/rad on the arm) with gravity compensation.
 sim_node:
   ros__parameters:
@@ -121,17 +122,17 @@ sim_node:
       WaistLat: 0.0                         # [rad] initial position of WaistLat
       WaistSag: 0.0                         # [rad] initial position of WaistSag
       WaistYaw: 0.0                         # [rad] initial position of WaistYaw
-      LShSag: -0.3                          # [rad] initial position of LShSag
+      LShSag: 0.0                           # [rad] initial position of LShSag
       LShLat: 0.15                          # [rad] initial position of LShLat
       LShYaw: 0.0                           # [rad] initial position of LShYaw
-      LElbj: -1.0                           # [rad] initial position of LElbj
+      LElbj: -0.5                           # [rad] initial position of LElbj
       LForearmPlate: 0.0                    # [rad] initial position of LForearmPlate
       LWrj1: 0.0                            # [rad] initial position of LWrj1
       LWrj2: 0.0                            # [rad] initial position of LWrj2
-      RShSag: -0.3                          # [rad] initial position of RShSag
+      RShSag: 0.0                           # [rad] initial position of RShSag
       RShLat: -0.15                         # [rad] initial position of RShLat
       RShYaw: 0.0                           # [rad] initial position of RShYaw
-      RElbj: -1.0                           # [rad] initial position of RElbj
+      RElbj: -0.5                           # [rad] initial position of RElbj
       RForearmPlate: 0.0                    # [rad] initial position of RForearmPlate
       RWrj1: 0.0                            # [rad] initial position of RWrj1
       RWrj2: 0.0                            # [rad] initial position of RWrj2

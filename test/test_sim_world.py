@@ -296,7 +296,7 @@ def test_valve_position_ahead_of_torso(world):
 def test_walking_acceleration_is_felt_by_the_arms(world):
     world.reset(ResetOptions(valve=None))
     world.set_command(_cmd({'LShSag': -0.3, 'LElbj': -1.0}, 20.0, d=1.0))    # a soft arm
-    world.step(500)
+    world.step(3000)  # settle from the initial posture (arms down) before the step starts
     s0 = world.joint_state()
     i = s0.names.index('LShSag')
     world.request_step(1, 0.4, 0.0, 0.0, 0.5)            # lengthened to 3 s by the speed limit

@@ -65,10 +65,10 @@ DEFAULT_K = {'WaistLat': 800.0, 'WaistSag': 800.0, 'WaistYaw': 800.0, 'ShSag': 2
 DEFAULT_D = {'WaistLat': 15.0, 'WaistSag': 15.0, 'WaistYaw': 15.0, 'ShSag': 4.0, 'ShLat': 4.0,
              'ShYaw': 3.0, 'Elbj': 3.0, 'ForearmPlate': 1.0, 'Wrj1': 1.0, 'Wrj2': 1.0,
              'NeckYawj': 0.5, 'NeckPitchj': 0.5}
-# Initial posture [rad]: arms slightly bent forward, hands in front of the belly (see config/sim.yaml).
-DEFAULT_POSTURE = {'LShSag': -0.3, 'LShLat': 0.15, 'LShYaw': 0.0, 'LElbj': -1.0, 'LForearmPlate': 0.0,
+# Initial posture [rad]: arms down, elbows a little bent: hands clear of a valve walked up to (config/sim.yaml).
+DEFAULT_POSTURE = {'LShSag': 0.0, 'LShLat': 0.15, 'LShYaw': 0.0, 'LElbj': -0.5, 'LForearmPlate': 0.0,
                    'LWrj1': 0.0, 'LWrj2': 0.0,
-                   'RShSag': -0.3, 'RShLat': -0.15, 'RShYaw': 0.0, 'RElbj': -1.0, 'RForearmPlate': 0.0,
+                   'RShSag': 0.0, 'RShLat': -0.15, 'RShYaw': 0.0, 'RElbj': -0.5, 'RForearmPlate': 0.0,
                    'RWrj1': 0.0, 'RWrj2': 0.0}
 
 
