@@ -49,7 +49,7 @@ class ScenarioConfig:
 
     valve_distance: float = 1.5      # valve centre from the robot's start, horizontal [m]
     valve_bearing: float = 15.0      # direction of the valve seen from the start, left positive [deg]
-    valve_height: float = 0.85       # valve centre above ground [m]
+    valve_height: float = 0.69       # valve centre above ground [m] (torso height: where 90 deg turns fit)
     valve_radius: float = 0.15       # rim radius [m]
     valve_face_yaw: float = 0.0      # valve face turned away from the start direction [deg]
     friction: float = 2.0            # Coulomb friction torque of the valve joint [Nm]
@@ -58,7 +58,9 @@ class ScenarioConfig:
     start_y: float = 0.0
     start_yaw: float = 0.0           # [deg]
     target_angle: float = 360.0      # total valve opening to reach [deg]
-    rotate_step: float = 90.0        # valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg]
+    rotate_step: float = 90.0        # valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg];
+                                     # halved (down to min_rotate_step) while no stance allows it
+    min_rotate_step: float = 20.0    # [deg]
     seed: int = 1
     gui: bool = False
     processes: bool = False
@@ -191,17 +193,18 @@ def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[st
 
 
 class ComposedNodes:
-    """All nodes in this process, spun by one executor in a background thread."""
+    """All nodes in this process, each spun by its own executor thread.
+
+    One thread per node, so a node whose callback computes for seconds (walking_node's stance search) does
+    not hold back the others (the lockstep simulator waits for the impedance planner every tick).
+    """
 
     def __init__(self, context: Any) -> None:
         self.context = context
         self.nodes: dict[str, Any] = {}
+        self.executors: dict[str, Any] = {}
+        self.threads: dict[str, threading.Thread] = {}
         self.errors: dict[str, str] = {}
-        from rclpy.executors import MultiThreadedExecutor  # noqa: PLC0415
-
-        # Two threads: the simulator's stepping must not starve the controllers' callbacks.
-        self.executor = MultiThreadedExecutor(num_threads=2, context=context)
-        self._thread: threading.Thread | None = None
 
     def start(self, name: str, module: str, params: dict[str, Any]) -> None:
         from rclpy.parameter import Parameter  # noqa: PLC0415
@@ -212,19 +215,29 @@ class ComposedNodes:
         if path is not None:
             cli_args = ['--ros-args', '--params-file', str(path)]
         overrides = [Parameter(k, value=v) for k, v in params.items()]
-        node = cls(context=self.context, cli_args=cli_args, parameter_overrides=overrides)
-        self.nodes[name] = node
-        self.executor.add_node(node)
+        self.add(name, cls(context=self.context, cli_args=cli_args, parameter_overrides=overrides))
 
-    def spin_in_background(self) -> None:
+    def add(self, name: str, node: Any) -> None:
+        """Spin ``node`` in a thread of its own (also used for the runner's pilot node)."""
+        from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(node)
+        self.nodes[name] = node
+        self.executors[name] = executor
+
         def spin() -> None:
             try:
-                self.executor.spin()
-            except Exception as exc:  # noqa: BLE001 - reported as a dead node set
-                self.errors['executor'] = repr(exc)
+                executor.spin()
+            except Exception as exc:  # noqa: BLE001 - reported as a dead node
+                self.errors[name] = repr(exc)
 
-        self._thread = threading.Thread(target=spin, name='composed-nodes', daemon=True)
-        self._thread.start()
+        thread = threading.Thread(target=spin, name=f'spin-{name}', daemon=True)
+        self.threads[name] = thread
+        thread.start()
+
+    def spin_in_background(self) -> None:
+        pass  # each node spins from add()
 
     def dead(self) -> list[str]:
         return sorted(self.errors)
@@ -232,9 +245,10 @@ class ComposedNodes:
     def shutdown(self) -> None:
         """Stop spinning first (no callback may run on a node being destroyed), then destroy every node
         (the recorder finalizes its bag in destroy_node)."""
-        self.executor.shutdown(timeout_sec=5.0)
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        for executor in self.executors.values():
+            executor.shutdown(timeout_sec=5.0)
+        for thread in self.threads.values():
+            thread.join(timeout=5.0)
         for name in reversed(list(self.nodes)):
             self.nodes.pop(name).destroy_node()
 
@@ -367,7 +381,7 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         executor.add_node(pilot_node)
         pilot = Pilot(pilot_node, executor)
     else:
-        runner.executor.add_node(pilot_node)
+        runner.add('scenario_pilot', pilot_node)
         pilot = Pilot(pilot_node, None)
     recorder_started = False
     try:
@@ -397,7 +411,9 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         if recorder_started and config.processes:
             runner.stop(RECORDER_NODE[0])  # SIGINT: the recorder finalizes the bag while the robot still runs
         runner.shutdown()
-        pilot_node.destroy_node()
+        if config.processes:
+            executor.shutdown(timeout_sec=2.0)
+            pilot_node.destroy_node()
         rclpy.try_shutdown(context=context)
     if config.record:
         result.bag = str(run_dir)
@@ -457,17 +473,26 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                             and node.valve.confirmed, 120.0):
         raise MissionFailed('perception did not confirm a valve within 120 s')
 
-    # 3. Walk to a stance from which the turn is feasible.
-    progress('approaching the valve')
-    approach = pilot.approach_valve(math.radians(config.rotate_step), timeout_sec=config.step_timeout * 2,
-                                    feedback=lambda fb: progress(f'approach: {fb.feedback.phase}'))
-    if approach is None:
-        raise MissionFailed('approach_valve: no answer from walking_node')
-    result.approach = {'success': approach.success, 'message': approach.message,
-                       'steps': approach.steps_taken, 'position_error_m': approach.stance_error_position,
-                       'heading_error_rad': approach.stance_error_heading}
-    if not approach.success:
-        raise MissionFailed(f'approach_valve failed: {approach.message}')
+    # 3. Walk to a stance from which the turn is feasible. The arms' wrist limits make large turns feasible
+    #    only for some valve poses: like a pilot, ask for less per cycle while no stance allows it.
+    rotate_step = config.rotate_step
+    attempts = []
+    while True:
+        progress(f'approaching for {rotate_step:.0f} deg turns')
+        approach = pilot.approach_valve(math.radians(rotate_step), timeout_sec=config.step_timeout * 2,
+                                        feedback=lambda fb: progress(f'approach: {fb.feedback.phase}'))
+        if approach is None:
+            raise MissionFailed('approach_valve: no answer from walking_node')
+        attempts.append({'rotate_step_deg': rotate_step, 'success': approach.success, 'message': approach.message,
+                         'steps': approach.steps_taken, 'position_error_m': approach.stance_error_position,
+                         'heading_error_rad': approach.stance_error_heading})
+        if approach.success:
+            break
+        if 'feasible' not in approach.message or rotate_step / 2 < config.min_rotate_step:
+            result.approach = {'attempts': attempts}
+            raise MissionFailed(f'approach_valve failed: {approach.message}')
+        rotate_step /= 2
+    result.approach = {'attempts': attempts, 'rotate_step_deg': rotate_step}
 
     # 4. Cycles of Fig. 6 until the valve is open.
     outcome = pilot.switch('start', 10.0)
@@ -479,7 +504,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
 
     while turned() < config.target_angle - 5.0:
         remaining = config.target_angle - turned()
-        step = min(config.rotate_step, max(remaining, 10.0))
+        step = min(rotate_step, max(remaining, 10.0))
         for primitive in ('reach', 'grasp', 'rotate', 'release', 'disengage'):
             pilot.spin_until(lambda: (progress(primitive) or True)
                              and node.valve is not None and node.valve.confirmed, 30.0)
@@ -498,7 +523,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         result.angle_turned_deg = turned()
         state = node.manipulation_state
         result.angle_commanded_deg = math.degrees(state.angle_turned) if state else 0.0
-        if result.cycles > 3 * math.ceil(config.target_angle / config.rotate_step) + 2:
+        if result.cycles > 3 * math.ceil(config.target_angle / rotate_step) + 2:
             raise MissionFailed(f'the valve turned only {turned():.1f} deg in {result.cycles} cycles')
     result.angle_turned_deg = turned()
     if config.progress:
@@ -507,9 +532,9 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
 
 # --- command line -----------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser, demo: bool) -> None:
-    defaults = ScenarioConfig()
-    if demo:
-        parser.set_defaults(**{'demo': True})
+    # The demo runs every node as its own process, as users start them with `ros2 run` (and it uses
+    # both cores); `scenario` composes them in this process unless --processes.
+    defaults = ScenarioConfig(processes=True, run_name='') if demo else ScenarioConfig()
     for name, value in asdict(defaults).items():
         flag = '--' + name.replace('_', '-')
         if isinstance(value, bool):
