@@ -12,7 +12,7 @@ perception_node:
     open_px: 3                    # [px] morphological opening of the mask (removes speckle)
     min_area_px: 120              # [px] smallest red component tried
     max_candidates: 3             # largest components tried per frame
-    border_margin_px: 2           # [px] a component touching the border is a partial view -> rejected
+    border_margin_px: 2           # [px] a component this close to the border is a partial view
     # --- valve model and sensor ---
     tube_radius: 0.012            # [m] rim tube radius of the valve model (sim: ValveParams.tube_radius)
     radius_min: 0.06              # [m] accepted rim radius range
@@ -35,9 +35,11 @@ perception_node:
     residual_noise_factor: 1.5
     min_inliers: 120
     min_inlier_fraction: 0.5      # spokes are not rim inliers (~15-30 % of the red points)
-    min_angular_coverage: 0.8     # share of 10-deg rim sectors with inliers (partial/occluded rims fail)
-    allow_partial_views: false    # true: rims cut by the image border are fitted too (use e.g. with
-                                  # min_angular_coverage 0.5 at close range, where the rim leaves the view)
+    min_angular_coverage: 0.5     # share of 10-deg rim sectors with inliers, checked on the RANSAC arc
+                                  # before the least squares too: shorter arcs (cut by the border, hidden
+                                  # by the hands) are rejected; partial views get quality x coverage
+    allow_partial_views: true     # fit rims cut by the image border (close range: the manipulation
+                                  # stance); false = reject every rim touching the border
     max_hole_occupancy: 0.5       # share of sectors just inside the rim with red points (spokes only)
     # --- temporal filter ---
     confirm_detections: 3         # consistent detections before "confirmed"

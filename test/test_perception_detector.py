@@ -98,18 +98,31 @@ def test_no_valve_reports_why():
     assert det.estimate is None and det.reason == 'no_red_pixels'
 
 
-def test_partial_view_rejected():
+def test_partial_view_fitted_with_lower_confidence_short_arc_and_opt_out_rejected():
     # Centre near the right border: part of the rim is outside the image.
     c = np.array([0.55, 0.0, 1.2])
-    rgb, depth = render(CAM, Scene([SceneValve(c, axis_from(0, 0), 0.15)], wall_depth=1.6), seed=0)
+    scene = Scene([SceneValve(c, axis_from(0, 0), 0.15)], wall_depth=1.6)
+    rgb, depth = render(CAM, scene, seed=0)
+    # Default: the visible arc (> min_angular_coverage) alone gives the circle, at a lower quality.
     det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
-    assert det.estimate is None and det.reason == 'partial_view'
-    # Opt-in: the visible arc alone still gives the circle.
-    lenient = ValveDetector(DetectorParams(allow_partial_views=True, min_angular_coverage=0.5))
-    det = lenient.detect(rgb, depth, CAM, np.eye(4))
     assert det.reason == 'ok', det.detail
-    assert np.linalg.norm(det.estimate.center - c) < 0.005 and abs(det.estimate.radius - 0.15) < 0.003
-    assert 0.5 <= det.estimate.angular_coverage < 0.95
+    est = det.estimate
+    assert est.partial_view
+    assert np.linalg.norm(est.center - c) < 0.005 and abs(est.radius - 0.15) < 0.003
+    assert 0.5 <= est.angular_coverage < 0.95
+    c_full = np.array([0.0, 0.0, 1.2])
+    full_rgb, full_depth = render(CAM, Scene([SceneValve(c_full, axis_from(0, 0), 0.15)], wall_depth=1.6), seed=0)
+    full = ValveDetector().detect(full_rgb, full_depth, CAM, np.eye(4)).estimate
+    assert not full.partial_view and full.angular_coverage > 0.95
+    assert est.quality < 0.9 * full.quality           # a partial view never reports as high as a full one
+    # Opt-out: rims touching the border are not fitted at all.
+    det = ValveDetector(DetectorParams(allow_partial_views=False)).detect(rgb, depth, CAM, np.eye(4))
+    assert det.estimate is None and det.reason == 'partial_view'
+    # An arc too short to constrain the circle (about a quarter of the rim in view) is rejected, not fitted.
+    c_short = np.array([0.76, 0.0, 1.2])     # image border at x = 0.665 m
+    rgb, depth = render(CAM, Scene([SceneValve(c_short, axis_from(0, 0), 0.15)], wall_depth=1.6), seed=0)
+    det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
+    assert det.estimate is None and det.reason == 'low_angular_coverage', det.detail
 
 
 def test_red_patch_is_not_a_valve():
@@ -147,3 +160,18 @@ def test_bad_input():
     assert det.reason == 'bad_input'
     det = ValveDetector().detect(rgb, np.zeros((480, 640), np.float32), CAM, np.full((4, 4), np.nan))
     assert det.reason == 'bad_input'
+
+
+def test_rim_split_by_an_occluder_is_fitted_from_all_its_pieces():
+    # A vertical arm in front of the valve: two grey bands cut the rim into several red components.
+    c = np.array([0.0, 0.05, 1.0])
+    rgb, depth = render(CAM, Scene([SceneValve(c, axis_from(0, 0), 0.15, spokes=3)], wall_depth=1.4), seed=0)
+    u = CAM.project(c[None])[0, 0]
+    for u0 in (u - 80, u + 40):
+        rgb[:, int(u0):int(u0) + 40] = (90, 90, 95)
+    det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
+    assert det.reason == 'ok', det.detail
+    assert det.candidates >= 2 and not det.estimate.partial_view
+    assert np.linalg.norm(det.estimate.center - c) < 0.005 and abs(det.estimate.radius - 0.15) < 0.003
+    # The pieces together cover more than any single one (the largest would be about a third of the rim).
+    assert 0.5 < det.estimate.angular_coverage < 0.95

@@ -1,5 +1,6 @@
 """sim_node + perception_node in one process (sim in lockstep): the valve is reported in ``torso`` within
-tolerance for several ResetWorld poses, and not at all when it is removed or behind the robot.
+tolerance for several ResetWorld poses and at the manipulation stance (close range, rim cut by the image
+border), and not at all when it is removed or behind the robot, or when only a short arc is in view.
 
 The true valve pose comes from the in-process simulator object (ground truth: tests only).
 """
@@ -17,6 +18,7 @@ from coman_valve_ros import names
 from coman_valve_ros.nodes.perception_node import PerceptionNode
 from coman_valve_ros.nodes.sim_node import SimNode
 from coman_valve_ros.perception.geometry import quaternion_to_rotation, rotation_to_quaternion
+from coman_valve_ros.simulation.world import valve_position_ahead_of_torso
 
 FACING = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])   # hub z toward the robot (-x)
 
@@ -114,3 +116,31 @@ def test_no_valve_reported_when_removed_or_behind(ros, graph, case):
     assert all(m.confidence <= 0.5 for m in after)
     assert all(m.confidence == 0.0 and m.radius == 0.0 for m in after[4:])
     assert perception.last_detection.reason == 'no_red_pixels'
+
+
+def test_valve_confirmed_at_the_manipulation_stance_and_short_arc_never(ros, graph):
+    """Default parameters. Hub 0.30 m ahead of the torso at 0.90 m: a partial view (the bottom of the rim
+    is below the image), confirmed within tolerance with a confidence below a full view's. At 0.69 m
+    (torso height) the rim centre line is below the image: never confirmed, and the node says why."""
+    sim, perception, client, got = graph
+    hub = valve_position_ahead_of_torso((0.0, 0.0, 0.0), 0.30, 0.90)
+    t0 = reset(ros, sim, client, xy=(float(hub[0]), float(hub[1])), stand_height=0.90, valve_radius=0.15, seed=5)
+    ros.wait_until(lambda: any(m.confirmed and stamp_s(m) > t0 for m in got), 30.0, 'confirmed valve at the stance')
+    msg = [m for m in got if m.confirmed and stamp_s(m) > t0][-1]
+    p_t, r_t = sim.world.link_pose(names.FRAME_TORSO)
+    c_true = r_t.T @ (np.asarray(sim.world.valve.position) - p_t)
+    ax_true = r_t.T @ np.asarray(sim.world.valve.rotation)[:, 2]
+    p, o = msg.center.position, msg.center.orientation
+    ax = quaternion_to_rotation([o.x, o.y, o.z, o.w])[:, 2]
+    assert msg.header.frame_id == names.FRAME_TORSO
+    assert np.linalg.norm(np.array([p.x, p.y, p.z]) - c_true) < 0.005, (p, c_true)
+    assert math.degrees(math.acos(min(1.0, float(ax @ ax_true)))) < 2.0
+    assert abs(msg.radius - 0.15) < 0.003
+    assert perception.last_detection.estimate.partial_view
+    assert 0.3 < msg.confidence < 0.8            # partial view: quality x coverage (a full view is ~0.9)
+    hub = valve_position_ahead_of_torso((0.0, 0.0, 0.0), 0.30, 0.69)
+    t1 = reset(ros, sim, client, xy=(float(hub[0]), float(hub[1])), stand_height=0.69, valve_radius=0.15, seed=6)
+    ros.wait_until(lambda: sum(stamp_s(m) > t1 for m in got) >= 5, 30.0, '5 frames after the reset')
+    after = [m for m in got if stamp_s(m) > t1]
+    assert not any(m.confirmed for m in after)
+    assert perception.last_detection.reason == 'low_angular_coverage', perception.last_detection.detail

@@ -73,8 +73,10 @@ DETECTOR_PARAMS: dict[str, tuple[str, tuple[float, float] | None]] = {
     'residual_noise_factor': ('see max_residual [-]', (0.0, 20.0)),
     'min_inliers': ('fewest rim inliers of an accepted fit [-]', (3, 100000)),
     'min_inlier_fraction': ('smallest inlier share of the fitted red points [0..1]', (0.0, 1.0)),
-    'min_angular_coverage': ('smallest share of 10-deg rim sectors holding inliers [0..1]', (0.0, 1.0)),
-    'allow_partial_views': ('also fit rims touching the image border (then min_angular_coverage decides)', None),
+    'min_angular_coverage': ('smallest share of 10-deg rim sectors holding inliers (also of the RANSAC arc, '
+                             'before the least squares) [0..1]', (0.0, 1.0)),
+    'allow_partial_views': ('fit rims touching the image border too (then min_angular_coverage decides; '
+                            'their confidence is scaled by the coverage)', None),
     'max_hole_occupancy': ('largest share of sectors just inside the rim holding red points [0..1]',
                            (0.0, 1.0)),
     'seed': ('RANSAC random seed (same frame -> same result) [-]', (0, 2 ** 31 - 1)),

@@ -1,10 +1,18 @@
 """Valve detector: one registered RGB-D frame -> the valve rim (centre, axis, radius) in the torso frame, or a
 reason why not (pure OpenCV + numpy; the paper's perception module, Sec. II-C / III-A).
 
-Steps: red segmentation -> connected components (largest first) -> reject components touching the image border
-(partial view) -> back-project their valid depth pixels -> robust rim fit (``rim_fit.fit_rim``) -> acceptance
-tests (radius range, RMS residual, inlier count and fraction, angular coverage of the inliers around the axis,
-range) -> transform into ``torso`` with the camera pose from the robot model.
+Steps: red segmentation -> connected components (largest first, and their union when an occluder splits the
+rim; components touching the image border are partial views: rejected only with ``allow_partial_views``
+false) -> back-project their valid depth pixels ->
+robust rim fit (``rim_fit.fit_rim``; an observed arc shorter than ``min_angular_coverage`` is rejected before
+the least squares) -> acceptance tests (radius range, RMS residual, inlier count and fraction, angular
+coverage of the inliers around the axis, range) -> transform into ``torso`` with the camera pose from the
+robot model.
+
+Partial views are the normal case at the manipulation stance (the rim leaves the image at the bottom, the
+hands may hide part of it): they are fitted when the observed arc covers at least ``min_angular_coverage``
+of the rim, and their quality (hence the tracker's confidence) is multiplied by that coverage, so a partial
+view never reports as high a confidence as a full one.
 
 Thresholds that depend on the depth noise scale with the expected noise at the candidate's median depth,
 sigma(z) = depth_noise_a + depth_noise_b z^2 [m] (structured-light sensors degrade quadratically with range).
@@ -68,8 +76,8 @@ class DetectorParams:
     residual_noise_factor: float = 1.5
     min_inliers: int = 120
     min_inlier_fraction: float = 0.5
-    min_angular_coverage: float = 0.8
-    allow_partial_views: bool = False
+    min_angular_coverage: float = 0.5
+    allow_partial_views: bool = True
     max_hole_occupancy: float = 0.5
     seed: int = 0
 
@@ -92,7 +100,8 @@ class DetectorParams:
                             radius_max=self.radius_max, plane_threshold=band, circle_threshold=band,
                             plane_iterations=self.plane_iterations, circle_iterations=self.circle_iterations,
                             refine_iterations=self.refine_iterations, inlier_threshold=band,
-                            lateral_tolerance=sigma + 2.0 * z / focal, visible_residual=self.visible_residual)
+                            lateral_tolerance=sigma + 2.0 * z / focal, visible_residual=self.visible_residual,
+                            min_arc_coverage=self.min_angular_coverage)
 
 
 @dataclass
@@ -107,6 +116,7 @@ class ValveEstimate:
     point_count: int           # depth points fitted [-]
     angular_coverage: float    # [0..1]
     range: float               # distance camera -> centre [m]
+    partial_view: bool = False  # the red component touched the image border
     quality: float = 1.0       # fit quality [0..1]: residual margin x inlier share x angular coverage
     center_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
     axis_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
@@ -164,13 +174,24 @@ class ValveDetector:
             return Detection(None, 'no_candidate', f'{red} red pixels but no component >= {p.min_area_px} px',
                              red_pixels=red)
         first: Detection | None = None
+        best: Detection | None = None
         for cand in cands:
             det = self._fit_candidate(cand.u, cand.v, cand.touches_border, depth, camera, t_torso_camera)
             det.red_pixels, det.candidates = red, len(cands)
             if det.estimate is not None:
-                return det
+                best = det
+                break
             first = first or det
-        return first
+        if len(cands) > 1 and (best is None or best.estimate.angular_coverage < 0.95):
+            # Something in front of the rim (a hand, a forearm) cuts it into several components: fit their
+            # union too (RANSAC leaves out what is not on one rim) and keep the better-supported fit.
+            u = np.concatenate([c.u for c in cands])
+            v = np.concatenate([c.v for c in cands])
+            det = self._fit_candidate(u, v, any(c.touches_border for c in cands), depth, camera, t_torso_camera)
+            det.red_pixels, det.candidates = red, len(cands)
+            if det.estimate is not None and (best is None or det.estimate.quality > best.estimate.quality):
+                best = det
+        return best or first
 
     def _fit_candidate(self, u: np.ndarray, v: np.ndarray, touches_border: bool, depth: np.ndarray,
                        camera: PinholeCamera, t_torso_camera: np.ndarray) -> Detection:
@@ -205,7 +226,8 @@ class ValveDetector:
                             radius=fit.radius, rms=fit.rms, inlier_count=fit.inlier_count,
                             point_count=fit.point_count, angular_coverage=fit.angular_coverage,
                             range=float(np.linalg.norm(fit.center)), center_camera=fit.center,
-                            axis_camera=fit.axis, quality=float(np.clip(quality, 0.0, 1.0)))
+                            axis_camera=fit.axis, quality=float(np.clip(quality, 0.0, 1.0)),
+                            partial_view=touches_border)
         return Detection(est, 'ok', f'R={fit.radius:.3f} m at {est.range:.2f} m, rms {1e3 * fit.rms:.1f} mm')
 
     def _reject(self, fit: RimFit, max_rms: float) -> tuple[str, str] | None:

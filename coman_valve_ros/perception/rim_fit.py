@@ -45,7 +45,11 @@ class RimFitParams:
     them with the expected depth noise); plane_iterations / circle_iterations: RANSAC hypotheses [-];
     refine_iterations: Gauss-Newton iterations per pass [-]; ransac_points: subsample scoring the hypotheses [-]; huber_k: Huber constant in units of the robust scale [-];
     inlier_threshold: |residual| bound for a final inlier [m]; lateral_tolerance: in-plane position
-    uncertainty of a point [m] (where the rim's hole begins); min_scale: floor of the robust scale [m].
+    uncertainty of a point [m] (where the rim's hole begins); min_scale: floor of the robust scale [m];
+    min_arc_coverage: smallest share of 10-deg sectors around the RANSAC circle holding its inliers, checked
+    BEFORE the least squares [0..1]: a short arc (e.g. the top of a rim cut by the image border) does not
+    constrain centre and radius, and refining it diverges (radius -0.7 m, +11 m seen at close range);
+    max_step: trust region of one Gauss-Newton step, as a share of the current radius [-].
     """
 
     tube_radius: float = 0.012
@@ -63,6 +67,8 @@ class RimFitParams:
     inlier_threshold: float = 0.01
     lateral_tolerance: float = 0.005
     min_scale: float = 0.0005
+    min_arc_coverage: float = 0.0
+    max_step: float = 0.2
 
 
 @dataclass
@@ -243,13 +249,28 @@ def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
         jw = jac * w[:, None]
         hess = jac.T @ jw + 1e-9 * np.eye(6)
         step = -np.linalg.solve(hess, jw.T @ d)
+        # Trust region: a step longer than max_step * R (centre, radius) or max_step rad (axis) is scaled
+        # down; an ill-conditioned normal matrix (short or straight-looking arc) otherwise jumps far away.
+        big = max(np.linalg.norm(step[:3]) / radius, abs(step[5]) / radius, np.hypot(step[3], step[4]))
+        if big > params.max_step:
+            step *= params.max_step / big
         center = center + step[:3]
         axis = axis + step[3] * e1 + step[4] * e2
         axis /= np.linalg.norm(axis)
-        radius = float(radius + step[5])
+        # R stays positive and near the accepted range (the caller rejects it if it ends outside).
+        radius = float(np.clip(radius + step[5], 0.5 * params.radius_min, 1.5 * params.radius_max))
         if np.linalg.norm(step[:3]) < 1e-5 and abs(step[5]) < 1e-5 and np.hypot(step[3], step[4]) < 1e-5:
             break
     return center, axis, radius, scale
+
+
+def arc_coverage2d(xy: np.ndarray, center: np.ndarray, bins: int = 36) -> float:
+    """Fraction of ``bins`` equal sectors around the 2D ``center`` [m] holding at least one of ``xy`` [0..1]."""
+    if len(xy) == 0:
+        return 0.0
+    ang = np.arctan2(xy[:, 1] - center[1], xy[:, 0] - center[0])
+    idx = ((ang + np.pi) / (2.0 * np.pi) * bins).astype(int) % bins
+    return float(np.unique(idx).size) / bins
 
 
 def angular_coverage(points: np.ndarray, center: np.ndarray, axis: np.ndarray, bins: int = 36) -> float:
@@ -266,7 +287,8 @@ def angular_coverage(points: np.ndarray, center: np.ndarray, axis: np.ndarray, b
 def fit_rim(points: np.ndarray, params: RimFitParams, rng: np.random.Generator) -> RimFit:
     """Fit the rim torus to Nx3 camera-frame points [m]: plane RANSAC -> circle RANSAC -> robust torus LS.
 
-    Raises RimFitRejected with reason 'plane_fit_failed', 'circle_fit_failed' or 'radius_out_of_range'.
+    Raises RimFitRejected with reason 'plane_fit_failed', 'circle_fit_failed', 'radius_out_of_range' or
+    'low_angular_coverage' (the RANSAC circle's arc is shorter than ``min_arc_coverage``).
     Acceptance tests on the result (residual, inliers, coverage) are the caller's (the detector's).
     """
     r_t = params.tube_radius
@@ -282,8 +304,15 @@ def fit_rim(points: np.ndarray, params: RimFitParams, rng: np.random.Generator) 
     e1, e2 = orthonormal_basis(normal)
     sel = sub[plane_in]
     xy = np.column_stack(((sel - origin) @ e1, (sel - origin) @ e2))
-    c2, radius, _ = fit_circle2d_ransac(xy, r_t + params.circle_threshold, params.radius_min,
-                                        params.radius_max, params.circle_iterations, rng)
+    c2, radius, circle_in = fit_circle2d_ransac(xy, r_t + params.circle_threshold, params.radius_min,
+                                                params.radius_max, params.circle_iterations, rng)
+    # The observed arc, before any least squares: too short an arc is rejected here, honestly, instead of
+    # letting an unconstrained refinement produce a meaningless radius.
+    arc = arc_coverage2d(xy[circle_in], c2)
+    if arc < params.min_arc_coverage:
+        raise RimFitRejected('low_angular_coverage', f'observed arc covers {100 * arc:.0f} % of the rim '
+                             f'(RANSAC circle R={radius:.3f} m), need {100 * params.min_arc_coverage:.0f} %',
+                             coverage=arc, radius=radius)
     # The plane runs through the visible (front) tube surface, about (pi/4) r_t in front of the centre line.
     center0 = origin + c2[0] * e1 + c2[1] * e2 - normal * (np.pi / 4.0) * r_t
     # Refine on the points near the initial torus only (spokes and background far from the rim are left out).
