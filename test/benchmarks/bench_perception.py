@@ -8,8 +8,17 @@ with the simulator's true valve pose expressed in ``torso`` (ground truth: allow
 "Whole rim in view": >= 97 % of the true rim's centre-line points project onto red pixels with the whole tube
 cross-section >= 3 px inside the image (so rims cut by the image border or hidden behind the robot's own arms
 do not count as visible).
-Besides the detection rate on visible rims, it reports how often a partly visible rim was accepted anyway
-(``partial_accepted``; a partial view should be rejected) and false detections on frames without a valve.
+Besides the detection rate on visible rims, it reports how often a partly visible rim was accepted
+(``partial_accepted``: partial views are fitted by default when the observed arc covers >= 50 % of the rim,
+with the accuracy of those fits in ``partial_accepted_errors``) and false detections on frames without a
+valve.
+
+Close range (``close_range``, ``--close-poses``, default 40): the manipulation stance, hub 0.28-0.45 m ahead
+of the torso origin, centre height 0.6-1.0 m, radius 0.10-0.20 m, face yaw/tilt +-10 deg, robot in its
+initial posture. The rim is cut by the bottom image border there; grouped by the share of the true rim in
+view (``rim_in_view`` >= 0.55: observable, the detector should fit it; < 0.45: a short arc, it should say so;
+in between: either is fine). ``wrong_fits`` = accepted estimates with centre error > 10 mm or radius error
+> 5 mm (never acceptable).
 
 Times: wall time of ``detect`` per frame (all frames, and frames with the whole rim in view, where the full
 fit runs), plus its CPU time: on a shared machine the wall time includes waiting for a core.
@@ -17,8 +26,8 @@ fit runs), plus its CPU time: on a shared machine the wall time includes waiting
 Also measured (``--compare-bare``): the same frames fitted with a bare circle (tube radius 0, plain distance
 residual), which shows the bias the tube model removes.
 
-Usage: .venv/bin/python test/benchmarks/bench_perception.py [--poses 120] [--seed 1] [--compare-bare]
-       [--width 640 --height 480]
+Usage: .venv/bin/python test/benchmarks/bench_perception.py [--poses 120] [--close-poses 40] [--seed 1]
+       [--compare-bare] [--width 640 --height 480]
 (PyBullet's warnings go to stderr; stdout is the JSON alone.) About 40 % of the issue's
 pose distribution shows the whole rim (the torso camera looks 35 deg down; near or high valves leave the view).
 Prints one JSON object.
@@ -38,7 +47,7 @@ from coman_valve_ros.perception import DetectorParams, PinholeCamera, ValveDetec
 from coman_valve_ros.perception.camera_pose import CameraPoseSource
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.valve import ValveParams
-from coman_valve_ros.simulation.world import ComanWorld, ResetOptions, WorldConfig
+from coman_valve_ros.simulation.world import TORSO_X_IN_BASE, ComanWorld, ResetOptions, WorldConfig
 
 FACING = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # hub z toward the robot (-x world)
 
@@ -61,6 +70,49 @@ def random_valve(rng: np.random.Generator) -> ValveParams:
     return ValveParams(position=(float(dist), float(lateral), float(height)),
                        rotation=tuple(tuple(float(v) for v in row) for row in rot),
                        radius=float(rng.uniform(0.08, 0.25)))
+
+
+def random_close_valve(rng: np.random.Generator) -> ValveParams:
+    """A valve at the manipulation stance: hub 0.28-0.45 m ahead of the torso origin (world frame)."""
+    dist, lateral, height = rng.uniform(0.28, 0.45), rng.uniform(-0.05, 0.05), rng.uniform(0.6, 1.0)
+    yaw, tilt = np.radians(rng.uniform(-10.0, 10.0)), np.radians(rng.uniform(-10.0, 10.0))
+    rot = rot_z(yaw) @ FACING @ rot_x(tilt)
+    return ValveParams(position=(float(TORSO_X_IN_BASE + dist), float(lateral), float(height)),
+                       rotation=tuple(tuple(float(v) for v in row) for row in rot),
+                       radius=float(rng.uniform(0.10, 0.20)))
+
+
+def close_range(world: ComanWorld, cam: PinholeCamera, t_torso_cam: np.ndarray, detector: ValveDetector,
+                poses: int, seed: int) -> dict:
+    """The close-range group (see the module docstring)."""
+    rng = np.random.default_rng(seed + 7)
+    groups = {'observable': [], 'between': [], 'short_arc': []}
+    accepted, wrong, reasons, times = [], 0, {}, []
+    for i in range(poses):
+        valve = random_close_valve(rng)
+        world.reset(ResetOptions(valve=valve, seed=seed * 1000 + 500 + i))
+        world.step(1)
+        frame = world.render_camera()
+        center_t, axis_t = truth_in_torso(world, valve)
+        vis = rim_visible_fraction(frame, cam, t_torso_cam, center_t, axis_t, valve.radius, valve.tube_radius)
+        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+        times.append(det.elapsed)
+        key = 'observable' if vis >= 0.55 else 'short_arc' if vis < 0.45 else 'between'
+        groups[key].append(det.estimate is not None)
+        if det.estimate is not None:
+            e = errors(det.estimate, center_t, axis_t, valve.radius)
+            accepted.append(e)
+            wrong += int(e['center_mm'] > 10.0 or abs(e['radius_mm']) > 5.0)
+        else:
+            reasons[f'{key}:{det.reason}'] = reasons.get(f'{key}:{det.reason}', 0) + 1
+    t = np.array(times or [np.nan]) * 1e3
+    return {'poses': poses, 'range_ahead_of_torso_m': [0.28, 0.45], 'height_m': [0.6, 1.0],
+            'radius_m': [0.10, 0.20],
+            **{f'{k}_frames': len(v) for k, v in groups.items()},
+            **{f'{k}_accepted': int(sum(v)) for k, v in groups.items()},
+            'detection_rate_observable': sum(groups['observable']) / max(1, len(groups['observable'])),
+            'wrong_fits': wrong, 'rejected_reasons': reasons, 'accepted_errors': summary(accepted),
+            'time_per_frame_median_ms': float(np.median(t))}
 
 
 def truth_in_torso(world: ComanWorld, valve: ValveParams) -> tuple[np.ndarray, np.ndarray]:
@@ -141,6 +193,7 @@ def main() -> None:
     ap.add_argument('--poses', type=int, default=120)
     ap.add_argument('--empty', type=int, default=6, help='frames without a valve / valve behind the robot')
     ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--close-poses', type=int, default=40, help='manipulation-stance poses (0.28-0.45 m)')
     ap.add_argument('--width', type=int, default=640, help='image width [px] (sim_node default: 320)')
     ap.add_argument('--height', type=int, default=480, help='image height [px] (sim_node default: 240)')
     ap.add_argument('--compare-bare', action='store_true', help='also fit a bare circle (no tube model)')
@@ -206,6 +259,7 @@ def run(args: argparse.Namespace) -> dict:
         frame = world.render_camera()
         det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
         false_detections += int(det.estimate is not None)
+    close = close_range(world, cam, t_torso_cam, detector, args.close_poses, args.seed)
     world.close()
     t = np.array(times) * 1e3
     tv = np.array(times_visible or [np.nan]) * 1e3
@@ -218,6 +272,7 @@ def run(args: argparse.Namespace) -> dict:
         **summary(visible_rows),
         'partial_views': n_partial, 'partial_accepted': n_partial_accepted,
         'partial_accepted_center_err_max_mm': max((r['center_mm'] for r in partial_rows), default=None),
+        'partial_accepted_errors': summary(partial_rows),
         'empty_frames': args.empty, 'false_detections': false_detections,
         'time_per_frame_median_ms': float(np.median(t)), 'time_per_frame_p95_ms': float(np.percentile(t, 95)),
         'time_per_frame_min_ms': float(t.min()),
@@ -227,6 +282,7 @@ def run(args: argparse.Namespace) -> dict:
         'targets': {'center_err_median_mm': 5.0, 'center_err_p95_mm': 10.0, 'axis_err_median_deg': 2.0,
                     'radius_err_median_abs_mm': 3.0, 'detection_rate_visible': 0.95, 'time_per_frame_ms': 30.0},
     }
+    out['close_range'] = close
     if args.compare_bare:
         out['bare_circle'] = summary(visible_bare)
     return out
