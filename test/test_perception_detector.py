@@ -175,3 +175,4 @@ def test_rim_split_by_an_occluder_is_fitted_from_all_its_pieces():
     assert np.linalg.norm(det.estimate.center - c) < 0.005 and abs(det.estimate.radius - 0.15) < 0.003
     # The pieces together cover more than any single one (the largest would be about a third of the rim).
     assert 0.5 < det.estimate.angular_coverage < 0.95
+

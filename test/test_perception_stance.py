@@ -58,7 +58,7 @@ def test_stance_partial_view_within_tolerance(world, distance, height, radius):
     assert np.linalg.norm(est.center - c_true) < 0.005
     assert np.degrees(np.arccos(np.clip(est.axis @ ax_true, -1.0, 1.0))) < 2.0
     assert abs(est.radius - radius) < 0.003
-    assert est.quality <= est.angular_coverage < 1.0          # confidence scaled by the coverage
+    assert est.quality <= min(est.angular_coverage, 0.9)      # confidence scaled by the coverage
 
 
 @pytest.mark.parametrize('radius', [0.15, 0.20])
@@ -68,3 +68,25 @@ def test_stance_at_torso_height_is_a_short_arc_and_rejected(world, radius):
     det = ValveDetector().detect(frame.rgb, frame.depth, camera(world), CameraPoseSource().pose())
     assert det.estimate is None
     assert det.reason in ('low_angular_coverage', 'no_candidate', 'too_few_points'), (det.reason, det.detail)
+
+
+@pytest.mark.parametrize('distance, height, radius', [(0.28, 0.69, 0.20), (0.28, 0.80, 0.10), (0.30, 0.69, 0.15)])
+def test_short_arc_refinement_stays_sane(world, distance, height, radius):
+    """Without the arc-coverage gate the torus least squares must still behave on these short arcs: it
+    used to run off to R = -22 m, -29 m, -0.74 m here (unbounded Gauss-Newton steps)."""
+    from dataclasses import replace
+
+    from coman_valve_ros.perception import DetectorParams
+    from coman_valve_ros.perception.rim_fit import fit_rim
+    from coman_valve_ros.perception.segmentation import find_candidates, red_mask
+
+    frame, _, _ = frame_at(world, distance, height, radius)
+    cam, p = camera(world), DetectorParams()
+    cand = find_candidates(red_mask(frame.rgb, p.segmentation()), p.segmentation())[0]
+    z = frame.depth[cand.v, cand.u].astype(float)
+    ok = np.isfinite(z) & (z >= p.min_range)
+    pts = cam.backproject(cand.u[ok].astype(float), cand.v[ok].astype(float), z[ok])
+    params = replace(p.rim_fit(float(np.median(z[ok])), cam.fx), min_arc_coverage=0.0)
+    fit = fit_rim(pts, params, np.random.default_rng(0))
+    assert abs(fit.radius - radius) < 0.04, fit.radius
+    assert fit.angular_coverage < p.min_angular_coverage     # ... and the detector rejects it by coverage

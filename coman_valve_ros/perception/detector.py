@@ -11,8 +11,8 @@ robot model.
 
 Partial views are the normal case at the manipulation stance (the rim leaves the image at the bottom, the
 hands may hide part of it): they are fitted when the observed arc covers at least ``min_angular_coverage``
-of the rim, and their quality (hence the tracker's confidence) is multiplied by that coverage, so a partial
-view never reports as high a confidence as a full one.
+of the rim, and their quality (hence the tracker's confidence) is multiplied by that coverage (at most
+``PARTIAL_VIEW_MAX_COVERAGE``), so a partial view never reports as high a confidence as a full one.
 
 Thresholds that depend on the depth noise scale with the expected noise at the candidate's median depth,
 sigma(z) = depth_noise_a + depth_noise_b z^2 [m] (structured-light sensors degrade quadratically with range).
@@ -32,6 +32,9 @@ from coman_valve_ros.perception.segmentation import SegmentationParams, find_can
 REASONS = ('ok', 'bad_input', 'no_red_pixels', 'no_candidate', 'partial_view', 'too_few_points',
            'plane_fit_failed', 'circle_fit_failed', 'radius_out_of_range', 'residual_too_high',
            'too_few_inliers', 'filled_shape', 'low_angular_coverage', 'out_of_range')
+
+# Coverage credited to a partial view at most (quality factor): it never reports as high as a full view.
+PARTIAL_VIEW_MAX_COVERAGE = 0.9
 
 
 @dataclass(frozen=True)
@@ -220,7 +223,9 @@ class ValveDetector:
         if reason is not None:
             return Detection(None, *reason)
         # Spokes are legitimately not rim inliers (~15-30 % of the red points): full marks from 70 % inliers.
-        quality = (1.0 - 0.5 * fit.rms / max_rms) * min(1.0, fit.inlier_fraction / 0.7) * fit.angular_coverage
+        # A rim cut by the border counts as at most 90 % covered, even when its inliers reach every sector.
+        coverage = min(fit.angular_coverage, PARTIAL_VIEW_MAX_COVERAGE) if touches_border else fit.angular_coverage
+        quality = (1.0 - 0.5 * fit.rms / max_rms) * min(1.0, fit.inlier_fraction / 0.7) * coverage
         rot = t_torso_camera[:3, :3]
         est = ValveEstimate(center=transform_points(t_torso_camera, fit.center[None])[0], axis=rot @ fit.axis,
                             radius=fit.radius, rms=fit.rms, inlier_count=fit.inlier_count,

@@ -194,6 +194,8 @@ def main() -> None:
     ap.add_argument('--empty', type=int, default=6, help='frames without a valve / valve behind the robot')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--close-poses', type=int, default=40, help='manipulation-stance poses (0.28-0.45 m)')
+    ap.add_argument('--min-angular-coverage', type=float, default=None,
+                    help='detector min_angular_coverage (default: the DetectorParams default)')
     ap.add_argument('--width', type=int, default=640, help='image width [px] (sim_node default: 320)')
     ap.add_argument('--height', type=int, default=480, help='image height [px] (sim_node default: 240)')
     ap.add_argument('--compare-bare', action='store_true', help='also fit a bare circle (no tube model)')
@@ -211,7 +213,8 @@ def run(args: argparse.Namespace) -> dict:
     k = world.camera_intrinsics()
     cam = PinholeCamera.from_k(k.k, k.width, k.height)
     t_torso_cam = CameraPoseSource().pose()
-    detector = ValveDetector()
+    detector = ValveDetector(DetectorParams() if args.min_angular_coverage is None else
+                             DetectorParams(min_angular_coverage=args.min_angular_coverage))
     bare = ValveDetector(DetectorParams(tube_radius=0.0, visible_residual=False, band_floor=0.015,
                                         max_residual=0.015, max_hole_occupancy=1.0))
     visible_rows, visible_bare, times, times_visible, cpu_visible, reasons_missed = [], [], [], [], [], {}
@@ -265,7 +268,7 @@ def run(args: argparse.Namespace) -> dict:
     tv = np.array(times_visible or [np.nan]) * 1e3
     out = {
         'benchmark': 'perception', 'poses': args.poses, 'seed': args.seed,
-        'image': f'{cam.width}x{cam.height}', 'noise': {'depth_noise_std_1m': CameraParams().depth_noise_std_1m,
+        'image': f'{cam.width}x{cam.height}', 'min_angular_coverage': detector.params.min_angular_coverage, 'noise': {'depth_noise_std_1m': CameraParams().depth_noise_std_1m,
                                                         'dropout': CameraParams().depth_dropout},
         'whole_rim_visible': n_visible, 'detected_when_visible': n_detected,
         'detection_rate_visible': n_detected / max(1, n_visible), 'missed_reasons': reasons_missed,
