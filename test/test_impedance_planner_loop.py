@@ -111,3 +111,26 @@ def test_update_law_gain_is_per_second(kin) -> None:
         assert cmd.cycle.e_x == pytest.approx(0.02, abs=1e-6)
     assert out[0] == pytest.approx(200.0 + 10000.0 * 0.02 * 0.2, rel=0.05)
     assert out[0] == pytest.approx(out[1], rel=0.05)
+
+
+def test_wrist_wrench_reaches_the_planner_as_the_external_wrench_on_the_hand(kin) -> None:
+    """Core convention (ImpedancePlanner.cycle / geometric_stiffness): the wrench for the realized stiffness is
+    the external wrench ON the hand = kin.sensor_wrench_to_hand(arm, w) of the sensor reading, not its negative
+    (the sign flips K_g, i.e. the realized stiffness under load)."""
+    loop = ImpedanceLoop(kin)
+    loop.set_targets(targets(kin, 'rotate', 0.0))
+    seen = {}
+    real_cycle = loop.planner.cycle
+
+    def spy(q, phase, desired, wrenches, *args, **kwargs):
+        seen.update(wrenches)
+        return real_cycle(q, phase, desired, wrenches, *args, **kwargs)
+
+    loop.planner.cycle = spy
+    w = {'left': sensor_force_for_hand_z(kin, 'left', 8.0) + np.array([0, 0, 0, 0.1, -0.2, 0.05]),
+         'right': sensor_force_for_hand_z(kin, 'right', -5.0)}
+    cmd, trip = loop.cycle(q_by(), 0.005, wrench_sensor=w)
+    assert trip is None and cmd is not None
+    kin.update(q_by())
+    for a in ARMS:
+        np.testing.assert_allclose(seen[a], kin.sensor_wrench_to_hand(a, w[a]), atol=1e-12)

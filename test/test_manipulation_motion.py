@@ -154,3 +154,38 @@ def test_regrasp_moves_the_grasp_along_the_rim_and_keeps_an_approach(planner) ->
     sp = run(r)
     L, _ = planner.hand_poses(sp.q_d)
     np.testing.assert_allclose(L[:3, 3], planner._squeezed(planner.geometry.grasp)['left'][0], atol=3e-3)
+
+
+def test_spoke_memory_advances_with_the_measured_turn_and_grasps_clear_of_it(planner) -> None:
+    p = MotionPlanner(MotionConfig(), kin=planner.kin)
+    rot = math.radians(60.0)
+    m = p.plan(State.REACHING, Q0, None, VALVE, rot)
+    assert p.grasp_shift == 0.0                     # nothing felt yet: the nominal plan
+    q = run(m).q_d
+    p.plan(State.GRASPING, q, q, VALVE, rot)
+    right = p.rim_angle(p.geometry.grasp['right'][0])
+    # The right approach is blocked; no moment (side unclear): the spoke is remembered at the hand.
+    r = p.regrasp(q, rot, 1, 0.0, 'right', np.array([0.0, 0.0, -15.0, 0.0, 0.0, 0.0]))
+    assert p.known_spokes() == [pytest.approx(right)]
+    assert p.spoke_clearance(p.geometry) >= p.config.spoke_clearance - 1e-6
+    assert 0.0 < abs(p.grasp_shift) <= p.config.max_grasp_shift
+    sp = run(r)
+    rt = run(p.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, rot, sp.closure))
+    p.plan(State.RELEASING, rt.q_d, rt.q_d, VALVE, rot, rt.closure)
+    # The turn measured from the hands (CLIK set-points here) advances the remembered spoke.
+    assert p.turned_total == pytest.approx(rot, abs=math.radians(1.0))
+    assert p.known_spokes()[0] == pytest.approx(right + p.turned_total, abs=1e-9)
+    # Next Reach: the grasp avoids the advanced spoke (here the nominal one is already clear: no shift).
+    p.plan(State.REACHING, Q0, None, VALVE, rot)
+    assert p.spoke_clearance(p.geometry) >= p.config.spoke_clearance - 1e-6
+    # A spoke at the nominal left grasp: the Reach plan moves both grasp points off it, reachable.
+    p.forget_spokes()
+    nominal = p.grasp_geometry(VALVE, rot)
+    p.spokes = [(p.rim_angle(nominal.grasp['left'][0]), 0.0)]
+    p.plan(State.REACHING, Q0, None, VALVE, rot)
+    assert abs(p.grasp_shift) >= p.config.spoke_clearance - 1e-6
+    assert p.spoke_clearance(p.geometry) >= p.config.spoke_clearance - 1e-6
+    # Another valve (centre moved > 5 cm): the memory is cleared.
+    other = ValveEstimate(VALVE.center + np.array([0.0, 0.0, 0.06]), VALVE.R, VALVE.radius)
+    p.plan(State.REACHING, Q0, None, other, rot)
+    assert p.known_spokes() == [] and p.turned_total == 0.0

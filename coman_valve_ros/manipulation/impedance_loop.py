@@ -195,8 +195,9 @@ class ImpedanceLoop:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
         wrenches = None
         if wrench_sensor is not None and len(wrench_sensor) == 2:
-            # Core convention: the wrench the hand exerts on the environment = minus the measured load.
-            wrenches = {a: -self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+            # Core convention (ImpedancePlanner.cycle, geometric_stiffness): the EXTERNAL wrench on the hand. The
+            # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change.
+            wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
         self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
         cyc = self.planner.cycle(None, phase, desired, wrenches)
         K = np.clip(cyc.K_joint.reshape(14), self.k_lo, self.k_hi)

@@ -37,6 +37,8 @@ PHASES: dict[State, str] = {
 PHASE_HOLD = 'hold'
 
 Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v [m/s], w [rad/s])
+#: (position [m], rotation [rad]) tolerance of the arc-end check when grasp shifts are ranked
+ARC_END_TOL = (0.02, math.radians(10.0))
 
 
 class MotionPlanningError(RuntimeError):
@@ -133,6 +135,10 @@ class MotionConfig:
     ``approach_contact_force`` [N]: a change of the wrist force along hand y or z larger than this during the
     Grasp approach means the fingers hit something before the rim (a spoke): re-grasp ``regrasp_shift`` [rad]
     along the rim, at most ``max_regrasps`` times;
+    spoke memory: where a blocked approach felt an obstacle is remembered (valve body frame, advanced by the
+    measured turn since); grasp points are then shifted (at most ``max_grasp_shift`` [rad], in steps of
+    ``grasp_shift_step`` [rad], smallest shift first) to stay ``spoke_clearance`` [rad] away from every
+    remembered spoke with the whole Rotate arc reachable;
     ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
     arm, so the impedance does not fight the hand being dragged onto the rim.
     """
@@ -162,6 +168,9 @@ class MotionConfig:
     approach_contact_force: float = 6.0
     regrasp_shift: float = math.radians(15.0)
     max_regrasps: int = 2
+    spoke_clearance: float = math.radians(30.0)
+    max_grasp_shift: float = math.radians(35.0)
+    grasp_shift_step: float = math.radians(5.0)
     approach_closure: float = 0.15
     start_from_measured: bool = True
     reach_standoff: float = 0.08
@@ -369,6 +378,13 @@ class MotionPlanner:
         self._last_motion: PhaseMotion | None = None
         self.geometry: GraspGeometry | None = None
         self.valve: ValveEstimate | None = None
+        #: spoke memory: (angle [rad] when felt (:meth:`rim_angle`), ``turned_total`` then [rad])
+        self.spokes: list[tuple[float, float]] = []
+        #: valve turn measured from the hands over all Rotates with this valve [rad]
+        self.turned_total = 0.0
+        self.grasp_shift = 0.0                         # shift [rad] of the current grasp plan
+        self._blocked_shifts: list[float] = []         # shifts blocked during the current Grasp [rad]
+        self._rotate_start: dict[str, float] | None = None   # hand rim angles at the Rotate start [rad]
 
     # ---------------------------------------------------------------------------------- kinematics
     def hand_poses(self, q14: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -384,20 +400,24 @@ class MotionPlanner:
         return {'left': (L[:3, 3].copy(), L[:3, :3].copy()), 'right': (R[:3, 3].copy(), R[:3, :3].copy())}
 
     def _check_reachable(self, motion: State, q14: np.ndarray, goals: dict[str, tuple[np.ndarray, np.ndarray]],
-                         what: str, tol_pos: float = 0.01, tol_rot: float = math.radians(5.0)) -> None:
+                         what: str, tol_pos: float = 0.01, tol_rot: float = math.radians(5.0),
+                         retry_seed: bool = True) -> np.ndarray:
+        """Raise :class:`MotionPlanningError` unless CLIK reaches ``goals`` from ``q14`` (or, ``retry_seed``,
+        from a neutral posture); returns the solution [14] [rad]."""
         res = self.clik.solve({'left': q14[:7], 'right': q14[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
-        if not res.all_converged:
+        if not res.all_converged and retry_seed:
             # A local solver from a poor seed (an arm pressed against something, at a limit): retry from a
             # neutral bent-elbow posture before calling the pose unreachable.
             seed = self._ready_posture(np.zeros(14))
             res2 = self.clik.solve({'left': seed[:7], 'right': seed[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
             if res2.all_converged:
-                return
+                return np.concatenate((res2.q['left'], res2.q['right']))
         if not res.all_converged:
             bad = [a for a, c in res.converged.items() if not c]
             raise MotionPlanningError(motion, f'{what} not reachable by the {"/".join(bad)} arm',
                                       pos_err={a: round(res.pos_err[a], 4) for a in bad},
                                       rot_err_deg={a: round(math.degrees(res.rot_err[a]), 1) for a in bad})
+        return np.concatenate((res.q['left'], res.q['right']))
 
     # ------------------------------------------------------------------------------------ planning
     def plan(self, motion: State, q_meas: np.ndarray | None, q_d: np.ndarray | None,
@@ -425,9 +445,11 @@ class MotionPlanner:
                 q0 = np.asarray(q_meas, float)
             if valve is None:
                 raise MotionPlanningError(motion, 'no valve data')
-            geo = self.grasp_geometry(valve, rotate_angle)
-            self._check_reachable(motion, q0, geo.pregrasp, 'pre-grasp pose')
-            self._check_reachable(motion, q0, geo.grasp, 'grasp pose')
+            if self.valve is not None and float(np.linalg.norm(valve.center - self.valve.center)) > 0.05:
+                self.forget_spokes()      # another valve (or the robot moved): the memory no longer applies
+            # Grasp points clear of the spokes felt so far, with pre-grasp, grasp and arc end reachable.
+            geo, self.grasp_shift = self.choose_grasp(motion, q0, valve, rotate_angle)
+            self._blocked_shifts, self._rotate_start = [], None
             self.valve, self.geometry = valve, geo
             segs = []
             q_ready = self._ready_posture(q0)
@@ -480,6 +502,8 @@ class MotionPlanner:
                 raise MotionPlanningError(motion, f'invalid rotation angle {rotate_angle}')
             arc = self._arc(start, rotate_angle)
             end = arc.sample(arc.duration)
+            if self._rotate_start is None:      # measured valve turn: from here to the Release
+                self._rotate_start = {a: self.rim_angle(start[a][0]) for a in ARMS}
             self._check_reachable(motion, q0, {a: (end[a][0], end[a][1]) for a in ARMS}, 'end of the arc')
             segs = [Segment(arc.duration, arc.sample, lambda t: closure,
                             lambda t, arc=arc: arc.angle(t)[0])]
@@ -489,6 +513,11 @@ class MotionPlanner:
                                     lambda t: closure, lambda t: float(rotate_angle)))
         elif motion == State.RELEASING:
             start = self.hand_goal or self._fk(q0)
+            if self._rotate_start is not None and self.valve is not None:
+                # The hands still hold the rim: their angle change is the valve's turn (spoke memory advances).
+                self.turned_total += float(np.mean([_wrap(self.rim_angle(start[a][0]) - self._rotate_start[a])
+                                                    for a in ARMS]))
+                self._rotate_start = None
             segs = [Segment(c.open_duration, lambda t, s=start: {a: _hold(*s[a]) for a in ARMS},
                             lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
                                        _ramp(closure[1], 0.0, c.open_duration)(t)))]
@@ -544,12 +573,16 @@ class MotionPlanner:
         s = 1.0 if float(R[:, 0] @ t) >= 0.0 else -1.0    # hand x = s * rim tangent
         return -s * float(np.sign(x_c))
 
-    def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int, direction: float = 0.0) -> PhaseMotion:
+    def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int, direction: float = 0.0,
+                arm: str | None = None, dwrench_hand: np.ndarray | None = None) -> PhaseMotion:
         """A Grasp whose approach was blocked (contact before the rim, e.g. a finger on a spoke): move the grasp
         points ``regrasp_shift`` [rad] along the rim (first in ``direction`` (+1/-1 about the valve axis, from
         :meth:`regrasp_direction`), or against the turn when 0; the other way if unreachable; repeated attempts
         move further), keep the whole Rotate arc reachable, and return the new Grasp motion (back out, slide at
         the stand-off, approach, close).
+        With the blocked ``arm`` and its wrench change ``dwrench_hand`` [6] (hand frame) the obstacle is
+        remembered (:meth:`remember_spoke`) and the new grasp is the smallest shift that clears every remembered
+        spoke (:meth:`choose_grasp`; shifts blocked in this Grasp are not tried again).
         Raises :class:`MotionPlanningError` when no shifted grasp is reachable."""
         c = self.config
         if self.geometry is None or self.valve is None:
@@ -557,6 +590,16 @@ class MotionPlanner:
         old = self.geometry
         v = self.valve
         q0 = np.asarray(q_meas, float)
+        if arm is not None and dwrench_hand is not None:
+            self.remember_spoke(arm, direction, np.asarray(dwrench_hand, float))
+            self._blocked_shifts.append(self.grasp_shift)
+            geo, self.grasp_shift = self.choose_grasp(State.GRASPING, q0, v, rotate_angle,
+                                                      avoid=tuple(self._blocked_shifts))
+            self.geometry = geo
+            self.hand_goal = self._fk(q0)
+            self._last_motion = None
+            return self.plan(State.GRASPING, q0, q0, v, rotate_angle, (c.approach_closure,) * 2,
+                             regrasp_from=old.pregrasp)
         sgn = 1.0 if rotate_angle >= 0 else -1.0
         errors = []
         first = direction if direction != 0.0 else -sgn    # away from the obstacle, else back against the turn
@@ -580,6 +623,10 @@ class MotionPlanner:
         self.hand_goal = self._fk(q0)
         self._last_motion = None
         return self.plan(State.GRASPING, q0, q0, v, rotate_angle, (c.approach_closure,) * 2, regrasp_from=back)
+
+    def forget_spokes(self) -> None:
+        """Clear the spoke memory and the measured turn (a new valve)."""
+        self.spokes, self.turned_total, self._rotate_start = [], 0.0, None
 
     def abandon(self, q_hold: np.ndarray | None) -> None:
         """A motion was halted: the next primitive starts from the held pose (re-read from ``q_hold``)."""
@@ -646,10 +693,119 @@ class MotionPlanner:
         # (e.g. the squeeze along the approach) by rotating the start pose rigidly instead.
         return _RigidArc(arc, start)
 
-    def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float) -> GraspGeometry:
-        """Grasp, pre-grasp poses on the rim for both hands (delegates to the control core's grasp planner)."""
+    def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float, shift: float = 0.0) -> GraspGeometry:
+        """Grasp, pre-grasp poses on the rim for both hands (delegates to the control core's grasp planner),
+        moved ``shift`` [rad] along the rim."""
         return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering,
-                                   self.config.grasp_pitch)
+                                   self.config.grasp_pitch, shift)
+
+    # ------------------------------------------------------------------------------ spoke memory
+    def rim_angle(self, p: np.ndarray, valve: ValveEstimate | None = None) -> float:
+        """Angle [rad] of torso point ``p`` about the valve axis, right-handed, from the valve's 12 o'clock
+        (torso z projected on the valve face). Robot-fixed on purpose: perception's in-plane rotation of the
+        valve frame is arbitrary, the robot does not move between cycles."""
+        v = valve if valve is not None else self.valve
+        assert v is not None
+        n = v.R[:, 2]
+        up = np.array([0.0, 0.0, 1.0]) - n[2] * n
+        if np.linalg.norm(up) < 1e-6:          # horizontal valve: any fixed in-plane axis
+            up = v.R[:, 0]
+        e_x = up / np.linalg.norm(up)
+        e_y = np.cross(n, e_x)
+        d = np.asarray(p, float) - v.center
+        return math.atan2(float(d @ e_y), float(d @ e_x))
+
+    def known_spokes(self) -> list[float]:
+        """Remembered obstacle angles [rad] (:meth:`rim_angle` convention) now: each felt angle advanced by the
+        valve turn measured since it was felt."""
+        return [_wrap(a + self.turned_total - t) for a, t in self.spokes]
+
+    def remember_spoke(self, arm: str, direction: float, dwrench_hand: np.ndarray) -> float:
+        """Record the obstacle ``arm`` felt during a blocked approach; returns its angle [rad].
+
+        Located on the obstacle side (``-direction``, see :meth:`regrasp_direction`) at the contact offset
+        ``|x_c| = |M_y / F_z|`` along the rim (at most ``spoke_clearance`` / 2), at the hand when the side is
+        unclear. Remembered spokes closer than half the clearance to it are replaced (a better reading)."""
+        assert self.geometry is not None and self.valve is not None
+        v = self.valve
+        a_hand = self.rim_angle(self.geometry.grasp[arm][0])
+        fz, my = float(dwrench_hand[2]), float(dwrench_hand[4])
+        x_c = abs(my / fz) if abs(fz) > 1e-6 else 0.0
+        off = min(x_c / max(v.radius, 1e-3), 0.5 * self.config.spoke_clearance)
+        ang = _wrap(a_hand - float(np.sign(direction)) * off)
+        now = self.known_spokes()
+        keep = [(a, t) for (a, t), a_now in zip(self.spokes, now)
+                if abs(_wrap(a_now - ang)) >= 0.5 * self.config.spoke_clearance]
+        self.spokes = keep + [(ang, self.turned_total)]
+        return ang
+
+    def spoke_clearance(self, geo: GraspGeometry) -> float:
+        """Smallest angle [rad] between a grasp point of ``geo`` and a remembered spoke (inf: none known)."""
+        spokes = self.known_spokes()
+        if not spokes:
+            return math.inf
+        return min(abs(_wrap(self.rim_angle(geo.grasp[a][0]) - s)) for a in ARMS for s in spokes)
+
+    def choose_grasp(self, motion: State, q0: np.ndarray, valve: ValveEstimate, rotate_angle: float,
+                     avoid: tuple[float, ...] = ()) -> tuple[GraspGeometry, float]:
+        """The grasp geometry and its shift [rad] for a Rotate of ``rotate_angle`` [rad]: the smallest shift
+        (multiples of ``grasp_shift_step`` up to ``max_grasp_shift``) whose grasp points clear every remembered
+        spoke by ``spoke_clearance`` and whose pre-grasp, grasp and arc-end poses are reachable from ``q0``
+        (shifts within a step of ``avoid`` [rad] are skipped: they were blocked already). Without a clear
+        shift: the reachable one with the largest clearance. Raises :class:`MotionPlanningError` if none is
+        reachable."""
+        c = self.config
+        prev_valve = self.valve
+        self.valve = valve
+        try:
+            n = int(round(c.max_grasp_shift / max(c.grasp_shift_step, 1e-3)))
+            # Smallest first; of equal size, against the turn first (the arc end is what leaves the reach).
+            sgn = 1.0 if rotate_angle >= 0.0 else -1.0
+            shifts = sorted((k * c.grasp_shift_step for k in range(-n, n + 1)), key=lambda s: (abs(s), sgn * s))
+            shifts = [s for s in shifts if all(abs(s - b) >= 0.99 * c.grasp_shift_step for b in avoid)]
+            cand = [(s, self.grasp_geometry(valve, rotate_angle, s)) for s in shifts]
+            scored = [(s, g, self.spoke_clearance(g)) for s, g in cand]
+            clear = [x for x in scored if x[2] >= c.spoke_clearance - 1e-6]
+            rest = sorted((x for x in scored if x[2] < c.spoke_clearance - 1e-6), key=lambda x: -x[2])
+            if not self.known_spokes() and not avoid:
+                shifts_first = [(0.0, self.grasp_geometry(valve, rotate_angle, 0.0), math.inf)]
+            else:
+                shifts_first = clear + rest
+            errors: list[str] = []
+            Re = axis_angle_matrix(valve.R[:, 2], rotate_angle)
+            # Nothing felt yet: the nominal plan with the original checks (pre-grasp, grasp; the arc end is
+            # checked at the Rotate, from the grasped arm). Else the arc end too, with the looser ARC_END_TOL:
+            # the local solver from the start posture misses the nominal 90 deg arc end by ~5 cm / 14 deg while
+            # the compliant arm turns it; it ranks shifts, the Rotate check stays the authority.
+            check_arc = bool(self.known_spokes() or avoid)
+            for s, geo, _ in shifts_first:
+                try:
+                    what = f'(grasp shift {math.degrees(s):+.0f} deg)'
+                    self._check_reachable(motion, q0, geo.pregrasp, f'pre-grasp pose {what}')
+                    q_g = self._check_reachable(motion, q0, geo.grasp, f'grasp pose {what}')
+                    if check_arc:
+                        # From the grasp solution, as the Rotate starts from the grasped arm.
+                        end = {a: (valve.center + Re @ (geo.grasp[a][0] - valve.center), Re @ geo.grasp[a][1])
+                               for a in ARMS}
+                        self._check_reachable(motion, q_g, end, f'arc end {what}', *ARC_END_TOL,
+                                              retry_seed=False)
+                except MotionPlanningError as exc:
+                    errors.append(str(exc))
+                    continue
+                return geo, s
+        finally:
+            self.valve = prev_valve
+        raise MotionPlanningError(motion, 'no reachable grasp: ' + ('; '.join(errors[:3]) or 'no candidate'),
+                                  spokes_deg=[round(math.degrees(a), 1) for a in self.known_spokes()])
+
+    def _hand_rim_angles(self, q14: np.ndarray) -> dict[str, float]:
+        fk = self._fk(q14)
+        return {a: self.rim_angle(fk[a][0]) for a in ARMS}
+
+
+def _wrap(a: float) -> float:
+    """Angle wrapped to [-pi, pi) [rad]."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class _RigidArc:
@@ -677,7 +833,8 @@ class _RigidArc:
 
 
 def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offset: float,
-                        arc_centering: float = 0.5, grasp_pitch: float = 0.0) -> GraspGeometry:
+                        arc_centering: float = 0.5, grasp_pitch: float = 0.0,
+                        grasp_shift: float = 0.0) -> GraspGeometry:
     """Grasp and pre-grasp poses of both hands from the control core's grasp planner
     (:func:`coman_valve_ros.core.grasp_planner.plan_grasps`: rim points at the robot's left/right, hand z into
     the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back about the
@@ -687,12 +844,15 @@ def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offs
     ``grasp_pitch`` [rad] tilts each hand about its own y axis (mirrored: +left, -right) so that the wrist
     pitch joint Wrj1 (+-0.52 rad), which a 90 deg turn sweeps over ~1 rad, starts away from its limit; the rim
     tangent stays within cos(pitch) of hand x (the SoftHand captures up to 45 deg).
+    ``grasp_shift`` [rad]: both grasp points moved further along the rim (right-handed about the valve axis),
+    e.g. away from a spoke (:meth:`MotionPlanner.choose_grasp`); 0 = the nominal grasp the walking placement
+    checks.
     """
     try:
         plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
     except CoreError as exc:
         raise MotionPlanningError(State.REACHING, f'grasp planning failed: {exc}') from exc
-    shift = -arc_centering * rotate_angle
+    shift = -arc_centering * rotate_angle + grasp_shift
     Rs = axis_angle_matrix(valve.R[:, 2], shift)
 
     def turn(pose: tuple[np.ndarray, np.ndarray], arm: str) -> tuple[np.ndarray, np.ndarray]:

@@ -80,6 +80,10 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'regrasp_shift': (math.radians(15.0), 'how far along the rim a re-grasp moves the grasp points [rad]',
                       (0.05, 1.5)),
     'max_regrasps': (2.0, 're-grasps before Grasp gives up [-]', (0.0, 10.0)),
+    'spoke_clearance': (math.radians(30.0), 'grasp points keep this angle from every spoke felt so far (spoke '
+                        'memory, advanced by the measured turn) [rad]', (0.0, 1.5)),
+    'max_grasp_shift': (math.radians(35.0), 'largest shift of the grasp points along the rim from the nominal '
+                        '(arc_centering) plan to avoid spokes [rad]', (0.0, 1.5)),
     'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
 }
 
@@ -147,7 +151,8 @@ class ManipulationNode(Node):
             clik_gain=p['clik_gain'], arc_centering=p['arc_centering'], approach_closure=p['approach_closure'],
             reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'], grasp_pitch=p['grasp_pitch'],
             null_gain=p['null_gain'], approach_contact_force=p['approach_contact_force'],
-            regrasp_shift=p['regrasp_shift'], max_regrasps=int(p['max_regrasps']))
+            regrasp_shift=p['regrasp_shift'], max_regrasps=int(p['max_regrasps']),
+            spoke_clearance=p['spoke_clearance'], max_grasp_shift=p['max_grasp_shift'])
 
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
@@ -323,8 +328,10 @@ class ManipulationNode(Node):
             return
         try:
             arm = getattr(self, '_contact_arm', 'left')
-            direction = self._planner.regrasp_direction(arm, self._contact_delta[('left', 'right').index(arm)])
-            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps, direction)
+            dw = self._contact_delta[('left', 'right').index(arm)]
+            direction = self._planner.regrasp_direction(arm, dw)
+            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps, direction,
+                                                 arm, dw)
         except MotionPlanningError as exc:
             fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}); no reachable '
                                                         f're-grasp: {exc}')
@@ -332,10 +339,11 @@ class ManipulationNode(Node):
             self._report('grasp', False, fail.reason)
             return
         self._motion_t0 = self._now()
-        dw = self._contact_delta[('left', 'right').index(arm)]
-        self.get_logger().warning(f'grasp approach blocked ({blocked}): re-grasp {self._regrasps}, grasp points '
-                                  f'moved along the rim (obstacle side {direction:+.0f}; dF_z {dw[2]:.1f} N, '
-                                  f'dM_y {dw[4]:.2f} Nm)')
+        spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
+        self.get_logger().warning(f'grasp approach blocked ({blocked}): re-grasp {self._regrasps}, grasp shift '
+                                  f'{math.degrees(self._planner.grasp_shift):+.0f} deg (obstacle side '
+                                  f'{direction:+.0f}; dF_z {dw[2]:.1f} N, dM_y {dw[4]:.2f} Nm; spokes felt at '
+                                  f'[{spokes}] deg)')
 
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:

@@ -1,0 +1,41 @@
+"""Fig. 6 repeated: two consecutive Reach-Grasp-Rotate-Release-Disengage cycles in the SAME direction (+60 deg each).
+
+sim_node (lockstep) + impedance_planner_node + manipulation_node, the rig of test_manipulation_integration.py.
+THE VALVE DATA IS GROUND TRUTH PUBLISHED BY THE TEST (see that module); the measure is the ground-truth valve
+angle. The default wheel has 3 spokes: each cycle's approach may hit one (tactile re-grasp); the spoke memory
+must let every cycle find a clear, reachable grasp. The full 360 deg: test/benchmarks/bench_manipulation_cycles.py.
+"""
+from __future__ import annotations
+
+import math
+
+import test_manipulation_integration as tmi
+
+STEP = math.radians(60.0)
+
+
+def test_two_consecutive_same_direction_cycles_turn_the_valve_120_deg(ros, monkeypatch):
+    monkeypatch.setattr(tmi, 'FRICTION', 2.0)
+    rig = tmi.Rig(ros)
+    rig.switch('start')
+    a0 = rig.angle()
+    turned = []
+    for cycle in range(2):
+        a_c = rig.angle()
+        rig.publish_valve_from_ground_truth()      # test-side ground truth; accepted while not in contact
+        ros.wait_until(lambda: rig.state.valve_data_valid, 5.0, 'valve data')
+        rig.run('reach', 'reached', angle=STEP)
+        rig.run('grasp', 'grasped')
+        rig.run('rotate', 'rotated', angle=STEP)
+        rig.run('release', 'released')
+        rig.run('disengage', 'disengaged')
+        turned.append(math.degrees(rig.angle() - a_c))
+        print(f'cycle {cycle + 1}: valve turned {turned[-1]:.1f} deg, grasp shift '
+              f'{math.degrees(rig.manip._planner.grasp_shift):+.0f} deg, spokes felt at '
+              f'{[round(math.degrees(a)) for a in rig.manip._planner.known_spokes()]} deg')
+    for t in turned:
+        assert abs(t - 60.0) <= 5.0, turned
+    assert math.degrees(rig.angle() - a0) >= 110.0
+    assert rig.state.cycles == 2
+    # The module's own measure of the turn (hands on the rim) agrees with the ground truth.
+    assert abs(math.degrees(rig.manip._planner.turned_total) - sum(turned)) <= 5.0
