@@ -30,6 +30,6 @@ manipulation_node:
     approach_contact_force: 6.0         # Grasp approach: a wrist force change along hand y/z above this = blocked (e.g. a finger on a spoke): re-grasp further along the rim [N]
     regrasp_shift: 0.2617993877991494   # how far along the rim a re-grasp moves the grasp points [rad]
     max_regrasps: 2.0                   # re-grasps before Grasp gives up [-]
-    spoke_clearance: 0.5235987755982988 # grasp points keep this angle from every spoke felt so far (spoke memory, advanced by the measured turn) [rad]
+    spoke_clearance: 0.4363323129985824 # grasp points keep this angle from every spoke felt so far (spoke memory, advanced by the measured turn) [rad]
     max_grasp_shift: 0.6108652381980153 # largest shift of the grasp points along the rim from the nominal (arc_centering) plan to avoid spokes [rad]
     max_valve_radius: 0.3               # valve data with a larger radius is rejected [m]

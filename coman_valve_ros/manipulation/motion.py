@@ -37,8 +37,6 @@ PHASES: dict[State, str] = {
 PHASE_HOLD = 'hold'
 
 Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v [m/s], w [rad/s])
-#: (position [m], rotation [rad]) tolerance of the arc-end check when grasp shifts are ranked
-ARC_END_TOL = (0.02, math.radians(10.0))
 
 
 class MotionPlanningError(RuntimeError):
@@ -168,7 +166,7 @@ class MotionConfig:
     approach_contact_force: float = 6.0
     regrasp_shift: float = math.radians(15.0)
     max_regrasps: int = 2
-    spoke_clearance: float = math.radians(30.0)
+    spoke_clearance: float = math.radians(25.0)
     max_grasp_shift: float = math.radians(35.0)
     grasp_shift_step: float = math.radians(5.0)
     approach_closure: float = 0.15
@@ -591,7 +589,7 @@ class MotionPlanner:
         v = self.valve
         q0 = np.asarray(q_meas, float)
         if arm is not None and dwrench_hand is not None:
-            self.remember_spoke(arm, direction, np.asarray(dwrench_hand, float))
+            self.remember_spoke(arm)
             self._blocked_shifts.append(self.grasp_shift)
             geo, self.grasp_shift = self.choose_grasp(State.GRASPING, q0, v, rotate_angle,
                                                       avoid=tuple(self._blocked_shifts))
@@ -720,19 +718,13 @@ class MotionPlanner:
         valve turn measured since it was felt."""
         return [_wrap(a + self.turned_total - t) for a, t in self.spokes]
 
-    def remember_spoke(self, arm: str, direction: float, dwrench_hand: np.ndarray) -> float:
-        """Record the obstacle ``arm`` felt during a blocked approach; returns its angle [rad].
-
-        Located on the obstacle side (``-direction``, see :meth:`regrasp_direction`) at the contact offset
-        ``|x_c| = |M_y / F_z|`` along the rim (at most ``spoke_clearance`` / 2), at the hand when the side is
-        unclear. Remembered spokes closer than half the clearance to it are replaced (a better reading)."""
+    def remember_spoke(self, arm: str) -> float:
+        """Record the obstacle ``arm`` felt during a blocked approach at that hand's planned grasp angle; returns
+        the angle [rad]. (The contact offset x_c = -M_y / F_z along hand x, which :meth:`regrasp_direction`
+        uses for the side, put the spoke 6 deg off in the 3-spoke rig; the hand angle was within 2 deg.)
+        Remembered spokes closer than half the clearance to it are replaced (a newer reading)."""
         assert self.geometry is not None and self.valve is not None
-        v = self.valve
-        a_hand = self.rim_angle(self.geometry.grasp[arm][0])
-        fz, my = float(dwrench_hand[2]), float(dwrench_hand[4])
-        x_c = abs(my / fz) if abs(fz) > 1e-6 else 0.0
-        off = min(x_c / max(v.radius, 1e-3), 0.5 * self.config.spoke_clearance)
-        ang = _wrap(a_hand - float(np.sign(direction)) * off)
+        ang = _wrap(self.rim_angle(self.geometry.grasp[arm][0]))
         now = self.known_spokes()
         keep = [(a, t) for (a, t), a_now in zip(self.spokes, now)
                 if abs(_wrap(a_now - ang)) >= 0.5 * self.config.spoke_clearance]
@@ -774,9 +766,9 @@ class MotionPlanner:
             errors: list[str] = []
             Re = axis_angle_matrix(valve.R[:, 2], rotate_angle)
             # Nothing felt yet: the nominal plan with the original checks (pre-grasp, grasp; the arc end is
-            # checked at the Rotate, from the grasped arm). Else the arc end too, with the looser ARC_END_TOL:
-            # the local solver from the start posture misses the nominal 90 deg arc end by ~5 cm / 14 deg while
-            # the compliant arm turns it; it ranks shifts, the Rotate check stays the authority.
+            # checked at the Rotate, from the grasped arm: from the start posture the local solver misses the
+            # nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it). Else the arc end
+            # too, from the grasp solution.
             check_arc = bool(self.known_spokes() or avoid)
             for s, geo, _ in shifts_first:
                 try:
@@ -787,8 +779,7 @@ class MotionPlanner:
                         # From the grasp solution, as the Rotate starts from the grasped arm.
                         end = {a: (valve.center + Re @ (geo.grasp[a][0] - valve.center), Re @ geo.grasp[a][1])
                                for a in ARMS}
-                        self._check_reachable(motion, q_g, end, f'arc end {what}', *ARC_END_TOL,
-                                              retry_seed=False)
+                        self._check_reachable(motion, q_g, end, f'arc end {what}', retry_seed=False)
                 except MotionPlanningError as exc:
                     errors.append(str(exc))
                     continue

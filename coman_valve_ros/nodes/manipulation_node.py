@@ -80,7 +80,7 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'regrasp_shift': (math.radians(15.0), 'how far along the rim a re-grasp moves the grasp points [rad]',
                       (0.05, 1.5)),
     'max_regrasps': (2.0, 're-grasps before Grasp gives up [-]', (0.0, 10.0)),
-    'spoke_clearance': (math.radians(30.0), 'grasp points keep this angle from every spoke felt so far (spoke '
+    'spoke_clearance': (math.radians(25.0), 'grasp points keep this angle from every spoke felt so far (spoke '
                         'memory, advanced by the measured turn) [rad]', (0.0, 1.5)),
     'max_grasp_shift': (math.radians(35.0), 'largest shift of the grasp points along the rim from the nominal '
                         '(arc_centering) plan to avoid spokes [rad]', (0.0, 1.5)),

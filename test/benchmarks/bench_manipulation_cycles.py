@@ -4,7 +4,7 @@ rig of test/test_manipulation_integration.py (robot placed in front of the valve
 
 THE VALVE DATA IS GROUND TRUTH PUBLISHED BY THE TEST RIG (perception is benchmarked elsewhere); the turned angle is
 the simulator's ground-truth valve angle, which no robot node reads. Cycles run until the valve has turned
-``--target`` deg, a cycle fails, or ``--max-cycles``. Per cycle: ground-truth angle turned, re-grasps, grasp
+``--target`` deg (the last one turns what remains, at least 10 deg), a cycle fails, or ``--max-cycles``. Per cycle: ground-truth angle turned, re-grasps, grasp
 shift, spokes remembered, converged k_x_d, peak filtered hand y/z wrist forces during Rotate, sim and wall time.
 
   .venv/bin/python test/benchmarks/bench_manipulation_cycles.py [--step 60] [--target 360] [--friction 2]
@@ -38,7 +38,7 @@ def run_cycles(rig, ros, step: float, target: float, max_cycles: int) -> dict:
     a0 = rig.angle()
     cycles: list[dict] = []
     failure = ''
-    while rig.angle() - a0 < target - math.radians(5.0) and len(cycles) < max_cycles:
+    while rig.angle() - a0 < target and len(cycles) < max_cycles:
         rec: dict = {'cycle': len(cycles) + 1}
         # Like the mission runner: the last cycle turns what remains (at least 10 deg).
         angle = min(step, max(target - (rig.angle() - a0), math.radians(10.0)))
@@ -105,7 +105,7 @@ def main() -> None:
     wall = time.perf_counter() - w0
     out = {'benchmark': 'bench_manipulation_cycles', 'valve_data': 'ground truth published by the test rig',
            'step_deg': args.step, 'target_deg': args.target, 'friction_torque': args.friction, **out,
-           'success': not out['failure'] and out['turned_total_deg'] >= args.target - 5.0,
+           'success': not out['failure'] and out['turned_total_deg'] >= args.target,
            'sim_time_s': round(sim_s, 1), 'wall_time_s': round(wall, 1),
            'real_time_factor': round(sim_s / wall, 2) if wall > 0 else None}
     sys.stdout.flush()
