@@ -40,6 +40,8 @@ perception_node:
                                   # by the hands) are rejected; partial views get quality x coverage
     allow_partial_views: true     # fit rims cut by the image border (close range: the manipulation
                                   # stance); false = reject every rim touching the border
+    min_rim_support: 0.7          # share of the fitted rim's centre line (in the image) on red pixels: the
+                                  # colour check of the depth fit (rim parts without depth, e.g. < min_range)
     max_hole_occupancy: 0.5       # share of sectors just inside the rim with red points (spokes only)
     # --- temporal filter ---
     confirm_detections: 3         # consistent detections before "confirmed"

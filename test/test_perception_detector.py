@@ -163,12 +163,13 @@ def test_bad_input():
 
 
 def test_rim_split_by_an_occluder_is_fitted_from_all_its_pieces():
-    # A vertical arm in front of the valve: two grey bands cut the rim into several red components.
+    # Two vertical arms in front of the valve (0.6 m): grey bands cut the rim into several red components.
     c = np.array([0.0, 0.05, 1.0])
     rgb, depth = render(CAM, Scene([SceneValve(c, axis_from(0, 0), 0.15, spokes=3)], wall_depth=1.4), seed=0)
     u = CAM.project(c[None])[0, 0]
     for u0 in (u - 80, u + 40):
         rgb[:, int(u0):int(u0) + 40] = (90, 90, 95)
+        depth[:, int(u0):int(u0) + 40] = 0.6                 # the arm is in front of the valve
     det = ValveDetector().detect(rgb, depth, CAM, np.eye(4))
     assert det.reason == 'ok', det.detail
     assert det.candidates >= 2 and not det.estimate.partial_view
@@ -176,3 +177,19 @@ def test_rim_split_by_an_occluder_is_fitted_from_all_its_pieces():
     # The pieces together cover more than any single one (the largest would be about a third of the rim).
     assert 0.5 < det.estimate.angular_coverage < 0.95
 
+
+
+@pytest.mark.parametrize('tilt', [45.0, 56.0])
+def test_rim_partly_nearer_than_min_range_is_not_a_smaller_rim(tilt):
+    """Seen obliquely from 0.39 m (a camera pitched down close to the valve), the near half of the rim has no
+    depth (< min_range 0.4 m): the far arc and the spokes fit a wrong torus (R 30 mm too small, centre 30-40
+    mm off) that passes every depth test. The colour check of the fit (the fitted rim must lie on red pixels
+    where it is not hidden) rejects it."""
+    cam = PinholeCamera.from_fov(320, 240, 58.0, 45.0)
+    c = np.array([0.0, 0.076, 0.39])
+    rgb, depth = render(cam, Scene([SceneValve(c, axis_from(0, tilt), 0.10, spokes=3)], wall_depth=1.5), seed=1)
+    depth[depth < 0.4] = np.nan                                 # the sensor's blind zone
+    unchecked = ValveDetector(DetectorParams(min_rim_support=0.0)).detect(rgb, depth, cam, np.eye(4))
+    assert unchecked.estimate is not None and abs(unchecked.estimate.radius - 0.10) > 0.02   # the trap is real
+    det = ValveDetector().detect(rgb, depth, cam, np.eye(4))
+    assert det.estimate is None and det.reason == 'rim_not_in_image', det.detail

@@ -77,6 +77,8 @@ DETECTOR_PARAMS: dict[str, tuple[str, tuple[float, float] | None]] = {
                              'before the least squares) [0..1]', (0.0, 1.0)),
     'allow_partial_views': ('fit rims touching the image border too (then min_angular_coverage decides; '
                             'their confidence is scaled by the coverage)', None),
+    'min_rim_support': ('share of the fitted rim (where it projects into the image) that must lie on red '
+                        'pixels [0..1]', (0.0, 1.0)),
     'max_hole_occupancy': ('largest share of sectors just inside the rim holding red points [0..1]',
                            (0.0, 1.0)),
     'seed': ('RANSAC random seed (same frame -> same result) [-]', (0, 2 ** 31 - 1)),

@@ -6,8 +6,9 @@ rim; components touching the image border are partial views: rejected only with 
 false) -> back-project their valid depth pixels ->
 robust rim fit (``rim_fit.fit_rim``; an observed arc shorter than ``min_angular_coverage`` is rejected before
 the least squares) -> acceptance tests (radius range, RMS residual, inlier count and fraction, angular
-coverage of the inliers around the axis, range) -> transform into ``torso`` with the camera pose from the
-robot model.
+coverage of the inliers around the axis, range; colour check: the fitted rim must land on red pixels where
+it is not hidden by something nearer, ``rim_support``) -> transform into ``torso`` with the camera pose from
+the robot model.
 
 Partial views are the normal case at the manipulation stance (the rim leaves the image at the bottom, the
 hands may hide part of it): they are fitted when the observed arc covers at least ``min_angular_coverage``
@@ -24,14 +25,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coman_valve_ros.perception.geometry import PinholeCamera, transform_points, valve_frame_rotation
+from coman_valve_ros.perception.geometry import (PinholeCamera, orthonormal_basis, transform_points,
+                                                 valve_frame_rotation)
 from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, fit_rim
 from coman_valve_ros.perception.segmentation import SegmentationParams, find_candidates, red_mask
 
 # Reasons a frame yields no valve (``Detection.reason``); 'ok' when it does.
 REASONS = ('ok', 'bad_input', 'no_red_pixels', 'no_candidate', 'partial_view', 'too_few_points',
            'plane_fit_failed', 'circle_fit_failed', 'radius_out_of_range', 'residual_too_high',
-           'too_few_inliers', 'filled_shape', 'low_angular_coverage', 'out_of_range')
+           'too_few_inliers', 'filled_shape', 'low_angular_coverage', 'out_of_range', 'rim_not_in_image')
 
 # Coverage credited to a partial view at most (quality factor): it never reports as high as a full view.
 PARTIAL_VIEW_MAX_COVERAGE = 0.9
@@ -50,7 +52,10 @@ class DetectorParams:
     band_floor [m]; acceptance: max_residual [m] + residual_noise_factor [-] * sigma, min_inliers [-],
     min_inlier_fraction [0..1], min_angular_coverage [0..1], allow_partial_views (fit rims that touch the
     image border too; then only min_angular_coverage limits how much of the rim must be seen), max_hole_occupancy [0..1] (sectors
-    just inside the rim holding red points: a wheel has only its spokes there); seed: RANSAC random seed [-].
+    just inside the rim holding red points: a wheel has only its spokes there); min_rim_support [0..1]: share
+    of the fitted rim's centre line (where it projects into the image) that must land on red pixels (the
+    colour check of the depth fit: it also covers rim parts without depth, e.g. nearer than min_range);
+    seed: RANSAC random seed [-].
     """
 
     hue_low_max: int = 10
@@ -81,6 +86,7 @@ class DetectorParams:
     min_inlier_fraction: float = 0.5
     min_angular_coverage: float = 0.5
     allow_partial_views: bool = True
+    min_rim_support: float = 0.7
     max_hole_occupancy: float = 0.5
     seed: int = 0
 
@@ -120,6 +126,7 @@ class ValveEstimate:
     angular_coverage: float    # [0..1]
     range: float               # distance camera -> centre [m]
     partial_view: bool = False  # the red component touched the image border
+    rim_support: float = 1.0   # share of the fitted rim (in the image) on red pixels [0..1]
     quality: float = 1.0       # fit quality [0..1]: residual margin x inlier share x angular coverage
     center_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
     axis_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
@@ -179,7 +186,7 @@ class ValveDetector:
         first: Detection | None = None
         best: Detection | None = None
         for cand in cands:
-            det = self._fit_candidate(cand.u, cand.v, cand.touches_border, depth, camera, t_torso_camera)
+            det = self._fit_candidate(cand.u, cand.v, cand.touches_border, depth, camera, t_torso_camera, mask)
             det.red_pixels, det.candidates = red, len(cands)
             if det.estimate is not None:
                 best = det
@@ -190,14 +197,15 @@ class ValveDetector:
             # union too (RANSAC leaves out what is not on one rim) and keep the better-supported fit.
             u = np.concatenate([c.u for c in cands])
             v = np.concatenate([c.v for c in cands])
-            det = self._fit_candidate(u, v, any(c.touches_border for c in cands), depth, camera, t_torso_camera)
+            det = self._fit_candidate(u, v, any(c.touches_border for c in cands), depth, camera, t_torso_camera,
+                                      mask)
             det.red_pixels, det.candidates = red, len(cands)
             if det.estimate is not None and (best is None or det.estimate.quality > best.estimate.quality):
                 best = det
         return best or first
 
     def _fit_candidate(self, u: np.ndarray, v: np.ndarray, touches_border: bool, depth: np.ndarray,
-                       camera: PinholeCamera, t_torso_camera: np.ndarray) -> Detection:
+                       camera: PinholeCamera, t_torso_camera: np.ndarray, mask: np.ndarray) -> Detection:
         p = self.params
         if touches_border and not p.allow_partial_views:
             return Detection(None, 'partial_view', 'red component touches the image border')
@@ -220,6 +228,11 @@ class ValveDetector:
             return Detection(None, exc.reason, exc.detail)
         max_rms = p.max_residual + p.residual_noise_factor * p.depth_sigma(z_med)
         reason = self._reject(fit, max_rms)
+        support = rim_support(fit, camera, mask, depth, p.tube_radius + 3.0 * p.depth_sigma(z_med) + 0.005)
+        if reason is None:
+            if support < p.min_rim_support:
+                reason = ('rim_not_in_image', f'{100 * support:.0f} % of the fitted rim (in the image) lies on red '
+                          f'pixels, need {100 * p.min_rim_support:.0f} %')
         if reason is not None:
             return Detection(None, *reason)
         # Spokes are legitimately not rim inliers (~15-30 % of the red points): full marks from 70 % inliers.
@@ -232,7 +245,7 @@ class ValveDetector:
                             point_count=fit.point_count, angular_coverage=fit.angular_coverage,
                             range=float(np.linalg.norm(fit.center)), center_camera=fit.center,
                             axis_camera=fit.axis, quality=float(np.clip(quality, 0.0, 1.0)),
-                            partial_view=touches_border)
+                            partial_view=touches_border, rim_support=support)
         return Detection(est, 'ok', f'R={fit.radius:.3f} m at {est.range:.2f} m, rms {1e3 * fit.rms:.1f} mm')
 
     def _reject(self, fit: RimFit, max_rms: float) -> tuple[str, str] | None:
@@ -253,3 +266,31 @@ class ValveDetector:
             return 'low_angular_coverage', (f'rim seen over {100 * fit.angular_coverage:.0f} % of its '
                                             f'circumference, need {100 * p.min_angular_coverage:.0f} %')
         return None
+
+
+def rim_support(fit: RimFit, camera: PinholeCamera, mask: np.ndarray, depth: np.ndarray, margin: float,
+                samples: int = 72) -> float:
+    """Colour check of a depth fit: share [0..1] of ``samples`` points on the fitted rim's centre line (camera
+    frame) that land on the red ``mask`` (one pixel of slack), among those that project into the image and are
+    not hidden: a non-red pixel whose depth is more than ``margin`` [m] nearer than the rim point is an
+    occluder in front (a hand), not evidence against the fit. 0 when fewer than 10 points are left."""
+    e1, e2 = orthonormal_basis(fit.axis)
+    t = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    pts = fit.center + fit.radius * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
+    pts = pts[pts[:, 2] > 0.05]
+    if len(pts) < 10:
+        return 0.0
+    uv = np.round(camera.project(pts)).astype(int)
+    h, w = mask.shape
+    inside = (uv[:, 0] >= 1) & (uv[:, 0] < w - 1) & (uv[:, 1] >= 1) & (uv[:, 1] < h - 1)
+    u, v, z = uv[inside, 0], uv[inside, 1], pts[inside, 2]
+    hit = np.zeros(len(u), bool)
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            hit |= mask[v + dv, u + du] > 0
+    d = depth[v, u]
+    hidden = ~hit & np.isfinite(d) & (d < z - margin)
+    seen = ~hidden
+    if seen.sum() < 10:
+        return 0.0
+    return float(hit[seen].mean())
