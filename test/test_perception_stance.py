@@ -43,7 +43,7 @@ def camera(world: ComanWorld) -> PinholeCamera:
     return PinholeCamera.from_k(k.k, k.width, k.height)
 
 
-# Close-range stances where the observed arc is long enough (cf. the coverage table in the module doc of
+# Close-range stances where the observed arc is long enough (cf. the table of the rim share in view in
 # test/benchmarks/bench_perception.py): distance ahead of the torso [m], centre height [m], radius [m].
 VISIBLE = [(0.30, 0.90, 0.15), (0.33, 1.00, 0.20), (0.36, 0.80, 0.10)]
 

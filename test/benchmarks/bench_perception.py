@@ -18,7 +18,19 @@ of the torso origin, centre height 0.6-1.0 m, radius 0.10-0.20 m, face yaw/tilt 
 initial posture. The rim is cut by the bottom image border there; grouped by the share of the true rim in
 view (``rim_in_view`` >= 0.55: observable, the detector should fit it; < 0.45: a short arc, it should say so;
 in between: either is fine). ``wrong_fits`` = accepted estimates with centre error > 10 mm or radius error
-> 5 mm (never acceptable).
+> 5 mm (never acceptable). Share of the rim's centre line inside the 640x480 image at the stance (geometry
+only, valve facing the robot, hub d ahead of the torso origin, centre height h, radius R 0.10 / 0.15 / 0.20):
+
+  | d \ h | 0.60 m | 0.69 m | 0.80 m | 0.90 m | 1.00 m |
+  |---|---|---|---|---|---|
+  | 0.30 m | 0 / 0 / 0 | 0 / 0 / .20 | .32 / .39 / .41 | .65 / .60 / .35 | .68 / .54 / .35 |
+  | 0.33 m | 0 / 0 / 0 | 0 / .19 / .29 | .45 / .47 / .47 | .82 / .69 / .64 | 1 / .74 / .55 |
+  | 0.36 m | 0 / 0 / .16 | .17 / .31 / .36 | .57 / .55 / .54 | 1 / .81 / .71 | 1 / 1 / .79 |
+  | 0.40 m | 0 / .19 / .29 | .39 / .42 / .45 | .78 / .67 / .62 | 1 / 1 / .84 | 1 / 1 / 1 |
+  | 0.45 m | .30 / .37 / .40 | .60 / .56 / .55 | 1 / .89 / .75 | 1 / 1 / 1 | 1 / 1 / 1 |
+
+With min_angular_coverage 0.5 a valve at torso height (0.69 m) is observable from 0.45 m on, not at the
+0.30-0.33 m stance: there the torso camera (30 deg down, 45 deg FOV) sees at most the top of the rim.
 
 Times: wall time of ``detect`` per frame (all frames, and frames with the whole rim in view, where the full
 fit runs), plus its CPU time: on a shared machine the wall time includes waiting for a core.
