@@ -57,7 +57,9 @@ def graph(ros):
 
 
 def reset(ros, sim, client, **fields) -> float:
-    """ResetWorld with ``fields``; returns the sim time [s] right after it."""
+    """ResetWorld with ``fields``; returns the sim time [s] right after it, plus half a physics step: the
+    last frame of the old world can carry exactly that time, and the float sum world.time (1.0199999...)
+    then compares below its stamp (1.02): the old valve 'after' the reset (seen 2 in 8 runs)."""
     req = ResetWorld.Request()
     req.valve_pose.orientation.w = 1.0
     req.spring_stiffness = req.viscous_damping = req.friction_torque = -1.0
@@ -71,7 +73,7 @@ def reset(ros, sim, client, **fields) -> float:
             setattr(req, key, value)
     res = ros.call_service(client, req, 10.0)
     assert res.success, res.message
-    return sim.world.time
+    return sim.world.time + 0.5e-3
 
 
 def test_valve_found_within_tolerance_for_reset_poses(ros, graph):
