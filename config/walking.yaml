@@ -27,6 +27,8 @@ walking_node:
     approach.default_rotation: 1.570796327  # rotation the stance must allow when the goal gives 0 [rad]
     approach.default_timeout: 240.0         # approach timeout when the goal gives 0 [s] (sim time)
     approach.blind_distance: 0.6            # no fresh estimate: walk at most this far on odometry (once) [m]
+    dead_reckoning.rate: 2.0                # after an approach finished on odometry: rate of the dead-reckoned ValveData [Hz]
+    dead_reckoning.confidence_factor: 0.8   # confidence of a dead-reckoned ValveData relative to its source [-]
     placement.distance_min: 0.15            # stance search: nearest base-to-valve distance [m]
     placement.distance_max: 0.6             # stance search: farthest base-to-valve distance [m]
     placement.distance_step: 0.025          # stance search: distance grid step [m]

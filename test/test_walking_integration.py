@@ -30,6 +30,10 @@ def test_approach_valve_with_perception(ros):
     bearing = math.radians(20.0)
     reset(ros, client, valve_xy=(1.5 * math.cos(bearing), 1.5 * math.sin(bearing)),
           stand_height=TORSO_HEIGHT, seed=5)
+    from coman_valve_msgs.msg import ValveData
+    carried = []   # dead-reckoned estimates (detections 0), see the end of the test
+    helper.create_subscription(ValveData, names.VALVE_DATA,
+                               lambda m: carried.append(m) if m.detections == 0 else None, 10)
     started = time.monotonic()
     result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
     wall = time.monotonic() - started
@@ -42,3 +46,16 @@ def test_approach_valve_with_perception(ros):
     check = walking._evaluator.evaluate(ValveEstimate(p, R, sim.world.valve.params.radius), math.pi / 2)
     assert check.feasible, check.reason
     assert result.success, result.message
+    # Close up the valve is below the camera's view, so the approach finished on odometry; walking_node then
+    # republishes the last confirmed estimate carried over by odometry (detections 0), in the torso frame
+    # it stands in now. It must agree with the truth (test-only) to within the odometry + perception error.
+    if 'on odometry' in result.message:
+        import numpy as np
+        ros.wait_until(lambda: len(carried) > 0, 30.0, 'dead-reckoned ValveData')
+        msg = carried[-1]
+        assert msg.confirmed and msg.header.frame_id == names.FRAME_TORSO
+        c = msg.center.position
+        err = np.linalg.norm(np.array([c.x, c.y, c.z]) - p)
+        print(f'dead-reckoned valve centre error {err * 1000:.1f} mm')
+        assert err < 0.01
+        assert abs(msg.radius - sim.world.valve.params.radius) < 0.005

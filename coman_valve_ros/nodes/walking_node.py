@@ -87,6 +87,10 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
                                   (-2 * math.pi, 2 * math.pi)),
     'approach.default_timeout': (240.0, 'approach timeout when the goal gives 0 [s] (sim time)', (1.0, 3600.0)),
     'approach.blind_distance': (0.6, 'no fresh estimate: walk at most this far on odometry (once) [m]', (0.0, 3.0)),
+    'dead_reckoning.rate': (2.0, 'after an approach finished on odometry: rate of the dead-reckoned ValveData [Hz]',
+                            (0.1, 50.0)),
+    'dead_reckoning.confidence_factor': (0.8, 'confidence of a dead-reckoned ValveData relative to its source [-]',
+                                         (0.0, 1.0)),
     'placement.distance_min': (0.15, 'stance search: nearest base-to-valve distance [m]', (0.0, 2.0)),
     'placement.distance_max': (0.60, 'stance search: farthest base-to-valve distance [m]', (0.05, 3.0)),
     'placement.distance_step': (0.025, 'stance search: distance grid step [m]', (0.001, 0.5)),
@@ -124,6 +128,29 @@ def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _pose2d_matrix(pose: Pose2D) -> np.ndarray:
+    """Planar pose [m, m, rad] -> 4x4 homogeneous transform."""
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [pose.x, pose.y]
+    return T
+
+
+def _valve_matrix(valve: ValveEstimate) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = valve.rotation
+    T[:3, 3] = valve.center
+    return T
+
+
+def _matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    from coman_valve_ros.perception.geometry import rotation_to_quaternion
+
+    q = rotation_to_quaternion(R)
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 class WalkingNode(Node):
@@ -168,11 +195,19 @@ class WalkingNode(Node):
         self._goal_future: Future | None = None
         self._last_feedback = -math.inf
         self._valve: ValveObservation | None = None
+        self._valve_msg: ValveData | None = None        # last confirmed estimate received standing still
+        self._valve_source: ValveObservation | None = None
+        self._valve_odom = Pose2D()                     # odometry when it was received (robot standing)
+        self._dead_reckoned: np.ndarray | None = None   # valve pose in odom (4x4) to republish, or None
+        self._last_dead_reckoned = -math.inf
         self._valve_warned = ''
 
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
         self._pub_state = self.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
         self._pub_odom = self.create_publisher(Odometry, names.WALK_ODOMETRY, COMMANDS)
+        # Close up the valve is below the camera's view: after an approach that finished on odometry, the last
+        # confirmed estimate is carried over by leg odometry and republished for manipulation_node.
+        self._pub_valve = self.create_publisher(ValveData, names.VALVE_DATA, COMMANDS)
         self.create_subscription(FlatWalkCommand, names.WALK_COMMAND, self._on_command, COMMANDS)
         self.create_subscription(BaseStepStatus, names.BASE_STEP_STATUS, self._on_status, STATUS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
@@ -343,7 +378,7 @@ class WalkingNode(Node):
             self._T_base_torso = self._torso_in_base()
 
     def _on_valve(self, msg: ValveData) -> None:
-        if not msg.confirmed:
+        if not msg.confirmed or msg.detections == 0:   # detections 0: a dead-reckoned estimate (ours)
             return
         why = ''
         if msg.header.frame_id != names.FRAME_TORSO:
@@ -365,6 +400,13 @@ class WalkingNode(Node):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self._valve = ValveObservation(stamp, ValveEstimate(center, R, float(msg.radius)),
                                        self._T_base_torso.copy())
+        if self._executor.state != 'walking':
+            # Source of a later dead-reckoned estimate: only one captured standing still, where the
+            # odometry at reception is the odometry at capture.
+            self._valve_msg = msg
+            self._valve_source = self._valve
+            self._valve_odom = self._executor.estimate()
+            self._dead_reckoned = None   # a fresh perception estimate supersedes the carried-over one
 
     # ----------------------------------------------------------------------------------- approach
     def _on_goal(self, goal: ApproachValve.Goal) -> GoalResponse:
@@ -418,6 +460,15 @@ class WalkingNode(Node):
     def _finish_approach(self, out: ApproachOutput) -> None:
         if out.stop:
             self._send(self._executor.stop('approach ended', self._now()))
+        controller = self._approach
+        source = self._valve_source
+        if (controller is not None and controller.success and 'on odometry' in controller.message
+                and source is not None):
+            self._dead_reckoned = _pose2d_matrix(self._valve_odom) @ source.T_base_torso @ _valve_matrix(
+                source.valve_torso)
+            self._last_dead_reckoned = -math.inf
+            self.get_logger().info('approach_valve: the valve is out of the camera view here; republishing the '
+                                   'last confirmed estimate carried over by odometry (ValveData detections 0)')
         if self._goal_future is not None and not self._goal_future.done():
             self._goal_future.set_result(True)
 
@@ -468,6 +519,40 @@ class WalkingNode(Node):
         self._send(self._executor.tick(now))
         self._step_approach(now)
         self._publish_odometry()
+        self._publish_dead_reckoned(now)
+
+    def _publish_dead_reckoned(self, now: float) -> None:
+        """Republish the last confirmed valve estimate carried over by odometry (see _finish_approach).
+
+        The estimate is a perception measurement taken farther away, expressed in the current torso frame
+        through the leg odometry; ``detections`` = 0 marks it as not a fresh detection. It stops as soon as the
+        robot walks again or perception confirms the valve itself.
+        """
+        if self._dead_reckoned is None or self._valve_msg is None:
+            return
+        if self._executor.state == 'walking':
+            self._dead_reckoned = None
+            return
+        if now - self._last_dead_reckoned < 1.0 / self._f('dead_reckoning.rate'):
+            return
+        self._last_dead_reckoned = now
+        T_odom_torso = _pose2d_matrix(self._executor.estimate()) @ self._T_base_torso
+        T = np.linalg.solve(T_odom_torso, self._dead_reckoned)
+        msg = ValveData()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = names.FRAME_TORSO
+        msg.center.position.x, msg.center.position.y, msg.center.position.z = (float(v) for v in T[:3, 3])
+        qx, qy, qz, qw = _matrix_to_quaternion(T[:3, :3])
+        msg.center.orientation.x, msg.center.orientation.y = qx, qy
+        msg.center.orientation.z, msg.center.orientation.w = qz, qw
+        src = self._valve_msg
+        msg.radius = src.radius
+        msg.confidence = src.confidence * self._f('dead_reckoning.confidence_factor')
+        msg.confirmed = True
+        msg.inlier_count = src.inlier_count
+        msg.fit_residual = src.fit_residual
+        msg.detections = 0
+        self._pub_valve.publish(msg)
         if self._executor.state == 'walking':
             self._executor.version += 1  # remaining_* changes as the base moves
         self._publish_state()

@@ -111,22 +111,11 @@ class ScenarioConfig:
 
 
 def rotation_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix -> quaternion (x, y, z, w), numerically stable branch choice."""
-    m = np.asarray(R, dtype=float)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    return float(x), float(y), float(z), float(w)
+    """Rotation matrix -> quaternion (x, y, z, w)."""
+    from coman_valve_ros.perception.geometry import rotation_to_quaternion as to_quat  # noqa: PLC0415
+
+    q = to_quat(np.asarray(R, dtype=float))
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 @dataclass
@@ -498,6 +487,12 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     outcome = pilot.switch('start', 10.0)
     if not outcome.accepted:
         raise MissionFailed('switch start: ' + outcome.describe())
+    # At the stance the valve is below the camera's view; walking_node hands over the last confirmed estimate
+    # carried by odometry. Wait until manipulation_node holds valve data.
+    if not pilot.spin_until(lambda: (progress('waiting for valve data') or True)
+                            and node.manipulation_state is not None and node.manipulation_state.valve_data_valid,
+                            30.0):
+        raise MissionFailed('manipulation_node holds no valve data at the stance')
 
     def turned() -> float:
         return math.degrees((observer.valve_angle or angle0) - angle0)
@@ -506,8 +501,6 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         remaining = config.target_angle - turned()
         step = min(rotate_step, max(remaining, 10.0))
         for primitive in ('reach', 'grasp', 'rotate', 'release', 'disengage'):
-            pilot.spin_until(lambda: (progress(primitive) or True)
-                             and node.valve is not None and node.valve.confirmed, 30.0)
             angle = math.radians(step) if primitive == 'rotate' else 0.0
             outcome = pilot.command(primitive, angle, 10.0)
             if not outcome.accepted:
