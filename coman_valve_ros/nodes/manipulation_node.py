@@ -205,7 +205,12 @@ class ManipulationNode(Node):
         self._hold_q = None
         self._regrasps = 0
         self._contact_base, self._contact_ticks = None, 0
-        self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from t={self._motion_t0:.3f}')
+        extra = ''
+        if motion.state == State.REACHING:
+            spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
+            extra = f' (grasp shift {math.degrees(self._planner.grasp_shift):+.0f} deg; spokes felt at [{spokes}] deg)'
+        self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from '
+                               f't={self._motion_t0:.3f}{extra}')
         self._report(cmd, True, '')
 
     def _on_valve(self, msg: ValveData) -> None:
