@@ -23,6 +23,7 @@ Pure logic lives in coman_valve_ros/walking/ (executor, step planner, placement,
 """
 from __future__ import annotations
 
+import collections
 import math
 from typing import Any
 
@@ -200,6 +201,7 @@ class WalkingNode(Node):
         self._valve_odom = Pose2D()                     # odometry when it was received (robot standing)
         self._dead_reckoned: np.ndarray | None = None   # valve pose in odom (4x4) to republish, or None
         self._last_dead_reckoned = -math.inf
+        self._own_stamps: collections.deque = collections.deque(maxlen=32)
         self._valve_warned = ''
 
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
@@ -378,8 +380,10 @@ class WalkingNode(Node):
             self._T_base_torso = self._torso_in_base()
 
     def _on_valve(self, msg: ValveData) -> None:
-        if not msg.confirmed or msg.detections == 0:   # detections 0: a dead-reckoned estimate (ours)
+        if not msg.confirmed:
             return
+        if msg.detections == 0 and (msg.header.stamp.sec, msg.header.stamp.nanosec) in self._own_stamps:
+            return   # our own dead-reckoned estimate, not a new observation
         why = ''
         if msg.header.frame_id != names.FRAME_TORSO:
             why = f"ValveData frame '{msg.header.frame_id}' is not '{names.FRAME_TORSO}'"
@@ -552,6 +556,7 @@ class WalkingNode(Node):
         msg.inlier_count = src.inlier_count
         msg.fit_residual = src.fit_residual
         msg.detections = 0
+        self._own_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
         self._pub_valve.publish(msg)
         if self._executor.state == 'walking':
             self._executor.version += 1  # remaining_* changes as the base moves

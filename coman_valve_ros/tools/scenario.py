@@ -58,7 +58,8 @@ class ScenarioConfig:
     start_y: float = 0.0
     start_yaw: float = 0.0           # [deg]
     target_angle: float = 360.0      # total valve opening to reach [deg]
-    rotate_step: float = 90.0        # valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg];
+    rotate_step: float = 60.0        # valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg]
+                                     # (60: with 3 spokes the hands meet the same spoke pattern each cycle);
                                      # halved (down to min_rotate_step) while no stance allows it
     min_rotate_step: float = 20.0    # [deg]
     seed: int = 1
@@ -501,7 +502,8 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         remaining = config.target_angle - turned()
         step = min(rotate_step, max(remaining, 10.0))
         for primitive in ('reach', 'grasp', 'rotate', 'release', 'disengage'):
-            angle = math.radians(step) if primitive == 'rotate' else 0.0
+            # Reach plans the grasp for the coming turn, so it gets the angle too.
+            angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
             outcome = pilot.command(primitive, angle, 10.0)
             if not outcome.accepted:
                 raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
