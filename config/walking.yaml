@@ -36,7 +36,7 @@ walking_node:
     placement.lateral_step: 0.02            # stance search: lateral grid step [m]
     placement.heading_max: 0.2              # stance search: largest heading offset [rad]
     placement.heading_step: 0.05            # stance search: heading grid step [rad]
-    placement.nominal_distance: 0.35        # stance search: where the coordinate search starts [m]
+    placement.nominal_distance: 0.32        # stance search: where the coordinate search starts [m] (valve 0.30 m ahead of the torso)
     goal.max_corrections: 3                 # correction re-plans after the plan ran out [-]
     approach.max_iterations: 10             # valve observations used at most per approach [-]
     ik.arc_samples: 9                       # arc poses checked by IK per candidate stance [-]

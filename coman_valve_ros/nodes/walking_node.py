@@ -99,7 +99,8 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'placement.lateral_step': (0.02, 'stance search: lateral grid step [m]', (0.001, 0.5)),
     'placement.heading_max': (0.2, 'stance search: largest heading offset [rad]', (0.0, 1.5)),
     'placement.heading_step': (0.05, 'stance search: heading grid step [rad]', (0.001, 1.0)),
-    'placement.nominal_distance': (0.35, 'stance search: where the coordinate search starts [m]', (0.0, 3.0)),
+    'placement.nominal_distance': (0.32, 'stance search: start of the coordinate search [m] (valve 0.30 m ahead of the torso)',
+                                   (0.0, 3.0)),
 }
 INT_PARAMS: dict[str, tuple[int, str, tuple[int, int]]] = {
     'goal.max_corrections': (3, 'correction re-plans after the plan ran out [-]', (0, 20)),

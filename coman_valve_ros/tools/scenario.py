@@ -62,6 +62,7 @@ class ScenarioConfig:
                                      # (60: with 3 spokes the hands meet the same spoke pattern each cycle);
                                      # halved (down to min_rotate_step) while no stance allows it
     min_rotate_step: float = 20.0    # [deg]
+    grasp_retries: int = 3           # grasp attempts after one that ended back in 'reached'
     seed: int = 1
     gui: bool = False
     processes: bool = False
@@ -129,6 +130,7 @@ class MissionResult:
     angle_commanded_deg: float = 0.0         # what the manipulation module reports turned [deg]
     target_angle_deg: float = 0.0
     cycles: int = 0
+    grasp_retries: int = 0
     peak_force_hand_y: dict[str, float] = field(default_factory=dict)  # [N] per arm, during rotate
     peak_force_hand_z: dict[str, float] = field(default_factory=dict)
     k_x_d_final: float = float('nan')        # [N/m] at the end of the last rotate
@@ -509,6 +511,18 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                 raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
             state = pilot.wait_for_state({PRIMITIVE_DONE[primitive]}, config.step_timeout,
                                          progress=lambda: progress(primitive))
+            # A grasp the hands could not close (a spoke in the way) ends back in 'reached'; the module has
+            # learnt where the spokes are, so like a pilot try again a few times.
+            retries = 0
+            while (primitive == 'grasp' and state is not None and state.state == 'reached'
+                   and retries < config.grasp_retries):
+                retries += 1
+                result.grasp_retries += 1
+                outcome = pilot.command(primitive, angle, 10.0)
+                if not outcome.accepted:
+                    raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
+                state = pilot.wait_for_state({PRIMITIVE_DONE[primitive]}, config.step_timeout,
+                                             progress=lambda: progress(f'{primitive} (retry {retries})'))
             if state is None:
                 raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} did not finish within '
                                     f'{config.step_timeout:.0f} s')
