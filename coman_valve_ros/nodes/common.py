@@ -1,8 +1,10 @@
 """Small helpers shared by the node shells (no Node class here)."""
 from __future__ import annotations
 
+from collections.abc import Container, Mapping
 from typing import Any
 
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 
@@ -16,3 +18,12 @@ def prefer_sim_time(node: Any) -> None:
     """
     if 'use_sim_time' not in getattr(node, '_parameter_overrides', {}):
         node.set_parameters([Parameter('use_sim_time', value=True)])
+
+
+def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tuple[float, float]]],
+                             read_only: Container[str] = ()) -> None:
+    """Declare ``name: (default, description, (min, max))`` float parameters with range descriptors."""
+    for name, (default, description, (low, high)) in table.items():
+        node.declare_parameter(name, float(default), ParameterDescriptor(
+            description=description, read_only=name in read_only,
+            floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))

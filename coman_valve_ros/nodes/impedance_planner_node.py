@@ -37,6 +37,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
 
+from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import CoreError
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
@@ -82,12 +83,8 @@ class ImpedancePlannerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('impedance_planner_node', **kwargs)
-        # rclpy always pre-declares use_sim_time (default False): set True unless the user overrode it.
-        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
-            self.set_parameters([Parameter('use_sim_time', value=True)])
-        for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
-            self.declare_parameter(name, float(default), ParameterDescriptor(
-                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+        prefer_sim_time(self)
+        declare_float_parameters(self, FLOAT_PARAMS)
         for name, (default, desc, _n) in ARRAY_PARAMS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=desc, type=ParameterType.PARAMETER_DOUBLE_ARRAY))

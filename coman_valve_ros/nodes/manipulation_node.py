@@ -27,12 +27,13 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
+from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
 from coman_valve_ros import names
 from geometry_msgs.msg import Pose, WrenchStamped
 
@@ -93,13 +94,8 @@ class ManipulationNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('manipulation_node', **kwargs)
-        # rclpy always pre-declares use_sim_time (default False): set True unless the user overrode it.
-        if 'use_sim_time' not in getattr(self, '_parameter_overrides', {}):
-            self.set_parameters([Parameter('use_sim_time', value=True)])
-        for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
-            self.declare_parameter(name, float(default), ParameterDescriptor(
-                description=desc, floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)],
-                read_only=name == 'control_rate'))   # the streaming timer is built once
+        prefer_sim_time(self)
+        declare_float_parameters(self, FLOAT_PARAMS, read_only={'control_rate'})  # the timer is built once
         self.add_on_set_parameters_callback(self._validate_params)
         p = self._params()
 

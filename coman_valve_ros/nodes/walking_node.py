@@ -41,7 +41,7 @@ from sensor_msgs.msg import JointState
 from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, FlatWalkCommand, ValveData, WalkingState
 from coman_valve_ros import names
-from coman_valve_ros.nodes.common import prefer_sim_time
+from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
 from coman_valve_ros.walking.approach import (ApproachConfig, ApproachController, ApproachOutput,
                                               ValveObservation)
 from coman_valve_ros.walking.executor import ExecutorConfig, StepRequest, StopRequest, WalkExecutor
@@ -161,10 +161,7 @@ class WalkingNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('walking_node', **kwargs)
         prefer_sim_time(self)
-        for name, (default, desc, (lo, hi)) in FLOAT_PARAMS.items():
-            self.declare_parameter(name, float(default), ParameterDescriptor(
-                description=desc, read_only=name in READ_ONLY,
-                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi)]))
+        declare_float_parameters(self, FLOAT_PARAMS, READ_ONLY)
         for name, (default, desc, (lo, hi)) in INT_PARAMS.items():
             self.declare_parameter(name, int(default), ParameterDescriptor(
                 description=desc, read_only=name in READ_ONLY,
