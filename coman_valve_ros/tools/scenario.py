@@ -175,6 +175,10 @@ def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[st
     if name == 'sim_node':
         params.update(gui=config.gui, seed=int(config.seed), clock_mode=config.clock_mode,
                       real_time_factor=float(config.real_time_factor))
+    if name == 'walking_node':
+        # Mission profile: stand where manipulation_node's grasp and arcs are validated (valve about 0.30 m
+        # ahead of the torso); farther stances are IK-feasible but the hands' approach meets the spokes.
+        params['placement.distance_max'] = 0.33
     if name == 'recorder_node':
         params.update(output_dir=str(run_dir.parent), run_name=run_dir.name)
         if not config.record_all:
