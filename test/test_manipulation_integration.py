@@ -149,11 +149,22 @@ def test_turns_valve_90_deg_rejects_wrong_commands_and_stop_halts_rotate(ros):
     rig.switch('stop')
     assert rig.state.state == 'disabled' and rig.state.last_command_accepted
     a_stop = rig.angle()
-    t_stop = rig.gt[-1].header.stamp.sec
-    ros.wait_until(lambda: rig.gt[-1].header.stamp.sec >= t_stop + 2, 60.0, '2 s of sim after stop')
-    print(f'after stop the valve moved {math.degrees(rig.angle() - a_stop):.2f} deg; it had turned '
+
+    def sim_t() -> float:
+        stamp = rig.gt[-1].header.stamp
+        return stamp.sec + stamp.nanosec * 1e-9
+
+    t_stop = sim_t()
+    # "Halts": the compliant hold brakes the wheel within a second and then it stays at rest.
+    # (The braking overshoot varies with the tick at which the stop lands: 2.6-3.4 deg measured.)
+    ros.wait_until(lambda: sim_t() >= t_stop + 1.0, 60.0, '1 s of sim after stop')
+    a_braked = rig.angle()
+    ros.wait_until(lambda: sim_t() >= t_stop + 2.0, 60.0, '2 s of sim after stop')
+    print(f'after stop the valve moved {math.degrees(rig.angle() - a_stop):.2f} deg '
+          f'({math.degrees(rig.angle() - a_braked):.3f} deg after the first 1 s); it had turned '
           f'{math.degrees(a_stop - a0) - 90.0:.1f} deg of the -90')
-    assert abs(math.degrees(rig.angle() - a_stop)) < 3.0, 'valve kept turning after stop'
+    assert abs(math.degrees(rig.angle() - a_braked)) < 0.3, 'valve kept turning after stop'
+    assert abs(math.degrees(rig.angle() - a_stop)) < 5.0, 'stop did not brake the valve'
     assert math.degrees(rig.angle() - a0) > 90.0 - 80.0       # it did not complete the -90 deg turn
     st = rig.command('rotate')
     assert not st.last_command_accepted and 'disabled' in st.reason
