@@ -1,0 +1,49 @@
+"""The pilot CLI against a real manipulation_node: answers, rejections with reasons, and the printed text."""
+from __future__ import annotations
+
+import argparse
+
+from coman_valve_ros.nodes.manipulation_node import ManipulationNode
+from coman_valve_ros.tools.cli import EXIT_FAILED, EXIT_OK, run_pilot_action
+from coman_valve_ros.tools.pilot import Pilot, PilotNode
+
+
+def make_pilot(ros) -> Pilot:
+    ros.add(ManipulationNode(context=ros.context))
+    node = ros.add(PilotNode('test_pilot', context=ros.context))
+    return Pilot(node, ros.executor)
+
+
+def test_commands_get_answers_and_rejections_say_why(ros):
+    pilot = make_pilot(ros)
+    outcome = pilot.command('grasp', timeout_sec=10.0)
+    assert outcome.accepted is False and outcome.state == 'disabled'
+    assert outcome.reason and 'REJECTED' in outcome.describe()
+    outcome = pilot.switch('start', timeout_sec=10.0)
+    assert outcome.accepted is True and outcome.state == 'idle'
+    outcome = pilot.command('rotate', 0.5, timeout_sec=10.0)
+    assert outcome.accepted is False and outcome.reason   # idle: nothing grasped
+
+
+def test_cli_actions_print_and_return_status(ros):
+    pilot = make_pilot(ros)
+    lines: list[str] = []
+    status = run_pilot_action(pilot, argparse.Namespace(action='command', primitive='release', angle_deg=0.0,
+                                                        wait=False, timeout=10.0), out=lines.append)
+    assert status == EXIT_FAILED and 'REJECTED' in lines[-1]
+    status = run_pilot_action(pilot, argparse.Namespace(action='status', timeout=5.0), out=lines.append)
+    assert status == EXIT_OK
+    assert any(line.startswith('manipulation: state=disabled') for line in lines)
+    assert any(line.startswith('valve: no estimate received') for line in lines)
+
+
+def test_bad_input_is_refused_before_sending(ros):
+    pilot = make_pilot(ros)
+    for bad in (lambda: pilot.node.send_command('spin'), lambda: pilot.node.send_switch('go'),
+                lambda: pilot.node.send_walk(float('nan'), 0.0, 0.0)):
+        try:
+            bad()
+        except ValueError as exc:
+            assert str(exc)
+        else:
+            raise AssertionError('bad input was sent')

@@ -1,0 +1,41 @@
+"""Scenario runner pieces that need no running robot: the world it asks for, and the Monte Carlo ranges."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from coman_valve_ros.perception.geometry import quaternion_to_rotation
+from coman_valve_ros.tools.scenario import ScenarioConfig, montecarlo_configs, node_class
+
+
+def test_world_request_places_the_valve_facing_the_start():
+    config = ScenarioConfig(valve_distance=1.5, valve_bearing=20.0, valve_height=0.8, start_x=0.3, start_y=-0.2,
+                            start_yaw=30.0, friction=3.0)
+    req = config.world_request()
+    p = np.array([req.valve_pose.position.x, req.valve_pose.position.y, req.valve_pose.position.z])
+    start = np.array([0.3, -0.2])
+    offset = p[:2] - start
+    assert math.isclose(np.linalg.norm(offset), 1.5, abs_tol=1e-9)
+    assert math.isclose(math.degrees(math.atan2(offset[1], offset[0])), 50.0, abs_tol=1e-9)
+    assert p[2] == 0.8 and req.stand_height == 0.8 and req.friction_torque == 3.0
+    o = req.valve_pose.orientation
+    R = quaternion_to_rotation(np.array([o.x, o.y, o.z, o.w]))
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    # z (out of the face) points back at the start, horizontally.
+    np.testing.assert_allclose(R[:, 2], np.append(-offset / np.linalg.norm(offset), 0.0), atol=1e-9)
+    assert math.isclose(req.robot_start.theta, math.radians(30.0))
+
+
+def test_montecarlo_ranges_follow_the_issue():
+    configs = montecarlo_configs(50, seed=3, target_angle=60.0)
+    assert len(configs) == 50 and len({c.seed for c in configs}) == 50
+    for c in configs:
+        assert 1.0 <= c.valve_distance <= 2.0 and -30.0 <= c.valve_bearing <= 30.0
+        assert 0.6 <= c.valve_height <= 1.0 and 0.1 <= c.valve_radius <= 0.2 and 0.5 <= c.friction <= 3.0
+
+
+def test_every_robot_node_module_has_exactly_one_node_class():
+    from coman_valve_ros.tools.scenario import RECORDER_NODE, ROBOT_NODES
+    for module in (*ROBOT_NODES.values(), RECORDER_NODE[1]):
+        assert node_class(module).__module__ == module
