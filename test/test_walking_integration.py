@@ -33,7 +33,7 @@ def test_approach_valve_with_perception(ros):
     from coman_valve_msgs.msg import ValveData
     carried = []   # dead-reckoned estimates (detections 0), see the end of the test
     helper.create_subscription(ValveData, names.VALVE_DATA,
-                               lambda m: carried.append(m) if m.detections == 0 else None, 10)
+                               lambda m: carried.append(m) if m.confirmed and m.detections == 0 else None, 10)
     started = time.monotonic()
     result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
     wall = time.monotonic() - started
