@@ -460,7 +460,11 @@ class SimNode(Node):
             nxt['cam'] = t + self._period['cam']
             self._publish_camera(stamp)
         for line in w.events:
-            (self.get_logger().warn if line.startswith('warning') else self.get_logger().info)(line)
+            # Two call sites: rclpy's logger refuses a call site whose severity changes between calls.
+            if line.startswith('warning'):
+                self.get_logger().warn(line)
+            else:
+                self.get_logger().info(line)
         w.events.clear()
         for ev in w.step_events:
             self._publish_status(stamp, ev.step_id, ev.status, ev.reason, ev.done)

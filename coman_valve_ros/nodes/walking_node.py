@@ -454,8 +454,11 @@ class WalkingNode(Node):
             goal_handle.succeed()
         else:
             goal_handle.abort()
-        (self.get_logger().info if controller.success else self.get_logger().warn)(
-            f'approach_valve: {controller.message}')
+        # Two call sites: rclpy's logger refuses a call site whose severity changes between calls.
+        if controller.success:
+            self.get_logger().info(f'approach_valve: {controller.message}')
+        else:
+            self.get_logger().warn(f'approach_valve: {controller.message}')
         self._goal_handle = None
         return result
 
