@@ -77,6 +77,8 @@ class ScenarioConfig:
     step_timeout: float = 240.0      # [s] of wall time per primitive
     progress: bool = True
     plots: bool = True
+    after_death: float = 3.0         # [s sim] after a node died, the others keep running this long, so the
+                                     # bag records how the robot comes to rest (bounded in wall time)
 
     def world_request(self) -> Any:
         """The ResetWorld request for this mission (valve pose from distance/bearing/height/face yaw)."""
@@ -252,6 +254,8 @@ class ComposedNodes:
 class NodeProcesses:
     """Each node as its own process (the venv's executables, as `ros2 run` would start them)."""
 
+    stop_timeout = 10.0   # [s wall] from SIGINT to SIGKILL
+
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
@@ -278,24 +282,32 @@ class NodeProcesses:
     def dead(self) -> list[str]:
         return sorted(n for n, p in self.procs.items() if p.poll() is not None)
 
-    def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> None:
-        proc = self.procs.pop(name, None)
-        if proc is None:
-            return
-        if proc.poll() is None:
-            proc.send_signal(sig)
-            try:
-                proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-        log = self.logs.pop(name, None)
-        if log:
-            log.close()
+    def stop(self, name: str, sig: int = signal.SIGINT) -> None:
+        self._stop_all([name], sig)
 
     def shutdown(self) -> None:
-        for name in reversed(list(self.procs)):
-            self.stop(name)
+        self._stop_all(list(reversed(list(self.procs))))
+
+    def _stop_all(self, names_: list[str], sig: int = signal.SIGINT) -> None:
+        """Signal all at once, then wait with one deadline (not one per node); SIGKILL what is left (said on
+        stderr: a node that ignores SIGINT is a bug of its main())."""
+        timeout = self.stop_timeout
+        procs = {n: self.procs.pop(n) for n in names_ if n in self.procs}
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(sig)
+        deadline = time.monotonic() + timeout
+        for name, proc in procs.items():
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f'scenario: {name} did not exit within {timeout:g} s of signal {int(sig)}: SIGKILL',
+                      file=sys.stderr, flush=True)
+                proc.kill()
+                proc.wait(timeout=5)
+            log = self.logs.pop(name, None)
+            if log:
+                log.close()
 
 
 def _ros_arg_value(value: Any) -> str:
@@ -379,6 +391,7 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     else:
         runner.add('scenario_pilot', pilot_node)
         pilot = Pilot(pilot_node, None)
+    plain_spin_until = pilot.spin_until
     recorder_started = False
     try:
         if config.record:
@@ -392,6 +405,8 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         result.success = result.angle_turned_deg >= config.target_angle - 5.0 and not result.failure_reason
     except MissionFailed as exc:
         result.failure_reason = str(exc)
+        if runner.dead():
+            _after_death(config, plain_spin_until, observer, str(exc))
     except KeyboardInterrupt:
         result.failure_reason = 'interrupted by the user'
     finally:
@@ -420,6 +435,19 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     return result
 
 
+def _after_death(config: ScenarioConfig, spin_until: Any, observer: Observer, reason: str) -> None:
+    """A node died: command nothing more, but let the others run ``after_death`` s of sim time (the recorder
+    keeps recording how the robot comes to rest: the sim's watchdog hold, a walk step finishing)."""
+    # Said at once (stderr), not only in the summary written after the shutdown.
+    print(f'\nMISSION FAILED: {reason}; stopping the other nodes after {config.after_death:g} s of sim time',
+          file=sys.stderr, flush=True)
+    if config.after_death <= 0.0:
+        return
+    t0 = observer.sim_time
+    # Wall bound: the sim may be dead too, or (lockstep, planner dead) stalled for its lockstep_timeout.
+    spin_until(lambda: observer.sim_time >= t0 + config.after_death, 20.0 + 10.0 * config.after_death)
+
+
 def _plot(run_dir: Path) -> list[str]:
     try:
         from coman_valve_ros.tools.bag_plot import plot_bag  # noqa: PLC0415
@@ -440,6 +468,12 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
             raise MissionFailed(f'node(s) died: {", ".join(dead)}')
         if time.monotonic() - wall_start > config.mission_timeout:
             raise MissionFailed(f'mission timeout ({config.mission_timeout:.0f} s wall) exceeded')
+
+    # Every bounded wait watches the nodes, not only those that report progress: a walking_node killed
+    # mid-approach sends no more feedback, and the approach's own timeout is step_timeout * 2 + 10 s.
+    plain_spin_until = pilot.spin_until
+    pilot.spin_until = lambda predicate, timeout_sec: plain_spin_until(
+        lambda: (check_alive() or True) and predicate(), timeout_sec)
 
     def progress(text: str = '') -> None:
         check_alive()
