@@ -6,12 +6,12 @@ import pytest
 
 from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput
 from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, ImpedanceConfig, ImpedancePlanner,
-                                            RealizedStiffnessQP, StiffnessUpdateLaw, cartesian_damping,
-                                            cartesian_damping_from_mobility, cartesian_inertia,
-                                            double_diagonalization, end_effector_stiffness, geometric_stiffness,
-                                            joint_damping, joint_stiffness_paper, joint_stiffness_realized,
-                                            plan_joint_impedance, realized_stiffness, rotate_jacobian,
-                                            rotate_stiffness, stiffness_fit_error, x_error)
+                                            RealizedStiffnessQP, StiffnessUpdateLaw, box_qp_active_set,
+                                            cartesian_damping, cartesian_damping_from_mobility, cartesian_inertia,
+                                            double_diagonalization, end_effector_stiffness, gauss_newton_step_qp,
+                                            geometric_stiffness, joint_damping, joint_stiffness_paper,
+                                            joint_stiffness_realized, plan_joint_impedance, realized_stiffness,
+                                            rotate_jacobian, rotate_stiffness, stiffness_fit_error, x_error)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
 
 KD = np.diag(K_FIXED_DEFAULT)
@@ -288,3 +288,73 @@ def test_realized_stiffness_with_load_matches_the_loaded_spring_arm_equilibrium(
     assert np.abs(realized_stiffness(J0, K_J, wrench=F) - K_num).max() / scale < 1e-5
     assert np.abs(realized_stiffness(J0, K_J, wrench=-F) - K_num).max() / scale > 1e-2   # the sign matters
     assert np.abs(realized_stiffness(J0, K_J) - K_num).max() / scale > 1e-2              # so does the load
+
+
+# ------------------------------------------------------- the real-time fit's QP solver vs the reference
+def _gn_qp_instances(kin, rng, n=60):
+    """Gauss-Newton step QPs of the realized fit at random configurations and compliances (both profiles'
+    bounds 10..1000 Nm/rad): (H, lin, lo, hi) stacks of shape [n, 7, 7], [n, 7] x 3."""
+    c_lo, c_hi = 1.0 / 1000.0, 1.0 / 10.0
+    out = []
+    for i in range(n):
+        arm = ARMS[i % 2]
+        _, J = _random_J(kin, rng, arm)
+        c = 1.0 / joint_stiffness_paper(J, KD) if i % 3 == 0 else rng.uniform(c_lo, c_hi, 7)
+        K_c = realized_stiffness(J, 1.0 / c)
+        H, lin = gauss_newton_step_qp(J[None], K_c[None], (K_c - KD)[None])
+        out.append((H[0], lin[0], c_lo - c, c_hi - c))
+    return [np.stack(x) for x in zip(*out)]
+
+
+def test_active_set_qp_matches_proxqp_and_satisfies_kkt(kin):
+    """The batched active-set solver of the real-time fit against ProxQP (the former solver, via qpsolvers) on
+    the fit's own step QPs: where it reports convergence its x satisfies the KKT conditions to rounding and is
+    never worse than ProxQP's; it converges on nearly all of them (the rest go to the ProxQP fallback)."""
+    qpsolvers = pytest.importorskip('qpsolvers')
+    H, lin, lo, hi = _gn_qp_instances(kin, np.random.default_rng(11))
+    x, mu, conv = box_qp_active_set(H, lin, lo, hi)
+    conv = np.ones(len(H), bool) if conv is None else conv
+    assert conv.mean() >= 0.95
+    width = (1.0 / 10.0 - 1.0 / 1000.0)
+    for n in np.nonzero(conv)[0]:
+        assert np.all(x[n] >= lo[n] - 1e-15) and np.all(x[n] <= hi[n] + 1e-15)
+        g = H[n] @ x[n] - lin[n]
+        np.testing.assert_allclose(g, mu[n], rtol=1e-9, atol=1e-9 * np.abs(lin[n]).max())
+        # projected-gradient residual (Jacobi-scaled): 0 at the KKT point
+        assert np.abs(x[n] - np.clip(x[n] - g / np.diag(H[n]), lo[n], hi[n])).max() < 1e-9 * width
+        s = np.trace(H[n])
+        x_ref = qpsolvers.solve_qp(H[n] / s, -lin[n] / s, lb=lo[n], ub=hi[n], solver='proxqp', eps_abs=1e-9,
+                                   eps_rel=0.0)
+        assert x_ref is not None
+
+        def obj(v):
+            return 0.5 * v @ H[n] @ v - lin[n] @ v
+        assert obj(x[n]) <= obj(x_ref) + 1e-7 * abs(obj(x_ref))
+    # an instance with a known answer: unconstrained minimiser inside the box, and one pushed onto the bounds
+    Hs = np.array([[[2.0, 0.5], [0.5, 1.0]]] * 2)
+    x, _, conv = box_qp_active_set(Hs, np.array([[1.0, 1.0], [10.0, -10.0]]), np.full((2, 2), -1.0),
+                                   np.full((2, 2), 1.0))
+    assert conv is None
+    np.testing.assert_allclose(x[0], np.linalg.solve(Hs[0], [1.0, 1.0]))
+    np.testing.assert_allclose(x[1], [1.0, -1.0])
+
+
+def test_realized_fit_with_the_proxqp_fallback_gives_the_same_stiffness(kin):
+    """Forcing the reference ProxQP path (no active-set iterations allowed) along a slow random walk gives
+    the same joint stiffness as the active-set path (within ProxQP's tolerance) and both beat the paper."""
+    rng = np.random.default_rng(12)
+    fast = RealizedStiffnessQP(n_arms=2, iterations=1)
+    ref = RealizedStiffnessQP(n_arms=2, iterations=1, max_active_set_iter=0)
+    lims = [kin.joint_limits(a) for a in ARMS]
+    q = np.stack([lo + 0.5 * (hi - lo) for lo, hi in lims])
+    K_d = np.broadcast_to(KD, (2, 6, 6))
+    for i in range(60):
+        q = q + 0.002 * rng.normal(size=q.shape)
+        J = np.stack([kin.chains[a].fk(q[n])[2] for n, a in enumerate(ARMS)])
+        k_fast, k_ref = fast.solve(J, K_d), ref.solve(J, K_d)
+        e_fast = stiffness_fit_error(realized_stiffness(J, k_fast), KD)
+        e_ref = stiffness_fit_error(realized_stiffness(J, k_ref), KD)
+        np.testing.assert_allclose(e_fast, e_ref, rtol=1e-3)
+        assert np.all(e_fast <= stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, KD)), KD))
+    assert fast.fallbacks == 0 and fast.last_solver == 'active_set'
+    assert ref.fallbacks > 0 and ref.last_solver == 'proxqp'

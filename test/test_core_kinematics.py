@@ -135,3 +135,23 @@ def test_limits_and_mass_matrix(kin):
 def test_missing_file_raises():
     with pytest.raises(ModelError):
         DualArmKinematics.from_urdf('/nonexistent/robot.urdf')
+
+
+def test_fast_path_hands_and_inverse_inertias_match_the_full_model(kin):
+    """hands() and arm_inverse_inertias() run on the torso-rooted arms-only model: same poses, Jacobians (torso
+    and hand frame) and inverse arm inertias as the full model, whatever the waist/legs/neck do."""
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        kin.update({n: rng.uniform(-0.4, 0.4) for n in kin.joint_names})
+        P, Rs, Js = kin.hands()
+        _, _, Je = kin.hands(local=True)
+        Minv = kin.arm_inverse_inertias()
+        for i, arm in enumerate(ARMS):
+            p, R = kin.hand_pose(arm)
+            J = kin.hand_jacobian(arm)
+            np.testing.assert_allclose(P[i], p, atol=1e-12)
+            np.testing.assert_allclose(Rs[i], R, atol=1e-12)
+            np.testing.assert_allclose(Js[i], J, atol=1e-12)
+            np.testing.assert_allclose(Je[i], np.vstack((R.T @ J[:3], R.T @ J[3:])), atol=1e-12)
+            np.testing.assert_allclose(Minv[i] @ kin.arm_mass_matrix(arm), np.eye(7), atol=1e-9)
+    kin.update({n: 0.0 for n in kin.joint_names})

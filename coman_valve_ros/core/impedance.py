@@ -43,6 +43,12 @@ try:
 except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
     _solve, _inv, _eigh = np.linalg.solve, np.linalg.inv, np.linalg.eigh
 
+# np.clip's ufunc without the ndarray.clip Python wrapper (bounds broadcast)
+_clip = getattr(np, '_core', np).umath.clip
+_EYE = {7: np.eye(7), 6: np.eye(6)}
+for _e in _EYE.values():
+    _e.setflags(write=False)
+
 #: Reach / Grasp / Release / Disengage / Hold: fixed compliant stiffness in torso [N/m x3, Nm/rad x3].
 K_FIXED_DEFAULT = (200.0, 200.0, 200.0, 50.0, 50.0, 50.0)
 #: Rotate: diagonal stiffness in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]; k_x is adapted by Eq. (6).
@@ -423,78 +429,205 @@ def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.n
     return np.clip(1.0 / c, lo, hi)
 
 
-class RealizedStiffnessQP:
-    """The realized-stiffness fit of :func:`joint_stiffness_realized` for both arms as one persistent,
-    warm-started ProxQP problem (block diagonal, box constraints) - the fast path of the 1 kHz cycle.
+def _fro2(A: np.ndarray) -> np.ndarray:
+    """Squared Frobenius norms of a stack ``[n, a, b]`` -> ``[n]`` (one matmul, cheaper than einsum)."""
+    n = A.shape[0]
+    v = A.reshape(n, 1, -1)
+    return (v @ v.reshape(n, -1, 1)).reshape(n)
 
-    Each :meth:`solve` runs ``iterations`` Gauss-Newton steps from the previous cycle's solution (a real-time
-    iteration: as the configuration changes slowly between cycles, the solution keeps tracking the optimum).
-    On the first call, after :meth:`reset` and every ``paper_check_every`` calls it starts from the better of
-    that and the paper's Eq. (1) solution, so it cannot drift into something worse than the paper's mapping.
+
+def gauss_newton_gradient(J: np.ndarray, K_c: np.ndarray, dK: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear term of the Gauss-Newton step QP of the realized fit (see :func:`gauss_newton_step_qp`):
+    ``(W [n, 6, 7] with columns w_i = K_c j_i, lin [n, 7] with lin_i = w_i^T (K_c - K_d) w_i)``."""
+    W = K_c @ J
+    return W, np.einsum('nai,nai->ni', W, dK @ W)
+
+
+def gauss_newton_hessian(W: np.ndarray) -> np.ndarray:
+    """Hessian of the Gauss-Newton step QP: ``H = (W^T W) o (W^T W)`` ``[n, 7, 7]`` (PSD, a Hadamard square)."""
+    G = W.transpose(0, 2, 1) @ W
+    return G * G
+
+
+def gauss_newton_step_qp(J: np.ndarray, K_c: np.ndarray, dK: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Build the Gauss-Newton step of the realized fit at compliances c: the QP in the step ``delta = c' - c``
+    [rad/Nm]
+
+        min 0.5 delta^T H delta - lin^T delta,   H = (W^T W) o (W^T W),  lin_i = w_i^T (K_c - K_d) w_i,
+
+    with ``w_i = K_c j_i`` (so ``dK_c/dc_i = -w_i w_i^T``); this is ``||K_c(c) - K_d - sum_i delta_i
+    dK_c/dc_i||_F^2 / 2`` up to a constant. The predicted decrease of ``||K_c - K_d||_F^2`` is
+    ``2 lin.delta - delta^T H delta``.
+
+    Args:
+        J: ``[n, 6, 7]`` Jacobians; K_c: ``[n, 6, 6]`` realized stiffness at c; dK: ``K_c - K_d``.
+    Returns:
+        ``(H [n, 7, 7], lin [n, 7])``.
+    """
+    W, lin = gauss_newton_gradient(J, K_c, dK)
+    return gauss_newton_hessian(W), lin
+
+
+def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      max_iter: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Solve ``min 0.5 x^T H x - lin^T x  s.t.  lo <= x <= hi`` for a stack of small dense QPs at once, by a
+    primal-dual active-set method (Hintermueller, Ito & Kunisch 2002, the semismooth Newton method for box
+    constraints) in numpy.
+
+    From ``x = 0`` (the previous compliances: the warm start of the real-time iteration) each iteration
+    predicts the bound-active set from the Jacobi-scaled projected point ``z = x - (H x - lin) / diag(H)``,
+    solves the equality-constrained QP with those variables at their bounds (one batched solve), and stops
+    when the prediction repeats: then x satisfies the KKT conditions exactly (free variables inside the box
+    with zero gradient, fixed ones at a bound with the gradient pushing outward), up to rounding.
+
+    Args:
+        H: ``[n, m, m]`` symmetric positive definite; lin: ``[n, m]``; lo, hi: ``[n, m]`` with lo <= hi.
+        max_iter: solves before giving up (the set changes at least once per iteration).
+    Returns:
+        ``(x [n, m], mu [n, m] = H x - lin (the gradient at x), converged)``: ``converged`` is None when all
+        QPs converged, else ``[n]`` bool; a QP that has not converged (or has non-finite data) is marked False
+        and its x is the last iterate, not to be used.
+    """
+    n, m = lin.shape
+    eye = _EYE[m] if m in _EYE else np.eye(m)
+    lin_ = lin[:, :, None]                                  # columns: matmul/solve without reshapes
+    lo_, hi_ = lo[:, :, None], hi[:, :, None]
+    idH = 1.0 / H.reshape(n, m * m)[:, ::m + 1, None]        # 1 / diag(H)
+    z = lin_ * idH                                          # from x = 0, where the gradient is -lin
+    cl = _clip(z, lo_, hi_)
+    if np.count_nonzero(cl) == 0:  # the projected step from 0 is 0: x = 0 satisfies the KKT conditions
+        return cl[:, :, 0], -lin, None
+    fixed = cl != z                                         # predicted at a bound (NaN: never converges)
+    key = np.where(fixed, cl, np.inf)                       # the predicted set: bound value, inf = free
+    same = None
+    x, mu = cl, -lin_                                       # (only returned, as not converged, if max_iter < 1)
+    for _ in range(max_iter):
+        nf = np.count_nonzero(fixed)
+        xf = np.where(fixed, cl, 0.0)
+        if nf == 0:
+            x = _solve(H, lin_)
+        elif nf == n * m:
+            x = xf
+        else:  # equality-constrained QP: fixed rows/columns replaced by identity rows, x_fixed on the right
+            x = _solve(np.where(fixed | fixed.transpose(0, 2, 1), eye, H), np.where(fixed, xf, lin_ - H @ xf))
+        mu = H @ x - lin_
+        z = x - mu * idH
+        cl = _clip(z, lo_, hi_)
+        fixed = cl != z
+        key_new = np.where(fixed, cl, np.inf)
+        same = key_new == key
+        if np.count_nonzero(same) == n * m:  # (count_nonzero: the cheapest reduction of a small bool array)
+            return x[:, :, 0], mu[:, :, 0], None
+        key = key_new
+    conv = np.zeros(n, bool) if same is None else same.all(axis=(1, 2))
+    return x[:, :, 0], mu[:, :, 0], conv
+
+
+class RealizedStiffnessQP:
+    """The realized-stiffness fit of :func:`joint_stiffness_realized` for both arms as a warm-started real-time
+    iteration - the fast path of the 1 kHz cycle.
+
+    Each :meth:`solve` runs ``iterations`` Gauss-Newton steps from the previous cycle's solution (as the
+    configuration changes slowly between cycles, the solution keeps tracking the optimum). Each step: build the
+    bounded QP in the step of the joint compliances (:func:`gauss_newton_step_qp`), solve it exactly with the
+    batched active-set method :func:`box_qp_active_set` (both arms in a few numpy calls), then backtrack on the
+    true objective (alpha = 1, 1/2, 1/4, 1/8; an arm keeps its compliances if none lowers it). If the
+    active-set method does not converge within ``max_active_set_iter`` for an arm (degenerate or cycling
+    active sets, seen in none of the benchmarks), that arm's step comes from the reference solver, a
+    persistent warm-started ProxQP dense problem (``fallbacks`` counts these steps; ``last_solver`` says which
+    solver made the last step). On the first call, after :meth:`reset` and every ``paper_check_every`` calls
+    it starts from the better of the previous solution and the paper's Eq. (1) solution, so it cannot drift
+    into something worse than the paper's mapping.
 
     Args:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
-        iterations: Gauss-Newton steps per :meth:`solve`.
+        iterations: Gauss-Newton steps per :meth:`solve`; eps_abs: ProxQP tolerance (fallback, scaled QP).
     """
 
     def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
-                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6, paper_check_every: int = 10) -> None:
-        import proxsuite
-
+                 n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6, paper_check_every: int = 10,
+                 max_active_set_iter: int = 10) -> None:
         self.lo, self.hi = _bounds(k_min, k_max)
         self.n_arms = n_arms
         self.iterations = int(iterations)
+        self.max_active_set_iter = int(max_active_set_iter)
         self.c_scale = float(1.0 / np.min(self.lo))
-        n = 7 * n_arms
-        self._lb = np.tile(1.0 / (self.hi * self.c_scale), n_arms)
-        self._ub = np.tile(1.0 / (self.lo * self.c_scale), n_arms)
-        self._c_lo, self._c_hi = 1.0 / self.hi, 1.0 / self.lo
-        self._P = np.zeros((n, n))
-        # the diagonal 7x7 blocks of P as one [n_arms, 7, 7] view (one assignment per cycle)
-        st = self._P.strides
-        self._P_blocks = np.lib.stride_tricks.as_strided(self._P, (n_arms, 7, 7), (7 * (st[0] + st[1]), *st))
-        self._qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
-        self._qp.settings.eps_abs = eps_abs
-        self._qp.settings.eps_rel = 0.0
-        self._qp.settings.verbose = False
-        # Set before init: warm start from the previous QP result.
-        self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        self._initialised = False
-        self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._c_lo, self._c_hi = 1.0 / self.hi, 1.0 / self.lo   # compliance bounds [rad/Nm]
+        self._eps_abs = float(eps_abs)
+        self._proxqp = None                                      # built on the first fallback
         self._c_prev: np.ndarray | None = None
         self._calls = 0
         self.paper_check_every = int(paper_check_every)
         self._arm_idx = np.arange(n_arms)
+        self.fallbacks = 0
+        self.last_solver = ''
         self.last_status = None
+        self.last_realized: np.ndarray | None = None
+        self._dK: np.ndarray | None = None
+        self._f: np.ndarray | None = None
+        self._nrm2: np.ndarray | None = None
 
     def reset(self) -> None:
         """Forget the previous solution (e.g. after a jump in configuration or a profile change)."""
         self._c_prev = None
         self._calls = 0
 
+    def _proxqp_step(self, H: np.ndarray, lin: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The reference solver: the same QP for all arms as one block-diagonal ProxQP problem in the scaled
+        absolute variable ``x = c' / c_scale`` (trace-normalised, fixed box), warm-started. Returns delta."""
+        import proxsuite
+
+        na, cs = self.n_arms, self.c_scale
+        if self._proxqp is None:
+            n = 7 * na
+            qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
+            qp.settings.eps_abs = self._eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.verbose = False
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            P = np.zeros((n, n))
+            st = P.strides
+            blocks = np.lib.stride_tricks.as_strided(P, (na, 7, 7), (7 * (st[0] + st[1]), *st))
+            self._proxqp = [qp, P, blocks, False, np.tile(self._c_lo / cs, na), np.tile(self._c_hi / cs, na)]
+        qp, P, blocks, initialised, lb, ub = self._proxqp
+        tr = np.einsum('nii->n', H)[:, None]
+        Hn = H / tr[:, :, None]
+        g = lin / (-cs * tr) - np.einsum('nij,nj->ni', Hn, c / cs)
+        blocks[...] = Hn
+        if not initialised:
+            qp.init(P, g.reshape(-1), None, None, None, None, None, lb, ub)
+            self._proxqp[3] = True
+        else:
+            qp.update(H=P, g=g.reshape(-1), update_preconditioner=False)
+        qp.solve()
+        self.last_status = qp.results.info.status
+        return np.clip(qp.results.x.reshape(na, 7) * cs, self._c_lo, self._c_hi) - c
+
     def solve(self, J: np.ndarray, K_d: np.ndarray, k_paper: np.ndarray | None = None,
               iterations: int | None = None, nrm2: np.ndarray | None = None) -> np.ndarray:
         """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]`` and ``K_d [n_arms, 6, 6]``.
 
         ``k_paper``: the Eq. (1) solution and ``nrm2``: ``||K_d||_F^2`` per arm, if already computed (saves
-        work). After the call, ``self.last_realized`` holds the realized stiffness ``[n_arms, 6, 6]`` of the
-        returned solution (without external load) and ``self.last_objective`` the squared relative errors.
+        work; the paper solution is only needed on the check calls). After the call, ``self.last_realized``
+        holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution (without external load) and
+        :attr:`last_objective` the squared relative errors.
         """
         na = self.n_arms
         J = J.reshape(na, 6, 7)
         K = K_d if (isinstance(K_d, np.ndarray) and K_d.shape == (na, 6, 6)) else \
             np.broadcast_to(_as_stiffness_matrix(K_d), (na, 6, 6))
         if nrm2 is None:
-            nrm2 = np.einsum('nij,nij->n', K, K)
+            nrm2 = _fro2(np.ascontiguousarray(K))
+        self._nrm2 = nrm2
         JT = J.transpose(0, 2, 1)
         self._calls += 1
         check = self._c_prev is None or self._calls % self.paper_check_every == 0
+        f = None  # squared relative error at c, computed when first needed
         if not check:  # continue from the previous solution (the configuration moved little)
             c = self._c_prev
             Kc = _inv((J * c[:, None, :]) @ JT)
             dK = Kc - K
-            f = np.einsum('nij,nij->n', dK, dK) / nrm2
-            check = not math.isfinite(f.sum())
+            check = not math.isfinite(np.add.reduce(dK, None))
         if check:
             # Start from the better of the previous solution and the paper's (one batched inverse).
             if k_paper is None:
@@ -509,49 +642,74 @@ class RealizedStiffnessQP:
             best = f_all.argmin(axis=0)
             idx = self._arm_idx
             c, f, Kc, dK = cands[best, idx], f_all[best, idx], Kc_all[best, idx], dK_all[best, idx]
-        qp = self._qp
-        cs = self.c_scale
         for _ in range(self.iterations if iterations is None else iterations):
-            W = Kc @ J                                     # columns w_i = K_c j_i
-            G = W.transpose(0, 2, 1) @ W
-            H = G * G
-            lin = np.einsum('nai,nai->ni', W, dK @ W)      # w_i^T (K_c - K_d) w_i
-            # Scaled (x = c / cs), normalised (by the trace: same minimiser, tame magnitudes) QP.
-            tr = np.einsum('nii->n', H)[:, None]
-            H = H / tr[:, :, None]
-            g = lin / (-cs * tr) - np.einsum('nij,nj->ni', H, c / cs)
-            self._P_blocks[...] = H
-            if not self._initialised:
-                qp.init(self._P, g.reshape(-1), None, None, None, None, None, self._lb, self._ub)
-                self._initialised = True
-            else:
-                qp.update(H=self._P, g=g.reshape(-1), update_preconditioner=False)
-            qp.solve()
-            self.last_status = qp.results.info.status
-            # A not fully converged QP (or NaN) is harmless: the step is only taken if it lowers the true
-            # objective (alpha = 1, 1/2, 1/4, 1/8); ProxQP already keeps x inside the box (up to its tolerance).
-            c_new = qp.results.x.reshape(na, 7) * cs
+            # Build the Gauss-Newton step QP (bounds on the step: the compliance box around c) ...
+            W, lin = gauss_newton_gradient(J, Kc, dK)
+            lo, hi = self._c_lo - c, self._c_hi - c
+            if np.count_nonzero(_clip(lin, lo, hi)) == 0:
+                break  # ... delta = 0 solves it (KKT: each variable at a bound it pushes against): converged
+            H = gauss_newton_hessian(W)
+            # ... solve it
+            delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter)
+            self.last_solver = 'active_set'
+            if ok is not None:
+                if not (np.isfinite(H).all() and np.isfinite(lin).all()):
+                    break  # singular: keep the best iterate so far (the planner reports it)
+                ref = self._proxqp_step(H, lin, c)
+                delta = np.where(ok[:, None], delta, ref)
+                mu = (H @ delta[:, :, None])[:, :, 0] - lin
+                self.fallbacks += 1
+                self.last_solver = 'proxqp'
+            if np.count_nonzero(delta) == 0:
+                break
+            # Backtracking on the true objective (alpha = 1, 1/2, 1/4, 1/8); an arm keeps its compliances if no
+            # step lowers f.
+            if f is None:
+                f = _fro2(dK) / nrm2
+            todo = None
+            progressed = False
             alpha = 1.0
-            for _ls in range(4):
-                cand = c_new if alpha == 1.0 else c + alpha * (c_new - c)
+            for ls in range(4):
+                cand = c + alpha * delta
                 Kn = _inv((J * cand[:, None, :]) @ JT)
                 dKn = Kn - K
-                fn = np.einsum('nij,nij->n', dKn, dKn) / nrm2
-                better = fn < f
-                if better.all():
+                fn = _fro2(dKn) / nrm2
+                better = fn < f if todo is None else todo & (fn < f)
+                n_better = np.count_nonzero(better)
+                if n_better == na:
                     c, f, Kc, dK = cand, fn, Kn, dKn
+                    progressed = True
                     break
-                if better.any():
+                if n_better:
                     b = better[:, None]
                     c = np.where(b, cand, c)
                     f = np.where(better, fn, f)
                     Kc = np.where(b[:, :, None], Kn, Kc)
                     dK = np.where(b[:, :, None], dKn, dK)
+                    progressed = True
+                if ls == 0:
+                    # Backtrack only where the Gauss-Newton model predicts a real decrease of f (its predicted
+                    # decrease 2 lin.delta - delta^T H delta ~ 0: converged up to rounding, nothing to find).
+                    pred = (delta[:, None, :] @ (lin - mu)[:, :, None]).reshape(na)
+                    todo = ~better & (pred > (1e-13 * f) * nrm2)
+                else:
+                    todo = todo & ~better
+                if np.count_nonzero(todo) == 0:
+                    break
                 alpha *= 0.5
+            if not progressed:
+                break
         self._c_prev = c
         self.last_realized = Kc
-        self.last_objective = f
-        return np.clip(1.0 / c, self.lo, self.hi)
+        self._dK, self._f = dK, f
+        return _clip(1.0 / c, self.lo, self.hi)
+
+    @property
+    def last_objective(self) -> np.ndarray | None:
+        """Squared relative errors ``||K_c - K_d||_F^2 / ||K_d||_F^2`` ``[n_arms]`` of the last solution."""
+        if self._f is None and self._dK is not None:
+            self._f = _fro2(self._dK) / self._nrm2
+        return self._f
 
 
 def plan_joint_impedance(J: np.ndarray, K_d: np.ndarray, mapping: str = 'paper',
@@ -657,11 +815,15 @@ class ImpedancePlanner:
         if kf.shape != (6,) or kr.shape != (6,) or np.any(kf <= 0.0) or np.any(kr <= 0.0):
             raise InfeasibleStiffness('k_fixed and k_rotate need 6 positive entries', k_fixed=kf.tolist(),
                                       k_rotate=kr.tolist())
+        if not (math.isfinite(c.xi) and c.xi >= 0.0):
+            raise InfeasibleStiffness('damping ratio xi must be finite and >= 0', xi=c.xi)
+        self._sqrt_2xi = math.sqrt(2.0 * c.xi)
         self._kd_fixed = np.stack((kf, kf))
         self._kd_rot = np.stack((kr, kr))
         self._fixed_prof = self._profile(self._kd_fixed)
         self._rot_prof: tuple | None = None
         self._zeros2 = np.zeros(2)
+        self._zeros2.setflags(write=False)  # the x_error of cycles without targets (shared)
         self._frames_fixed = (names.FRAME_TORSO, names.FRAME_TORSO)
         self._frames_rot = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
         self._eye6 = np.eye(6)
@@ -675,14 +837,14 @@ class ImpedancePlanner:
         self._last_rotate: bool | None = None
 
     def _profile(self, kd: np.ndarray) -> tuple:
-        """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], sqrt(kd), outer
-        sqrt(kd) sqrt(kd)^T, modal floor min(kd)/max_modal_mass [1/s^2], ||K_des||_F^2)."""
+        """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], kd as rows [2,1,6]
+        (Eq. (1)), outer sqrt(kd) sqrt(kd)^T [2,6,6], sqrt(2 xi kd) as columns [2,6,1] (Eq. (8)), modal floor
+        min(kd)/max_modal_mass [1/s^2] [2,1], ||K_des||_F^2 [2]). Rebuilt whenever Eq. (6) changes k_x."""
         sq = np.sqrt(kd)
-        out = (kd, kd[:, :, None] * np.eye(6), sq, sq[:, :, None] * sq[:, None, :],
-               kd.min(axis=1)[:, None] / self.config.max_modal_mass, np.einsum('ni,ni->n', kd, kd))
-        for a in out:  # shared by every ImpedanceCycle of this profile: read-only
-            a.setflags(write=False)
-        return out
+        K_des = kd[:, :, None] * _EYE[6]
+        K_des.setflags(write=False)  # shared by every ImpedanceCycle of this profile
+        return (kd, K_des, kd[:, None, :], sq[:, :, None] * sq[:, None, :], sq[:, :, None] * self._sqrt_2xi,
+                np.minimum.reduce(kd, axis=1)[:, None] / self.config.max_modal_mass, np.add.reduce(kd * kd, axis=1))
 
     @staticmethod
     def _raise_non_finite(x_err: np.ndarray, wrenches: Mapping[str, np.ndarray] | None) -> None:
@@ -731,65 +893,67 @@ class ImpedancePlanner:
             kin.update_positions(q[0], q[1])
         elif q is not None:
             kin.update(q)
-        p, R, J = kin.hands()
         rotate = phase == PHASE_ROTATE
-        x_err = np.zeros(2)
+        # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
+        # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
+        p, R, Jf = kin.hands(local=rotate)
+        Minv = kin.arm_inverse_inertias()
+        x_err = self._zeros2
         if desired is not None:
             dl, dr = desired['left'], desired['right']
             pd = np.array((dl[0], dr[0]), dtype=float)
-            xd = np.array((dl[1], dr[1]), dtype=float)[:, :, 0]   # desired hand x axes
+            xd = np.array((dl[1], dr[1]), dtype=float)[:, None, :, 0]  # desired hand x axes as rows
             # Eq. (6) input: error along the desired hand x axis (NaN is caught by the law / the final check).
-            x_err = np.einsum('ai,ai->a', xd, pd - p)
-        RT = None
+            x_err = (xd @ (pd - p)[:, :, None]).reshape(2)
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
             if self._rot_prof is None or self._rot_prof[0][0, 0] != self.update_law.k_x:
                 self._kd_rot[:, 0] = self.update_law.k_x
                 self._rot_prof = self._profile(self._kd_rot.copy())
-            kd, K_des, sq, sq2, s_floor, nrm2 = self._rot_prof
-            # Eqs. (3)-(4): eJ = R_hat J (torso -> hand frame, both blocks in one product).
-            RT = R.transpose(0, 2, 1)
-            Jf = (RT[:, None] @ J.reshape(2, 2, 3, 7)).reshape(2, 6, 7)
+            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._rot_prof
             frames = self._frames_rot
         else:
-            kd, K_des, sq, sq2, s_floor, nrm2 = self._fixed_prof
-            Jf = J
+            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._fixed_prof
             frames = self._frames_fixed
         JfT = Jf.transpose(0, 2, 1)
-        # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
-        k = np.einsum('nai,na,nai->ni', Jf, kd, Jf).clip(self.k_lo, self.k_hi)
         if mapping == 'realized':
             qp = self._realized_qp()
             if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
                 qp.reset()
-            k = qp.solve(Jf, K_des, k, nrm2=nrm2)
+            # (the paper's solution, its start and safeguard, is computed inside when it is needed)
+            k = qp.solve(Jf, K_des, None, nrm2=nrm2)
+        else:
+            # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
+            k = _clip((kd_row @ (Jf * Jf)).reshape(2, 7), self.k_lo, self.k_hi)
         self._last_rotate = rotate
         # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
-        # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L.
-        S, W = _eigh(Jf @ _solve(kin.arm_mass_matrices(), JfT) * sq2)
-        LW = sq[:, :, None] * W
-        # modal mass cap (S >= min k / max mass) keeps D bounded at singularities
-        LWs = LW * ((2.0 * c.xi) / np.sqrt(np.maximum(S, s_floor)))[:, None, :]
-        D_des = LWs @ LW.transpose(0, 2, 1)
-        d = np.einsum('nai,nai->ni', Jf, D_des @ Jf).clip(c.d_min, c.d_max)
+        # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L = V V^T with
+        # V = sqrt(2 xi) L W S^-1/4; the modal mass cap (S >= min k / max mass) keeps D bounded at singularities.
+        S, W = _eigh(Jf @ (Minv @ JfT) * sq2)
+        V = sqx * W * (np.maximum(S, s_floor) ** -0.25)[:, None, :]
+        D_des = V @ V.transpose(0, 2, 1)
+        VJ = V.transpose(0, 2, 1) @ Jf                          # diag(J^T D J)_i = ||V^T j_i||^2
+        d = _clip(np.add.reduce(VJ * VJ, 1), c.d_min, c.d_max)
         # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
         if c.use_wrench and wrenches is not None:
             F = np.array((wrenches['left'], wrenches['right']), dtype=float).reshape(2, 2, 3)
-            if RT is not None:  # into the hand frame like the Jacobian
+            if rotate:  # into the hand frame like the Jacobian
                 F = F @ R                                          # rows: R^T f, R^T m
             # skew(f), skew(m) as one product with the Levi-Civita tensor; then f x z_j, m x z_j
             SZ = (F.reshape(4, 3) @ self._lc9).reshape(2, 2, 3, 3) @ Jf[:, None, 3:, :]
-            A = JfT[:, :, :3] @ SZ[:, 0]                           # A_ij = f . (z_j x Jv_i)
-            K_g = np.where(self._tril, A + JfT[:, :, 3:] @ SZ[:, 1], A.transpose(0, 2, 1))
+            # lower triangle (j <= i): f . (z_j x Jv_i) + m . (z_j x z_i) = j_i . [f x z_j; m x z_j];
+            # upper (j > i): the transpose of the first term
+            K_g = np.where(self._tril, JfT @ SZ.reshape(2, 6, 7), (JfT[:, :, :3] @ SZ[:, 0]).transpose(0, 2, 1))
             K_real = _inv(Jf @ _solve(k[:, :, None] * self._eye7 - K_g, JfT))
         elif mapping == 'realized':
             K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
         else:
             K_real = _inv(Jf @ (JfT / k[:, :, None]))
-        dK = K_real - K_des
-        err = np.sqrt(np.einsum('nij,nij->n', dK, dK) / nrm2)
-        if not math.isfinite(err.sum() + d.sum() + x_err.sum()):  # NaN/inf anywhere propagates into the sum
+        err2 = _fro2(K_real - K_des) / nrm2
+        err = np.sqrt(err2)
+        # NaN/inf anywhere propagates into this sum (d carries D_des, err K_real)
+        if not math.isfinite(np.add.reduce(d, None) + err2 @ err2 + x_err @ x_err):
             self._raise_non_finite(x_err, wrenches if c.use_wrench else None)
         law = self.update_law
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,

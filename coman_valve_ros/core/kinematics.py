@@ -11,12 +11,17 @@ Pure module (no rclpy). Conventions (team-wide, see ARCHITECTURE.md):
 
 Two evaluation paths share one model:
 
-* :class:`DualArmKinematics` - stateful, single configuration, Pinocchio (fast per call, cached data);
+* :class:`DualArmKinematics` - stateful, single configuration, Pinocchio (fast per call, cached data). Its
+  1 kHz queries (:meth:`DualArmKinematics.hands`, :meth:`DualArmKinematics.arm_inverse_inertias`) run on a
+  second, arms-only Pinocchio model whose world frame is ``torso``: everything in torso and the arm blocks of
+  the inertia depend on the 14 arm joints only, so the result is the same with half the joints and no frame
+  change;
 * :class:`ArmChain` - stateless, *batched* numpy forward kinematics + Jacobian of one arm for N
   configurations at once (used by vectorised CLIK and the benchmarks). Tests check both agree.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,6 +177,7 @@ class DualArmKinematics:
         self._kin_ok = False
         self._M_ok = False
         self._M: np.ndarray | None = None
+        self._build_arms_model()
         self.chains = {a: self._extract_chain(a) for a in ARMS}
 
     # ----------------------------------------------------------------------------------------- build
@@ -191,6 +197,48 @@ class DualArmKinematics:
         q_ref = np.clip(pin.neutral(full), full.lowerPositionLimit, full.upperPositionLimit)
         model = pin.buildReducedModel(full, lock, q_ref) if lock else full
         return cls(model, str(path))
+
+    def _build_arms_model(self) -> None:
+        """The arms-only model of the fast path: every non-arm joint locked (waist, legs, neck: none of them
+        moves the arms relative to the torso), re-rooted so that its world frame is ``torso``.
+
+        Valid for kinematics and the joint-space inertia (``crba``, M^-1) only: its gravity is not re-expressed.
+        """
+        m = self.model
+        arm_names = [*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right']]
+        lock = [j for j in range(1, m.njoints) if m.names[j] not in set(arm_names)]
+        ma = pin.buildReducedModel(m, lock, self.q) if lock else m.copy()
+        if [ma.names[j] for j in range(1, ma.njoints)] != arm_names:
+            raise ModelError(f'arms-only model has joints {list(ma.names)[1:]}, expected {arm_names}')
+        if not ma.existFrame(names.FRAME_TORSO):
+            raise ModelError(f'URDF lacks frame {names.FRAME_TORSO!r}')
+        ft = ma.getFrameId(names.FRAME_TORSO)
+        if ma.frames[ft].parentJoint != 0:
+            raise ModelError('torso frame is not on the fixed base of the arms-only model')
+        t_inv = ma.frames[ft].placement.inverse()
+        for j in range(1, ma.njoints):
+            if ma.parents[j] == 0:  # shoulder joints: placement in torso instead of base
+                ma.jointPlacements[j] = t_inv * ma.jointPlacements[j]
+        for i in range(ma.nframes):
+            if ma.frames[i].parentJoint == 0:
+                fr = ma.frames[i]
+                fr.placement = t_inv * fr.placement
+                ma.frames[i] = fr
+        self._am, self._ad = ma, ma.createData()
+        self._am_fid = (ma.getFrameId(HAND_FRAMES['left']), ma.getFrameId(HAND_FRAMES['right']))
+        self._am_qi = np.concatenate([self.arm_qi['left'], self.arm_qi['right']])
+        self._am_q = self.q[self._am_qi]
+        self._am_kin_ok = False
+        self._am_minv_ok = False
+        # [2, 7, 7] view of the diagonal blocks of data.Minv (Eigen storage, written in place by computeMinv;
+        # the arms are independent branches so the off-diagonal blocks are zero).
+        pin.computeMinverse(ma, self._ad, self._am_q)
+        mi = self._ad.Minv
+        if mi.shape != (14, 14) or mi.flags['OWNDATA'] or not np.shares_memory(mi, self._ad.Minv):
+            raise ModelError('Pinocchio data.Minv is not exposed by reference; cannot view its arm blocks')
+        st = mi.strides
+        self._am_minv_blocks = np.lib.stride_tricks.as_strided(mi, (2, 7, 7), (7 * (st[0] + st[1]), *st),
+                                                               writeable=False)
 
     def _extract_chain(self, arm: str) -> ArmChain:
         m, d = self.model, self.model.createData()
@@ -241,7 +289,7 @@ class DualArmKinematics:
             if not np.isfinite(v):
                 raise NonFiniteInput(f'joint position {name}', value)
             self.q[i] = v
-        self._kin_ok = self._M_ok = False
+        self._invalidate()
 
     def update_positions(self, joint_names: Sequence[str], positions: np.ndarray) -> None:
         """Fast :meth:`update` from parallel arrays (e.g. a JointState's ``name`` and ``position``) [rad].
@@ -255,11 +303,13 @@ class DualArmKinematics:
             maps = (np.array([a for a, _ in pairs], int), np.array([b for _, b in pairs], int))
             self._name_maps[key] = maps
         vals = np.asarray(positions, dtype=float)[maps[1]]
-        if not np.all(np.isfinite(vals)):
+        # one dot product instead of isfinite + all (NaN/inf propagate; a huge finite value that overflows
+        # is sorted out by the exact check below)
+        if not math.isfinite(vals @ vals) and not np.all(np.isfinite(vals)):
             bad = [key[int(i)] for i, v in zip(maps[1], vals) if not np.isfinite(v)]
             raise NonFiniteInput(f'joint positions {bad}', vals)
         self.q[maps[0]] = vals
-        self._kin_ok = self._M_ok = False
+        self._kin_ok = self._M_ok = self._am_kin_ok = self._am_minv_ok = False
 
     def set_arm_q(self, arm: str, q: np.ndarray) -> None:
         """Set the 7 joint angles [rad] of one arm (order of ``names.ARM_JOINTS[arm]``)."""
@@ -269,7 +319,7 @@ class DualArmKinematics:
         if not np.all(np.isfinite(q)):
             raise NonFiniteInput(f'{arm} arm q', q)
         self.q[self.arm_qi[_check_arm(arm)]] = q
-        self._kin_ok = self._M_ok = False
+        self._invalidate()
 
     def arm_q(self, arm: str) -> np.ndarray:
         """Current 7 joint angles [rad] of ``arm`` (copy)."""
@@ -278,6 +328,15 @@ class DualArmKinematics:
     def q_dict(self) -> dict[str, float]:
         """All unlocked joint positions [rad] by name."""
         return {n: float(self.q[i]) for n, i in self._idx_q.items()}
+
+    def _invalidate(self) -> None:
+        self._kin_ok = self._M_ok = self._am_kin_ok = self._am_minv_ok = False
+
+    def _arms_q(self) -> np.ndarray:
+        """The 14 arm joint angles of the arms-only model, taken from ``self.q`` when they may have changed."""
+        if not (self._am_kin_ok or self._am_minv_ok):
+            self._am_q = self.q[self._am_qi]
+        return self._am_q
 
     def _kin(self) -> None:
         if not self._kin_ok:
@@ -309,23 +368,30 @@ class DualArmKinematics:
                                  pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v[arm]]
         return np.vstack((Rt.T @ J[:3], Rt.T @ J[3:]))
 
-    def hands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def hands(self, local: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Both hands at once (fast path for the 1 kHz planner).
 
-        Returns ``(p [2,3] [m], R [2,3,3], J [2,6,7])`` in torso, index 0 = left, 1 = right.
+        Args:
+            local: express each Jacobian in its own hand frame (``blockdiag(R^T, R^T) J``, the ``eJ`` of the
+                paper's Eqs. (3)-(4), Pinocchio's LOCAL) instead of torso.
+        Returns ``(p [2,3] [m], R [2,3,3], J [2,6,7])``, p and R in torso, index 0 = left, 1 = right.
         """
-        self._kin()
-        d, m = self.data, self.model
+        m, d = self._am, self._ad
+        fl, fr = self._am_fid
+        if not self._am_kin_ok:
+            q = self._arms_q()
+            # computeJointJacobians also runs the forward kinematics (oMi); world = torso in this model.
+            pin.computeJointJacobians(m, d, q)
+            pin.updateFramePlacement(m, d, fl)
+            pin.updateFramePlacement(m, d, fr)
+            self._am_kin_ok = True
         oMf = d.oMf
-        t = oMf[self._fid_t]
-        RtT = t.rotation.T
-        fl, fr = self._fid_lh, self._fid_rh
-        Ml, Mr = oMf[fl], oMf[fr]
-        Jw = np.empty((2, 6, 7))
-        Jw[0] = pin.getFrameJacobian(m, d, fl, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['left']]
-        Jw[1] = pin.getFrameJacobian(m, d, fr, pin.LOCAL_WORLD_ALIGNED)[:, self._sel['right']]
-        return ((np.array((Ml.translation, Mr.translation)) - t.translation) @ RtT.T,
-                RtT @ np.array((Ml.rotation, Mr.rotation)), (RtT @ Jw.reshape(4, 3, 7)).reshape(2, 6, 7))
+        H = np.array((oMf[fl].homogeneous, oMf[fr].homogeneous))
+        J = np.empty((2, 6, 7))
+        ref = pin.LOCAL if local else pin.LOCAL_WORLD_ALIGNED
+        J[0] = pin.getFrameJacobian(m, d, fl, ref)[:, :7]
+        J[1] = pin.getFrameJacobian(m, d, fr, ref)[:, 7:]
+        return H[:, :3, 3], H[:, :3, :3], J
 
     def camera_pose(self) -> Pose:
         """Link ``camera`` (optical frame: z forward, x right, y down) in torso: ``(p [m], R)``."""
@@ -387,6 +453,14 @@ class DualArmKinematics:
         """``[7, 7]`` joint-space inertia [kg m^2] of ``arm`` (sub-block of the full mass matrix)."""
         v = self.arm_v[_check_arm(arm)]
         return self.mass_matrix()[np.ix_(v, v)]
+
+    def arm_inverse_inertias(self) -> np.ndarray:
+        """``[2, 7, 7]`` inverses of the arm inertias [1/(kg m^2)], 0 = left, 1 = right (Pinocchio's
+        ``computeMinverse``, the O(n^2) ABA-like recursion, on the arms-only model; cached per update)."""
+        if not self._am_minv_ok:
+            pin.computeMinverse(self._am, self._ad, self._arms_q())
+            self._am_minv_ok = True
+        return self._am_minv_blocks.copy()
 
     def arm_mass_matrices(self) -> np.ndarray:
         """``[2, 7, 7]`` arm inertias [kg m^2], 0 = left, 1 = right."""

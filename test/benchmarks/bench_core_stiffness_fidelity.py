@@ -54,7 +54,7 @@ def realtime_tracking(kin: DualArmKinematics, rng: np.random.Generator, k_min: f
                 e_rt_all.append(e_rt)
                 e_full_all.append(e_full)
                 e_pap_all.append(e_pap)
-    return {'cycles': cycles, 'samples': len(ratios),
+    return {'cycles': cycles, 'samples': len(ratios), 'proxqp_fallback_steps': qp.fallbacks,
             'median_error_realtime': round(float(np.median(e_rt_all)), 4),
             'median_error_converged': round(float(np.median(e_full_all)), 4),
             'median_error_paper': round(float(np.median(e_pap_all)), 4),
