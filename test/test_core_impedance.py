@@ -358,3 +358,32 @@ def test_realized_fit_with_the_proxqp_fallback_gives_the_same_stiffness(kin):
         assert np.all(e_fast <= stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, KD)), KD))
     assert fast.fallbacks == 0 and fast.last_solver == 'active_set'
     assert ref.fallbacks > 0 and ref.last_solver == 'proxqp'
+
+
+def test_rotate_cycles_while_k_x_adapts_match_the_reference_formulas(kin):
+    """During Rotate Eq. (6) changes k_x every cycle; each cycle's desired stiffness, damping (Eqs. (7)-(8) with
+    the hand-frame Jacobian), joint stiffness and fit error follow the current k_x, and the arrays returned by
+    earlier cycles are not changed afterwards."""
+    planner = ImpedancePlanner(kin, ImpedanceConfig(eps_x=0.005, c_x=500.0))
+    kin.update({n: 0.0 for n in kin.joint_names})
+    kin.update({'LElbj': -1.1, 'RElbj': -1.3, 'LShSag': -0.5, 'RShSag': -0.3, 'LWrj1': 0.3})
+    p, R, _ = kin.hands()
+    planner.reset_adaptation()
+    outs = []
+    for i in range(4):
+        desired = {a: (p[n] + (0.01 + 0.01 * i) * R[n][:, 0], R[n]) for n, a in enumerate(ARMS)}
+        out = planner.cycle(None, 'rotate', desired)
+        K_e = np.diag([out.k_x, 100.0, 100.0, 50.0, 50.0, 50.0])
+        np.testing.assert_allclose(out.K_desired, np.stack((K_e, K_e)))
+        for n, arm in enumerate(ARMS):
+            eJ = rotate_jacobian(R[n], kin.hand_jacobian(arm))
+            np.testing.assert_allclose(out.K_joint[n], joint_stiffness_paper(eJ, K_e))
+            D_ref = cartesian_damping(K_e, cartesian_inertia(eJ, kin.arm_mass_matrix(arm)), 0.7)
+            np.testing.assert_allclose(out.D_desired[n], D_ref, rtol=1e-6, atol=1e-6)
+            assert out.fit_error[n] == pytest.approx(
+                stiffness_fit_error(realized_stiffness(eJ, out.K_joint[n]), K_e), rel=1e-6)
+        outs.append((out.k_x, out.K_desired.copy(), out))
+    assert outs[-1][0] > outs[0][0]                        # k_x grew
+    for k_x, K_copy, out in outs:
+        np.testing.assert_array_equal(out.K_desired, K_copy)   # earlier cycles' outputs untouched
+        assert out.K_desired[0, 0, 0] == k_x

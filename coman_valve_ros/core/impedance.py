@@ -440,7 +440,7 @@ def gauss_newton_gradient(J: np.ndarray, K_c: np.ndarray, dK: np.ndarray) -> tup
     """Linear term of the Gauss-Newton step QP of the realized fit (see :func:`gauss_newton_step_qp`):
     ``(W [n, 6, 7] with columns w_i = K_c j_i, lin [n, 7] with lin_i = w_i^T (K_c - K_d) w_i)``."""
     W = K_c @ J
-    return W, np.einsum('nai,nai->ni', W, dK @ W)
+    return W, np.add.reduce(W * (dK @ W), 1)
 
 
 def gauss_newton_hessian(W: np.ndarray) -> np.ndarray:
@@ -500,7 +500,8 @@ def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.nda
     fixed = cl != z                                         # predicted at a bound (NaN: never converges)
     key = np.where(fixed, cl, np.inf)                       # the predicted set: bound value, inf = free
     same = None
-    x, mu = cl, -lin_                                       # (only returned, as not converged, if max_iter < 1)
+    if max_iter < 1:
+        return cl[:, :, 0], -lin, np.zeros(n, bool)
     for _ in range(max_iter):
         nf = np.count_nonzero(fixed)
         xf = np.where(fixed, cl, 0.0)
@@ -613,7 +614,8 @@ class RealizedStiffnessQP:
         :attr:`last_objective` the squared relative errors.
         """
         na = self.n_arms
-        J = J.reshape(na, 6, 7)
+        if J.shape != (na, 6, 7):
+            J = J.reshape(na, 6, 7)
         K = K_d if (isinstance(K_d, np.ndarray) and K_d.shape == (na, 6, 6)) else \
             np.broadcast_to(_as_stiffness_matrix(K_d), (na, 6, 6))
         if nrm2 is None:
@@ -623,15 +625,21 @@ class RealizedStiffnessQP:
         self._calls += 1
         check = self._c_prev is None or self._calls % self.paper_check_every == 0
         f = None  # squared relative error at c, computed when first needed
+        grad = None
+        n_iter = self.iterations if iterations is None else iterations
         if not check:  # continue from the previous solution (the configuration moved little)
             c = self._c_prev
             Kc = _inv((J * c[:, None, :]) @ JT)
             dK = Kc - K
-            check = not math.isfinite(np.add.reduce(dK, None))
+            grad = gauss_newton_gradient(J, Kc, dK)
+            if np.count_nonzero(_clip(grad[1], self._c_lo - c, self._c_hi - c)) == 0:
+                n_iter = 0  # already optimal for the step QP (see the loop below; NaN never passes this test)
+            elif not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
+                check = True  # singular at the previous solution: restart from the paper's solution
         if check:
             # Start from the better of the previous solution and the paper's (one batched inverse).
-            if k_paper is None:
-                k_paper = joint_stiffness_paper(J, K, self.lo, self.hi)
+            if k_paper is None:  # Eq. (1) without joint_stiffness_paper's input checks (bounds checked at init)
+                k_paper = _clip(np.einsum('nai,nab,nbi->ni', J, K, J), self.lo, self.hi)
             c_paper = 1.0 / k_paper
             cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
             Kc_all = _inv((J * cands[..., None, :]) @ JT)
@@ -642,9 +650,11 @@ class RealizedStiffnessQP:
             best = f_all.argmin(axis=0)
             idx = self._arm_idx
             c, f, Kc, dK = cands[best, idx], f_all[best, idx], Kc_all[best, idx], dK_all[best, idx]
-        for _ in range(self.iterations if iterations is None else iterations):
+            grad = None
+        for _ in range(n_iter):
             # Build the Gauss-Newton step QP (bounds on the step: the compliance box around c) ...
-            W, lin = gauss_newton_gradient(J, Kc, dK)
+            W, lin = gauss_newton_gradient(J, Kc, dK) if grad is None else grad
+            grad = None
             lo, hi = self._c_lo - c, self._c_hi - c
             if np.count_nonzero(_clip(lin, lo, hi)) == 0:
                 break  # ... delta = 0 solves it (KKT: each variable at a bound it pushes against): converged
@@ -846,6 +856,40 @@ class ImpedancePlanner:
         return (kd, K_des, kd[:, None, :], sq[:, :, None] * sq[:, None, :], sq[:, :, None] * self._sqrt_2xi,
                 np.minimum.reduce(kd, axis=1)[:, None] / self.config.max_modal_mass, np.add.reduce(kd * kd, axis=1))
 
+    def _rotate_profile(self, k_x: float) -> tuple:
+        """The Rotate profile (see :meth:`_profile`) with Eq. (6)'s current ``k_x`` [N/m]. Only k_x changes
+        between cycles, so after the first build the constants that depend on it are updated in place (a few
+        writes instead of a rebuild at every adapting cycle); K_des is a new array each time, as earlier
+        ImpedanceCycles keep theirs."""
+        prof = self._rot_prof
+        if prof is None:
+            kd = self._kd_rot.copy()
+            kd[:, 0] = k_x
+            prof = self._rot_prof = self._profile(kd)
+            rest = kd[:, 1:]
+            self._rot_sq = np.sqrt(kd)
+            self._rot_rest = (rest.min(axis=1), np.einsum('ni,ni->n', rest, rest))  # min, sum of squares
+            return prof
+        kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = prof
+        if kd[0, 0] == k_x:
+            return prof
+        kd[:, 0] = k_x                                   # (kd_row is a view of kd)
+        s = math.sqrt(k_x)
+        sq = self._rot_sq
+        sq[:, 0] = s
+        row = s * sq
+        sq2[:, 0, :] = row
+        sq2[:, :, 0] = row
+        sqx[:, 0, 0] = s * self._sqrt_2xi
+        r_min, r_sq = self._rot_rest
+        s_floor[:, 0] = np.minimum(r_min, k_x) / self.config.max_modal_mass
+        nrm2[:] = r_sq + k_x * k_x
+        K_des = K_des.copy()
+        K_des[:, 0, 0] = k_x
+        K_des.setflags(write=False)
+        self._rot_prof = prof = (kd, K_des, kd_row, sq2, sqx, s_floor, nrm2)
+        return prof
+
     @staticmethod
     def _raise_non_finite(x_err: np.ndarray, wrenches: Mapping[str, np.ndarray] | None) -> None:
         """Name the culprit of a non-finite cycle (inputs are checked only on this failure path)."""
@@ -908,10 +952,7 @@ class ImpedancePlanner:
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
-            if self._rot_prof is None or self._rot_prof[0][0, 0] != self.update_law.k_x:
-                self._kd_rot[:, 0] = self.update_law.k_x
-                self._rot_prof = self._profile(self._kd_rot.copy())
-            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._rot_prof
+            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._rotate_profile(self.update_law.k_x)
             frames = self._frames_rot
         else:
             kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._fixed_prof

@@ -5,6 +5,11 @@ realized fit), update law Eq. (6), damping Eqs. (7)-(8) with the Cartesian inert
 the measured wrench. The configuration follows a slow random walk (as in a real control loop, so warm starts
 are representative). Prints JSON. Target: median <= 100 us, p99 <= 300 us per mapping.
 
+With the default joint stiffness bounds (10..1000 Nm/rad) the realized fit has every joint at a bound at this
+posture (as at 98 % of random postures: the arm is stiffer than K_d even with the softest joints), so its
+real-time iteration mostly stops at the KKT test. The extra case 'realized' with k_min = 1 Nm/rad has 6 of 7
+joints free per arm: every cycle then solves the step QP (active set) and runs the line search.
+
     .venv/bin/python test/benchmarks/bench_core_speed.py [--cycles 5000]
 """
 from __future__ import annotations
@@ -21,9 +26,10 @@ from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
 
-def run(mapping: str, phase: str, cycles: int, seed: int = 0) -> dict:
+def run(mapping: str, phase: str, cycles: int, seed: int = 0, k_min: float | None = None) -> dict:
     kin = DualArmKinematics.from_urdf()
-    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping))
+    config = ImpedanceConfig(mapping=mapping) if k_min is None else ImpedanceConfig(mapping=mapping, k_min=k_min)
+    planner = ImpedancePlanner(kin, config)
     rng = np.random.default_rng(seed)
     joint_names = list(kin.joint_names) + ['LSoftHandSynergy', 'RSoftHandSynergy']  # as in joint_states
     q = np.zeros(len(joint_names))
@@ -52,9 +58,12 @@ def run(mapping: str, phase: str, cycles: int, seed: int = 0) -> dict:
         return round(float(x), 1)
     # wall clock = what a 1 kHz loop sees; thread CPU time excludes preemption by other processes on a busy
     # machine (both reported so a loaded host does not hide or fake the cost of the code itself).
-    return {'mapping': mapping, 'phase': phase, 'cycles': int(t.size), 'median_us': r(np.median(t)),
-            'p99_us': r(np.percentile(t, 99)), 'mean_us': r(t.mean()), 'min_us': r(t.min()),
-            'cpu_median_us': r(np.median(c)), 'cpu_p99_us': r(np.percentile(c, 99))}
+    out = {'mapping': mapping, 'phase': phase, 'k_min': planner.config.k_min, 'cycles': int(t.size),
+           'median_us': r(np.median(t)), 'p99_us': r(np.percentile(t, 99)), 'mean_us': r(t.mean()),
+           'min_us': r(t.min()), 'cpu_median_us': r(np.median(c)), 'cpu_p99_us': r(np.percentile(c, 99))}
+    if planner._qp is not None:  # how the realized fit's steps were solved
+        out['proxqp_fallback_steps'] = planner._qp.fallbacks
+    return out
 
 
 def main() -> None:
@@ -63,10 +72,14 @@ def main() -> None:
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     results = [run(m, ph, args.cycles) for m in ('paper', 'realized') for ph in ('reach', 'rotate')]
+    results += [run('realized', ph, args.cycles, k_min=1.0) for ph in ('reach', 'rotate')]
     targets = {'median_us': 100.0, 'p99_us': 300.0}
+
+    def key(r: dict) -> str:
+        suffix = '' if r['k_min'] == ImpedanceConfig.k_min else f"/k_min={r['k_min']:g}"
+        return f"{r['mapping']}/{r['phase']}{suffix}"
     out = {'benchmark': 'core_speed', 'targets': targets, 'results': results,
-           'meets_targets': {f"{r['mapping']}/{r['phase']}": r['median_us'] <= 100.0 and r['p99_us'] <= 300.0
-                             for r in results},
+           'meets_targets': {key(r): r['median_us'] <= 100.0 and r['p99_us'] <= 300.0 for r in results},
            'loadavg_1min': [round(load0, 2), round(os.getloadavg()[0], 2)], 'cpu_count': os.cpu_count()}
     print(json.dumps(out, indent=2))
 
