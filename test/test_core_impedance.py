@@ -387,3 +387,24 @@ def test_rotate_cycles_while_k_x_adapts_match_the_reference_formulas(kin):
     for k_x, K_copy, out in outs:
         np.testing.assert_array_equal(out.K_desired, K_copy)   # earlier cycles' outputs untouched
         assert out.K_desired[0, 0, 0] == k_x
+
+
+@pytest.mark.parametrize('mapping', ['paper', 'realized'])
+def test_planner_realized_stiffness_under_load_matches_the_reference(kin, mapping):
+    """The cycle's loaded realized stiffness (batched K_g, both frames) equals realized_stiffness(J, K_J, F)
+    with the Jacobian and wrench in the frame of K_d."""
+    rng = np.random.default_rng(13)
+    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping))
+    for phase in ('reach', 'rotate'):
+        kin.update({n: rng.uniform(-0.5, 0.5) for n in kin.joint_names})
+        w = {a: rng.normal(size=6) * 5.0 for a in ARMS}
+        out = planner.cycle(None, phase, wrenches=w)
+        _, R, J = kin.hands()
+        for n, arm in enumerate(ARMS):
+            Jf, F = J[n], w[arm]
+            if phase == 'rotate':
+                Jf, F = rotate_jacobian(R[n], J[n]), np.concatenate((R[n].T @ F[:3], R[n].T @ F[3:]))
+            ref = realized_stiffness(Jf, out.K_joint[n], F)
+            assert np.abs(out.K_realized[n] - ref).max() <= 1e-9 * np.abs(ref).max()
+            assert np.abs(out.K_realized[n] - realized_stiffness(Jf, out.K_joint[n])).max() > 1e-6
+    kin.update({n: 0.0 for n in kin.joint_names})

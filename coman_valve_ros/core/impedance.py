@@ -13,7 +13,15 @@ Sections (grep for them):
   :func:`geometric_stiffness`.
 * Beyond the paper: :func:`joint_stiffness_realized` / :class:`RealizedStiffnessQP` - bounded QP in joint
   compliances that fits the stiffness the arm actually realizes; :func:`plan_joint_impedance` selects.
+  The real-time variant builds each Gauss-Newton step QP (:func:`gauss_newton_step_qp`) and solves it with
+  :func:`box_qp_active_set` (batched numpy active set; ProxQP as the reference and fallback).
 * Full cycle for both arms: :class:`ImpedancePlanner` (used by impedance_planner_node and the benchmarks).
+
+Speed (the 1 kHz budget): tiny matrices, so the cost is the number of numpy/LAPACK/Pinocchio calls, not flops.
+The cycle therefore works on both arms stacked ([2, ...] arrays), calls the LAPACK gufuncs directly, takes
+poses, Jacobians in the frame of K_d and M^-1 from Pinocchio in a handful of calls, and skips work that a
+cheap exact test shows to be unnecessary (the realized fit's step at a KKT point) -
+``test/benchmarks/bench_core_speed.py`` measures it.
 """
 from __future__ import annotations
 
@@ -557,6 +565,7 @@ class RealizedStiffnessQP:
         self._eps_abs = float(eps_abs)
         self._proxqp = None                                      # built on the first fallback
         self._c_prev: np.ndarray | None = None
+        self._box: tuple[np.ndarray, np.ndarray] | None = None
         self._calls = 0
         self.paper_check_every = int(paper_check_every)
         self._arm_idx = np.arange(n_arms)
@@ -571,6 +580,7 @@ class RealizedStiffnessQP:
     def reset(self) -> None:
         """Forget the previous solution (e.g. after a jump in configuration or a profile change)."""
         self._c_prev = None
+        self._box = None
         self._calls = 0
 
     def _proxqp_step(self, H: np.ndarray, lin: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -632,7 +642,9 @@ class RealizedStiffnessQP:
             Kc = _inv((J * c[:, None, :]) @ JT)
             dK = Kc - K
             grad = gauss_newton_gradient(J, Kc, dK)
-            if np.count_nonzero(_clip(grad[1], self._c_lo - c, self._c_hi - c)) == 0:
+            if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
+                self._box = (self._c_lo - c, self._c_hi - c)
+            if np.count_nonzero(_clip(grad[1], *self._box)) == 0:
                 n_iter = 0  # already optimal for the step QP (see the loop below; NaN never passes this test)
             elif not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
                 check = True  # singular at the previous solution: restart from the paper's solution
@@ -709,7 +721,8 @@ class RealizedStiffnessQP:
                 alpha *= 0.5
             if not progressed:
                 break
-        self._c_prev = c
+        if c is not self._c_prev:
+            self._c_prev, self._box = c, None
         self.last_realized = Kc
         self._dK, self._f = dK, f
         return _clip(1.0 / c, self.lo, self.hi)
@@ -809,7 +822,8 @@ class ImpedancePlanner:
 
     Usage (node): ``planner.cycle(q_measured, phase, desired_hand_poses, wrenches)`` every control period;
     ``planner.reset_adaptation()`` at the start of each Rotate. Both arms are processed as stacked arrays
-    (index 0 = left, 1 = right) so one cycle costs a few tens of numpy/Pinocchio calls.
+    (index 0 = left, 1 = right), so one cycle costs under a hundred numpy/LAPACK/Pinocchio calls (the realized
+    fit adds about 15 at a KKT point, about 50 when its step QP has free joints).
     """
 
     def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None) -> None:
@@ -836,13 +850,11 @@ class ImpedancePlanner:
         self._zeros2.setflags(write=False)  # the x_error of cycles without targets (shared)
         self._frames_fixed = (names.FRAME_TORSO, names.FRAME_TORSO)
         self._frames_rot = (names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND)
-        self._eye6 = np.eye(6)
-        self._eye7 = np.eye(7)
         self._tril = np.tril(np.ones((7, 7), bool))
         # Levi-Civita tensor: skew(v) = einsum('k,kij->ij', v, _LC)
         lc = np.zeros((3, 3, 3))
         lc[0, 2, 1], lc[0, 1, 2], lc[1, 0, 2], lc[1, 2, 0], lc[2, 1, 0], lc[2, 0, 1] = 1, -1, 1, -1, 1, -1
-        self._lc9 = lc.reshape(3, 9)
+        self._lc9_neg = -lc.reshape(3, 9)
         self._qp: RealizedStiffnessQP | None = None
         self._last_rotate: bool | None = None
 
@@ -940,8 +952,8 @@ class ImpedancePlanner:
         rotate = phase == PHASE_ROTATE
         # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
         # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
-        p, R, Jf = kin.hands(local=rotate)
-        Minv = kin.arm_inverse_inertias()
+        p, R, Jf = kin.hands(rotate)
+        Minv = kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:
             dl, dr = desired['left'], desired['right']
@@ -981,12 +993,14 @@ class ImpedancePlanner:
             F = np.array((wrenches['left'], wrenches['right']), dtype=float).reshape(2, 2, 3)
             if rotate:  # into the hand frame like the Jacobian
                 F = F @ R                                          # rows: R^T f, R^T m
-            # skew(f), skew(m) as one product with the Levi-Civita tensor; then f x z_j, m x z_j
-            SZ = (F.reshape(4, 3) @ self._lc9).reshape(2, 2, 3, 3) @ Jf[:, None, 3:, :]
-            # lower triangle (j <= i): f . (z_j x Jv_i) + m . (z_j x z_i) = j_i . [f x z_j; m x z_j];
-            # upper (j > i): the transpose of the first term
-            K_g = np.where(self._tril, JfT @ SZ.reshape(2, 6, 7), (JfT[:, :, :3] @ SZ[:, 0]).transpose(0, 2, 1))
-            K_real = _inv(Jf @ _solve(k[:, :, None] * self._eye7 - K_g, JfT))
+            # [skew(f); skew(m)] (one product with the Levi-Civita tensor, negated: we need K_J - K_g) times
+            # the joint axes: P = -[f x z_j; m x z_j]
+            P = (F.reshape(4, 3) @ self._lc9_neg).reshape(2, 6, 3) @ Jf[:, 3:, :]
+            # K_g: lower triangle (j <= i) f . (z_j x Jv_i) + m . (z_j x z_i) = j_i . [f x z_j; m x z_j],
+            # upper (j > i) the transpose of the first term
+            Kq = np.where(self._tril, JfT @ P, (JfT[:, :, :3] @ P[:, :3]).transpose(0, 2, 1))  # = -K_g
+            Kq.reshape(2, 49)[:, ::8] += k                          # K_J - K_g
+            K_real = _inv(Jf @ _solve(Kq, JfT))
         elif mapping == 'realized':
             K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
         else:

@@ -454,13 +454,17 @@ class DualArmKinematics:
         v = self.arm_v[_check_arm(arm)]
         return self.mass_matrix()[np.ix_(v, v)]
 
-    def arm_inverse_inertias(self) -> np.ndarray:
+    def arm_inverse_inertias(self, copy: bool = True) -> np.ndarray:
         """``[2, 7, 7]`` inverses of the arm inertias [1/(kg m^2)], 0 = left, 1 = right (Pinocchio's
-        ``computeMinverse``, the O(n^2) ABA-like recursion, on the arms-only model; cached per update)."""
+        ``computeMinverse``, the O(n^2) ABA-like recursion, on the arms-only model; cached per update).
+
+        ``copy=False`` returns a read-only view of Pinocchio's data, valid until the next state update (for a
+        caller that uses it at once, like the 1 kHz planner).
+        """
         if not self._am_minv_ok:
             pin.computeMinverse(self._am, self._ad, self._arms_q())
             self._am_minv_ok = True
-        return self._am_minv_blocks.copy()
+        return self._am_minv_blocks.copy() if copy else self._am_minv_blocks
 
     def arm_mass_matrices(self) -> np.ndarray:
         """``[2, 7, 7]`` arm inertias [kg m^2], 0 = left, 1 = right."""
