@@ -189,3 +189,32 @@ def test_spoke_memory_advances_with_the_measured_turn_and_grasps_clear_of_it(pla
     other = ValveEstimate(VALVE.center + np.array([0.0, 0.0, 0.06]), VALVE.R, VALVE.radius)
     p.plan(State.REACHING, Q0, None, other, rot)
     assert p.known_spokes() == [] and p.turned_total == 0.0
+
+
+def test_batched_clik_matches_the_per_arm_clamped_clik(planner: MotionPlanner) -> None:
+    """PhaseMotion.step's two-arm CLIK gives the per-arm clamped CLIK's joint velocities, also when joints sit
+    at or run into their limits (the clamping iterations differ between the arms)."""
+    from coman_valve_ros.manipulation.motion import clamped_clik_velocity, clamped_clik_velocity_both
+
+    clik, kin = planner.clik, planner.kin
+    lo = np.stack([clik.limits[a][0] for a in ARMS])
+    hi = np.stack([clik.limits[a][1] for a in ARMS])
+    qd_max = np.stack([clik.qdot_max[a] for a in ARMS])
+    rng = np.random.default_rng(3)
+    clamped = 0
+    for i in range(60):
+        q = lo + (hi - lo) * rng.uniform(0.02, 0.98, size=(2, 7))
+        if i % 3 == 0:       # some joints exactly at a limit, others just inside
+            q[:, rng.integers(0, 7, 3)] = lo[:, :3] if i % 2 else hi[:, :3]
+        kin.set_arm_q('left', q[0])
+        kin.set_arm_q('right', q[1])
+        P, Rs, Js = kin.hands()
+        p_d = P + rng.normal(scale=0.05, size=(2, 3))
+        R_d = np.stack([quaternion_to_matrix(*rng.normal(size=4)) for _ in range(2)])
+        ff = rng.normal(scale=0.1, size=(2, 6))
+        both = clamped_clik_velocity_both(clik.gains, q, (P, Rs, Js), p_d, R_d, ff, 0.001, lo, hi, qd_max)
+        for k, a in enumerate(ARMS):
+            one = clamped_clik_velocity(clik, a, q[k], (P[k], Rs[k], Js[k]), p_d[k], R_d[k], ff[k], 0.001)
+            np.testing.assert_allclose(both[k], one, rtol=1e-9, atol=1e-12)
+            clamped += int(np.any((q[k] <= lo[k] + 1e-9) | (q[k] >= hi[k] - 1e-9)))
+    assert clamped > 10

@@ -18,7 +18,9 @@ is ``c_x / 1000``).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,6 +33,32 @@ PHASES = ('hold', 'reach', 'grasp', 'rotate', 'release', 'disengage')
 #: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
 K_JOINT_MIN = (10.0,) * 7
 K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+#: validated ArmTargets name orders -> index into ARM_JOINTS (a sender uses one order; checked once)
+_TARGET_ORDERS: dict[tuple[str, ...], np.ndarray] = {}
+#: JointPositions name orders -> index of each ARM_JOINTS entry in the message (None: an arm joint is missing)
+_STATE_ORDERS: dict[tuple[str, ...], np.ndarray | None] = {}
+
+
+class JointPositions(NamedTuple):
+    """A joint_states sample as it arrives: parallel ``names`` and ``positions`` [rad] (all joints; the arms
+    are used). The 1 kHz path of :meth:`ImpedanceLoop.cycle`: no per-sample name -> value dict."""
+
+    names: Sequence[str]
+    positions: np.ndarray
+
+
+def arm_index(joint_names: Sequence[str]) -> np.ndarray | None:
+    """Index of each :data:`ARM_JOINTS` entry in ``joint_names`` (cached per name order), None when an arm
+    joint is missing."""
+    key = tuple(joint_names)
+    try:
+        return _STATE_ORDERS[key]
+    except KeyError:
+        pos = {n: i for i, n in enumerate(key)}
+        idx = np.array([pos[j] for j in ARM_JOINTS], dtype=np.intp) if all(j in pos for j in ARM_JOINTS) else None
+        if len(_STATE_ORDERS) < 64:
+            _STATE_ORDERS[key] = idx
+        return idx
 
 
 class TargetError(ValueError):
@@ -65,14 +93,21 @@ class Targets:
         if len(position) != n or len(velocity) != n:
             raise TargetError(f'array lengths differ (names {n}, position {len(position)}, velocity '
                               f'{len(velocity)})', 'position')
-        if sorted(joint_names) != sorted(ARM_JOINTS):
-            raise TargetError(f'joint_names must be the 14 arm joints, got {list(joint_names)}', 'joint_names')
+        key = tuple(joint_names)
+        order = _TARGET_ORDERS.get(key)
+        if order is None:
+            if sorted(joint_names) != sorted(ARM_JOINTS):
+                raise TargetError(f'joint_names must be the 14 arm joints, got {list(joint_names)}', 'joint_names')
+            idx = {j: i for i, j in enumerate(ARM_JOINTS)}
+            order = np.array([idx[j] for j in joint_names], dtype=np.intp)
+            if len(_TARGET_ORDERS) < 64:
+                _TARGET_ORDERS[key] = order
         if phase not in PHASES:
             raise TargetError(f'unknown phase {phase!r} (expected one of {PHASES})', 'phase')
-        idx = {j: i for i, j in enumerate(ARM_JOINTS)}
+        # 1 kHz path: one fancy-index store per array instead of a Python loop over the names.
         q_d, qd_d = np.empty(14), np.empty(14)
-        for j, p, v in zip(joint_names, position, velocity):
-            q_d[idx[j]], qd_d[idx[j]] = p, v
+        q_d[order] = np.asarray(position, dtype=float)
+        qd_d[order] = np.asarray(velocity, dtype=float)
         if not (np.all(np.isfinite(q_d)) and np.all(np.isfinite(qd_d))):
             raise TargetError('non-finite joint set-points', 'position')
         for a in ARMS:
@@ -166,12 +201,14 @@ class ImpedanceLoop:
         self.stats = LoopStats()
 
     # ---------------------------------------------------------------------------------- the cycle
-    def cycle(self, q_by_name: dict[str, float], t: float, effort: np.ndarray | None = None,
+    def cycle(self, q_by_name: Mapping[str, float] | JointPositions, t: float, effort: np.ndarray | None = None,
               wrench_sensor: dict[str, np.ndarray] | None = None) -> tuple[JointCommand | None, str | None]:
         """One planning cycle at sim time ``t`` [s].
 
         Args:
-            q_by_name: measured joint positions [rad] (all joints of joint_states; the arms are used).
+            q_by_name: measured joint positions [rad] (all joints of joint_states; the arms are used), as a
+                name -> angle mapping or as :class:`JointPositions` (the node's fast path; every arm joint must
+                be in it).
             effort: measured efforts [Nm] of :data:`ARM_JOINTS` (or None).
             wrench_sensor: per arm the F/T wrench [N, Nm] in the sensor frame, as the simulator reports it
                 (what hand + environment exert on the sensor).
@@ -180,9 +217,22 @@ class ImpedanceLoop:
         """
         dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
         self._t_last = t
-        self.kin.update(q_by_name)
-        q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
-        tripped = self._safety(q, t, dt, effort, wrench_sensor)
+        if isinstance(q_by_name, JointPositions):
+            idx = arm_index(q_by_name.names)
+            if idx is None:
+                raise KeyError(f'joint_states lacks arm joints (has {list(q_by_name.names)})')
+            positions = np.asarray(q_by_name.positions, dtype=float)
+            self.kin.update_positions(q_by_name.names, positions)
+            q = positions[idx]
+        else:
+            self.kin.update(q_by_name)
+            q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
+        # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
+        hand_wrench = None
+        if wrench_sensor is not None and len(wrench_sensor) == 2:
+            if all(np.all(np.isfinite(wrench_sensor.get(a, np.nan))) for a in ARMS):
+                hand_wrench = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+        tripped = self._safety(q, t, dt, effort, hand_wrench)
         if self.targets is None and not self.fault:
             return None, tripped
         if self.fault and self._fault_q is not None:
@@ -193,10 +243,11 @@ class ImpedanceLoop:
             phase, q_d, qd_d, desired = tg.phase, tg.q_d, tg.qd_d, tg.desired
             if t - tg.stamp > self.target_timeout:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
-        wrenches = None
-        if wrench_sensor is not None and len(wrench_sensor) == 2:
+        wrenches = hand_wrench
+        if wrenches is None and wrench_sensor is not None and len(wrench_sensor) == 2:
             # Core convention (ImpedancePlanner.cycle, geometric_stiffness): the EXTERNAL wrench on the hand. The
-            # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change.
+            # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
+            # values raise NonFiniteInput here, as before.)
             wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
         self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
         cyc = self.planner.cycle(None, phase, desired, wrenches)
@@ -207,18 +258,22 @@ class ImpedanceLoop:
         return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped
 
     def _safety(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
-                wrench_sensor: dict[str, np.ndarray] | None) -> str | None:
+                hand_wrench: dict[str, np.ndarray] | None) -> str | None:
+        """``hand_wrench``: per arm the finite wrench re-expressed at the hand in torso [N, Nm] (or None)."""
         lim = self.limits
         reason = None
-        if wrench_sensor is not None and all(np.all(np.isfinite(wrench_sensor.get(a, np.nan))) for a in ARMS):
+        if hand_wrench is not None:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
             for k, arm in enumerate(ARMS):
-                f_torso = self.kin.sensor_wrench_to_hand(arm, wrench_sensor[arm])[:3]
                 _, R = self.kin.hand_pose(arm)
-                self.last_hand_force[k] = R.T @ f_torso
+                self.last_hand_force[k] = R.T @ hand_wrench[arm][:3]
             self._force_hist.append(np.abs(self.last_hand_force[:, 1:3]))
             del self._force_hist[:-max(1, lim.median_window)]
-            med = np.median(np.stack(self._force_hist), axis=0)
+            n = len(self._force_hist)
+            if n % 2:   # odd count: the middle of the sorted samples (np.median costs ~4x more)
+                med = np.sort(np.stack(self._force_hist), axis=0)[n // 2]
+            else:
+                med = np.median(np.stack(self._force_hist), axis=0)
             for k, arm in enumerate(ARMS):
                 self._force_filt[k] += alpha * (med[k] - self._force_filt[k])
                 self.stats.peak_force_yz[k] = np.maximum(self.stats.peak_force_yz[k], self._force_filt[k])

@@ -64,11 +64,12 @@ class ValveEstimate:
 
 def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """Rotation matrix of a unit quaternion (x, y, z, w); raises ValueError if it is not normalisable."""
-    q = np.array([x, y, z, w], dtype=float)
-    n = float(np.linalg.norm(q))
-    if not np.all(np.isfinite(q)) or n < 1e-6:
-        raise ValueError(f'invalid quaternion {q.tolist()}')
-    x, y, z, w = q / n
+    # Plain floats: called for every ArmTargets at 1 kHz, where numpy's per-call overhead dominated.
+    x, y, z, w = float(x), float(y), float(z), float(w)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n < 1e-6:      # a NaN or inf component makes n non-finite
+        raise ValueError(f'invalid quaternion {[x, y, z, w]}')
+    x, y, z, w = x / n, y / n, z / n, w / n
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
@@ -225,6 +226,9 @@ class PhaseMotion:
         self.segments = segments
         self.duration = float(sum(s.duration for s in segments))
         self._clik = clik
+        #: per-arm limits stacked [2, 7] for the batched CLIK: (lower [rad], upper [rad], |qdot| max [rad/s])
+        self._limits = (np.stack([clik.limits[a][0] for a in ARMS]), np.stack([clik.limits[a][1] for a in ARMS]),
+                        np.stack([clik.qdot_max[a] for a in ARMS]))
         self._q = {'left': np.array(q_d0[:7], float), 'right': np.array(q_d0[7:], float)}
         self._t_last: float | None = None
         self._reset_flag = state == State.ROTATING
@@ -264,27 +268,28 @@ class PhaseMotion:
         if seg.joint is not None:
             q, qd = seg.joint(tl)
             self._q = {'left': q[:7].copy(), 'right': q[7:].copy()}
-            tgt = seg.sampler(tl)
-            return ArmSetpoint(q.copy(), qd.copy(), homogeneous(*tgt['left'][:2]), homogeneous(*tgt['right'][:2]),
+            # The segment's sampler is this FK too, but on the numpy chains (~10x slower than Pinocchio's).
+            P, Rs, _ = self._fk_both(q)
+            return ArmSetpoint(q.copy(), qd.copy(), homogeneous(P[0], Rs[0]), homogeneous(P[1], Rs[1]),
                                seg.closure(tl), float(seg.progress(tl)))
         tgt, closure, progress = dict(seg.sampler(tl)), seg.closure(tl), float(seg.progress(tl))
-        qdot = {}
         kin = self._clik.kin
         kin.set_arm_q('left', self._q['left'])
         kin.set_arm_q('right', self._q['right'])
-        P, Rs, Js = kin.hands()
-        for k, a in enumerate(ARMS):
-            p_d, R_d, v, w = tgt[a]
-            if not (np.all(np.isfinite(p_d)) and np.all(np.isfinite(R_d))):
-                raise MotionPlanningError(self.state, f'non-finite {a} hand target')
-            qdot[a] = clamped_clik_velocity(self._clik, a, self._q[a], (P[k], Rs[k], Js[k]), p_d, R_d,
-                                            np.concatenate((v, w)), dt)
-            lo, hi = self._clik.limits[a]
-            self._q[a] = np.clip(self._q[a] + dt * qdot[a], lo, hi)
-        q = np.concatenate((self._q['left'], self._q['right']))
-        qd = np.concatenate((qdot['left'], qdot['right']))
-        return ArmSetpoint(q, qd, homogeneous(*tgt['left'][:2]), homogeneous(*tgt['right'][:2]), closure,
-                           progress)
+        fk = kin.hands()
+        tl_, tr_ = tgt['left'], tgt['right']
+        p_d, R_d = np.stack((tl_[0], tr_[0])), np.stack((tl_[1], tr_[1]))
+        if not (np.all(np.isfinite(p_d)) and np.all(np.isfinite(R_d))):
+            a = 'left' if not (np.all(np.isfinite(p_d[0])) and np.all(np.isfinite(R_d[0]))) else 'right'
+            raise MotionPlanningError(self.state, f'non-finite {a} hand target')
+        twist = np.stack((np.concatenate((tl_[2], tl_[3])), np.concatenate((tr_[2], tr_[3]))))
+        q2 = np.stack((self._q['left'], self._q['right']))
+        lo, hi, qd_max = self._limits
+        qdot = clamped_clik_velocity_both(self._clik.gains, q2, fk, p_d, R_d, twist, dt, lo, hi, qd_max)
+        q2 = np.clip(q2 + dt * qdot, lo, hi)
+        self._q = {'left': q2[0], 'right': q2[1]}
+        return ArmSetpoint(q2.reshape(14).copy(), qdot.reshape(14), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
+                           closure, progress)
 
     def _fk_both(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         kin = self._clik.kin
@@ -347,6 +352,41 @@ def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[
     lim = g.velocity_scale * clik.qdot_max[arm]
     ratio = float(np.max(np.abs(qdot) / np.maximum(lim, 1e-9)))
     return qdot / ratio if ratio > 1.0 else qdot
+
+
+def clamped_clik_velocity_both(gains: ClikGains, q: np.ndarray, fk: tuple[np.ndarray, np.ndarray, np.ndarray],
+                               p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float, lo: np.ndarray,
+                               hi: np.ndarray, qdot_max: np.ndarray) -> np.ndarray:
+    """:func:`clamped_clik_velocity` of both arms in one pass (the 1 kHz path of :meth:`PhaseMotion.step`).
+
+    ``q`` [2, 7] [rad] (left, right); ``fk`` = (p [2, 3] [m], R [2, 3, 3], J [2, 6, 7]) in torso as
+    :meth:`DualArmKinematics.hands` returns them; ``p_d`` [2, 3] [m], ``R_d`` [2, 3, 3], ``twist_ff`` [2, 6]
+    [m/s, rad/s]; ``lo``/``hi`` [2, 7] [rad] and ``qdot_max`` [2, 7] [rad/s] the per-arm limits. Returns qdot
+    [2, 7] [rad/s]. Same algorithm as two calls of :func:`clamped_clik_velocity` (test_manipulation_motion
+    checks they agree): the numpy work is batched, halving the per-call overhead that dominates at this size.
+    An arm whose clamped set stopped changing is recomputed with the same mask (same result) while the other
+    one still iterates.
+    """
+    g = gains
+    p, R, J = fk
+    e_rot = np.stack((pin.log3(R_d[0] @ R[0].T), pin.log3(R_d[1] @ R[1].T)))
+    xdot = twist_ff + np.concatenate((g.k_pos * (p_d - p), g.k_rot * e_rot), axis=1)
+    qd0_full = np.clip(-g.k_null * chan_dubey_gradient(q, lo, hi), -g.null_max, g.null_max)
+    free = np.ones((2, 7))
+    margin = max(dt, 1e-3)
+    qdot = np.zeros((2, 7))
+    for _ in range(3):
+        Jp, _smin, N = sr_inverse(J * free[:, None, :], g.sigma_eps, g.lambda_max)
+        qdot = np.einsum('aij,aj->ai', Jp, xdot) + np.einsum('aij,aj->ai', N, qd0_full)
+        nxt = q + margin * qdot
+        new = (((nxt < lo) & (qdot < 0)) | ((nxt > hi) & (qdot > 0))) & (free > 0)
+        if not np.any(new):
+            break
+        free[new] = 0.0
+    at_lo, at_hi = q <= lo + 1e-9, q >= hi - 1e-9
+    qdot = np.where((at_lo & (qdot < 0)) | (at_hi & (qdot > 0)), 0.0, qdot)
+    ratio = np.max(np.abs(qdot) / np.maximum(g.velocity_scale * qdot_max, 1e-9), axis=1)
+    return qdot / np.maximum(ratio, 1.0)[:, None]
 
 
 @dataclass
@@ -651,7 +691,8 @@ class MotionPlanner:
             return q0 + float(s) * (q1 - q0), float(sd) * (q1 - q0)
 
         def sampler(t: float) -> dict[str, Sample]:
-            return {a: _hold(*self._fk(joint(t)[0])[a]) for a in ARMS}
+            fk = self._fk(joint(t)[0])
+            return {a: _hold(*fk[a]) for a in ARMS}
 
         return Segment(T, sampler, lambda t: closure, joint=joint)
 

@@ -27,3 +27,24 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
         node.declare_parameter(name, float(default), ParameterDescriptor(
             description=description, read_only=name in read_only,
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
+
+
+def spin_events(node: Any) -> None:
+    """Spin ``node`` alone on rclpy's EventsExecutor until shutdown (the nodes' ``main()``).
+
+    Why not ``rclpy.spin``: its SingleThreadedExecutor rebuilds the wait set in Python on every callback,
+    ~90-110 us per message here; the EventsExecutor (C++, in rclpy since Jazzy 7.1.4) dispatches in ~6-35 us,
+    which is what lets the 1 kHz control stream (joint_states, /clock, wrenches, targets) fit on two cores
+    (test/benchmarks/bench_manipulation_rate.py). Tests keep composing nodes on a SingleThreadedExecutor.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    try:
+        executor.add_node(node)
+        # Not executor.spin(): in rclpy 7.1.6 it ignores SIGINT/SIGTERM (the context's shutdown does not end
+        # it). spin_once returns to Python regularly, so a signal's context shutdown ends the loop.
+        while node.context.ok():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()

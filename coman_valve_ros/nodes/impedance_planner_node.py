@@ -37,13 +37,14 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
 
-from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
+from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import CoreError
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
-                                                         JointCommand, SafetyLimits, TargetError, Targets)
+                                                         JointCommand, JointPositions, SafetyLimits, TargetError,
+                                                         Targets, arm_index)
 from coman_valve_ros.manipulation.motion import quaternion_to_matrix
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -102,6 +103,7 @@ class ImpedancePlannerNode(Node):
         if bad:
             raise ValueError(f'impedance_planner_node: invalid parameters: {bad}')
         self._dirty = False
+        self._refresh()
         self.add_on_set_parameters_callback(self._validate)
 
         self._kin = DualArmKinematics.from_urdf()
@@ -173,7 +175,8 @@ class ImpedancePlannerNode(Node):
         bad = self._check(values)
         if bad:
             return SetParametersResult(successful=False, reason=bad)
-        # Takes effect at the next cycle (a rebuilt planner restarts Eq. (6) at k_rotate[0]).
+        # Takes effect at the next cycle (a rebuilt planner restarts Eq. (6) at k_rotate[0]; cached values
+        # such as keepalive and state_rate are re-read then).
         self._dirty = True
         return SetParametersResult(successful=True)
 
@@ -185,7 +188,7 @@ class ImpedancePlannerNode(Node):
             return
         try:
             desired = {a: _pose(getattr(msg, f'{a}_hand')) for a in ARMS}
-            tg = Targets.build(list(msg.joint_names), list(msg.position), list(msg.velocity), desired, msg.phase,
+            tg = Targets.build(msg.joint_names, msg.position, msg.velocity, desired, msg.phase,
                                self._t_js, bool(msg.reset_stiffness_adaptation))
         except (TargetError, ValueError) as exc:
             self.get_logger().warning(f'ArmTargets rejected: {exc}', throttle_duration_sec=2.0)
@@ -203,48 +206,54 @@ class ImpedancePlannerNode(Node):
 
     # ------------------------------------------------------------------------------------ the cycle
     def _on_joint_states(self, msg: JointState) -> None:
+        # 1 kHz path: positions stay arrays (cached name -> index map), parameters are cached (see _refresh).
         if len(msg.position) != len(msg.name):
             return
-        pos = dict(zip(msg.name, msg.position))
-        if any(j not in pos for j in ARM_JOINTS):
+        idx = arm_index(msg.name)
+        if idx is None:
             return
-        if not all(math.isfinite(pos[j]) for j in ARM_JOINTS):
+        positions = np.asarray(msg.position, dtype=float)
+        if not np.all(np.isfinite(positions[idx])):
             self.get_logger().error('non-finite joint_states: keeping the last command', throttle_duration_sec=2.0)
             return
-        effort = None
-        if len(msg.effort) == len(msg.name):
-            eff = dict(zip(msg.name, msg.effort))
-            effort = np.array([eff[j] for j in ARM_JOINTS], dtype=float)
+        effort = np.asarray(msg.effort, dtype=float)[idx] if len(msg.effort) == len(msg.name) else None
         if self._dirty:
             self._dirty = False
             self.loop = self._build_loop()
+            self._refresh()
+        q = JointPositions(msg.name, positions)
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self._t_js = t
         try:
-            cmd, tripped = self.loop.cycle(pos, t, effort, self._wrench if len(self._wrench) == 2 else None)
+            cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
         except CoreError as exc:
             # A planning failure is a fault like any other: hold compliantly and tell manipulation.
-            q = np.array([pos[j] for j in ARM_JOINTS])
-            self.loop.fault, self.loop._fault_q, self.loop._fault_acked = f'impedance planning failed: {exc}', q, False
+            self.loop.fault, self.loop._fault_q, self.loop._fault_acked = (f'impedance planning failed: {exc}',
+                                                                           positions[idx], False)
             tripped = self.loop.fault
-            cmd, _ = self.loop.cycle(pos, t, effort, None)
+            cmd, _ = self.loop.cycle(q, t, effort, None)
         if tripped:
             self.get_logger().error(f'SAFETY: {tripped}; holding the measured pose compliantly')
             self._pub_fault.publish(String(data=tripped))
         if cmd is None:
-            if bool(self._p('keepalive')):
+            if self._keepalive:
                 # Arm names with empty arrays = "keep position, stiffness, damping" (the simulator's own hold):
                 # a valid answer that advances lockstep without commanding anything.
                 out = JointImpedanceCommand()
                 out.header.stamp = msg.header.stamp
-                out.name = list(ARM_JOINTS)
+                out.name = self._names
                 self._pub_cmd.publish(out)
             return
         self._publish_command(cmd, msg.header.stamp)
         self._cycles += 1
-        if cmd.cycle is not None and t - self._t_state >= 1.0 / float(self._p('state_rate')) - 1e-9:
+        if cmd.cycle is not None and t - self._t_state >= self._state_period - 1e-9:
             self._t_state = t
             self._publish_state(cmd, msg.header.stamp)
+
+    def _refresh(self) -> None:
+        """Cache the parameters the 1 kHz callback reads (get_parameter costs microseconds per call)."""
+        self._keepalive = bool(self._p('keepalive'))
+        self._state_period = 1.0 / float(self._p('state_rate'))
 
     def _publish_command(self, cmd: JointCommand, stamp: Any) -> None:
         out = JointImpedanceCommand()
@@ -300,7 +309,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = ImpedancePlannerNode()
     try:
-        rclpy.spin(node)
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

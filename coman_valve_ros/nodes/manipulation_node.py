@@ -33,7 +33,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
-from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
+from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from geometry_msgs.msg import Pose, WrenchStamped
 
@@ -104,6 +104,12 @@ class ManipulationNode(Node):
         self._joint_names = self._planner.arm_joint_names
         self._names_list = list(self._joint_names)
         self._q_meas: np.ndarray | None = None      # measured arm joints [rad], planner order
+        self._js_names: list[str] = []              # joint_states name order of the cached index maps
+        self._js_idx: np.ndarray | None = None
+        self._js_synergy: dict[str, int] = {}
+        self._hold_poses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (q, left, right)
+        self._targets_msg = ArmTargets()            # reused: publish() serializes at once
+        self._targets_msg.header.frame_id = names.FRAME_TORSO
         self._synergy = {'left': math.nan, 'right': math.nan}
         self._valve: ValveEstimate | None = None
         self._valve_msg = ValveData()
@@ -231,16 +237,20 @@ class ManipulationNode(Node):
     def _on_joint_states(self, msg: JointState) -> None:
         if len(msg.position) != len(msg.name):
             return
-        pos = dict(zip(msg.name, msg.position))
-        try:
-            q = np.array([pos[n] for n in self._joint_names], dtype=float)
-        except KeyError:
+        if msg.name != self._js_names:       # a sender keeps one order: map the names once
+            self._js_names = list(msg.name)
+            pos_of = {n: i for i, n in enumerate(msg.name)}
+            self._js_idx = (np.array([pos_of[n] for n in self._joint_names], dtype=np.intp)
+                            if all(n in pos_of for n in self._joint_names) else None)
+            self._js_synergy = {side: pos_of[jn] for side, jn in names.HAND_SYNERGY_JOINTS.items() if jn in pos_of}
+        if self._js_idx is None:
             return
+        positions = np.asarray(msg.position, dtype=float)
+        q = positions[self._js_idx]
         if np.all(np.isfinite(q)):
             self._q_meas = q
-        for side, jn in names.HAND_SYNERGY_JOINTS.items():
-            if jn in pos:
-                self._synergy[side] = float(pos[jn])
+        for side, i in self._js_synergy.items():
+            self._synergy[side] = float(positions[i])
 
     def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
         f, m = msg.wrench.force, msg.wrench.torque
@@ -314,9 +324,13 @@ class ManipulationNode(Node):
                 self._publish_state_throttled()
             return
         if self._hold_q is not None:
-            left, right = self._planner.hand_poses(self._hold_q)
-            phase = ArmTargets.PHASE_HOLD
-            self._publish_targets(phase, self._hold_q, np.zeros_like(self._hold_q), left, right, False)
+            # The hold set-point is constant: forward kinematics once per set-point, not per tick (the
+            # hold set-point is always replaced, never modified in place).
+            hp = self._hold_poses
+            if hp is None or hp[0] is not self._hold_q:
+                hp = self._hold_poses = (self._hold_q, *self._planner.hand_poses(self._hold_q))
+            self._publish_targets(ArmTargets.PHASE_HOLD, self._hold_q, np.zeros_like(self._hold_q), hp[1], hp[2],
+                                  False)
 
     def _regrasp(self, motion: PhaseMotion, blocked: str) -> None:
         self._contact_base, self._contact_ticks = None, 0
@@ -348,15 +362,14 @@ class ManipulationNode(Node):
 
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
-        msg = ArmTargets()
+        msg = self._targets_msg
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = names.FRAME_TORSO
         msg.phase = phase
         msg.joint_names = self._names_list
         msg.position = _darray(q_d)
         msg.velocity = _darray(qd_d)
-        msg.left_hand = matrix_to_pose(left)
-        msg.right_hand = matrix_to_pose(right)
+        _fill_pose(msg.left_hand, left)
+        _fill_pose(msg.right_hand, right)
         msg.reset_stiffness_adaptation = bool(reset)
         self._pub_targets.publish(msg)
 
@@ -448,8 +461,13 @@ def _darray(v: np.ndarray) -> array.array:
 
 def matrix_to_pose(T: np.ndarray) -> Pose:
     """geometry_msgs/Pose of a 4x4 homogeneous matrix [m]."""
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    return _fill_pose(Pose(), T)
+
+
+def _fill_pose(pose: Pose, T: np.ndarray) -> Pose:
+    """Write a 4x4 homogeneous matrix [m] into ``pose`` in place (no new message objects at 1 kHz)."""
+    p = pose.position
+    p.x, p.y, p.z = T[:3, 3].tolist()
     o = pose.orientation
     o.x, o.y, o.z, o.w = matrix_to_quaternion(T[:3, :3])
     return pose
@@ -459,7 +477,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = ManipulationNode()
     try:
-        rclpy.spin(node)
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -55,6 +55,7 @@ from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand
     ValveGroundTruth
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
+from coman_valve_ros.nodes.common import spin_events
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
 from coman_valve_ros.simulation.softhand import HandParams
@@ -681,7 +682,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = SimNode()
     try:
-        rclpy.spin(node)
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

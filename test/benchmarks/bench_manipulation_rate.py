@@ -2,16 +2,24 @@
 
 1. Pure per-call cost (this Python process): PhaseMotion.step (the manipulation node's per-tick work: quintic or
    arc sample + clamped CLIK for both arms) in Reach and Rotate, and ImpedanceLoop.cycle (the planner node's
-   per-joint_states work: Eqs. (1)-(8), realized stiffness, safety) for both mappings. Budget: 1000 us.
+   per-joint_states work: Eqs. (1)-(8), realized stiffness, safety; fed a 33-joint joint_states sample as the
+   node passes it) for both mappings. Budget: 1000 us. ``cpu_mean_us`` = CPU time of this thread per call
+   (what other load on the machine inflates least; the wall-clock median and p99 are reported too).
 2. Through ROS, in one process (SingleThreadedExecutor): a fake robot publishes /clock + joint_states every
    1 ms of sim time as fast as the graph answers; manipulation_node streams at control_rate = 1000 Hz (Reach),
    impedance_planner_node answers every joint_states. Reported: sim ms processed per wall second (>= 1000 means
    the pair sustains 1 kHz in real time), ArmTargets and commands per sim second.
-3. With ``--processes``: both nodes as separate processes (their console scripts), the fake robot paced at
-   1 kHz of wall time in this process; reported: ticks published per wall second and, per wall second, the
-   ArmTargets and commands received, and the fraction of ticks answered.
+3. With ``--processes S``: the nodes as separate processes (their console scripts, each spinning its own
+   EventsExecutor as ``ros2 run`` starts them), in real time for S wall seconds, against ``--robot sim`` (the
+   real sim_node paced at real_time_factor 1.0, joint_states_rate 1000, camera off unless ``--camera``) and/or
+   ``--robot fake`` (this process publishes /clock, 33-joint joint_states and both wrenches every 1 ms of
+   wall time); see :func:`separate_processes` for what is counted and how. Reported per wall second:
+   joint_states (ticks), ArmTargets, commands; the fraction of ticks answered within the tick; command age
+   [ticks] and latency [us] median / p99; CPU % of each process (100 = one core) and CPU us per tick; the
+   1-minute load average (other processes on the machine make every real-time number pessimistic).
 
-  .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--ticks 2000]
+  .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--calls 2000] [--ticks 2000]
+  .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 [--robot sim]
 """
 from __future__ import annotations
 
@@ -39,18 +47,21 @@ def pure(n: int) -> dict:
     mp = MotionPlanner(MotionConfig(arc_centering=2.0 / 3.0))
     out = {}
 
-    def stats(ts: list[float]) -> dict:
+    def stats(ts: list[float], cpu: float | None = None) -> dict:
         a = np.array(ts) * 1e6
-        return {'median_us': round(float(np.median(a)), 1), 'p99_us': round(float(np.percentile(a, 99)), 1)}
+        out = {'median_us': round(float(np.median(a)), 1), 'p99_us': round(float(np.percentile(a, 99)), 1)}
+        if cpu is not None:      # CPU time of this thread per call: what load on the machine does not inflate
+            out['cpu_mean_us'] = round(cpu / len(ts) * 1e6, 1)
+        return out
 
     reach = mp.plan(State.REACHING, q0, None, valve, math.pi / 2)
-    ts, t = [], 0.0
+    ts, t, c0 = [], 0.0, time.thread_time()
     for _ in range(n):
         s = time.perf_counter()
         sp = reach.step(t)
         ts.append(time.perf_counter() - s)
         t = min(t + 0.001, reach.duration)
-    out['motion_step_reach'] = stats(ts)
+    out['motion_step_reach'] = stats(ts, time.thread_time() - c0)
     while not reach.done(t):
         sp = reach.step(t)
         t += 0.005
@@ -60,15 +71,21 @@ def pure(n: int) -> dict:
         sp = grasp.step(t)
         t += 0.005
     rot = mp.plan(State.ROTATING, sp.q_d, sp.q_d, valve, math.pi / 2, (1.0, 1.0))
-    ts, t = [], 0.0
+    ts, t, c0 = [], 0.0, time.thread_time()
     for _ in range(n):
         s = time.perf_counter()
         sp = rot.step(t)
         ts.append(time.perf_counter() - s)
         t = min(t + 0.001, rot.duration)
-    out['motion_step_rotate'] = stats(ts)
+    out['motion_step_rotate'] = stats(ts, time.thread_time() - c0)
     kin = DualArmKinematics.from_urdf()
-    q_by = dict(zip(ARM_JOINT_NAMES, sp.q_d))
+    # as impedance_planner_node passes a joint_states sample: all 33 robot joints + the hand synergies
+    from coman_valve_ros import names
+    from coman_valve_ros.manipulation.impedance_loop import JointPositions
+    js_names = [*names.ROBOT_JOINTS, *names.HAND_SYNERGY_JOINTS.values()]
+    q_full = dict.fromkeys(js_names, 0.0) | {j: DEFAULT_POSTURE[j] for j in js_names if j in DEFAULT_POSTURE}
+    q_full.update(zip(ARM_JOINT_NAMES, sp.q_d))
+    q_js = JointPositions(js_names, np.array([q_full[j] for j in js_names]))
     wr = {a: np.array([1.0, 2.0, -9.0, 0.1, 0.0, 0.0]) for a in ARMS}
     for mapping in ('paper', 'realized'):
         for phase in ('reach', 'rotate'):
@@ -77,12 +94,12 @@ def pure(n: int) -> dict:
             loop.set_targets(Targets.build(list(ARM_JOINT_NAMES), list(sp.q_d), list(sp.qd_d),
                                            {'left': (sp.left[:3, 3], sp.left[:3, :3]),
                                             'right': (sp.right[:3, 3], sp.right[:3, :3])}, phase, 0.0))
-            ts = []
+            ts, c0 = [], time.thread_time()
             for i in range(n):
                 s = time.perf_counter()
-                loop.cycle(q_by, 0.001 * i, np.zeros(14), wr)
+                loop.cycle(q_js, 0.001 * i, np.zeros(14), wr)
                 ts.append(time.perf_counter() - s)
-            out[f'impedance_cycle_{mapping}_{phase}'] = stats(ts)
+            out[f'impedance_cycle_{mapping}_{phase}'] = stats(ts, time.thread_time() - c0)
     return out
 
 
@@ -172,73 +189,155 @@ def through_ros(ticks: int) -> dict:
     return res
 
 
-def separate_processes(seconds: float) -> dict:
+SIM_PARAMS = ('clock_mode:=paced', 'real_time_factor:=1.0', 'joint_states_rate:=1000.0')
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time [s] of a process so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False) -> dict:
+    """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
+
+    ``robot='sim'``: the real sim_node process, paced at real_time_factor 1.0 with joint_states_rate 1000
+    (camera off unless ``camera``); ``robot='fake'``: this process publishes /clock, joint_states (the sim's 33
+    joints with efforts) and both wrist wrenches every 1 ms of wall time (sim time = wall time).
+    manipulation_node runs at control_rate 1000 in a slowed-down Reach (reach_speed 0.03 m/s so the whole window
+    is CLIK streaming), impedance_planner_node answers every joint_states. This process measures with raw
+    (not deserialized) subscriptions on an EventsExecutor: /clock (ticks), ArmTargets, JointImpedanceCommand
+    (stamp parsed from the CDR header). A tick counts as answered within the tick when a command stamped with
+    it arrives here before the next tick's /clock does. Wall latency = arrival of that command - arrival of
+    its tick's /clock, both here.
+    """
+    import struct
     import subprocess
 
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand, ManipulationCommand, ValveData
+    from coman_valve_msgs.msg import (ArmTargets, JointImpedanceCommand, ManipulationCommand, ManipulationState,
+                                      ValveData)
     from coman_valve_ros import names
-    from coman_valve_ros.manipulation.motion import ARM_JOINT_NAMES, matrix_to_quaternion
+    from coman_valve_ros.manipulation.motion import matrix_to_quaternion
     from coman_valve_ros.simulation.world import DEFAULT_POSTURE
     from coman_valve_ros.testing.ros_harness import isolate_dds
 
     isolate_dds()
     bindir = os.path.dirname(sys.executable)
-    procs = [subprocess.Popen([os.path.join(bindir, 'manipulation_node'), '--ros-args', '-p', 'control_rate:=1000.0',
-                               '--log-level', 'warn'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
-             subprocess.Popen([os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs: dict[str, subprocess.Popen] = {}
+    if robot == 'sim':
+        procs['sim_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'sim_node'), '--ros-args', '--log-level', 'warn',
+             *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}'],
+            **quiet)
+    procs['manipulation_node'] = subprocess.Popen(
+        [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
+         '-p', 'control_rate:=1000.0', '-p', 'reach_speed:=0.03'], **quiet)
+    procs['impedance_planner_node'] = subprocess.Popen(
+        [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'], **quiet)
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    robot = Node('fake_robot_rt', context=ctx)
-    ex.add_node(robot)
-    pub_clock = robot.create_publisher(Clock, names.CLOCK, 10)
-    pub_js = robot.create_publisher(JointState, names.JOINT_STATES, 10)
-    pub_sw = robot.create_publisher(String, names.MANIPULATION_SWITCH, 10)
-    pub_cmd = robot.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
-    pub_valve = robot.create_publisher(ValveData, names.VALVE_DATA, 10)
-    got = {'targets': 0, 'cmds': 0, 'full_cmds': 0}
-    robot.create_subscription(ArmTargets, names.ARM_TARGETS, lambda m: got.__setitem__('targets', got['targets'] + 1),
-                              100)
+    ex = EventsExecutor(context=ctx)
+    mon = Node('rate_monitor', context=ctx)
+    ex.add_node(mon)
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+    pub_sw = mon.create_publisher(String, names.MANIPULATION_SWITCH, 10)
+    pub_cmd = mon.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
+    pub_valve = mon.create_publisher(ValveData, names.VALVE_DATA, 10)
+    st = {'on': False, 'ticks': 0, 'targets': 0, 'cmds': 0, 'full': 0, 'in_tick': 0, 'last_clock': -1,
+          'ages': [], 'lat_us': [], 'clock_wall': {}, 'state': ''}
+    stamp = struct.Struct('<iI')      # CDR: 4-byte encapsulation header, then header.stamp (sec, nanosec)
 
-    def on_cmd(m):
-        got['cmds'] += 1
-        got['full_cmds'] += bool(len(m.stiffness))
-    robot.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_cmd, 100)
-    q = [DEFAULT_POSTURE[j] for j in ARM_JOINT_NAMES]
+    def ns_of(raw: bytes) -> int:
+        sec, nsec = stamp.unpack_from(raw, 4)
+        return sec * 1_000_000_000 + nsec
+
+    def on_clock(raw: bytes) -> None:
+        t = ns_of(raw)
+        st['last_clock'] = t
+        if st['on']:
+            st['ticks'] += 1
+            cw = st['clock_wall']
+            cw[t] = time.perf_counter()
+            if len(cw) > 200:
+                del cw[next(iter(cw))]
+
+    def on_targets(raw: bytes) -> None:
+        st['targets'] += st['on']
+
+    def on_command(raw: bytes) -> None:
+        if not st['on']:
+            return
+        t = ns_of(raw)
+        st['cmds'] += 1
+        st['full'] += len(raw) > 600      # 14 x 5 float64 arrays: an empty keep-alive is ~330 bytes
+        age = st['last_clock'] - t
+        st['ages'].append(age / 1e6)
+        st['in_tick'] += age == 0
+        w = st['clock_wall'].get(t)
+        if w is not None:
+            st['lat_us'].append((time.perf_counter() - w) * 1e6)
+
+    mon.create_subscription(Clock, names.CLOCK, on_clock, reliable, raw=True)
+    mon.create_subscription(ArmTargets, names.ARM_TARGETS, on_targets, reliable, raw=True)
+    mon.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_command, reliable, raw=True)
+    mon.create_subscription(ManipulationState, names.MANIPULATION_STATE,
+                            lambda m: st.__setitem__('state', m.state), latched)
+    fake: dict = {}
+    if robot == 'fake':
+        fake['clock'] = mon.create_publisher(Clock, names.CLOCK, QoSProfile(depth=20))
+        fake['js'] = mon.create_publisher(JointState, names.JOINT_STATES, QoSProfile(depth=20))
+        fake['wr'] = [mon.create_publisher(WrenchStamped, names.WRIST_WRENCH[a], QoSProfile(depth=20))
+                      for a in ('left', 'right')]
+        jn = [*names.ROBOT_JOINTS, *names.HAND_SYNERGY_JOINTS.values()]
+        fake['msg'] = JointState(name=jn)
+        import array
+        fake['msg'].position = array.array('d', [DEFAULT_POSTURE.get(j, 0.0) for j in jn])
+        fake['msg'].velocity = array.array('d', bytes(8 * len(jn)))
+        fake['msg'].effort = array.array('d', bytes(8 * len(jn)))
     t_ns = 10 * 10 ** 9
-    sent = 0
+    pids = {n: p.pid for n, p in procs.items()}
+    pids['this (monitor' + (' + fake robot)' if robot == 'fake' else ')')] = os.getpid()
+
+    def spin_for(wall_s: float) -> None:
+        nonlocal t_ns
+        end = time.perf_counter() + wall_s
+        nxt = time.perf_counter()
+        while (now := time.perf_counter()) < end:
+            if fake and now >= nxt:
+                nxt += 1e-3
+                t_ns += 10 ** 6
+                c = Clock()
+                c.clock.sec, c.clock.nanosec = divmod(t_ns, 10 ** 9)
+                fake['clock'].publish(c)
+                m = fake['msg']
+                m.header.stamp = c.clock
+                fake['js'].publish(m)
+                for p in fake['wr']:
+                    w = WrenchStamped()
+                    w.header.stamp = c.clock
+                    p.publish(w)
+                continue
+            ex.spin_once(timeout_sec=max(0.0, min(end, nxt) - now) if fake else min(0.01, end - now))
+
     try:
-        deadline = time.monotonic() + 30.0
-        while (pub_js.get_subscription_count() < 2 or pub_cmd.get_subscription_count() < 1) \
-                and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-
-        def run(wall_s: float) -> None:
-            nonlocal t_ns, sent
-            w0 = time.monotonic()
-            k = 0
-            while time.monotonic() - w0 < wall_s:
-                if time.monotonic() - w0 >= k * 1e-3:      # 1 kHz of wall time, sim time = wall time
-                    k += 1
-                    t_ns += 10 ** 6
-                    c = Clock()
-                    c.clock.sec, c.clock.nanosec = t_ns // 10 ** 9, t_ns % 10 ** 9
-                    pub_clock.publish(c)
-                    js = JointState(name=list(ARM_JOINT_NAMES), position=q)
-                    js.header.stamp = c.clock
-                    pub_js.publish(js)
-                    sent += 1
-                ex.spin_once(timeout_sec=0.0)
-
-        run(1.0)
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and (pub_cmd.get_subscription_count() < 1 or st['last_clock'] < 0
+                                                and robot == 'sim'):
+            spin_for(0.05)
+        spin_for(2.0)
         pub_sw.publish(String(data='start'))
         v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
         v.header.frame_id = 'torso'
@@ -246,26 +345,46 @@ def separate_processes(seconds: float) -> dict:
         o = v.center.orientation
         o.x, o.y, o.z, o.w = matrix_to_quaternion(np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
         pub_valve.publish(v)
-        run(0.5)
+        spin_for(0.5)
         pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
-        run(1.0)
-        n0, c0, f0, s0 = got['targets'], got['cmds'], got['full_cmds'], sent
-        run(seconds)
-        return {'ticks_per_wall_s': round((sent - s0) / seconds, 1),
-                'arm_targets_per_wall_s': round((got['targets'] - n0) / seconds, 1),
-                'commands_per_wall_s': round((got['cmds'] - c0) / seconds, 1),
-                'fraction_of_ticks_answered': round((got['cmds'] - c0) / max(1, sent - s0), 3),
-                'full_commands': got['full_cmds'] - f0}
+        spin_for(1.0)
+        state0 = st['state']
+        cpu0 = {n: _cpu_seconds(p) for n, p in pids.items()}
+        w0 = time.perf_counter()
+        st['on'] = True
+        spin_for(seconds)
+        st['on'] = False
+        wall = time.perf_counter() - w0
+        cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
+        cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
+        cpu_tick = {n: round(1e6 * c / max(1, st['ticks']), 1) for n, c in cpu_s.items()}
+        ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
+        lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
+        alive = {n: p.poll() is None for n, p in procs.items()}
+        return {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''),
+                'wall_s': round(wall, 2),
+                'joint_states_per_wall_s': round(st['ticks'] / wall, 1),
+                'arm_targets_per_wall_s': round(st['targets'] / wall, 1),
+                'commands_per_wall_s': round(st['cmds'] / wall, 1),
+                'full_commands_per_wall_s': round(st['full'] / wall, 1),
+                'fraction_answered_within_tick': round(st['in_tick'] / max(1, st['ticks']), 3),
+                'fraction_answered': round(st['cmds'] / max(1, st['ticks']), 3),
+                'command_age_ticks_median': float(np.median(ages)),
+                'command_age_ticks_p99': float(np.percentile(ages, 99)),
+                'command_latency_us_median': round(float(np.median(lat)), 1),
+                'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1),
+                'cpu_percent': cpu, 'cpu_us_per_tick': cpu_tick, 'manipulation_state': [state0, st['state']], 'processes_alive': alive,
+                'load_average_1min': round(os.getloadavg()[0], 2)}
     finally:
-        for p in procs:
+        for p in procs.values():
             p.terminate()
-        for p in procs:
+        for p in procs.values():
             try:
                 p.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
                 p.kill()
-        ex.remove_node(robot)
-        robot.destroy_node()
+        ex.remove_node(mon)
+        mon.destroy_node()
         ex.shutdown()
         rclpy.try_shutdown(context=ctx)
 
@@ -275,16 +394,23 @@ def main() -> None:
     ap.add_argument('--calls', type=int, default=2000, help='calls per pure timing')
     ap.add_argument('--ticks', type=int, default=2000, help='1 ms sim ticks through ROS')
     ap.add_argument('--processes', type=float, default=0.0,
-                    help='also run both nodes as processes, paced at 1 kHz, for this many wall seconds')
+                    help='also run the nodes as separate processes in real time at 1 kHz for this many wall seconds')
+    ap.add_argument('--robot', choices=('sim', 'fake', 'both'), default='both',
+                    help='with --processes: the real sim_node (paced), a fake robot in this process, or both')
+    ap.add_argument('--camera', action='store_true', help='with --robot sim: keep the sim camera on (10 Hz)')
+    ap.add_argument('--only-processes', action='store_true', help='skip the pure and in-process parts')
     args = ap.parse_args()
     sys.stdout.flush()
     fd = os.dup(1)
     os.dup2(2, 1)          # C-level warnings away from the JSON
-    out = {'benchmark': 'bench_manipulation_rate', 'budget_us': 1000.0, 'pure': pure(args.calls),
-           'ros_1khz': through_ros(args.ticks)}
-    out['sustains_1khz'] = out['ros_1khz']['sim_ms_per_wall_s'] >= 1000.0
+    out: dict = {'benchmark': 'bench_manipulation_rate', 'budget_us': 1000.0}
+    if not args.only_processes:
+        out['pure'] = pure(args.calls)
+        out['ros_1khz'] = through_ros(args.ticks)
+        out['sustains_1khz'] = out['ros_1khz']['sim_ms_per_wall_s'] >= 1000.0
     if args.processes > 0:
-        out['separate_processes_1khz'] = separate_processes(args.processes)
+        for robot in (('sim', 'fake') if args.robot == 'both' else (args.robot,)):
+            out[f'separate_processes_1khz_{robot}'] = separate_processes(args.processes, robot, args.camera)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
