@@ -408,3 +408,24 @@ def test_planner_realized_stiffness_under_load_matches_the_reference(kin, mappin
             assert np.abs(out.K_realized[n] - ref).max() <= 1e-9 * np.abs(ref).max()
             assert np.abs(out.K_realized[n] - realized_stiffness(Jf, out.K_joint[n])).max() > 1e-6
     kin.update({n: 0.0 for n in kin.joint_names})
+
+
+@pytest.mark.parametrize('k_min', [10.0, 1.0])
+def test_realtime_fit_reports_the_stiffness_of_the_bounded_joint_stiffness(kin, k_min):
+    """Along a slow random walk (joints at the bounds for k_min = 10, mostly free for k_min = 1) the real-time
+    fit stays inside the bounds exactly and its last_realized is the realized stiffness of the joint stiffness
+    it returns (no compliance outside the box hidden behind the final clip)."""
+    rng = np.random.default_rng(14)
+    qp = RealizedStiffnessQP(k_min, 1000.0, n_arms=2, iterations=1)
+    q = np.stack([np.array([-0.3, 0.1 * s, 0.0, -1.4, 0.0, 0.0, 0.0]) for s in (1.0, -1.0)])
+    K_d = np.broadcast_to(KD, (2, 6, 6))
+    for _ in range(40):
+        q = q + 2e-3 * rng.normal(size=q.shape)
+        J = np.stack([kin.chains[a].fk(q[n])[2] for n, a in enumerate(ARMS)])
+        k = qp.solve(J, K_d)
+        c = qp._c_prev
+        assert np.all(c >= 1.0 / 1000.0) and np.all(c <= 1.0 / k_min)
+        for n in range(2):
+            ref = realized_stiffness(J[n], k[n])
+            assert np.abs(qp.last_realized[n] - ref).max() <= 1e-9 * np.abs(ref).max()
+        np.testing.assert_allclose(qp.last_objective, stiffness_fit_error(qp.last_realized, KD) ** 2, rtol=1e-9)
