@@ -379,14 +379,14 @@ class DualArmKinematics:
         m, d = self._am, self._ad
         fl, fr = self._am_fid
         if not self._am_kin_ok:
-            q = self._arms_q()
             # computeJointJacobians also runs the forward kinematics (oMi); world = torso in this model.
-            pin.computeJointJacobians(m, d, q)
-            pin.updateFramePlacement(m, d, fl)
-            pin.updateFramePlacement(m, d, fr)
+            pin.computeJointJacobians(m, d, self._arms_q())
+            H = np.array((pin.updateFramePlacement(m, d, fl).homogeneous,
+                          pin.updateFramePlacement(m, d, fr).homogeneous))
             self._am_kin_ok = True
-        oMf = d.oMf
-        H = np.array((oMf[fl].homogeneous, oMf[fr].homogeneous))
+        else:
+            oMf = d.oMf
+            H = np.array((oMf[fl].homogeneous, oMf[fr].homogeneous))
         J = np.empty((2, 6, 7))
         ref = pin.LOCAL if local else pin.LOCAL_WORLD_ALIGNED
         J[0] = pin.getFrameJacobian(m, d, fl, ref)[:, :7]
