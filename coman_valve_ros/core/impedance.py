@@ -878,9 +878,9 @@ class ImpedancePlanner:
             kd = self._kd_rot.copy()
             kd[:, 0] = k_x
             prof = self._rot_prof = self._profile(kd)
-            rest = kd[:, 1:]
+            rest = kd[0, 1:].tolist()  # both arms share the profile (and k_x, Eq. (6))
             self._rot_sq = np.sqrt(kd)
-            self._rot_rest = (rest.min(axis=1), np.einsum('ni,ni->n', rest, rest))  # min, sum of squares
+            self._rot_rest = (min(rest), math.fsum(v * v for v in rest))  # min, sum of squares of the rest
             return prof
         kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = prof
         if kd[0, 0] == k_x:
@@ -894,7 +894,7 @@ class ImpedancePlanner:
         sq2[:, :, 0] = row
         sqx[:, 0, 0] = s * self._sqrt_2xi
         r_min, r_sq = self._rot_rest
-        s_floor[:, 0] = np.minimum(r_min, k_x) / self.config.max_modal_mass
+        s_floor[:] = min(r_min, k_x) / self.config.max_modal_mass
         nrm2[:] = r_sq + k_x * k_x
         K_des = K_des.copy()
         K_des[:, 0, 0] = k_x
