@@ -482,8 +482,9 @@ def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.nda
     primal-dual active-set method (Hintermueller, Ito & Kunisch 2002, the semismooth Newton method for box
     constraints) in numpy.
 
-    From ``x = 0`` (the previous compliances: the warm start of the real-time iteration) each iteration
-    predicts the bound-active set from the Jacobi-scaled projected point ``z = x - (H x - lin) / diag(H)``,
+    From ``x = 0`` (the previous compliances: the warm start of the real-time iteration; returned at once if
+    it already satisfies the KKT conditions) each iteration predicts the bound-active set from the
+    Jacobi-scaled projected point ``z = x - (H x - lin) / diag(H)``,
     solves the equality-constrained QP with those variables at their bounds (one batched solve), and stops
     when the prediction repeats: then x satisfies the KKT conditions exactly (free variables inside the box
     with zero gradient, fixed ones at a bound with the gradient pushing outward), up to rounding.
