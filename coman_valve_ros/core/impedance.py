@@ -861,12 +861,12 @@ class ImpedancePlanner:
 
     def _profile(self, kd: np.ndarray) -> tuple:
         """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], kd as rows [2,1,6]
-        (Eq. (1)), outer sqrt(kd) sqrt(kd)^T [2,6,6], sqrt(2 xi kd) as columns [2,6,1] (Eq. (8)), modal floor
-        min(kd)/max_modal_mass [1/s^2] [2,1], ||K_des||_F^2 [2]). Rebuilt whenever Eq. (6) changes k_x."""
-        sq = np.sqrt(kd)
+        (Eq. (1)), sqrt(kd) as columns [2,6,1] (K_d = L L^T, Eqs. (7)-(8)), sqrt(2 xi kd) as columns [2,6,1]
+        (Eq. (8)), modal floor min(kd)/max_modal_mass [1/s^2] [2,1], ||K_des||_F^2 [2])."""
+        sq = np.sqrt(kd)[:, :, None]
         K_des = kd[:, :, None] * _EYE[6]
         K_des.setflags(write=False)  # shared by every ImpedanceCycle of this profile
-        return (kd, K_des, kd[:, None, :], sq[:, :, None] * sq[:, None, :], sq[:, :, None] * self._sqrt_2xi,
+        return (kd, K_des, kd[:, None, :], sq, sq * self._sqrt_2xi,
                 np.minimum.reduce(kd, axis=1)[:, None] / self.config.max_modal_mass, np.add.reduce(kd * kd, axis=1))
 
     def _rotate_profile(self, k_x: float) -> tuple:
@@ -880,27 +880,22 @@ class ImpedancePlanner:
             kd[:, 0] = k_x
             prof = self._rot_prof = self._profile(kd)
             rest = kd[0, 1:].tolist()  # both arms share the profile (and k_x, Eq. (6))
-            self._rot_sq = np.sqrt(kd)
             self._rot_rest = (min(rest), math.fsum(v * v for v in rest))  # min, sum of squares of the rest
             return prof
-        kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = prof
+        kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = prof
         if kd[0, 0] == k_x:
             return prof
         kd[:, 0] = k_x                                   # (kd_row is a view of kd)
         s = math.sqrt(k_x)
-        sq = self._rot_sq
         sq[:, 0] = s
-        row = s * sq
-        sq2[:, 0, :] = row
-        sq2[:, :, 0] = row
-        sqx[:, 0, 0] = s * self._sqrt_2xi
+        sqx[:, 0] = s * self._sqrt_2xi
         r_min, r_sq = self._rot_rest
         s_floor[:] = min(r_min, k_x) / self.config.max_modal_mass
         nrm2[:] = r_sq + k_x * k_x
         K_des = K_des.copy()
         K_des[:, 0, 0] = k_x
         K_des.setflags(write=False)
-        self._rot_prof = prof = (kd, K_des, kd_row, sq2, sqx, s_floor, nrm2)
+        self._rot_prof = prof = (kd, K_des, kd_row, sq, sqx, s_floor, nrm2)
         return prof
 
     @staticmethod
@@ -965,10 +960,10 @@ class ImpedancePlanner:
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
-            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._rotate_profile(self.update_law.k_x)
+            kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = self._rotate_profile(self.update_law.k_x)
             frames = self._frames_rot
         else:
-            kd, K_des, kd_row, sq2, sqx, s_floor, nrm2 = self._fixed_prof
+            kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = self._fixed_prof
             frames = self._frames_fixed
         JfT = Jf.transpose(0, 2, 1)
         if mapping == 'realized':
@@ -984,7 +979,8 @@ class ImpedancePlanner:
         # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
         # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L = V V^T with
         # V = sqrt(2 xi) L W S^-1/4; the modal mass cap (S >= min k / max mass) keeps D bounded at singularities.
-        S, W = _eigh(Jf @ (Minv @ JfT) * sq2)
+        Js = sq * Jf                                              # L^T J
+        S, W = _eigh(Js @ (Minv @ Js.transpose(0, 2, 1)))
         V = sqx * W * (np.maximum(S, s_floor) ** -0.25)[:, None, :]
         D_des = V @ V.transpose(0, 2, 1)
         VJ = V.transpose(0, 2, 1) @ Jf                          # diag(J^T D J)_i = ||V^T j_i||^2
