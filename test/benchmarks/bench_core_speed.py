@@ -6,9 +6,10 @@ the measured wrench. The configuration follows a slow random walk (as in a real 
 are representative). Prints JSON. Target: median <= 100 us, p99 <= 300 us per mapping.
 
 With the default joint stiffness bounds (10..1000 Nm/rad) the realized fit has every joint at a bound at this
-posture (as at 98 % of random postures: the arm is stiffer than K_d even with the softest joints), so its
-real-time iteration mostly stops at the KKT test. The extra case 'realized' with k_min = 1 Nm/rad has 6 of 7
-joints free per arm: every cycle then solves the step QP (active set) and runs the line search.
+posture (as at 196 of 200 random left-arm postures for the Reach profile: the arm is stiffer than K_d even with
+the softest joints), so its real-time iteration mostly stops at the KKT test. The extra cases 'realized' with
+k_min = 1 Nm/rad have 6 of 7 joints free per arm: every cycle then solves the step QP (active set) and runs
+the line search.
 
     .venv/bin/python test/benchmarks/bench_core_speed.py [--cycles 5000]
 """
