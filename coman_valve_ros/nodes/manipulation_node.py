@@ -129,9 +129,7 @@ class ManipulationNode(Node):
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
         self._wrench: dict[str, np.ndarray] = {}
-        for side in ('left', 'right'):
-            self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
-                                     lambda m, a=side: self._on_wrench(a, m), qos_profile_sensor_data)
+        self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
         self._contact_base: np.ndarray | None = None    # hand-frame wrist forces at the approach start [N]
         self._contact_ticks = 0
         self._regrasps = 0
@@ -205,6 +203,7 @@ class ManipulationNode(Node):
         self._motion = motion
         self._motion_t0 = self._now()
         self._hold_q = None
+        self._listen_to_wrenches(motion.state == State.GRASPING)
         self._regrasps = 0
         self._contact_base, self._contact_ticks = None, 0
         extra = ''
@@ -251,6 +250,21 @@ class ManipulationNode(Node):
             self._q_meas = q
         for side, i in self._js_synergy.items():
             self._synergy[side] = float(positions[i])
+
+    def _listen_to_wrenches(self, on: bool) -> None:
+        """Subscribe to the wrist wrenches only while a Grasp runs: its approach contact check is their only
+        use here, and the rest of the time they are two 1 kHz streams to take and deserialize for nothing.
+        Samples from an earlier subscription are dropped (the check starts from fresh ones)."""
+        if on and not self._wrench_subs:
+            self._wrench.clear()
+            self._wrench_subs = [self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
+                                                          lambda m, a=side: self._on_wrench(a, m),
+                                                          qos_profile_sensor_data) for side in ('left', 'right')]
+        elif not on and self._wrench_subs:
+            for sub in self._wrench_subs:
+                self.destroy_subscription(sub)
+            self._wrench_subs = []
+            self._wrench.clear()
 
     def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
         f, m = msg.wrench.force, msg.wrench.torque
@@ -315,6 +329,7 @@ class ManipulationNode(Node):
                 self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
                 self._motion = None
                 self._hold_q = sp.q_d.copy()
+                self._listen_to_wrenches(False)
                 try:
                     self._sm.motion_done(motion.state)
                 except StateMachineError as exc:  # a stop raced the completion: nothing to do
@@ -394,6 +409,7 @@ class ManipulationNode(Node):
     def _halt(self) -> None:
         """Stop the motion at once; hold the measured pose compliantly (no spring pre-load)."""
         self._motion = None
+        self._listen_to_wrenches(False)
         if self._q_meas is not None:
             self._hold_q = self._q_meas.copy()
         self._planner.abandon(self._hold_q)
