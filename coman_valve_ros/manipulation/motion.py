@@ -138,6 +138,8 @@ class MotionConfig:
     measured turn since); grasp points are then shifted (at most ``max_grasp_shift`` [rad], in steps of
     ``grasp_shift_step`` [rad], smallest shift first) to stay ``spoke_clearance`` [rad] away from every
     remembered spoke with the whole Rotate arc reachable;
+    ``adapt_grasp_to_height``: grasp points and approach adapted to the valve height
+    (:func:`height_grasp_variant`, with :func:`grasp_variants` as fallbacks; off = always 9/3 o'clock);
     ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
     arm, so the impedance does not fight the hand being dragged onto the rim.
     """
@@ -173,6 +175,7 @@ class MotionConfig:
     approach_closure: float = 0.15
     start_from_measured: bool = True
     reach_standoff: float = 0.08
+    adapt_grasp_to_height: bool = True
 
 
 @dataclass
@@ -732,11 +735,25 @@ class MotionPlanner:
         # (e.g. the squeeze along the approach) by rotating the start pose rigidly instead.
         return _RigidArc(arc, start)
 
-    def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float, shift: float = 0.0) -> GraspGeometry:
+    def grasp_geometry(self, valve: ValveEstimate, rotate_angle: float, shift: float = 0.0,
+                       variant: GraspVariant | None = None) -> GraspGeometry:
         """Grasp, pre-grasp poses on the rim for both hands (delegates to the control core's grasp planner),
-        moved ``shift`` [rad] along the rim."""
+        moved ``shift`` [rad] along the rim; ``variant`` None = the one for the valve's height
+        (:func:`height_grasp_variant`; the nominal 9/3 o'clock grasp when ``adapt_grasp_to_height`` is off)."""
+        if variant is None:
+            variant = self.default_variant(valve)
         return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering,
-                                   self.config.grasp_pitch, shift)
+                                   self.config.grasp_pitch, shift, variant)
+
+    def default_variant(self, valve: ValveEstimate) -> GraspVariant:
+        """The grasp variant the walking placement checks for this valve (see :func:`height_grasp_variant`)."""
+        return height_grasp_variant(valve.center[2]) if self.config.adapt_grasp_to_height else GraspVariant()
+
+    def variants(self, valve: ValveEstimate) -> list[GraspVariant]:
+        """Grasp variants in the order :meth:`choose_grasp` tries them."""
+        if not self.config.adapt_grasp_to_height:
+            return [GraspVariant()]
+        return grasp_variants(valve.center[2])
 
     # ------------------------------------------------------------------------------ spoke memory
     def rim_angle(self, p: np.ndarray, valve: ValveEstimate | None = None) -> float:
@@ -796,24 +813,26 @@ class MotionPlanner:
             sgn = 1.0 if rotate_angle >= 0.0 else -1.0
             shifts = sorted((k * c.grasp_shift_step for k in range(-n, n + 1)), key=lambda s: (abs(s), sgn * s))
             shifts = [s for s in shifts if all(abs(s - b) >= 0.99 * c.grasp_shift_step for b in avoid)]
-            cand = [(s, self.grasp_geometry(valve, rotate_angle, s)) for s in shifts]
-            scored = [(s, g, self.spoke_clearance(g)) for s, g in cand]
-            clear = [x for x in scored if x[2] >= c.spoke_clearance - 1e-6]
-            rest = sorted((x for x in scored if x[2] < c.spoke_clearance - 1e-6), key=lambda x: -x[2])
-            if not self.known_spokes() and not avoid:
-                shifts_first = [(0.0, self.grasp_geometry(valve, rotate_angle, 0.0), math.inf)]
-            else:
-                shifts_first = clear + rest
             errors: list[str] = []
             Re = axis_angle_matrix(valve.R[:, 2], rotate_angle)
-            # Nothing felt yet: the nominal plan with the original checks (pre-grasp, grasp; the arc end is
-            # checked at the Rotate, from the grasped arm: from the start posture the local solver misses the
-            # nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it). Else the arc end
-            # too, from the grasp solution.
-            check_arc = bool(self.known_spokes() or avoid)
-            for s, geo, _ in shifts_first:
+            candidates = []
+            for k, variant in enumerate(self.variants(valve)):
+                cand = [(s, self.grasp_geometry(valve, rotate_angle, s, variant)) for s in shifts]
+                scored = [(s, g, self.spoke_clearance(g)) for s, g in cand]
+                clear = [x for x in scored if x[2] >= c.spoke_clearance - 1e-6]
+                rest = sorted((x for x in scored if x[2] < c.spoke_clearance - 1e-6), key=lambda x: -x[2])
+                if not self.known_spokes() and not avoid:
+                    candidates += [(0.0, self.grasp_geometry(valve, rotate_angle, 0.0, variant), k)]
+                else:
+                    candidates += [(s, g, k) for s, g, _ in clear + rest]
+            # Nothing felt yet, the height's variant: the nominal plan with the original checks (pre-grasp,
+            # grasp; the arc end is checked at the Rotate, from the grasped arm: from the start posture the local
+            # solver misses the nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it).
+            # Else (spokes felt, or a fallback variant) the arc end too, from the grasp solution.
+            for s, geo, k in candidates:
+                check_arc = bool(self.known_spokes() or avoid or k > 0)
                 try:
-                    what = f'(grasp shift {math.degrees(s):+.0f} deg)'
+                    what = f'(grasp shift {math.degrees(s):+.0f} deg, variant {k})'
                     self._check_reachable(motion, q0, geo.pregrasp, f'pre-grasp pose {what}')
                     q_g = self._check_reachable(motion, q0, geo.grasp, f'grasp pose {what}')
                     if check_arc:
@@ -864,9 +883,49 @@ class _RigidArc:
         return out
 
 
+@dataclass(frozen=True)
+class GraspVariant:
+    """Where on the rim and from which side the hands grasp: ``droop`` [rad] both grasp points moved down the
+    rim from 9/3 o'clock (negative: up), ``approach_tilt`` [rad] each hand turned about its own x (the rim
+    tangent; positive approaches from above on the left, mirrored on the right)."""
+
+    droop: float = 0.0
+    approach_tilt: float = 0.0
+
+
+# Valve centre height in torso [m] -> (droop, approach tilt) [deg], from a reachability sweep of sim/coman.urdf
+# (IkStanceEvaluator over droop x tilt, 60 deg turns, radius 0.10/0.15/0.20 m, stances 0.20-0.33 m, lateral
+# +-0.04 m; the best of each height row kept): with the hands at 9/3 o'clock COMAN turns valves whose centre is
+# at most ~0.03 m from the torso origin's height (Wrj1 +-0.52 rad and the shoulder limit the palm-forward
+# wrist); lower grasp points serve higher valves, higher grasp points lower ones. Flat at 0 around the torso
+# height, where the paper's grasp works (the default mission).
+_HEIGHT_TABLE_Z = (-0.08, -0.033, 0.0, 0.03, 0.067, 0.117, 0.217, 0.317)
+_HEIGHT_TABLE_DROOP = (-40.0, -20.0, 0.0, 0.0, 20.0, 30.0, 40.0, 60.0)
+_HEIGHT_TABLE_TILT = (40.0, 40.0, 0.0, 0.0, 0.0, 0.0, -40.0, -30.0)
+
+
+def height_grasp_variant(center_z: float) -> GraspVariant:
+    """The grasp variant for a valve centre ``center_z`` [m] above the torso origin (interpolated in the
+    measured table above, held constant beyond its ends)."""
+    z = float(center_z)
+    if not math.isfinite(z):
+        raise MotionPlanningError(State.REACHING, f'valve centre height {center_z!r} is not finite')
+    return GraspVariant(math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_DROOP))),
+                        math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_TILT))))
+
+
+def grasp_variants(center_z: float, step: float = math.radians(15.0)) -> list[GraspVariant]:
+    """:func:`height_grasp_variant` first, then its neighbours (droop +-``step``, tilt +-``step`` [rad]),
+    nearest first: the fallbacks :meth:`MotionPlanner.choose_grasp` tries when the first is unreachable."""
+    v = height_grasp_variant(center_z)
+    out = [v]
+    for dd, dt in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step), (step, -step), (-step, step)):
+        out.append(GraspVariant(v.droop + dd, v.approach_tilt + dt))
+    return out
+
 def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offset: float,
                         arc_centering: float = 0.5, grasp_pitch: float = 0.0,
-                        grasp_shift: float = 0.0) -> GraspGeometry:
+                        grasp_shift: float = 0.0, variant: GraspVariant = GraspVariant()) -> GraspGeometry:
     """Grasp and pre-grasp poses of both hands from the control core's grasp planner
     (:func:`coman_valve_ros.core.grasp_planner.plan_grasps`: rim points at the robot's left/right, hand z into
     the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back about the
@@ -879,6 +938,10 @@ def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offs
     ``grasp_shift`` [rad]: both grasp points moved further along the rim (right-handed about the valve axis),
     e.g. away from a spoke (:meth:`MotionPlanner.choose_grasp`); 0 = the nominal grasp the walking placement
     checks.
+    ``variant``: the grasp adapted to the valve height (:func:`height_grasp_variant`): both grasp points moved
+    ``variant.droop`` [rad] down the rim (mirrored about the valve's vertical), each hand turned
+    ``variant.approach_tilt`` [rad] about its own x (the rim tangent: still a wrap grasp of the tube, approached
+    from below or above).
     """
     try:
         plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
@@ -887,11 +950,19 @@ def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offs
     shift = -arc_centering * rotate_angle + grasp_shift
     Rs = axis_angle_matrix(valve.R[:, 2], shift)
 
+    mirror = {'left': 1.0, 'right': -1.0}
+    # A positive angle about the valve axis (toward the robot) moves the left (robot's left) rim point down and
+    # the right one up, hence the mirrored droop.
+    Rd = {a: Rs @ axis_angle_matrix(valve.R[:, 2], mirror[a] * variant.droop) for a in ARMS}
+
     def turn(pose: tuple[np.ndarray, np.ndarray], arm: str) -> tuple[np.ndarray, np.ndarray]:
-        tilt = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), grasp_pitch if arm == 'left' else -grasp_pitch)
-        return valve.center + Rs @ (pose[0] - valve.center), Rs @ pose[1] @ tilt
+        s = mirror[arm]
+        tilt = (axis_angle_matrix(np.array([0.0, 1.0, 0.0]), s * grasp_pitch)
+                @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), s * variant.approach_tilt))
+        return valve.center + Rd[arm] @ (pose[0] - valve.center), Rd[arm] @ pose[1] @ tilt
 
     grasp = {a: turn(plan.arm(a).grasp, a) for a in ARMS}
     # Pre-grasp straight back along the (tilted) approach axis, so the approach is a pure z motion.
     pre = {a: (grasp[a][0] - pregrasp_offset * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
-    return GraspGeometry(pre, grasp, {a: plan.arm(a).rim_angle + shift for a in ARMS})
+    return GraspGeometry(pre, grasp, {a: plan.arm(a).rim_angle + shift + mirror[a] * variant.droop for a in ARMS})
+

@@ -67,8 +67,10 @@ def manipulation_task_targets(valve: ValveEstimate, rotation: float, arc_samples
     from coman_valve_ros.core.kinematics import axis_angle_matrix
     from coman_valve_ros.manipulation import motion
 
+    # The grasp variant manipulation_node tries first for this valve height (motion.height_grasp_variant).
     geo = motion.plan_grasp_geometry(motion.ValveEstimate(valve.center, valve.rotation, valve.radius),
-                                     rotation, pregrasp_offset)
+                                     rotation, pregrasp_offset,
+                                     variant=motion.height_grasp_variant(float(valve.center[2])))
     axis = valve.rotation[:, 2]
     out: dict[str, list[HandPose]] = {}
     for arm in ARMS:
