@@ -142,6 +142,7 @@ class MissionResult:
     real_time_factor: float = 0.0
     approach: dict[str, Any] = field(default_factory=dict)
     dead_nodes: list[str] = field(default_factory=list)
+    search_turns_deg: list[float] = field(default_factory=list)  # turns in place made to find the valve [deg]
     bag: str = ''
     plots: list[str] = field(default_factory=list)
     config: dict[str, Any] = field(default_factory=dict)
@@ -458,6 +459,39 @@ def _plot(run_dir: Path) -> list[str]:
         return []
 
 
+#: Headings [deg] relative to the start, looked from in turn while perception has not confirmed the valve.
+SEARCH_HEADINGS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
+
+
+def _search_valve(config: ScenarioConfig, pilot: Any, observer: Any, progress: Any) -> list[float]:
+    """Turn in place through :data:`SEARCH_HEADINGS_DEG` until perception confirms the valve; returns the turns
+    made [deg]. Raises :class:`MissionFailed` when no heading shows it."""
+    node = pilot.node
+    turns: list[float] = []
+    heading = 0.0
+
+    def confirmed() -> bool:
+        return node.valve is not None and node.valve.confirmed and node.valve.header.stamp.sec + \
+            node.valve.header.stamp.nanosec * 1e-9 >= t_look
+
+    for target in SEARCH_HEADINGS_DEG:
+        while abs(target - heading) > 1e-6:      # flatWalk limits one rotate to 0.8 rad: turn 40 deg at most
+            turn = max(-40.0, min(40.0, target - heading))
+            progress(f'looking for the valve: turning {turn:+.0f} deg')
+            state = pilot.walk(0.0, 0.0, math.radians(turn), timeout_sec=60.0)
+            if state is None or state.state != 'done':
+                raise MissionFailed(f'valve search: turn of {turn:+.0f} deg not done '
+                                    f'({state.state + ": " + state.reason if state else "no answer"})')
+            heading += turn
+            turns.append(turn)
+        t_look = observer.sim_time
+        # 3 consistent detections at 10 Hz are needed; 4 s of sim time leave room for a slow first frame.
+        if pilot.spin_until(lambda: (progress('waiting for the valve') or True) and (
+                confirmed() or observer.sim_time > t_look + 4.0), 120.0) and confirmed():
+            return turns
+    raise MissionFailed(f'perception did not confirm a valve from headings {list(SEARCH_HEADINGS_DEG)} deg')
+
+
 def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runner: Any, result: MissionResult,
                    reset_type: Any, wall_start: float) -> None:
     node = pilot.node
@@ -497,11 +531,9 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     pilot.spin_until(lambda: observer.valve_angle is not None, 10.0)
     angle0 = observer.valve_angle or 0.0
 
-    # 2. Perception must confirm the valve.
-    progress('waiting for the valve')
-    if not pilot.spin_until(lambda: (progress('waiting for the valve') or True) and node.valve is not None
-                            and node.valve.confirmed, 120.0):
-        raise MissionFailed('perception did not confirm a valve within 120 s')
+    # 2. Perception must confirm the valve. The robot does not face it (the camera sees +-29 deg): like a pilot,
+    #    look around by turning in place while it is not confirmed.
+    result.search_turns_deg = _search_valve(config, pilot, observer, progress)
 
     # 3. Walk to a stance from which the turn is feasible. The arms' wrist limits make large turns feasible
     #    only for some valve poses: like a pilot, ask for less per cycle while no stance allows it.
