@@ -513,12 +513,12 @@ def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.nda
         return cl[:, :, 0], -lin, np.zeros(n, bool)
     for _ in range(max_iter):
         nf = np.count_nonzero(fixed)
-        xf = np.where(fixed, cl, 0.0)
         if nf == 0:
             x = _solve(H, lin_)
         elif nf == n * m:
-            x = xf
+            x = np.where(fixed, cl, 0.0)
         else:  # equality-constrained QP: fixed rows/columns replaced by identity rows, x_fixed on the right
+            xf = np.where(fixed, cl, 0.0)
             x = _solve(np.where(fixed | fixed.transpose(0, 2, 1), eye, H), np.where(fixed, xf, lin_ - H @ xf))
         mu = H @ x - lin_
         z = x - mu * idH
@@ -693,7 +693,7 @@ class RealizedStiffnessQP:
             progressed = False
             alpha = 1.0
             for ls in range(4):
-                cand = c + alpha * delta
+                cand = c + delta if ls == 0 else c + alpha * delta
                 Kn = _inv((J * cand[:, None, :]) @ JT)
                 dKn = Kn - K
                 fn = _fro2(dKn) / nrm2
