@@ -29,7 +29,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
 from sensor_msgs.msg import JointState
@@ -51,6 +51,10 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
                      history=HistoryPolicy.KEEP_LAST)
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# 1 kHz sensor streams (joint_states, wrenches): only the newest sample is worth acting on. Best effort, depth 1:
+# a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
+# tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
+LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 
 FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'xi': (0.7, 'damping ratio of Eq. (8) [-]', (0.0, 2.0)),
@@ -119,10 +123,10 @@ class ImpedancePlannerNode(Node):
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, COMMANDS)
         self._pub_fault = self.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, STREAM)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
         for arm in ARMS:
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
-                                     lambda m, a=arm: self._on_wrench(a, m), qos_profile_sensor_data)
+                                     lambda m, a=arm: self._on_wrench(a, m), LATEST)
         self._pub_fault.publish(String(data=''))
 
     # ------------------------------------------------------------------------------------ parameters

@@ -26,7 +26,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -47,6 +47,10 @@ COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=
 # Valve estimates: best-effort subscription matches both reliable and best-effort publishers; only the latest counts.
 ESTIMATES = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# 1 kHz sensor streams (joint_states, wrenches): only the newest sample is worth acting on. Best effort, depth 1:
+# a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
+# tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
+LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 
 # name: (default, description, (min, max)); defaults mirror config/manipulation.yaml.
 FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
@@ -126,7 +130,7 @@ class ManipulationNode(Node):
         self.create_subscription(String, names.MANIPULATION_SWITCH, self._on_switch, COMMANDS)
         self.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, self._on_command, COMMANDS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
         self._wrench: dict[str, np.ndarray] = {}
         self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
@@ -259,7 +263,7 @@ class ManipulationNode(Node):
             self._wrench.clear()
             self._wrench_subs = [self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
                                                           lambda m, a=side: self._on_wrench(a, m),
-                                                          qos_profile_sensor_data) for side in ('left', 'right')]
+                                                          LATEST) for side in ('left', 'right')]
         elif not on and self._wrench_subs:
             for sub in self._wrench_subs:
                 self.destroy_subscription(sub)
