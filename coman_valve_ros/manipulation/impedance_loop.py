@@ -264,9 +264,10 @@ class ImpedanceLoop:
         reason = None
         if hand_wrench is not None:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
+            # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
+            Rh = self.kin.hands()[1]
             for k, arm in enumerate(ARMS):
-                _, R = self.kin.hand_pose(arm)
-                self.last_hand_force[k] = R.T @ hand_wrench[arm][:3]
+                self.last_hand_force[k] = Rh[k].T @ hand_wrench[arm][:3]
             self._force_hist.append(np.abs(self.last_hand_force[:, 1:3]))
             del self._force_hist[:-max(1, lim.median_window)]
             n = len(self._force_hist)

@@ -117,6 +117,7 @@ class ImpedancePlannerNode(Node):
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
         self._t_state = -math.inf
         self._names = list(ARM_JOINTS)
+        self._arm_names = {a: list(names.ARM_JOINTS[a]) for a in ARMS}
         self._zeros = array.array('d', bytes(8 * 14))
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, COMMANDS)
@@ -278,12 +279,13 @@ class ImpedancePlannerNode(Node):
         for k, arm in enumerate(ARMS):
             a = ArmImpedance()
             a.frame_id = cyc.frames[k]
-            a.desired_stiffness = cyc.K_desired[k].reshape(36).tolist()
-            a.realized_stiffness = cyc.K_realized[k].reshape(36).tolist()
-            a.desired_damping = cyc.D_desired[k].reshape(36).tolist()
-            a.joint_names = list(names.ARM_JOINTS[arm])
-            a.joint_stiffness = cmd.K[7 * k:7 * k + 7].tolist()
-            a.joint_damping = cmd.D[7 * k:7 * k + 7].tolist()
+            # float64[36] fields take a float64 numpy array as is (a list is checked element by element).
+            a.desired_stiffness = _f36(cyc.K_desired[k])
+            a.realized_stiffness = _f36(cyc.K_realized[k])
+            a.desired_damping = _f36(cyc.D_desired[k])
+            a.joint_names = self._arm_names[arm]
+            a.joint_stiffness = _darray(cmd.K[7 * k:7 * k + 7])
+            a.joint_damping = _darray(cmd.D[7 * k:7 * k + 7])
             a.tracking_error_x = abs(float(cyc.x_error[k]))
             a.stiffness_fit_error = float(cyc.fit_error[k])
             setattr(msg, arm, a)
@@ -299,6 +301,11 @@ def _darray(v: np.ndarray) -> array.array:
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
     return out
+
+
+def _f36(m: np.ndarray) -> np.ndarray:
+    """A 6x6 matrix as a float64[36] message field (row-major copy)."""
+    return np.array(m, dtype=np.float64).reshape(36)
 
 
 def _pose(pose: Any) -> tuple[np.ndarray, np.ndarray]:
