@@ -49,9 +49,14 @@ from coman_valve_ros.manipulation.motion import quaternion_to_matrix
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
-COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# 1 kHz sensor streams (joint_states, wrenches): only the newest sample is worth acting on. Best effort, depth 1:
+# Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
+# history is full of samples some reliable reader (the recorder, a test) has not acknowledged yet blocks
+# publish() in Fast DDS (up to its max_blocking_time: 160-240 ms measured with depth 1 under load, which
+# stalled the control tick); depth 20 rides out a 20 ms reader stall.
+STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# 1 kHz input streams (joint_states, wrenches, ArmTargets): only the newest sample is worth acting on (ArmTargets
+# carries the whole target every tick; its one-off flags are implied by the phase change or repeated by the
+# stream, see ImpedanceLoop.set_targets). Best effort, depth 1:
 # a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
 # tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
@@ -120,10 +125,10 @@ class ImpedancePlannerNode(Node):
         self._arm_names = {a: list(names.ARM_JOINTS[a]) for a in ARMS}
         self._zeros = array.array('d', bytes(8 * 14))
 
-        self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, COMMANDS)
-        self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, COMMANDS)
+        self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
+        self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
         self._pub_fault = self.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
-        self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, STREAM)
+        self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
         for arm in ARMS:
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],

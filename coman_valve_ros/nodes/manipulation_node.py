@@ -46,7 +46,11 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Valve estimates: best-effort subscription matches both reliable and best-effort publishers; only the latest counts.
 ESTIMATES = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-STREAM = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
+# history is full of samples some reliable reader (the recorder, a test) has not acknowledged yet blocks
+# publish() in Fast DDS (up to its max_blocking_time: 160-240 ms measured with depth 1 under load, which
+# stalled the control tick); depth 20 rides out a 20 ms reader stall.
+STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # 1 kHz sensor streams (joint_states, wrenches): only the newest sample is worth acting on. Best effort, depth 1:
 # a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
 # tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
@@ -125,7 +129,7 @@ class ManipulationNode(Node):
         self._ignored_valve_logged = False
 
         self._pub_state = self.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
-        self._pub_targets = self.create_publisher(ArmTargets, names.ARM_TARGETS, STREAM)
+        self._pub_targets = self.create_publisher(ArmTargets, names.ARM_TARGETS, STREAM_OUT)
         self._pub_hands = self.create_publisher(SoftHandCommand, names.HANDS_COMMAND, COMMANDS)
         self.create_subscription(String, names.MANIPULATION_SWITCH, self._on_switch, COMMANDS)
         self.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, self._on_command, COMMANDS)
