@@ -587,9 +587,9 @@ class RealizedStiffnessQP:
     ``max_active_set_iter`` for an arm (degenerate or cycling active sets: 1 step in 27000 of the speed
     benchmark), that arm's step comes from the reference solver, a persistent warm-started ProxQP dense
     problem (``fallbacks`` counts these steps; ``last_solver`` says which solver made the last step);
-    ``solver='proxqp'`` uses the reference solver for every step. On the first call, after :meth:`reset` and every ``paper_check_every`` calls
-    it starts from the better of the previous solution and the paper's Eq. (1) solution, so it cannot drift
-    into something worse than the paper's mapping.
+    ``solver='proxqp'`` uses the reference solver for every step. On the first call, after :meth:`reset` and
+    every ``paper_check_every`` calls it starts from the better of the previous solution and the paper's
+    Eq. (1) solution, so it cannot drift into something worse than the paper's mapping.
 
     Args:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
@@ -714,13 +714,13 @@ class RealizedStiffnessQP:
             # Build the Gauss-Newton step QP (bounds on the step: the compliance box around c) ...
             W, lin = gauss_newton_gradient(J, Kc, dK) if grad is None else grad
             grad = None
-            lo, hi = self._c_lo - c, self._c_hi - c
+            lo, hi = self._box if (c is self._c_prev and self._box is not None) else (self._c_lo - c, self._c_hi - c)
             if np.count_nonzero(_clip(lin, lo, hi)) == 0:
                 break  # ... delta = 0 solves it (KKT: each variable at a bound it pushes against): converged
             H = gauss_newton_hessian(W)
             # ... solve it, first with the current active set (the compliances at a bound stay there)
             if self.solver == 'proxqp':  # the reference solver for every step
-                delta, mu, ok = lin, lin, np.zeros(na, bool)
+                delta, ok = None, np.zeros(na, bool)
             else:
                 at = (c >= self._c_hi).view(np.int8) - (c <= self._c_lo).view(np.int8)
                 delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter, at)
@@ -729,7 +729,7 @@ class RealizedStiffnessQP:
                 if not (np.isfinite(H).all() and np.isfinite(lin).all()):
                     break  # singular: keep the best iterate so far (the planner reports it)
                 ref = self._proxqp_step(H, lin, c)
-                delta = np.where(ok[:, None], delta, ref)
+                delta = ref if delta is None else np.where(ok[:, None], delta, ref)
                 mu = (H @ delta[:, :, None])[:, :, 0] - lin
                 self.fallbacks += self.solver != 'proxqp'
                 self.last_solver = 'proxqp'
