@@ -316,3 +316,37 @@ def test_valve_intersecting_the_robot_is_reported(world):
     v = valve_from_request(hand, None, 0.6, (0.0, 0.0, 0.0), ValveParams(radius=0.15))   # hub in the palm
     world.reset(ResetOptions(valve=v))
     assert any('intersects the robot' in e for e in world.events), world.events
+
+
+def test_command_apply_per_joint_in_any_order_with_ignored_legs_and_clamps(world):
+    """JointImpedanceController.apply (vectorised over the named joints, cached per name order) takes over
+    exactly the named joints in the command's order, reports clamps and ignored (leg) joints in that order,
+    and leaves the other joints alone - also for a second command with the same names and new values."""
+    world.reset(ResetOptions(valve=None))
+    c = world.controller
+    b = c.bounds
+    leg = next(n for n in names.ROBOT_JOINTS if n not in c.index)       # accepted but not torque-driven
+    order = ['RElbj', leg, 'LWrj1', 'LShSag', 'RWrj2']
+    for trial in range(2):
+        q0, k0, d0 = c.q_d.copy(), c.k.copy(), c.d.copy()
+        i = [c.index[n] if n in c.index else None for n in order]
+        pos = np.array([b.q_max[i[0]] + 1.0, 0.0, 0.1 * trial, b.q_min[i[3]] - 1.0, -0.2])
+        stf = np.array([50.0 + trial, 10.0, 1e6, 60.0, b.k_min[i[4]]])
+        dmp = np.array([1.0, 1.0, 2.0, 1e4, 3.0 + trial])
+        vel, eff = np.arange(5.0), -np.arange(5.0)
+        rep = world.set_command(ImpedanceCommand(order, pos, vel, stf, dmp, eff, 0.0))
+        assert rep.ignored == [leg]
+        assert rep.position_clamped == ['RElbj', 'LShSag']
+        assert rep.stiffness_clamped == ['LWrj1']
+        assert rep.damping_clamped == ['LShSag']
+        for j, n in enumerate(order):
+            if i[j] is None:
+                continue
+            assert c.q_d[i[j]] == min(max(pos[j], b.q_min[i[j]]), b.q_max[i[j]])
+            assert c.k[i[j]] == min(max(stf[j], b.k_min[i[j]]), b.k_max[i[j]])
+            assert c.d[i[j]] == min(max(dmp[j], b.d_min[i[j]]), b.d_max[i[j]])
+            assert c.qd_d[i[j]] == vel[j] and c.tau_ff[i[j]] == eff[j] and c.commanded[i[j]]
+        rest = np.setdiff1d(np.arange(len(c.joints)), [x for x in i if x is not None])
+        np.testing.assert_array_equal(c.q_d[rest], q0[rest])
+        np.testing.assert_array_equal(c.k[rest], k0[rest])
+        np.testing.assert_array_equal(c.d[rest], d0[rest])

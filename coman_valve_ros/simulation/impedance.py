@@ -90,19 +90,21 @@ class JointImpedanceController:
         self.saturated = np.zeros(n, dtype=bool)
         self.last_stamp = -math.inf
         self.commanded = np.zeros(n, dtype=bool)   # named in an accepted command since construction
+        self._plans: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[str]]] = {}   # see _plan
 
     # -- build: validate a command against the contract --------------------------------------------
     def validate(self, cmd: ImpedanceCommand) -> None:
         """Raise :class:`CommandRejected` unless the whole command is acceptable."""
         names = list(cmd.names)
-        if not names:
-            raise CommandRejected('empty name list')
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise CommandRejected(f'duplicate joint names {dup}', joint=dup[0])
-        for n in names:
-            if n not in self.accepted:
-                raise CommandRejected(f'unknown joint name {n!r}', joint=n)
+        if tuple(names) not in self._plans:   # name checks depend on the names only: done once per order
+            if not names:
+                raise CommandRejected('empty name list')
+            if len(set(names)) != len(names):
+                dup = sorted({n for n in names if names.count(n) > 1})
+                raise CommandRejected(f'duplicate joint names {dup}', joint=dup[0])
+            for n in names:
+                if n not in self.accepted:
+                    raise CommandRejected(f'unknown joint name {n!r}', joint=n)
         for fname in ('position', 'velocity', 'stiffness', 'damping', 'effort'):
             arr = np.asarray(getattr(cmd, fname), dtype=float)
             if arr.size not in (0, len(names)) or arr.ndim > 1:
@@ -115,37 +117,49 @@ class JointImpedanceController:
                 bad = names[int(np.flatnonzero(arr < 0)[0])]
                 raise CommandRejected(f'negative {fname} for {bad}', joint=bad, field_name=fname)
 
+    def _plan(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """For a validated name order: (positions in the command of the torque-driven joints, their controller
+        indices, the ignored names); cached (a controller sends one order at 1 kHz)."""
+        key = tuple(names)
+        plan = self._plans.get(key)
+        if plan is None:
+            sel = [j for j, n in enumerate(names) if n in self.index]
+            plan = (np.array(sel, dtype=np.intp), np.array([self.index[names[j]] for j in sel], dtype=np.intp),
+                    [n for n in names if n not in self.index])
+            if len(self._plans) < 64:
+                self._plans[key] = plan
+        return plan
+
     # -- apply a validated command ----------------------------------------------------------------
     def apply(self, cmd: ImpedanceCommand) -> ClampReport:
         """Validate and take over ``cmd`` (joints not named keep their set-points)."""
         self.validate(cmd)
         rep = ClampReport()
         b = self.bounds
+        names = list(cmd.names)
+        sel, idx, ignored = self._plan(names)
         pos, vel, stf, dmp, eff = (np.asarray(getattr(cmd, f), dtype=float)
                                    for f in ('position', 'velocity', 'stiffness', 'damping', 'effort'))
-        for j, name in enumerate(cmd.names):
-            i = self.index.get(name)
-            if i is None:
-                rep.ignored.append(name)
-                continue
-            self.commanded[i] = True
-            if pos.size:
-                q = float(np.clip(pos[j], b.q_min[i], b.q_max[i]))
-                if q != pos[j]:
-                    rep.position_clamped.append(name)
-                self.q_d[i] = q
-            self.qd_d[i] = vel[j] if vel.size else 0.0
-            self.tau_ff[i] = eff[j] if eff.size else 0.0
-            if stf.size:
-                k = float(np.clip(stf[j], b.k_min[i], b.k_max[i]))
-                if k != stf[j]:
-                    rep.stiffness_clamped.append(name)
-                self.k[i] = k
-            if dmp.size:
-                d = float(np.clip(dmp[j], b.d_min[i], b.d_max[i]))
-                if d != dmp[j]:
-                    rep.damping_clamped.append(name)
-                self.d[i] = d
+        # One vectorised pass over the named joints (the 1 kHz path; names are unique after validate()).
+        rep.ignored.extend(ignored)
+        self.commanded[idx] = True
+        if pos.size:
+            p = pos[sel]
+            q = np.clip(p, b.q_min[idx], b.q_max[idx])
+            rep.position_clamped.extend(names[j] for j in sel[q != p])
+            self.q_d[idx] = q
+        self.qd_d[idx] = vel[sel] if vel.size else 0.0
+        self.tau_ff[idx] = eff[sel] if eff.size else 0.0
+        if stf.size:
+            k_in = stf[sel]
+            k = np.clip(k_in, b.k_min[idx], b.k_max[idx])
+            rep.stiffness_clamped.extend(names[j] for j in sel[k != k_in])
+            self.k[idx] = k
+        if dmp.size:
+            d_in = dmp[sel]
+            d = np.clip(d_in, b.d_min[idx], b.d_max[idx])
+            rep.damping_clamped.extend(names[j] for j in sel[d != d_in])
+            self.d[idx] = d
         self.last_stamp = cmd.stamp
         return rep
 
