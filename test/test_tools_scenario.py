@@ -39,3 +39,29 @@ def test_every_robot_node_module_has_exactly_one_node_class():
     from coman_valve_ros.tools.scenario import RECORDER_NODE, ROBOT_NODES
     for module in (*ROBOT_NODES.values(), RECORDER_NODE[1]):
         assert node_class(module).__module__ == module
+
+
+def test_mission_domain_isolates_missions_unless_told(monkeypatch):
+    """Two missions on one machine must not share a DDS domain by accident (one's walking_node would take the
+    other's /clock and step status); an explicit choice or $ROS_DOMAIN_ID is respected."""
+    import subprocess
+    import sys
+
+    from coman_valve_ros.tools import scenario
+
+    monkeypatch.setattr(scenario, '_CLAIMED_DOMAIN', None)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    assert scenario.mission_domain(-1) == 42
+    assert scenario.mission_domain(7) == 7 and scenario.os.environ['ROS_DOMAIN_ID'] == '7'
+    # Without $ROS_DOMAIN_ID: each process claims a free domain (held while it runs), so two at once differ.
+    code = ('import os, sys; os.environ.pop("ROS_DOMAIN_ID", None); '
+            'from coman_valve_ros.tools import scenario; print(scenario.mission_domain(-1), flush=True); '
+            'sys.stdin.read()')
+    procs = [subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
+    try:
+        ids = [int(p.stdout.readline()) for p in procs]
+    finally:
+        for p in procs:
+            p.communicate('', timeout=30)
+    assert ids[0] != ids[1] and all(1 <= i <= 100 for i in ids)

@@ -73,6 +73,8 @@ class ScenarioConfig:
     bags_dir: str = 'bags'
     clock_mode: str = 'lockstep'     # lockstep: as fast as the nodes keep up; paced: real time
     real_time_factor: float = 1.0
+    domain_id: int = -1              # ROS_DOMAIN_ID of the mission's nodes; -1: $ROS_DOMAIN_ID if set, else a
+                                     # free one (two missions on one machine must not hear each other's /clock)
     mission_timeout: float = 900.0   # [s] of wall time
     step_timeout: float = 240.0      # [s] of wall time per primitive
     progress: bool = True
@@ -143,6 +145,7 @@ class MissionResult:
     approach: dict[str, Any] = field(default_factory=dict)
     dead_nodes: list[str] = field(default_factory=list)
     search_turns_deg: list[float] = field(default_factory=list)  # turns in place made to find the valve [deg]
+    domain_id: int = -1                      # ROS_DOMAIN_ID the mission ran on
     bag: str = ''
     plots: list[str] = field(default_factory=list)
     config: dict[str, Any] = field(default_factory=dict)
@@ -366,6 +369,35 @@ class MissionFailed(RuntimeError):
     """The mission stopped; the message says where and why."""
 
 
+def mission_domain(requested: int) -> int:
+    """The DDS domain for a mission's nodes (inherited by the node processes through the environment):
+    ``requested`` >= 0, else ``$ROS_DOMAIN_ID`` when set, else a free domain claimed for this process (with
+    localhost-only discovery; see :func:`coman_valve_ros.testing.ros_harness.isolate_dds`). Without this two
+    missions on one machine (a benchmark next to a demo) drive each other's nodes: the walking node of one
+    hears the other's /clock and step status."""
+    from coman_valve_ros.testing.ros_harness import DOMAIN_ID_ENV, isolate_dds  # noqa: PLC0415
+
+    global _CLAIMED_DOMAIN
+    if requested >= 0:
+        os.environ[DOMAIN_ID_ENV] = str(int(requested))
+        return int(requested)
+    if _CLAIMED_DOMAIN is not None:
+        return _CLAIMED_DOMAIN
+    env = os.environ.get(DOMAIN_ID_ENV, '').strip()
+    if env:
+        try:
+            return int(env)
+        except ValueError as exc:
+            raise MissionFailed(f'{DOMAIN_ID_ENV}={env!r} is not an integer') from exc
+    _CLAIMED_DOMAIN = isolate_dds()
+    print(f'mission nodes on {DOMAIN_ID_ENV}={_CLAIMED_DOMAIN} (a free domain; set {DOMAIN_ID_ENV} or '
+          f'--domain-id to choose it, e.g. to watch with ros2 topic echo)', file=sys.stderr, flush=True)
+    return _CLAIMED_DOMAIN
+
+
+_CLAIMED_DOMAIN: int | None = None
+
+
 def run_mission(config: ScenarioConfig) -> MissionResult:
     """Run one mission; never raises for mission failures (they are in the result)."""
     import rclpy  # noqa: PLC0415
@@ -378,8 +410,9 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     run_dir = Path(config.bags_dir).resolve() / run_name
     result = MissionResult(target_angle_deg=config.target_angle, config=asdict(config))
     wall_start = time.monotonic()
+    result.domain_id = mission_domain(config.domain_id)
     context = rclpy.context.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=result.domain_id)
     runner = (NodeProcesses(run_dir.parent / f'{run_name}_logs') if config.processes
               else ComposedNodes(context))
     pilot_node = PilotNode('scenario_pilot', context=context,
@@ -642,7 +675,7 @@ def montecarlo_configs(trials: int, seed: int, target_angle: float) -> list[Scen
             valve_distance=float(rng.uniform(1.0, 2.0)), valve_bearing=float(rng.uniform(-30.0, 30.0)),
             valve_height=float(rng.uniform(0.6, 1.0)), valve_radius=float(rng.uniform(0.1, 0.2)),
             friction=float(rng.uniform(0.5, 3.0)), target_angle=target_angle,
-            rotate_step=min(90.0, target_angle), seed=int(seed * 1000 + k), progress=False, plots=False,
+            rotate_step=min(ScenarioConfig.rotate_step, target_angle), seed=int(seed * 1000 + k), progress=False, plots=False,
             run_name=f'montecarlo_{seed}_{k:03d}'))
     return configs
 
