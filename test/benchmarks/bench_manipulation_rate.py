@@ -17,6 +17,8 @@
    joint_states (ticks), ArmTargets, commands; the fraction of ticks answered within the tick; command age
    [ticks] and latency [us] median / p99; CPU % of each process (100 = one core) and CPU us per tick; the
    1-minute load average (other processes on the machine make every real-time number pessimistic).
+   ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
+   raises this session's scheduler priority over other users' work (see :func:`separate_processes`).
 
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--calls 2000] [--ticks 2000]
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 [--robot sim]
@@ -189,7 +191,7 @@ def through_ros(ticks: int) -> dict:
     return res
 
 
-SIM_PARAMS = ('clock_mode:=paced', 'real_time_factor:=1.0', 'joint_states_rate:=1000.0')
+SIM_PARAMS = ('clock_mode:=paced', 'real_time_factor:=1.0')
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -199,7 +201,8 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False) -> dict:
+def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False, priority: int = 0,
+                       rate: float = 1000.0) -> dict:
     """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
 
     ``robot='sim'``: the real sim_node process, paced at real_time_factor 1.0 with joint_states_rate 1000
@@ -210,7 +213,10 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
     (not deserialized) subscriptions on an EventsExecutor: /clock (ticks), ArmTargets, JointImpedanceCommand
     (stamp parsed from the CDR header). A tick counts as answered within the tick when a command stamped with
     it arrives here before the next tick's /clock does. Wall latency = arrival of that command - arrival of
-    its tick's /clock, both here.
+    its tick's /clock, both here. ``priority`` != 0: the nice value of this session's scheduler autogroup
+    (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
+    users' sessions); negative = the measured processes get precedence over other work on the machine, as a
+    control stack would be run. Needs root; the value is reported.
     """
     import struct
     import subprocess
@@ -233,16 +239,20 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
 
     isolate_dds()
     bindir = os.path.dirname(sys.executable)
+    if priority:
+        with open('/proc/self/autogroup', 'w') as f:   # the whole session: this process and the nodes
+            f.write(str(priority))
     quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     procs: dict[str, subprocess.Popen] = {}
     if robot == 'sim':
         procs['sim_node'] = subprocess.Popen(
             [os.path.join(bindir, 'sim_node'), '--ros-args', '--log-level', 'warn',
-             *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}'],
+             *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}',
+             '-p', f'joint_states_rate:={rate}'],
             **quiet)
     procs['manipulation_node'] = subprocess.Popen(
         [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
-         '-p', 'control_rate:=1000.0', '-p', 'reach_speed:=0.03'], **quiet)
+         '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet)
     procs['impedance_planner_node'] = subprocess.Popen(
         [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'], **quiet)
     ctx = rclpy.context.Context()
@@ -258,6 +268,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
     pub_valve = mon.create_publisher(ValveData, names.VALVE_DATA, 10)
     st = {'on': False, 'ticks': 0, 'targets': 0, 'cmds': 0, 'full': 0, 'in_tick': 0, 'last_clock': -1,
           'ages': [], 'lat_us': [], 'clock_wall': {}, 'state': ''}
+    tick_ns = int(round(1e9 / rate))     # robot tick [ns] (sim time = wall time)
     stamp = struct.Struct('<iI')      # CDR: 4-byte encapsulation header, then header.stamp (sec, nanosec)
 
     def ns_of(raw: bytes) -> int:
@@ -284,7 +295,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
         st['cmds'] += 1
         st['full'] += len(raw) > 600      # 14 x 5 float64 arrays: an empty keep-alive is ~330 bytes
         age = st['last_clock'] - t
-        st['ages'].append(age / 1e6)
+        st['ages'].append(age / tick_ns)
         st['in_tick'] += age == 0
         w = st['clock_wall'].get(t)
         if w is not None:
@@ -317,8 +328,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
         nxt = time.perf_counter()
         while (now := time.perf_counter()) < end:
             if fake and now >= nxt:
-                nxt += 1e-3
-                t_ns += 10 ** 6
+                nxt += tick_ns * 1e-9
+                t_ns += tick_ns
                 c = Clock()
                 c.clock.sec, c.clock.nanosec = divmod(t_ns, 10 ** 9)
                 fake['clock'].publish(c)
@@ -361,7 +372,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
         ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
         lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
         alive = {n: p.poll() is None for n, p in procs.items()}
-        return {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''),
+        return {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
                 'wall_s': round(wall, 2),
                 'joint_states_per_wall_s': round(st['ticks'] / wall, 1),
                 'arm_targets_per_wall_s': round(st['targets'] / wall, 1),
@@ -374,7 +385,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False)
                 'command_latency_us_median': round(float(np.median(lat)), 1),
                 'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1),
                 'cpu_percent': cpu, 'cpu_us_per_tick': cpu_tick, 'manipulation_state': [state0, st['state']], 'processes_alive': alive,
-                'load_average_1min': round(os.getloadavg()[0], 2)}
+                'load_average_1min': round(os.getloadavg()[0], 2),
+                'autogroup': open('/proc/self/autogroup').read().strip()}
     finally:
         for p in procs.values():
             p.terminate()
@@ -394,11 +406,15 @@ def main() -> None:
     ap.add_argument('--calls', type=int, default=2000, help='calls per pure timing')
     ap.add_argument('--ticks', type=int, default=2000, help='1 ms sim ticks through ROS')
     ap.add_argument('--processes', type=float, default=0.0,
-                    help='also run the nodes as separate processes in real time at 1 kHz for this many wall seconds')
+                    help='also run the nodes as separate processes in real time (--rate) for this many wall seconds')
     ap.add_argument('--robot', choices=('sim', 'fake', 'both'), default='both',
                     help='with --processes: the real sim_node (paced), a fake robot in this process, or both')
     ap.add_argument('--camera', action='store_true', help='with --robot sim: keep the sim camera on (10 Hz)')
+    ap.add_argument('--rate', type=float, default=1000.0,
+                    help='with --processes: joint_states rate of the robot and control_rate of manipulation [Hz]')
     ap.add_argument('--only-processes', action='store_true', help='skip the pure and in-process parts')
+    ap.add_argument('--priority', type=int, default=0,
+                    help='with --processes: nice value of this session\'s scheduler autogroup (e.g. -10, needs root)')
     args = ap.parse_args()
     sys.stdout.flush()
     fd = os.dup(1)
@@ -410,7 +426,8 @@ def main() -> None:
         out['sustains_1khz'] = out['ros_1khz']['sim_ms_per_wall_s'] >= 1000.0
     if args.processes > 0:
         for robot in (('sim', 'fake') if args.robot == 'both' else (args.robot,)):
-            out[f'separate_processes_1khz_{robot}'] = separate_processes(args.processes, robot, args.camera)
+            out[f'separate_processes_{args.rate:g}hz_{robot}'] = separate_processes(args.processes, robot, args.camera,
+                                                                         args.priority, args.rate)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
