@@ -330,14 +330,6 @@ def test_active_set_qp_matches_proxqp_and_satisfies_kkt(kin):
         def obj(v):
             return 0.5 * v @ H[n] @ v - lin[n] @ v
         assert obj(x[n]) <= obj(x_ref) + 1e-7 * abs(obj(x_ref))
-    # a guessed active set: the right one is accepted as is, a wrong one only costs iterations
-    at = np.where(x <= lo, -1, np.where(x >= hi, 1, 0)).astype(np.int8)
-    for guess in (at, np.random.default_rng(0).integers(-1, 2, size=at.shape).astype(np.int8)):
-        x_g, _, conv_g = box_qp_active_set(H, lin, lo, hi, active=guess)
-        conv_g = np.ones(len(H), bool) if conv_g is None else conv_g
-        both = conv & conv_g
-        assert both.mean() >= 0.95
-        np.testing.assert_allclose(x_g[both], x[both], rtol=1e-9, atol=1e-12 * width)
     # an instance with a known answer: unconstrained minimiser inside the box, and one pushed onto the bounds
     Hs = np.array([[[2.0, 0.5], [0.5, 1.0]]] * 2)
     x, _, conv = box_qp_active_set(Hs, np.array([[1.0, 1.0], [10.0, -10.0]]), np.full((2, 2), -1.0),

@@ -476,33 +476,8 @@ def gauss_newton_step_qp(J: np.ndarray, K_c: np.ndarray, dK: np.ndarray) -> tupl
     return gauss_newton_hessian(W), lin
 
 
-def _box_qp_with_set(H: np.ndarray, lin_: np.ndarray, lo_: np.ndarray, hi_: np.ndarray,
-                     at: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Solve the box QP of :func:`box_qp_active_set` with a guessed active set and check it: ``at [n, m, 1]``
-    is -1 / +1 for a variable at its lower / upper bound, 0 for free (column arrays ``[n, m, 1]``). Returns
-    ``(x, mu)`` if x satisfies the KKT conditions exactly (free variables inside the box, the gradient mu
-    pushing each fixed one against its bound), else None."""
-    n, m = lin_.shape[:2]
-    fixed = at != 0
-    nf = np.count_nonzero(fixed)
-    if nf == 0:
-        x = _solve(H, lin_)
-    else:
-        xf = np.where(at < 0, lo_, np.where(fixed, hi_, 0.0))
-        if nf == n * m:
-            x = xf
-        else:  # fixed rows/columns replaced by identity rows, x_fixed on the right
-            x = _solve(np.where(fixed | fixed.transpose(0, 2, 1), _EYE[m] if m in _EYE else np.eye(m), H),
-                       np.where(fixed, xf, lin_ - H @ xf))
-    mu = H @ x - lin_
-    # KKT: x inside the box (fixed ones are at a bound by construction) and mu * (-1 lower, +1 upper) <= 0
-    ok = (_clip(x, lo_, hi_) == x) & (mu * at <= 0.0)
-    return (x, mu) if np.count_nonzero(ok) == n * m else None
-
-
 def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      max_iter: int = 10, active: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+                      max_iter: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Solve ``min 0.5 x^T H x - lin^T x  s.t.  lo <= x <= hi`` for a stack of small dense QPs at once, by a
     primal-dual active-set method (Hintermueller, Ito & Kunisch 2002, the semismooth Newton method for box
     constraints) in numpy.
@@ -517,29 +492,23 @@ def box_qp_active_set(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.nda
     Args:
         H: ``[n, m, m]`` symmetric positive definite; lin: ``[n, m]``; lo, hi: ``[n, m]`` with lo <= hi.
         max_iter: solves before giving up (the set changes at least once per iteration).
-        active: optional guess of the active set, ``[n, m]`` with -1 / +1 at the lower / upper bound, 0 free
-            (the real-time fit passes the previous solution's): tried first, kept if it passes the KKT check.
     Returns:
         ``(x [n, m], mu [n, m] = H x - lin (the gradient at x), converged)``: ``converged`` is None when all
         QPs converged, else ``[n]`` bool; a QP that has not converged (or has non-finite data) is marked False
         and its x is the last iterate, not to be used.
     """
-    # A singular subsystem (aligned joint axes at a singular configuration) gives NaN, which fails the KKT
-    # check like any wrong guess: no LAPACK warning for it.
+    # A singular subsystem (aligned joint axes at a singular configuration) gives NaN, which never passes the
+    # convergence test (the caller then falls back): no LAPACK warning for it.
     with np.errstate(invalid='ignore', divide='ignore'):
-        return _box_qp_pdas(H, lin, lo, hi, max_iter, active)
+        return _box_qp_pdas(H, lin, lo, hi, max_iter)
 
 
-def _box_qp_pdas(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int,
-                 active: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _box_qp_pdas(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 max_iter: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     n, m = lin.shape
     eye = _EYE[m] if m in _EYE else np.eye(m)
     lin_ = lin[:, :, None]                                  # columns: matmul/solve without reshapes
     lo_, hi_ = lo[:, :, None], hi[:, :, None]
-    if active is not None:
-        sol = _box_qp_with_set(H, lin_, lo_, hi_, active[:, :, None])
-        if sol is not None:
-            return sol[0][:, :, 0], sol[1][:, :, 0], None
     idH = 1.0 / H.reshape(n, m * m)[:, ::m + 1, None]        # 1 / diag(H)
     z = lin_ * idH                                          # from x = 0, where the gradient is -lin
     cl = _clip(z, lo_, hi_)
@@ -581,9 +550,8 @@ class RealizedStiffnessQP:
     bounded QP in the step of the joint compliances (:func:`gauss_newton_step_qp`); stop if the current
     compliances already satisfy its KKT conditions (the common case: all joints at a stiffness bound); else
     solve it exactly with the batched active-set method :func:`box_qp_active_set` (both arms in a few numpy
-    calls; first with the current active set, i.e. the compliances at a bound stay there, which the KKT check
-    accepts in most tracking cycles), then backtrack on the true objective (alpha = 1, 1/2, 1/4, 1/8; an arm
-    keeps its compliances if none lowers it). If the active-set method does not converge within
+    calls), then backtrack on the true objective (alpha = 1, 1/2, 1/4, 1/8; an arm keeps its compliances if
+    none lowers it). If the active-set method does not converge within
     ``max_active_set_iter`` for an arm (degenerate or cycling active sets: 1 step in 27000 of the speed
     benchmark), that arm's step comes from the reference solver, a persistent warm-started ProxQP dense
     problem (``fallbacks`` counts these steps; ``last_solver`` says which solver made the last step);
@@ -718,12 +686,11 @@ class RealizedStiffnessQP:
             if np.count_nonzero(_clip(lin, lo, hi)) == 0:
                 break  # ... delta = 0 solves it (KKT: each variable at a bound it pushes against): converged
             H = gauss_newton_hessian(W)
-            # ... solve it, first with the current active set (the compliances at a bound stay there)
+            # ... solve it
             if self.solver == 'proxqp':  # the reference solver for every step
                 delta, ok = None, np.zeros(na, bool)
             else:
-                at = (c >= self._c_hi).view(np.int8) - (c <= self._c_lo).view(np.int8)
-                delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter, at)
+                delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter)
                 self.last_solver = 'active_set'
             if ok is not None:
                 if not (np.isfinite(H).all() and np.isfinite(lin).all()):
