@@ -45,6 +45,12 @@ def spin_events(node: Any) -> None:
         # Not executor.spin(): in rclpy 7.1.6 it ignores SIGINT/SIGTERM (the context's shutdown does not end
         # it). spin_once returns to Python regularly, so a signal's context shutdown ends the loop.
         while node.context.ok():
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 - re-raised unless the context was just shut down
+                # A SIGINT/SIGTERM shuts the context down while a callback runs: its publish() then raises
+                # "publisher's context is invalid". That is the requested shutdown, not a failure (exit 0).
+                if node.context.ok():
+                    raise
     finally:
         executor.shutdown()

@@ -278,7 +278,8 @@ class NodeProcesses:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / f'{name}.log', 'w')  # noqa: SIM115 - closed in shutdown
         self.logs[name] = log
-        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
+                                            preexec_fn=_terminate_with_parent)
 
     def spin_in_background(self) -> None:
         pass
@@ -312,6 +313,18 @@ class NodeProcesses:
             log = self.logs.pop(name, None)
             if log:
                 log.close()
+
+
+def _terminate_with_parent() -> None:
+    """In the child, before exec: SIGTERM it when the runner dies, however it dies (Linux PR_SET_PDEATHSIG).
+    A runner killed by SIGKILL or an unhandled SIGTERM otherwise leaves its nodes running, still driving a
+    simulator and using the CPU."""
+    try:
+        import ctypes  # noqa: PLC0415
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass    # not Linux: the runner's own shutdown still stops its nodes
 
 
 def _ros_arg_value(value: Any) -> str:
