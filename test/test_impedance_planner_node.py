@@ -172,3 +172,26 @@ def test_invalid_parameter_is_refused(ros) -> None:
     b.tick()
     b.tick()
     assert b.states[-1].mapping == 'realized'
+
+
+def test_wrench_read_from_cdr_bytes_matches_the_deserialized_message() -> None:
+    """The planner reads the wrist wrenches straight from the serialized bytes: every frame_id length (the
+    alignment of the doubles after it changes) gives the message's six numbers; a truncated buffer is refused
+    by the deserializer instead of being read past its end."""
+    import pytest
+    from rclpy.serialization import serialize_message
+
+    from coman_valve_ros.nodes.impedance_planner_node import wrench_from_cdr
+
+    rng = np.random.default_rng(5)
+    for n in range(12):
+        m = WrenchStamped()
+        m.header.frame_id = 'f' * n
+        m.header.stamp.sec, m.header.stamp.nanosec = int(rng.integers(0, 2 ** 31)), int(rng.integers(0, 10 ** 9))
+        v = rng.normal(scale=50.0, size=6)
+        (m.wrench.force.x, m.wrench.force.y, m.wrench.force.z,
+         m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z) = v.tolist()
+        raw = serialize_message(m)
+        np.testing.assert_array_equal(wrench_from_cdr(raw), v)
+    with pytest.raises(Exception):
+        wrench_from_cdr(raw[:20])

@@ -29,6 +29,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
@@ -131,8 +132,9 @@ class ImpedancePlannerNode(Node):
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
         for arm in ARMS:
+            # raw: the six numbers are read straight from the CDR bytes (see wrench_from_cdr)
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
-                                     lambda m, a=arm: self._on_wrench(a, m), LATEST)
+                                     lambda m, a=arm: self._on_wrench(a, m), LATEST, raw=True)
         self._pub_fault.publish(String(data=''))
 
     # ------------------------------------------------------------------------------------ parameters
@@ -208,9 +210,8 @@ class ImpedancePlannerNode(Node):
             self.get_logger().info(note)
             self._pub_fault.publish(String(data=''))
 
-    def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
-        f, m = msg.wrench.force, msg.wrench.torque
-        w = np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
+    def _on_wrench(self, arm: str, raw: bytes) -> None:
+        w = wrench_from_cdr(raw)
         if np.all(np.isfinite(w)):
             self._wrench[arm] = w
 
@@ -306,6 +307,24 @@ def _darray(v: np.ndarray) -> array.array:
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
     return out
+
+
+def wrench_from_cdr(raw: bytes) -> np.ndarray:
+    """``[fx fy fz tx ty tz]`` [N, Nm] of a serialized geometry_msgs/WrenchStamped.
+
+    Why: two of these arrive per joint_states at 1 kHz, and building the Python message (header, time, wrench,
+    two vectors) cost more than the rest of the callback. The layout is fixed (XCDR1): 4-byte encapsulation,
+    stamp (8 bytes), frame_id (uint32 length incl. NUL + chars), then the 6 float64 aligned to 8 from the start
+    of the payload. Anything else (big-endian, truncated) goes through rclpy's deserializer.
+    """
+    if len(raw) >= 16 and raw[0] == 0 and raw[1] == 1:          # CDR little-endian
+        n = int.from_bytes(raw[12:16], 'little')
+        off = 4 + ((12 + n + 7) & ~7)
+        if len(raw) >= off + 48:
+            return np.frombuffer(raw, dtype='<f8', count=6, offset=off).copy()
+    msg = deserialize_message(raw, WrenchStamped)
+    f, m = msg.wrench.force, msg.wrench.torque
+    return np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
 
 
 def _f36(m: np.ndarray) -> np.ndarray:
