@@ -22,6 +22,7 @@ manipulation_node:
     disengage_retreat: 0.12             # Disengage: retreat from the rim along -approach [m]
     clik_gain: 20.0                     # CLIK task-error gain [1/s]
     arc_centering: 0.5                  # grasp points moved back by this fraction of the planned rotation (0.5 = arc centred on 3/9 o'clock, 0 = start there) [-]
+    adapt_grasp_to_height: true         # grasp valves above/below the torso height lower/higher on the rim, hands turned about the rim tangent (what walking_node plans stances for); false = always 9/3 o'clock
     approach_closure: 0.15              # SoftHand pre-shape during Reach and the Grasp approach [0..1]
     reach_standoff: 0.08                # Reach passes this far behind the pre-grasp pose first [m]
     grasp_squeeze: -0.008               # approach end beyond the rim centre line along hand z [m] (< 0: stop short, the closing fingers pull the hand on)

@@ -86,6 +86,7 @@ class FakeRobot:
 def test_config_file_matches_declared_defaults() -> None:
     cfg = yaml.safe_load((ROOT / 'config' / 'manipulation.yaml').read_text())['manipulation_node']['ros__parameters']
     assert cfg.pop('use_sim_time') is True
+    assert cfg.pop('adapt_grasp_to_height') is True
     assert cfg == {n: d for n, (d, _desc, _r) in FLOAT_PARAMS.items()}
 
 

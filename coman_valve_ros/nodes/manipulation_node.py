@@ -27,7 +27,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -104,6 +104,10 @@ class ManipulationNode(Node):
         super().__init__('manipulation_node', **kwargs)
         prefer_sim_time(self)
         declare_float_parameters(self, FLOAT_PARAMS, read_only={'control_rate'})  # the timer is built once
+        self.declare_parameter('adapt_grasp_to_height', True, ParameterDescriptor(
+            description='grasp valves above/below the torso height lower/higher on the rim, hands turned about '
+                        'the rim tangent (motion.height_grasp_variant, what walking_node plans stances for); '
+                        'false = always at 9/3 o\'clock'))
         self.add_on_set_parameters_callback(self._validate_params)
         p = self._params()
 
@@ -146,7 +150,9 @@ class ManipulationNode(Node):
 
     # ------------------------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, float]:
-        return {n: float(self.get_parameter(n).value) for n in FLOAT_PARAMS}
+        p = {n: float(self.get_parameter(n).value) for n in FLOAT_PARAMS}
+        p['adapt_grasp_to_height'] = float(bool(self.get_parameter('adapt_grasp_to_height').value))
+        return p
 
     @staticmethod
     def _motion_config(p: dict[str, float]) -> MotionConfig:
@@ -160,7 +166,8 @@ class ManipulationNode(Node):
             reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'], grasp_pitch=p['grasp_pitch'],
             null_gain=p['null_gain'], approach_contact_force=p['approach_contact_force'],
             regrasp_shift=p['regrasp_shift'], max_regrasps=int(p['max_regrasps']),
-            spoke_clearance=p['spoke_clearance'], max_grasp_shift=p['max_grasp_shift'])
+            spoke_clearance=p['spoke_clearance'], max_grasp_shift=p['max_grasp_shift'],
+            adapt_grasp_to_height=bool(p['adapt_grasp_to_height']))
 
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
