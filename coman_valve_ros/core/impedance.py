@@ -551,10 +551,10 @@ class RealizedStiffnessQP:
     compliances already satisfy its KKT conditions (the common case: all joints at a stiffness bound); else
     solve it exactly with the batched active-set method :func:`box_qp_active_set` (both arms in a few numpy
     calls), then backtrack on the true objective (alpha = 1, 1/2, 1/4, 1/8; an arm keeps its compliances if
-    none lowers it). If the active-set method does not converge within
-    ``max_active_set_iter`` for an arm (degenerate or cycling active sets: 1 step in 27000 of the speed
-    benchmark), that arm's step comes from the reference solver, a persistent warm-started ProxQP dense
-    problem (``fallbacks`` counts these steps; ``last_solver`` says which solver made the last step);
+    none lowers it). If the active-set method does not converge within ``max_active_set_iter`` for an arm
+    (degenerate or cycling active sets: one step in the 20000 realized-fit cycles of the speed benchmark),
+    that arm's step comes from the reference solver, a persistent warm-started ProxQP dense problem
+    (``fallbacks`` counts these steps; ``last_solver`` says which solver made the last step);
     ``solver='proxqp'`` uses the reference solver for every step. On the first call, after :meth:`reset` and
     every ``paper_check_every`` calls it starts from the better of the previous solution and the paper's
     Eq. (1) solution, so it cannot drift into something worse than the paper's mapping.
