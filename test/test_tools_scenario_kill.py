@@ -47,9 +47,16 @@ def test_runner_reports_a_node_killed_mid_mission(ros, tmp_path: Path) -> None: 
         _, err = runner.communicate(timeout=60)
         exit_after = time.monotonic() - t_kill
     finally:
-        if runner.poll() is None:
-            runner.kill()
-            runner.communicate()
+        if runner.poll() is None:    # failed: let the runner stop its nodes, then make sure none is left
+            runner.send_signal(signal.SIGINT)
+            try:
+                runner.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                runner.kill()
+                runner.communicate()
+            for p in procs:
+                if alive(p):
+                    os.kill(p, signal.SIGKILL)
     assert runner.returncode == 1, err[-3000:]
     assert 'MISSION FAILED: node(s) died: walking_node' in err, err[-3000:]
     summary = json.loads((tmp_path / 'kill' / 'summary.json').read_text())

@@ -73,14 +73,15 @@ class Monitor:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.arm_names = [*names.LEFT_ARM_JOINTS, *names.RIGHT_ARM_JOINTS]
         self._arm_ix: list[int] | None = None
-        self.joints: list[tuple[float, np.ndarray, np.ndarray]] = []   # sim t, arm q [rad], arm qd [rad/s]
+        self.joints: list[tuple[float, np.ndarray, np.ndarray, float]] = []  # sim t, arm q [rad], qd [rad/s], wall
         self.base: list[tuple[float, float, float]] = []               # sim t, x, y [m] (ground truth)
         self.valve: list[tuple[float, float]] = []                     # sim t, angle [rad] (ground truth)
-        self.watchdog: list[tuple[float, str]] = []                    # sim t (last seen), status
+        self.watchdog: list[tuple[float, str, float]] = []             # sim t (last seen), status, wall
         self.manipulation: list[tuple[float, str, float]] = []         # sim t, state, rotate_progress
         self.walking: list[tuple[float, str]] = []
         self.step_status: list[tuple[float, int, int]] = []            # sim t, step id, status
         self.sim_time = 0.0
+        self.last_joints_wall = 0.0
         self.recording = False     # keep joint samples only from shortly before the kill on (memory)
         n = self.node
         n.create_subscription(JointState, names.JOINT_STATES, self._on_joints, qos_profile_sensor_data)
@@ -108,6 +109,7 @@ class Monitor:
     def _on_joints(self, msg: Any) -> None:
         t = self._t(msg)
         self.sim_time = max(self.sim_time, t)
+        self.last_joints_wall = time.monotonic()
         if not self.recording:
             return
         if self._arm_ix is None:
@@ -115,7 +117,7 @@ class Monitor:
         q = np.asarray(msg.position)[self._arm_ix]
         qd = np.asarray(msg.velocity)[self._arm_ix]
         with self.lock:
-            self.joints.append((t, q, qd))
+            self.joints.append((t, q, qd, time.monotonic()))
 
     def _on_base(self, msg: Any) -> None:
         with self.lock:
@@ -127,7 +129,7 @@ class Monitor:
 
     def _on_watchdog(self, msg: Any) -> None:
         with self.lock:
-            self.watchdog.append((self.sim_time, msg.data))
+            self.watchdog.append((self.sim_time, msg.data, time.monotonic()))
 
     def _on_manipulation(self, msg: Any) -> None:
         with self.lock:
@@ -171,13 +173,15 @@ def kill_phase_reached(mon: Monitor, victim: str, args: argparse.Namespace) -> b
         return state == 'rotating' and progress >= math.radians(args.rotate_kill_deg)
 
 
-def window_stats(mon: Monitor, t_kill: float) -> dict[str, Any]:
+def window_stats(mon: Monitor, t_kill: float, wall_kill: float) -> dict[str, Any]:
     """Arm / valve / base motion from the kill on (sim time)."""
     with mon.lock:
         joints = [s for s in mon.joints if s[0] >= t_kill]
         base = [s for s in mon.base if s[0] >= t_kill - 0.05]
         valve = [s for s in mon.valve if s[0] >= t_kill - 0.05]
-        watchdog = [w for _, w in mon.watchdog]
+        before = [w for t, w, _ in mon.watchdog if t < t_kill]
+        watchdog = [w for t, w, _ in mon.watchdog if t >= t_kill]
+        trips = [(t, wall) for t, w, wall in mon.watchdog if t >= t_kill and w.startswith('tripped')]
         manip = [(t, s, p) for t, s, p in mon.manipulation if t >= t_kill]
         walking = [(t, s) for t, s in mon.walking if t >= t_kill]
     out: dict[str, Any] = {'samples': len(joints)}
@@ -187,10 +191,12 @@ def window_stats(mon: Monitor, t_kill: float) -> dict[str, Any]:
     q = np.array([s[1] for s in joints])
     qd = np.array([s[2] for s in joints])
     last = t >= t[-1] - 1.0
+    later = t >= t_kill + 0.5      # the motion under way at the kill has had 0.5 s to stop
     out.update({
         'sim_s_observed_after_kill': round(float(t[-1] - t_kill), 3),
         'arm_drift_max_rad': round(float(np.abs(q - q[0]).max()), 4),
         'arm_speed_max_rad_s': round(float(np.abs(qd).max()), 4),
+        'arm_speed_max_from_0.5s_rad_s': round(float(np.abs(qd[later]).max()), 4) if later.any() else None,
         'arm_drift_last_1s_rad': round(float(np.abs(q[last] - q[last][0]).max()), 5),
         'arm_speed_last_1s_max_rad_s': round(float(np.abs(qd[last]).max()), 5),
     })
@@ -210,7 +216,15 @@ def window_stats(mon: Monitor, t_kill: float) -> dict[str, Any]:
         out['base_last_moving_sim_s_after_kill'] = (round(float(tb[moving[-1] + 1] - t_kill), 3)
                                                     if len(moving) else 0.0)
         out['base_speed_last_1s_max_m_s'] = round(float(speed[tb[1:] >= tb[-1] - 1.0].max()), 5)
-    out['watchdog_statuses'] = list(dict.fromkeys(watchdog))
+    out['watchdog_status_at_kill'] = before[-1] if before else None
+    if trips:   # the sim's status line carries the exact trip time; this is when it reached us
+        out['watchdog_trip_seen_wall_s_after_kill'] = round(trips[0][1] - wall_kill, 3)
+    wall = np.array([s[3] for s in joints])
+    if len(wall) > 1:
+        # Lockstep: the sim waits for the planner's answer; a dead planner stalls it for lockstep_timeout.
+        out['sim_longest_stall_wall_s'] = round(float(np.diff(wall).max()), 3)
+        out['sim_rtf_after_kill'] = round(float((t[-1] - t[0]) / max(wall[-1] - wall[0], 1e-9)), 3)
+    out['watchdog_statuses_after_kill'] = list(dict.fromkeys(watchdog))
     out['manipulation_states_after_kill'] = list(dict.fromkeys(s for _, s, _ in manip))
     if manip:
         out['rotate_progress_last_deg'] = round(math.degrees(manip[-1][2]), 2)
@@ -296,11 +310,15 @@ def run_case(victim: str, args: argparse.Namespace, mon: Monitor) -> dict[str, A
                 proc.kill()
                 proc.wait()
         out['runner_exit_wall_s_after_kill'] = round(time.monotonic() - wall_kill, 2)
+        out['sim_last_joint_states_wall_s_after_kill'] = round(mon.last_joints_wall - wall_kill, 2)
         reader.join(timeout=5.0)
         noticed = [(t, line) for t, line in stderr_lines if t >= wall_kill and 'MISSION FAILED' in line]
         out['runner_failure_line'] = noticed[0][1] if noticed else None
         out['runner_noticed_wall_s_after_kill'] = round(noticed[0][0] - wall_kill, 3) if noticed else None
-        out['after_kill'] = window_stats(mon, t_kill)
+        # The runner's own notes after the kill (e.g. a node that needed SIGKILL), with wall s after the kill.
+        out['runner_notes'] = [f'{t - wall_kill:.1f} s: {line}' for t, line in stderr_lines
+                               if t >= wall_kill and line.startswith('scenario:')]
+        out['after_kill'] = window_stats(mon, t_kill, wall_kill)
         time.sleep(1.0)   # let reparented children be reaped before counting orphans
         orphans = {p: c for p, c in procs.items() if alive(p)}
         out['orphans_after_exit'] = sorted(c.split()[1].rsplit('/', 1)[-1] if len(c.split()) > 1 else c
