@@ -476,6 +476,7 @@ class ManipulationNode(Node):
         msg.rotate_angle = float(self._sm.rotate_angle)
         msg.angle_turned = float(self._sm.angle_turned + (self._sm.rotate_progress
                                                            if self._sm.state == State.ROTATING else 0.0))
+        msg.angle_turned_measured = float(self._planner.turned_total)
         msg.rotate_progress = float(self._sm.rotate_progress)
         msg.cycles = int(self._sm.cycles)
         msg.valve_data_valid = self._valve is not None

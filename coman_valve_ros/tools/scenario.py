@@ -39,8 +39,9 @@ ROBOT_NODES = {
     'walking_node': 'coman_valve_ros.nodes.walking_node',
 }
 RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
-PRIMITIVE_DONE = {'reach': 'reached', 'grasp': 'grasped', 'rotate': 'rotated', 'release': 'released',
-                  'disengage': 'disengaged'}
+#: manipulation_node's stable state -> the primitive a pilot sends next (paper Fig. 6).
+NEXT_PRIMITIVE = {'idle': 'reach', 'disengaged': 'reach', 'reached': 'grasp', 'grasped': 'rotate',
+                  'rotated': 'release', 'released': 'disengage'}
 
 
 @dataclass
@@ -63,6 +64,7 @@ class ScenarioConfig:
                                      # halved (down to min_rotate_step) while no stance allows it
     min_rotate_step: float = 20.0    # [deg]
     grasp_retries: int = 3           # grasp attempts after one that ended back in 'reached'
+    max_faults: int = 3              # safety faults acknowledged ('start') and recovered from per mission
     seed: int = 1
     gui: bool = False
     processes: bool = False
@@ -131,10 +133,12 @@ class MissionResult:
     success: bool = False
     failure_reason: str = ''
     angle_turned_deg: float = 0.0            # ground truth valve angle change [deg]
-    angle_commanded_deg: float = 0.0         # what the manipulation module reports turned [deg]
+    angle_commanded_deg: float = 0.0         # the module's Rotates completed, as commanded [deg]
+    angle_measured_deg: float = 0.0          # what the module measured turned with its hands [deg]
     target_angle_deg: float = 0.0
     cycles: int = 0
     grasp_retries: int = 0
+    faults: list[str] = field(default_factory=list)  # safety faults recovered from (cycle, primitive: reason)
     peak_force_hand_y: dict[str, float] = field(default_factory=dict)  # [N] per arm, during rotate
     peak_force_hand_z: dict[str, float] = field(default_factory=dict)
     k_x_d_final: float = float('nan')        # [N/m] at the end of the last rotate
@@ -614,42 +618,86 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         raise MissionFailed('manipulation_node holds no valve data at the stance')
 
     def turned() -> float:
+        """Ground truth, for the report only [deg]."""
         return math.degrees((observer.valve_angle or angle0) - angle0)
 
-    while turned() < config.target_angle - 5.0:
-        remaining = config.target_angle - turned()
-        step = min(rotate_step, max(remaining, 10.0))
-        for primitive in ('reach', 'grasp', 'rotate', 'release', 'disengage'):
-            # Reach plans the grasp for the coming turn, so it gets the angle too.
-            angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
-            outcome = pilot.command(primitive, angle, 10.0)
-            if not outcome.accepted:
-                raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
-            state = pilot.wait_for_state({PRIMITIVE_DONE[primitive]}, config.step_timeout,
-                                         progress=lambda: progress(primitive))
-            # A grasp the hands could not close (a spoke in the way) ends back in 'reached'; the module has
-            # learnt where the spokes are, so like a pilot try again a few times.
-            retries = 0
-            while (primitive == 'grasp' and state is not None and state.state == 'reached'
-                   and retries < config.grasp_retries):
-                retries += 1
-                result.grasp_retries += 1
-                outcome = pilot.command(primitive, angle, 10.0)
-                if not outcome.accepted:
-                    raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
-                state = pilot.wait_for_state({PRIMITIVE_DONE[primitive]}, config.step_timeout,
-                                             progress=lambda: progress(f'{primitive} (retry {retries})'))
-            if state is None:
-                raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} did not finish within '
-                                    f'{config.step_timeout:.0f} s')
-            if state.state != PRIMITIVE_DONE[primitive]:
-                raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} ended in {state.state}: {state.reason}')
-        result.cycles += 1
-        result.angle_turned_deg = turned()
+    def module_turned() -> float:
+        """What the module reports turned, measured by its hands on the rim [deg] (updated at each Release):
+        what a pilot sees, so what decides how many cycles are still needed."""
         state = node.manipulation_state
-        result.angle_commanded_deg = math.degrees(state.angle_turned) if state else 0.0
+        return math.degrees(state.angle_turned_measured) if state is not None else 0.0
+
+    # A pilot's loop over Fig. 6: send the primitive that follows the module's stable state. A primitive that
+    # could not finish returns the module to the state it was commanded from (a grasp blocked by a spoke ends
+    # back in 'reached': retried, the module has learnt where the spoke is); a safety fault is acknowledged with
+    # 'start' and the cycle goes on from where it stopped (a partial turn counts), a few times per mission.
+    def commanded() -> float:
+        """The module's Rotates completed, as commanded [deg] (reported beside the measured turn)."""
+        state = node.manipulation_state
+        return math.degrees(state.angle_turned) if state is not None else 0.0
+
+    turned0, commanded0 = module_turned(), commanded()
+    step = rotate_step
+    grasp_attempts = 0
+    while module_turned() - turned0 < config.target_angle - 0.5:
+        state = node.manipulation_state
+        current = state.state if state is not None else ''
+        primitive = NEXT_PRIMITIVE.get(current)
+        if primitive is None:
+            raise MissionFailed(f'cycle {result.cycles + 1}: manipulation_node in unexpected state {current!r}')
+        if primitive == 'reach':
+            remaining = config.target_angle - (module_turned() - turned0)
+            step = min(rotate_step, max(remaining, 10.0))
+            grasp_attempts = 0
+        if primitive == 'grasp':
+            grasp_attempts += 1
+            if grasp_attempts > 1:
+                result.grasp_retries += 1
+            if grasp_attempts > config.grasp_retries + 1:
+                raise MissionFailed(f'cycle {result.cycles + 1}: no grasp after {grasp_attempts - 1} attempts: '
+                                    f'{state.reason if state else ""}')
+        # Reach plans the grasp for the coming turn, so it gets the angle too. (After a fault in Rotate the
+        # module resumes in 'rotated' when the valve had turned, 'grasped' when not: the cycle goes on.)
+        angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
+        outcome = pilot.command(primitive, angle, 10.0)
+        if not outcome.accepted:
+            raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
+        state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
+                                     progress=lambda: progress(primitive))
+        if state is None:
+            raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} did not finish within '
+                                f'{config.step_timeout:.0f} s')
+        if state.state == 'disabled':
+            raise MissionFailed(f'cycle {result.cycles + 1}: manipulation_node was stopped during {primitive}')
+        if state.state == 'fault':
+            result.faults.append(f'cycle {result.cycles + 1}, {primitive}: {state.reason}')
+            if len(result.faults) > config.max_faults:
+                raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} ended in fault: {state.reason} '
+                                    f'({len(result.faults)} faults)')
+            ack = pilot.switch('start', 10.0)
+            if not ack.accepted:
+                raise MissionFailed(f'cycle {result.cycles + 1}: fault not acknowledged: {ack.describe()}')
+            pilot.spin_until(lambda: node.manipulation_state is not None
+                             and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
+            continue
+        if primitive == 'disengage' and state.state == 'disengaged':
+            result.cycles += 1
+            result.angle_turned_deg = turned()
+            result.angle_commanded_deg = commanded() - commanded0
+            result.angle_measured_deg = module_turned() - turned0
         if result.cycles > 3 * math.ceil(config.target_angle / rotate_step) + 2:
             raise MissionFailed(f'the valve turned only {turned():.1f} deg in {result.cycles} cycles')
+    # The module's count is complete once the hands let go: finish the cycle like a pilot would.
+    state = node.manipulation_state
+    for primitive in ('release', 'disengage'):
+        if state is not None and NEXT_PRIMITIVE.get(state.state) == primitive:
+            if pilot.command(primitive, 0.0, 10.0).accepted:
+                state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
+                                             progress=lambda: progress(primitive))
+            if state is not None and state.state == 'disengaged':
+                result.cycles += 1
+    result.angle_commanded_deg = commanded() - commanded0
+    result.angle_measured_deg = module_turned() - turned0
     result.angle_turned_deg = turned()
     if config.progress:
         print()

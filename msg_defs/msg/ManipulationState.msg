@@ -10,6 +10,7 @@ bool last_command_accepted      # whether it was accepted
 string reason                   # human-readable reason when rejected or faulted; empty otherwise
 float64 rotate_angle            # angle the next/current rotate will turn [rad]
 float64 angle_turned            # total commanded valve angle completed so far by Rotate [rad]
+float64 angle_turned_measured   # total valve turn measured by the hands on the rim (FK of the measured arms, grasp to release) [rad]
 float64 rotate_progress         # angle of the current Rotate completed so far [rad]
 uint32 cycles                   # completed Reach-Grasp-Rotate-Release-Disengage cycles [-]
 bool valve_data_valid           # a confirmed ValveData is held
