@@ -24,6 +24,7 @@ from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradien
 from coman_valve_ros.core.errors import CoreError
 from coman_valve_ros.core.grasp_planner import ValveModel, plan_grasps
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
 from coman_valve_ros.core.trajectories import CartesianQuintic, ValveArc, quintic_profile
 from coman_valve_ros.manipulation.state_machine import State
 
@@ -60,38 +61,6 @@ class ValveEstimate:
     center: np.ndarray
     R: np.ndarray
     radius: float
-
-
-def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w); raises ValueError if it is not normalisable."""
-    # Plain floats: called for every ArmTargets at 1 kHz, where numpy's per-call overhead dominated.
-    x, y, z, w = float(x), float(y), float(z), float(w)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(n) or n < 1e-6:      # a NaN or inf component makes n non-finite
-        raise ValueError(f'invalid quaternion {[x, y, z, w]}')
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method, numerically safe)."""
-    m = np.asarray(R, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    return float(x), float(y), float(z), float(w)
 
 
 def valve_estimate(position: np.ndarray, quaternion_xyzw: np.ndarray, radius: float) -> ValveEstimate:

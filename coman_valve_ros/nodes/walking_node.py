@@ -41,6 +41,7 @@ from sensor_msgs.msg import JointState
 from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, FlatWalkCommand, ValveData, WalkingState
 from coman_valve_ros import names
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time
 from coman_valve_ros.walking.approach import (ApproachConfig, ApproachController, ApproachOutput,
                                               ValveObservation)
@@ -120,18 +121,6 @@ STRING_PARAMS: dict[str, tuple[str, str, tuple[str, ...]]] = {
 READ_ONLY = ('urdf_path', 'ik.arc_samples', 'ik.grasp_model', 'control_rate')
 
 
-def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Unit quaternion (normalised here) -> rotation matrix; raises ValueError when not finite / zero."""
-    q = np.array([x, y, z, w], dtype=float)
-    n = float(np.linalg.norm(q))
-    if not (np.all(np.isfinite(q)) and n > 1e-9):
-        raise ValueError(f'bad quaternion {q.tolist()}')
-    x, y, z, w = q / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def _pose2d_matrix(pose: Pose2D) -> np.ndarray:
     """Planar pose [m, m, rad] -> 4x4 homogeneous transform."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
@@ -146,13 +135,6 @@ def _valve_matrix(valve: ValveEstimate) -> np.ndarray:
     T[:3, :3] = valve.rotation
     T[:3, 3] = valve.center
     return T
-
-
-def _matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
-    from coman_valve_ros.perception.geometry import rotation_to_quaternion
-
-    q = rotation_to_quaternion(R)
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 class WalkingNode(Node):
@@ -547,7 +529,7 @@ class WalkingNode(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = names.FRAME_TORSO
         msg.center.position.x, msg.center.position.y, msg.center.position.z = (float(v) for v in T[:3, 3])
-        qx, qy, qz, qw = _matrix_to_quaternion(T[:3, :3])
+        qx, qy, qz, qw = matrix_to_quaternion(T[:3, :3])
         msg.center.orientation.x, msg.center.orientation.y = qx, qy
         msg.center.orientation.z, msg.center.orientation.w = qz, qw
         src = self._valve_msg

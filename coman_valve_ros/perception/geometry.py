@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+
 
 class CameraModelError(ValueError):
     """Intrinsics that cannot describe a pinhole camera (carries the offending values)."""
@@ -103,30 +105,10 @@ def valve_frame_rotation(axis: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 
 
 
 def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
-    """3x3 rotation matrix -> unit quaternion (x, y, z, w), w >= 0."""
-    m = rot
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0.0 else -q
+    """3x3 rotation matrix -> unit quaternion (x, y, z, w), w >= 0 (:mod:`coman_valve_ros.core.rotations`)."""
+    return np.array(matrix_to_quaternion(rot))
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) -> 3x3 rotation matrix."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Unit quaternion (x, y, z, w) -> 3x3 rotation matrix (:mod:`coman_valve_ros.core.rotations`)."""
+    return quaternion_to_matrix(*np.asarray(q, dtype=float))

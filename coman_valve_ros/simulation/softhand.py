@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.rotations import quaternion_to_matrix
 from .valve import nearest_rim_point
 
 # Finger joint suffixes in the URDF (prefix L/R) and their open/closed angles [rad].
@@ -49,13 +50,6 @@ class HandParams:
     capture_distance: float = 0.02     # [m]
     break_distance: float = 0.04       # [m]
     min_alignment: float = 0.7         # |cos| between rim tangent and hand x
-
-
-def _quat_to_matrix(q) -> np.ndarray:
-    x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 class SoftHand:
@@ -117,7 +111,7 @@ class SoftHand:
         """(link origin, link rotation, COM position, COM rotation) of the hand in world."""
         ls = self.pb.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True,
                                   physicsClientId=self.cid)
-        return (np.array(ls[4]), _quat_to_matrix(ls[5]), np.array(ls[0]), _quat_to_matrix(ls[1]))
+        return (np.array(ls[4]), quaternion_to_matrix(*ls[5]), np.array(ls[0]), quaternion_to_matrix(*ls[1]))
 
     def check_grasp(self, valve) -> str | None:
         """Create/remove the grasp constraint; returns a log line when something changed."""

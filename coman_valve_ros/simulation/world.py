@@ -34,7 +34,8 @@ from .camera import CameraParams, Intrinsics, depth_from_zbuffer, intrinsics, pr
     sensor_depth, view_matrix
 from .impedance import ClampReport, ImpedanceCommand, JointBounds, JointImpedanceController
 from .model_path import coman_urdf_path
-from .softhand import FINGER_JOINT_SUFFIXES, HandParams, SoftHand, _quat_to_matrix
+from .softhand import FINGER_JOINT_SUFFIXES, HandParams, SoftHand
+from ..core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from .valve import ValveParams, facing_rotation, write_valve_urdf
 from .walker import BaseWalker, StepEvent, WalkerLimits
 
@@ -139,7 +140,7 @@ class _Valve:
         self.params = copy.deepcopy(params)     # runtime changes must not leak into the caller's defaults
         self.position = np.asarray(params.position, dtype=float)
         self.rotation = np.asarray(params.rotation, dtype=float)
-        quat = _matrix_to_quat(self.rotation)
+        quat = matrix_to_quaternion(self.rotation)
         self.body = pb.loadURDF(write_valve_urdf(params, folder), self.position.tolist(), quat,
                                 useFixedBase=True, physicsClientId=cid)
         pb.changeDynamics(self.body, 0, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
@@ -171,27 +172,10 @@ class _Valve:
 
     def wheel_com_pose(self) -> tuple[np.ndarray, np.ndarray]:
         ls = pb.getLinkState(self.body, 0, computeForwardKinematics=True, physicsClientId=self.cid)
-        return np.array(ls[0]), _quat_to_matrix(ls[1])
+        return np.array(ls[0]), quaternion_to_matrix(*ls[1])
 
     def quaternion(self) -> list[float]:
-        return list(_matrix_to_quat(self.rotation))
-
-
-def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix -> quaternion (x, y, z, w)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        return ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
-    i = int(np.argmax([r[0, 0], r[1, 1], r[2, 2]]))
-    if i == 0:
-        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-        return (0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
-    if i == 1:
-        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-        return ((r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
-    s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-    return ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s)
+        return list(matrix_to_quaternion(self.rotation))
 
 
 def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
@@ -405,7 +389,7 @@ class ComanWorld:
     def _apply_external_forces(self) -> None:
         for li, f, pl in self._ext_forces.values():
             ls = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=self.cid)
-            p = np.array(ls[4]) + _quat_to_matrix(ls[5]) @ pl
+            p = np.array(ls[4]) + quaternion_to_matrix(*ls[5]) @ pl
             pb.applyExternalForce(self.robot, li, f, p.tolist(), pb.WORLD_FRAME, physicsClientId=self.cid)
 
     def set_valve_dynamics(self, friction: float, spring: float, damping: float) -> None:
@@ -531,10 +515,10 @@ class ComanWorld:
         """World position [m] and rotation matrix of a URDF link frame."""
         if link == names.FRAME_BASE:
             p, q = self.base_pose()
-            return p, _quat_to_matrix(q)
+            return p, quaternion_to_matrix(*q)
         ls = pb.getLinkState(self.robot, self.link_index[link], computeForwardKinematics=True,
                              physicsClientId=self.cid)
-        return np.array(ls[4]), _quat_to_matrix(ls[5])
+        return np.array(ls[4]), quaternion_to_matrix(*ls[5])
 
     def set_ground_visible(self, visible: bool) -> None:
         """Show or hide the floor from the camera (alpha 0 is skipped by TinyRenderer)."""
@@ -596,7 +580,7 @@ def valve_from_request(position: np.ndarray | None, quat_xyzw: np.ndarray | None
         n = np.linalg.norm(q)
         if not np.isfinite(n) or n < 1e-9:
             raise ValueError('valve orientation quaternion is not finite / zero')
-        rot = _quat_to_matrix(q / n)
+        rot = quaternion_to_matrix(*q / n)
     v.rotation = tuple(tuple(float(x) for x in row) for row in rot)
     return v
 

@@ -120,10 +120,9 @@ class ScenarioConfig:
 
 def rotation_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
     """Rotation matrix -> quaternion (x, y, z, w)."""
-    from coman_valve_ros.perception.geometry import rotation_to_quaternion as to_quat  # noqa: PLC0415
+    from coman_valve_ros.core.rotations import matrix_to_quaternion  # noqa: PLC0415
 
-    q = to_quat(np.asarray(R, dtype=float))
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return matrix_to_quaternion(R)
 
 
 @dataclass
