@@ -97,10 +97,14 @@ class Monitor:
         self.thread.start()
 
     def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - context shut down
-            pass
+        import traceback
+
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 - said, and the monitor keeps listening
+                if self.context.ok():
+                    traceback.print_exc()
 
     @staticmethod
     def _t(msg: Any) -> float:
@@ -153,11 +157,11 @@ class Monitor:
         self._arm_ix = None
 
     def close(self) -> None:
+        import rclpy
+        rclpy.try_shutdown(context=self.context)    # ends the spin loop
+        self.thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
-        import rclpy
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
 
 
 def kill_phase_reached(mon: Monitor, victim: str, args: argparse.Namespace) -> bool:
@@ -369,17 +373,19 @@ def main() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
-    mon = Monitor()
     runs = []
-    try:
-        for victim in args.nodes.split(','):
+    for victim in args.nodes.split(','):
+        # A fresh DDS participant per mission: one kept across missions once missed a whole mission's
+        # ManipulationState (1 run in 3; discovery of the new nodes' writers).
+        mon = Monitor()
+        try:
             load = os.getloadavg()[0]
             r = run_case(victim.strip(), args, mon)
             r['load_avg_1min_at_start'] = round(load, 2)
             runs.append(r)
             print(json.dumps(r), file=sys.stderr, flush=True)
-    finally:
-        mon.close()
+        finally:
+            mon.close()
     print(json.dumps({'domain_id': DOMAIN, 'load_avg_1min_end': os.getloadavg()[0], 'runs': runs}, indent=1))
 
 
