@@ -646,7 +646,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
             raise MissionFailed(f'cycle {result.cycles + 1}: manipulation_node in unexpected state {current!r}')
         if primitive == 'reach':
             remaining = config.target_angle - (module_turned() - turned0)
-            step = min(rotate_step, max(remaining, 10.0))
+            step = min(rotate_step, max(remaining, 5.0))   # the last cycle turns what is left
             grasp_attempts = 0
         if primitive == 'grasp':
             grasp_attempts += 1
