@@ -34,3 +34,4 @@ manipulation_node:
     spoke_clearance: 0.4363323129985824 # grasp points keep this angle from every spoke felt so far (spoke memory, advanced by the measured turn) [rad]
     max_grasp_shift: 0.6108652381980153 # largest shift of the grasp points along the rim from the nominal (arc_centering) plan to avoid spokes [rad]
     max_valve_radius: 0.3               # valve data with a larger radius is rejected [m]
+    grasp_min_grip_force: 1.0           # Grasp ends only when both SoftHands report at least this grip (synergy joint effort, 0 when closed on air) [N]; otherwise re-grasp further along the rim; 0 = no check

@@ -29,8 +29,12 @@ VALVE_R = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 class FakeRobot:
-    def __init__(self, ros, **params) -> None:
+    """Clock + arm joint_states + the SoftHand synergies: their effort (the grip) is 40 N while a hand's commanded
+    closure is >= 0.6 and ``grips`` (the rim is in the hand), else 0."""
+
+    def __init__(self, ros, grips: bool = True, **params) -> None:
         self.ros = ros
+        self.grips = grips
         self.node = ros.add(ManipulationNode(context=ros.context, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()]))
         h = ros.make_node('fake_robot')
@@ -54,7 +58,11 @@ class FakeRobot:
             c = Clock()
             c.clock.sec, c.clock.nanosec = int(self.t), int(round((self.t % 1) * 1e9))
             self.pub_clock.publish(c)
-            js = JointState(name=list(ARM), position=[float(v) for v in self.q])
+            closure = (self.hands[-1].left_closure, self.hands[-1].right_closure) if self.hands else (0.0, 0.0)
+            grip = [40.0 if self.grips and c >= 0.6 else 0.0 for c in closure]
+            js = JointState(name=[*ARM, *names.HAND_SYNERGY_JOINTS.values()],
+                            position=[float(v) for v in self.q] + [float(c) for c in closure],
+                            effort=[0.0] * len(ARM) + grip)
             js.header.stamp = c.clock
             self.pub_js.publish(js)
             for _ in range(6):
@@ -170,3 +178,20 @@ def test_valve_data_ignored_in_contact_and_angle_bounds(ros) -> None:
     r.pub_valve.publish(msg)
     r.advance(0.05)
     assert r.state.valve.center.position.x == before     # in contact: the estimate in use is kept
+
+
+def test_a_grasp_whose_hands_hold_nothing_is_retried_then_refused(ros) -> None:
+    """Both SoftHands closed on air (no grip): the Grasp is not 'grasped'; it re-grasps along the rim
+    max_regrasps times, then ends back in 'reached' with the reason."""
+    r = FakeRobot(ros, grips=False, reach_min_duration=0.2, reach_speed=1.0, reach_standoff=0.0,
+                  approach_duration=0.2, close_duration=0.1, grasp_settle=0.0, max_regrasps=1.0)
+    r.say('switch', 'start')
+    r.valve()
+    r.say('cmd', 'reach')
+    r.ros.wait_until(lambda: (r.advance(0.1) or True) and r.state.state == 'reached', 20.0, 'reached')
+    r.say('cmd', 'grasp')
+    seen = set()
+    r.ros.wait_until(lambda: (r.advance(0.1) or True) and (seen.add(r.state.state) or True)
+                     and r.state.state == 'reached', 30.0, 'grasp refused')
+    assert 'grasped' not in seen
+    assert 'grip below' in r.state.reason and 'after 1 re-grasps' in r.state.reason, r.state.reason

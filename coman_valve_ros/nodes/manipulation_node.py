@@ -94,6 +94,9 @@ FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
     'max_grasp_shift': (math.radians(35.0), 'largest shift of the grasp points along the rim from the nominal '
                         '(arc_centering) plan to avoid spokes [rad]', (0.0, 1.5)),
     'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
+    'grasp_min_grip_force': (1.0, 'Grasp ends only when both SoftHands report at least this grip (synergy joint '
+                             'effort, the motor current analog: 0 when the hand closed on air) [N]; otherwise '
+                             're-grasp further along the rim; 0 = no check', (0.0, 500.0)),
 }
 
 
@@ -123,6 +126,7 @@ class ManipulationNode(Node):
         self._targets_msg = ArmTargets()            # reused: publish() serializes at once
         self._targets_msg.header.frame_id = names.FRAME_TORSO
         self._synergy = {'left': math.nan, 'right': math.nan}
+        self._grip = {'left': math.nan, 'right': math.nan}    # synergy joint effort = grip force [N]
         self._valve: ValveEstimate | None = None
         self._valve_msg = ValveData()
         self._motion: PhaseMotion | None = None
@@ -263,8 +267,10 @@ class ManipulationNode(Node):
         q = positions[self._js_idx]
         if np.all(np.isfinite(q)):
             self._q_meas = q
+        has_effort = len(msg.effort) == len(msg.name)
         for side, i in self._js_synergy.items():
             self._synergy[side] = float(positions[i])
+            self._grip[side] = float(msg.effort[i]) if has_effort else math.nan
 
     def _listen_to_wrenches(self, on: bool) -> None:
         """Subscribe to the wrist wrenches only while a Grasp runs: its approach contact check is their only
@@ -340,6 +346,9 @@ class ManipulationNode(Node):
             self._sm.set_rotate_progress(sp.progress)
             self._send_hands(sp.closure)
             self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
+            if motion.done(t) and motion.state == State.GRASPING and self._grasp_not_holding():
+                self._regrasp(motion, self._grasp_not_holding(), felt=False)
+                return
             if motion.done(t):
                 self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
                 self._motion = None
@@ -362,30 +371,45 @@ class ManipulationNode(Node):
             self._publish_targets(ArmTargets.PHASE_HOLD, self._hold_q, np.zeros_like(self._hold_q), hp[1], hp[2],
                                   False)
 
-    def _regrasp(self, motion: PhaseMotion, blocked: str) -> None:
+    def _grasp_not_holding(self) -> str:
+        """At the end of a Grasp: '' when both SoftHands report a grip (synergy effort >= grasp_min_grip_force),
+        else why not. A hand that closed on air (the rim not between the fingers) reports 0 N."""
+        need = float(self.get_parameter('grasp_min_grip_force').value)
+        if need <= 0.0:
+            return ''
+        weak = [f'{side} {self._grip[side]:.1f} N' for side in ('left', 'right')
+                if not self._grip[side] >= need]          # NaN (no effort reported) counts as no grip
+        return f"grip below {need:.1f} N ({', '.join(weak)}): the rim is not in the hand" if weak else ''
+
+    def _regrasp(self, motion: PhaseMotion, blocked: str, felt: bool = True) -> None:
+        """Re-grasp further along the rim: ``felt`` = the approach felt an obstacle (remembered as a spoke),
+        else the closed hands hold nothing (shift against the turn)."""
         self._contact_base, self._contact_ticks = None, 0
         self._regrasps += 1
+        what = 'grasp approach blocked' if felt else 'grasp not holding'
         if self._regrasps > int(self.get_parameter('max_regrasps').value):
-            fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}) after '
-                                                        f'{self._regrasps - 1} re-grasps')
+            fail = self._sm.motion_failed(motion.state, f'{what} ({blocked}) after {self._regrasps - 1} re-grasps')
             self._halt()
             self._report('grasp', False, fail.reason)
             return
         try:
-            arm = getattr(self, '_contact_arm', 'left')
-            dw = self._contact_delta[('left', 'right').index(arm)]
-            direction = self._planner.regrasp_direction(arm, dw)
-            self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps, direction,
-                                                 arm, dw)
+            if felt:
+                arm = getattr(self, '_contact_arm', 'left')
+                dw = self._contact_delta[('left', 'right').index(arm)]
+                direction = self._planner.regrasp_direction(arm, dw)
+                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps,
+                                                     direction, arm, dw)
+            else:
+                arm, dw, direction = 'none', np.zeros(6), 0.0
+                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps)
         except MotionPlanningError as exc:
-            fail = self._sm.motion_failed(motion.state, f'grasp approach blocked ({blocked}); no reachable '
-                                                        f're-grasp: {exc}')
+            fail = self._sm.motion_failed(motion.state, f'{what} ({blocked}); no reachable re-grasp: {exc}')
             self._halt()
             self._report('grasp', False, fail.reason)
             return
         self._motion_t0 = self._now()
         spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
-        self.get_logger().warning(f'grasp approach blocked ({blocked}): re-grasp {self._regrasps}, grasp shift '
+        self.get_logger().warning(f'{what} ({blocked}): re-grasp {self._regrasps}, grasp shift '
                                   f'{math.degrees(self._planner.grasp_shift):+.0f} deg (obstacle side '
                                   f'{direction:+.0f}; dF_z {dw[2]:.1f} N, dM_y {dw[4]:.2f} Nm; spokes felt at '
                                   f'[{spokes}] deg)')

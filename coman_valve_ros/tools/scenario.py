@@ -453,6 +453,10 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         runner.spin_in_background()
         _drive_mission(config, pilot, observer, runner, result, ResetWorld, wall_start)
         result.success = result.angle_turned_deg >= config.target_angle - 5.0 and not result.failure_reason
+        if not result.success and not result.failure_reason:
+            result.failure_reason = (f'the valve turned {result.angle_turned_deg:.1f} deg (ground truth) of '
+                                     f'{config.target_angle:.0f} deg while the module measured '
+                                     f'{result.angle_measured_deg:.1f} deg with its hands: they did not hold the rim')
     except MissionFailed as exc:
         result.failure_reason = str(exc)
         if runner.dead():
