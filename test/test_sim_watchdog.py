@@ -83,6 +83,26 @@ def test_controller_hold_only_commanded_joints_clamped_gains():
     np.testing.assert_array_equal(c.tau_ff, [0.0, 0.0, 0.0])
 
 
+def test_soft_resume_moves_the_set_point_from_the_held_pose_to_the_command():
+    n = 2
+    b = JointBounds(k_min=np.zeros(n), k_max=np.full(n, 1000.0), d_min=np.zeros(n), d_max=np.full(n, 20.0),
+                    effort=np.full(n, 500.0), q_min=np.full(n, -2.0), q_max=np.full(n, 2.0))
+    c = JointImpedanceController(('a', 'b'), b, np.zeros(n), np.full(n, 100.0), np.zeros(n))
+    held = np.array([0.1, -0.1])
+    c.compliant_hold(held, k_hold=40.0, d_hold=0.0)
+    # The resumed command: stiff, its set-point 0.5 rad away from where the arm is held.
+    c.apply(ImpedanceCommand(['a', 'b'], np.array([0.6, 0.4]), np.zeros(n), np.full(n, 800.0), np.zeros(n),
+                             np.zeros(n)))
+    c.soft_resume(held, 4)
+    zeros = np.zeros(n)
+    taus = [c.torque(held, zeros, zeros).copy() for _ in range(5)]
+    # 800 Nm/rad x 0.5 rad = 400 Nm at once without the ramp; with it a quarter of that per step.
+    np.testing.assert_allclose(taus[0], 800.0 * 0.25 * 0.5 * np.ones(n))
+    np.testing.assert_allclose(taus[3], 800.0 * 0.5 * np.ones(n))
+    np.testing.assert_allclose(taus[4], taus[3])           # ramp over: the plain command
+    assert np.all(np.diff(np.stack(taus)[:4], axis=0) > 0)
+
+
 # ------------------------------------------------------------------------------------ physics of the hold
 def _stiff_target(ctrl: JointImpedanceController) -> np.ndarray:
     """Arm set-points 0.3 rad from the current q_d, toward the middle of each joint's range [rad]."""

@@ -134,6 +134,8 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
                                 "joint's bounds", (0.0, 1000.0), False),
     'watchdog.hold_damping': (4.0, "[Nm s/rad] watchdog hold damping (clamped to the joint's bounds)",
                               (0.0, 100.0), False),
+    'watchdog.resume_ramp': (0.5, '[s sim] after a hold, the set-point moves from the held pose to the resumed '
+                              'command over this time (soft start); 0 = at once', (0.0, 10.0), False),
 }
 for _s, _v in DEFAULT_K_MAX.items():
     PARAMS[f'impedance.k_max.{_s}'] = (_v, f'[Nm/rad] stiffness upper bound of {_s}', (0.0, 10000.0), True)
@@ -290,7 +292,7 @@ class SimNode(Node):
             self.mode = value
         elif name == 'real_time_factor':
             self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
-        elif name.startswith('watchdog.'):
+        elif name.startswith('watchdog.') and name != 'watchdog.resume_ramp':   # read at each resume
             setattr(self.watchdog.config, name.split('.', 1)[1], float(value))
             self._publish_watchdog()
         elif name == 'camera_render_ground':
@@ -580,6 +582,7 @@ class SimNode(Node):
                                np.asarray(msg.velocity, dtype=float), np.asarray(msg.stiffness, dtype=float),
                                np.asarray(msg.damping, dtype=float), np.asarray(msg.effort, dtype=float),
                                _ns(msg.header.stamp) * 1e-9)
+        held_q = self.world.controller.q_d.copy() if self.watchdog.tripped else None
         try:
             rep = self.world.set_command(cmd)
         except CommandRejected as exc:
@@ -588,8 +591,12 @@ class SimNode(Node):
                                    f'[{self._rejected} rejected so far]', throttle_duration_sec=1.0)
         else:
             if self.watchdog.command_accepted(self.world.time):
+                ramp = float(self.get_parameter('watchdog.resume_ramp').value)
+                if held_q is not None:
+                    self.world.controller.soft_resume(held_q, int(round(ramp * self.physics_hz)))
                 self.get_logger().info(f'WATCHDOG cleared at sim time {self.world.time:.3f} s: valid '
-                                       f'JointImpedanceCommands again, following them')
+                                       f'JointImpedanceCommands again, following them (set-point ramped from '
+                                       f'the held pose over {ramp:g} s)')
                 self._publish_watchdog()
             if rep.any():
                 self.get_logger().warn(

@@ -185,10 +185,29 @@ class JointImpedanceController:
         self.d[m] = np.clip(np.full(len(self.joints), float(d_hold)), b.d_min, b.d_max)[m]
         return m
 
+    def soft_resume(self, q_from: np.ndarray, steps: int) -> None:
+        """After a watchdog hold: for the next ``steps`` torque evaluations the set-point moves linearly from
+        ``q_from`` [rad] (the held pose) to the commanded q_d, with qd_d and tau_ff scaled alike, so a resumed
+        command never snaps the arm to a set-point that moved on while it was held (the DSP's soft start).
+        ``steps`` <= 0 cancels it."""
+        self._resume_from = np.asarray(q_from, dtype=float).copy() if steps > 0 else None
+        self._resume_steps = max(0, int(steps))
+        self._resume_done = 0
+
     # -- solve: torques for the current state ----------------------------------------------------
     def torque(self, q: np.ndarray, qd: np.ndarray, gravity: np.ndarray) -> np.ndarray:
-        """tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q), saturated [Nm]."""
-        tau = self.k * (self.q_d - q) + self.d * (self.qd_d - qd) + self.tau_ff + gravity
+        """tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q), saturated [Nm] (during a :meth:`soft_resume`,
+        with the blended set-point)."""
+        q_from = getattr(self, '_resume_from', None)
+        if q_from is not None:
+            self._resume_done += 1
+            s = min(1.0, self._resume_done / self._resume_steps)
+            if s >= 1.0:
+                self._resume_from = None
+            q_d = q_from + s * (self.q_d - q_from)
+            tau = self.k * (q_d - q) + self.d * (s * self.qd_d - qd) + s * self.tau_ff + gravity
+        else:
+            tau = self.k * (self.q_d - q) + self.d * (self.qd_d - qd) + self.tau_ff + gravity
         lim = self.bounds.effort
         self.saturated = np.abs(tau) > lim
         self.tau = np.minimum(np.maximum(tau, -lim), lim)
