@@ -222,7 +222,10 @@ def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
     handle = goal_future.result()
     assert handle.accepted
     second = action.send_goal_async(ApproachValve.Goal())
-    ros.wait_until(second.done, 10.0, 'second goal response')
+    # walking_node rejects it at once (logged), but this test's client shares the one executor with the server,
+    # whose execute callback is busy in the stance search (a 90 deg turn: the exhaustive fallback, 1197
+    # candidates, 13-17 s under load): the response is processed only after it. As processes it is immediate.
+    ros.wait_until(second.done, 60.0, 'second goal response')
     assert not second.result().accepted                       # one approach at a time
     ros.wait_until(lambda: walking._executor.steps_taken >= 2 and walking._executor.state == 'walking', 60.0,
                    'walking toward the stance')
