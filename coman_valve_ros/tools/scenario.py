@@ -39,6 +39,8 @@ ROBOT_NODES = {
     'walking_node': 'coman_valve_ros.nodes.walking_node',
 }
 RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
+#: A mission succeeds when the valve (ground truth) turned at least the target minus this [deg].
+ANGLE_TOLERANCE_DEG = 5.0
 #: manipulation_node's stable state -> the primitive a pilot sends next (paper Fig. 6).
 NEXT_PRIMITIVE = {'idle': 'reach', 'disengaged': 'reach', 'reached': 'grasp', 'grasped': 'rotate',
                   'rotated': 'release', 'released': 'disengage'}
@@ -452,7 +454,8 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
             runner.start(name, module, node_parameters(name, config, run_dir))
         runner.spin_in_background()
         _drive_mission(config, pilot, observer, runner, result, ResetWorld, wall_start)
-        result.success = result.angle_turned_deg >= config.target_angle - 5.0 and not result.failure_reason
+        result.success = (result.angle_turned_deg >= config.target_angle - ANGLE_TOLERANCE_DEG
+                          and not result.failure_reason)
         if not result.success and not result.failure_reason:
             result.failure_reason = (f'the valve turned {result.angle_turned_deg:.1f} deg (ground truth) of '
                                      f'{config.target_angle:.0f} deg while the module measured '
@@ -657,6 +660,14 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
             if grasp_attempts > 1:
                 result.grasp_retries += 1
             if grasp_attempts > config.grasp_retries + 1:
+                if module_turned() - turned0 >= config.target_angle - ANGLE_TOLERANCE_DEG:
+                    # Only a top-up was left and the valve is within the tolerance already: back off, stop.
+                    result.faults.append(f'cycle {result.cycles + 1}: top-up grasp failed, stopped within '
+                                         f'{ANGLE_TOLERANCE_DEG:g} deg of the target: {state.reason}')
+                    if pilot.command('disengage', 0.0, 10.0).accepted:
+                        pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
+                                             progress=lambda: progress('disengage'))
+                    break
                 raise MissionFailed(f'cycle {result.cycles + 1}: no grasp after {grasp_attempts - 1} attempts: '
                                     f'{state.reason if state else ""}')
         # Reach plans the grasp for the coming turn, so it gets the angle too. (After a fault in Rotate the
