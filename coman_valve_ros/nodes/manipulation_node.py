@@ -346,10 +346,12 @@ class ManipulationNode(Node):
             self._sm.set_rotate_progress(sp.progress)
             self._send_hands(sp.closure)
             self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
-            if motion.done(t) and motion.state == State.GRASPING and self._grasp_not_holding():
-                self._regrasp(motion, self._grasp_not_holding(), felt=False)
+            done = motion.done(t)
+            not_holding = self._grasp_not_holding() if done and motion.state == State.GRASPING else ''
+            if not_holding:
+                self._regrasp(motion, not_holding, felt=False)
                 return
-            if motion.done(t):
+            if done:
                 self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
                 self._motion = None
                 self._hold_q = sp.q_d.copy()

@@ -89,6 +89,9 @@ class JointImpedanceController:
         self.tau = np.zeros(n)          # last applied torque [Nm] (the "measured effort")
         self.saturated = np.zeros(n, dtype=bool)
         self.last_stamp = -math.inf
+        self._resume_from: np.ndarray | None = None   # soft_resume: held pose the set-point ramps from [rad]
+        self._resume_steps = 0
+        self._resume_done = 0
         self.commanded = np.zeros(n, dtype=bool)   # named in an accepted command since construction
         self._plans: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[str]]] = {}   # see _plan
 
@@ -198,7 +201,7 @@ class JointImpedanceController:
     def torque(self, q: np.ndarray, qd: np.ndarray, gravity: np.ndarray) -> np.ndarray:
         """tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q), saturated [Nm] (during a :meth:`soft_resume`,
         with the blended set-point)."""
-        q_from = getattr(self, '_resume_from', None)
+        q_from = self._resume_from
         if q_from is not None:
             self._resume_done += 1
             s = min(1.0, self._resume_done / self._resume_steps)

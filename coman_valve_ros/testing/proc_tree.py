@@ -1,11 +1,14 @@
 """Process-tree helpers for tests and benchmarks that kill nodes started by the scenario runner (Linux /proc).
 
 Pure: no rclpy. Used to find a node's process among a runner's descendants by its executable name, and to
-check afterwards that none of them survived (an orphan).
+check afterwards that none of them survived (an orphan), and to stop a runner that is still going.
 """
 from __future__ import annotations
 
+import signal
+import subprocess
 from pathlib import Path
+from typing import Any
 
 
 def cmdline(pid: int) -> str:
@@ -49,3 +52,16 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return stat.rsplit(')', 1)[1].split()[0] != 'Z'
+
+
+def interrupt_then_kill(proc: Any, timeout: float = 30.0) -> None:
+    """SIGINT a ``subprocess.Popen`` still running (a runner then stops its own nodes), SIGKILL it if it has not
+    exited within ``timeout`` [s wall]; waits for it either way."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

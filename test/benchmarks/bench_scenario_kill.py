@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from coman_valve_ros.testing.proc_tree import alive, descendants, find_node
+from coman_valve_ros.testing.proc_tree import alive, descendants, find_node, interrupt_then_kill
 from coman_valve_ros.testing.ros_harness import isolate_dds
 
 DOMAIN = isolate_dds()   # this process and the runner's processes: a DDS domain of their own
@@ -307,12 +307,7 @@ def run_case(victim: str, args: argparse.Namespace, mon: Monitor) -> dict[str, A
         except subprocess.TimeoutExpired:
             out['runner_exit_code'] = None
             out['runner_hung'] = f'no exit within {args.exit_timeout:.0f} s of the kill'
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            interrupt_then_kill(proc)
         out['runner_exit_wall_s_after_kill'] = round(time.monotonic() - wall_kill, 2)
         out['sim_last_joint_states_wall_s_after_kill'] = round(mon.last_joints_wall - wall_kill, 2)
         reader.join(timeout=5.0)
@@ -342,13 +337,7 @@ def run_case(victim: str, args: argparse.Namespace, mon: Monitor) -> dict[str, A
             out['bag'] = {'error': f'{type(exc).__name__}: {exc}'}
         return out
     finally:
-        if proc.poll() is None:      # aborted: let the runner stop its nodes, then make sure
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        interrupt_then_kill(proc)    # aborted: let the runner stop its nodes, then make sure
         procs.update(descendants(proc.pid))
         for p in procs:
             if alive(p):
