@@ -16,4 +16,6 @@ recorder_node:
     fsync: false                    # true: also fsync at each flush (survives power loss)
     discovery_period: 0.5           # [s] graph polling for topics that appear later
     queue_depth: 1000               # subscription history depth per topic
+    publish_times: true             # DDS source timestamps + sequence numbers as rosbag2 stores them; false:
+                                    # publish time = log time, ~3x cheaper per message (EventsExecutor)
     include_hidden_topics: false    # hidden topics (e.g. action _action/feedback) are skipped, as rosbag2 does

@@ -20,11 +20,12 @@ FLUSH_PERIOD = 0.5  # [s]
 FLUSH_TIMER = 0.1   # [s] recorder_node.FLUSH_TIMER_PERIOD
 
 
-def start_recorder(out: Path, run: str) -> subprocess.Popen:
+def start_recorder(out: Path, run: str, publish_times: bool = True) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, '-m', 'coman_valve_ros.nodes.recorder_node', '--ros-args',
          '-p', 'use_sim_time:=false', '-p', f'output_dir:={out}', '-p', f'run_name:={run}',
-         '-p', f'flush_period:={FLUSH_PERIOD}', '-p', 'discovery_period:=0.1'],
+         '-p', f'flush_period:={FLUSH_PERIOD}', '-p', 'discovery_period:=0.1',
+         '-p', f'publish_times:={str(publish_times).lower()}'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -53,10 +54,12 @@ def wait_subscribed(ros, pub, proc: subprocess.Popen) -> None:  # noqa: ANN001
     ros.spin_for(0.3)
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int) -> None:  # noqa: ANN001
+@pytest.mark.parametrize(('sig', 'publish_times'), [(signal.SIGINT, True), (signal.SIGTERM, True),
+                                                     (signal.SIGINT, False)])
+def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int, publish_times: bool) -> None:  # noqa: ANN001
+    """publish_times false: the EventsExecutor path (publish time = log time, no sequence numbers)."""
     _, pub = publisher
-    proc = start_recorder(tmp_path, 'sig')
+    proc = start_recorder(tmp_path, 'sig', publish_times)
     try:
         wait_subscribed(ros, pub, proc)
         for i in range(150):
@@ -71,6 +74,13 @@ def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int) -> None:
     with AnyReader([bag]) as ar:
         values = [ar.deserialize(raw, c.msgtype).position[0] for c, _, raw in ar.messages()]
     assert values == [float(i) for i in range(150)]
+    raw = list(BagReader(bag).messages())
+    if publish_times:       # DDS source timestamps (sent before received) and publication sequence numbers
+        assert all(m.publish_time <= m.log_time for m in raw)
+        sequences = [m.sequence for m in raw]
+        assert sequences == sorted(sequences) and sequences[0] > 0
+    else:
+        assert all(m.publish_time == m.log_time and m.sequence == 0 for m in raw)
 
 
 def test_sigkill_keeps_everything_older_than_flush_period(ros, publisher, tmp_path: Path) -> None:  # noqa: ANN001

@@ -222,3 +222,27 @@ def test_hands_command_and_valve_dynamics_service(ros):
     assert res.success, res.message
     p = sim.world.valve.params
     assert (p.friction_torque, p.spring_stiffness, p.viscous_damping) == (3.5, 0.0, 0.2)
+
+
+def test_camera_rate_changes_at_run_time_through_the_parameter_service(ros):
+    """What the scenario runner does at the stance (ros2 param set /sim_node camera_rate 1.0): frames come
+    at the new rate; an out-of-range rate is refused with the reason and the old one kept."""
+    from coman_valve_ros.tools.pilot import Pilot, PilotNode
+
+    sim = _sim(ros, camera=True)
+    pilot = Pilot(ros.add(PilotNode('camera_rate_pilot', context=ros.context)), ros.executor)
+    info = ros.collect(CameraInfo, names.CAMERA_INFO, qos_profile_sensor_data)
+
+    def spacing(msgs: list[CameraInfo]) -> float:
+        t = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+        return float(np.median(np.diff(t)))
+
+    ros.wait_until(lambda: len(info) >= 4, 30.0, 'frames at the default 10 Hz')
+    assert spacing(info) == pytest.approx(0.1, abs=0.006)
+    assert pilot.set_parameters('sim_node', {'camera_rate': 2.0}) == ''
+    del info[:]
+    ros.wait_until(lambda: len(info) >= 4, 60.0, 'frames at 2 Hz')
+    assert spacing(info[1:]) == pytest.approx(0.5, abs=0.006)
+    reason = pilot.set_parameters('sim_node', {'camera_rate': 100.0})
+    assert 'camera_rate' in reason and '30' in reason
+    assert sim.get_parameter('camera_rate').value == 2.0

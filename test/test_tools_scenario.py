@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -65,3 +66,22 @@ def test_mission_domain_isolates_missions_unless_told(monkeypatch):
         for p in procs:
             p.communicate('', timeout=30)
     assert ids[0] != ids[1] and all(1 <= i <= 100 for i in ids)
+
+
+def test_nodes_off_the_control_loop_start_niced_and_the_loop_does_not():
+    import subprocess
+    import sys
+
+    from coman_valve_ros.tools.scenario import BACKGROUND_NICENESS, ROBOT_NODES, _prepare_child
+
+    loop = {'sim_node', 'impedance_planner_node', 'manipulation_node'}
+    assert loop <= set(ROBOT_NODES) and not loop & set(BACKGROUND_NICENESS)
+    assert all(n > 0 for n in BACKGROUND_NICENESS.values())
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)'],
+                             preexec_fn=lambda: _prepare_child(BACKGROUND_NICENESS['recorder_node']))
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, child.pid) == min(19, own + BACKGROUND_NICENESS['recorder_node'])
+    finally:
+        child.kill()
+        child.wait(timeout=10)

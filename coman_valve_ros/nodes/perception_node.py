@@ -35,7 +35,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from coman_valve_msgs.msg import ValveData
-from coman_valve_ros.nodes.common import prefer_sim_time
+from coman_valve_ros.nodes.common import prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
                                         ValveTracker)
@@ -393,7 +393,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = PerceptionNode()
     try:
-        rclpy.spin(node)
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -7,7 +7,11 @@ reliable, transient-local only if all are, as rosbag2 does). The bag is ``<outpu
 
 Time axis: a message's log time is the node clock at reception (sim time under ``use_sim_time``, which
 is the default; messages received before the first /clock get time 0). Its publish time is the DDS
-source timestamp (system time), as rosbag2 stores it.
+source timestamp (system time) and its sequence the publication sequence number, as rosbag2 stores them
+(``publish_times`` true, the default). With ``publish_times`` false the publish time is the log time and
+the sequence 0: the node then spins rclpy's EventsExecutor, which cannot hand a callback the message info
+in rclpy 7.1.6 (SystemError) but costs about a third per message (62 vs 180 us with 30 topics, one core):
+what the scenario runner uses to record a mission at full rate on two cores.
 
 SIGINT / SIGTERM: the bag is finalised (footer, summary, metadata.yaml). SIGKILL: everything received
 more than ``flush_period`` seconds (+ the 0.1 s flush-timer period) before the kill is in the file;
@@ -23,12 +27,13 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from coman_valve_ros.nodes.common import prefer_sim_time
+from coman_valve_ros.nodes.common import prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
                                        RecorderOptions, adapt_subscription, make_qos)
@@ -80,6 +85,8 @@ class RecorderNode(Node):
                       limits=(0.01, 60.0))
         self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True,
                       limits=(1, 100000))
+        self._declare('publish_times', True, 'store DDS source timestamps and sequence numbers (rosbag2); '
+                      'false: publish time = log time, cheaper spinning (see the module doc)', read_only=True)
         self._declare('include_hidden_topics', False, 'also record hidden topics (a name part starting '
                       'with "_", e.g. action feedback/status), like rosbag2 --include-hidden-topics',
                       read_only=True)
@@ -96,6 +103,7 @@ class RecorderNode(Node):
             raise ValueError(f'recorder_node: bad parameter: {err}') from err
         self._queue_depth = int(p('queue_depth').value)
         self._hidden = bool(p('include_hidden_topics').value)
+        self.publish_times = bool(p('publish_times').value)
         self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or None,
                                         options)
         self._subs: dict[str, Any] = {}
@@ -190,8 +198,12 @@ class RecorderNode(Node):
                              else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if durability == 'transient_local'
                              else DurabilityPolicy.VOLATILE)
+            # No QoS event handlers: rclpy's SingleThreadedExecutor puts each in its wait set, which
+            # nearly doubles the cost of every recorded message (316 -> 180 us with 30 topics); QoS
+            # mismatches are reported by _check_late_publishers instead.
             self._subs[topic] = self.create_subscription(
-                msg_type, topic, self._make_callback(topic), qos, raw=True)
+                msg_type, topic, self._make_callback(topic), qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
             self._sub_qos[topic] = (reliability, durability)
             self.get_logger().info(f'recording {topic} [{type_name}] ({reliability}, {durability})')
 
@@ -228,7 +240,16 @@ class RecorderNode(Node):
                                info.get('publication_sequence_number', 0) or 0)
             except OSError as err:  # disk full, folder removed...: stop cleanly, keep what is on disk
                 self._fail(f'writing {topic} failed: {err}')
-        return on_message
+
+        def on_message_without_info(data: bytes) -> None:
+            now = clock.now().nanoseconds
+            if recorder.closed or self.failure or not self._limiter.accept(topic, now):
+                return
+            try:
+                recorder.write(topic, data, now)
+            except OSError as err:
+                self._fail(f'writing {topic} failed: {err}')
+        return on_message if self.publish_times else on_message_without_info
 
     def _flush_if_due(self) -> None:
         if self.failure:
@@ -286,7 +307,10 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         raise SystemExit(1) from None
     try:
-        rclpy.spin(node)
+        if node.publish_times:
+            rclpy.spin(node)
+        else:
+            spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

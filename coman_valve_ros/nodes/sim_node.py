@@ -84,7 +84,8 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'ground_truth_rate': (50.0, '[Hz sim] ground-truth topics rate', (1.0, 1000.0), True),
     'step_status_rate': (20.0, '[Hz sim] BaseStepStatus EXECUTING rate while walking', (1.0, 200.0), True),
     'camera_enabled': (True, 'render and publish the RGB-D camera', None, False),
-    'camera_rate': (10.0, '[Hz sim] camera rate', (0.5, 30.0), True),
+    'camera_rate': (10.0, '[Hz sim] camera rate (settable at run time: a frame costs ~25 ms of this '
+                    'process at 320x240, so a pilot lowers it while the camera is not needed)', (0.5, 30.0), False),
     'camera_width': (320, '[px] image width (640x480 renders ~4x slower, see sim/README.md)', (16, 1280), True),
     'camera_height': (240, '[px] image height', (16, 960), True),
     'camera_fov_vertical_deg': (45.0, '[deg] vertical field of view (Xtion-like 58x45 at 4:3)', (10.0, 120.0),
@@ -211,7 +212,7 @@ class SimNode(Node):
         self.create_service(SetValveDynamics, names.SIM_SET_VALVE_DYNAMICS, self._on_set_valve)
 
         self._next = {'imu': 0.0, 'gt': 0.0, 'cam': 0.0, 'status': 0.0}
-        # Rates are read-only parameters: cache the periods (get_parameter in the 1 kHz loop costs).
+        # Cached periods (get_parameter in the 1 kHz loop costs); camera_rate updates its own at run time.
         self._period = {'imu': 1.0 / float(g('imu_rate').value), 'gt': 1.0 / float(g('ground_truth_rate').value),
                         'cam': 1.0 / float(g('camera_rate').value),
                         'status': 1.0 / float(g('step_status_rate').value)}
@@ -288,6 +289,9 @@ class SimNode(Node):
         cam = self.world.config.camera
         if name == 'camera_enabled':
             self._camera_on = bool(value)
+        elif name == 'camera_rate' and hasattr(self, '_period'):
+            self._period['cam'] = 1.0 / float(value)
+            self._next['cam'] = min(self._next['cam'], self.world.time + self._period['cam'])
         elif name == 'clock_mode':
             self.mode = value
         elif name == 'real_time_factor':

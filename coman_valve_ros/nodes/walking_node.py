@@ -32,6 +32,7 @@ import rclpy
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -193,7 +194,11 @@ class WalkingNode(Node):
         self.create_subscription(FlatWalkCommand, names.WALK_COMMAND, self._on_command, COMMANDS)
         self.create_subscription(BaseStepStatus, names.BASE_STEP_STATUS, self._on_status, STATUS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data)
+        # joint_states (200-1000 Hz) only for the waist: without QoS event handlers in the wait set, each
+        # message costs this SingleThreadedExecutor about half (the EventsExecutor busy-polls the action's
+        # awaiting coroutine in rclpy 7.1.6, so this node keeps rclpy.spin).
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data,
+                                 event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._action = ActionServer(self, ApproachValve, names.WALK_APPROACH_VALVE, self._execute_approach,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
         self._timer = self.create_timer(1.0 / float(self.get_parameter('control_rate').value), self._tick)

@@ -115,6 +115,7 @@ class Pilot:
     def __init__(self, node: PilotNode, executor: Any | None) -> None:
         self.node = node
         self.executor = executor
+        self._param_clients: dict[str, Any] = {}
 
     def spin_until(self, predicate, timeout_sec: float) -> bool:
         deadline = time.monotonic() + timeout_sec
@@ -196,6 +197,26 @@ class Pilot:
             handle.cancel_goal_async()
             return None
         return result_future.result().result
+
+    def set_parameters(self, node_name: str, values: dict[str, Any], timeout_sec: float = 5.0) -> str:
+        """Set parameters of another node through its standard ``<node>/set_parameters`` service (what
+        ``ros2 param set`` does); returns '' on success, else the reason."""
+        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415
+        from rclpy.parameter import Parameter  # noqa: PLC0415
+
+        client = self._param_clients.get(node_name)
+        if client is None:
+            client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+            self._param_clients[node_name] = client
+        if not self.spin_until(client.service_is_ready, timeout_sec):
+            return f'/{node_name}/set_parameters is not offered'
+        request = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        future = client.call_async(request)
+        if not self.spin_until(future.done, timeout_sec):
+            return f'/{node_name}/set_parameters: no answer within {timeout_sec:g} s'
+        reasons = [r.reason for r in future.result().results if not r.successful]
+        return '; '.join(reasons)
 
 
 def format_manipulation_state(state: ManipulationState | None) -> str:

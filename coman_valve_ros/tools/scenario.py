@@ -39,6 +39,12 @@ ROBOT_NODES = {
     'walking_node': 'coman_valve_ros.nodes.walking_node',
 }
 RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
+#: --processes: scheduler niceness of the nodes off the control loop. The lockstep loop (sim_node ->
+#: joint_states -> impedance_planner_node -> command -> sim_node, with manipulation_node's set-points) is
+#: serial; on two cores every message it publishes wakes these subscribers too, and the kernel lets a woken
+#: process preempt the publisher. Niced, they run while the loop waits instead of in its way (as on a robot,
+#: where the joint loop has the real-time priority).
+BACKGROUND_NICENESS = {'recorder_node': 10, 'perception_node': 10, 'walking_node': 10}
 #: A mission succeeds when the valve (ground truth) turned at least the target minus this [deg].
 ANGLE_TOLERANCE_DEG = 5.0
 #: manipulation_node's stable state -> the primitive a pilot sends next (paper Fig. 6).
@@ -73,6 +79,9 @@ class ScenarioConfig:
     record: bool = True
     record_all: bool = False         # camera streams at full rate too
     camera_record_rate: float = 1.0  # [Hz] camera streams in the default bag
+    camera_rate_manipulating: float = 1.0   # [Hz] sim camera while manipulating (0: unchanged). At the stance
+                                     # the valve is below the camera's view and perception is not needed; a
+                                     # frame costs the sim ~25 ms (~1/4 of the loop at 10 Hz)
     run_name: str = ''
     bags_dir: str = 'bags'
     clock_mode: str = 'lockstep'     # lockstep: as fast as the nodes keep up; paced: real time
@@ -191,7 +200,9 @@ def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[st
         # ahead of the torso); farther stances are IK-feasible but the hands' approach meets the spokes.
         params['placement.distance_max'] = 0.33
     if name == 'recorder_node':
-        params.update(output_dir=str(run_dir.parent), run_name=run_dir.name)
+        # publish_times off: the recorder spins the EventsExecutor (a third of the CPU per message); the
+        # mission's analysis uses log times only.
+        params.update(output_dir=str(run_dir.parent), run_name=run_dir.name, publish_times=False)
         if not config.record_all:
             params['rate_limits'] = [f'{names.CAMERA_COLOR}:{config.camera_record_rate}',
                                      f'{names.CAMERA_DEPTH}:{config.camera_record_rate}',
@@ -283,8 +294,9 @@ class NodeProcesses:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / f'{name}.log', 'w')  # noqa: SIM115 - closed in shutdown
         self.logs[name] = log
+        niceness = BACKGROUND_NICENESS.get(name, 0)
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
-                                            preexec_fn=_terminate_with_parent)
+                                            preexec_fn=lambda: _prepare_child(niceness))
 
     def spin_in_background(self) -> None:
         pass
@@ -320,6 +332,17 @@ class NodeProcesses:
                 log.close()
 
 
+def _prepare_child(niceness: int) -> None:
+    """In the child, before exec: lower its priority by ``niceness`` (see BACKGROUND_NICENESS) and make it
+    end with the runner."""
+    if niceness:
+        try:
+            os.nice(niceness)
+        except OSError:
+            pass    # not permitted: same priority as the loop, only slower
+    _terminate_with_parent()
+
+
 def _terminate_with_parent() -> None:
     """In the child, before exec: SIGTERM it when the runner dies, however it dies (Linux PR_SET_PDEATHSIG).
     A runner killed by SIGKILL or an unhandled SIGTERM otherwise leaves its nodes running, still driving a
@@ -341,31 +364,32 @@ def _ros_arg_value(value: Any) -> str:
 
 
 class Observer:
-    """Subscriptions the runner uses to report (wrenches, impedance state, clock, ground truth)."""
+    """Subscriptions the runner uses to report (wrenches, impedance state, ground truth). Sim time comes from
+    the node's own clock (``use_sim_time``: its TimeSource already takes /clock; a second /clock subscription
+    would cost another callback per tick)."""
 
     def __init__(self, node: Any) -> None:
         from geometry_msgs.msg import WrenchStamped  # noqa: PLC0415
-        from rosgraph_msgs.msg import Clock  # noqa: PLC0415
 
         from coman_valve_msgs.msg import ImpedanceState, ValveGroundTruth  # noqa: PLC0415
 
-        self.sim_time = 0.0
+        self._clock = node.get_clock()
         self.valve_angle: float | None = None
         self.phase = ''
         self.k_x_d: list[float] = []
         self.peak_y = {'left': 0.0, 'right': 0.0}
         self.peak_z = {'left': 0.0, 'right': 0.0}
         self.rotating = False
-        node.create_subscription(Clock, names.CLOCK, self._on_clock, 10)
         # Ground truth: reporting only (how far the valve really turned).
         node.create_subscription(ValveGroundTruth, names.GROUND_TRUTH_VALVE, self._on_valve_truth, 10)
         node.create_subscription(ImpedanceState, names.IMPEDANCE_STATE, self._on_impedance, 10)
-        for arm in ('left', 'right'):
-            node.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
-                                     lambda msg, arm=arm: self._on_wrench(arm, msg), 10)
+        self._node, self._wrench_type = node, WrenchStamped
+        self._wrench_subs: list[Any] = []
 
-    def _on_clock(self, msg: Any) -> None:
-        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+    @property
+    def sim_time(self) -> float:
+        """[s] the latest /clock (0 before the first)."""
+        return self._clock.now().nanoseconds * 1e-9
 
     def _on_valve_truth(self, msg: Any) -> None:
         self.valve_angle = msg.angle if msg.present else None
@@ -375,6 +399,20 @@ class Observer:
         self.rotating = msg.phase == 'rotate'
         if self.rotating:
             self.k_x_d.append(msg.k_x_d)
+        self._listen_to_wrenches(self.rotating)
+
+    def _listen_to_wrenches(self, on: bool) -> None:
+        """The wrist wrenches (two streams at the control rate) are taken only while a Rotate runs, the only
+        time their peaks are reported: the rest of the mission they would cost the loop's publisher a delivery
+        per tick each."""
+        if on and not self._wrench_subs:
+            self._wrench_subs = [self._node.create_subscription(
+                self._wrench_type, names.WRIST_WRENCH[arm], lambda msg, arm=arm: self._on_wrench(arm, msg), 10)
+                for arm in ('left', 'right')]
+        elif not on and self._wrench_subs:
+            for sub in self._wrench_subs:
+                self._node.destroy_subscription(sub)
+            self._wrench_subs = []
 
     def _on_wrench(self, arm: str, msg: Any) -> None:
         # The F/T frames are aligned with the hand frames (sim/README.md), so y/z are the constrained axes.
@@ -419,7 +457,7 @@ _CLAIMED_DOMAIN: int | None = None
 def run_mission(config: ScenarioConfig) -> MissionResult:
     """Run one mission; never raises for mission failures (they are in the result)."""
     import rclpy  # noqa: PLC0415
-    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from rclpy.experimental import EventsExecutor  # noqa: PLC0415
 
     from coman_valve_msgs.srv import ResetWorld  # noqa: PLC0415
     from coman_valve_ros.tools.pilot import Pilot, PilotNode  # noqa: PLC0415
@@ -437,7 +475,7 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
                            parameter_overrides=[rclpy.parameter.Parameter('use_sim_time', value=True)])
     observer = Observer(pilot_node)
     if config.processes:
-        executor = SingleThreadedExecutor(context=context)
+        executor = EventsExecutor(context=context)
         executor.add_node(pilot_node)
         pilot = Pilot(pilot_node, executor)
     else:
@@ -622,6 +660,10 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                             and node.manipulation_state is not None and node.manipulation_state.valve_data_valid,
                             30.0):
         raise MissionFailed('manipulation_node holds no valve data at the stance')
+    if config.camera_rate_manipulating > 0.0:
+        why = pilot.set_parameters('sim_node', {'camera_rate': float(config.camera_rate_manipulating)})
+        if why:     # a slower mission, not a failed one
+            print(f'\nscenario: camera rate not lowered for manipulation: {why}', file=sys.stderr, flush=True)
 
     def turned() -> float:
         """Ground truth, for the report only [deg]."""
