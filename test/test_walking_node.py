@@ -240,3 +240,38 @@ def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
     t = sim.world.time
     ros.wait_until(lambda: sim.world.time > t + 1.0, 20.0, '1 s of sim time')
     assert np.linalg.norm(sim.world.link_pose(names.FRAME_BASE)[0][:2] - p_stop[:2]) < 1e-6
+
+
+def test_steps_are_held_until_the_base_subscribes(ros):
+    """A BaseStep published before the base's subscription matched would be lost (reliable, volatile): the
+    walk's first step is held and sent once a base subscribes."""
+    from builtin_interfaces.msg import Time
+    from coman_valve_msgs.msg import BaseStep
+    from rosgraph_msgs.msg import Clock
+
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('held_step_helper')
+    clock = helper.create_publisher(Clock, names.CLOCK, 10)
+    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
+    ticks = [0]
+
+    def advance(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ticks[0] += 1
+            ns = ticks[0] * 10_000_000            # 10 ms of sim time per 10 ms of wall time
+            clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+            ros.spin_for(0.01)
+
+    ros.wait_until(lambda: pub.get_subscription_count() > 0, 10.0, 'walking_node subscribed')
+    advance(0.3)
+    command(pub, 0.10, 0.0, 0.0)
+    advance(0.5)
+    assert walking._executor.state == 'walking' and len(walking._unsent_steps) == 1
+    steps: list[BaseStep] = []
+    helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
+    end = time.monotonic() + 10.0
+    while not steps and time.monotonic() < end:
+        advance(0.05)
+    assert steps, 'the held step was never sent'
+    assert steps[0].forward > 0.0 and not steps[0].stop and not walking._unsent_steps

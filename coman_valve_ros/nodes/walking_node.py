@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -186,6 +187,8 @@ class WalkingNode(Node):
         self._valve_warned = ''
 
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
+        self._unsent_steps: list[BaseStep] = []     # held until the base's subscription is matched
+        self._no_base_warned = -math.inf
         self._pub_state = self.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
         self._pub_odom = self.create_publisher(Odometry, names.WALK_ODOMETRY, COMMANDS)
         # Close up the valve is below the camera's view: after an approach that finished on odometry, the last
@@ -289,8 +292,30 @@ class WalkingNode(Node):
                 msg.step_id = action.step_id
                 msg.forward, msg.lateral, msg.rotate = action.forward, action.lateral, action.rotate
                 msg.duration = action.duration
-            self._pub_step.publish(msg)
+            self._unsent_steps.append(msg)
+        self._send_unsent_steps()
         self._publish_state()
+
+    def _send_unsent_steps(self) -> None:
+        """Publish the held BaseSteps once the base's subscription is matched. A reliable volatile message
+        published before discovery matched the two ends is lost without a trace; right after start-up (or
+        with this node niced) the first step of a walk otherwise never reaches the base, and the walk ends
+        'stopped' on the status timeout. That timeout still bounds the wait for a base that never appears."""
+        if not self._unsent_steps:
+            return
+        if self._pub_step.get_subscription_count() == 0:
+            self._warn_no_base()
+            return
+        for msg in self._unsent_steps:
+            self._pub_step.publish(msg)
+        self._unsent_steps.clear()
+
+    def _warn_no_base(self) -> None:
+        now = time.monotonic()
+        if now - self._no_base_warned > 2.0:
+            self._no_base_warned = now
+            self.get_logger().warning(f'nobody subscribes to {names.BASE_STEP} yet: {len(self._unsent_steps)} '
+                                      'BaseStep(s) held until the base appears')
 
     def _publish_state(self, force: bool = False) -> None:
         ex = self._executor
@@ -507,6 +532,7 @@ class WalkingNode(Node):
 
     # ----------------------------------------------------------------------------------------- tick
     def _tick(self) -> None:
+        self._send_unsent_steps()
         now = self._now()
         self._send(self._executor.tick(now))
         self._step_approach(now)
