@@ -43,6 +43,7 @@ perception_node:
     min_rim_support: 0.7          # share of the fitted rim's centre line (in the image) on red pixels: the
                                   # colour check of the depth fit (rim parts without depth, e.g. < min_range)
     max_hole_occupancy: 0.5       # share of sectors just inside the rim with red points (spokes only)
+    spoke_count: 3                # spokes whose directions go into ValveData.spoke_angles (0 = none)
     # --- temporal filter ---
     confirm_detections: 3         # consistent detections before "confirmed"
     position_tolerance: 0.03      # [m]   consistency gates

@@ -218,3 +218,26 @@ def test_batched_clik_matches_the_per_arm_clamped_clik(planner: MotionPlanner) -
             np.testing.assert_allclose(both[k], one, rtol=1e-9, atol=1e-12)
             clamped += int(np.any((q[k] <= lo[k] + 1e-9) | (q[k] >= hi[k] - 1e-9)))
     assert clamped > 10
+
+
+def test_perceived_spokes_seed_the_memory_and_the_first_grasp_clears_them(planner) -> None:
+    """The sim's wheel at angle 0 has spokes at 12, 4 and 8 o'clock; the nominal grasp for a 60 deg turn puts
+    a hand on one. Seen by perception (ValveEstimate.spokes, about R's z from its x), they are avoided from the
+    first grasp; once the valve has turned, a stale estimate (odometry carries it) no longer seeds them."""
+    import dataclasses
+
+    spokes = tuple(math.radians(90.0 + 120.0 * k) for k in range(3))
+    seen = dataclasses.replace(VALVE, spokes=spokes)
+    blind = MotionPlanner(MotionConfig(), kin=planner.kin)
+    blind.plan(State.REACHING, Q0, None, VALVE, math.radians(60.0))
+    assert not blind.known_spokes() and blind.spoke_clearance(blind.geometry) == math.inf
+    blind.spokes = [(s, 0.0) for s in (0.0, math.radians(120.0), math.radians(-120.0))]
+    assert blind.spoke_clearance(blind.geometry) < math.radians(5.0)      # the blind plan meets a spoke
+    p = MotionPlanner(MotionConfig(), kin=planner.kin)
+    p.plan(State.REACHING, Q0, None, seen, math.radians(60.0))
+    known = sorted(math.degrees(a) for a in p.known_spokes())
+    assert known == pytest.approx([-120.0, 0.0, 120.0], abs=1e-6)   # rim angles, from 12 o'clock
+    assert p.spoke_clearance(p.geometry) >= p.config.spoke_clearance - 1e-6
+    p.turned_total = math.radians(60.0)
+    p.spokes = []
+    assert not p.see_spokes(seen)

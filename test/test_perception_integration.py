@@ -98,6 +98,15 @@ def test_valve_found_within_tolerance_for_reset_poses(ros, graph):
         assert math.degrees(math.acos(min(1.0, float(ax @ ax_true)))) < 3.0, (i, ax, ax_true)
         assert abs(msg.radius - radius) < 0.005
         assert msg.confidence > 0.5 and msg.inlier_count > 0
+        # Spokes: the sim draws 3 at 90 + 120 k deg in the wheel frame, turned by the valve angle.
+        r_v = np.asarray(sim.world.valve.rotation)
+        truth = [r_t.T @ r_v @ np.array([math.cos(a), math.sin(a), 0.0])
+                 for a in (math.pi / 2 + sim.world.valve.angle + 2 * math.pi * k / 3 for k in range(3))]
+        r_m = quaternion_to_rotation([o.x, o.y, o.z, o.w])
+        seen = [r_m @ np.array([math.cos(a), math.sin(a), 0.0]) for a in msg.spoke_angles]
+        assert len(seen) == 3, (i, list(msg.spoke_angles))
+        for d in truth:
+            assert min(math.degrees(math.acos(min(1.0, float(d @ s)))) for s in seen) < 3.0, (i, msg.spoke_angles)
 
 
 @pytest.mark.parametrize('case', ['removed', 'behind'])

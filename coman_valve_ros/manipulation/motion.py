@@ -13,7 +13,7 @@ homogeneous matrices in torso [m].
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,21 +56,27 @@ class MotionPlanningError(RuntimeError):
 @dataclass(frozen=True)
 class ValveEstimate:
     """The valve in torso: ``center [3]`` [m], ``R [3,3]`` (z = rotation axis, out of the face toward the robot),
-    ``radius`` [m]."""
+    ``radius`` [m], ``spokes``: the spoke directions perception saw, about z from R's x [rad] (() = unseen)."""
 
     center: np.ndarray
     R: np.ndarray
     radius: float
+    spokes: tuple[float, ...] = ()
 
 
-def valve_estimate(position: np.ndarray, quaternion_xyzw: np.ndarray, radius: float) -> ValveEstimate:
-    """Validated :class:`ValveEstimate` from a pose (position [m], quaternion x y z w) and radius [m]."""
+def valve_estimate(position: np.ndarray, quaternion_xyzw: np.ndarray, radius: float,
+                   spokes: Sequence[float] = ()) -> ValveEstimate:
+    """Validated :class:`ValveEstimate` from a pose (position [m], quaternion x y z w), radius [m] and the
+    perceived spoke directions [rad] (see :class:`ValveEstimate`)."""
     p = np.asarray(position, dtype=float)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f'valve centre must be 3 finite numbers, got {p.tolist()}')
     if not (math.isfinite(radius) and radius > 0.0):
         raise ValueError(f'valve radius must be finite and > 0, got {radius}')
-    return ValveEstimate(p, quaternion_to_matrix(*quaternion_xyzw), float(radius))
+    spokes = tuple(float(a) for a in spokes)
+    if not all(math.isfinite(a) for a in spokes):
+        raise ValueError(f'spoke angles must be finite, got {list(spokes)}')
+    return ValveEstimate(p, quaternion_to_matrix(*quaternion_xyzw), float(radius), spokes)
 
 
 def homogeneous(p: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -457,6 +463,7 @@ class MotionPlanner:
                 raise MotionPlanningError(motion, 'no valve data')
             if self.valve is not None and float(np.linalg.norm(valve.center - self.valve.center)) > 0.05:
                 self.forget_spokes()      # another valve (or the robot moved): the memory no longer applies
+            self.see_spokes(valve)
             # Grasp points clear of the spokes felt so far, with pre-grasp, grasp and arc end reachable.
             geo, self.grasp_shift = self.choose_grasp(motion, q0, valve, rotate_angle)
             self._blocked_shifts, self._rotate_start = [], None
@@ -744,6 +751,18 @@ class MotionPlanner:
         """Remembered obstacle angles [rad] (:meth:`rim_angle` convention) now: each felt angle advanced by the
         valve turn measured since it was felt."""
         return [_wrap(a + self.turned_total - t) for a, t in self.spokes]
+
+    def see_spokes(self, valve: ValveEstimate) -> bool:
+        """Seed the spoke memory with the spokes perception saw (``valve.spokes``), so the first grasp already
+        keeps clear of them instead of finding them by touch. Only while nothing is remembered and the valve has
+        not been turned since the memory began: at the stance the estimate is the one seen from farther away,
+        carried over by odometry, and after a turn it shows the spokes where they were. Returns whether seeded."""
+        if not valve.spokes or self.spokes or self.turned_total != 0.0:
+            return False
+        for a in valve.spokes:
+            p = valve.center + valve.radius * (math.cos(a) * valve.R[:, 0] + math.sin(a) * valve.R[:, 1])
+            self.spokes.append((_wrap(self.rim_angle(p, valve)), self.turned_total))
+        return True
 
     def remember_spoke(self, arm: str) -> float:
         """Record the obstacle ``arm`` felt during a blocked approach at that hand's planned grasp angle; returns

@@ -468,7 +468,7 @@ class ManipulationNode(Node):
         try:
             valve = valve_estimate(np.array([c.position.x, c.position.y, c.position.z]),
                                    np.array([c.orientation.x, c.orientation.y, c.orientation.z, c.orientation.w]),
-                                   float(msg.radius))
+                                   float(msg.radius), list(msg.spoke_angles))
         except ValueError as exc:
             return None, str(exc)
         if valve.radius > float(self.get_parameter('max_valve_radius').value):

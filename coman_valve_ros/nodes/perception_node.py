@@ -81,6 +81,8 @@ DETECTOR_PARAMS: dict[str, tuple[str, tuple[float, float] | None]] = {
                         'pixels [0..1]', (0.0, 1.0)),
     'max_hole_occupancy': ('largest share of sectors just inside the rim holding red points [0..1]',
                            (0.0, 1.0)),
+    'spoke_count': ('spokes of the wheel whose directions are estimated (ValveData.spoke_angles; 0 = none) [-]',
+                    (0, 12)),
     'seed': ('RANSAC random seed (same frame -> same result) [-]', (0, 2 ** 31 - 1)),
 }
 TRACKER_PARAMS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -336,6 +338,7 @@ class PerceptionNode(Node):
             msg.inlier_count = int(est.inlier_count)
             msg.fit_residual = float(est.rms)
             msg.detections = int(state.detections)
+            msg.spoke_angles = [float(a) for a in est.spoke_angles]
             self._published_confirmed += int(state.confirmed)
         if est is not None or self.get_parameter('publish_empty').value:
             self.pub_valve.publish(msg)

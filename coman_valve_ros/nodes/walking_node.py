@@ -569,6 +569,7 @@ class WalkingNode(Node):
         msg.confirmed = True
         msg.inlier_count = src.inlier_count
         msg.fit_residual = src.fit_residual
+        msg.spoke_angles = src.spoke_angles      # about the carried frame's own z from its x: unchanged
         msg.detections = 0
         self._own_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
         self._pub_valve.publish(msg)

@@ -29,6 +29,7 @@ from coman_valve_ros.perception.geometry import (PinholeCamera, orthonormal_basi
                                                  valve_frame_rotation)
 from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, fit_rim
 from coman_valve_ros.perception.segmentation import SegmentationParams, find_candidates, red_mask
+from coman_valve_ros.perception.spokes import SpokeParams, spoke_angles
 
 # Reasons a frame yields no valve (``Detection.reason``); 'ok' when it does.
 REASONS = ('ok', 'bad_input', 'no_red_pixels', 'no_candidate', 'partial_view', 'too_few_points',
@@ -55,7 +56,8 @@ class DetectorParams:
     just inside the rim holding red points: a wheel has only its spokes there); min_rim_support [0..1]: share
     of the fitted rim's centre line (where it projects into the image) that must land on red pixels (the
     colour check of the depth fit: it also covers rim parts without depth, e.g. nearer than min_range);
-    seed: RANSAC random seed [-].
+    spoke_count: spokes of the wheel whose directions are estimated (:mod:`coman_valve_ros.perception.spokes`;
+    0 = none) [-]; seed: RANSAC random seed [-].
     """
 
     hue_low_max: int = 10
@@ -88,6 +90,7 @@ class DetectorParams:
     allow_partial_views: bool = True
     min_rim_support: float = 0.7
     max_hole_occupancy: float = 0.5
+    spoke_count: int = 3
     seed: int = 0
 
     def segmentation(self) -> SegmentationParams:
@@ -130,6 +133,7 @@ class ValveEstimate:
     quality: float = 1.0       # fit quality [0..1]: residual margin x inlier share x angular coverage
     center_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
     axis_camera: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(3))
+    spoke_angles: tuple[float, ...] = ()   # spoke directions about the axis from rotation()'s x [rad]; () = unseen
 
     def rotation(self) -> np.ndarray:
         """Valve frame in torso: z = axis, x horizontal where possible (see geometry.valve_frame_rotation)."""
@@ -240,12 +244,15 @@ class ValveDetector:
         coverage = min(fit.angular_coverage, PARTIAL_VIEW_MAX_COVERAGE) if touches_border else fit.angular_coverage
         quality = (1.0 - 0.5 * fit.rms / max_rms) * min(1.0, fit.inlier_fraction / 0.7) * coverage
         rot = t_torso_camera[:3, :3]
-        est = ValveEstimate(center=transform_points(t_torso_camera, fit.center[None])[0], axis=rot @ fit.axis,
+        center, axis = transform_points(t_torso_camera, fit.center[None])[0], rot @ fit.axis
+        spokes, _ = spoke_angles(transform_points(t_torso_camera, points), center, valve_frame_rotation(axis),
+                                 fit.radius, SpokeParams(count=p.spoke_count))
+        est = ValveEstimate(center=center, axis=axis,
                             radius=fit.radius, rms=fit.rms, inlier_count=fit.inlier_count,
                             point_count=fit.point_count, angular_coverage=fit.angular_coverage,
                             range=float(np.linalg.norm(fit.center)), center_camera=fit.center,
                             axis_camera=fit.axis, quality=float(np.clip(quality, 0.0, 1.0)),
-                            partial_view=touches_border, rim_support=support)
+                            partial_view=touches_border, rim_support=support, spoke_angles=spokes)
         return Detection(est, 'ok', f'R={fit.radius:.3f} m at {est.range:.2f} m, rms {1e3 * fit.rms:.1f} mm')
 
     def _reject(self, fit: RimFit, max_rms: float) -> tuple[str, str] | None:

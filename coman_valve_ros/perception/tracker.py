@@ -82,7 +82,9 @@ class ValveTracker:
                 radius=(1.0 - a) * self._est.radius + a * est.radius, rms=est.rms,
                 inlier_count=est.inlier_count, point_count=est.point_count,
                 angular_coverage=est.angular_coverage, range=est.range, center_camera=est.center_camera,
-                axis_camera=est.axis_camera, quality=est.quality, partial_view=est.partial_view, rim_support=est.rim_support)
+                axis_camera=est.axis_camera, quality=est.quality, partial_view=est.partial_view, rim_support=est.rim_support,
+                # The latest detection's spokes (not averaged: angles wrap); kept when this frame saw none.
+                spoke_angles=est.spoke_angles or self._est.spoke_angles)
             self._count += 1
             self._missed = 0
             self._quality = (1.0 - a) * self._quality + a * est.quality

@@ -72,6 +72,8 @@ class ScenarioConfig:
                                      # halved (down to min_rotate_step) while no stance allows it
     min_rotate_step: float = 20.0    # [deg]
     grasp_retries: int = 3           # grasp attempts after one that ended back in 'reached'
+    max_reapproaches: int = 2        # when a cycle's grasps all failed: back off, look again, approach anew
+    reapproach_backoff: float = 0.5  # [m] walked backwards before a re-approach (the camera sees the valve again)
     max_faults: int = 3              # safety faults acknowledged ('start') and recovered from per mission
     seed: int = 1
     gui: bool = False
@@ -148,6 +150,7 @@ class MissionResult:
     target_angle_deg: float = 0.0
     cycles: int = 0
     grasp_retries: int = 0
+    reapproaches: list[str] = field(default_factory=list)   # why each re-approach was made
     faults: list[str] = field(default_factory=list)  # safety faults recovered from (cycle, primitive: reason)
     peak_force_hand_y: dict[str, float] = field(default_factory=dict)  # [N] per arm, during rotate
     peak_force_hand_z: dict[str, float] = field(default_factory=dict)
@@ -631,39 +634,82 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
 
     # 3. Walk to a stance from which the turn is feasible. The arms' wrist limits make large turns feasible
     #    only for some valve poses: like a pilot, ask for less per cycle while no stance allows it.
-    rotate_step = config.rotate_step
-    attempts = []
-    while True:
-        progress(f'approaching for {rotate_step:.0f} deg turns')
-        approach = pilot.approach_valve(math.radians(rotate_step), timeout_sec=config.step_timeout * 2,
-                                        feedback=lambda fb: progress(f'approach: {fb.feedback.phase}'))
-        if approach is None:
-            raise MissionFailed('approach_valve: no answer from walking_node')
-        attempts.append({'rotate_step_deg': rotate_step, 'success': approach.success, 'message': approach.message,
-                         'steps': approach.steps_taken, 'position_error_m': approach.stance_error_position,
-                         'heading_error_rad': approach.stance_error_heading})
-        if approach.success:
-            break
-        if 'feasible' not in approach.message or rotate_step / 2 < config.min_rotate_step:
+    attempts: list[dict[str, Any]] = []
+
+    def approach(rotate_step: float) -> float:
+        """ApproachValve, halving the turn per cycle while no stance allows it; returns the turn [deg]."""
+        while True:
+            progress(f'approaching for {rotate_step:.0f} deg turns')
+            answer = pilot.approach_valve(math.radians(rotate_step), timeout_sec=config.step_timeout * 2,
+                                          feedback=lambda fb: progress(f'approach: {fb.feedback.phase}'))
+            if answer is None:
+                raise MissionFailed('approach_valve: no answer from walking_node')
+            attempts.append({'rotate_step_deg': rotate_step, 'success': answer.success, 'message': answer.message,
+                             'steps': answer.steps_taken, 'position_error_m': answer.stance_error_position,
+                             'heading_error_rad': answer.stance_error_heading})
             result.approach = {'attempts': attempts}
-            raise MissionFailed(f'approach_valve failed: {approach.message}')
-        rotate_step /= 2
-    result.approach = {'attempts': attempts, 'rotate_step_deg': rotate_step}
+            if answer.success:
+                result.approach['rotate_step_deg'] = rotate_step
+                return rotate_step
+            if 'feasible' not in answer.message or rotate_step / 2 < config.min_rotate_step:
+                raise MissionFailed(f'approach_valve failed: {answer.message}')
+            rotate_step /= 2
+
+    def camera_rate(rate: float) -> None:
+        """The sim camera's rate (frames cost the loop; only the search and approach need many)."""
+        if config.camera_rate_manipulating > 0.0:
+            why = pilot.set_parameters('sim_node', {'camera_rate': float(rate)})
+            if why:     # a slower mission, not a failed one
+                print(f'\nscenario: camera rate not changed to {rate:g} Hz: {why}', file=sys.stderr, flush=True)
+
+    def wait_for_valve_data(after: float) -> None:
+        """At the stance the valve is below the camera's view; walking_node hands over the last confirmed
+        estimate carried by odometry. Wait until manipulation_node holds valve data (and 1 s of sim time after
+        ``after`` [s sim], so a re-approach's new estimate has replaced the old one)."""
+        if not pilot.spin_until(lambda: (progress('waiting for valve data') or True)
+                                and node.manipulation_state is not None and node.manipulation_state.valve_data_valid
+                                and observer.sim_time >= after + 1.0, 30.0):
+            raise MissionFailed('manipulation_node holds no valve data at the stance')
+
+    rotate_step = approach(config.rotate_step)
 
     # 4. Cycles of Fig. 6 until the valve is open.
     outcome = pilot.switch('start', 10.0)
     if not outcome.accepted:
         raise MissionFailed('switch start: ' + outcome.describe())
-    # At the stance the valve is below the camera's view; walking_node hands over the last confirmed estimate
-    # carried by odometry. Wait until manipulation_node holds valve data.
-    if not pilot.spin_until(lambda: (progress('waiting for valve data') or True)
-                            and node.manipulation_state is not None and node.manipulation_state.valve_data_valid,
-                            30.0):
-        raise MissionFailed('manipulation_node holds no valve data at the stance')
-    if config.camera_rate_manipulating > 0.0:
-        why = pilot.set_parameters('sim_node', {'camera_rate': float(config.camera_rate_manipulating)})
-        if why:     # a slower mission, not a failed one
-            print(f'\nscenario: camera rate not lowered for manipulation: {why}', file=sys.stderr, flush=True)
+    wait_for_valve_data(observer.sim_time - 1.0)
+    camera_rate(config.camera_rate_manipulating)
+
+    def reapproach(why: str) -> None:
+        """A pilot's recovery when every grasp of a cycle failed (the hands close on air or meet spokes: the
+        estimate carried to the stance or the stance itself is off): back the arms off, walk back until the
+        camera sees the valve, approach anew (fresh estimates, a new stance), then go on with the cycle."""
+        result.reapproaches.append(f'cycle {result.cycles + 1}: {why}')
+        state = node.manipulation_state
+        if state is not None and state.state == 'fault':       # the last grasp ended in a safety stop
+            result.faults.append(f'cycle {result.cycles + 1}, grasp: {state.reason}')
+            if not pilot.switch('start', 10.0).accepted:
+                raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: fault not acknowledged')
+            pilot.spin_until(lambda: node.manipulation_state is not None
+                             and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
+            state = node.manipulation_state
+        if state is not None and state.state in ('reached', 'released'):
+            if not pilot.command('disengage', 0.0, 10.0).accepted:
+                raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: disengage refused')
+            state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
+                                         progress=lambda: progress('disengage'))
+        if state is None or state.state not in ('disengaged', 'idle'):
+            raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: arms not disengaged '
+                                f'({state.state if state else "no state"})')
+        camera_rate(10.0)
+        progress('re-approach: backing off')
+        walked = pilot.walk(-config.reapproach_backoff, 0.0, 0.0, timeout_sec=60.0)
+        if walked is None or walked.state != 'done':
+            raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: backing off not done '
+                                f'({walked.state + ": " + walked.reason if walked else "no answer"})')
+        approach(rotate_step)
+        wait_for_valve_data(observer.sim_time)
+        camera_rate(config.camera_rate_manipulating)
 
     def turned() -> float:
         """Ground truth, for the report only [deg]."""
@@ -687,6 +733,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     turned0, commanded0 = module_turned(), commanded()
     step = rotate_step
     grasp_attempts = 0
+    last_grasp_failure = ''     # a fault acknowledged later clears the state's reason: kept for the report
     while module_turned() - turned0 < config.target_angle - 0.5:
         state = node.manipulation_state
         current = state.state if state is not None else ''
@@ -710,8 +757,13 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                         pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
                                              progress=lambda: progress('disengage'))
                     break
-                raise MissionFailed(f'cycle {result.cycles + 1}: no grasp after {grasp_attempts - 1} attempts: '
-                                    f'{state.reason if state else ""}')
+                why = (f'no grasp after {grasp_attempts - 1} attempts: '
+                       f'{last_grasp_failure or (state.reason if state else "")}')
+                if len(result.reapproaches) < config.max_reapproaches:
+                    reapproach(why)
+                    grasp_attempts, last_grasp_failure = 0, ''
+                    continue
+                raise MissionFailed(f'cycle {result.cycles + 1}: {why}')
         # Reach plans the grasp for the coming turn, so it gets the angle too. (After a fault in Rotate the
         # module resumes in 'rotated' when the valve had turned, 'grasped' when not: the cycle goes on.)
         angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
@@ -725,6 +777,8 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                                 f'{config.step_timeout:.0f} s')
         if state.state == 'disabled':
             raise MissionFailed(f'cycle {result.cycles + 1}: manipulation_node was stopped during {primitive}')
+        if primitive == 'grasp' and state.state != 'grasped' and state.reason:
+            last_grasp_failure = state.reason
         if state.state == 'fault':
             result.faults.append(f'cycle {result.cycles + 1}, {primitive}: {state.reason}')
             if len(result.faults) > config.max_faults:

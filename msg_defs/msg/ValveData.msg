@@ -11,6 +11,8 @@ float64 confidence              # [0..1]; 0 = nothing seen. Consumers act only o
 bool confirmed                  # true once enough consistent detections agree (perception parameter)
 uint32 inlier_count             # rim points supporting the circle fit [-]
 float64 fit_residual            # RMS distance of the inliers to the fitted 3D circle [m]
+float64[] spoke_angles          # directions of the wheel's spokes [rad] about the z axis of center.orientation,
+                                # from its x axis (empty: not seen). The hands grasp the rim clear of them.
 uint32 detections               # consecutive consistent detections behind this estimate [-]. confirmed with
                                 # detections 0: not a fresh detection but an earlier confirmed estimate carried
                                 # over by walking_node's leg odometry (close up the valve is below the camera)
