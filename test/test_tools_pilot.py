@@ -47,3 +47,25 @@ def test_bad_input_is_refused_before_sending(ros):
             assert str(exc)
         else:
             raise AssertionError('bad input was sent')
+
+
+def test_walk_waits_for_walking_node_and_a_late_latched_idle_is_no_answer(ros):
+    """No walking_node: no answer (None), not the 'idle' a late latched state would look like. With one whose
+    state arrives only after the command was sent, the command is sent once it listens and answered 'done'."""
+    from coman_valve_msgs.msg import FlatWalkCommand, WalkingState
+    from coman_valve_ros import names
+    from coman_valve_ros.nodes.walking_node import LATCHED
+
+    pilot = Pilot(ros.add(PilotNode('walk_pilot', context=ros.context)), ros.executor)
+    assert pilot.walk(0.1, 0.0, 0.0, timeout_sec=1.0) is None
+    fake = ros.make_node('fake_walking_node')
+    state_pub = fake.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
+    state_pub.publish(WalkingState(state='idle'))          # latched: the pilot gets it when it matches
+
+    def on_command(msg: FlatWalkCommand) -> None:
+        state_pub.publish(WalkingState(state='walking'))
+        state_pub.publish(WalkingState(state='done'))
+
+    fake.create_subscription(FlatWalkCommand, names.WALK_COMMAND, on_command, 10)
+    answer = pilot.walk(0.1, 0.0, 0.0, timeout_sec=10.0)
+    assert answer is not None and answer.state == 'done'

@@ -169,14 +169,21 @@ class Pilot:
         return self.node.manipulation_state if self.spin_until(reached, timeout_sec) else None
 
     def walk(self, forward: float, lateral: float, rotate: float, timeout_sec: float = 60.0) -> WalkingState | None:
-        """Send a flatWalk command and wait until walking_node reports done / rejected / stopped."""
+        """Send a flatWalk command and wait until walking_node reports done / rejected / stopped (idle too for the
+        all-zero stop command). None: no answer within ``timeout_sec``, or walking_node not there."""
+        # walking_node must listen, and its latched state must have arrived first: else a command can be lost
+        # before discovery matched, and that first latched 'idle' would pass for the answer (Monte Carlo seed 7
+        # trial 6: 'turn of +20 deg not done (idle: )' 4 s into the mission).
+        if not self.spin_until(lambda: self.node.walk_pub.get_subscription_count() > 0
+                               and self.node.walking_state is not None, min(timeout_sec, 10.0)):
+            return None
         before = self.node.walking_updates
         self.node.send_walk(forward, lateral, rotate)
+        answers = ('done', 'rejected', 'stopped') + (('idle',) if forward == lateral == rotate == 0.0 else ())
 
         def finished() -> bool:
             state = self.node.walking_state
-            return (self.node.walking_updates > before and state is not None
-                    and state.state in ('done', 'rejected', 'stopped', 'idle'))
+            return self.node.walking_updates > before and state is not None and state.state in answers
 
         return self.node.walking_state if self.spin_until(finished, timeout_sec) else None
 
