@@ -139,6 +139,10 @@ def _valve_matrix(valve: ValveEstimate) -> np.ndarray:
     return T
 
 
+#: [s wall] BaseSteps are held at most this long for the base's subscription to match (see _send_unsent_steps).
+STEP_HOLD_TIMEOUT = 10.0
+
+
 class WalkingNode(Node):
     """flatWalk executor + approach-the-valve action (see the module docstring)."""
 
@@ -188,6 +192,7 @@ class WalkingNode(Node):
 
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
         self._unsent_steps: list[BaseStep] = []     # held until the base's subscription is matched
+        self._held_since: float | None = None       # [s monotonic] since when steps are held
         self._no_base_warned = -math.inf
         self._pub_state = self.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
         self._pub_odom = self.create_publisher(Odometry, names.WALK_ODOMETRY, COMMANDS)
@@ -300,15 +305,29 @@ class WalkingNode(Node):
         """Publish the held BaseSteps once the base's subscription is matched. A reliable volatile message
         published before discovery matched the two ends is lost without a trace; right after start-up (or
         with this node niced) the first step of a walk otherwise never reaches the base, and the walk ends
-        'stopped' on the status timeout. That timeout still bounds the wait for a base that never appears."""
+        'stopped' on the status timeout. The status timeout is in sim time, and a lockstep sim runs many times
+        faster than real time while the robot stands: it counts only once the steps went out, and the hold is
+        bounded by STEP_HOLD_TIMEOUT wall seconds instead."""
         if not self._unsent_steps:
+            self._held_since = None
             return
         if self._pub_step.get_subscription_count() == 0:
-            self._warn_no_base()
+            now = time.monotonic()
+            if self._held_since is None:
+                self._held_since = now
+            if now - self._held_since <= STEP_HOLD_TIMEOUT:
+                self._executor.not_sent_yet(self._now())
+                self._warn_no_base()
+                return
+            self.get_logger().error(f'nobody subscribed to {names.BASE_STEP} within {STEP_HOLD_TIMEOUT:g} s: '
+                                    'the held BaseSteps are dropped and the walk stops on its status timeout')
+            self._unsent_steps.clear()
+            self._held_since = None
             return
         for msg in self._unsent_steps:
             self._pub_step.publish(msg)
         self._unsent_steps.clear()
+        self._held_since = None
 
     def _warn_no_base(self) -> None:
         now = time.monotonic()

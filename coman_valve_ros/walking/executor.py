@@ -238,6 +238,12 @@ class WalkExecutor:
             return self._plan_and_send(now)
         return self._send_next(now)
 
+    def not_sent_yet(self, now: float) -> None:
+        """The step in flight has not reached the base yet (held by the node until the base's subscription is
+        matched): its status timeout [s] counts from ``now``, not from when it was planned."""
+        if self._active is not None:
+            self._active.last_heard = now
+
     def tick(self, now: float) -> list[Action]:
         """Clock tick [s]: stops when the base stopped reporting on the step in flight."""
         active = self._active
