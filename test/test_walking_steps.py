@@ -188,6 +188,16 @@ def test_base_rejection_and_silence_stop_the_walk():
     assert isinstance(actions[0], StopRequest) and ex.state == STOPPED and 'no status' in ex.reason
 
 
+def test_a_held_step_times_out_only_after_it_was_sent():
+    ex = WalkExecutor()
+    step = ex.command(0.3, 0, 0, 0.0)[0]
+    limit = ex.config.status_timeout + 3 * step.duration
+    ex.not_sent_yet(5.0 * limit)          # held by the node until the base subscribed, long after planning
+    assert ex.tick(5.0 * limit + 0.5 * limit) == [] and ex.state != STOPPED
+    actions = ex.tick(6.0 * limit + 0.1)
+    assert isinstance(actions[0], StopRequest) and 'no status' in ex.reason
+
+
 def test_tiny_command_is_done_without_steps():
     ex = WalkExecutor()
     assert ex.command(0.001, 0, 0.001, 0.0) == [] and ex.state == DONE and ex.steps_planned == 0
