@@ -85,3 +85,30 @@ def test_nodes_off_the_control_loop_start_niced_and_the_loop_does_not():
     finally:
         child.kill()
         child.wait(timeout=10)
+
+
+def test_the_pilot_thread_is_niced_alone_and_restored():
+    import threading
+
+    from coman_valve_ros.tools.scenario import _nice_this_thread
+
+    seen: dict[str, int | None] = {}
+
+    def body() -> None:
+        tid = threading.get_native_id()
+        start = os.getpriority(os.PRIO_PROCESS, tid)
+        seen['before'] = _nice_this_thread(5)
+        seen['niced'] = os.getpriority(os.PRIO_PROCESS, tid)
+        seen['main'] = os.getpriority(os.PRIO_PROCESS, main_tid)
+        _nice_this_thread(start, absolute=True)
+        seen['after'], seen['start'] = os.getpriority(os.PRIO_PROCESS, tid), start
+
+    main_tid = threading.get_native_id()
+    main_before = os.getpriority(os.PRIO_PROCESS, main_tid)
+    worker = threading.Thread(target=body)
+    worker.start()
+    worker.join(10.0)
+    assert seen['before'] == seen['start'] and seen['niced'] == min(19, seen['start'] + 5)
+    assert seen['main'] == main_before              # only the calling thread
+    if os.geteuid() == 0:                           # raising priority back needs CAP_SYS_NICE
+        assert seen['after'] == seen['start']

@@ -335,6 +335,19 @@ class NodeProcesses:
                 log.close()
 
 
+def _nice_this_thread(niceness: int, absolute: bool = False) -> int | None:
+    """Lower (or, ``absolute``, set) the scheduler niceness of the calling thread only (Linux: per thread);
+    returns the niceness it had, or None when not permitted (raising it back needs CAP_SYS_NICE: then
+    processes started from this thread later inherit it, which keeps their order)."""
+    try:
+        tid = threading.get_native_id()
+        before = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, niceness if absolute else min(19, before + niceness))
+        return before
+    except (OSError, AttributeError):
+        return None
+
+
 def _prepare_child(niceness: int) -> None:
     """In the child, before exec: lower its priority by ``niceness`` (see BACKGROUND_NICENESS) and make it
     end with the runner."""
@@ -486,6 +499,7 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         pilot = Pilot(pilot_node, None)
     plain_spin_until = pilot.spin_until
     recorder_started = False
+    pilot_niceness: int | None = None
     try:
         if config.record:
             run_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -494,6 +508,9 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         for name, module in ROBOT_NODES.items():
             runner.start(name, module, node_parameters(name, config, run_dir))
         runner.spin_in_background()
+        if config.processes:
+            # The pilot is off the control loop too: its thread (the one spinning it) yields to the loop.
+            pilot_niceness = _nice_this_thread(BACKGROUND_NICENESS['recorder_node'])
         _drive_mission(config, pilot, observer, runner, result, ResetWorld, wall_start)
         result.success = (result.angle_turned_deg >= config.target_angle - ANGLE_TOLERANCE_DEG
                           and not result.failure_reason)
@@ -508,6 +525,8 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     except KeyboardInterrupt:
         result.failure_reason = 'interrupted by the user'
     finally:
+        if pilot_niceness is not None:
+            _nice_this_thread(pilot_niceness, absolute=True)   # nodes started later must not inherit it
         result.dead_nodes = runner.dead()
         result.sim_time = observer.sim_time
         result.wall_time = time.monotonic() - wall_start
