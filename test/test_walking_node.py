@@ -243,10 +243,11 @@ def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
 
 
 def test_steps_are_held_until_the_base_subscribes(ros):
-    """A BaseStep published before the base's subscription matched would be lost (reliable, volatile): the
-    walk's first step is held and sent once a base subscribes."""
+    """A BaseStep published before the base's subscription matched would be lost (reliable, volatile), and so
+    would its statuses before the base's status publisher matched: the walk's first step is held and sent
+    once the base is matched both ways."""
     from builtin_interfaces.msg import Time
-    from coman_valve_msgs.msg import BaseStep
+    from coman_valve_msgs.msg import BaseStep, BaseStepStatus
     from rosgraph_msgs.msg import Clock
 
     walking = ros.add(WalkingNode(context=ros.context))
@@ -270,6 +271,9 @@ def test_steps_are_held_until_the_base_subscribes(ros):
     assert walking._executor.state == 'walking' and len(walking._unsent_steps) == 1
     steps: list[BaseStep] = []
     helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
+    advance(0.5)
+    assert not steps and len(walking._unsent_steps) == 1        # statuses could not come back yet
+    helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
     end = time.monotonic() + 10.0
     while not steps and time.monotonic() < end:
         advance(0.05)

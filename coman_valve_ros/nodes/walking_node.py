@@ -200,7 +200,7 @@ class WalkingNode(Node):
         # confirmed estimate is carried over by leg odometry and republished for manipulation_node.
         self._pub_valve = self.create_publisher(ValveData, names.VALVE_DATA, COMMANDS)
         self.create_subscription(FlatWalkCommand, names.WALK_COMMAND, self._on_command, COMMANDS)
-        self.create_subscription(BaseStepStatus, names.BASE_STEP_STATUS, self._on_status, STATUS)
+        self._sub_status = self.create_subscription(BaseStepStatus, names.BASE_STEP_STATUS, self._on_status, STATUS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
         # joint_states (200-1000 Hz) only for the waist: without QoS event handlers in the wait set, each
         # message costs this SingleThreadedExecutor about half (the EventsExecutor busy-polls the action's
@@ -302,16 +302,17 @@ class WalkingNode(Node):
         self._publish_state()
 
     def _send_unsent_steps(self) -> None:
-        """Publish the held BaseSteps once the base's subscription is matched. A reliable volatile message
-        published before discovery matched the two ends is lost without a trace; right after start-up (or
-        with this node niced) the first step of a walk otherwise never reaches the base, and the walk ends
-        'stopped' on the status timeout. The status timeout is in sim time, and a lockstep sim runs many times
+        """Publish the held BaseSteps once the base is matched both ways: its BaseStep subscription and its
+        status publisher. A reliable volatile message published before discovery matched the two ends is lost
+        without a trace; right after start-up (or with this node niced) the first step of a walk otherwise
+        never reaches the base, or its statuses never come back (Monte Carlo seed 7, the 0.917 m valve: the
+        sim walked step 1, this node heard nothing), and the walk ends 'stopped' on the status timeout. The status timeout is in sim time, and a lockstep sim runs many times
         faster than real time while the robot stands: it counts only once the steps went out, and the hold is
         bounded by STEP_HOLD_TIMEOUT wall seconds instead."""
         if not self._unsent_steps:
             self._held_since = None
             return
-        if self._pub_step.get_subscription_count() == 0:
+        if self._pub_step.get_subscription_count() == 0 or self._sub_status.get_publisher_count() == 0:
             now = time.monotonic()
             if self._held_since is None:
                 self._held_since = now
@@ -319,8 +320,9 @@ class WalkingNode(Node):
                 self._executor.not_sent_yet(self._now())
                 self._warn_no_base()
                 return
-            self.get_logger().error(f'nobody subscribed to {names.BASE_STEP} within {STEP_HOLD_TIMEOUT:g} s: '
-                                    'the held BaseSteps are dropped and the walk stops on its status timeout')
+            self.get_logger().error(f'the base was not matched within {STEP_HOLD_TIMEOUT:g} s (no subscriber to '
+                                    f'{names.BASE_STEP} or no publisher of {names.BASE_STEP_STATUS}): the held '
+                                    'BaseSteps are dropped and the walk stops on its status timeout')
             self._unsent_steps.clear()
             self._held_since = None
             return
@@ -333,8 +335,10 @@ class WalkingNode(Node):
         now = time.monotonic()
         if now - self._no_base_warned > 2.0:
             self._no_base_warned = now
-            self.get_logger().warning(f'nobody subscribes to {names.BASE_STEP} yet: {len(self._unsent_steps)} '
-                                      'BaseStep(s) held until the base appears')
+            self.get_logger().warning(f'the base is not matched yet ({names.BASE_STEP} subscribers: '
+                                      f'{self._pub_step.get_subscription_count()}, {names.BASE_STEP_STATUS} '
+                                      f'publishers: {self._sub_status.get_publisher_count()}): '
+                                      f'{len(self._unsent_steps)} BaseStep(s) held until it is')
 
     def _publish_state(self, force: bool = False) -> None:
         ex = self._executor
