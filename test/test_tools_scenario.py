@@ -112,3 +112,17 @@ def test_the_pilot_thread_is_niced_alone_and_restored():
     assert seen['main'] == main_before              # only the calling thread
     if os.geteuid() == 0:                           # raising priority back needs CAP_SYS_NICE
         assert seen['after'] == seen['start']
+
+
+def test_montecarlo_trials_get_domains_of_their_own(monkeypatch):
+    from coman_valve_ros.testing import ros_harness
+    from coman_valve_ros.tools.scenario import trial_domain
+
+    # This test process keeps its own domain and lock afterwards (claiming replaces the held lock).
+    monkeypatch.setattr(ros_harness, '_DOMAIN_LOCK', ros_harness._DOMAIN_LOCK)
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    first, second = trial_domain(0), trial_domain(1)
+    assert 1 <= first <= 100 and 1 <= second <= 100 and first != second
+    assert os.environ['ROS_DOMAIN_ID'] == str(second)
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'

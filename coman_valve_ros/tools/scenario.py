@@ -470,6 +470,17 @@ def mission_domain(requested: int) -> int:
 _CLAIMED_DOMAIN: int | None = None
 
 
+def trial_domain(trial: int) -> int:
+    """A free DDS domain of its own for Monte Carlo trial ``trial`` (unless $ROS_DOMAIN_ID is set). The
+    participants of the trial before are still in their peers' discovery data until their leases expire:
+    on a shared domain a new walking_node counted the dead sim_node's BaseStep subscription as matched and
+    its first step went nowhere (seed 7, trial index 3, in three runs: 'no status for step 1'). The domain is
+    exported with localhost-only discovery (the node processes inherit it)."""
+    from coman_valve_ros.testing.ros_harness import _claim_domain, isolate_dds  # noqa: PLC0415
+
+    return isolate_dds(_claim_domain(os.getpid() + 7 * trial))
+
+
 def run_mission(config: ScenarioConfig) -> MissionResult:
     """Run one mission; never raises for mission failures (they are in the result)."""
     import rclpy  # noqa: PLC0415
@@ -873,9 +884,13 @@ def montecarlo_configs(trials: int, seed: int, target_angle: float) -> list[Scen
 def run_from_args(args: argparse.Namespace) -> int:
     if args.tool == 'montecarlo':
         results = []
-        for config in montecarlo_configs(args.trials, args.seed, args.target_angle):
+        # A domain per trial, unless the user chose one ($ROS_DOMAIN_ID).
+        own_domains = not os.environ.get('ROS_DOMAIN_ID', '').strip()
+        for k, config in enumerate(montecarlo_configs(args.trials, args.seed, args.target_angle)):
             config.processes = args.processes
             config.record = args.record
+            if own_domains:
+                config.domain_id = trial_domain(k)
             r = run_mission(config)
             results.append(r)
             print(json.dumps({'trial': len(results), 'success': r.success, 'reason': r.failure_reason,
