@@ -231,25 +231,22 @@ class RecorderNode(Node):
     def _make_callback(self, topic: str) -> Any:
         recorder, clock = self.recorder, self.get_clock()
 
-        def on_message(data: bytes, info: dict[str, Any]) -> None:
+        # rclpy picks the callback type from its signature: one that binds a single argument gets no message
+        # info (what the EventsExecutor path needs), one that takes two gets it.
+        def record(data: bytes, info: dict[str, Any] | None = None) -> None:
             now = clock.now().nanoseconds
             if recorder.closed or self.failure or not self._limiter.accept(topic, now):
                 return
+            publish = info.get('source_timestamp', now) if info else now
+            sequence = (info.get('publication_sequence_number', 0) or 0) if info else 0
             try:
-                recorder.write(topic, data, now, info.get('source_timestamp', now),
-                               info.get('publication_sequence_number', 0) or 0)
+                recorder.write(topic, data, now, publish, sequence)
             except OSError as err:  # disk full, folder removed...: stop cleanly, keep what is on disk
                 self._fail(f'writing {topic} failed: {err}')
 
-        def on_message_without_info(data: bytes) -> None:
-            now = clock.now().nanoseconds
-            if recorder.closed or self.failure or not self._limiter.accept(topic, now):
-                return
-            try:
-                recorder.write(topic, data, now)
-            except OSError as err:
-                self._fail(f'writing {topic} failed: {err}')
-        return on_message if self.publish_times else on_message_without_info
+        def record_with_info(data: bytes, info: dict[str, Any]) -> None:
+            record(data, info)
+        return record_with_info if self.publish_times else record
 
     def _flush_if_due(self) -> None:
         if self.failure:
