@@ -306,9 +306,9 @@ class WalkingNode(Node):
         status publisher. A reliable volatile message published before discovery matched the two ends is lost
         without a trace; right after start-up (or with this node niced) the first step of a walk otherwise
         never reaches the base, or its statuses never come back (Monte Carlo seed 7, the 0.917 m valve: the
-        sim walked step 1, this node heard nothing), and the walk ends 'stopped' on the status timeout. The status timeout is in sim time, and a lockstep sim runs many times
-        faster than real time while the robot stands: it counts only once the steps went out, and the hold is
-        bounded by STEP_HOLD_TIMEOUT wall seconds instead."""
+        sim walked step 1, this node heard nothing), and the walk ends 'stopped' on the status timeout.
+        That timeout is in sim time, and a lockstep sim runs many times faster than real time while the robot
+        stands: it counts only once the steps went out; the hold is bounded by STEP_HOLD_TIMEOUT wall seconds."""
         if not self._unsent_steps:
             self._held_since = None
             return

@@ -710,6 +710,14 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     wait_for_valve_data(observer.sim_time - 1.0)
     camera_rate(config.camera_rate_manipulating)
 
+    def acknowledge_fault(where: str = '') -> None:
+        """'start' acknowledges a safety fault; wait until the module is back in a stable state."""
+        ack = pilot.switch('start', 10.0)
+        if not ack.accepted:
+            raise MissionFailed(f'cycle {result.cycles + 1}: {where}fault not acknowledged: {ack.describe()}')
+        pilot.spin_until(lambda: node.manipulation_state is not None
+                         and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
+
     def reapproach(why: str) -> None:
         """A pilot's recovery when every grasp of a cycle failed (the hands close on air or meet spokes: the
         estimate carried to the stance or the stance itself is off): back the arms off, walk back until the
@@ -718,10 +726,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         state = node.manipulation_state
         if state is not None and state.state == 'fault':       # the last grasp ended in a safety stop
             result.faults.append(f'cycle {result.cycles + 1}, grasp: {state.reason}')
-            if not pilot.switch('start', 10.0).accepted:
-                raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: fault not acknowledged')
-            pilot.spin_until(lambda: node.manipulation_state is not None
-                             and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
+            acknowledge_fault('re-approach: ')
             state = node.manipulation_state
         if state is not None and state.state in ('reached', 'released'):
             if not pilot.command('disengage', 0.0, 10.0).accepted:
@@ -814,11 +819,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
             if len(result.faults) > config.max_faults:
                 raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} ended in fault: {state.reason} '
                                     f'({len(result.faults)} faults)')
-            ack = pilot.switch('start', 10.0)
-            if not ack.accepted:
-                raise MissionFailed(f'cycle {result.cycles + 1}: fault not acknowledged: {ack.describe()}')
-            pilot.spin_until(lambda: node.manipulation_state is not None
-                             and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
+            acknowledge_fault()
             continue
         if primitive == 'disengage' and state.state == 'disengaged':
             result.cycles += 1
