@@ -121,6 +121,23 @@ def test_camera_optical_frame_and_ft_sensor(kin):
         np.testing.assert_allclose(w[3:], np.cross(ps - ph, f), atol=1e-12)
 
 
+def test_sensor_wrench_fast_path_matches_full_model(kin):
+    """sensor_wrench_to_hand takes both frames from the arms-only model; the reference is the full model's
+    ft_sensor_pose / hand_pose, at random configurations with the waist and legs moved too."""
+    assert kin._am_ft_fid is not None                 # the fast path is the one under test
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        kin.update({n: float(rng.uniform(-0.5, 0.5)) for n in kin.joint_names})
+        for arm in ARMS:
+            w_sensor = rng.normal(size=6)
+            ps, Rs = kin.ft_sensor_pose(arm)
+            ph, _ = kin.hand_pose(arm)
+            f = Rs @ w_sensor[:3]
+            expected = np.concatenate((f, Rs @ w_sensor[3:] + np.cross(ps - ph, f)))
+            kin.update({})                            # invalidate: the fast path computes on its own
+            np.testing.assert_allclose(kin.sensor_wrench_to_hand(arm, w_sensor), expected, atol=1e-12)
+
+
 def test_limits_and_mass_matrix(kin):
     for arm in ARMS:
         lo, hi = kin.joint_limits(arm)

@@ -226,6 +226,9 @@ class DualArmKinematics:
                 ma.frames[i] = fr
         self._am, self._ad = ma, ma.createData()
         self._am_fid = (ma.getFrameId(HAND_FRAMES['left']), ma.getFrameId(HAND_FRAMES['right']))
+        # F/T sensor frames (on the forearms) for the 1 kHz wrench re-expression; None = full-model path
+        self._am_ft_fid = ({a: ma.getFrameId(f) for a, f in FT_FRAMES.items()}
+                           if all(ma.existFrame(f) for f in FT_FRAMES.values()) else None)
         self._am_qi = np.concatenate([self.arm_qi['left'], self.arm_qi['right']])
         self._am_q = self.q[self._am_qi]
         self._am_kin_ok = False
@@ -379,11 +382,7 @@ class DualArmKinematics:
         m, d = self._am, self._ad
         fl, fr = self._am_fid
         if not self._am_kin_ok:
-            # computeJointJacobians also runs the forward kinematics (oMi); world = torso in this model.
-            pin.computeJointJacobians(m, d, self._arms_q())
-            H = np.array((pin.updateFramePlacement(m, d, fl).homogeneous,
-                          pin.updateFramePlacement(m, d, fr).homogeneous))
-            self._am_kin_ok = True
+            H = np.array((*self._am_forward(),))
         else:
             oMf = d.oMf
             H = np.array((oMf[fl].homogeneous, oMf[fr].homogeneous))
@@ -392,6 +391,24 @@ class DualArmKinematics:
         J[0] = pin.getFrameJacobian(m, d, fl, ref)[:, :7]
         J[1] = pin.getFrameJacobian(m, d, fr, ref)[:, 7:]
         return H[:, :3, 3], H[:, :3, :3], J
+
+    def hand_rotations(self) -> np.ndarray:
+        """``[2, 3, 3]`` hand orientations in torso (0 = left, 1 = right): :meth:`hands` without the Jacobians."""
+        if not self._am_kin_ok:
+            H = np.array(self._am_forward())
+        else:
+            oMf = self._ad.oMf
+            H = np.array((oMf[self._am_fid[0]].homogeneous, oMf[self._am_fid[1]].homogeneous))
+        return H[:, :3, :3]
+
+    def _am_forward(self) -> tuple[np.ndarray, np.ndarray]:
+        """Arms-only model: joint Jacobians and forward kinematics (oMi; world = torso) and both hand frames
+        (oMf) for the current configuration; returns the hands' homogeneous transforms."""
+        m, d = self._am, self._ad
+        pin.computeJointJacobians(m, d, self._arms_q())
+        self._am_kin_ok = True
+        return (pin.updateFramePlacement(m, d, self._am_fid[0]).homogeneous,
+                pin.updateFramePlacement(m, d, self._am_fid[1]).homogeneous)
 
     def camera_pose(self) -> Pose:
         """Link ``camera`` (optical frame: z forward, x right, y down) in torso: ``(p [m], R)``."""
@@ -417,13 +434,30 @@ class DualArmKinematics:
             ``[6]`` [N, Nm]: force rotated into torso, moment about the hand-frame origin, in torso.
         """
         w = np.asarray(wrench_sensor, dtype=float)
-        if w.shape != (6,) or not np.all(np.isfinite(w)):
+        # (one dot product instead of isfinite + all: NaN/inf propagate; overflow is sorted out exactly)
+        if w.shape != (6,) or not math.isfinite(w @ w) and not np.all(np.isfinite(w)):
             raise NonFiniteInput(f'{arm} wrench', wrench_sensor)
-        ps, Rs = self.ft_sensor_pose(arm)
-        ph, _ = self.hand_pose(arm)
-        f = Rs @ w[:3]
-        m = Rs @ w[3:] + np.cross(ps - ph, f)
-        return np.concatenate((f, m))
+        if self._am_ft_fid is None:
+            ps, Rs = self.ft_sensor_pose(arm)
+            ph, _ = self.hand_pose(arm)
+        else:
+            # 1 kHz path (the planner, twice per cycle): both frames from the arms-only model, whose world is
+            # the torso, instead of full-model kinematics of every joint and frame (~30 us -> ~5 us).
+            if not self._am_kin_ok:
+                self._am_forward()
+            ph = self._ad.oMf[self._am_fid[ARMS.index(_check_arm(arm))]].translation
+            s = pin.updateFramePlacement(self._am, self._ad, self._am_ft_fid[arm])
+            ps, Rs = s.translation, s.rotation
+        out = np.empty(6)
+        out[:3] = f = Rs @ w[:3]
+        out[3:] = Rs @ w[3:]
+        # + (ps - ph) x f, written out: np.cross costs ~20x more on 3-vectors
+        rx, ry, rz = (ps - ph).tolist()
+        fx, fy, fz = f.tolist()
+        out[3] += ry * fz - rz * fy
+        out[4] += rz * fx - rx * fz
+        out[5] += rx * fy - ry * fx
+        return out
 
     def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         """``(lower [7], upper [7])`` position limits [rad] from the URDF."""

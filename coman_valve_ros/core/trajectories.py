@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from coman_valve_ros.core.errors import check_finite
 from coman_valve_ros.core.kinematics import ARMS, axis_angle_matrix
@@ -93,7 +94,7 @@ class CartesianQuintic:
         s, sd, _ = quintic_profile(t, self.T)
         p = self.p0 + s * (self.p1 - self.p0)
         v = sd * (self.p1 - self.p0)
-        R = self.R0 @ rotation_exp(s * self._axis_angle)
+        R = self.R0 @ pin.exp3(s * self._axis_angle)     # (= rotation_exp, one C++ call at 1 kHz)
         # The rotation axis is constant in R0's frame, so w_torso = R0 (axis angle) sd.
         w = self.R0 @ (self._axis_angle * sd)
         return p, R, v, w

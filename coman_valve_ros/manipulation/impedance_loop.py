@@ -18,6 +18,7 @@ is ``c_x / 1000``).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -173,7 +174,9 @@ class ImpedanceLoop:
         self._fault_q: np.ndarray | None = None
         self._fault_acked = False
         self._force_filt = np.zeros((2, 2))
-        self._force_hist: list[np.ndarray] = []
+        # ring buffer of the last median_window |hand-frame force| samples along y, z [N]: (window, arm, y|z)
+        self._force_hist = np.zeros((max(1, self.limits.median_window), 2, 2))
+        self._force_n = 0                         # samples taken (the buffer is full from median_window on)
         self._effort_since: float | None = None
         self._t_last: float | None = None
         self._prev_phase = ''
@@ -230,7 +233,9 @@ class ImpedanceLoop:
         # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
         hand_wrench = None
         if wrench_sensor is not None and len(wrench_sensor) == 2:
-            if all(np.all(np.isfinite(wrench_sensor.get(a, np.nan))) for a in ARMS):
+            ws = [np.asarray(wrench_sensor.get(a, np.nan), dtype=float) for a in ARMS]
+            # (a dot product per arm instead of isfinite + all; the exact test only when it is not finite)
+            if all(math.isfinite(float(np.vdot(w, w))) or np.all(np.isfinite(w)) for w in ws):
                 hand_wrench = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
         tripped = self._safety(q, t, dt, effort, hand_wrench)
         if self.targets is None and not self.fault:
@@ -265,16 +270,17 @@ class ImpedanceLoop:
         if hand_wrench is not None:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
             # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
-            Rh = self.kin.hands()[1]
+            Rh = self.kin.hand_rotations()
             for k, arm in enumerate(ARMS):
                 self.last_hand_force[k] = Rh[k].T @ hand_wrench[arm][:3]
-            self._force_hist.append(np.abs(self.last_hand_force[:, 1:3]))
-            del self._force_hist[:-max(1, lim.median_window)]
-            n = len(self._force_hist)
+            hist = self._force_hist
+            np.abs(self.last_hand_force[:, 1:3], out=hist[self._force_n % len(hist)])
+            self._force_n += 1
+            n = min(self._force_n, len(hist))
             if n % 2:   # odd count: the middle of the sorted samples (np.median costs ~4x more)
-                med = np.sort(np.stack(self._force_hist), axis=0)[n // 2]
+                med = np.sort(hist[:n], axis=0)[n // 2]
             else:
-                med = np.median(np.stack(self._force_hist), axis=0)
+                med = np.median(hist[:n], axis=0)
             for k, arm in enumerate(ARMS):
                 self._force_filt[k] += alpha * (med[k] - self._force_filt[k])
                 self.stats.peak_force_yz[k] = np.maximum(self.stats.peak_force_yz[k], self._force_filt[k])
@@ -282,7 +288,7 @@ class ImpedanceLoop:
                     if reason is None and self._force_filt[k, j] > lim.wrist_force_limit:
                         reason = (f'wrist force {self._force_filt[k, j]:.1f} N along {arm} hand {axis} exceeds '
                                   f'{lim.wrist_force_limit:.1f} N')
-        if effort is not None and np.all(np.isfinite(effort)):
+        if effort is not None and (math.isfinite(effort @ effort) or np.all(np.isfinite(effort))):
             ratio = np.abs(effort) / self.effort_limit
             if np.any(ratio > lim.effort_fraction):
                 if self._effort_since is None:
