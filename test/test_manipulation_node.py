@@ -52,12 +52,13 @@ class FakeRobot:
         self.q = np.array([DEFAULT_POSTURE[j] for j in ARM])
         ros.wait_until(lambda: self.states and self.pub_js.get_subscription_count() > 0, 10.0, 'node up')
 
-    def advance(self, seconds: float, dt: float = 0.005) -> None:
+    def advance(self, seconds: float, dt: float = 0.005, clock: bool = True) -> None:
         for _ in range(int(round(seconds / dt))):
             self.t += dt
             c = Clock()
             c.clock.sec, c.clock.nanosec = int(self.t), int(round((self.t % 1) * 1e9))
-            self.pub_clock.publish(c)
+            if clock:
+                self.pub_clock.publish(c)
             closure = (self.hands[-1].left_closure, self.hands[-1].right_closure) if self.hands else (0.0, 0.0)
             grip = [40.0 if self.grips and c >= 0.6 else 0.0 for c in closure]
             js = JointState(name=[*ARM, *names.HAND_SYNERGY_JOINTS.values()],
@@ -139,6 +140,24 @@ def test_ports_rejections_streaming_and_stop(ros) -> None:
     np.testing.assert_allclose(held[-1].velocity, 0.0)
     assert not r.say('cmd', 'reach').last_command_accepted
     assert r.say('switch', 'start').state == 'idle'    # the abandoned reach resumes where it was commanded
+
+
+def test_control_ticks_follow_joint_states_stamps_without_clock(ros) -> None:
+    """The control loop is ticked by joint_states, not by a /clock timer: with joint_states at 1 kHz and no
+    /clock at all, a 250 Hz control rate gives one ArmTargets every 4th joint_states, stamped with it."""
+    r = FakeRobot(ros, control_rate=250.0)
+    r.say('switch', 'start')
+    r.valve()
+    ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
+    assert r.say('cmd', 'reach', math.pi / 2).state == 'reaching'
+    r.advance(0.01, dt=0.001, clock=False)
+    n0 = len(r.targets)
+    r.advance(0.2, dt=0.001, clock=False)
+    ros.spin_for(0.1)
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in r.targets[n0:]])
+    assert 45 <= stamps.size <= 51, stamps.size
+    np.testing.assert_allclose(np.diff(stamps), 0.004, atol=1e-6)   # every 4th tick, none skipped or doubled
+    assert np.all(np.abs(stamps * 1000.0 - np.round(stamps * 1000.0)) < 1e-6)  # = joint_states stamps (1 ms grid)
 
 
 def test_impedance_fault_enters_fault_and_start_acknowledges(ros) -> None:

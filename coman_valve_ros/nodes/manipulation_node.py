@@ -10,10 +10,17 @@ Ports (names from :mod:`coman_valve_ros.names`):
 * ``/coman/impedance/fault`` (std_msgs/String, latched, from impedance_planner_node): non-empty = a safety limit
   tripped (the planner already went compliant); the module enters ``fault``.
 
-Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` (sim time) - quintic + CLIK for
+Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` - quintic + CLIK for
 Reach/Disengage, approach + SoftHand closing for Grasp, the valve arc for Rotate, opening for Release, a fixed
 compliant hold after stop/fault - and SoftHandCommand on ``/coman/hands/command``. impedance_planner_node turns
 ArmTargets into joint impedance commands.
+
+Clock: the control loop is ticked by joint_states (like a ros2_control controller by its hardware read): a tick
+runs when a joint_states stamp reaches the next control instant, so ``control_rate`` is at most the robot's
+joint_states rate, every tick works on a fresh measurement, and ArmTargets carry the stamp of the joint_states
+they answer (the planner's staleness check compares the two on one timeline). No timer, and no dependence on
+how often /clock arrives: the simulator may publish /clock more slowly than joint_states (sim_node
+``clock_rate``). The node clock (sim time) stamps only the state and hand commands.
 """
 from __future__ import annotations
 
@@ -58,7 +65,8 @@ LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=
 
 # name: (default, description, (min, max)); defaults mirror config/manipulation.yaml.
 FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
-    'control_rate': (200.0, 'ArmTargets streaming rate [Hz] (sim time)', (10.0, 2000.0)),
+    'control_rate': (200.0, 'ArmTargets streaming rate [Hz], ticked by joint_states stamps (at most their rate)',
+                     (10.0, 2000.0)),
     'default_rotate_angle': (math.pi / 2, 'Rotate angle when the command gives 0 [rad]', (-math.pi, math.pi)),
     'max_rotate_angle': (math.pi, 'bound on |angle| of one Rotate [rad]', (0.05, 2 * math.pi)),
     'reach_speed': (0.12, 'mean Cartesian hand speed of Reach/Disengage quintics [m/s]', (0.01, 1.0)),
@@ -106,7 +114,7 @@ class ManipulationNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('manipulation_node', **kwargs)
         prefer_sim_time(self)
-        declare_float_parameters(self, FLOAT_PARAMS, read_only={'control_rate'})  # the timer is built once
+        declare_float_parameters(self, FLOAT_PARAMS, read_only={'control_rate'})  # the tick period is fixed
         self.declare_parameter('adapt_grasp_to_height', True, ParameterDescriptor(
             description='grasp valves above/below the torso height lower/higher on the rim, hands turned about '
                         'the rim tangent (motion.height_grasp_variant, what walking_node plans stances for); '
@@ -149,7 +157,10 @@ class ManipulationNode(Node):
         self._contact_base: np.ndarray | None = None    # hand-frame wrist forces at the approach start [N]
         self._contact_ticks = 0
         self._regrasps = 0
-        self._timer = self.create_timer(1.0 / p['control_rate'], self._tick)
+        self._period = 1.0 / p['control_rate']     # control period [s]
+        self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
+        self._stamp_js: Any = None                  # ... as the message's Time
+        self._next_tick = -math.inf                 # control instant of the next tick [s]
         self._publish_state()
 
     # ------------------------------------------------------------------------------------ parameters
@@ -271,6 +282,18 @@ class ManipulationNode(Node):
         for side, i in self._js_synergy.items():
             self._synergy[side] = float(positions[i])
             self._grip[side] = float(msg.effort[i]) if has_effort else math.nan
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if self._t_js is not None and t < self._t_js - self._period:
+            self.get_logger().warn(f'joint_states time went back {self._t_js - t:.3f} s (restarted robot or '
+                                   'replayed bag?): control ticks rescheduled')
+            self._next_tick = -math.inf
+        self._t_js, self._stamp_js = t, msg.header.stamp
+        if t + 1e-6 >= self._next_tick:
+            # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
+            # this stamp instead of firing a burst of catch-up ticks.
+            nxt = self._next_tick + self._period
+            self._next_tick = nxt if nxt > t + 1e-6 else t + self._period
+            self._tick()
 
     def _listen_to_wrenches(self, on: bool) -> None:
         """Subscribe to the wrist wrenches only while a Grasp runs: its approach contact check is their only
@@ -419,7 +442,7 @@ class ManipulationNode(Node):
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
         msg = self._targets_msg
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self._stamp_js if self._stamp_js is not None else self.get_clock().now().to_msg()
         msg.phase = phase
         msg.joint_names = self._names_list
         msg.position = _darray(q_d)
@@ -441,6 +464,9 @@ class ManipulationNode(Node):
 
     # ------------------------------------------------------------------------------------ helpers
     def _now(self) -> float:
+        """Control time [s]: the stamp of the latest joint_states (the node clock before the first one)."""
+        if self._t_js is not None:
+            return self._t_js
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _current_q_d(self) -> np.ndarray | None:
