@@ -67,3 +67,5 @@ HAND_SYNERGY_JOINTS = {'left': 'LSoftHandSynergy', 'right': 'RSoftHandSynergy'}
 
 MANIPULATION_SWITCH_WORDS = ('start', 'stop')
 SIM_WATCHDOG = '/coman/sim/watchdog'                      # std_msgs/String (latched): ok|disabled|tripped: why
+# diagnostic_msgs/DiagnosticArray, sim -> users: controller link statistics (1 Hz wall, see simulation/link_stats.py)
+DIAGNOSTICS = '/diagnostics'

@@ -9,6 +9,7 @@ impedance_planner_node:
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
     state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)
     keepalive: true                     # answer joint_states while nothing is commanded (lockstep)
+    diagnostics_period: 1.0             # [s wall] /diagnostics period (cycle and ArmTargets rates, target age); 0 = off
     k_fixed: [200.0, 200.0, 200.0, 50.0, 50.0, 50.0]
       # Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3]
     k_rotate: [200.0, 100.0, 100.0, 50.0, 50.0, 50.0]

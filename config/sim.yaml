@@ -14,6 +14,8 @@ sim_node:
     lockstep_wait_for_controller: false     # lockstep: do not start before a command publisher and a joint_states subscriber are matched (reproducible starts in tests)
     physics_rate: 1000.0                    # [Hz] physics and joint impedance rate
     joint_states_rate: 500.0                # [Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)
+    clock_rate: 0.0                         # [Hz sim] /clock rate; 0 = with every joint_states tick
+    wrench_rate: 0.0                        # [Hz sim] wrist F/T wrench rate; 0 = with every joint_states tick
     imu_rate: 200.0                         # [Hz sim] IMU rate
     ground_truth_rate: 50.0                 # [Hz sim] ground-truth topics rate
     step_status_rate: 20.0                  # [Hz sim] BaseStepStatus EXECUTING rate while walking
@@ -27,6 +29,7 @@ sim_node:
     depth_max_range: 4.0                    # [m] farther depth -> NaN
     depth_noise_std_1m: 0.0015              # [m] depth noise std at 1 m (scales with z^2)
     depth_dropout: 0.01                     # probability that a valid depth pixel is NaN
+    diagnostics_period: 1.0                 # [s wall] /diagnostics period (controller link statistics); 0 = off
     gui: false                              # PyBullet GUI instead of DIRECT
     seed: 0                                 # random seed (sensor noise) of the initial world; ResetWorld sets its own
     robot_start:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from geometry_msgs.msg import WrenchStamped
 from rclpy.parameter import Parameter
@@ -195,3 +196,41 @@ def test_wrench_read_from_cdr_bytes_matches_the_deserialized_message() -> None:
         np.testing.assert_array_equal(wrench_from_cdr(raw), v)
     with pytest.raises(Exception):
         wrench_from_cdr(raw[:20])
+
+
+def test_diagnostics_report_cycles_and_target_age(ros) -> None:
+    """/diagnostics: cycles, ArmTargets received and the age of the targets each command used, in joint_states
+    ticks (joint_states stamp - ArmTargets stamp, which manipulation_node sets to the joint_states it answered)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    diags = ros.collect(DiagnosticArray, names.DIAGNOSTICS)
+    b = Bench(ros, diagnostics_period=0.3)
+    b.tick()
+    b.tick()
+    b.targets('reach')          # stamped 0: replaced below by a properly stamped one
+    stamp_t = b.t - 0.005       # the joint_states before the last one: two ticks old at the next tick
+    msg = ArmTargets(phase='reach', joint_names=list(ARM_JOINTS), position=[float(v) for v in Q0],
+                     velocity=[0.0] * 14)
+    msg.header.frame_id = names.FRAME_TORSO
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_t), int(round((stamp_t % 1) * 1e9))
+    L, R = _fk(b.kin, Q0)
+    for T, pose in ((L, msg.left_hand), (R, msg.right_hand)):
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+        o = pose.orientation
+        o.x, o.y, o.z, o.w = matrix_to_quaternion(T[:3, :3])
+    b.pub_tg.publish(msg)
+    ros.spin_for(0.05)
+    n0 = len(diags)
+    b.tick()
+
+    def window() -> dict[str, float] | None:   # the first window after n0 with a cycle in it
+        for d in diags[n0:]:
+            values = {kv.key: float(kv.value) for s in d.status for kv in s.values}
+            if 'target_age_ticks_median' in values:
+                return values
+        return None
+    ros.wait_until(lambda: window() is not None, 5.0, 'a diagnostics window with the last cycle')
+    values = window()
+    assert diags[-1].status[0].name == 'impedance_planner_node: targets'
+    assert values['cycles_per_s'] > 0.0 and values['arm_targets_per_s'] > 0.0
+    assert values['joint_states_period_ms'] == pytest.approx(5.0, abs=1e-6)
+    assert values['target_age_ticks_median'] == 2.0 and values['fraction_targets_within_1_tick'] == 0.0

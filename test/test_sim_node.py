@@ -246,3 +246,32 @@ def test_camera_rate_changes_at_run_time_through_the_parameter_service(ros):
     reason = pilot.set_parameters('sim_node', {'camera_rate': 100.0})
     assert 'camera_rate' in reason and '30' in reason
     assert sim.get_parameter('camera_rate').value == 2.0
+
+
+def test_clock_rate_and_controller_link_diagnostics(ros):
+    """clock_rate thins /clock (joint_states keep every tick); /diagnostics reports how the controller keeps up,
+    measured at the sim: here a controller answering every tick in lockstep."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    ctl = ros.make_node('answering_controller')
+    pub = ctl.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+    js_stamps: list[float] = []
+
+    def on_js(msg: JointState) -> None:
+        js_stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        pub.publish(JointImpedanceCommand(header=msg.header, name=['LElbj'], position=[-0.5], velocity=[0.0],
+                                          stiffness=[100.0], damping=[2.0], effort=[0.0]))
+
+    ctl.create_subscription(JointState, names.JOINT_STATES, on_js, 50)
+    clocks = ros.collect(Clock, names.CLOCK, 100)
+    diags = ros.collect(DiagnosticArray, names.DIAGNOSTICS)
+    _sim(ros, lockstep_wait_for_controller=True, clock_rate=50.0, diagnostics_period=0.5)
+    ros.wait_until(lambda: len(diags) >= 2 and len(js_stamps) > 200, 30.0, 'two diagnostics windows')
+    t_clock = np.array([c.clock.sec + c.clock.nanosec * 1e-9 for c in clocks])
+    np.testing.assert_allclose(np.diff(t_clock), 0.02, atol=1e-6)          # 50 Hz of sim time ...
+    np.testing.assert_allclose(np.diff(js_stamps), 0.005, atol=1e-6)       # ... joint_states every 5 ms tick
+    status = diags[-1].status[0]
+    values = {kv.key: float(kv.value) for kv in status.values}
+    assert status.name == 'sim_node: controller link' and status.level == status.OK, status
+    assert values['ticks_per_s'] > 50.0 and values['commands_per_s'] == pytest.approx(values['ticks_per_s'], rel=0.05)
+    assert values['fraction_answered'] >= 0.98 and values['fraction_in_tick'] >= 0.98   # lockstep: every tick
+    assert values['age_ticks_median'] == 0.0 and values['latency_us_median'] > 0.0

@@ -16,6 +16,9 @@ joints (legs, waist, neck are never commanded here: the simulator holds them) an
   planner at once holds the measured pose with the compliant fixed profile (zero velocity), publishes the reason
   on ``/coman/impedance/fault`` (std_msgs/String, latched; '' = no fault) for manipulation_node, and clears the
   fault only after manipulation_node acknowledged it (a ``hold`` ArmTargets) and then starts a new motion.
+* /diagnostics (every ``diagnostics_period`` wall seconds): cycles and ArmTargets per second and the age of the
+  targets each command was planned from (joint_states stamp minus the ArmTargets stamp, which is the stamp of
+  the joint_states manipulation_node answered): how fresh the set-points reaching the robot are.
 """
 from __future__ import annotations
 
@@ -23,9 +26,13 @@ import array
 import math
 from typing import Any
 
+import time
+
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -107,6 +114,9 @@ class ImpedancePlannerNode(Node):
         self.declare_parameter('state_rate', 100.0, ParameterDescriptor(
             description='ImpedanceState rate [Hz] (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=2000.0)]))
+        self.declare_parameter('diagnostics_period', 1.0, ParameterDescriptor(
+            description='[s wall] /diagnostics period (cycle and ArmTargets rates, target age); 0 = off',
+            read_only=True, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
         self.declare_parameter('keepalive', True, ParameterDescriptor(
             description='answer joint_states with an empty command while nothing is commanded (drives lockstep)'))
         bad = self._check(dict(self._values()))
@@ -136,6 +146,13 @@ class ImpedancePlannerNode(Node):
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
                                      lambda m, a=arm: self._on_wrench(a, m), LATEST, raw=True)
         self._pub_fault.publish(String(data=''))
+        self._targets_stamp: float | None = None   # header stamp of the latest ArmTargets [s]
+        self._diag = {'cycles': 0, 'targets': 0, 'ages': [], 'wall': time.monotonic()}
+        self._js_period = math.nan                 # joint_states period [s], from consecutive stamps
+        if float(self._p('diagnostics_period')) > 0.0:
+            self._pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+            self.create_timer(float(self._p('diagnostics_period')), self._publish_diagnostics,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ------------------------------------------------------------------------------------ parameters
     def _p(self, name: str) -> Any:
@@ -205,6 +222,8 @@ class ImpedancePlannerNode(Node):
         except (TargetError, ValueError) as exc:
             self.get_logger().warning(f'ArmTargets rejected: {exc}', throttle_duration_sec=2.0)
             return
+        self._diag['targets'] += 1
+        self._targets_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         note = self.loop.set_targets(tg)
         if note:
             self.get_logger().info(note)
@@ -234,6 +253,8 @@ class ImpedancePlannerNode(Node):
             self._refresh()
         q = JointPositions(msg.name, positions)
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if t > self._t_js:
+            self._js_period = t - self._t_js
         self._t_js = t
         try:
             cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
@@ -257,9 +278,37 @@ class ImpedancePlannerNode(Node):
             return
         self._publish_command(cmd, msg.header.stamp)
         self._cycles += 1
+        self._diag['cycles'] += 1
+        if self._targets_stamp is not None:
+            self._diag['ages'].append(t - self._targets_stamp)
         if cmd.cycle is not None and t - self._t_state >= self._state_period - 1e-9:
             self._t_state = t
             self._publish_state(cmd, msg.header.stamp)
+
+    def _publish_diagnostics(self) -> None:
+        d, now = self._diag, time.monotonic()
+        window = max(now - d['wall'], 1e-9)
+        ages = np.asarray(d['ages'], dtype=float)
+        period = self._js_period
+        values = {'cycles_per_s': d['cycles'] / window, 'arm_targets_per_s': d['targets'] / window,
+                  'joint_states_period_ms': period * 1e3}
+        if ages.size:
+            # in ticks: 1 = the targets answered the previous joint_states (the best a separate process can do)
+            ticks = np.round(ages / period) if math.isfinite(period) and period > 0.0 else ages * math.nan
+            values.update({'target_age_ms_median': float(np.median(ages)) * 1e3,
+                           'target_age_ms_p99': float(np.percentile(ages, 99)) * 1e3,
+                           'target_age_ticks_median': float(np.median(ticks)),
+                           'target_age_ticks_p99': float(np.percentile(ticks, 99)),
+                           'fraction_targets_within_1_tick': float(np.mean(ticks <= 1.0))})
+        self._diag = {'cycles': 0, 'targets': 0, 'ages': [], 'wall': now}
+        st = DiagnosticStatus(name='impedance_planner_node: targets', hardware_id='coman_sim',
+                              level=DiagnosticStatus.OK,
+                              message=f"{values['cycles_per_s']:.0f} cycles/s, "
+                                      f"{values['arm_targets_per_s']:.0f} ArmTargets/s")
+        st.values = [KeyValue(key=k, value=f'{v:.6g}') for k, v in values.items()]
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(msg)
 
     def _refresh(self) -> None:
         """Cache the parameters the 1 kHz callback reads (get_parameter costs microseconds per call)."""

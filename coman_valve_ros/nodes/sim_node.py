@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
@@ -58,6 +59,7 @@ from coman_valve_ros import names
 from coman_valve_ros.nodes.common import spin_events
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
+from coman_valve_ros.simulation.link_stats import ControllerLinkStats
 from coman_valve_ros.simulation.softhand import HandParams
 from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, facing_rotation
 from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
@@ -80,6 +82,11 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'physics_rate': (1000.0, '[Hz] physics and joint impedance rate', (200.0, 5000.0), True),
     'joint_states_rate': (500.0, '[Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)',
                           (10.0, 1000.0), True),
+    'clock_rate': (0.0, '[Hz sim] /clock rate; 0 = with every joint_states tick. Lower it at high joint_states '
+                   'rates: every /clock costs each sim-time node a delivery, and controllers are ticked by '
+                   'joint_states stamps, not by /clock (nodes\' sim-time clocks then advance in steps of '
+                   '1/clock_rate)', (0.0, 1000.0), True),
+    'wrench_rate': (0.0, '[Hz sim] wrist F/T wrench rate; 0 = with every joint_states tick', (0.0, 1000.0), True),
     'imu_rate': (200.0, '[Hz sim] IMU rate', (1.0, 1000.0), True),
     'ground_truth_rate': (50.0, '[Hz sim] ground-truth topics rate', (1.0, 1000.0), True),
     'step_status_rate': (20.0, '[Hz sim] BaseStepStatus EXECUTING rate while walking', (1.0, 200.0), True),
@@ -96,6 +103,9 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'depth_max_range': (4.0, '[m] farther depth -> NaN', (0.1, 20.0), False),
     'depth_noise_std_1m': (0.0015, '[m] depth noise std at 1 m (scales with z^2)', (0.0, 0.1), False),
     'depth_dropout': (0.01, 'probability that a valid depth pixel is NaN', (0.0, 0.99), False),
+    'diagnostics_period': (1.0, '[s wall] /diagnostics period: controller link statistics (ticks and commands '
+                           'per second, fraction of ticks answered, command age and latency); 0 = off',
+                           (0.0, 60.0), True),
     'gui': (False, 'PyBullet GUI instead of DIRECT', None, True),
     'seed': (0, 'random seed (sensor noise) of the initial world; ResetWorld sets its own', (0, 2 ** 31 - 1),
              True),
@@ -211,9 +221,13 @@ class SimNode(Node):
         self.create_service(ResetWorld, names.SIM_RESET, self._on_reset)
         self.create_service(SetValveDynamics, names.SIM_SET_VALVE_DYNAMICS, self._on_set_valve)
 
-        self._next = {'imu': 0.0, 'gt': 0.0, 'cam': 0.0, 'status': 0.0}
+        self._next = {'clock': 0.0, 'wrench': 0.0, 'imu': 0.0, 'gt': 0.0, 'cam': 0.0, 'status': 0.0}
         # Cached periods (get_parameter in the 1 kHz loop costs); camera_rate updates its own at run time.
-        self._period = {'imu': 1.0 / float(g('imu_rate').value), 'gt': 1.0 / float(g('ground_truth_rate').value),
+        clock_rate = float(g('clock_rate').value)
+        wrench_rate = float(g('wrench_rate').value)
+        self._period = {'clock': 1.0 / clock_rate if clock_rate > 0.0 else 0.0,
+                        'wrench': 1.0 / wrench_rate if wrench_rate > 0.0 else 0.0,
+                        'imu': 1.0 / float(g('imu_rate').value), 'gt': 1.0 / float(g('ground_truth_rate').value),
                         'cam': 1.0 / float(g('camera_rate').value),
                         'status': 1.0 / float(g('step_status_rate').value)}
         self._camera_on = bool(g('camera_enabled').value)
@@ -239,6 +253,12 @@ class SimNode(Node):
         # Lockstep: while waiting for the controller the fast timer is cancelled (its wake-ups would cost
         # executor time); this slow one handles the timeout and a controller that went away.
         self._slow_timer = self.create_timer(0.01, self._on_slow_timer, clock=steady)
+        self.link_stats = ControllerLinkStats()
+        diag_period = float(g('diagnostics_period').value)
+        if diag_period > 0.0:
+            self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+            self._diag_wall = time.monotonic()
+            self.create_timer(diag_period, self._publish_diagnostics, clock=steady)
         self.get_logger().info(
             f'sim_node up: {self.mode} clock, physics {self.physics_hz:.0f} Hz, camera '
             f'{"on" if g("camera_enabled").value else "off"} '
@@ -454,9 +474,12 @@ class SimNode(Node):
         t = w.time
         stamp = _stamp(t)
         self._last_tick_ns = _ns(stamp)
-        self.pub_clock.publish(ClockMsg(clock=stamp))
-        self._publish_state(stamp)
         nxt = self._next
+        if t + 1e-9 >= nxt['clock']:
+            nxt['clock'] = t + self._period['clock']
+            self.pub_clock.publish(ClockMsg(clock=stamp))
+        self._publish_state(stamp)
+        self.link_stats.tick(self._last_tick_ns, time.monotonic())
         if t + 1e-9 >= nxt['imu']:
             nxt['imu'] = t + self._period['imu']
             self._publish_imu(stamp)
@@ -491,6 +514,10 @@ class SimNode(Node):
         msg.velocity = _darray(s.velocity)
         msg.effort = _darray(s.effort)
         self.pub_js.publish(msg)
+        t = self.world.time
+        if t + 1e-9 < self._next['wrench']:
+            return
+        self._next['wrench'] = t + self._period['wrench']
         for side in ('left', 'right'):
             f = self.world.wrench(side).tolist()
             wm = self._wrench_msg[side]
@@ -574,6 +601,7 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------------------ inputs
     def _on_cmd(self, msg: JointImpedanceCommand) -> None:
+        self.link_stats.command(_ns(msg.header.stamp), time.monotonic())
         self._last_cmd_ns = max(self._last_cmd_ns, _ns(msg.header.stamp))   # any answer unblocks the tick
         if self.watchdog.stale(_ns(msg.header.stamp) * 1e-9):
             self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand stamped '
@@ -608,6 +636,22 @@ class SimNode(Node):
                     f'{rep.damping_clamped}, position {rep.position_clamped}', throttle_duration_sec=2.0)
         if self.mode == 'lockstep':
             self._run_lockstep(time.monotonic() + 0.015)
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        stats = self.link_stats.summary(now - self._diag_wall)
+        self._diag_wall = now
+        st = DiagnosticStatus(name='sim_node: controller link', hardware_id='coman_sim',
+                              message=f"{stats['ticks_per_s']:.0f} ticks/s, {stats['fraction_answered']:.0%} answered")
+        # OK while every tick gets its command; WARN when some go unanswered (a late controller is held to
+        # its last command, and in lockstep it slows the sim down instead).
+        st.level = DiagnosticStatus.OK if stats['fraction_answered'] >= 0.99 or stats['ticks_per_s'] == 0 \
+            else DiagnosticStatus.WARN
+        st.values = [KeyValue(key=k, value=f'{v:.6g}') for k, v in stats.items()]
+        st.values.append(KeyValue(key='rejected_commands', value=str(self._rejected)))
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = _stamp(self.world.time)
+        self.pub_diag.publish(msg)
 
     @property
     def rejected_commands(self) -> int:

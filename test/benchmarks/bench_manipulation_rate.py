@@ -202,18 +202,28 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False, priority: int = 0,
-                       rate: float = 1000.0) -> dict:
+                       rate: float = 1000.0, clock_rate: float = 100.0, sim_params: tuple[str, ...] = ()) -> dict:
     """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
 
     ``robot='sim'``: the real sim_node process, paced at real_time_factor 1.0 with joint_states_rate 1000
     (camera off unless ``camera``); ``robot='fake'``: this process publishes /clock, joint_states (the sim's 33
     joints with efforts) and both wrist wrenches every 1 ms of wall time (sim time = wall time).
     manipulation_node runs at control_rate 1000 in a slowed-down Reach (reach_speed 0.03 m/s so the whole window
-    is CLIK streaming), impedance_planner_node answers every joint_states. This process measures with raw
-    (not deserialized) subscriptions on an EventsExecutor: /clock (ticks), ArmTargets, JointImpedanceCommand
-    (stamp parsed from the CDR header). A tick counts as answered within the tick when a command stamped with
-    it arrives here before the next tick's /clock does. Wall latency = arrival of that command - arrival of
-    its tick's /clock, both here. ``priority`` != 0: the nice value of this session's scheduler autogroup
+    is CLIK streaming), impedance_planner_node answers every joint_states.
+
+    Measured with ``robot='sim'``: by the nodes themselves, read from /diagnostics. This process adds no reader
+    to the 1 kHz streams (each reader costs its publisher a delivery, and it would load the 2 cores it measures).
+    sim_node counts ticks, the commands answering them (stamp = tick stamp), within the tick (before the next
+    tick was published), their age [ticks] and wall latency [us] from the tick's publication
+    (simulation/link_stats.py). impedance_planner_node counts its cycles, the ArmTargets it received and the age of
+    the targets each command used [ticks] (1 = manipulation answered the previous joint_states). The sim
+    publishes /clock at ``clock_rate`` [Hz] (manipulation is ticked by joint_states, the planner by
+    joint_states, so /clock only moves the nodes' sim-time clocks); 0 = every tick, as before.
+
+    With ``robot='fake'`` this process is the robot and measures with raw (not deserialized) subscriptions on an
+    EventsExecutor: ArmTargets, JointImpedanceCommand (stamp parsed from the CDR header). A tick counts as
+    answered within the tick when a command stamped with it arrives before the next tick is published; wall
+    latency = arrival of that command - publication of its tick. ``priority`` != 0: the nice value of this session's scheduler autogroup
     (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
     users' sessions); negative = the measured processes get precedence over other work on the machine, as a
     control stack would be run. Needs root; the value is reported.
@@ -225,6 +235,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
@@ -248,7 +259,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         procs['sim_node'] = subprocess.Popen(
             [os.path.join(bindir, 'sim_node'), '--ros-args', '--log-level', 'warn',
              *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}',
-             '-p', f'joint_states_rate:={rate}'],
+             '-p', f'joint_states_rate:={rate}', '-p', f'clock_rate:={clock_rate}',
+             *[a for kv in sim_params for a in ('-p', kv)]],
             **quiet)
     procs['manipulation_node'] = subprocess.Popen(
         [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
@@ -275,8 +287,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         sec, nsec = stamp.unpack_from(raw, 4)
         return sec * 1_000_000_000 + nsec
 
-    def on_clock(raw: bytes) -> None:
-        t = ns_of(raw)
+    def on_tick(t: int) -> None:      # the fake robot published tick t [ns]
         st['last_clock'] = t
         if st['on']:
             st['ticks'] += 1
@@ -301,9 +312,19 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         if w is not None:
             st['lat_us'].append((time.perf_counter() - w) * 1e6)
 
-    mon.create_subscription(Clock, names.CLOCK, on_clock, reliable, raw=True)
-    mon.create_subscription(ArmTargets, names.ARM_TARGETS, on_targets, reliable, raw=True)
-    mon.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_command, reliable, raw=True)
+    diags: dict[str, list[dict[str, float]]] = {'sim': [], 'planner': []}
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            key = 'sim' if s.name.startswith('sim_node') else 'planner' if s.name.startswith('impedance') else ''
+            if key and st['on']:
+                diags[key].append({kv.key: float(kv.value) for kv in s.values})
+
+    if robot == 'fake':
+        mon.create_subscription(ArmTargets, names.ARM_TARGETS, on_targets, reliable, raw=True)
+        mon.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_command, reliable, raw=True)
+    else:
+        mon.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diagnostics, reliable)
     mon.create_subscription(ManipulationState, names.MANIPULATION_STATE,
                             lambda m: st.__setitem__('state', m.state), latched)
     fake: dict = {}
@@ -336,6 +357,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
                 m = fake['msg']
                 m.header.stamp = c.clock
                 fake['js'].publish(m)
+                on_tick(t_ns)
                 for p in fake['wr']:
                     w = WrenchStamped()
                     w.header.stamp = c.clock
@@ -345,8 +367,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
 
     try:
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and (pub_cmd.get_subscription_count() < 1 or st['last_clock'] < 0
-                                                and robot == 'sim'):
+        while time.monotonic() < deadline and (pub_cmd.get_subscription_count() < 1
+                                                or robot == 'sim' and mon.count_publishers(names.JOINT_STATES) < 1):
             spin_for(0.05)
         spin_for(2.0)
         pub_sw.publish(String(data='start'))
@@ -368,12 +390,40 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         wall = time.perf_counter() - w0
         cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
         cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
-        cpu_tick = {n: round(1e6 * c / max(1, st['ticks']), 1) for n, c in cpu_s.items()}
-        ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
-        lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
         alive = {n: p.poll() is None for n, p in procs.items()}
-        return {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
-                'wall_s': round(wall, 2),
+        out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
+               'wall_s': round(wall, 2)}
+        if robot == 'sim':
+            ds, dp = diags['sim'][1:], diags['planner'][1:]   # the first window started before the measurement
+            if not ds or not dp:
+                raise RuntimeError(f'no /diagnostics windows from the nodes (sim {len(ds)}, planner {len(dp)})')
+
+            def mean(rows: list[dict], k: str) -> float:
+                return round(float(np.nanmean([r.get(k, np.nan) for r in rows])), 3)
+
+            def worst(rows: list[dict], k: str) -> float:
+                return round(float(np.nanmax([r.get(k, np.nan) for r in rows])), 1)
+            ticks = mean(ds, 'ticks_per_s') * wall
+            out.update({
+                'clock_rate_hz': clock_rate, 'sim_params': list(sim_params), 'diagnostics_windows': [len(ds), len(dp)],
+                'joint_states_per_wall_s': round(mean(ds, 'ticks_per_s'), 1),
+                'arm_targets_per_wall_s': round(mean(dp, 'arm_targets_per_s'), 1),
+                'planner_cycles_per_wall_s': round(mean(dp, 'cycles_per_s'), 1),
+                'commands_per_wall_s': round(mean(ds, 'commands_per_s'), 1),
+                'fraction_answered': mean(ds, 'fraction_answered'),
+                'fraction_answered_within_tick': mean(ds, 'fraction_in_tick'),
+                'command_age_ticks_median': float(np.median([r['age_ticks_median'] for r in ds])),
+                'command_age_ticks_p99_worst_window': worst(ds, 'age_ticks_p99'),
+                'command_latency_us_median': round(float(np.median([r['latency_us_median'] for r in ds])), 1),
+                'command_latency_us_p99_worst_window': worst(ds, 'latency_us_p99'),
+                'target_age_ticks_median': float(np.median([r.get('target_age_ticks_median', np.nan) for r in dp])),
+                'target_age_ticks_p99_worst_window': worst(dp, 'target_age_ticks_p99'),
+                'fraction_targets_within_1_tick': mean(dp, 'fraction_targets_within_1_tick')})
+        else:
+            ticks = st['ticks']
+            ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
+            lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
+            out.update({
                 'joint_states_per_wall_s': round(st['ticks'] / wall, 1),
                 'arm_targets_per_wall_s': round(st['targets'] / wall, 1),
                 'commands_per_wall_s': round(st['cmds'] / wall, 1),
@@ -383,10 +433,13 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
                 'command_age_ticks_median': float(np.median(ages)),
                 'command_age_ticks_p99': float(np.percentile(ages, 99)),
                 'command_latency_us_median': round(float(np.median(lat)), 1),
-                'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1),
-                'cpu_percent': cpu, 'cpu_us_per_tick': cpu_tick, 'manipulation_state': [state0, st['state']], 'processes_alive': alive,
-                'load_average_1min': round(os.getloadavg()[0], 2),
-                'autogroup': open('/proc/self/autogroup').read().strip()}
+                'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1)})
+        out.update({'cpu_percent': cpu,
+                    'cpu_us_per_tick': {n: round(1e6 * c / max(1.0, ticks), 1) for n, c in cpu_s.items()},
+                    'manipulation_state': [state0, st['state']], 'processes_alive': alive,
+                    'load_average_1min': round(os.getloadavg()[0], 2),
+                    'autogroup': open('/proc/self/autogroup').read().strip()})
+        return out
     finally:
         for p in procs.values():
             p.terminate()
@@ -412,6 +465,10 @@ def main() -> None:
     ap.add_argument('--camera', action='store_true', help='with --robot sim: keep the sim camera on (10 Hz)')
     ap.add_argument('--rate', type=float, default=1000.0,
                     help='with --processes: joint_states rate of the robot and control_rate of manipulation [Hz]')
+    ap.add_argument('--clock-rate', type=float, default=100.0,
+                    help='with --robot sim: sim_node clock_rate [Hz] (/clock; 0 = every tick)')
+    ap.add_argument('--sim-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='with --robot sim: extra sim_node parameter (repeatable), e.g. wrench_rate:=500.0')
     ap.add_argument('--only-processes', action='store_true', help='skip the pure and in-process parts')
     ap.add_argument('--priority', type=int, default=0,
                     help='with --processes: nice value of this session\'s scheduler autogroup (e.g. -10, needs root)')
@@ -427,7 +484,8 @@ def main() -> None:
     if args.processes > 0:
         for robot in (('sim', 'fake') if args.robot == 'both' else (args.robot,)):
             out[f'separate_processes_{args.rate:g}hz_{robot}'] = separate_processes(args.processes, robot, args.camera,
-                                                                         args.priority, args.rate)
+                                                                         args.priority, args.rate,
+                                                                         args.clock_rate, tuple(args.sim_param))
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
