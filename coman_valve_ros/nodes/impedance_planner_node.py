@@ -148,7 +148,9 @@ class ImpedancePlannerNode(Node):
         self._pub_fault.publish(String(data=''))
         self._targets_stamp: float | None = None   # header stamp of the latest ArmTargets [s]
         self._diag = {'cycles': 0, 'targets': 0, 'ages': [], 'wall': time.monotonic()}
-        self._js_period = math.nan                 # joint_states period [s], from consecutive stamps
+        # joint_states period [s]: the smallest stamp step seen (a planner that falls behind skips samples, so
+        # a plain last difference would read a multiple of it); kept across windows, as the robot's rate is fixed
+        self._js_period = math.inf
         if float(self._p('diagnostics_period')) > 0.0:
             self._pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
             self.create_timer(float(self._p('diagnostics_period')), self._publish_diagnostics,
@@ -254,7 +256,7 @@ class ImpedancePlannerNode(Node):
         q = JointPositions(msg.name, positions)
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if t > self._t_js:
-            self._js_period = t - self._t_js
+            self._js_period = min(self._js_period, t - self._t_js)
         self._t_js = t
         try:
             cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
@@ -294,7 +296,7 @@ class ImpedancePlannerNode(Node):
                   'joint_states_period_ms': period * 1e3}
         if ages.size:
             # in ticks: 1 = the targets answered the previous joint_states (the best a separate process can do)
-            ticks = np.round(ages / period) if math.isfinite(period) and period > 0.0 else ages * math.nan
+            ticks = np.round(ages / period) if math.isfinite(period) else ages * math.nan
             values.update({'target_age_ms_median': float(np.median(ages)) * 1e3,
                            'target_age_ms_p99': float(np.percentile(ages, 99)) * 1e3,
                            'target_age_ticks_median': float(np.median(ticks)),
