@@ -14,7 +14,7 @@ MSG_PREFIX ?= $(abspath $(VENV))
 PYTEST_ARGS ?=
 
 MSG_SOURCES := $(shell find $(MSG_SRC) -type f -not -name '*~' 2>/dev/null)
-PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros $(wildcard config/*.yaml) \
+PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros $(wildcard coman_valve_ros/*/*.c) $(wildcard config/*.yaml) \
                $(shell find sim -type f 2>/dev/null)
 
 .PHONY: setup test demo bench msgs clean distclean
@@ -65,7 +65,7 @@ $(STAMPS)/package: $(PKG_SOURCES) $(STAMPS)/msgs
 	@touch $@
 
 clean:
-	rm -rf build/ *.egg-info
+	rm -rf build/ *.egg-info coman_valve_ros/core/_cycle_kernel*.so $(STAMPS)/package
 
 distclean: clean
 	rm -rf $(VENV)

@@ -2,7 +2,7 @@
 from glob import glob
 import os
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = 'coman_valve_ros'
 
@@ -21,6 +21,13 @@ EXECUTABLES = {
 }
 
 
+# The impedance planner's numeric core (plain C, loaded with ctypes by core/cycle_kernel.py). Optional: without
+# a C compiler the build goes on and the planner uses its numpy path (same results, about twice the time).
+CYCLE_KERNEL = Extension(
+    PACKAGE + '.core._cycle_kernel', sources=[PACKAGE + '/core/_cycle_kernel.c'],
+    extra_compile_args=['-O2', '-std=c99'], libraries=['m'], optional=True)
+
+
 def tree(source: str, target: str) -> list[tuple[str, list[str]]]:
     """data_files entries installing every file below ``source`` into ``target`` (keeping sub-folders)."""
     entries = []
@@ -36,6 +43,7 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    ext_modules=[CYCLE_KERNEL],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

@@ -21,7 +21,10 @@ Speed (the 1 kHz budget): tiny matrices, so the cost is the number of numpy/LAPA
 The cycle therefore works on both arms stacked ([2, ...] arrays), calls the LAPACK gufuncs directly, takes
 poses, Jacobians in the frame of K_d and M^-1 from Pinocchio in a handful of calls, and skips work that a
 cheap exact test shows to be unnecessary (the realized fit's step at a KKT point) -
-``test/benchmarks/bench_core_speed.py`` measures it.
+``test/benchmarks/bench_core_speed.py`` measures it. Where numpy calls still dominated, the work is done by
+the compiled kernel ``_cycle_kernel.c`` (``cycle_kernel``: Eq. (1)/(5), Eqs. (7)-(8), the realized stiffness
+and fit error, the realized fit's evaluation, restart and KKT test, each one C call), with the numpy code here
+as the reference and the fallback (``ImpedanceConfig.backend``; ``test_core_cycle_kernel.py`` compares them).
 """
 from __future__ import annotations
 
@@ -32,7 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coman_valve_ros import names
-from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput, SingularConfiguration, check_finite
+from coman_valve_ros.core import cycle_kernel
+from coman_valve_ros.core.errors import InfeasibleStiffness, ModelError, NonFiniteInput, SingularConfiguration, check_finite
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
 # Batched LAPACK gufuncs without numpy.linalg's Python wrappers (about half the cost on 6x6/7x7 stacks, which
@@ -66,6 +70,7 @@ K_JOINT_MAX_DEFAULT = 1000.0  # [Nm/rad]
 XI_DEFAULT = 0.7              # damping ratio of Eq. (8) [-]
 PHASE_ROTATE = 'rotate'
 MAPPINGS = ('paper', 'realized')
+BACKENDS = ('auto', 'c', 'numpy')
 
 
 def _as_stiffness_matrix(K: np.ndarray) -> np.ndarray:
@@ -563,11 +568,13 @@ class RealizedStiffnessQP:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or ``[7]``); n_arms: 1 or 2.
         iterations: Gauss-Newton steps per :meth:`solve`; eps_abs: ProxQP tolerance (fallback, scaled QP).
         max_active_set_iter: active-set solves per step before the fallback; solver: 'active_set' | 'proxqp'.
+        use_kernel: evaluate the fit at the previous solution (and its KKT test) in the compiled kernel
+            (``cycle_kernel``) when it is built; False: numpy only.
     """
 
     def __init__(self, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT, k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT,
                  n_arms: int = 2, iterations: int = 1, eps_abs: float = 1e-6, paper_check_every: int = 10,
-                 max_active_set_iter: int = 10, solver: str = 'active_set') -> None:
+                 max_active_set_iter: int = 10, solver: str = 'active_set', use_kernel: bool = True) -> None:
         if solver not in ('active_set', 'proxqp'):
             raise ValueError(f"solver must be 'active_set' or 'proxqp', got {solver!r}")
         self.solver = solver
@@ -591,6 +598,35 @@ class RealizedStiffnessQP:
         self._dK: np.ndarray | None = None
         self._f: np.ndarray | None = None
         self._nrm2: np.ndarray | None = None
+        self._point = cycle_kernel.load_realized_point() if use_kernel else None
+        self._start = cycle_kernel.load_realized_start() if use_kernel else None
+        if self._point is not None:
+            self._c_lo, self._c_hi = np.ascontiguousarray(self._c_lo), np.ascontiguousarray(self._c_hi)
+            self.lo, self.hi = np.ascontiguousarray(self.lo, dtype=float), np.ascontiguousarray(self.hi, dtype=float)
+            self._c_bounds_ptr = (self._c_lo.ctypes.data, self._c_hi.ctypes.data)
+            self._k_bounds_ptr = (self.lo.ctypes.data, self.hi.ctypes.data)
+            self._point_pool = cycle_kernel.BlockPool(cycle_kernel.realized_point_size(n_arms))
+        self._k_pool = cycle_kernel.BlockPool(7 * n_arms)
+        #: the array last returned by :meth:`solve` and its address (for the compiled planner core)
+        self.last_k: np.ndarray | None = None
+        self.last_k_ptr = 0
+        self._addr_cache: dict[str, tuple[np.ndarray, int]] = {}
+
+    def _kernel_views(self, res: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(K_c, dK, W, lin, f, c) views of a ``cvr_realized_point`` / ``_start`` output block."""
+        na = self.n_arms
+        m, w = na * 36, na * 114
+        return (res[:m].reshape(na, 6, 6), res[m:2 * m].reshape(na, 6, 6), res[2 * m:w].reshape(na, 6, 7),
+                res[w:w + 7 * na].reshape(na, 7), res[w + 7 * na:w + 8 * na], res[w + 8 * na:].reshape(na, 7))
+
+    def _addr(self, slot: str, a: np.ndarray) -> int:
+        """Address of ``a``'s data, cached while ``slot`` holds the same array (the lookup costs ~1.5 us)."""
+        hit = self._addr_cache.get(slot)
+        if hit is not None and hit[0] is a:
+            return hit[1]
+        ptr = a.ctypes.data
+        self._addr_cache[slot] = (a, ptr)
+        return ptr
 
     def reset(self) -> None:
         """Forget the previous solution (e.g. after a jump in configuration or a profile change)."""
@@ -652,18 +688,42 @@ class RealizedStiffnessQP:
         f = None  # squared relative error at c, computed when first needed
         grad = None
         n_iter = self.iterations if iterations is None else iterations
+        use_kernel = (self._point is not None and J.flags.c_contiguous and K.flags.c_contiguous and J.dtype == float
+                      and K.dtype == float and nrm2.dtype == float and nrm2.flags.c_contiguous)
         if not check:  # continue from the previous solution (the configuration moved little)
             c = self._c_prev
-            Kc = _inv((J * c[:, None, :]) @ JT)
-            dK = Kc - K
-            grad = gauss_newton_gradient(J, Kc, dK)
             if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
                 self._box = (self._c_lo - c, self._c_hi - c)
-            if np.count_nonzero(_clip(grad[1], *self._box)) == 0:
-                n_iter = 0  # already optimal for the step QP (see the loop below; NaN never passes this test)
-            elif not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
-                check = True  # singular at the previous solution: restart from the paper's solution
-        if check:
+            if use_kernel:
+                # the same evaluation and KKT test as the numpy lines below, in one kernel call
+                res, res_ptr = self._point_pool.take()
+                kkt = self._point(na, self._addr('J', J), self._addr('c', c), self._addr('K', K),
+                                  self._addr('nrm2', nrm2), *self._c_bounds_ptr, res_ptr)
+                Kc, dK, W, lin, f, _ = self._kernel_views(res)
+                grad = (W, lin)
+                if kkt == 1:
+                    n_iter = 0
+                elif kkt < 0:
+                    check = True
+            else:
+                Kc = _inv((J * c[:, None, :]) @ JT)
+                dK = Kc - K
+                grad = gauss_newton_gradient(J, Kc, dK)
+                if np.count_nonzero(_clip(grad[1], *self._box)) == 0:
+                    n_iter = 0  # already optimal for the step QP (see the loop below; NaN never passes this test)
+                elif not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
+                    check = True  # singular at the previous solution: restart from the paper's solution
+        if check and use_kernel and k_paper is None:
+            # the start below in one kernel call
+            res, res_ptr = self._point_pool.take()
+            kkt = self._start(na, self._addr('J', J), None if self._c_prev is None else self._addr('c', self._c_prev),
+                              self._addr('K', K), self._addr('nrm2', nrm2), *self._k_bounds_ptr,
+                              *self._c_bounds_ptr, res_ptr)
+            Kc, dK, W, lin, f, c = self._kernel_views(res)
+            grad = (W, lin)
+            if kkt == 1:
+                n_iter = 0
+        elif check:
             # Start from the better of the previous solution and the paper's (one batched inverse).
             if k_paper is None:  # Eq. (1) without joint_stiffness_paper's input checks (bounds checked at init)
                 k_paper = _clip(np.einsum('nai,nab,nbi->ni', J, K, J), self.lo, self.hi)
@@ -743,7 +803,9 @@ class RealizedStiffnessQP:
             self._c_prev, self._box = c, None
         self.last_realized = Kc
         self._dK, self._f = dK, f
-        return _clip(1.0 / c, self.lo, self.hi)
+        k, self.last_k_ptr = self._k_pool.take()
+        self.last_k = k = _clip(1.0 / c, self.lo, self.hi, out=k.reshape(na, 7))
+        return k
 
     @property
     def last_objective(self) -> np.ndarray | None:
@@ -780,6 +842,8 @@ class ImpedanceConfig:
         eps_x [m], c_x [N/m per m per cycle], k_x_max [N/m]: Eq. (6).
         mapping: 'paper' | 'realized'.
         use_wrench: include the measured wrench (K_g) in the realized stiffness.
+        backend: numeric core of the cycle: 'auto' (the compiled kernel of ``_cycle_kernel.c`` if built, else
+            numpy), 'c' (the kernel; ModelError if it is not built) or 'numpy' (the reference path).
     """
 
     k_fixed: tuple[float, ...] = K_FIXED_DEFAULT
@@ -795,6 +859,7 @@ class ImpedanceConfig:
     k_x_max: float = 1000.0
     mapping: str = 'paper'
     use_wrench: bool = True
+    backend: str = 'auto'
 
 
 @dataclass(slots=True)
@@ -875,6 +940,25 @@ class ImpedancePlanner:
         self._lc9_neg = -lc.reshape(3, 9)
         self._qp: RealizedStiffnessQP | None = None
         self._last_rotate: bool | None = None
+        # The numeric core: the compiled kernel (one ctypes call for Eq. (1)/(5), Eqs. (7)-(8), realized
+        # stiffness and fit error of both arms) or the numpy reference below. The kernel reads persistent
+        # buffers whose addresses are taken once (an address lookup costs as much as a small numpy call).
+        if c.backend not in BACKENDS:
+            raise ValueError(f'backend must be one of {BACKENDS}, got {c.backend!r}')
+        self._kernel = None if c.backend == 'numpy' else cycle_kernel.load()
+        if self._kernel is None and c.backend == 'c':
+            raise ModelError(f'backend c requested: {cycle_kernel.UNAVAILABLE_REASON}')
+        #: the numeric core in use: 'c' or 'numpy'
+        self.backend = 'numpy' if self._kernel is None else 'c'
+        self._J = np.empty((2, 6, 7))                            # Jacobians (written by kin.hands)
+        self._F = np.empty((2, 6))                               # wrenches as received (torso)
+        self._F_frame = np.empty((2, 2, 3))                      # ... in the frame of K_d
+        self._params = np.concatenate(([self._sqrt_2xi, c.d_min, c.d_max], self.k_lo, self.k_hi))
+        self._minv_view: np.ndarray | None = None
+        self._minv_args = (0, 0, 0, 0)
+        self._out_pool = cycle_kernel.BlockPool(cycle_kernel.OUT_SIZE)
+        self._buf_ptr = (self._J.ctypes.data, self._F.ctypes.data, self._F_frame.ctypes.data,
+                         self._params.ctypes.data)
 
     def _profile(self, kd: np.ndarray) -> tuple:
         """Constants of a diagonal stiffness profile ``kd [2, 6]``: (kd, K_des [2,6,6], kd as rows [2,1,6]
@@ -883,8 +967,11 @@ class ImpedancePlanner:
         sq = np.sqrt(kd)[:, :, None]
         K_des = kd[:, :, None] * _EYE[6]
         K_des.setflags(write=False)  # shared by every ImpedanceCycle of this profile
-        return (kd, K_des, kd[:, None, :], sq, sq * self._sqrt_2xi,
-                np.minimum.reduce(kd, axis=1)[:, None] / self.config.max_modal_mass, np.add.reduce(kd * kd, axis=1))
+        s_floor = np.minimum.reduce(kd, axis=1)[:, None] / self.config.max_modal_mass
+        nrm2 = np.add.reduce(kd * kd, axis=1)
+        # addresses for the compiled kernel (these arrays are updated in place, never replaced)
+        ptrs = (kd.ctypes.data, s_floor.ctypes.data, nrm2.ctypes.data)
+        return (kd, K_des, kd[:, None, :], sq, sq * self._sqrt_2xi, s_floor, nrm2, ptrs)
 
     def _rotate_profile(self, k_x: float) -> tuple:
         """The Rotate profile (see :meth:`_profile`) with Eq. (6)'s current ``k_x`` [N/m]. Only k_x changes
@@ -899,7 +986,7 @@ class ImpedancePlanner:
             rest = kd[0, 1:].tolist()  # both arms share the profile (and k_x, Eq. (6))
             self._rot_rest = (min(rest), math.fsum(v * v for v in rest))  # min, sum of squares of the rest
             return prof
-        kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = prof
+        kd, K_des, kd_row, sq, sqx, s_floor, nrm2, ptrs = prof
         if kd[0, 0] == k_x:
             return prof
         kd[:, 0] = k_x                                   # (kd_row is a view of kd)
@@ -912,7 +999,7 @@ class ImpedancePlanner:
         K_des = K_des.copy()
         K_des[:, 0, 0] = k_x
         K_des.setflags(write=False)
-        self._rot_prof = prof = (kd, K_des, kd_row, sq, sqx, s_floor, nrm2)
+        self._rot_prof = prof = (kd, K_des, kd_row, sq, sqx, s_floor, nrm2, ptrs)
         return prof
 
     @staticmethod
@@ -930,8 +1017,73 @@ class ImpedancePlanner:
 
     def _realized_qp(self) -> RealizedStiffnessQP:
         if self._qp is None:
-            self._qp = RealizedStiffnessQP(self.config.k_min, self.config.k_max)
+            self._qp = RealizedStiffnessQP(self.config.k_min, self.config.k_max, use_kernel=self._kernel is not None)
         return self._qp
+
+    def _core_kernel(self, Minv: np.ndarray, prof: tuple, F: np.ndarray | None, k_in: np.ndarray | None,
+                     realized: bool) -> tuple[np.ndarray, ...]:
+        """Eq. (1)/(5), Eqs. (7)-(8), realized stiffness and fit error of both arms in one call of the compiled
+        kernel (see :meth:`_core_numpy`, the reference). Returns views of one new output block and whether all
+        of it is finite."""
+        if Minv is not self._minv_view:  # Pinocchio's M^-1 storage: address and strides, taken once
+            st = Minv.strides
+            self._minv_view = Minv
+            self._minv_args = (Minv.ctypes.data, st[0] // 8, st[1] // 8, st[2] // 8)
+        J_ptr, F_ptr, Ff_ptr, par_ptr = self._buf_ptr
+        kd_ptr, floor_ptr, nrm2_ptr = prof[7]
+        if k_in is None:
+            k_ptr = None
+        elif self._qp is not None and k_in is self._qp.last_k:  # the realized fit's result: address known
+            k_ptr = self._qp.last_k_ptr
+        else:
+            k_in = np.ascontiguousarray(k_in, dtype=float)
+            k_ptr = k_in.ctypes.data
+        out, out_ptr = self._out_pool.take()
+        bad = self._kernel(J_ptr, *self._minv_args, kd_ptr, floor_ptr, nrm2_ptr, par_ptr,
+                           None if F is None else (F_ptr if F is self._F else Ff_ptr), k_ptr, out_ptr)
+        return (out[:14].reshape(2, 7), out[14:28].reshape(2, 7), out[28:100].reshape(2, 6, 6),
+                out[100:172].reshape(2, 6, 6), out[172:], bad == 0)
+
+    def _core_numpy(self, Jf: np.ndarray, Minv: np.ndarray, prof: tuple, F: np.ndarray | None,
+                    k_in: np.ndarray | None, realized: bool) -> tuple[np.ndarray, ...]:
+        """The numpy reference of the cycle's numeric core. Args: Jacobians and wrenches ``F`` (``[2, 6]`` or
+        ``[2, 2, 3]``, None = no load) in the frame of K_d, ``Minv [2, 7, 7]``, the stiffness profile, the
+        realized fit's joint stiffness ``k_in`` (None: Eq. (1)/(5)). Returns (k, d, D_des, K_real, err2,
+        all finite)."""
+        c = self.config
+        kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = prof[:7]
+        JfT = Jf.transpose(0, 2, 1)
+        if k_in is None:
+            # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
+            k = _clip((kd_row @ (Jf * Jf)).reshape(2, 7), self.k_lo, self.k_hi)
+        else:
+            k = k_in
+        # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
+        # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L = V V^T with
+        # V = sqrt(2 xi) L W S^-1/4; the modal mass cap (S >= min k / max mass) keeps D bounded at singularities.
+        Js = sq * Jf                                              # L^T J
+        S, W = _eigh(Js @ (Minv @ Js.transpose(0, 2, 1)))
+        V = sqx * W * (np.maximum(S, s_floor) ** -0.25)[:, None, :]
+        D_des = V @ V.transpose(0, 2, 1)
+        VJ = V.transpose(0, 2, 1) @ Jf                          # diag(J^T D J)_i = ||V^T j_i||^2
+        d = _clip(np.add.reduce(VJ * VJ, 1), c.d_min, c.d_max)
+        # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
+        if F is not None:
+            # [skew(f); skew(m)] (one product with the Levi-Civita tensor, negated: we need K_J - K_g) times
+            # the joint axes: P = -[f x z_j; m x z_j]
+            P = (F.reshape(4, 3) @ self._lc9_neg).reshape(2, 6, 3) @ Jf[:, 3:, :]
+            # K_g: lower triangle (j <= i) f . (z_j x Jv_i) + m . (z_j x z_i) = j_i . [f x z_j; m x z_j],
+            # upper (j > i) the transpose of the first term
+            Kq = np.where(self._tril, JfT @ P, (JfT[:, :, :3] @ P[:, :3]).transpose(0, 2, 1))  # = -K_g
+            Kq.reshape(2, 49)[:, ::8] += k                          # K_J - K_g
+            K_real = _inv(Jf @ _solve(Kq, JfT))
+        elif realized:
+            K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
+        else:
+            K_real = _inv(Jf @ (JfT / k[:, :, None]))
+        err2 = _fro2(K_real - K_des) / nrm2
+        # NaN/inf anywhere propagates into this sum (d carries D_des, err2 K_real)
+        return k, d, D_des, K_real, err2, math.isfinite(np.add.reduce(d, None) + err2 @ err2)
 
     def cycle(self, q: Mapping[str, float] | tuple | None = None, phase: str = 'hold',
               desired: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
@@ -965,7 +1117,7 @@ class ImpedancePlanner:
         rotate = phase == PHASE_ROTATE
         # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
         # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
-        p, R, Jf = kin.hands(rotate)
+        p, R, Jf = kin.hands(rotate, self._J)
         Minv = kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:
@@ -977,52 +1129,33 @@ class ImpedancePlanner:
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
-            kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = self._rotate_profile(self.update_law.k_x)
+            prof = self._rotate_profile(self.update_law.k_x)
             frames = self._frames_rot
         else:
-            kd, K_des, kd_row, sq, sqx, s_floor, nrm2 = self._fixed_prof
+            prof = self._fixed_prof
             frames = self._frames_fixed
-        JfT = Jf.transpose(0, 2, 1)
+        K_des, nrm2 = prof[1], prof[6]
+        k_in = None
         if mapping == 'realized':
             qp = self._realized_qp()
             if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
                 qp.reset()
             # (the paper's solution, its start and safeguard, is computed inside when it is needed)
-            k = qp.solve(Jf, K_des, None, nrm2=nrm2)
-        else:
-            # Eq. (1) / Eq. (5): clip(diag(J^T K_d J)); K_d is diagonal in its frame.
-            k = _clip((kd_row @ (Jf * Jf)).reshape(2, 7), self.k_lo, self.k_hi)
+            k_in = qp.solve(Jf, K_des, None, nrm2=nrm2)
         self._last_rotate = rotate
-        # Eqs. (7)-(8) with K_d = L L^T, L = diag(sqrt(k_d)), and Lambda^-1 = J M^-1 J^T (same frame):
-        # L^T Lambda^-1 L = W S W^T, Q = L W S^-1/2, B = S, D_d = 2 xi L W S^-1/2 W^T L = V V^T with
-        # V = sqrt(2 xi) L W S^-1/4; the modal mass cap (S >= min k / max mass) keeps D bounded at singularities.
-        Js = sq * Jf                                              # L^T J
-        S, W = _eigh(Js @ (Minv @ Js.transpose(0, 2, 1)))
-        V = sqx * W * (np.maximum(S, s_floor) ** -0.25)[:, None, :]
-        D_des = V @ V.transpose(0, 2, 1)
-        VJ = V.transpose(0, 2, 1) @ Jf                          # diag(J^T D J)_i = ||V^T j_i||^2
-        d = _clip(np.add.reduce(VJ * VJ, 1), c.d_min, c.d_max)
-        # Realized stiffness (Chen & Kao) in the frame of K_d, with the measured load if any.
+        F = None
         if c.use_wrench and wrenches is not None:
-            F = np.array((wrenches['left'], wrenches['right']), dtype=float).reshape(2, 2, 3)
-            if rotate:  # into the hand frame like the Jacobian
-                F = F @ R                                          # rows: R^T f, R^T m
-            # [skew(f); skew(m)] (one product with the Levi-Civita tensor, negated: we need K_J - K_g) times
-            # the joint axes: P = -[f x z_j; m x z_j]
-            P = (F.reshape(4, 3) @ self._lc9_neg).reshape(2, 6, 3) @ Jf[:, 3:, :]
-            # K_g: lower triangle (j <= i) f . (z_j x Jv_i) + m . (z_j x z_i) = j_i . [f x z_j; m x z_j],
-            # upper (j > i) the transpose of the first term
-            Kq = np.where(self._tril, JfT @ P, (JfT[:, :, :3] @ P[:, :3]).transpose(0, 2, 1))  # = -K_g
-            Kq.reshape(2, 49)[:, ::8] += k                          # K_J - K_g
-            K_real = _inv(Jf @ _solve(Kq, JfT))
-        elif mapping == 'realized':
-            K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
+            F = self._F
+            F[0] = wrenches['left']
+            F[1] = wrenches['right']
+            if rotate:  # into the hand frame like the Jacobian (rows: R^T f, R^T m)
+                F = np.matmul(F.reshape(2, 2, 3), R, out=self._F_frame)
+        if self._kernel is not None:
+            k, d, D_des, K_real, err2, ok = self._core_kernel(Minv, prof, F, k_in, mapping == 'realized')
         else:
-            K_real = _inv(Jf @ (JfT / k[:, :, None]))
-        err2 = _fro2(K_real - K_des) / nrm2
+            k, d, D_des, K_real, err2, ok = self._core_numpy(Jf, Minv, prof, F, k_in, mapping == 'realized')
         err = np.sqrt(err2)
-        # NaN/inf anywhere propagates into this sum (d carries D_des, err K_real)
-        if not math.isfinite(np.add.reduce(d, None) + err2 @ err2 + x_err @ x_err):
+        if not (ok and math.isfinite(x_err @ x_err)):
             self._raise_non_finite(x_err, wrenches if c.use_wrench else None)
         law = self.update_law
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,

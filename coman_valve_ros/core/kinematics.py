@@ -371,12 +371,14 @@ class DualArmKinematics:
                                  pin.LOCAL_WORLD_ALIGNED)[:, self.arm_v[arm]]
         return np.vstack((Rt.T @ J[:3], Rt.T @ J[3:]))
 
-    def hands(self, local: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def hands(self, local: bool = False, J_out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Both hands at once (fast path for the 1 kHz planner).
 
         Args:
             local: express each Jacobian in its own hand frame (``blockdiag(R^T, R^T) J``, the ``eJ`` of the
                 paper's Eqs. (3)-(4), Pinocchio's LOCAL) instead of torso.
+            J_out: C-contiguous ``[2, 6, 7]`` array to write the Jacobians into (a caller that keeps one buffer,
+                e.g. for the compiled planner core), else a new array.
         Returns ``(p [2,3] [m], R [2,3,3], J [2,6,7])``, p and R in torso, index 0 = left, 1 = right.
         """
         m, d = self._am, self._ad
@@ -386,7 +388,7 @@ class DualArmKinematics:
         else:
             oMf = d.oMf
             H = np.array((oMf[fl].homogeneous, oMf[fr].homogeneous))
-        J = np.empty((2, 6, 7))
+        J = np.empty((2, 6, 7)) if J_out is None else J_out
         ref = pin.LOCAL if local else pin.LOCAL_WORLD_ALIGNED
         J[0] = pin.getFrameJacobian(m, d, fl, ref)[:, :7]
         J[1] = pin.getFrameJacobian(m, d, fr, ref)[:, 7:]

@@ -10,13 +10,17 @@ time grows with it, so it is not preemption inside the guest). The cases therefo
 cycles each per round, and a fixed numpy probe times each round: the JSON gives the overall figures (what a
 1 kHz loop here would see) and those of the quiet rounds (probe within 15 % of its best: the code's own cost).
 
+The cycle's numeric core (Eq. (1)/(5), Eqs. (7)-(8), realized stiffness, the realized fit's evaluation and
+KKT test) runs in the compiled kernel ``core/_cycle_kernel.c`` when it is built (``backend`` in the JSON);
+``--backend numpy`` measures the numpy reference path instead.
+
 With the default joint stiffness bounds (10..1000 Nm/rad) the realized fit has every joint at a bound at this
 posture (as at 196 of 200 random left-arm postures for the Reach profile: the arm is stiffer than K_d even with
 the softest joints), so its real-time iteration mostly stops at the KKT test. The extra cases 'realized' with
 k_min = 1 Nm/rad have 6 of 7 joints free per arm: every cycle then solves the step QP (active set) and runs
 the line search.
 
-    .venv/bin/python test/benchmarks/bench_core_speed.py [--cycles 5000]
+    .venv/bin/python test/benchmarks/bench_core_speed.py [--cycles 5000] [--backend numpy]
 """
 from __future__ import annotations
 
@@ -36,9 +40,12 @@ class Case:
     """One benchmark case: its own kinematics, planner and random walk (so the interleaved cases do not share
     warm starts)."""
 
-    def __init__(self, mapping: str, phase: str, seed: int = 0, k_min: float | None = None) -> None:
+    def __init__(self, mapping: str, phase: str, seed: int = 0, k_min: float | None = None,
+                 backend: str = 'auto') -> None:
         kin = DualArmKinematics.from_urdf()
-        config = ImpedanceConfig(mapping=mapping) if k_min is None else ImpedanceConfig(mapping=mapping, k_min=k_min)
+        config = ImpedanceConfig(mapping=mapping, backend=backend)
+        if k_min is not None:
+            config.k_min = k_min
         self.mapping, self.phase = mapping, phase
         self.planner = ImpedancePlanner(kin, config)
         self.rng = np.random.default_rng(seed)
@@ -88,10 +95,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--cycles', type=int, default=5000, help='cycles per case')
     ap.add_argument('--block', type=int, default=250, help='cycles per case per round (cases are interleaved)')
+    ap.add_argument('--backend', choices=('auto', 'c', 'numpy'), default='auto',
+                    help="the cycle's numeric core: the compiled kernel (c, the default when built) or numpy")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
-    cases = [Case(m, ph) for m in ('paper', 'realized') for ph in ('reach', 'rotate')]
-    cases += [Case('realized', ph, k_min=1.0) for ph in ('reach', 'rotate')]
+    cases = [Case(m, ph, backend=args.backend) for m in ('paper', 'realized') for ph in ('reach', 'rotate')]
+    cases += [Case('realized', ph, k_min=1.0, backend=args.backend) for ph in ('reach', 'rotate')]
     rounds = max(2, -(-args.cycles // args.block))
     ref = []
     # Round-robin: every case runs one block per round, so the machine's slow and fast phases (seconds long on
@@ -112,7 +121,8 @@ def main() -> None:
         cp = np.concatenate(c.cpu[1:]) * 1e6
         blocks = np.array([np.median(b) for b in c.wall[1:]]) * 1e6
         tq = np.concatenate([b for b, q in zip(c.wall[1:], quiet) if q]) * 1e6
-        out = {'mapping': c.mapping, 'phase': c.phase, 'k_min': c.planner.config.k_min, 'cycles': int(t.size),
+        out = {'mapping': c.mapping, 'phase': c.phase, 'k_min': c.planner.config.k_min, 'backend': c.planner.backend,
+               'cycles': int(t.size),
                'median_us': r(np.median(t)), 'p99_us': r(np.percentile(t, 99)), 'mean_us': r(t.mean()),
                'min_us': r(t.min()), 'cpu_median_us': r(np.median(cp)), 'cpu_p99_us': r(np.percentile(cp, 99)),
                'block_median_us_min_median_max': [r(blocks.min()), r(np.median(blocks)), r(blocks.max())],

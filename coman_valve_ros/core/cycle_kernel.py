@@ -1,0 +1,126 @@
+"""The compiled numeric core of :meth:`ImpedancePlanner.cycle <coman_valve_ros.core.impedance.ImpedancePlanner.cycle>`.
+
+``_cycle_kernel.c`` does Eq. (1)/(5), Eqs. (7)-(8) and the realized stiffness with its fit error for both
+arms in one call; this module finds the shared library that ``setup.py`` builds next to it and loads it with
+ctypes (no Python headers, no extra dependency). Pure module (no rclpy).
+
+If the library is missing (a checkout that was not built, a platform without a C compiler) :func:`load`
+returns None and the planner runs the numpy reference path of ``impedance.py``: same results, about twice the
+time per cycle. :data:`UNAVAILABLE_REASON` then says why; the planner's ``backend`` attribute says which path
+runs, and the benchmarks print it.
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import importlib.util
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: doubles in the kernel's output block: k [2,7], d [2,7], D_des [2,6,6], K_real [2,6,6], err2 [2]
+OUT_SIZE = 2 * 7 + 2 * 7 + 2 * 36 + 2 * 36 + 2
+#: layout of the output block: name -> (start, stop, shape)
+OUT_LAYOUT = {'k': (0, 14, (2, 7)), 'd': (14, 28, (2, 7)), 'D_des': (28, 100, (2, 6, 6)),
+              'K_real': (100, 172, (2, 6, 6)), 'err2': (172, 174, (2,))}
+
+_MODULE = 'coman_valve_ros.core._cycle_kernel'
+UNAVAILABLE_REASON: str | None = None
+_lib: ctypes.CDLL | None = None
+_loaded = False
+
+
+def library_path() -> Path | None:
+    """Path of the built shared library (``_cycle_kernel<EXT_SUFFIX>``, next to this file or wherever the
+    editable install's finder maps the module), or None."""
+    try:
+        spec = importlib.util.find_spec(_MODULE)
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None and spec.origin and os.path.isfile(spec.origin):
+        return Path(spec.origin)
+    here = Path(__file__).resolve().parent
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        p = here / f'_cycle_kernel{suffix}'
+        if p.is_file():
+            return p
+    return None
+
+
+def load() -> ctypes._CFuncPtr | None:
+    """The kernel function ``cvr_impedance_cycle`` with its argument types set, or None (see the module doc).
+    :func:`load_realized_point` gives the library's second function.
+
+    ``COMAN_VALVE_NO_KERNEL=1`` in the environment forces the numpy path (for comparisons).
+    """
+    global _lib, _loaded, UNAVAILABLE_REASON
+    if _loaded:
+        return None if _lib is None else _lib.cvr_impedance_cycle
+    _loaded = True
+    if os.environ.get('COMAN_VALVE_NO_KERNEL', '') not in ('', '0'):
+        UNAVAILABLE_REASON = 'disabled by COMAN_VALVE_NO_KERNEL'
+        return None
+    path = library_path()
+    if path is None:
+        UNAVAILABLE_REASON = (f'{_MODULE} is not built (run `make setup`, `pip install -e .` or colcon build); '
+                              'using the numpy path')
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+        fn = lib.cvr_impedance_cycle
+    except (OSError, AttributeError) as exc:
+        UNAVAILABLE_REASON = f'cannot load {path}: {exc}; using the numpy path'
+        return None
+    p, lng = ctypes.c_void_p, ctypes.c_long
+    fn.argtypes = [p, p, lng, lng, lng, p, p, p, p, p, p, p]
+    fn.restype = ctypes.c_int
+    lib.cvr_realized_point.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
+    lib.cvr_realized_point.restype = ctypes.c_int
+    lib.cvr_realized_start.argtypes = [ctypes.c_int, p, p, p, p, p, p, p, p, p]
+    lib.cvr_realized_start.restype = ctypes.c_int
+    _lib = lib
+    return fn
+
+
+def load_realized_point() -> ctypes._CFuncPtr | None:
+    """``cvr_realized_point`` (the realized fit evaluated at given compliances, with its KKT test), or None."""
+    return None if load() is None else _lib.cvr_realized_point  # type: ignore[union-attr]
+
+
+def load_realized_start() -> ctypes._CFuncPtr | None:
+    """``cvr_realized_start`` (the realized fit's restart from the better of the paper's solution and the
+    previous one), or None."""
+    return None if load() is None else _lib.cvr_realized_start  # type: ignore[union-attr]
+
+
+def realized_point_size(n_arms: int) -> int:
+    """Doubles in the output of ``cvr_realized_point`` / ``_start``: K_c, dK [n,6,6], W [n,6,7], lin [n,7],
+    f [n], c [n,7]."""
+    return n_arms * (2 * 36 + 42 + 7 + 1 + 7)
+
+
+class BlockPool:
+    """Fresh ``[size]`` float arrays with their addresses known, for the kernels' outputs.
+
+    Taking an array's address through ctypes costs about as much as a small numpy call, so arrays are cut
+    from a pool of ``n`` rows whose base address is taken once; each :meth:`take` returns the next unused row
+    and its address. A row is never handed out twice (a used-up pool is replaced, and lives on only as long as
+    arrays cut from it do), so results that callers keep are never overwritten.
+    """
+
+    def __init__(self, size: int, n: int = 64) -> None:
+        self.size, self.n = int(size), int(n)
+        self._i = self.n
+        self._pool = None
+        self._base = 0
+
+    def take(self) -> tuple:
+        """``(array [size], address)`` of a new output block."""
+        if self._i == self.n:
+            self._pool = np.empty((self.n, self.size))
+            self._base = self._pool.ctypes.data
+            self._i = 0
+        i = self._i
+        self._i = i + 1
+        return self._pool[i], self._base + 8 * self.size * i

@@ -1,0 +1,116 @@
+"""The compiled core of the impedance-planning cycle (core/_cycle_kernel.c) against the numpy reference."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coman_valve_ros import names
+from coman_valve_ros.core import cycle_kernel
+from coman_valve_ros.core.errors import ModelError, NonFiniteInput
+from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedancePlanner, RealizedStiffnessQP
+from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+
+FIELDS = ('K_joint', 'D_joint', 'D_desired', 'K_realized', 'fit_error', 'x_error')
+
+
+@pytest.fixture(scope='module')
+def kin_pair() -> tuple[DualArmKinematics, DualArmKinematics]:
+    return DualArmKinematics.from_urdf(), DualArmKinematics.from_urdf()
+
+
+def _start_posture(kin: DualArmKinematics) -> tuple[list[str], np.ndarray]:
+    joint_names = list(kin.joint_names)
+    q = np.zeros(len(joint_names))
+    idx = {n: i for i, n in enumerate(joint_names)}
+    for arm, s in (('left', 1.0), ('right', -1.0)):
+        for n, v in zip(names.ARM_JOINTS[arm], (-0.3, 0.1 * s, 0.0, -1.4, 0.0, 0.0, 0.0)):
+            q[idx[n]] = v
+    return joint_names, q
+
+
+def test_kernel_is_built_in_this_checkout() -> None:
+    """`make setup` (setup.py) builds the kernel; without it the planner silently takes the slower path."""
+    assert cycle_kernel.load() is not None, cycle_kernel.UNAVAILABLE_REASON
+    assert ImpedancePlanner(DualArmKinematics.from_urdf()).backend == 'c'
+
+
+@pytest.mark.parametrize('mapping,phase,k_min,loaded', [
+    ('paper', 'reach', 10.0, True), ('paper', 'rotate', 10.0, True), ('paper', 'reach', 10.0, False),
+    ('realized', 'reach', 10.0, True), ('realized', 'rotate', 10.0, True), ('realized', 'rotate', 10.0, False),
+    ('realized', 'reach', 1.0, True), ('realized', 'rotate', 1.0, True)])
+def test_kernel_matches_numpy_along_a_random_walk(kin_pair, mapping: str, phase: str, k_min: float,
+                                                  loaded: bool) -> None:
+    if cycle_kernel.load() is None:
+        pytest.skip(cycle_kernel.UNAVAILABLE_REASON)
+    kc, kn = kin_pair
+    planners = [ImpedancePlanner(k, ImpedanceConfig(mapping=mapping, k_min=k_min, backend=b))
+                for k, b in ((kc, 'c'), (kn, 'numpy'))]
+    assert [p.backend for p in planners] == ['c', 'numpy']
+    joint_names, q = _start_posture(kc)
+    kc.update_positions(joint_names, q)
+    p, R, _ = kc.hands()
+    desired = {a: (p[i] + 0.01 * R[i][:, 0], R[i]) for i, a in enumerate(ARMS)}
+    wrench = {'left': np.array([1.0, -2.0, -5.0, 0.1, 0.0, 0.2]), 'right': np.array([-3.0, 1.0, 4.0, 0.0, 0.3, 0.0])}
+    rng = np.random.default_rng(11)
+    worst = dict.fromkeys(FIELDS, 0.0)
+    kept = []
+    for i in range(400):
+        q = q + rng.normal(scale=3e-3, size=q.size)        # fast enough that the realized fit takes QP steps
+        outs = [pl.cycle((joint_names, q), phase, desired, wrench if loaded else None) for pl in planners]
+        for f in FIELDS:
+            a, b = (np.asarray(getattr(o, f), dtype=float) for o in outs)
+            worst[f] = max(worst[f], float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12)))
+        assert outs[0].k_x == outs[1].k_x and outs[0].frames == outs[1].frames
+        kept.append((outs[0], {f: np.array(getattr(outs[0], f)) for f in FIELDS}))
+    assert max(worst.values()) < 1e-9, worst
+    # results handed out earlier are never overwritten by later cycles (the kernel's output pool)
+    for cyc, copy in kept:
+        for f in FIELDS:
+            np.testing.assert_array_equal(getattr(cyc, f), copy[f])
+    if k_min == 1.0:  # the case meant to exercise the step QP: it ran
+        assert planners[0]._qp.last_solver in ('active_set', 'proxqp')
+
+
+def test_kernel_reports_non_finite_inputs(kin_pair) -> None:
+    if cycle_kernel.load() is None:
+        pytest.skip(cycle_kernel.UNAVAILABLE_REASON)
+    kin = kin_pair[0]
+    joint_names, q = _start_posture(kin)
+    kin.update_positions(joint_names, q)
+    p, R, _ = kin.hands()
+    desired = {a: (p[i], R[i]) for i, a in enumerate(ARMS)}
+    for mapping in ('paper', 'realized'):
+        pl = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping, backend='c'))
+        bad = {'left': np.array([np.nan, 0, 0, 0, 0, 0.0]), 'right': np.zeros(6)}
+        for phase in ('reach', 'rotate'):
+            with pytest.raises(NonFiniteInput, match='wrenches'):
+                pl.cycle((joint_names, q), phase, desired, bad)
+        nan_des = {'left': (p[0] * np.nan, R[0]), 'right': desired['right']}
+        with pytest.raises(NonFiniteInput):
+            pl.cycle((joint_names, q), 'rotate', nan_des, None)
+        ok = pl.cycle((joint_names, q), 'reach', desired, {'left': np.zeros(6), 'right': np.zeros(6)})
+        assert np.isfinite(ok.K_joint).all() and np.isfinite(ok.D_desired).all()
+
+
+def test_backend_selection(monkeypatch, kin_pair) -> None:
+    kin = kin_pair[0]
+    with pytest.raises(ValueError, match='backend'):
+        ImpedancePlanner(kin, ImpedanceConfig(backend='fortran'))
+    assert ImpedancePlanner(kin, ImpedanceConfig(backend='numpy')).backend == 'numpy'
+    assert RealizedStiffnessQP(use_kernel=False)._point is None
+    monkeypatch.setattr(cycle_kernel, 'load', lambda: None)
+    monkeypatch.setattr(cycle_kernel, 'UNAVAILABLE_REASON', 'not built (test)')
+    with pytest.raises(ModelError, match='not built'):
+        ImpedancePlanner(kin, ImpedanceConfig(backend='c'))
+    assert ImpedancePlanner(kin, ImpedanceConfig(backend='auto')).backend == 'numpy'
+
+
+def test_block_pool_hands_out_fresh_rows() -> None:
+    pool = cycle_kernel.BlockPool(5, n=3)
+    rows = [pool.take() for _ in range(7)]
+    for a, ptr in rows:
+        assert a.shape == (5,) and a.ctypes.data == ptr
+    assert len({ptr for _, ptr in rows}) == 7                  # (used-up pools live on with their rows)
+    for i, (a, _) in enumerate(rows):
+        a[:] = i
+    assert [float(a[0]) for a, _ in rows] == list(range(7))
