@@ -54,3 +54,52 @@ def spin_events(node: Any) -> None:
                     raise
     finally:
         executor.shutdown()
+
+
+def decode_raw(node: Any, raw: bytes, decoder: Any, msg_type: type) -> dict | None:
+    """A message of a ``raw=True`` subscription as the dict of :class:`coman_valve_ros.transport.cdr.Decoder`
+    (``sec``, ``nanosec``, ``frame_id``, fields; float64 fields as numpy arrays), or None after logging why.
+
+    The template decoder reads the common layout; anything else goes through rclpy's deserializer (which
+    accepts whatever rclpy would, and names what is wrong when it does not). A message that neither can read
+    is dropped: the node keeps its last good input.
+    """
+    from coman_valve_ros.transport.cdr import CdrError
+
+    try:
+        return decoder.decode(raw)
+    except CdrError:
+        pass
+    from rclpy.serialization import deserialize_message
+
+    try:
+        return sample_of(deserialize_message(raw, msg_type), decoder.layout)
+    except Exception as exc:  # noqa: BLE001 - any decoding failure: drop this message
+        node.get_logger().error(f'{msg_type.__name__} dropped: cannot deserialize {len(raw)} bytes ({exc})',
+                                throttle_duration_sec=2.0)
+        return None
+
+
+def sample_of(msg: Any, layout: Any) -> dict:
+    """A deserialized message as the dict a :class:`cdr.Decoder` of ``layout`` gives (the fallback path)."""
+    import numpy as np
+
+    stamp = msg.header.stamp
+    out = {'sec': stamp.sec, 'nanosec': stamp.nanosec, 'frame_id': msg.header.frame_id}
+    for kind, name in layout.text:
+        v = getattr(msg, name)
+        out[name] = v if kind == 'string' else tuple(v)
+    for item in layout.numbers:
+        kind, name = item[0], item[1]
+        v = getattr(msg, name)
+        if kind == 'seq':
+            out[name] = np.asarray(v, dtype=float)
+        elif kind == 'bool':
+            out[name] = bool(v)
+        elif hasattr(v, 'orientation'):       # geometry_msgs/Pose
+            p, o = v.position, v.orientation
+            out[name] = np.array([p.x, p.y, p.z, o.x, o.y, o.z, o.w], dtype=float)
+        else:                                 # geometry_msgs/Wrench
+            f, t = v.force, v.torque
+            out[name] = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
+    return out

@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
@@ -45,7 +46,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
 
-from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time, spin_events
+from coman_valve_ros.nodes.common import decode_raw, declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import CoreError
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
@@ -54,6 +55,7 @@ from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX
                                                          JointCommand, JointPositions, SafetyLimits, TargetError,
                                                          Targets, arm_index)
 from coman_valve_ros.manipulation.motion import quaternion_to_matrix
+from coman_valve_ros.transport import cdr
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
@@ -134,13 +136,22 @@ class ImpedancePlannerNode(Node):
         self._t_state = -math.inf
         self._names = list(ARM_JOINTS)
         self._arm_names = {a: list(names.ARM_JOINTS[a]) for a in ARMS}
-        self._zeros = array.array('d', bytes(8 * 14))
+        self._zeros = np.zeros(len(self._names))
+        # The 1 kHz streams go as bytes (transport/cdr.py): joint_states and ArmTargets are decoded straight
+        # into numpy, the commands encoded from templates; rclpy's deserializer is the fallback.
+        fields = ('position', 'velocity', 'stiffness', 'damping', 'effort')
+        self._cmd_enc = cdr.Encoder(cdr.JOINT_IMPEDANCE_COMMAND, '', dict.fromkeys(fields, len(self._names)),
+                                    name=self._names)
+        self._keepalive_enc = cdr.Encoder(cdr.JOINT_IMPEDANCE_COMMAND, '', dict.fromkeys(fields, 0),
+                                          name=self._names)
+        self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
+        self._targets_dec = cdr.Decoder(cdr.ARM_TARGETS)
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
         self._pub_fault = self.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
-        self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
+        self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
         for arm in ARMS:
             # raw: the six numbers are read straight from the CDR bytes (see wrench_from_cdr)
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
@@ -212,20 +223,23 @@ class ImpedancePlannerNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------------------------ inputs
-    def _on_targets(self, msg: ArmTargets) -> None:
-        if msg.header.frame_id not in ('', names.FRAME_TORSO):
-            self.get_logger().warning(f'ArmTargets rejected: frame {msg.header.frame_id!r} is not torso',
+    def _on_targets(self, raw: bytes) -> None:
+        msg = decode_raw(self, raw, self._targets_dec, ArmTargets)
+        if msg is None:
+            return
+        if msg['frame_id'] not in ('', names.FRAME_TORSO):
+            self.get_logger().warning(f"ArmTargets rejected: frame {msg['frame_id']!r} is not torso",
                                       throttle_duration_sec=2.0)
             return
         try:
-            desired = {a: _pose(getattr(msg, f'{a}_hand')) for a in ARMS}
-            tg = Targets.build(msg.joint_names, msg.position, msg.velocity, desired, msg.phase,
-                               self._t_js, bool(msg.reset_stiffness_adaptation))
+            desired = {a: _pose(msg[f'{a}_hand']) for a in ARMS}
+            tg = Targets.build(msg['joint_names'], msg['position'], msg['velocity'], desired, msg['phase'],
+                               self._t_js, bool(msg['reset_stiffness_adaptation']))
         except (TargetError, ValueError) as exc:
             self.get_logger().warning(f'ArmTargets rejected: {exc}', throttle_duration_sec=2.0)
             return
         self._diag['targets'] += 1
-        self._targets_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self._targets_stamp = msg['sec'] + msg['nanosec'] * 1e-9
         note = self.loop.set_targets(tg)
         if note:
             self.get_logger().info(note)
@@ -237,24 +251,26 @@ class ImpedancePlannerNode(Node):
             self._wrench[arm] = w
 
     # ------------------------------------------------------------------------------------ the cycle
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, raw: bytes) -> None:
         # 1 kHz path: positions stay arrays (cached name -> index map), parameters are cached (see _refresh).
-        if len(msg.position) != len(msg.name):
+        msg = decode_raw(self, raw, self._js_dec, JointState)
+        if msg is None or len(msg['position']) != len(msg['name']):
             return
-        idx = arm_index(msg.name)
+        idx = arm_index(msg['name'])
         if idx is None:
             return
-        positions = np.asarray(msg.position, dtype=float)
+        positions = np.asarray(msg['position'], dtype=float)
         if not np.all(np.isfinite(positions[idx])):
             self.get_logger().error('non-finite joint_states: keeping the last command', throttle_duration_sec=2.0)
             return
-        effort = np.asarray(msg.effort, dtype=float)[idx] if len(msg.effort) == len(msg.name) else None
+        effort = np.asarray(msg['effort'], dtype=float)[idx] if len(msg['effort']) == len(msg['name']) else None
         if self._dirty:
             self._dirty = False
             self.loop = self._build_loop()
             self._refresh()
-        q = JointPositions(msg.name, positions)
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        q = JointPositions(msg['name'], positions)
+        sec, nsec = msg['sec'], msg['nanosec']
+        t = sec + nsec * 1e-9
         if t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
         self._t_js = t
@@ -273,19 +289,16 @@ class ImpedancePlannerNode(Node):
             if self._keepalive:
                 # Arm names with empty arrays = "keep position, stiffness, damping" (the simulator's own hold):
                 # a valid answer that advances lockstep without commanding anything.
-                out = JointImpedanceCommand()
-                out.header.stamp = msg.header.stamp
-                out.name = self._names
-                self._pub_cmd.publish(out)
+                self._pub_cmd.publish(self._keepalive_enc.encode(sec, nsec))
             return
-        self._publish_command(cmd, msg.header.stamp)
+        self._publish_command(cmd, sec, nsec)
         self._cycles += 1
         self._diag['cycles'] += 1
         if self._targets_stamp is not None:
             self._diag['ages'].append(t - self._targets_stamp)
         if cmd.cycle is not None and t - self._t_state >= self._state_period - 1e-9:
             self._t_state = t
-            self._publish_state(cmd, msg.header.stamp)
+            self._publish_state(cmd, Time(sec=sec, nanosec=nsec))
 
     def _publish_diagnostics(self) -> None:
         d, now = self._diag, time.monotonic()
@@ -317,16 +330,10 @@ class ImpedancePlannerNode(Node):
         self._keepalive = bool(self._p('keepalive'))
         self._state_period = 1.0 / float(self._p('state_rate'))
 
-    def _publish_command(self, cmd: JointCommand, stamp: Any) -> None:
-        out = JointImpedanceCommand()
-        out.header.stamp = stamp          # lockstep: the sim waits for the command answering its tick
-        out.name = self._names
-        out.position = _darray(cmd.q_d)
-        out.velocity = _darray(cmd.qd_d)
-        out.stiffness = _darray(cmd.K)
-        out.damping = _darray(cmd.D)
-        out.effort = self._zeros
-        self._pub_cmd.publish(out)
+    def _publish_command(self, cmd: JointCommand, sec: int, nanosec: int) -> None:
+        # stamp = the joint_states stamp: lockstep, the sim waits for the command answering its tick
+        self._pub_cmd.publish(self._cmd_enc.encode(sec, nanosec, position=cmd.q_d, velocity=cmd.qd_d,
+                                                   stiffness=cmd.K, damping=cmd.D, effort=self._zeros))
 
     def _publish_state(self, cmd: JointCommand, stamp: Any) -> None:
         cyc: ImpedanceCycle = cmd.cycle  # type: ignore[assignment]
@@ -364,15 +371,13 @@ def wrench_from_cdr(raw: bytes) -> np.ndarray:
     """``[fx fy fz tx ty tz]`` [N, Nm] of a serialized geometry_msgs/WrenchStamped.
 
     Why: two of these arrive per joint_states at 1 kHz, and building the Python message (header, time, wrench,
-    two vectors) cost more than the rest of the callback. The layout is fixed (XCDR1): 4-byte encapsulation,
-    stamp (8 bytes), frame_id (uint32 length incl. NUL + chars), then the 6 float64 aligned to 8 from the start
-    of the payload. Anything else (big-endian, truncated) goes through rclpy's deserializer.
+    two vectors) cost more than the rest of the callback: :func:`cdr.wrench_from_cdr` reads the six numbers.
+    Anything else (big-endian, truncated) goes through rclpy's deserializer.
     """
-    if len(raw) >= 16 and raw[0] == 0 and raw[1] == 1:          # CDR little-endian
-        n = int.from_bytes(raw[12:16], 'little')
-        off = 4 + ((12 + n + 7) & ~7)
-        if len(raw) >= off + 48:
-            return np.frombuffer(raw, dtype='<f8', count=6, offset=off).copy()
+    try:
+        return cdr.wrench_from_cdr(raw)
+    except cdr.CdrError:
+        pass
     msg = deserialize_message(raw, WrenchStamped)
     f, m = msg.wrench.force, msg.wrench.torque
     return np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
@@ -383,12 +388,14 @@ def _f36(m: np.ndarray) -> np.ndarray:
     return np.array(m, dtype=np.float64).reshape(36)
 
 
-def _pose(pose: Any) -> tuple[np.ndarray, np.ndarray]:
-    p = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=float)
+def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """geometry_msgs/Pose as 7 numbers (position x y z [m], orientation x y z w) -> (p, R)."""
+    p = np.array(pose7[:3], dtype=float)
     if not np.all(np.isfinite(p)):
         raise ValueError('non-finite hand position')
-    o = pose.orientation
-    return p, quaternion_to_matrix(o.x, o.y, o.z, o.w)
+    qx, qy, qz, qw = pose7[3:7].tolist()
+    return p, quaternion_to_matrix(qx, qy, qz, qw)
+
 
 
 def main(args: list[str] | None = None) -> None:

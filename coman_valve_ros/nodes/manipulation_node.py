@@ -24,7 +24,6 @@ how often /clock arrives: the simulator may publish /clock more slowly than join
 """
 from __future__ import annotations
 
-import array
 import math
 from typing import Any
 
@@ -40,8 +39,9 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
-from coman_valve_ros.nodes.common import declare_float_parameters, prefer_sim_time, spin_events
+from coman_valve_ros.nodes.common import decode_raw, declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
+from coman_valve_ros.transport import cdr
 from geometry_msgs.msg import Pose, WrenchStamped
 
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
@@ -127,12 +127,14 @@ class ManipulationNode(Node):
         self._joint_names = self._planner.arm_joint_names
         self._names_list = list(self._joint_names)
         self._q_meas: np.ndarray | None = None      # measured arm joints [rad], planner order
-        self._js_names: list[str] = []              # joint_states name order of the cached index maps
+        self._js_names: tuple[str, ...] = ()        # joint_states name order of the cached index maps
         self._js_idx: np.ndarray | None = None
         self._js_synergy: dict[str, int] = {}
         self._hold_poses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (q, left, right)
-        self._targets_msg = ArmTargets()            # reused: publish() serializes at once
-        self._targets_msg.header.frame_id = names.FRAME_TORSO
+        # The 1 kHz streams go as bytes (transport/cdr.py): joint_states decoded straight into numpy, ArmTargets
+        # encoded from a template per phase; rclpy's deserializer is the fallback.
+        self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
+        self._targets_enc: dict[str, cdr.Encoder] = {}
         self._synergy = {'left': math.nan, 'right': math.nan}
         self._grip = {'left': math.nan, 'right': math.nan}    # synergy joint effort = grip force [N]
         self._valve: ValveEstimate | None = None
@@ -150,7 +152,7 @@ class ManipulationNode(Node):
         self.create_subscription(String, names.MANIPULATION_SWITCH, self._on_switch, COMMANDS)
         self.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, self._on_command, COMMANDS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
         self._wrench: dict[str, np.ndarray] = {}
         self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
@@ -159,7 +161,7 @@ class ManipulationNode(Node):
         self._regrasps = 0
         self._period = 1.0 / p['control_rate']     # control period [s]
         self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
-        self._stamp_js: Any = None                  # ... as the message's Time
+        self._stamp_js: tuple[int, int] | None = None   # ... as (sec, nanosec)
         self._next_tick = -math.inf                 # control instant of the next tick [s]
         self._publish_state()
 
@@ -263,31 +265,33 @@ class ManipulationNode(Node):
             if first:
                 self._publish_state()
 
-    def _on_joint_states(self, msg: JointState) -> None:
-        if len(msg.position) != len(msg.name):
+    def _on_joint_states(self, raw: bytes) -> None:
+        msg = decode_raw(self, raw, self._js_dec, JointState)
+        if msg is None or len(msg['position']) != len(msg['name']):
             return
-        if msg.name != self._js_names:       # a sender keeps one order: map the names once
-            self._js_names = list(msg.name)
-            pos_of = {n: i for i, n in enumerate(msg.name)}
+        if msg['name'] != self._js_names:       # a sender keeps one order: map the names once
+            self._js_names = tuple(msg['name'])
+            pos_of = {n: i for i, n in enumerate(self._js_names)}
             self._js_idx = (np.array([pos_of[n] for n in self._joint_names], dtype=np.intp)
                             if all(n in pos_of for n in self._joint_names) else None)
             self._js_synergy = {side: pos_of[jn] for side, jn in names.HAND_SYNERGY_JOINTS.items() if jn in pos_of}
         if self._js_idx is None:
             return
-        positions = np.asarray(msg.position, dtype=float)
+        positions = np.asarray(msg['position'], dtype=float)
         q = positions[self._js_idx]
         if np.all(np.isfinite(q)):
             self._q_meas = q
-        has_effort = len(msg.effort) == len(msg.name)
+        effort = msg['effort']
+        has_effort = len(effort) == len(positions)
         for side, i in self._js_synergy.items():
             self._synergy[side] = float(positions[i])
-            self._grip[side] = float(msg.effort[i]) if has_effort else math.nan
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self._grip[side] = float(effort[i]) if has_effort else math.nan
+        t = msg['sec'] + msg['nanosec'] * 1e-9
         if self._t_js is not None and t < self._t_js - self._period:
             self.get_logger().warn(f'joint_states time went back {self._t_js - t:.3f} s (restarted robot or '
                                    'replayed bag?): control ticks rescheduled')
             self._next_tick = -math.inf
-        self._t_js, self._stamp_js = t, msg.header.stamp
+        self._t_js, self._stamp_js = t, (msg['sec'], msg['nanosec'])
         if t + 1e-6 >= self._next_tick:
             # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
             # this stamp instead of firing a burst of catch-up ticks.
@@ -441,16 +445,15 @@ class ManipulationNode(Node):
 
     def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
-        msg = self._targets_msg
-        msg.header.stamp = self._stamp_js if self._stamp_js is not None else self.get_clock().now().to_msg()
-        msg.phase = phase
-        msg.joint_names = self._names_list
-        msg.position = _darray(q_d)
-        msg.velocity = _darray(qd_d)
-        _fill_pose(msg.left_hand, left)
-        _fill_pose(msg.right_hand, right)
-        msg.reset_stiffness_adaptation = bool(reset)
-        self._pub_targets.publish(msg)
+        enc = self._targets_enc.get(phase)
+        if enc is None:
+            n = len(self._names_list)
+            enc = self._targets_enc[phase] = cdr.Encoder(cdr.ARM_TARGETS, names.FRAME_TORSO,
+                                                         {'position': n, 'velocity': n}, phase=phase,
+                                                         joint_names=self._names_list)
+        sec, nsec = self._stamp_js if self._stamp_js is not None else self.get_clock().now().seconds_nanoseconds()
+        self._pub_targets.publish(enc.encode(sec, nsec, position=q_d, velocity=qd_d, left_hand=_pose7(left),
+                                             right_hand=_pose7(right), reset_stiffness_adaptation=bool(reset)))
 
     def _send_hands(self, closure: tuple[float, float]) -> None:
         if closure == self._closure:
@@ -536,16 +539,14 @@ class ManipulationNode(Node):
         self._pub_state.publish(msg)
 
 
-def _darray(v: np.ndarray) -> array.array:
-    """float64[] field from numpy without a Python list (cheaper at 1 kHz)."""
-    out = array.array('d')
-    out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
-    return out
-
-
 def matrix_to_pose(T: np.ndarray) -> Pose:
     """geometry_msgs/Pose of a 4x4 homogeneous matrix [m]."""
     return _fill_pose(Pose(), T)
+
+
+def _pose7(T: np.ndarray) -> list[float]:
+    """A 4x4 homogeneous matrix [m] as geometry_msgs/Pose's 7 numbers (position, orientation x y z w)."""
+    return [*T[:3, 3].tolist(), *matrix_to_quaternion(T[:3, :3])]
 
 
 def _fill_pose(pose: Pose, T: np.ndarray) -> Pose:

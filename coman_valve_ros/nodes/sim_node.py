@@ -32,7 +32,6 @@ The sim owns time: its own timer runs on the steady (wall) clock whatever use_si
 """
 from __future__ import annotations
 
-import array
 import math
 import time
 from typing import Any
@@ -56,7 +55,7 @@ from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand
     ValveGroundTruth
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
-from coman_valve_ros.nodes.common import spin_events
+from coman_valve_ros.nodes.common import decode_raw, spin_events
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
 from coman_valve_ros.simulation.link_stats import ControllerLinkStats
@@ -64,6 +63,7 @@ from coman_valve_ros.simulation.softhand import HandParams
 from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, facing_rotation
 from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
 from coman_valve_ros.simulation.watchdog import CommandWatchdog, WatchdogConfig
+from coman_valve_ros.transport import cdr
 from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX,
                                               DEFAULT_POSTURE, TORQUE_JOINTS, ComanWorld, ResetOptions,
                                               WorldConfig, valve_from_request)
@@ -169,12 +169,6 @@ def _stamp(t: float) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _darray(values: np.ndarray) -> array.array:
-    out = array.array('d')
-    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
-    return out
-
-
 def _ns(stamp: TimeMsg) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -195,11 +189,13 @@ class SimNode(Node):
         self.steps_per_tick = int(g('steps_per_tick').value)
         self.paced_chunk = max(1, int(round(self.physics_hz / float(g('joint_states_rate').value))))
         self._joint_names = list(self.world.joint_state().names)
-        self._js_msg = JointState(name=self._joint_names)
-        self._wrench_msg = {}
-        for side in ('left', 'right'):
-            self._wrench_msg[side] = WrenchStamped()
-            self._wrench_msg[side].header.frame_id = f'{side}_ft_sensor'
+        # The 1 kHz streams are published as bytes from templates (transport/cdr.py: rclpy's message
+        # conversion was the largest cost of a tick) and the commands taken as bytes; the wire format is the same.
+        n = len(self._joint_names)
+        self._js_enc = cdr.Encoder(cdr.JOINT_STATE, '', {'position': n, 'velocity': n, 'effort': n},
+                                   name=self._joint_names)
+        self._wrench_enc = {side: cdr.Encoder(cdr.WRENCH_STAMPED, f'{side}_ft_sensor') for side in ('left', 'right')}
+        self._cmd_dec = cdr.Decoder(cdr.JOINT_IMPEDANCE_COMMAND)
 
         self.pub_js = self.create_publisher(JointState, names.JOINT_STATES, RELIABLE)
         self.pub_clock = self.create_publisher(ClockMsg, names.CLOCK, RELIABLE)
@@ -215,7 +211,7 @@ class SimNode(Node):
         # Latched: a supervisor joining late still sees whether the robot is in the watchdog hold.
         self.pub_watchdog = self.create_publisher(String, names.SIM_WATCHDOG, LATCHED)
         self.sub_cmd = self.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, self._on_cmd,
-                                                RELIABLE)
+                                                RELIABLE, raw=True)
         self.create_subscription(SoftHandCommand, names.HANDS_COMMAND, self._on_hands, RELIABLE)
         self.create_subscription(BaseStep, names.BASE_STEP, self._on_step, RELIABLE)
         self.create_service(ResetWorld, names.SIM_RESET, self._on_reset)
@@ -505,26 +501,17 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------------------ publishers
     def _publish_state(self, stamp: TimeMsg) -> None:
-        # Messages are reused and arrays handed over as array('d'): rclpy then skips its per-element
-        # checks (this runs at 500 Hz; see sim/README.md for the measured cost).
+        # Serialized from templates (transport/cdr.py): up to 1 kHz, see sim/README.md for the measured cost.
         s = self.world.joint_state()
-        msg = self._js_msg
-        msg.header.stamp = stamp
-        msg.position = _darray(s.position)
-        msg.velocity = _darray(s.velocity)
-        msg.effort = _darray(s.effort)
-        self.pub_js.publish(msg)
+        sec, nsec = stamp.sec, stamp.nanosec
+        self.pub_js.publish(self._js_enc.encode(sec, nsec, position=s.position, velocity=s.velocity,
+                                                effort=s.effort))
         t = self.world.time
         if t + 1e-9 < self._next['wrench']:
             return
         self._next['wrench'] = t + self._period['wrench']
         for side in ('left', 'right'):
-            f = self.world.wrench(side).tolist()
-            wm = self._wrench_msg[side]
-            wm.header.stamp = stamp
-            force, torque = wm.wrench.force, wm.wrench.torque
-            force.x, force.y, force.z, torque.x, torque.y, torque.z = f
-            self.pub_wrench[side].publish(wm)
+            self.pub_wrench[side].publish(self._wrench_enc[side].encode(sec, nsec, wrench=self.world.wrench(side)))
 
     def _publish_imu(self, stamp: TimeMsg) -> None:
         s = self.world.imu()
@@ -600,20 +587,22 @@ class SimNode(Node):
         self.pub_status.publish(m)
 
     # ------------------------------------------------------------------------------ inputs
-    def _on_cmd(self, msg: JointImpedanceCommand) -> None:
-        self.link_stats.command(_ns(msg.header.stamp), time.monotonic())
-        self._last_cmd_ns = max(self._last_cmd_ns, _ns(msg.header.stamp))   # any answer unblocks the tick
-        if self.watchdog.stale(_ns(msg.header.stamp) * 1e-9):
+    def _on_cmd(self, raw: bytes) -> None:
+        msg = decode_raw(self, raw, self._cmd_dec, JointImpedanceCommand)
+        if msg is None:
+            return
+        stamp_ns = msg['sec'] * 1_000_000_000 + msg['nanosec']
+        self.link_stats.command(stamp_ns, time.monotonic())
+        self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
+        if self.watchdog.stale(stamp_ns * 1e-9):
             self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand stamped '
-                                 f'{_ns(msg.header.stamp) * 1e-9:.3f} s, before the trip at '
+                                 f'{stamp_ns * 1e-9:.3f} s, before the trip at '
                                  f'{self.watchdog.trip_time:.3f} s (still holding)')
             if self.mode == 'lockstep':
                 self._run_lockstep(time.monotonic() + 0.015)
             return
-        cmd = ImpedanceCommand(list(msg.name), np.asarray(msg.position, dtype=float),
-                               np.asarray(msg.velocity, dtype=float), np.asarray(msg.stiffness, dtype=float),
-                               np.asarray(msg.damping, dtype=float), np.asarray(msg.effort, dtype=float),
-                               _ns(msg.header.stamp) * 1e-9)
+        cmd = ImpedanceCommand(list(msg['name']), msg['position'], msg['velocity'], msg['stiffness'],
+                               msg['damping'], msg['effort'], stamp_ns * 1e-9)
         held_q = self.world.controller.q_d.copy() if self.watchdog.tripped else None
         try:
             rep = self.world.set_command(cmd)
