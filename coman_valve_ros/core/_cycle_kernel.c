@@ -130,6 +130,17 @@ static void lu_solve(const double *LU, int n, const int *piv, double *B, int m)
     }
 }
 
+/* out = C^-1 for the 6x6 row-major C (overwritten by its LU factors). */
+static void inverse6(double *C, double *out)
+{
+    int piv[NC];
+    for (int r = 0; r < NC; ++r)
+        for (int c = 0; c < NC; ++c)
+            out[r * NC + c] = (r == c) ? 1.0 : 0.0;
+    lu_factor(C, NC, piv);
+    lu_solve(C, NC, piv, out, NC);
+}
+
 static double clip(double x, double lo, double hi)
 {
     return x < lo ? lo : (x > hi ? hi : x); /* NaN passes through */
@@ -267,11 +278,7 @@ int cvr_impedance_cycle(const double *J, const double *Minv, long m_bs, long m_r
                     s += Ja[r * NJ + i] * X[i * NC + c];
                 C[r * NC + c] = s;
             }
-        for (int r = 0; r < NC; ++r) /* K = I, then K <- C^-1 */
-            for (int c = 0; c < NC; ++c)
-                K[r * NC + c] = (r == c) ? 1.0 : 0.0;
-        lu_factor(C, NC, piv);
-        lu_solve(C, NC, piv, K, NC);
+        inverse6(C, K);
         double e2 = 0.0;
         for (int r = 0; r < NC; ++r)
             for (int c = 0; c < NC; ++c) {
@@ -293,7 +300,7 @@ static int realized_arm(const double *Ja, const double *ca, const double *Ka, do
                         const double *c_hi, double *Kc, double *dK, double *W, double *lin, double *f_out)
 {
     double C[NC * NC], dKW[NC * NJ];
-    int piv[NC], kkt = 1;
+    int kkt = 1;
     for (int r = 0; r < NC; ++r)
         for (int s = r; s < NC; ++s) {
             double v = 0.0;
@@ -301,11 +308,7 @@ static int realized_arm(const double *Ja, const double *ca, const double *Ka, do
                 v += Ja[r * NJ + i] * ca[i] * Ja[s * NJ + i];
             C[r * NC + s] = C[s * NC + r] = v;
         }
-    for (int r = 0; r < NC; ++r)
-        for (int s = 0; s < NC; ++s)
-            Kc[r * NC + s] = (r == s) ? 1.0 : 0.0;
-    lu_factor(C, NC, piv);
-    lu_solve(C, NC, piv, Kc, NC);
+    inverse6(C, Kc);
     double f = 0.0;
     for (int i = 0; i < NC * NC; ++i) {
         dK[i] = Kc[i] - Ka[i];
