@@ -18,7 +18,8 @@
    [ticks] and latency [us] median / p99; CPU % of each process (100 = one core) and CPU us per tick; the
    1-minute load average (other processes on the machine make every real-time number pessimistic).
    ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
-   raises this session's scheduler priority over other users' work (see :func:`separate_processes`).
+   raises this session's scheduler priority over other users' work, ``--nice manipulation_node=10`` starts a node
+   at a lower priority (see :func:`separate_processes`).
 
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--calls 2000] [--ticks 2000]
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 [--robot sim]
@@ -202,7 +203,8 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False, priority: int = 0,
-                       rate: float = 1000.0, clock_rate: float = 100.0, sim_params: tuple[str, ...] = ()) -> dict:
+                       rate: float = 1000.0, clock_rate: float = 100.0, sim_params: tuple[str, ...] = (),
+                       niceness: dict[str, int] | None = None) -> dict:
     """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
 
     ``robot='sim'``: the real sim_node process, paced at real_time_factor 1.0 with joint_states_rate 1000
@@ -226,7 +228,10 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     latency = arrival of that command - publication of its tick. ``priority`` != 0: the nice value of this session's scheduler autogroup
     (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
     users' sessions); negative = the measured processes get precedence over other work on the machine, as a
-    control stack would be run. Needs root; the value is reported.
+    control stack would be run. Needs root; the value is reported. ``niceness``: per node (``sim_node``,
+    ``manipulation_node``, ``impedance_planner_node``) the nice increment it starts with, e.g.
+    ``{'manipulation_node': 10}``: the joint loop (sim <-> planner) first, the set-point generator after it, as
+    on a robot whose joint loop has the real-time priority.
     """
     import struct
     import subprocess
@@ -253,7 +258,12 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     if priority:
         with open('/proc/self/autogroup', 'w') as f:   # the whole session: this process and the nodes
             f.write(str(priority))
-    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    niceness = dict(niceness or {})
+
+    def quiet_as(name: str) -> dict:
+        n = niceness.get(name, 0)
+        return dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                    preexec_fn=(lambda: os.nice(n)) if n else None)
     procs: dict[str, subprocess.Popen] = {}
     if robot == 'sim':
         procs['sim_node'] = subprocess.Popen(
@@ -261,12 +271,13 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
              *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}',
              '-p', f'joint_states_rate:={rate}', '-p', f'clock_rate:={clock_rate}',
              *[a for kv in sim_params for a in ('-p', kv)]],
-            **quiet)
+            **quiet_as('sim_node'))
     procs['manipulation_node'] = subprocess.Popen(
         [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
-         '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet)
+         '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet_as('manipulation_node'))
     procs['impedance_planner_node'] = subprocess.Popen(
-        [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'], **quiet)
+        [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
+        **quiet_as('impedance_planner_node'))
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     ex = EventsExecutor(context=ctx)
@@ -437,7 +448,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         out.update({'cpu_percent': cpu,
                     'cpu_us_per_tick': {n: round(1e6 * c / max(1.0, ticks), 1) for n, c in cpu_s.items()},
                     'manipulation_state': [state0, st['state']], 'processes_alive': alive,
-                    'load_average_1min': round(os.getloadavg()[0], 2),
+                    'load_average_1min': round(os.getloadavg()[0], 2), 'niceness': niceness,
                     'autogroup': open('/proc/self/autogroup').read().strip()})
         return out
     finally:
@@ -472,7 +483,15 @@ def main() -> None:
     ap.add_argument('--only-processes', action='store_true', help='skip the pure and in-process parts')
     ap.add_argument('--priority', type=int, default=0,
                     help='with --processes: nice value of this session\'s scheduler autogroup (e.g. -10, needs root)')
+    ap.add_argument('--nice', action='append', default=[], metavar='NODE=N',
+                    help='with --processes: start NODE with nice increment N (repeatable), e.g. manipulation_node=10')
     args = ap.parse_args()
+    niceness = {}
+    for item in args.nice:
+        node, _, n = item.partition('=')
+        if node not in ('sim_node', 'manipulation_node', 'impedance_planner_node') or not n.lstrip('-').isdigit():
+            ap.error(f'--nice wants NODE=N with NODE one of sim_node, manipulation_node, impedance_planner_node: {item!r}')
+        niceness[node] = int(n)
     sys.stdout.flush()
     fd = os.dup(1)
     os.dup2(2, 1)          # C-level warnings away from the JSON
@@ -485,7 +504,8 @@ def main() -> None:
         for robot in (('sim', 'fake') if args.robot == 'both' else (args.robot,)):
             out[f'separate_processes_{args.rate:g}hz_{robot}'] = separate_processes(args.processes, robot, args.camera,
                                                                          args.priority, args.rate,
-                                                                         args.clock_rate, tuple(args.sim_param))
+                                                                         args.clock_rate, tuple(args.sim_param),
+                                                                         niceness)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
