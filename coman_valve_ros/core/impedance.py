@@ -1020,11 +1020,12 @@ class ImpedancePlanner:
             self._qp = RealizedStiffnessQP(self.config.k_min, self.config.k_max, use_kernel=self._kernel is not None)
         return self._qp
 
-    def _core_kernel(self, Minv: np.ndarray, prof: tuple, F: np.ndarray | None, k_in: np.ndarray | None,
-                     realized: bool) -> tuple[np.ndarray, ...]:
+    def _core_kernel(self, Minv: np.ndarray, prof: tuple, F: np.ndarray | None,
+                     k_in: np.ndarray | None) -> tuple[np.ndarray, ...]:
         """Eq. (1)/(5), Eqs. (7)-(8), realized stiffness and fit error of both arms in one call of the compiled
-        kernel (see :meth:`_core_numpy`, the reference). Returns views of one new output block and whether all
-        of it is finite."""
+        kernel (see :meth:`_core_numpy`, the reference; the Jacobians are read from ``self._J``, where
+        ``kin.hands`` wrote them; ``F`` is ``self._F`` or ``self._F_frame``). Returns views of one new output
+        block and whether all of it is finite."""
         if Minv is not self._minv_view:  # Pinocchio's M^-1 storage: address and strides, taken once
             st = Minv.strides
             self._minv_view = Minv
@@ -1151,7 +1152,7 @@ class ImpedancePlanner:
             if rotate:  # into the hand frame like the Jacobian (rows: R^T f, R^T m)
                 F = np.matmul(F.reshape(2, 2, 3), R, out=self._F_frame)
         if self._kernel is not None:
-            k, d, D_des, K_real, err2, ok = self._core_kernel(Minv, prof, F, k_in, mapping == 'realized')
+            k, d, D_des, K_real, err2, ok = self._core_kernel(Minv, prof, F, k_in)
         else:
             k, d, D_des, K_real, err2, ok = self._core_numpy(Jf, Minv, prof, F, k_in, mapping == 'realized')
         err = np.sqrt(err2)

@@ -63,10 +63,10 @@ from coman_valve_ros.simulation.softhand import HandParams
 from coman_valve_ros.simulation.valve import ValveConfigError, ValveParams, facing_rotation
 from coman_valve_ros.simulation.walker import EXECUTING, WalkerLimits
 from coman_valve_ros.simulation.watchdog import CommandWatchdog, WatchdogConfig
-from coman_valve_ros.transport import cdr
 from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX,
                                               DEFAULT_POSTURE, TORQUE_JOINTS, ComanWorld, ResetOptions,
                                               WorldConfig, valve_from_request)
+from coman_valve_ros.transport import cdr
 
 # name: (default, description, (min, max) or choices or None, read_only)
 PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
