@@ -15,4 +15,6 @@ Modules (import them directly, e.g. ``from coman_valve_ros.core.clik import Dual
   Eq. (6) StiffnessUpdateLaw; Eqs. (7)-(8) double_diagonalization, cartesian_damping, joint_damping;
   realized_stiffness / geometric_stiffness (Chen & Kao); joint_stiffness_realized / RealizedStiffnessQP
   (beyond the paper); plan_joint_impedance; ImpedancePlanner.cycle (both arms, one control period).
+* ``cycle_kernel`` (+ ``_cycle_kernel.c``): the compiled numeric core of ImpedancePlanner.cycle, loaded with
+  ctypes; ``impedance``'s numpy code is its reference and fallback (``ImpedanceConfig.backend``).
 """
