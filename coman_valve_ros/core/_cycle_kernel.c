@@ -130,6 +130,18 @@ static void lu_solve(const double *LU, int n, const int *piv, double *B, int m)
     }
 }
 
+/* C = A B for row-major A (n x k) and B (k x m). */
+static void matmul(const double *A, const double *B, double *C, int n, int k, int m)
+{
+    for (int r = 0; r < n; ++r)
+        for (int c = 0; c < m; ++c) {
+            double s = 0.0;
+            for (int i = 0; i < k; ++i)
+                s += A[r * k + i] * B[i * m + c];
+            C[r * m + c] = s;
+        }
+}
+
 /* out = C^-1 for the 6x6 row-major C (overwritten by its LU factors). */
 static void inverse6(double *C, double *out)
 {
@@ -271,13 +283,7 @@ int cvr_impedance_cycle(const double *J, const double *Minv, long m_bs, long m_r
                 X[i * NC + r] = Ja[r * NJ + i]; /* J^T */
         lu_factor(Kq, NJ, piv);
         lu_solve(Kq, NJ, piv, X, NC); /* X = Kq^-1 J^T */
-        for (int r = 0; r < NC; ++r)
-            for (int c = 0; c < NC; ++c) {
-                double s = 0.0;
-                for (int i = 0; i < NJ; ++i)
-                    s += Ja[r * NJ + i] * X[i * NC + c];
-                C[r * NC + c] = s;
-            }
+        matmul(Ja, X, C, NC, NJ, NC);
         inverse6(C, K);
         double e2 = 0.0;
         for (int r = 0; r < NC; ++r)
@@ -315,20 +321,8 @@ static int realized_arm(const double *Ja, const double *ca, const double *Ka, do
         f += dK[i] * dK[i];
     }
     *f_out = f / nrm2;
-    for (int r = 0; r < NC; ++r)
-        for (int i = 0; i < NJ; ++i) {
-            double v = 0.0;
-            for (int s = 0; s < NC; ++s)
-                v += Kc[r * NC + s] * Ja[s * NJ + i];
-            W[r * NJ + i] = v;
-        }
-    for (int r = 0; r < NC; ++r)
-        for (int i = 0; i < NJ; ++i) {
-            double v = 0.0;
-            for (int s = 0; s < NC; ++s)
-                v += dK[r * NC + s] * W[s * NJ + i];
-            dKW[r * NJ + i] = v;
-        }
+    matmul(Kc, Ja, W, NC, NC, NJ);   /* W = K_c J */
+    matmul(dK, W, dKW, NC, NC, NJ);
     double finite_sum = *f_out;
     for (int i = 0; i < NJ; ++i) {
         double v = 0.0;
