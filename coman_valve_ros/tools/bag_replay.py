@@ -131,6 +131,7 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
         log(f'bag_replay: nothing to replay in {reader.mcap_path}')
         return stats
     t_first = info.start_ns + int(start_offset * 1e9)
+    t_end = info.end_ns
     started = time.monotonic()
     if wait_for_subscribers > 0.0:
         deadline = started + wait_for_subscribers
@@ -156,7 +157,9 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
                 return
             now = time.monotonic()
             if now >= state['next_clock']:
-                ns = bag_now(now)
+                # Bag time, never past the bag's end: a replayer that runs late (a loaded machine) must not
+                # announce a time the bag does not have (the next pass starts again at t_first).
+                ns = bag_now(now) if t_end is None else min(bag_now(now), t_end)
                 msg = Clock()
                 msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
                 clock_pub.publish(msg)
