@@ -344,21 +344,24 @@ static int realized_arm(const double *Ja, const double *ca, const double *Ka, do
  *   W = K_c J (columns w_i),   lin_i = w_i^T dK w_i   (the Gauss-Newton step QP's linear term),
  * and whether delta = 0 already satisfies that QP's KKT conditions in the compliance box
  * (clip(lin, c_lo - c, c_hi - c) == 0 for every joint: each joint at a bound it pushes against).
- * Inputs: J [n][6][7], c [n][7], K_d [n][6][6], nrm2 [n], c_lo, c_hi [7].
- * Output `out` (n * 129 doubles): K_c [n][6][6], dK [n][6][6], W [n][6][7], lin [n][7], f [n], c [n][7].
+ * Inputs: J [n][6][7], c [n][7], K_d [n][6][6], nrm2 [n], k_lo, k_hi, c_lo, c_hi [7].
+ * Output `out` (n * 136 doubles): K_c [n][6][6], dK [n][6][6], W [n][6][7], lin [n][7], f [n], c [n][7] and
+ * the joint stiffness of c, k = clip(1 / c, k_lo, k_hi) [n][7].
  * Returns 1 at a KKT point (of every arm), 0 if not, -1 if anything is non-finite (singular at c).
  */
 int cvr_realized_point(int n, const double *J, const double *c, const double *K_d, const double *nrm2,
-                       const double *c_lo, const double *c_hi, double *out)
+                       const double *k_lo, const double *k_hi, const double *c_lo, const double *c_hi, double *out)
 {
     double *Kc = out, *dK = out + n * NC * NC, *W = out + 2 * n * NC * NC, *lin = W + n * NC * NJ;
-    double *f = lin + n * NJ, *c_out = f + n;
+    double *f = lin + n * NJ, *c_out = f + n, *k_out = c_out + n * NJ;
     int kkt = 1, bad = 0;
     for (int a = 0; a < n; ++a) {
         int r = realized_arm(J + a * NC * NJ, c + a * NJ, K_d + a * NC * NC, nrm2[a], c_lo, c_hi,
                              Kc + a * NC * NC, dK + a * NC * NC, W + a * NC * NJ, lin + a * NJ, f + a);
-        for (int i = 0; i < NJ; ++i)
+        for (int i = 0; i < NJ; ++i) {
             c_out[a * NJ + i] = c[a * NJ + i];
+            k_out[a * NJ + i] = clip(1.0 / c[a * NJ + i], k_lo[i], k_hi[i]);
+        }
         if (r < 0)
             bad = 1;
         else if (r == 0)
@@ -370,14 +373,15 @@ int cvr_realized_point(int n, const double *J, const double *c, const double *K_
 /*
  * The realized fit's (re)start: per arm the better (lower f; the paper's on ties and when neither is finite)
  * of the paper's Eq. (1) solution c = 1 / clip(diag(J^T K_d J), k_lo, k_hi) and the previous compliances
- * c_prev (NULL: none), evaluated as in cvr_realized_point, whose output layout it fills (c: the chosen one).
+ * c_prev (NULL: none), evaluated as in cvr_realized_point, whose output layout it fills (c: the chosen one,
+ * k: its joint stiffness).
  * Returns as cvr_realized_point for the chosen compliances.
  */
 int cvr_realized_start(int n, const double *J, const double *c_prev, const double *K_d, const double *nrm2,
                        const double *k_lo, const double *k_hi, const double *c_lo, const double *c_hi, double *out)
 {
     double *Kc = out, *dK = out + n * NC * NC, *W = out + 2 * n * NC * NC, *lin = W + n * NC * NJ;
-    double *f = lin + n * NJ, *c_out = f + n;
+    double *f = lin + n * NJ, *c_out = f + n, *k_out = c_out + n * NJ;
     int kkt = 1, bad = 0;
     for (int a = 0; a < n; ++a) {
         const double *Ja = J + a * NC * NJ, *Ka = K_d + a * NC * NC;
@@ -416,6 +420,8 @@ int cvr_realized_start(int n, const double *J, const double *c_prev, const doubl
                 r = r2;
             }
         }
+        for (int i = 0; i < NJ; ++i)
+            k_out[a * NJ + i] = clip(1.0 / c_out[a * NJ + i], k_lo[i], k_hi[i]);
         if (r < 0)
             bad = 1;
         else if (r == 0)

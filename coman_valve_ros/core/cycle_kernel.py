@@ -75,7 +75,7 @@ def load() -> ctypes._CFuncPtr | None:
     p, lng = ctypes.c_void_p, ctypes.c_long
     fn.argtypes = [p, p, lng, lng, lng, p, p, p, p, p, p, p]
     fn.restype = ctypes.c_int
-    lib.cvr_realized_point.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
+    lib.cvr_realized_point.argtypes = [ctypes.c_int, p, p, p, p, p, p, p, p, p]
     lib.cvr_realized_point.restype = ctypes.c_int
     lib.cvr_realized_start.argtypes = [ctypes.c_int, p, p, p, p, p, p, p, p, p]
     lib.cvr_realized_start.restype = ctypes.c_int
@@ -96,8 +96,8 @@ def load_realized_start() -> ctypes._CFuncPtr | None:
 
 def realized_point_size(n_arms: int) -> int:
     """Doubles in the output of ``cvr_realized_point`` / ``_start``: K_c, dK [n,6,6], W [n,6,7], lin [n,7],
-    f [n], c [n,7]."""
-    return n_arms * (2 * 36 + 42 + 7 + 1 + 7)
+    f [n], c [n,7], k [n,7]."""
+    return n_arms * (2 * 36 + 42 + 7 + 1 + 7 + 7)
 
 
 class BlockPool:

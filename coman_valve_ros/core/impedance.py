@@ -612,12 +612,16 @@ class RealizedStiffnessQP:
         self.last_k_ptr = 0
         self._addr_cache: dict[str, tuple[np.ndarray, int]] = {}
 
-    def _kernel_views(self, res: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(K_c, dK, W, lin, f, c) views of a ``cvr_realized_point`` / ``_start`` output block."""
+    def _kernel_result(self, res: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K_c, dK, f) views of a ``cvr_realized_point`` / ``_start`` output block."""
         na = self.n_arms
-        m, w = na * 36, na * 114
-        return (res[:m].reshape(na, 6, 6), res[m:2 * m].reshape(na, 6, 6), res[2 * m:w].reshape(na, 6, 7),
-                res[w:w + 7 * na].reshape(na, 7), res[w + 7 * na:w + 8 * na], res[w + 8 * na:].reshape(na, 7))
+        m = na * 36
+        return res[:m].reshape(na, 6, 6), res[m:2 * m].reshape(na, 6, 6), res[na * 121:na * 122]
+
+    def _kernel_grad(self, res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(W, lin) views of the same block: the step QP's terms."""
+        na = self.n_arms
+        return res[na * 72:na * 114].reshape(na, 6, 7), res[na * 114:na * 121].reshape(na, 7)
 
     def _addr(self, slot: str, a: np.ndarray) -> int:
         """Address of ``a``'s data, cached while ``slot`` holds the same array (the lookup costs ~1.5 us)."""
@@ -690,6 +694,7 @@ class RealizedStiffnessQP:
         n_iter = self.iterations if iterations is None else iterations
         use_kernel = (self._point is not None and J.flags.c_contiguous and K.flags.c_contiguous and J.dtype == float
                       and K.dtype == float and nrm2.dtype == float and nrm2.flags.c_contiguous)
+        from_kernel = None  # (c, output block, its address) of the kernel's last evaluation
         if not check:  # continue from the previous solution (the configuration moved little)
             c = self._c_prev
             if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
@@ -698,13 +703,15 @@ class RealizedStiffnessQP:
                 # the same evaluation and KKT test as the numpy lines below, in one kernel call
                 res, res_ptr = self._point_pool.take()
                 kkt = self._point(na, self._addr('J', J), self._addr('c', c), self._addr('K', K),
-                                  self._addr('nrm2', nrm2), *self._c_bounds_ptr, res_ptr)
-                Kc, dK, W, lin, f, _ = self._kernel_views(res)
-                grad = (W, lin)
+                                  self._addr('nrm2', nrm2), *self._k_bounds_ptr, *self._c_bounds_ptr, res_ptr)
+                Kc, dK, f = self._kernel_result(res)
+                from_kernel = (c, res, res_ptr)
                 if kkt == 1:
                     n_iter = 0
                 elif kkt < 0:
                     check = True
+                else:
+                    grad = self._kernel_grad(res)
             else:
                 Kc = _inv((J * c[:, None, :]) @ JT)
                 dK = Kc - K
@@ -719,10 +726,13 @@ class RealizedStiffnessQP:
             kkt = self._start(na, self._addr('J', J), None if self._c_prev is None else self._addr('c', self._c_prev),
                               self._addr('K', K), self._addr('nrm2', nrm2), *self._k_bounds_ptr,
                               *self._c_bounds_ptr, res_ptr)
-            Kc, dK, W, lin, f, c = self._kernel_views(res)
-            grad = (W, lin)
+            Kc, dK, f = self._kernel_result(res)
+            c = res[na * 122:na * 129].reshape(na, 7)
+            from_kernel = (c, res, res_ptr)
             if kkt == 1:
                 n_iter = 0
+            else:
+                grad = self._kernel_grad(res)
         elif check:
             # Start from the better of the previous solution and the paper's (one batched inverse).
             if k_paper is None:  # Eq. (1) without joint_stiffness_paper's input checks (bounds checked at init)
@@ -803,8 +813,13 @@ class RealizedStiffnessQP:
             self._c_prev, self._box = c, None
         self.last_realized = Kc
         self._dK, self._f = dK, f
-        k, self.last_k_ptr = self._k_pool.take()
-        self.last_k = k = _clip(1.0 / c, self.lo, self.hi, out=k.reshape(na, 7))
+        if from_kernel is not None and from_kernel[0] is c:  # the kernel evaluated this c: its k as well
+            res, res_ptr = from_kernel[1:]
+            k, self.last_k_ptr = res[na * 129:].reshape(na, 7), res_ptr + 8 * na * 129
+        else:
+            k, self.last_k_ptr = self._k_pool.take()
+            k = _clip(1.0 / c, self.lo, self.hi, out=k.reshape(na, 7))
+        self.last_k = k
         return k
 
     @property
