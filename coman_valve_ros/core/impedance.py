@@ -670,11 +670,14 @@ class RealizedStiffnessQP:
         return np.clip(qp.results.x.reshape(na, 7) * cs, self._c_lo, self._c_hi) - c
 
     def solve(self, J: np.ndarray, K_d: np.ndarray, k_paper: np.ndarray | None = None,
-              iterations: int | None = None, nrm2: np.ndarray | None = None) -> np.ndarray:
+              iterations: int | None = None, nrm2: np.ndarray | None = None,
+              K_address: int | None = None) -> np.ndarray:
         """Joint stiffness ``[n_arms, 7]`` [Nm/rad] for ``J [n_arms, 6, 7]`` and ``K_d [n_arms, 6, 6]``.
 
         ``k_paper``: the Eq. (1) solution and ``nrm2``: ``||K_d||_F^2`` per arm, if already computed (saves
-        work; the paper solution is only needed on the check calls). After the call, ``self.last_realized``
+        work; the paper solution is only needed on the check calls); ``K_address``: the address of ``K_d``'s data
+        if the caller knows it (a C-contiguous float64 ``[n_arms, 6, 6]``; saves a lookup). After the call,
+        ``self.last_realized``
         holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution (without external load) and
         :attr:`last_objective` the squared relative errors.
         """
@@ -695,6 +698,8 @@ class RealizedStiffnessQP:
         use_kernel = (self._point is not None and J.flags.c_contiguous and K.flags.c_contiguous and J.dtype == float
                       and K.dtype == float and nrm2.dtype == float and nrm2.flags.c_contiguous)
         from_kernel = None  # (c, output block, its address) of the kernel's last evaluation
+        if use_kernel:
+            K_ptr = K_address if (K_address is not None and K is K_d) else self._addr('K', K)
         if not check:  # continue from the previous solution (the configuration moved little)
             c = self._c_prev
             if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
@@ -702,7 +707,7 @@ class RealizedStiffnessQP:
             if use_kernel:
                 # the same evaluation and KKT test as the numpy lines below, in one kernel call
                 res, res_ptr = self._point_pool.take()
-                kkt = self._point(na, self._addr('J', J), self._addr('c', c), self._addr('K', K),
+                kkt = self._point(na, self._addr('J', J), self._addr('c', c), K_ptr,
                                   self._addr('nrm2', nrm2), *self._k_bounds_ptr, *self._c_bounds_ptr, res_ptr)
                 Kc, dK, f = self._kernel_result(res)
                 from_kernel = (c, res, res_ptr)
@@ -724,7 +729,7 @@ class RealizedStiffnessQP:
             # the start below in one kernel call
             res, res_ptr = self._point_pool.take()
             kkt = self._start(na, self._addr('J', J), None if self._c_prev is None else self._addr('c', self._c_prev),
-                              self._addr('K', K), self._addr('nrm2', nrm2), *self._k_bounds_ptr,
+                              K_ptr, self._addr('nrm2', nrm2), *self._k_bounds_ptr,
                               *self._c_bounds_ptr, res_ptr)
             Kc, dK, f = self._kernel_result(res)
             c = res[na * 122:na * 129].reshape(na, 7)
@@ -972,6 +977,8 @@ class ImpedancePlanner:
         self._minv_view: np.ndarray | None = None
         self._minv_args = (0, 0, 0, 0)
         self._out_pool = cycle_kernel.BlockPool(cycle_kernel.OUT_SIZE)
+        self._K_pool = cycle_kernel.BlockPool(72)                # Rotate's K_des while Eq. (6) adapts
+        self._K_ptr: tuple[np.ndarray, int] | None = None        # (that K_des, its address)
         self._buf_ptr = (self._J.ctypes.data, self._F.ctypes.data, self._F_frame.ctypes.data,
                          self._params.ctypes.data)
 
@@ -1004,17 +1011,21 @@ class ImpedancePlanner:
         kd, K_des, kd_row, sq, sqx, s_floor, nrm2, ptrs = prof
         if kd[0, 0] == k_x:
             return prof
-        kd[:, 0] = k_x                                   # (kd_row is a view of kd)
+        # element writes (~0.1 us each) rather than slice assignments (~0.7 us): this runs at every adapting cycle
+        kd[0, 0] = kd[1, 0] = k_x                        # (kd_row is a view of kd)
         s = math.sqrt(k_x)
-        sq[:, 0] = s
-        sqx[:, 0] = s * self._sqrt_2xi
+        sq[0, 0, 0] = sq[1, 0, 0] = s
+        sqx[0, 0, 0] = sqx[1, 0, 0] = s * self._sqrt_2xi
         r_min, r_sq = self._rot_rest
-        s_floor[:] = min(r_min, k_x) / self.config.max_modal_mass
-        nrm2[:] = r_sq + k_x * k_x
-        K_des = K_des.copy()
-        K_des[:, 0, 0] = k_x
-        K_des.setflags(write=False)
-        self._rot_prof = prof = (kd, K_des, kd_row, sq, sqx, s_floor, nrm2, ptrs)
+        s_floor[0, 0] = s_floor[1, 0] = min(r_min, k_x) / self.config.max_modal_mass
+        nrm2[0] = nrm2[1] = r_sq + k_x * k_x
+        block, K_ptr = self._K_pool.take()                # new K_des with its address known (see cycle)
+        K_new = block.reshape(2, 6, 6)
+        K_new[...] = K_des
+        K_new[0, 0, 0] = K_new[1, 0, 0] = k_x
+        K_new.setflags(write=False)
+        self._rot_prof = prof = (kd, K_new, kd_row, sq, sqx, s_floor, nrm2, ptrs)
+        self._K_ptr = (K_new, K_ptr)
         return prof
 
     @staticmethod
@@ -1157,7 +1168,8 @@ class ImpedancePlanner:
             if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
                 qp.reset()
             # (the paper's solution, its start and safeguard, is computed inside when it is needed)
-            k_in = qp.solve(Jf, K_des, None, nrm2=nrm2)
+            kp = self._K_ptr
+            k_in = qp.solve(Jf, K_des, None, nrm2=nrm2, K_address=kp[1] if kp is not None and kp[0] is K_des else None)
         self._last_rotate = rotate
         F = None
         if c.use_wrench and wrenches is not None:
