@@ -36,7 +36,8 @@ import numpy as np
 
 from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
-from coman_valve_ros.core.errors import InfeasibleStiffness, ModelError, NonFiniteInput, SingularConfiguration, check_finite
+from coman_valve_ros.core.errors import (InfeasibleStiffness, ModelError, NonFiniteInput, SingularConfiguration,
+                                        check_finite)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
 # Batched LAPACK gufuncs without numpy.linalg's Python wrappers (about half the cost on 6x6/7x7 stacks, which

@@ -490,7 +490,8 @@ def main() -> None:
     for item in args.nice:
         node, _, n = item.partition('=')
         if node not in ('sim_node', 'manipulation_node', 'impedance_planner_node') or not n.lstrip('-').isdigit():
-            ap.error(f'--nice wants NODE=N with NODE one of sim_node, manipulation_node, impedance_planner_node: {item!r}')
+            ap.error('--nice wants NODE=N with NODE one of sim_node, manipulation_node, impedance_planner_node: '
+                     f'{item!r}')
         niceness[node] = int(n)
     sys.stdout.flush()
     fd = os.dup(1)
