@@ -114,3 +114,20 @@ def test_block_pool_hands_out_fresh_rows() -> None:
     for i, (a, _) in enumerate(rows):
         a[:] = i
     assert [float(a[0]) for a, _ in rows] == list(range(7))
+
+
+def test_x_errors_fast_path_matches_the_array_expression() -> None:
+    """Eq. (6)'s input: the float path (numpy arrays) and the array path (anything else) agree."""
+    from coman_valve_ros.core.impedance import _x_errors
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        p = rng.normal(size=(2, 3))
+        dl, dr = (rng.normal(size=3), rng.normal(size=(3, 3))), (rng.normal(size=3), rng.normal(size=(3, 3)))
+        ref = np.array([dl[1][:, 0] @ (dl[0] - p[0]), dr[1][:, 0] @ (dr[0] - p[1])])
+        np.testing.assert_allclose(_x_errors(p, dl, dr), ref, rtol=1e-12, atol=1e-15)
+        as_lists = tuple((v[0].tolist(), v[1].tolist()) for v in (dl, dr))
+        np.testing.assert_allclose(_x_errors(p, *as_lists), ref, rtol=1e-12, atol=1e-15)
+    nan_left = (np.full(3, np.nan), dl[1])
+    out = _x_errors(p, nan_left, dr)
+    assert np.isnan(out[0]) and np.isfinite(out[1])

@@ -849,6 +849,24 @@ def plan_joint_impedance(J: np.ndarray, K_d: np.ndarray, mapping: str = 'paper',
     raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
 
 
+def _x_errors(p: np.ndarray, dl: tuple, dr: tuple) -> np.ndarray:
+    """``[2]`` errors ``(p_d - p) . x_d`` [m] along each desired hand x axis (Eq. (6)'s input): hand positions
+    ``p [2, 3]`` [m], desired poses ``(p_d [3], R_d [3, 3])``. Written out on floats for numpy arrays (half the
+    cost of the array expression at this size); anything else takes the array expression."""
+    try:
+        (l0, l1, l2), (r0, r1, r2) = p.tolist()
+        a0, a1, a2 = dl[0].tolist()
+        b0, b1, b2 = dr[0].tolist()
+        (x0,), (x1,), (x2,) = dl[1][:, :1].tolist()
+        (y0,), (y1,), (y2,) = dr[1][:, :1].tolist()
+    except (AttributeError, TypeError, ValueError, IndexError):
+        pd = np.array((dl[0], dr[0]), dtype=float)
+        xd = np.array((dl[1], dr[1]), dtype=float)[:, None, :, 0]  # desired hand x axes as rows
+        return (xd @ (pd - p)[:, :, None]).reshape(2)
+    return np.array((x0 * (a0 - l0) + x1 * (a1 - l1) + x2 * (a2 - l2),
+                     y0 * (b0 - r0) + y1 * (b1 - r1) + y2 * (b2 - r2)))
+
+
 # ================================================================================== full planning cycle
 @dataclass
 class ImpedanceConfig:
@@ -1149,11 +1167,8 @@ class ImpedancePlanner:
         Minv = kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:
-            dl, dr = desired['left'], desired['right']
-            pd = np.array((dl[0], dr[0]), dtype=float)
-            xd = np.array((dl[1], dr[1]), dtype=float)[:, None, :, 0]  # desired hand x axes as rows
             # Eq. (6) input: error along the desired hand x axis (NaN is caught by the law / the final check).
-            x_err = (xd @ (pd - p)[:, :, None]).reshape(2)
+            x_err = _x_errors(p, desired['left'], desired['right'])
         if rotate:
             if adapt and desired is not None:
                 self.update_law.update(x_err[0], x_err[1])
