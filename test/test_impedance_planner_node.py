@@ -178,11 +178,23 @@ def test_invalid_parameter_is_refused(ros) -> None:
 def test_wrench_read_from_cdr_bytes_matches_the_deserialized_message() -> None:
     """The planner reads the wrist wrenches straight from the serialized bytes: every frame_id length (the
     alignment of the doubles after it changes) gives the message's six numbers; a truncated buffer is refused
-    by the deserializer instead of being read past its end."""
-    import pytest
+    (by the decoder and then the deserializer) instead of being read past its end, and the reason logged."""
     from rclpy.serialization import serialize_message
 
-    from coman_valve_ros.nodes.impedance_planner_node import wrench_from_cdr
+    from coman_valve_ros.nodes.common import decode_raw
+    from coman_valve_ros.transport import cdr
+
+    errors: list[str] = []
+
+    class _Node:  # decode_raw's view of a node: its logger
+        def get_logger(self):  # noqa: ANN202
+            return type('L', (), {'error': staticmethod(lambda text, **_: errors.append(text))})()
+
+    dec = cdr.Decoder(cdr.WRENCH_STAMPED)
+
+    def wrench_from_cdr(raw: bytes) -> np.ndarray | None:  # what impedance_planner_node._on_wrench reads
+        msg = decode_raw(_Node(), raw, dec, WrenchStamped)
+        return None if msg is None else np.array(msg['wrench'])
 
     rng = np.random.default_rng(5)
     for n in range(12):
@@ -194,8 +206,8 @@ def test_wrench_read_from_cdr_bytes_matches_the_deserialized_message() -> None:
          m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z) = v.tolist()
         raw = serialize_message(m)
         np.testing.assert_array_equal(wrench_from_cdr(raw), v)
-    with pytest.raises(Exception):
-        wrench_from_cdr(raw[:20])
+    assert wrench_from_cdr(raw[:20]) is None
+    assert len(errors) == 1 and 'WrenchStamped dropped' in errors[0]
 
 
 def test_diagnostics_report_cycles_and_target_age(ros) -> None:

@@ -59,7 +59,7 @@ def test_wrench_round_trips() -> None:
         msg = deserialize_message(raw, WrenchStamped)
         f, t = msg.wrench.force, msg.wrench.torque
         assert [f.x, f.y, f.z, t.x, t.y, t.z] == w.tolist() and msg.header.frame_id == frame
-        np.testing.assert_array_equal(cdr.wrench_from_cdr(serialize_message(msg)), w)
+        np.testing.assert_array_equal(cdr.Decoder(cdr.WRENCH_STAMPED).decode(serialize_message(msg))['wrench'], w)
         np.testing.assert_array_equal(cdr.Decoder(cdr.WRENCH_STAMPED).decode(raw)['wrench'], w)
 
 
@@ -109,7 +109,7 @@ def test_bad_bytes_raise_cdr_error() -> None:
         with pytest.raises(cdr.CdrError):
             dec.decode(bad)
     with pytest.raises(cdr.CdrError):
-        cdr.wrench_from_cdr(b'\x00\x01\x00\x00')
+        cdr.Decoder(cdr.WRENCH_STAMPED).decode(b'\x00\x01\x00\x00')
     enc = cdr.Encoder(cdr.JOINT_STATE, '', {'position': 2, 'velocity': 2, 'effort': 2}, name=['x', 'y'])
     with pytest.raises(ValueError, match='position'):
         enc.encode(0, 0, position=np.zeros(3), velocity=np.zeros(2), effort=np.zeros(2))

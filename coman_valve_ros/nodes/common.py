@@ -7,6 +7,8 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
+from coman_valve_ros.transport.cdr import CdrError
+
 
 def prefer_sim_time(node: Any) -> None:
     """Run ``node`` on the simulator's /clock unless the user chose otherwise.
@@ -64,8 +66,6 @@ def decode_raw(node: Any, raw: bytes, decoder: Any, msg_type: type) -> dict | No
     accepts whatever rclpy would, and names what is wrong when it does not). A message that neither can read
     is dropped: the node keeps its last good input.
     """
-    from coman_valve_ros.transport.cdr import CdrError
-
     try:
         return decoder.decode(raw)
     except CdrError:

@@ -37,7 +37,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.serialization import deserialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
@@ -146,6 +145,7 @@ class ImpedancePlannerNode(Node):
                                           name=self._names)
         self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
         self._targets_dec = cdr.Decoder(cdr.ARM_TARGETS)
+        self._wrench_dec = {a: cdr.Decoder(cdr.WRENCH_STAMPED) for a in ARMS}   # one per sender (frame id)
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
@@ -153,7 +153,7 @@ class ImpedancePlannerNode(Node):
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
         for arm in ARMS:
-            # raw: the six numbers are read straight from the CDR bytes (see wrench_from_cdr)
+            # raw: the six numbers are read straight from the CDR bytes (transport/cdr.py)
             self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
                                      lambda m, a=arm: self._on_wrench(a, m), LATEST, raw=True)
         self._pub_fault.publish(String(data=''))
@@ -246,7 +246,10 @@ class ImpedancePlannerNode(Node):
             self._pub_fault.publish(String(data=''))
 
     def _on_wrench(self, arm: str, raw: bytes) -> None:
-        w = wrench_from_cdr(raw)
+        msg = decode_raw(self, raw, self._wrench_dec[arm], WrenchStamped)
+        if msg is None:
+            return
+        w = np.array(msg['wrench'], dtype=float)   # a copy: the sample views the message bytes
         if np.all(np.isfinite(w)):
             self._wrench[arm] = w
 
@@ -365,22 +368,6 @@ def _darray(v: np.ndarray) -> array.array:
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
     return out
-
-
-def wrench_from_cdr(raw: bytes) -> np.ndarray:
-    """``[fx fy fz tx ty tz]`` [N, Nm] of a serialized geometry_msgs/WrenchStamped.
-
-    Why: two of these arrive per joint_states at 1 kHz, and building the Python message (header, time, wrench,
-    two vectors) cost more than the rest of the callback: :func:`cdr.wrench_from_cdr` reads the six numbers.
-    Anything else (big-endian, truncated) goes through rclpy's deserializer.
-    """
-    try:
-        return cdr.wrench_from_cdr(raw)
-    except cdr.CdrError:
-        pass
-    msg = deserialize_message(raw, WrenchStamped)
-    f, m = msg.wrench.force, msg.wrench.torque
-    return np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
 
 
 def _f36(m: np.ndarray) -> np.ndarray:

@@ -139,12 +139,14 @@ class _Reader:
             self._align(8)
         return c, self._need(8 * n, f'{n} doubles'), n
 
-    def fixed_doubles(self, n: int) -> np.ndarray:
+    def fixed_doubles(self, n: int) -> int:
+        """n doubles of a struct (no count): the offset of the first."""
         self._align(8)
-        return np.frombuffer(self.raw, dtype='<f8', count=n, offset=self._need(8 * n, f'{n} doubles'))
+        return self._need(8 * n, f'{n} doubles')
 
-    def boolean(self) -> bool:
-        return self.raw[self._need(1, 'bool')] != 0
+    def boolean(self) -> int:
+        """A bool: its offset."""
+        return self._need(1, 'bool')
 
 
 def _view(raw: bytes, off: int, n: int) -> np.ndarray:
@@ -245,17 +247,20 @@ class Decoder:
     def decode(self, raw: bytes) -> Sample:
         """Raises :class:`CdrError` on bytes it does not decode."""
         c = self._cache
-        if c is not None and len(raw) == c[0] and raw.startswith(self._prefix, 12):
-            _, text, counts, slots = c
-            if all(_U32.unpack_from(raw, off)[0] == n for off, n in counts):
-                out = Sample(text)
-                out['sec'], out['nanosec'] = _STAMP.unpack_from(raw, 4)
-                for name, kind, off, n in slots:
-                    out[name] = _view(raw, off, n) if kind == 'f' else raw[off] != 0
-                return out
+        if not (c is not None and len(raw) == c[0] and raw.startswith(self._prefix, 12)
+                and all(_U32.unpack_from(raw, off)[0] == n for off, n in c[2])):
+            c = self._parse(raw)
+        _, text, _, slots = c
+        out = Sample(text)
+        out['sec'], out['nanosec'] = _STAMP.unpack_from(raw, 4)
+        for name, kind, off, n in slots:
+            out[name] = _view(raw, off, n) if kind == 'f' else raw[off] != 0
+        return out
+
+    def _parse(self, raw: bytes) -> tuple:
+        """Read the text and locate the numbers of ``raw``; cache them (the sender's next messages match)."""
         r = _Reader(raw)
-        out = Sample()
-        out['sec'], out['nanosec'] = r.stamp()
+        r.stamp()
         text = {'frame_id': r.string()}
         for kind, name in self.layout.text:
             text[name] = r.string() if kind == 'string' else r.strings()
@@ -268,26 +273,12 @@ class Decoder:
                 counts.append((c0, n))
                 slots.append((name, 'f', off, n))
             elif kind == 'fixed':
-                r._align(8)
-                slots.append((name, 'f', r._need(8 * item[2], name), item[2]))
+                slots.append((name, 'f', r.fixed_doubles(item[2]), item[2]))
             else:
-                slots.append((name, 'b', r._need(1, name), 1))
+                slots.append((name, 'b', r.boolean(), 1))
         self._prefix = raw[12:end_text]
         self._cache = (len(raw), text, tuple(counts), tuple(slots))
-        out.update(text)
-        for name, kind, off, n in slots:
-            out[name] = _view(raw, off, n) if kind == 'f' else raw[off] != 0
-        return out
-
-
-def wrench_from_cdr(raw: bytes) -> np.ndarray:
-    """``[fx fy fz tx ty tz]`` [N, Nm] of a serialized geometry_msgs/WrenchStamped (a copy). Raises CdrError."""
-    if len(raw) >= 16 and raw[0] == 0 and raw[1] == 1:
-        n = _U32.unpack_from(raw, 12)[0]
-        off = 4 + ((12 + n + 7) & ~7)
-        if len(raw) >= off + 48:
-            return np.frombuffer(raw, dtype='<f8', count=6, offset=off).copy()
-    raise CdrError('not a little-endian WrenchStamped', 0, len(raw))
+        return self._cache
 
 
 def _put(buf: bytearray, off: int, n: int, values: np.ndarray, what: str) -> None:
