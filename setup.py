@@ -21,10 +21,12 @@ EXECUTABLES = {
 }
 
 
-# The impedance planner's numeric core (plain C, loaded with ctypes by core/cycle_kernel.py). Optional: without
-# a C compiler the build goes on and the planner uses its numpy path (same results, about twice the time).
+# The numeric core of the impedance planner's cycle and of the manipulation CLIK step (plain C, loaded with
+# ctypes by core/cycle_kernel.py). Optional: without a C compiler the build goes on and both use their numpy
+# paths (same results, two to ten times the time).
 CYCLE_KERNEL = Extension(
-    PACKAGE + '.core._cycle_kernel', sources=[PACKAGE + '/core/_cycle_kernel.c'],
+    PACKAGE + '.core._cycle_kernel',
+    sources=[PACKAGE + '/core/_cycle_kernel.c', PACKAGE + '/core/_clik_kernel.c'],
     extra_compile_args=['-O2', '-std=c99'], libraries=['m'], optional=True)
 
 

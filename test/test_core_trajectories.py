@@ -1,6 +1,8 @@
 """Control core: quintic profiles, Cartesian quintic, valve arcs (paper Fig. 4)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -24,6 +26,11 @@ def test_quintic_boundary_conditions_and_derivatives():
     assert quintic_profile(-1.0, T)[0] == 0.0 and quintic_profile(T + 1.0, T)[0] == 1.0
     with pytest.raises(ValueError):
         quintic_profile(0.0, 0.0)
+    # the scalar (float) path of the 1 kHz samplers gives the array path's values, clamping included
+    for ti in (-0.3, 0.0, 0.7, 1.3, T, T + 2.0):
+        np.testing.assert_allclose(quintic_profile(ti, T), [x[0] for x in quintic_profile(np.array([ti]), T)],
+                                   rtol=1e-14, atol=1e-15)
+    assert all(math.isnan(x) for x in quintic_profile(float('nan'), T))
 
 
 def test_rotation_log_exp_roundtrip_including_near_pi():

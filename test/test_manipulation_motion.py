@@ -241,3 +241,27 @@ def test_perceived_spokes_seed_the_memory_and_the_first_grasp_clears_them(planne
     p.turned_total = math.radians(60.0)
     p.spokes = []
     assert not p.see_spokes(seen)
+
+
+def test_rotate_samples_the_rigidly_carried_start_poses(planner) -> None:
+    """The Rotate timeline's 1 kHz sampler (scalar fast path) carries both start poses rigidly about the valve
+    axis by the arc's angle, with v = w x (p - c) and w = axis * theta_dot."""
+    from coman_valve_ros.core.kinematics import axis_angle_matrix
+
+    sp = run(planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2))
+    sp = run(planner.plan(State.GRASPING, sp.q_d, sp.q_d, VALVE, math.pi / 2))
+    rot = planner.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, math.pi / 2, (1.0, 1.0))
+    arc = next(s.sampler.__self__ for s in rot.segments if hasattr(s.sampler, '__self__'))
+    c, axis = arc.arc.center, arc.arc.axis
+    for t in np.linspace(0.0, arc.duration, 7):
+        th, thd, _ = arc.angle(t)
+        Rz = axis_angle_matrix(axis, th)
+        got = arc.sample(t)
+        for a in ARMS:
+            p0, R0 = arc.start[a]
+            p = c + Rz @ (p0 - c)
+            np.testing.assert_allclose(got[a][0], p, atol=1e-12)
+            np.testing.assert_allclose(got[a][1], Rz @ R0, atol=1e-12)
+            np.testing.assert_allclose(got[a][2], np.cross(axis * thd, p - c), atol=1e-12)
+            np.testing.assert_allclose(got[a][3], axis * thd, atol=1e-12)
+    assert abs(arc.angle(arc.duration)[0]) > 0.5

@@ -1,13 +1,17 @@
-"""The compiled numeric core of :meth:`ImpedancePlanner.cycle <coman_valve_ros.core.impedance.ImpedancePlanner.cycle>`.
+"""The compiled numeric core of the two 1 kHz cycles: the impedance planner's and the manipulation CLIK step.
 
-``_cycle_kernel.c`` does Eq. (1)/(5), Eqs. (7)-(8) and the realized stiffness with its fit error for both
-arms in one call; this module finds the shared library that ``setup.py`` builds next to it and loads it with
-ctypes (no Python headers, no extra dependency). Pure module (no rclpy).
+One shared library, built by ``setup.py`` next to this module from two plain C files, loaded with ctypes (no
+Python headers, no extra dependency). Pure module (no rclpy).
+
+* ``_cycle_kernel.c`` (:meth:`ImpedancePlanner.cycle <coman_valve_ros.core.impedance.ImpedancePlanner.cycle>`):
+  Eq. (1)/(5), Eqs. (7)-(8) and the realized stiffness with its fit error for both arms in one call.
+* ``_clik_kernel.c`` (:meth:`PhaseMotion.step <coman_valve_ros.manipulation.motion.PhaseMotion.step>`): forward
+  kinematics, clamped singularity-robust CLIK and integration of both arms in one call.
 
 If the library is missing (a checkout that was not built, a platform without a C compiler) :func:`load`
-returns None and the planner runs the numpy reference path of ``impedance.py``: same results, about twice the
-time per cycle. :data:`UNAVAILABLE_REASON` then says why; the planner's ``backend`` attribute says which path
-runs, and the benchmarks print it.
+returns None and both run their numpy reference paths (``impedance.py``, ``motion.py``): same results, two to
+ten times the time per cycle. :data:`UNAVAILABLE_REASON` then says why; the planner's and the motion's
+``backend`` attributes say which path runs, and the benchmarks print it.
 """
 from __future__ import annotations
 
@@ -26,6 +30,8 @@ OUT_LAYOUT = {'k': (0, 14, (2, 7)), 'd': (14, 28, (2, 7)), 'D_des': (28, 100, (2
               'K_real': (100, 172, (2, 6, 6)), 'err2': (172, 174, (2,))}
 
 _MODULE = 'coman_valve_ros.core._cycle_kernel'
+#: values of the ``backend`` settings: the kernel if built ('auto'), the kernel or an error ('c'), numpy
+BACKENDS = ('auto', 'c', 'numpy')
 UNAVAILABLE_REASON: str | None = None
 _lib: ctypes.CDLL | None = None
 _loaded = False
@@ -79,6 +85,10 @@ def load() -> ctypes._CFuncPtr | None:
     lib.cvr_realized_point.restype = ctypes.c_int
     lib.cvr_realized_start.argtypes = [ctypes.c_int, p, p, p, p, p, p, p, p, p]
     lib.cvr_realized_start.restype = ctypes.c_int
+    lib.cvr_clik_step.argtypes = [p, p, p, p, ctypes.c_double, p, p]
+    lib.cvr_clik_step.restype = ctypes.c_int
+    lib.cvr_chain_fk.argtypes = [p, p, p]
+    lib.cvr_chain_fk.restype = None
     _lib = lib
     return fn
 
@@ -92,6 +102,33 @@ def load_realized_start() -> ctypes._CFuncPtr | None:
     """``cvr_realized_start`` (the realized fit's restart from the better of the paper's solution and the
     previous one), or None."""
     return None if load() is None else _lib.cvr_realized_start  # type: ignore[union-attr]
+
+
+def load_clik_step() -> ctypes._CFuncPtr | None:
+    """``cvr_clik_step`` (one streaming CLIK step of both arms, see ``_clik_kernel.c``), or None."""
+    return None if load() is None else _lib.cvr_clik_step  # type: ignore[union-attr]
+
+
+def load_chain_fk() -> ctypes._CFuncPtr | None:
+    """``cvr_chain_fk`` (the CLIK kernel's forward kinematics and Jacobians of both arm chains), or None."""
+    return None if load() is None else _lib.cvr_chain_fk  # type: ignore[union-attr]
+
+
+#: doubles per arm chain in the CLIK kernel's input: rot0 [7,3,3], pos0 [7,3], axes [7,3], hand_rot [3,3],
+#: hand_pos [3] (the fields of :class:`~coman_valve_ros.core.kinematics.ArmChain`)
+CHAIN_SIZE = 7 * 9 + 7 * 3 + 7 * 3 + 9 + 3
+#: doubles in the output of ``cvr_clik_step``: q_next [2,7], qdot [2,7], then p [3], R [3,3] per hand
+CLIK_OUT_SIZE = 2 * 14 + 2 * 12
+
+
+def pack_chains(chains) -> np.ndarray:
+    """``[2, CHAIN_SIZE]`` input block of both arm chains (a mapping 'left'/'right' -> ArmChain)."""
+    out = np.empty((2, CHAIN_SIZE))
+    for i, arm in enumerate(('left', 'right')):
+        c = chains[arm]
+        out[i] = np.concatenate((np.ravel(c.rot0), np.ravel(c.pos0), np.ravel(c.axes), np.ravel(c.hand_rot),
+                                 np.ravel(c.hand_pos)))
+    return out
 
 
 def realized_point_size(n_arms: int) -> int:

@@ -71,7 +71,7 @@ K_JOINT_MAX_DEFAULT = 1000.0  # [Nm/rad]
 XI_DEFAULT = 0.7              # damping ratio of Eq. (8) [-]
 PHASE_ROTATE = 'rotate'
 MAPPINGS = ('paper', 'realized')
-BACKENDS = ('auto', 'c', 'numpy')
+BACKENDS = cycle_kernel.BACKENDS
 
 
 def _as_stiffness_matrix(K: np.ndarray) -> np.ndarray:

@@ -30,6 +30,12 @@ def quintic_profile(t: float | np.ndarray, T: float) -> tuple[np.ndarray, np.nda
     """
     if not T > 0.0 or not np.isfinite(T):
         raise ValueError(f'duration T must be positive and finite, got {T!r}')
+    if type(t) is float:    # the 1 kHz path (one sample per tick): plain float arithmetic, ~10x fewer us
+        tau = t / T
+        tau = 0.0 if tau < 0.0 else 1.0 if tau > 1.0 else tau       # (NaN stays NaN, like np.clip)
+        u = 1.0 - tau
+        return (tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2), 30.0 * tau ** 2 * u ** 2 / T,
+                60.0 * tau * u * (1.0 - 2.0 * tau) / T ** 2)
     tau = np.clip(np.asarray(t, dtype=float) / T, 0.0, 1.0)
     s = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
     sd = 30.0 * tau ** 2 * (1.0 - tau) ** 2 / T

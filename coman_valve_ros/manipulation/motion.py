@@ -20,8 +20,9 @@ import numpy as np
 import pinocchio as pin
 
 from coman_valve_ros import names
+from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
-from coman_valve_ros.core.errors import CoreError
+from coman_valve_ros.core.errors import CoreError, ModelError
 from coman_valve_ros.core.grasp_planner import ValveModel, plan_grasps
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
 from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
@@ -116,7 +117,10 @@ class MotionConfig:
     ``adapt_grasp_to_height``: grasp points and approach adapted to the valve height
     (:func:`height_grasp_variant`, with :func:`grasp_variants` as fallbacks; off = always 9/3 o'clock);
     ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
-    arm, so the impedance does not fight the hand being dragged onto the rim.
+    arm, so the impedance does not fight the hand being dragged onto the rim;
+    ``backend``: numeric path of the streaming CLIK steps: 'auto' (the compiled kernel of ``_clik_kernel.c`` if
+    built, else numpy), 'c' (raises :class:`~coman_valve_ros.core.errors.ModelError` if not built) or 'numpy'
+    (the reference).
     """
 
     reach_speed: float = 0.12
@@ -151,6 +155,7 @@ class MotionConfig:
     start_from_measured: bool = True
     reach_standoff: float = 0.08
     adapt_grasp_to_height: bool = True
+    backend: str = 'auto'
 
 
 @dataclass
@@ -196,7 +201,8 @@ def _ramp(a: float, b: float, T: float) -> Callable[[float], float]:
 class PhaseMotion:
     """A running primitive: a timeline of :class:`Segment` and the CLIK-integrated joint set-point."""
 
-    def __init__(self, state: State, segments: list[Segment], q_d0: np.ndarray, clik: DualArmClik) -> None:
+    def __init__(self, state: State, segments: list[Segment], q_d0: np.ndarray, clik: DualArmClik,
+                 compiled: CompiledClikStep | None = None) -> None:
         if not segments:
             raise MotionPlanningError(state, 'empty motion')
         self.state = state
@@ -204,6 +210,9 @@ class PhaseMotion:
         self.segments = segments
         self.duration = float(sum(s.duration for s in segments))
         self._clik = clik
+        self._compiled = compiled
+        #: numeric path of the CLIK steps: 'c' (:class:`CompiledClikStep`) or 'numpy'
+        self.backend = 'numpy' if compiled is None else 'c'
         #: per-arm limits stacked [2, 7] for the batched CLIK: (lower [rad], upper [rad], |qdot| max [rad/s])
         self._limits = (np.stack([clik.limits[a][0] for a in ARMS]), np.stack([clik.limits[a][1] for a in ARMS]),
                         np.stack([clik.qdot_max[a] for a in ARMS]))
@@ -250,12 +259,14 @@ class PhaseMotion:
             P, Rs, _ = self._fk_both(q)
             return ArmSetpoint(q.copy(), qd.copy(), homogeneous(P[0], Rs[0]), homogeneous(P[1], Rs[1]),
                                seg.closure(tl), float(seg.progress(tl)))
-        tgt, closure, progress = dict(seg.sampler(tl)), seg.closure(tl), float(seg.progress(tl))
+        tgt, closure, progress = seg.sampler(tl), seg.closure(tl), float(seg.progress(tl))
+        tl_, tr_ = tgt['left'], tgt['right']
+        if self._compiled is not None:
+            return self._step_compiled(dt, tl_, tr_, closure, progress)
         kin = self._clik.kin
         kin.set_arm_q('left', self._q['left'])
         kin.set_arm_q('right', self._q['right'])
         fk = kin.hands()
-        tl_, tr_ = tgt['left'], tgt['right']
         p_d, R_d = np.stack((tl_[0], tr_[0])), np.stack((tl_[1], tr_[1]))
         if not (np.all(np.isfinite(p_d)) and np.all(np.isfinite(R_d))):
             a = 'left' if not (np.all(np.isfinite(p_d[0])) and np.all(np.isfinite(R_d[0]))) else 'right'
@@ -268,6 +279,23 @@ class PhaseMotion:
         self._q = {'left': q2[0], 'right': q2[1]}
         return ArmSetpoint(q2.reshape(14).copy(), qdot.reshape(14), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
                            closure, progress)
+
+    def _step_compiled(self, dt: float, tl_: Sample, tr_: Sample, closure: tuple[float, float],
+                       progress: float) -> ArmSetpoint:
+        k = self._compiled
+        assert k is not None
+        k.q[:7], k.q[7:] = self._q['left'], self._q['right']
+        k.set_target(0, tl_)
+        k.set_target(1, tr_)
+        if not k.run(dt):
+            for a, s in (('left', tl_), ('right', tr_)):
+                if not (np.all(np.isfinite(s[0])) and np.all(np.isfinite(s[1]))):
+                    raise MotionPlanningError(self.state, f'non-finite {a} hand target')
+            raise MotionPlanningError(self.state, 'CLIK step produced non-finite joint values',
+                                      q=k.q.tolist(), targets=k.targets.tolist())
+        out = k.out
+        self._q = {'left': out[:7].copy(), 'right': out[7:14].copy()}
+        return ArmSetpoint(out[:14].copy(), k.out[14:28].copy(), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]), closure, progress)
 
     def _fk_both(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         kin = self._clik.kin
@@ -367,6 +395,47 @@ def clamped_clik_velocity_both(gains: ClikGains, q: np.ndarray, fk: tuple[np.nda
     return qdot / np.maximum(ratio, 1.0)[:, None]
 
 
+class CompiledClikStep:
+    """The compiled 1 kHz path of :meth:`PhaseMotion.step`: ``cvr_clik_step`` of ``core/_clik_kernel.c`` does the
+    forward kinematics of both arm chains, :func:`clamped_clik_velocity_both` and the clipped integration in one
+    call (the numpy path is the reference; ``test_core_cycle_kernel.py`` checks that they agree).
+
+    Holds the packed chains, gains and limits of one :class:`DualArmClik` and the input/output buffers, so a
+    step costs one ctypes call plus the copies in and out. Not thread-safe (one per planner).
+    """
+
+    def __init__(self, clik: DualArmClik) -> None:
+        fn = cycle_kernel.load_clik_step()
+        if fn is None:
+            raise CoreError(f'CLIK kernel unavailable: {cycle_kernel.UNAVAILABLE_REASON}')
+        g = clik.gains
+        self._fn = fn
+        self._chains = cycle_kernel.pack_chains(clik.chains)
+        self._gains = np.array([g.k_pos, g.k_rot, g.k_null, g.null_max, g.sigma_eps, g.lambda_max,
+                                g.velocity_scale], float)
+        self._limits = np.stack([np.concatenate([clik.limits[a][i] for a in ARMS]) for i in (0, 1)]
+                                + [np.concatenate([clik.qdot_max[a] for a in ARMS])])
+        #: inputs: the joint set-point [14] [rad]; per hand p_d [3] [m], R_d [9], v [3] [m/s], w [3] [rad/s]
+        self.q = np.zeros(14)
+        self.targets = np.zeros((2, 18))
+        #: output: q_next [14] [rad], qdot [14] [rad/s], per hand p [3] [m], R [9] at q
+        self.out = np.zeros(cycle_kernel.CLIK_OUT_SIZE)
+        self._args = tuple(a.ctypes.data for a in (self._chains, self._gains, self.q, self.targets))
+        self._limits_ptr, self._out_ptr = self._limits.ctypes.data, self.out.ctypes.data
+
+    def set_target(self, i: int, sample: Sample) -> None:
+        """Hand ``i`` (0 = left, 1 = right) target: a trajectory :data:`Sample` (p, R, v, w)."""
+        row = self.targets[i]
+        row[0:3] = sample[0]
+        row[3:12] = sample[1].reshape(9)
+        row[12:15] = sample[2]
+        row[15:18] = sample[3]
+
+    def run(self, dt: float) -> bool:
+        """One step of ``dt`` [s] from :attr:`q` to :attr:`targets`; False if an output is not finite."""
+        return self._fn(*self._args, dt, self._limits_ptr, self._out_ptr) == 0
+
+
 @dataclass
 class GraspGeometry:
     """Where the hands go on the rim (torso): per arm ``pregrasp``/``grasp``/``retreat`` (p [m], R) and the rim
@@ -389,6 +458,17 @@ class MotionPlanner:
         self.kin = kin if kin is not None else DualArmKinematics.from_urdf()
         self.clik = DualArmClik(self.kin, ClikGains(k_pos=self.config.clik_gain, k_rot=self.config.clik_gain,
                                                     k_null=self.config.null_gain, null_max=self.config.null_max))
+        if self.config.backend not in cycle_kernel.BACKENDS:
+            raise ValueError(f'backend must be one of {cycle_kernel.BACKENDS}, got {self.config.backend!r}')
+        self._compiled: CompiledClikStep | None = None
+        if self.config.backend != 'numpy':
+            try:
+                self._compiled = CompiledClikStep(self.clik)
+            except CoreError as exc:
+                if self.config.backend == 'c':
+                    raise ModelError(f'backend c requested: {exc}') from exc
+        #: numeric path of the phase motions' CLIK steps: 'c' or 'numpy'
+        self.backend = 'numpy' if self._compiled is None else 'c'
         self.arm_joint_names = ARM_JOINT_NAMES
         self.hand_goal: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
         self._last_motion: PhaseMotion | None = None
@@ -548,7 +628,7 @@ class MotionPlanner:
             segs = [self._quintic(start, goal, self._travel_time(start, goal), (0.0, 0.0))]
         else:
             raise MotionPlanningError(motion, 'not a motion state')
-        pm = PhaseMotion(motion, segs, q0, self.clik)
+        pm = PhaseMotion(motion, segs, q0, self.clik, self._compiled)
         if motion == State.GRASPING:
             pm._approach_index = approach_idx
         self._last_motion = pm
@@ -859,15 +939,18 @@ class _RigidArc:
         return self.arc.angle(t)
 
     def sample(self, t: float) -> dict[str, Sample]:
-        from coman_valve_ros.core.kinematics import axis_angle_matrix
-        th, thd, _ = self.arc.angle(t)
+        th, thd, _ = self.arc.angle(float(t))
         axis, c = self.arc.axis, self.arc.center
-        rot = axis_angle_matrix(axis, th)
+        rot = pin.exp3(axis * th)          # = axis_angle_matrix(axis, th), one C++ call at 1 kHz
+        w = axis * thd
+        wx, wy, wz = w.tolist()
         out = {}
         for a in ARMS:
-            p = c + rot @ (self.start[a][0] - c)
-            w = axis * thd
-            out[a] = (p, rot @ self.start[a][1], np.cross(w, p - c), w)
+            r = rot @ (self.start[a][0] - c)
+            rx, ry, rz = r.tolist()
+            # v = w x r, written out (np.cross costs ~20x more on 3-vectors)
+            out[a] = (c + r, rot @ self.start[a][1], np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx)),
+                      w)
         return out
 
 
