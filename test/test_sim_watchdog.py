@@ -174,6 +174,26 @@ def test_world_hold_mid_swing_stops_short_of_the_stiff_set_point(world):
     assert np.abs(pos[-1] - q_trip).max() < 2e-3 and np.abs(vel[-20:]).max() < 0.02
 
 
+def test_world_soft_resume_ramps_the_simulated_arm(world):
+    """The fused torque law of ComanWorld.step (not only JointImpedanceController.torque) follows the soft
+    resume: a stiff command 0.3 rad away from the held pose swings the arm much slower with the ramp."""
+    peaks = {}
+    for ramp in (0, 500):
+        world.reset(ResetOptions(valve=None))
+        ctrl = world.controller
+        world.set_command(_stiff_cmd(ctrl.q_d[[ctrl.index[j] for j in ARMS]].copy()))
+        world.step(200)
+        held = world.hold_compliant(40.0, 4.0)
+        world.step(200)
+        world.set_command(_stiff_cmd(_stiff_target(ctrl)))
+        ctrl.soft_resume(held, ramp)
+        _, vel = _arm_trace(world, 0.3)
+        peaks[ramp] = float(np.abs(vel).max())
+        assert ctrl._resume_from is None or ramp > 300          # a 500-step ramp is still running at 0.3 s
+    print(f'peak arm speed after a hold: {peaks[0]:.2f} rad/s snapping, {peaks[500]:.2f} rad/s with the ramp')
+    assert peaks[500] < 0.5 * peaks[0]
+
+
 # --------------------------------------------------------------------------------------------- sim_node
 class _FakeController:
     """Answers every joint_states with ``self.cmd`` (while ``self.on``) on its own node."""

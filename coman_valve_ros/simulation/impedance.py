@@ -113,22 +113,29 @@ class JointImpedanceController:
             if arr.size not in (0, len(names)) or arr.ndim > 1:
                 raise CommandRejected(f'{fname} has {arr.size} entries for {len(names)} names',
                                       field_name=fname)
-            if arr.size and not np.all(np.isfinite(arr)):
+            if not arr.size:
+                continue
+            # (a dot product instead of isfinite + all: NaN/inf propagate; the exact test only when it fails,
+            # which also sorts out a huge finite value whose square overflows)
+            if not math.isfinite(arr @ arr) and not np.isfinite(arr).all():
                 bad = names[int(np.flatnonzero(~np.isfinite(arr))[0])]
                 raise CommandRejected(f'{fname} of {bad} is not finite', joint=bad, field_name=fname)
-            if fname in ('stiffness', 'damping') and arr.size and np.any(arr < 0):
+            if fname in ('stiffness', 'damping') and arr.min() < 0.0:
                 bad = names[int(np.flatnonzero(arr < 0)[0])]
                 raise CommandRejected(f'negative {fname} for {bad}', joint=bad, field_name=fname)
 
-    def _plan(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    def _plan(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, list[str], tuple[np.ndarray, ...]]:
         """For a validated name order: (positions in the command of the torque-driven joints, their controller
         indices, the ignored names); cached (a controller sends one order at 1 kHz)."""
         key = tuple(names)
         plan = self._plans.get(key)
         if plan is None:
             sel = [j for j, n in enumerate(names) if n in self.index]
-            plan = (np.array(sel, dtype=np.intp), np.array([self.index[names[j]] for j in sel], dtype=np.intp),
-                    [n for n in names if n not in self.index])
+            idx = np.array([self.index[names[j]] for j in sel], dtype=np.intp)
+            b = self.bounds
+            plan = (np.array(sel, dtype=np.intp), idx, [n for n in names if n not in self.index],
+                    # the bounds of these joints, gathered once (fancy indexing per command costs)
+                    tuple(getattr(b, f)[idx] for f in ('q_min', 'q_max', 'k_min', 'k_max', 'd_min', 'd_max')))
             if len(self._plans) < 64:
                 self._plans[key] = plan
         return plan
@@ -138,31 +145,28 @@ class JointImpedanceController:
         """Validate and take over ``cmd`` (joints not named keep their set-points)."""
         self.validate(cmd)
         rep = ClampReport()
-        b = self.bounds
         names = list(cmd.names)
-        sel, idx, ignored = self._plan(names)
+        sel, idx, ignored, (q_lo, q_hi, k_lo, k_hi, d_lo, d_hi) = self._plan(names)
         pos, vel, stf, dmp, eff = (np.asarray(getattr(cmd, f), dtype=float)
                                    for f in ('position', 'velocity', 'stiffness', 'damping', 'effort'))
         # One vectorised pass over the named joints (the 1 kHz path; names are unique after validate()).
         rep.ignored.extend(ignored)
         self.commanded[idx] = True
+
+        def clamp(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, clamped: list[str]) -> np.ndarray:
+            y = np.minimum(np.maximum(x, lo), hi)
+            ch = y != x
+            if ch.any():
+                clamped.extend(names[j] for j in sel[ch])
+            return y
         if pos.size:
-            p = pos[sel]
-            q = np.clip(p, b.q_min[idx], b.q_max[idx])
-            rep.position_clamped.extend(names[j] for j in sel[q != p])
-            self.q_d[idx] = q
+            self.q_d[idx] = clamp(pos[sel], q_lo, q_hi, rep.position_clamped)
         self.qd_d[idx] = vel[sel] if vel.size else 0.0
         self.tau_ff[idx] = eff[sel] if eff.size else 0.0
         if stf.size:
-            k_in = stf[sel]
-            k = np.clip(k_in, b.k_min[idx], b.k_max[idx])
-            rep.stiffness_clamped.extend(names[j] for j in sel[k != k_in])
-            self.k[idx] = k
+            self.k[idx] = clamp(stf[sel], k_lo, k_hi, rep.stiffness_clamped)
         if dmp.size:
-            d_in = dmp[sel]
-            d = np.clip(d_in, b.d_min[idx], b.d_max[idx])
-            rep.damping_clamped.extend(names[j] for j in sel[d != d_in])
-            self.d[idx] = d
+            self.d[idx] = clamp(dmp[sel], d_lo, d_hi, rep.damping_clamped)
         self.last_stamp = cmd.stamp
         return rep
 
@@ -197,18 +201,28 @@ class JointImpedanceController:
         self._resume_steps = max(0, int(steps))
         self._resume_done = 0
 
+    def resume_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """During a :meth:`soft_resume`: advance it by one torque evaluation and return the blended set-point
+        ``(q_d [rad], qd_d [rad/s], tau_ff [Nm])`` to use for it; None when no resume runs (the plain
+        command applies). Both torque paths call it once per physics step: :meth:`torque` and the simulator's
+        fused law (``ComanWorld.step``)."""
+        q_from = self._resume_from
+        if q_from is None:
+            return None
+        self._resume_done += 1
+        s = min(1.0, self._resume_done / self._resume_steps)
+        if s >= 1.0:
+            self._resume_from = None
+        return q_from + s * (self.q_d - q_from), s * self.qd_d, s * self.tau_ff
+
     # -- solve: torques for the current state ----------------------------------------------------
     def torque(self, q: np.ndarray, qd: np.ndarray, gravity: np.ndarray) -> np.ndarray:
         """tau = K (q_d - q) + D (qd_d - qd) + tau_ff + g(q), saturated [Nm] (during a :meth:`soft_resume`,
         with the blended set-point)."""
-        q_from = self._resume_from
-        if q_from is not None:
-            self._resume_done += 1
-            s = min(1.0, self._resume_done / self._resume_steps)
-            if s >= 1.0:
-                self._resume_from = None
-            q_d = q_from + s * (self.q_d - q_from)
-            tau = self.k * (q_d - q) + self.d * (s * self.qd_d - qd) + s * self.tau_ff + gravity
+        blend = self.resume_step()
+        if blend is not None:
+            q_d, qd_d, tau_ff = blend
+            tau = self.k * (q_d - q) + self.d * (qd_d - qd) + tau_ff + gravity
         else:
             tau = self.k * (self.q_d - q) + self.d * (self.qd_d - qd) + self.tau_ff + gravity
         lim = self.bounds.effort

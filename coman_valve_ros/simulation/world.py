@@ -346,7 +346,10 @@ class ComanWorld:
     def set_command(self, cmd: ImpedanceCommand) -> ClampReport:
         """Take over a joint impedance command (raises CommandRejected, keeping the last good one)."""
         rep = self.controller.apply(cmd)
-        self._sync_gains()
+        # Only the controller's joints changed (the 1 kHz path): the legs' and hands' entries stay as they are.
+        ctrl, ts = self.controller, self.tq_sel
+        self._k_all[ts], self._d_all[ts] = ctrl.k, ctrl.d
+        self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = ctrl.q_d, ctrl.qd_d, ctrl.tau_ff
         return rep
 
     def hold_compliant(self, k_hold: float, d_hold: float, mask: np.ndarray | None = None) -> np.ndarray:
@@ -405,7 +408,12 @@ class ComanWorld:
         """Advance ``n`` physics steps: impedance torques, valve dynamics, hands, walker, physics."""
         cid, r = self.cid, self.robot
         rev_ids, zeros, nj = self.rev_ids, self._zeros, len(self.rev_ids)
+        ctrl = self.controller
         for _ in range(n):
+            blend = ctrl.resume_step()
+            if blend is not None:   # after a watchdog hold: the set-point ramps from the held pose
+                ts = self.tq_sel
+                self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = blend
             st = pb.getJointStates(r, rev_ids, physicsClientId=cid)
             q = [s[0] for s in st]
             g = pb.calculateInverseDynamics(r, q, zeros, zeros, physicsClientId=cid)
