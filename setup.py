@@ -14,6 +14,7 @@ EXECUTABLES = {
     'walking_node': 'coman_valve_ros.nodes.walking_node:main',
     'manipulation_node': 'coman_valve_ros.nodes.manipulation_node:main',
     'impedance_planner_node': 'coman_valve_ros.nodes.impedance_planner_node:main',
+    'control_container': 'coman_valve_ros.nodes.control_container:main',
     'recorder_node': 'coman_valve_ros.nodes.recorder_node:main',
     'bag_replay': 'coman_valve_ros.tools.bag_replay:main',
     'bag_plot': 'coman_valve_ros.tools.bag_plot:main',

@@ -4,6 +4,7 @@ Pure module (no rclpy). Nodes catch :class:`CoreError`, log ``str(exc)`` and go 
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -72,9 +73,19 @@ class InfeasibleStiffness(CoreError):
                          + (f' {data!r}' if data else ''))
 
 
+def all_finite(arr: np.ndarray) -> bool:
+    """True when every entry of the float array ``arr`` (any shape) is finite.
+
+    One dot product (NaN and inf propagate into it) instead of ``np.all(np.isfinite(arr))``: ~1 instead of
+    ~4 us on the 1 kHz paths. Only when the sum is not finite, which also happens for huge finite values whose
+    squares overflow, does the exact test decide.
+    """
+    return math.isfinite(np.vdot(arr, arr)) or bool(np.isfinite(arr).all())
+
+
 def check_finite(what: str, value: Any) -> np.ndarray:
     """Return ``value`` as a float array, raising :class:`NonFiniteInput` if any entry is NaN/inf."""
     arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not all_finite(arr):
         raise NonFiniteInput(what, value)
     return arr

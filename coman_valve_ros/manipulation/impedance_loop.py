@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coman_valve_ros import names
+from coman_valve_ros.core.errors import all_finite
 from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
@@ -109,11 +110,11 @@ class Targets:
         q_d, qd_d = np.empty(14), np.empty(14)
         q_d[order] = np.asarray(position, dtype=float)
         qd_d[order] = np.asarray(velocity, dtype=float)
-        if not (np.all(np.isfinite(q_d)) and np.all(np.isfinite(qd_d))):
+        if not (all_finite(q_d) and all_finite(qd_d)):
             raise TargetError('non-finite joint set-points', 'position')
         for a in ARMS:
             p, R = desired[a]
-            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+            if not (all_finite(p) and all_finite(R)):
                 raise TargetError(f'non-finite {a} hand pose', f'{a}_hand')
         return Targets(q_d, qd_d, desired, phase, stamp, reset)
 
@@ -271,8 +272,9 @@ class ImpedanceLoop:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
             # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
             Rh = self.kin.hand_rotations()
-            for k, arm in enumerate(ARMS):
-                self.last_hand_force[k] = Rh[k].T @ hand_wrench[arm][:3]
+            # f_hand[k] = Rh[k]^T f_torso[k], both arms in one call (the 1 kHz path: few numpy calls)
+            np.einsum('kji,kj->ki', Rh, np.stack((hand_wrench['left'][:3], hand_wrench['right'][:3])),
+                      out=self.last_hand_force)
             hist = self._force_hist
             np.abs(self.last_hand_force[:, 1:3], out=hist[self._force_n % len(hist)])
             self._force_n += 1
@@ -281,16 +283,18 @@ class ImpedanceLoop:
                 med = np.sort(hist[:n], axis=0)[n // 2]
             else:
                 med = np.median(hist[:n], axis=0)
-            for k, arm in enumerate(ARMS):
-                self._force_filt[k] += alpha * (med[k] - self._force_filt[k])
-                self.stats.peak_force_yz[k] = np.maximum(self.stats.peak_force_yz[k], self._force_filt[k])
-                for j, axis in ((0, 'y'), (1, 'z')):
-                    if reason is None and self._force_filt[k, j] > lim.wrist_force_limit:
-                        reason = (f'wrist force {self._force_filt[k, j]:.1f} N along {arm} hand {axis} exceeds '
-                                  f'{lim.wrist_force_limit:.1f} N')
-        if effort is not None and (math.isfinite(effort @ effort) or np.all(np.isfinite(effort))):
+            filt = self._force_filt
+            filt += alpha * (med - filt)
+            np.maximum(self.stats.peak_force_yz, filt, out=self.stats.peak_force_yz)
+            if filt.max() > lim.wrist_force_limit:
+                for k, arm in enumerate(ARMS):
+                    for j, axis in ((0, 'y'), (1, 'z')):
+                        if reason is None and filt[k, j] > lim.wrist_force_limit:
+                            reason = (f'wrist force {filt[k, j]:.1f} N along {arm} hand {axis} exceeds '
+                                      f'{lim.wrist_force_limit:.1f} N')
+        if effort is not None and all_finite(effort):
             ratio = np.abs(effort) / self.effort_limit
-            if np.any(ratio > lim.effort_fraction):
+            if ratio.max() > lim.effort_fraction:
                 if self._effort_since is None:
                     self._effort_since = t
                 if t - self._effort_since >= lim.effort_duration and reason is None:

@@ -22,7 +22,7 @@ import pinocchio as pin
 from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
-from coman_valve_ros.core.errors import CoreError, ModelError
+from coman_valve_ros.core.errors import CoreError, ModelError, all_finite
 from coman_valve_ros.core.grasp_planner import ValveModel, plan_grasps
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
 from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
@@ -245,7 +245,7 @@ class PhaseMotion:
         seg, tl, _ = self._locate(t)
         dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
         self._t_last = t
-        if seg.follow and q_meas is not None and np.all(np.isfinite(q_meas)):
+        if seg.follow and q_meas is not None and all_finite(np.asarray(q_meas, float)):
             q = np.asarray(q_meas, float).copy()
             self._q = {'left': q[:7].copy(), 'right': q[7:].copy()}
             P, Rs, _ = self._fk_both(q)

@@ -31,8 +31,9 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
 
 
-def spin_events(node: Any) -> None:
-    """Spin ``node`` alone on rclpy's EventsExecutor until shutdown (the nodes' ``main()``).
+def spin_events(*nodes: Any) -> None:
+    """Spin ``nodes`` (usually one; several in ``control_container``) on one rclpy EventsExecutor until
+    shutdown (the nodes' ``main()``).
 
     Why not ``rclpy.spin``: its SingleThreadedExecutor rebuilds the wait set in Python on every callback,
     ~90-110 us per message here; the EventsExecutor (C++, in rclpy since Jazzy 7.1.4) dispatches in ~6-35 us,
@@ -40,19 +41,25 @@ def spin_events(node: Any) -> None:
     (test/benchmarks/bench_manipulation_rate.py). Tests keep composing nodes on a SingleThreadedExecutor.
     """
     from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
 
-    executor = EventsExecutor(context=node.context)
+    context = nodes[0].context
+    executor = EventsExecutor(context=context)
+    never = Future()   # spin until shutdown, in slices that return to Python
     try:
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         # Not executor.spin(): in rclpy 7.1.6 it ignores SIGINT/SIGTERM (the context's shutdown does not end
-        # it). spin_once returns to Python regularly, so a signal's context shutdown ends the loop.
-        while node.context.ok():
+        # it). spin_until_future_complete returns to Python every 0.1 s, or raises ExternalShutdownException
+        # at a shutdown, so a signal ends the loop. Not spin_once either: it returns to Python after every
+        # callback, 50 instead of 32 us of CPU per message (measured at 2 kHz, 40-double messages).
+        while context.ok():
             try:
-                executor.spin_once(timeout_sec=0.1)
+                executor.spin_until_future_complete(never, timeout_sec=0.1)
             except Exception:  # noqa: BLE001 - re-raised unless the context was just shut down
                 # A SIGINT/SIGTERM shuts the context down while a callback runs: its publish() then raises
                 # "publisher's context is invalid". That is the requested shutdown, not a failure (exit 0).
-                if node.context.ok():
+                if context.ok():
                     raise
     finally:
         executor.shutdown()

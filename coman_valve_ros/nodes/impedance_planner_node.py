@@ -47,7 +47,7 @@ from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, Joint
 
 from coman_valve_ros.nodes.common import decode_raw, declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
-from coman_valve_ros.core.errors import CoreError
+from coman_valve_ros.core.errors import CoreError, all_finite
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
@@ -250,7 +250,7 @@ class ImpedancePlannerNode(Node):
         if msg is None:
             return
         w = np.array(msg['wrench'], dtype=float)   # a copy: the sample views the message bytes
-        if np.all(np.isfinite(w)):
+        if all_finite(w):
             self._wrench[arm] = w
 
     # ------------------------------------------------------------------------------------ the cycle
@@ -263,7 +263,7 @@ class ImpedancePlannerNode(Node):
         if idx is None:
             return
         positions = np.asarray(msg['position'], dtype=float)
-        if not np.all(np.isfinite(positions[idx])):
+        if not all_finite(positions[idx]):
             self.get_logger().error('non-finite joint_states: keeping the last command', throttle_duration_sec=2.0)
             return
         effort = np.asarray(msg['effort'], dtype=float)[idx] if len(msg['effort']) == len(msg['name']) else None
@@ -378,7 +378,7 @@ def _f36(m: np.ndarray) -> np.ndarray:
 def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """geometry_msgs/Pose as 7 numbers (position x y z [m], orientation x y z w) -> (p, R)."""
     p = np.array(pose7[:3], dtype=float)
-    if not np.all(np.isfinite(p)):
+    if not all_finite(p):
         raise ValueError('non-finite hand position')
     qx, qy, qz, qw = pose7[3:7].tolist()
     return p, quaternion_to_matrix(qx, qy, qz, qw)

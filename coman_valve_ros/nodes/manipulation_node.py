@@ -42,6 +42,7 @@ from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationSt
 from coman_valve_ros.nodes.common import decode_raw, declare_float_parameters, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.transport import cdr
+from coman_valve_ros.core.errors import all_finite
 from geometry_msgs.msg import Pose, WrenchStamped
 
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
@@ -279,7 +280,7 @@ class ManipulationNode(Node):
             return
         positions = np.asarray(msg['position'], dtype=float)
         q = positions[self._js_idx]
-        if np.all(np.isfinite(q)):
+        if all_finite(q):
             self._q_meas = q
         effort = msg['effort']
         has_effort = len(effort) == len(positions)

@@ -270,6 +270,8 @@ class ComanWorld:
         self.ft_ids = {s: self.joint_index[f'{P}_ft_sensor_joint'] for s, P in (('left', 'L'), ('right', 'R'))}
         self.ft_com = {s: np.array(pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
                        for s in self.ft_ids}
+        self._ft_com_xyz = {s: tuple(float(v) for v in c) for s, c in self.ft_com.items()}
+        self._js_names = (*names.ROBOT_JOINTS, names.HAND_SYNERGY_JOINTS['left'], names.HAND_SYNERGY_JOINTS['right'])
         self.camera_link = self.link_index[names.FRAME_CAMERA]
         # Upper body = every link whose chain passes through the torso (for the walking pseudo-forces).
         parent = {i: pb.getJointInfo(r, i, physicsClientId=cid)[16]
@@ -288,6 +290,7 @@ class ComanWorld:
 
     def _init_robot_state(self) -> None:
         c, cid, r = self.config, self.cid, self.robot
+        self._states_read = None      # the joints are reset below: nothing read before holds
         q0 = np.array([c.posture.get(n, 0.0) for n in TORQUE_JOINTS])
         for n, q in zip(TORQUE_JOINTS, q0):
             pb.resetJointState(r, self.joint_index[n], float(q), 0.0, physicsClientId=cid)
@@ -414,7 +417,10 @@ class ComanWorld:
             if blend is not None:   # after a watchdog hold: the set-point ramps from the held pose
                 ts = self.tq_sel
                 self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = blend
-            st = pb.getJointStates(r, rev_ids, physicsClientId=cid)
+            # joint_state() read them after the last physics step (the sim node's every tick): no new read
+            read = self._states_read
+            st = read[1] if read is not None and read[0] == self.steps else \
+                pb.getJointStates(r, rev_ids, physicsClientId=cid)
             q = [s[0] for s in st]
             g = pb.calculateInverseDynamics(r, q, zeros, zeros, physicsClientId=cid)
             # One fused law for all 39 joints (impedance joints, leg PD, finger elastic coupling):
@@ -485,28 +491,29 @@ class ComanWorld:
     def joint_state(self) -> JointStateSample:
         """31 robot joints (names.ROBOT_JOINTS order) + the two synergies."""
         st = pb.getJointStates(self.robot, self.rev_ids, physicsClientId=self.cid)
-        q = np.array([s[0] for s in st])
-        qd = np.array([s[1] for s in st])
-        eff = self._tau_all.copy()
+        self._states_read = (self.steps, st)       # step() starts from these while no physics step ran since
+        # (q, qd) of every revolute joint in one array: one list pass, one conversion (the 1 kHz path)
+        qqd = np.array([s[:2] for s in st])
+        eff = self._tau_all
         self.controller.tau = eff[self.tq_sel]
-        hq = [self.hands['left'].sigma, self.hands['right'].sigma]
-        hv = [self.hands['left'].sigma_rate, self.hands['right'].sigma_rate]
-        he = [self.hands[s].grip_force if self.hands[s].grasped else 0.0 for s in ('left', 'right')]
-        return JointStateSample(
-            names=(*names.ROBOT_JOINTS, names.HAND_SYNERGY_JOINTS['left'], names.HAND_SYNERGY_JOINTS['right']),
-            position=np.concatenate([q[self.robot_sel], hq]), velocity=np.concatenate([qd[self.robot_sel], hv]),
-            effort=np.concatenate([eff[self.robot_sel], he]))
+        n = len(self.robot_sel)
+        position, velocity, effort = np.empty(n + 2), np.empty(n + 2), np.empty(n + 2)
+        position[:n], velocity[:n], effort[:n] = qqd[self.robot_sel, 0], qqd[self.robot_sel, 1], eff[self.robot_sel]
+        hl, hr = self.hands['left'], self.hands['right']
+        position[n:] = hl.sigma, hr.sigma
+        velocity[n:] = hl.sigma_rate, hr.sigma_rate
+        effort[n:] = (hl.grip_force if hl.grasped else 0.0), (hr.grip_force if hr.grasped else 0.0)
+        return JointStateSample(names=self._js_names, position=position, velocity=velocity, effort=effort)
 
     def wrench(self, side: str) -> np.ndarray:
         """[Fx Fy Fz Mx My Mz] ([N], [Nm]) the hand + environment exert on the ``side`` F/T sensor,
         in the sensor frame, moments about the sensor origin."""
-        rf = np.array(pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2])
-        f = -rf[:3]
-        m = -rf[3:]
-        c = self.ft_com[side]
-        if c.any():                     # PyBullet reports moments about the child COM (URDF: at the origin)
-            m = m + np.cross(c, f)
-        return np.concatenate([f, m])
+        fx, fy, fz, mx, my, mz = pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2]
+        fx, fy, fz, mx, my, mz = -fx, -fy, -fz, -mx, -my, -mz
+        cx, cy, cz = self._ft_com_xyz[side]
+        # PyBullet reports moments about the child COM (URDF: at the origin): m += c x f (written out: np.cross
+        # costs ~20x more on 3-vectors)
+        return np.array((fx, fy, fz, mx + cy * fz - cz * fy, my + cz * fx - cx * fz, mz + cx * fy - cy * fx))
 
     def imu(self) -> ImuSample:
         x, y, yaw = self.walker.pose

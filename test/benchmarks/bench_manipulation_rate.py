@@ -19,10 +19,12 @@
    1-minute load average (other processes on the machine make every real-time number pessimistic).
    ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
    raises this session's scheduler priority over other users' work, ``--nice manipulation_node=10`` starts a node
-   at a lower priority (see :func:`separate_processes`).
+   at a lower priority (see :func:`separate_processes`); ``--composed`` runs manipulation_node and
+   impedance_planner_node composed in one process (``control_container``).
 
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--calls 2000] [--ticks 2000]
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 [--robot sim]
+  .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 --robot sim --composed
 """
 from __future__ import annotations
 
@@ -202,10 +204,16 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
+#: the processes separate_processes() can start (``--nice`` takes these names)
+PROCESSES = ('sim_node', 'manipulation_node', 'impedance_planner_node', 'control_container')
+
+
 def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False, priority: int = 0,
                        rate: float = 1000.0, clock_rate: float = 100.0, sim_params: tuple[str, ...] = (),
-                       niceness: dict[str, int] | None = None) -> dict:
+                       niceness: dict[str, int] | None = None, composed: bool = False) -> dict:
     """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
+    ``composed``: manipulation_node and impedance_planner_node in one process (``control_container``)
+    instead of two.
 
     ``robot='sim'``: the real sim_node process, paced at real_time_factor 1.0 with joint_states_rate 1000
     (camera off unless ``camera``); ``robot='fake'``: this process publishes /clock, joint_states (the sim's 33
@@ -272,12 +280,18 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
              '-p', f'joint_states_rate:={rate}', '-p', f'clock_rate:={clock_rate}',
              *[a for kv in sim_params for a in ('-p', kv)]],
             **quiet_as('sim_node'))
-    procs['manipulation_node'] = subprocess.Popen(
-        [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
-         '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet_as('manipulation_node'))
-    procs['impedance_planner_node'] = subprocess.Popen(
-        [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
-        **quiet_as('impedance_planner_node'))
+    if composed:
+        procs['control_container'] = subprocess.Popen(
+            [os.path.join(bindir, 'control_container'), '--ros-args', '--log-level', 'warn',
+             '-p', f'manipulation_node:control_rate:={rate}', '-p', 'manipulation_node:reach_speed:=0.03'],
+            **quiet_as('control_container'))
+    else:
+        procs['manipulation_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
+             '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet_as('manipulation_node'))
+        procs['impedance_planner_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
+            **quiet_as('impedance_planner_node'))
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     ex = EventsExecutor(context=ctx)
@@ -402,7 +416,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
         cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
         alive = {n: p.poll() is None for n, p in procs.items()}
-        out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
+        out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate, 'composed': composed,
                'wall_s': round(wall, 2)}
         if robot == 'sim':
             ds, dp = diags['sim'][1:], diags['planner'][1:]   # the first window started before the measurement
@@ -483,15 +497,17 @@ def main() -> None:
     ap.add_argument('--only-processes', action='store_true', help='skip the pure and in-process parts')
     ap.add_argument('--priority', type=int, default=0,
                     help='with --processes: nice value of this session\'s scheduler autogroup (e.g. -10, needs root)')
+    ap.add_argument('--composed', action='store_true',
+                    help='with --processes: manipulation_node and impedance_planner_node in one process '
+                         '(control_container)')
     ap.add_argument('--nice', action='append', default=[], metavar='NODE=N',
                     help='with --processes: start NODE with nice increment N (repeatable), e.g. manipulation_node=10')
     args = ap.parse_args()
     niceness = {}
     for item in args.nice:
         node, _, n = item.partition('=')
-        if node not in ('sim_node', 'manipulation_node', 'impedance_planner_node') or not n.lstrip('-').isdigit():
-            ap.error('--nice wants NODE=N with NODE one of sim_node, manipulation_node, impedance_planner_node: '
-                     f'{item!r}')
+        if node not in PROCESSES or not n.lstrip('-').isdigit():
+            ap.error(f'--nice wants NODE=N with NODE one of {", ".join(PROCESSES)}: {item!r}')
         niceness[node] = int(n)
     sys.stdout.flush()
     fd = os.dup(1)
@@ -506,7 +522,7 @@ def main() -> None:
             out[f'separate_processes_{args.rate:g}hz_{robot}'] = separate_processes(args.processes, robot, args.camera,
                                                                          args.priority, args.rate,
                                                                          args.clock_rate, tuple(args.sim_param),
-                                                                         niceness)
+                                                                         niceness, args.composed)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
