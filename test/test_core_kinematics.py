@@ -136,6 +136,14 @@ def test_sensor_wrench_fast_path_matches_full_model(kin):
             expected = np.concatenate((f, Rs @ w_sensor[3:] + np.cross(ps - ph, f)))
             kin.update({})                            # invalidate: the fast path computes on its own
             np.testing.assert_allclose(kin.sensor_wrench_to_hand(arm, w_sensor), expected, atol=1e-12)
+        # both arms in one call (the planner's path), from a fresh update as well
+        w = rng.normal(size=(2, 6))
+        kin.update({})
+        both = kin.sensor_wrenches_to_hands(w[0], w[1])
+        for k, arm in enumerate(ARMS):
+            np.testing.assert_allclose(both[arm], kin.sensor_wrench_to_hand(arm, w[k]), atol=1e-12)
+    with pytest.raises(NonFiniteInput, match='right wrench'):
+        kin.sensor_wrenches_to_hands(np.zeros(6), np.array([0.0, np.nan, 0, 0, 0, 0]))
 
 
 def test_limits_and_mass_matrix(kin):

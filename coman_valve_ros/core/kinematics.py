@@ -461,6 +461,36 @@ class DualArmKinematics:
         out[5] += rx * fy - ry * fx
         return out
 
+    def sensor_wrenches_to_hands(self, wrench_left: np.ndarray, wrench_right: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`sensor_wrench_to_hand` of both arms in one call (the planner's 1 kHz path): per arm the
+        sensor-frame wrench [N, Nm] re-expressed in torso at the hand origin. Raises NonFiniteInput."""
+        if self._am_ft_fid is None:
+            return {'left': self.sensor_wrench_to_hand('left', wrench_left),
+                    'right': self.sensor_wrench_to_hand('right', wrench_right)}
+        W = np.empty((2, 6))
+        W[0], W[1] = wrench_left, wrench_right      # (a shape error raises here)
+        if not math.isfinite(np.vdot(W, W)) and not np.isfinite(W).all():
+            arm = 'left' if not np.isfinite(W[0]).all() else 'right'
+            raise NonFiniteInput(f'{arm} wrench', W[ARMS.index(arm)])
+        if not self._am_kin_ok:
+            self._am_forward()
+        m, d, ft, fh = self._am, self._ad, self._am_ft_fid, self._am_fid
+        out = {}
+        for k, arm in enumerate(ARMS):
+            s = pin.updateFramePlacement(m, d, ft[arm])
+            Rs = s.rotation
+            f = Rs @ W[k, :3]
+            o = np.empty(6)
+            o[:3] = f
+            o[3:] = Rs @ W[k, 3:]
+            rx, ry, rz = (s.translation - d.oMf[fh[k]].translation).tolist()
+            fx, fy, fz = f.tolist()
+            o[3] += ry * fz - rz * fy
+            o[4] += rz * fx - rx * fz
+            o[5] += rx * fy - ry * fx
+            out[arm] = o
+        return out
+
     def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         """``(lower [7], upper [7])`` position limits [rad] from the URDF."""
         i = self.arm_qi[_check_arm(arm)]

@@ -18,7 +18,6 @@ is ``c_x / 1000``).
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -26,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coman_valve_ros import names
-from coman_valve_ros.core.errors import all_finite
+from coman_valve_ros.core.errors import NonFiniteInput, all_finite
 from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
@@ -233,11 +232,12 @@ class ImpedanceLoop:
             q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
         # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
         hand_wrench = None
-        if wrench_sensor is not None and len(wrench_sensor) == 2:
-            ws = [np.asarray(wrench_sensor.get(a, np.nan), dtype=float) for a in ARMS]
-            # (a dot product per arm instead of isfinite + all; the exact test only when it is not finite)
-            if all(math.isfinite(float(np.vdot(w, w))) or np.all(np.isfinite(w)) for w in ws):
-                hand_wrench = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+        both = wrench_sensor is not None and len(wrench_sensor) == 2
+        if both:
+            try:
+                hand_wrench = self.kin.sensor_wrenches_to_hands(wrench_sensor['left'], wrench_sensor['right'])
+            except NonFiniteInput:
+                hand_wrench = None      # the safety check skips this cycle; the planner raises below
         tripped = self._safety(q, t, dt, effort, hand_wrench)
         if self.targets is None and not self.fault:
             return None, tripped
@@ -250,15 +250,16 @@ class ImpedanceLoop:
             if t - tg.stamp > self.target_timeout:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
         wrenches = hand_wrench
-        if wrenches is None and wrench_sensor is not None and len(wrench_sensor) == 2:
+        if wrenches is None and both:
             # Core convention (ImpedancePlanner.cycle, geometric_stiffness): the EXTERNAL wrench on the hand. The
             # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
             # values raise NonFiniteInput here, as before.)
             wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
         self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
         cyc = self.planner.cycle(None, phase, desired, wrenches)
-        K = np.clip(cyc.K_joint.reshape(14), self.k_lo, self.k_hi)
-        D = np.clip(cyc.D_joint.reshape(14), self.config.d_min, self.config.d_max)
+        # (np.minimum/np.maximum: the same as np.clip, without its ~5 us of dispatch)
+        K = np.minimum(np.maximum(cyc.K_joint.reshape(14), self.k_lo), self.k_hi)
+        D = np.minimum(np.maximum(cyc.D_joint.reshape(14), self.config.d_min), self.config.d_max)
         if phase == 'rotate':
             self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
         return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped

@@ -169,10 +169,6 @@ def _stamp(t: float) -> TimeMsg:
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _ns(stamp: TimeMsg) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
 class SimNode(Node):
     """The simulated COMAN and its world."""
 
@@ -468,14 +464,20 @@ class SimNode(Node):
         w.step(n)
         self.ticks += 1
         t = w.time
-        stamp = _stamp(t)
-        self._last_tick_ns = _ns(stamp)
+        ns = int(round(t * 1e9))
+        sec, nsec = divmod(ns, 1_000_000_000)
+        self._last_tick_ns = ns
+        stamp = None            # the Time message, built only for the slower topics that need one
         nxt = self._next
         if t + 1e-9 >= nxt['clock']:
             nxt['clock'] = t + self._period['clock']
+            stamp = TimeMsg(sec=sec, nanosec=nsec)
             self.pub_clock.publish(ClockMsg(clock=stamp))
-        self._publish_state(stamp)
-        self.link_stats.tick(self._last_tick_ns, time.monotonic())
+        self._publish_state(sec, nsec)
+        self.link_stats.tick(ns, time.monotonic())
+        if stamp is None and (t + 1e-9 >= min(nxt['imu'], nxt['gt'], nxt['cam'] if self._camera_on else math.inf)
+                              or w.events or w.step_events or w.walker.busy):
+            stamp = TimeMsg(sec=sec, nanosec=nsec)
         if t + 1e-9 >= nxt['imu']:
             nxt['imu'] = t + self._period['imu']
             self._publish_imu(stamp)
@@ -500,10 +502,9 @@ class SimNode(Node):
             self._publish_status(stamp, w.walker.active.step_id, EXECUTING, '', w.walker.done())
 
     # ------------------------------------------------------------------------------ publishers
-    def _publish_state(self, stamp: TimeMsg) -> None:
+    def _publish_state(self, sec: int, nsec: int) -> None:
         # Serialized from templates (transport/cdr.py): up to 1 kHz, see sim/README.md for the measured cost.
         s = self.world.joint_state()
-        sec, nsec = stamp.sec, stamp.nanosec
         self.pub_js.publish(self._js_enc.encode(sec, nsec, position=s.position, velocity=s.velocity,
                                                 effort=s.effort))
         t = self.world.time
