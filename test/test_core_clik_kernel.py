@@ -151,7 +151,7 @@ def test_non_finite_target_names_the_arm(backend: str) -> None:
         out['right'] = (p * np.nan, R, v, w)
         return out
     for s in motion.segments:
-        s.sampler = broken
+        s.sampler, s.block = broken, None       # (the Python sampler: the compiled one has no NaN to produce)
     q_before = motion._q['right'].copy()
     with pytest.raises(MotionPlanningError, match='non-finite right hand target'):
         motion.step(0.01)
@@ -169,3 +169,36 @@ def test_backend_selection(monkeypatch) -> None:
     mp = MotionPlanner(MotionConfig(backend='auto'))
     assert mp.backend == 'numpy'
     assert mp.plan(State.REACHING, Q0, None, VALVE, math.pi / 2).backend == 'numpy'
+
+
+@needs_kernel
+def test_compiled_samplers_match_the_python_timelines() -> None:
+    """cvr_sample_targets gives each segment's Python sampler (quintics, holds, the Rotate arc), before, inside
+    and after the segment."""
+    mp = MotionPlanner(MotionConfig(arc_centering=2.0 / 3.0, backend='c'))
+    k = mp._compiled
+    motions = [mp.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)]
+    kinds = set()
+    for nxt in (State.GRASPING, State.ROTATING, State.RELEASING, State.DISENGAGING):
+        m = motions[-1]
+        t, sp = 0.0, None
+        while not m.done(t):
+            sp = m.step(t)
+            t += 0.01
+        motions.append(mp.plan(nxt, sp.q_d, sp.q_d, VALVE, math.pi / 2, (1.0, 1.0)))
+    for m in motions:
+        for seg in m.segments:
+            if seg.block is None:
+                assert seg.joint is not None            # only the joint-space pre-shape has none
+                continue
+            kinds.add(int(seg.block[0]))
+            for t in (-0.1, 0.0, 0.3 * seg.duration, 0.77 * seg.duration, seg.duration, seg.duration + 0.5):
+                assert k.sample(seg.block_ptr, t)
+                ref = seg.sampler(t)
+                for i, a in enumerate(('left', 'right')):
+                    got = k.targets[i]
+                    np.testing.assert_allclose(got[:3], ref[a][0], atol=1e-12)
+                    np.testing.assert_allclose(got[3:12].reshape(3, 3), ref[a][1], atol=1e-12)
+                    np.testing.assert_allclose(got[12:15], ref[a][2], atol=1e-12)
+                    np.testing.assert_allclose(got[15:18], ref[a][3], atol=1e-12)
+    assert kinds == {1, 2}

@@ -18,6 +18,10 @@
  * s_i = |b_i|, u_i = W e_i, v_i = b_i / s_i, and J# = sum_i b_i u_i^T / (s_i^2 + lambda_i^2) needs no division
  * by a small s_i. Plain C99, no Python headers; built into the same library as _cycle_kernel.c.
  * All matrices are row-major doubles; units as in motion.py.
+ *
+ * cvr_sample_targets samples the two kinds of hand timeline the phase motions stream (core.trajectories'
+ * CartesianQuintic pairs, holds included, and motion._RigidArc) into the step's target block, so a 1 kHz tick
+ * needs no Python trajectory code either; the Python samplers are its reference.
  */
 #include <math.h>
 #include <stddef.h>
@@ -293,4 +297,81 @@ void cvr_chain_fk(const double *chains, const double *q, double *out)
 {
     for (int a = 0; a < 2; ++a)
         chain_fk(chains + CHAIN_SIZE * a, q + 7 * a, out + 54 * a, out + 54 * a + 3, out + 54 * a + 12);
+}
+
+/* Quintic time scaling s(t/T) and its derivative [1/s], tau clamped to [0, 1] (trajectories.quintic_profile). */
+static void quintic(double t, double T, double *s, double *sd)
+{
+    double tau = t / T;
+    tau = tau < 0.0 ? 0.0 : (tau > 1.0 ? 1.0 : tau);
+    double u = 1.0 - tau;
+    *s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+    *sd = 30.0 * tau * tau * u * u / T;
+}
+
+/* Rotation matrix of the rotation vector v (pin.exp3). */
+static void exp3(const double *v, double *Rr)
+{
+    double th = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    if (th < 1e-12) {
+        Rr[0] = 1.0;   Rr[1] = -v[2]; Rr[2] = v[1];
+        Rr[3] = v[2];  Rr[4] = 1.0;   Rr[5] = -v[0];
+        Rr[6] = -v[1]; Rr[7] = v[0];  Rr[8] = 1.0;
+        return;
+    }
+    double a[3] = {v[0] / th, v[1] / th, v[2] / th};
+    axis_angle(a, th, Rr);
+}
+
+/*
+ * Hand targets of both arms at local time t [s] of a timeline segment, into targets [2][18] (p, R, v, w per
+ * hand, the layout of cvr_clik_step). blk:
+ *   kind 1, quintic pair (a hold: dp = aa = 0): per arm T [s], p0 [3] [m], dp = p1 - p0 [3], R0 [3][3],
+ *           aa = log(R0^T R1) [3]: p = p0 + s dp, v = sd dp, R = R0 exp(s aa), w = R0 aa sd
+ *   kind 2, rigid arc: T [s], rotation [rad], centre c [3] [m], unit axis n [3], per arm r0 = p0 - c [3],
+ *           R0 [3][3]: theta = rotation s, Rz = exp(n theta), p = c + Rz r0, R = Rz R0, w = n rotation sd,
+ *           v = w x (p - c)
+ * Returns 0, or 1 for an unknown kind.
+ */
+int cvr_sample_targets(const double *blk, double t, double *targets)
+{
+    int kind = (int)blk[0];
+    if (kind == 1) {
+        for (int a = 0; a < 2; ++a) {
+            const double *b = blk + 1 + 19 * a, *p0 = b + 1, *dp = b + 4, *R0 = b + 7, *aa = b + 16;
+            double *out = targets + 18 * a, s, sd, v[3], E[9];
+            quintic(t, b[0], &s, &sd);
+            for (int i = 0; i < 3; ++i) {
+                out[i] = p0[i] + s * dp[i];
+                out[12 + i] = sd * dp[i];
+                v[i] = s * aa[i];
+            }
+            exp3(v, E);
+            mat3_mul(R0, E, out + 3);
+            double wa[3] = {aa[0] * sd, aa[1] * sd, aa[2] * sd};
+            mat3_vec(R0, wa, out + 15);
+        }
+        return 0;
+    }
+    if (kind == 2) {
+        const double T = blk[1], rotation = blk[2], *c = blk + 3, *n = blk + 6;
+        double s, sd, Rz[9];
+        quintic(t, T, &s, &sd);
+        axis_angle(n, rotation * s, Rz);
+        double w[3] = {n[0] * rotation * sd, n[1] * rotation * sd, n[2] * rotation * sd};
+        for (int a = 0; a < 2; ++a) {
+            const double *r0 = blk + 9 + 12 * a, *R0 = r0 + 3;
+            double *out = targets + 18 * a, r[3];
+            mat3_vec(Rz, r0, r);
+            for (int i = 0; i < 3; ++i)
+                out[i] = c[i] + r[i];
+            mat3_mul(Rz, R0, out + 3);
+            out[12] = w[1] * r[2] - w[2] * r[1];
+            out[13] = w[2] * r[0] - w[0] * r[2];
+            out[14] = w[0] * r[1] - w[1] * r[0];
+            out[15] = w[0]; out[16] = w[1]; out[17] = w[2];
+        }
+        return 0;
+    }
+    return 1;
 }

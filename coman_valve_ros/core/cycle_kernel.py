@@ -89,6 +89,8 @@ def load() -> ctypes._CFuncPtr | None:
     lib.cvr_clik_step.restype = ctypes.c_int
     lib.cvr_chain_fk.argtypes = [p, p, p]
     lib.cvr_chain_fk.restype = None
+    lib.cvr_sample_targets.argtypes = [p, ctypes.c_double, p]
+    lib.cvr_sample_targets.restype = ctypes.c_int
     _lib = lib
     return fn
 
@@ -107,6 +109,11 @@ def load_realized_start() -> ctypes._CFuncPtr | None:
 def load_clik_step() -> ctypes._CFuncPtr | None:
     """``cvr_clik_step`` (one streaming CLIK step of both arms, see ``_clik_kernel.c``), or None."""
     return None if load() is None else _lib.cvr_clik_step  # type: ignore[union-attr]
+
+
+def load_sample_targets() -> ctypes._CFuncPtr | None:
+    """``cvr_sample_targets`` (both hands' targets of a quintic or rigid-arc timeline segment), or None."""
+    return None if load() is None else _lib.cvr_sample_targets  # type: ignore[union-attr]
 
 
 def load_chain_fk() -> ctypes._CFuncPtr | None:

@@ -171,6 +171,36 @@ class Segment:
     joint: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None
     #: the set-point follows the measured arm (when :meth:`PhaseMotion.step` is given it)
     follow: bool = False
+    #: the same hand timeline as ``cvr_sample_targets``' parameter block (:func:`quintic_block`,
+    #: :func:`hold_block`, :meth:`_RigidArc.block`), for the compiled 1 kHz path; None: sampled in Python
+    block: np.ndarray | None = None
+    block_ptr: int = field(default=0, init=False, repr=False)   # its address, taken once
+
+    def __post_init__(self) -> None:
+        if self.block is not None:
+            self.block = np.ascontiguousarray(self.block, dtype=float)
+            self.block_ptr = self.block.ctypes.data
+
+
+def quintic_block(trajs: Mapping[str, CartesianQuintic]) -> np.ndarray:
+    """``cvr_sample_targets`` block (kind 1) of a quintic per arm: T, p0, p1 - p0, R0, log(R0^T R1)."""
+    return np.concatenate([[1.0]] + [np.concatenate(([trajs[a].T], trajs[a].p0, trajs[a].p1 - trajs[a].p0,
+                                                      trajs[a].R0.ravel(), trajs[a]._axis_angle)) for a in ARMS])
+
+
+def hold_block(poses: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """``cvr_sample_targets`` block of a hold of both hands at ``poses`` (a quintic that does not move)."""
+    z = np.zeros(3)
+    return np.concatenate([[1.0]] + [np.concatenate(([1.0], poses[a][0], z, np.asarray(poses[a][1]).ravel(), z))
+                                     for a in ARMS])
+
+
+def _hold_segment(duration: float, poses: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                  closure: Callable[[float], tuple[float, float]], progress: Callable[[float], float] | None = None,
+                  follow: bool = False) -> Segment:
+    """Both hands held at ``poses`` for ``duration`` [s]."""
+    return Segment(duration, lambda t, f=poses: {a: _hold(*f[a]) for a in ARMS}, closure,
+                   progress if progress is not None else (lambda t: 0.0), follow=follow, block=hold_block(poses))
 
 
 @dataclass(frozen=True)
@@ -259,6 +289,8 @@ class PhaseMotion:
             P, Rs, _ = self._fk_both(q)
             return ArmSetpoint(q.copy(), qd.copy(), homogeneous(P[0], Rs[0]), homogeneous(P[1], Rs[1]),
                                seg.closure(tl), float(seg.progress(tl)))
+        if self._compiled is not None and seg.block is not None:
+            return self._step_compiled_block(seg, tl, dt)
         tgt, closure, progress = seg.sampler(tl), seg.closure(tl), float(seg.progress(tl))
         tl_, tr_ = tgt['left'], tgt['right']
         if self._compiled is not None:
@@ -279,6 +311,19 @@ class PhaseMotion:
         self._q = {'left': q2[0], 'right': q2[1]}
         return ArmSetpoint(q2.reshape(14).copy(), qdot.reshape(14), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
                            closure, progress)
+
+    def _step_compiled_block(self, seg: Segment, tl: float, dt: float) -> ArmSetpoint:
+        """The 1 kHz path: targets sampled and CLIK stepped in C (the block describes the segment)."""
+        k = self._compiled
+        assert k is not None
+        k.q[:7], k.q[7:] = self._q['left'], self._q['right']
+        if not (k.sample(seg.block_ptr, tl) and k.run(dt)):
+            raise MotionPlanningError(self.state, 'CLIK step produced non-finite joint values',
+                                      q=k.q.tolist(), targets=k.targets.tolist())
+        out, T = k.out, k.targets
+        self._q = {'left': out[:7].copy(), 'right': out[7:14].copy()}
+        return ArmSetpoint(out[:14].copy(), out[14:28].copy(), homogeneous(T[0, :3], T[0, 3:12].reshape(3, 3)),
+                           homogeneous(T[1, :3], T[1, 3:12].reshape(3, 3)), seg.closure(tl), float(seg.progress(tl)))
 
     def _step_compiled(self, dt: float, tl_: Sample, tr_: Sample, closure: tuple[float, float],
                        progress: float) -> ArmSetpoint:
@@ -422,6 +467,8 @@ class CompiledClikStep:
         self.out = np.zeros(cycle_kernel.CLIK_OUT_SIZE)
         self._args = tuple(a.ctypes.data for a in (self._chains, self._gains, self.q, self.targets))
         self._limits_ptr, self._out_ptr = self._limits.ctypes.data, self.out.ctypes.data
+        self._targets_ptr = self.targets.ctypes.data
+        self._sample = cycle_kernel.load_sample_targets()
 
     def set_target(self, i: int, sample: Sample) -> None:
         """Hand ``i`` (0 = left, 1 = right) target: a trajectory :data:`Sample` (p, R, v, w)."""
@@ -430,6 +477,10 @@ class CompiledClikStep:
         row[3:12] = sample[1].reshape(9)
         row[12:15] = sample[2]
         row[15:18] = sample[3]
+
+    def sample(self, block_ptr: int, t: float) -> bool:
+        """:attr:`targets` from a segment's ``cvr_sample_targets`` block (its address) at local time ``t`` [s]."""
+        return self._sample(block_ptr, t, self._targets_ptr) == 0
 
     def run(self, dt: float) -> bool:
         """One step of ``dt`` [s] from :attr:`q` to :attr:`targets`; False if an output is not finite."""
@@ -585,12 +636,11 @@ class MotionPlanner:
             follow = c.follow_while_closing
             approach_idx = len(segs)
             segs += [self._quintic(start, g, c.approach_duration, pre),
-                     Segment(c.close_duration, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
-                             lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
-                                        _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
+                     _hold_segment(c.close_duration, g,
+                                   lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
+                                              _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
             if c.grasp_settle > 0:
-                segs.append(Segment(c.grasp_settle, lambda t, g=g: {a: _hold(*g[a]) for a in ARMS},
-                                    lambda t: closed, follow=follow))
+                segs.append(_hold_segment(c.grasp_settle, g, lambda t: closed, follow=follow))
         elif motion == State.ROTATING:
             if self.valve is None:
                 raise MotionPlanningError(motion, 'no valve estimate from the reach')
@@ -603,11 +653,10 @@ class MotionPlanner:
                 self._rotate_start = {a: self.rim_angle(start[a][0]) for a in ARMS}
             self._check_reachable(motion, q0, {a: (end[a][0], end[a][1]) for a in ARMS}, 'end of the arc')
             segs = [Segment(arc.duration, arc.sample, lambda t: closure,
-                            lambda t, arc=arc: arc.angle(t)[0])]
+                            lambda t, arc=arc: arc.angle(t)[0], block=arc.block())]
             if c.rotate_settle > 0:
                 fin = {a: (end[a][0], end[a][1]) for a in ARMS}
-                segs.append(Segment(c.rotate_settle, lambda t, f=fin: {a: _hold(*f[a]) for a in ARMS},
-                                    lambda t: closure, lambda t: float(rotate_angle)))
+                segs.append(_hold_segment(c.rotate_settle, fin, lambda t: closure, lambda t: float(rotate_angle)))
         elif motion == State.RELEASING:
             start = self.hand_goal or self._fk(q0)
             if self._rotate_start is not None and self.valve is not None:
@@ -615,12 +664,11 @@ class MotionPlanner:
                 self.turned_total += float(np.mean([_wrap(self.rim_angle(start[a][0]) - self._rotate_start[a])
                                                     for a in ARMS]))
                 self._rotate_start = None
-            segs = [Segment(c.open_duration, lambda t, s=start: {a: _hold(*s[a]) for a in ARMS},
-                            lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
-                                       _ramp(closure[1], 0.0, c.open_duration)(t)))]
+            segs = [_hold_segment(c.open_duration, start,
+                                  lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
+                                             _ramp(closure[1], 0.0, c.open_duration)(t)))]
             if c.release_settle > 0:
-                segs.append(Segment(c.release_settle, lambda t, s=start: {a: _hold(*s[a]) for a in ARMS},
-                                    lambda t: (0.0, 0.0)))
+                segs.append(_hold_segment(c.release_settle, start, lambda t: (0.0, 0.0)))
         elif motion == State.DISENGAGING:
             start = self.hand_goal or self._fk(q0)
             # Back off along each hand's approach axis (-z_hand), hands open (opening again is harmless).
@@ -770,7 +818,8 @@ class MotionPlanner:
                  goal: Mapping[str, tuple[np.ndarray, np.ndarray]], T: float,
                  closure: tuple[float, float]) -> Segment:
         trajs = {a: CartesianQuintic(start[a][0], start[a][1], goal[a][0], goal[a][1], T) for a in ARMS}
-        return Segment(T, lambda t: {a: trajs[a].sample(t) for a in ARMS}, lambda t: closure)
+        return Segment(T, lambda t: {a: trajs[a].sample(t) for a in ARMS}, lambda t: closure,
+                       block=quintic_block(trajs))
 
     def _squeezed(self, grasp: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         s = self.config.grasp_squeeze
@@ -937,6 +986,13 @@ class _RigidArc:
 
     def angle(self, t: float) -> tuple[float, float, float]:
         return self.arc.angle(t)
+
+    def block(self) -> np.ndarray:
+        """``cvr_sample_targets`` block (kind 2): T, rotation, centre, axis, per arm p0 - c and R0."""
+        a = self.arc
+        return np.concatenate([[2.0, a.T, a.rotation], a.center, a.axis]
+                              + [np.concatenate((self.start[arm][0] - a.center, self.start[arm][1].ravel()))
+                                 for arm in ARMS])
 
     def sample(self, t: float) -> dict[str, Sample]:
         th, thd, _ = self.arc.angle(float(t))

@@ -1,6 +1,7 @@
 """Small helpers shared by the node shells (no Node class here)."""
 from __future__ import annotations
 
+import gc
 from collections.abc import Container, Mapping
 from typing import Any
 
@@ -49,6 +50,11 @@ def spin_events(*nodes: Any) -> None:
     try:
         for node in nodes:
             executor.add_node(node)
+        # Everything built so far (modules, models, the nodes) lives as long as the process: move it out of the
+        # cyclic collector's generations, so that a collection traverses only what the callbacks allocate.
+        # Measured with the three 1 kHz nodes in one process: a full collection took 15-23 ms (that many
+        # missed 1 kHz ticks) before, 0.1 ms after.
+        gc.freeze()
         # Not executor.spin(): in rclpy 7.1.6 it ignores SIGINT/SIGTERM (the context's shutdown does not end
         # it). spin_until_future_complete returns to Python every 0.1 s, or raises ExternalShutdownException
         # at a shutdown, so a signal ends the loop. Not spin_once either: it returns to Python after every
