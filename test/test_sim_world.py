@@ -350,3 +350,42 @@ def test_command_apply_per_joint_in_any_order_with_ignored_legs_and_clamps(world
         np.testing.assert_array_equal(c.q_d[rest], q0[rest])
         np.testing.assert_array_equal(c.k[rest], k0[rest])
         np.testing.assert_array_equal(c.d[rest], d0[rest])
+
+
+def test_controller_fast_path_equals_field_by_field_path():
+    """JointImpedanceController.apply's [5, n] path (a name order seen before, full fields) gives exactly what
+    the field-by-field path gives: set-points, gains, clamp reports, ignored names."""
+    from coman_valve_ros.simulation.impedance import JointBounds, JointImpedanceController
+
+    joints = ('a', 'b', 'c', 'd')
+    n = len(joints)
+    b = JointBounds(k_min=np.full(n, 5.0), k_max=np.full(n, 500.0), d_min=np.full(n, 0.5), d_max=np.full(n, 20.0),
+                    effort=np.full(n, 50.0), q_min=np.full(n, -1.0), q_max=np.full(n, 1.0))
+    ctrls = [JointImpedanceController(joints, b, np.zeros(n), np.full(n, 100.0), np.ones(n), accepted_names=('leg',))
+             for _ in range(2)]
+    rng = np.random.default_rng(2)
+    order = ['c', 'leg', 'a', 'd', 'b']
+    fast_used = 0
+    for i in range(200):
+        m = len(order)
+        cmd = ImpedanceCommand(order, rng.uniform(-1.5, 1.5, m), rng.normal(size=m), rng.uniform(0.0, 700.0, m),
+                               rng.uniform(0.0, 30.0, m), rng.normal(size=m), float(i))
+        fast = ctrls[0]._apply_full(cmd)
+        rep_fast = fast if fast is not None else ctrls[0].apply(cmd)
+        fast_used += fast is not None
+        ctrls[1].validate(cmd)
+        ctrls[1]._apply_full = lambda c: None            # the field-by-field path only
+        rep_slow = ctrls[1].apply(cmd)
+        for f in ('q_d', 'qd_d', 'k', 'd', 'tau_ff', 'commanded'):
+            np.testing.assert_array_equal(getattr(ctrls[0], f), getattr(ctrls[1], f), err_msg=f)
+        assert rep_fast == rep_slow
+        assert ctrls[0].last_stamp == ctrls[1].last_stamp == float(i)
+    assert fast_used >= 199                                  # all but the first command (its order is new)
+    # a bad command is left to the field-by-field path, which names the culprit; nothing is taken over
+    before = ctrls[0].q_d.copy()
+    bad = ImpedanceCommand(order, np.array([0.1, 0.0, np.nan, 0.0, 0.0]), np.zeros(5), np.full(5, 50.0),
+                           np.ones(5), np.zeros(5), 999.0)
+    assert ctrls[0]._apply_full(bad) is None
+    with pytest.raises(CommandRejected, match='position of a is not finite'):
+        ctrls[0].apply(bad)
+    np.testing.assert_array_equal(ctrls[0].q_d, before)

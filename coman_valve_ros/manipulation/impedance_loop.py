@@ -273,9 +273,11 @@ class ImpedanceLoop:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
             # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
             Rh = self.kin.hand_rotations()
-            # f_hand[k] = Rh[k]^T f_torso[k], both arms in one call (the 1 kHz path: few numpy calls)
-            np.einsum('kji,kj->ki', Rh, np.stack((hand_wrench['left'][:3], hand_wrench['right'][:3])),
-                      out=self.last_hand_force)
+            # f_hand[k] = Rh[k]^T f_torso[k] = f_torso[k] Rh[k] (a vector-matrix product: np.einsum's parsing
+            # costs more than the two products)
+            lhf = self.last_hand_force
+            np.matmul(hand_wrench['left'][:3], Rh[0], out=lhf[0])
+            np.matmul(hand_wrench['right'][:3], Rh[1], out=lhf[1])
             hist = self._force_hist
             np.abs(self.last_hand_force[:, 1:3], out=hist[self._force_n % len(hist)])
             self._force_n += 1
@@ -287,7 +289,7 @@ class ImpedanceLoop:
             filt = self._force_filt
             filt += alpha * (med - filt)
             np.maximum(self.stats.peak_force_yz, filt, out=self.stats.peak_force_yz)
-            if filt.max() > lim.wrist_force_limit:
+            if max(filt.ravel().tolist()) > lim.wrist_force_limit:      # (4 floats: no numpy reduction)
                 for k, arm in enumerate(ARMS):
                     for j, axis in ((0, 'y'), (1, 'z')):
                         if reason is None and filt[k, j] > lim.wrist_force_limit:

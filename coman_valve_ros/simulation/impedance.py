@@ -94,6 +94,7 @@ class JointImpedanceController:
         self._resume_done = 0
         self.commanded = np.zeros(n, dtype=bool)   # named in an accepted command since construction
         self._plans: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[str]]] = {}   # see _plan
+        self._bounds5: dict[int, tuple] = {}                                               # see _plan_bounds5
 
     # -- build: validate a command against the contract --------------------------------------------
     def validate(self, cmd: ImpedanceCommand) -> None:
@@ -143,6 +144,9 @@ class JointImpedanceController:
     # -- apply a validated command ----------------------------------------------------------------
     def apply(self, cmd: ImpedanceCommand) -> ClampReport:
         """Validate and take over ``cmd`` (joints not named keep their set-points)."""
+        rep = self._apply_full(cmd)
+        if rep is not None:
+            return rep
         self.validate(cmd)
         rep = ClampReport()
         names = list(cmd.names)
@@ -169,6 +173,49 @@ class JointImpedanceController:
             self.d[idx] = clamp(dmp[sel], d_lo, d_hi, rep.damping_clamped)
         self.last_stamp = cmd.stamp
         return rep
+
+    def _apply_full(self, cmd: ImpedanceCommand) -> ClampReport | None:
+        """The 1 kHz path of :meth:`apply`, for a command whose five fields all have one entry per name and a
+        name order seen before: the five fields checked and clamped as one [5, n] array (a dozen numpy calls
+        instead of ~30). Returns None when that does not apply or something is wrong; :meth:`apply` then runs
+        the field-by-field path, which names the culprit."""
+        names = cmd.names
+        plan = self._plans.get(tuple(names))
+        if plan is None:
+            return None
+        n = len(names)
+        try:
+            M = np.array((cmd.position, cmd.velocity, cmd.stiffness, cmd.damping, cmd.effort), dtype=float)
+        except ValueError:          # ragged: some field is empty or of another length
+            return None
+        if M.shape != (5, n) or not math.isfinite(np.vdot(M, M)) or M[2:4].min() < 0.0:
+            return None
+        sel, idx, ignored, _ = plan
+        lo, hi = self._plan_bounds5(plan)
+        X = M[:, sel]
+        Y = np.minimum(np.maximum(X, lo), hi)
+        rep = ClampReport()
+        rep.ignored.extend(ignored)
+        ch = Y != X
+        if ch.any():
+            for row, clamped in ((0, rep.position_clamped), (2, rep.stiffness_clamped), (3, rep.damping_clamped)):
+                if ch[row].any():
+                    clamped.extend(names[j] for j in sel[ch[row]])
+        self.commanded[idx] = True
+        self.q_d[idx], self.qd_d[idx], self.k[idx], self.d[idx], self.tau_ff[idx] = Y
+        self.last_stamp = cmd.stamp
+        return rep
+
+    def _plan_bounds5(self, plan: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """[5, n] lower and upper bounds of (position, velocity, stiffness, damping, effort) for a plan's joints
+        (velocity and effort unbounded here), cached with it."""
+        b5 = self._bounds5.get(id(plan))
+        if b5 is None or b5[0] is not plan:
+            q_lo, q_hi, k_lo, k_hi, d_lo, d_hi = plan[3]
+            inf = np.full(len(q_lo), np.inf)
+            b5 = (plan, np.stack((q_lo, -inf, k_lo, d_lo, -inf)), np.stack((q_hi, inf, k_hi, d_hi, inf)))
+            self._bounds5[id(plan)] = b5
+        return b5[1], b5[2]
 
     def hold(self, q: np.ndarray) -> None:
         """Set q_d to ``q`` (zero velocity and feed-forward), keeping K and D."""

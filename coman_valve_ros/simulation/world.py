@@ -419,14 +419,16 @@ class ComanWorld:
                 self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = blend
             # joint_state() read them after the last physics step (the sim node's every tick): no new read
             read = self._states_read
-            st = read[1] if read is not None and read[0] == self.steps else \
-                pb.getJointStates(r, rev_ids, physicsClientId=cid)
-            q = [s[0] for s in st]
+            if read is not None and read[0] == self.steps:
+                q, q_arr, qd = read[1:]
+            else:
+                st = pb.getJointStates(r, rev_ids, physicsClientId=cid)
+                q = [s[0] for s in st]
+                q_arr, qd = np.array(q), np.fromiter((s[1] for s in st), float, nj)
             g = pb.calculateInverseDynamics(r, q, zeros, zeros, physicsClientId=cid)
             # One fused law for all 39 joints (impedance joints, leg PD, finger elastic coupling):
             # tau = K (q_ref - q) + D (qd_ref - qd) + tau_ff + g(q), saturated.
-            qd = np.fromiter((s[1] for s in st), float, nj)
-            tau = (self._k_all * (self._qref_all - np.asarray(q)) + self._d_all * (self._qdref_all - qd)
+            tau = (self._k_all * (self._qref_all - q_arr) + self._d_all * (self._qdref_all - qd)
                    + self._ff_all + np.asarray(g))
             np.minimum(tau, self._lim_all, out=tau)
             np.maximum(tau, -self._lim_all, out=tau)
@@ -491,14 +493,15 @@ class ComanWorld:
     def joint_state(self) -> JointStateSample:
         """31 robot joints (names.ROBOT_JOINTS order) + the two synergies."""
         st = pb.getJointStates(self.robot, self.rev_ids, physicsClientId=self.cid)
-        self._states_read = (self.steps, st)       # step() starts from these while no physics step ran since
-        # (q, qd) of every revolute joint in one array: one list pass, one conversion (the 1 kHz path)
-        qqd = np.array([s[:2] for s in st])
+        q = [s[0] for s in st]
+        q_arr, qd = np.array(q), np.fromiter((s[1] for s in st), float, len(st))
+        self._states_read = (self.steps, q, q_arr, qd)   # step() starts from these while no physics step ran since
         eff = self._tau_all
         self.controller.tau = eff[self.tq_sel]
         n = len(self.robot_sel)
+        sel = self.robot_sel
         position, velocity, effort = np.empty(n + 2), np.empty(n + 2), np.empty(n + 2)
-        position[:n], velocity[:n], effort[:n] = qqd[self.robot_sel, 0], qqd[self.robot_sel, 1], eff[self.robot_sel]
+        position[:n], velocity[:n], effort[:n] = q_arr[sel], qd[sel], eff[sel]
         hl, hr = self.hands['left'], self.hands['right']
         position[n:] = hl.sigma, hr.sigma
         velocity[n:] = hl.sigma_rate, hr.sigma_rate
