@@ -340,7 +340,8 @@ class PhaseMotion:
                                       q=k.q.tolist(), targets=k.targets.tolist())
         out = k.out
         self._q = {'left': out[:7].copy(), 'right': out[7:14].copy()}
-        return ArmSetpoint(out[:14].copy(), k.out[14:28].copy(), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]), closure, progress)
+        return ArmSetpoint(out[:14].copy(), out[14:28].copy(), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
+                           closure, progress)
 
     def _fk_both(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         kin = self._clik.kin
@@ -1005,8 +1006,8 @@ class _RigidArc:
             r = rot @ (self.start[a][0] - c)
             rx, ry, rz = r.tolist()
             # v = w x r, written out (np.cross costs ~20x more on 3-vectors)
-            out[a] = (c + r, rot @ self.start[a][1], np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx)),
-                      w)
+            v = np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))
+            out[a] = (c + r, rot @ self.start[a][1], v, w)
         return out
 
 

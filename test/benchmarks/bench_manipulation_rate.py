@@ -416,8 +416,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
         cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
         alive = {n: p.poll() is None for n, p in procs.items()}
-        out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate, 'composed': composed,
-               'wall_s': round(wall, 2)}
+        out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
+               'composed': composed, 'wall_s': round(wall, 2)}
         if robot == 'sim':
             ds, dp = diags['sim'][1:], diags['planner'][1:]   # the first window started before the measurement
             if not ds or not dp:
