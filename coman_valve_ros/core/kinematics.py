@@ -74,6 +74,21 @@ def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
+def _wrench_moved(Rs: np.ndarray, r: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """A wrench ``w`` [N, Nm] given in a frame of rotation ``Rs`` (in torso) at its origin, re-expressed in torso
+    about a point ``r`` [m] from that origin: ``[Rs f ; Rs m + r x Rs f]``."""
+    out = np.empty(6)
+    out[:3] = f = Rs @ w[:3]
+    out[3:] = Rs @ w[3:]
+    # + r x f, written out: np.cross costs ~20x more on 3-vectors
+    rx, ry, rz = r.tolist()
+    fx, fy, fz = f.tolist()
+    out[3] += ry * fz - rz * fy
+    out[4] += rz * fx - rx * fz
+    out[5] += rx * fy - ry * fx
+    return out
+
+
 @dataclass(frozen=True)
 class ArmChain:
     """Serial chain torso -> 7 revolute arm joints -> hand frame, as constant transforms + joint axes.
@@ -442,24 +457,17 @@ class DualArmKinematics:
         if self._am_ft_fid is None:
             ps, Rs = self.ft_sensor_pose(arm)
             ph, _ = self.hand_pose(arm)
-        else:
-            # 1 kHz path (the planner, twice per cycle): both frames from the arms-only model, whose world is
-            # the torso, instead of full-model kinematics of every joint and frame (~30 us -> ~5 us).
-            if not self._am_kin_ok:
-                self._am_forward()
-            ph = self._ad.oMf[self._am_fid[ARMS.index(_check_arm(arm))]].translation
-            s = pin.updateFramePlacement(self._am, self._ad, self._am_ft_fid[arm])
-            ps, Rs = s.translation, s.rotation
-        out = np.empty(6)
-        out[:3] = f = Rs @ w[:3]
-        out[3:] = Rs @ w[3:]
-        # + (ps - ph) x f, written out: np.cross costs ~20x more on 3-vectors
-        rx, ry, rz = (ps - ph).tolist()
-        fx, fy, fz = f.tolist()
-        out[3] += ry * fz - rz * fy
-        out[4] += rz * fx - rx * fz
-        out[5] += rx * fy - ry * fx
-        return out
+            return _wrench_moved(Rs, ps - ph, w)
+        # 1 kHz path (the planner): both frames from the arms-only model, whose world is the torso, instead of
+        # full-model kinematics of every joint and frame (~30 us -> ~5 us).
+        return self._wrench_at_hand_fast(ARMS.index(_check_arm(arm)), w)
+
+    def _wrench_at_hand_fast(self, k: int, w: np.ndarray) -> np.ndarray:
+        """Arms-only model path of :meth:`sensor_wrench_to_hand` for arm index ``k`` (``w`` checked)."""
+        if not self._am_kin_ok:
+            self._am_forward()
+        s = pin.updateFramePlacement(self._am, self._ad, self._am_ft_fid[ARMS[k]])
+        return _wrench_moved(s.rotation, s.translation - self._ad.oMf[self._am_fid[k]].translation, w)
 
     def sensor_wrenches_to_hands(self, wrench_left: np.ndarray, wrench_right: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`sensor_wrench_to_hand` of both arms in one call (the planner's 1 kHz path): per arm the
@@ -472,24 +480,7 @@ class DualArmKinematics:
         if not math.isfinite(np.vdot(W, W)) and not np.isfinite(W).all():
             arm = 'left' if not np.isfinite(W[0]).all() else 'right'
             raise NonFiniteInput(f'{arm} wrench', W[ARMS.index(arm)])
-        if not self._am_kin_ok:
-            self._am_forward()
-        m, d, ft, fh = self._am, self._ad, self._am_ft_fid, self._am_fid
-        out = {}
-        for k, arm in enumerate(ARMS):
-            s = pin.updateFramePlacement(m, d, ft[arm])
-            Rs = s.rotation
-            f = Rs @ W[k, :3]
-            o = np.empty(6)
-            o[:3] = f
-            o[3:] = Rs @ W[k, 3:]
-            rx, ry, rz = (s.translation - d.oMf[fh[k]].translation).tolist()
-            fx, fy, fz = f.tolist()
-            o[3] += ry * fz - rz * fy
-            o[4] += rz * fx - rx * fz
-            o[5] += rx * fy - ry * fx
-            out[arm] = o
-        return out
+        return {'left': self._wrench_at_hand_fast(0, W[0]), 'right': self._wrench_at_hand_fast(1, W[1])}
 
     def joint_limits(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         """``(lower [7], upper [7])`` position limits [rad] from the URDF."""

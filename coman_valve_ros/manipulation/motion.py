@@ -289,12 +289,10 @@ class PhaseMotion:
             P, Rs, _ = self._fk_both(q)
             return ArmSetpoint(q.copy(), qd.copy(), homogeneous(P[0], Rs[0]), homogeneous(P[1], Rs[1]),
                                seg.closure(tl), float(seg.progress(tl)))
-        if self._compiled is not None and seg.block is not None:
-            return self._step_compiled_block(seg, tl, dt)
+        if self._compiled is not None:
+            return self._step_compiled(seg, tl, dt)
         tgt, closure, progress = seg.sampler(tl), seg.closure(tl), float(seg.progress(tl))
         tl_, tr_ = tgt['left'], tgt['right']
-        if self._compiled is not None:
-            return self._step_compiled(dt, tl_, tr_, closure, progress)
         kin = self._clik.kin
         kin.set_arm_q('left', self._q['left'])
         kin.set_arm_q('right', self._q['right'])
@@ -312,36 +310,29 @@ class PhaseMotion:
         return ArmSetpoint(q2.reshape(14).copy(), qdot.reshape(14), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
                            closure, progress)
 
-    def _step_compiled_block(self, seg: Segment, tl: float, dt: float) -> ArmSetpoint:
-        """The 1 kHz path: targets sampled and CLIK stepped in C (the block describes the segment)."""
+    def _step_compiled(self, seg: Segment, tl: float, dt: float) -> ArmSetpoint:
+        """The 1 kHz path: CLIK stepped in C, the targets sampled in C too when the segment has a block."""
         k = self._compiled
         assert k is not None
         k.q[:7], k.q[7:] = self._q['left'], self._q['right']
-        if not (k.sample(seg.block_ptr, tl) and k.run(dt)):
+        if seg.block is not None:
+            ok = k.sample(seg.block_ptr, tl)
+        else:
+            tgt = seg.sampler(tl)
+            k.set_target(0, tgt['left'])
+            k.set_target(1, tgt['right'])
+            ok = True
+        T = k.targets
+        if not (ok and k.run(dt)):
+            for i, a in enumerate(ARMS):
+                if not np.isfinite(T[i, :12]).all():        # position and rotation
+                    raise MotionPlanningError(self.state, f'non-finite {a} hand target')
             raise MotionPlanningError(self.state, 'CLIK step produced non-finite joint values',
-                                      q=k.q.tolist(), targets=k.targets.tolist())
-        out, T = k.out, k.targets
+                                      q=k.q.tolist(), targets=T.tolist())
+        out = k.out
         self._q = {'left': out[:7].copy(), 'right': out[7:14].copy()}
         return ArmSetpoint(out[:14].copy(), out[14:28].copy(), homogeneous(T[0, :3], T[0, 3:12].reshape(3, 3)),
                            homogeneous(T[1, :3], T[1, 3:12].reshape(3, 3)), seg.closure(tl), float(seg.progress(tl)))
-
-    def _step_compiled(self, dt: float, tl_: Sample, tr_: Sample, closure: tuple[float, float],
-                       progress: float) -> ArmSetpoint:
-        k = self._compiled
-        assert k is not None
-        k.q[:7], k.q[7:] = self._q['left'], self._q['right']
-        k.set_target(0, tl_)
-        k.set_target(1, tr_)
-        if not k.run(dt):
-            for a, s in (('left', tl_), ('right', tr_)):
-                if not (np.all(np.isfinite(s[0])) and np.all(np.isfinite(s[1]))):
-                    raise MotionPlanningError(self.state, f'non-finite {a} hand target')
-            raise MotionPlanningError(self.state, 'CLIK step produced non-finite joint values',
-                                      q=k.q.tolist(), targets=k.targets.tolist())
-        out = k.out
-        self._q = {'left': out[:7].copy(), 'right': out[7:14].copy()}
-        return ArmSetpoint(out[:14].copy(), out[14:28].copy(), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
-                           closure, progress)
 
     def _fk_both(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         kin = self._clik.kin

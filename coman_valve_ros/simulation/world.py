@@ -328,11 +328,16 @@ class ComanWorld:
         self._lim_all = self.rev_effort.copy()
         self._sync_gains()
 
-    def _sync_gains(self) -> None:
-        """Copy the set-points of the controller, the legs and the hands into the fused 39-joint arrays."""
-        c, ctrl, ts = self.config, self.controller, self.tq_sel
+    def _sync_controller(self) -> None:
+        """Copy the controller's set-points and gains into the fused 39-joint arrays."""
+        ctrl, ts = self.controller, self.tq_sel
         self._k_all[ts], self._d_all[ts] = ctrl.k, ctrl.d
         self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = ctrl.q_d, ctrl.qd_d, ctrl.tau_ff
+
+    def _sync_gains(self) -> None:
+        """Copy the set-points of the controller, the legs and the hands into the fused 39-joint arrays."""
+        self._sync_controller()
+        c = self.config
         ls = self.leg_sel
         self._k_all[ls], self._d_all[ls], self._qdref_all[ls], self._ff_all[ls] = \
             c.leg_stiffness, c.leg_damping, 0.0, 0.0
@@ -349,10 +354,7 @@ class ComanWorld:
     def set_command(self, cmd: ImpedanceCommand) -> ClampReport:
         """Take over a joint impedance command (raises CommandRejected, keeping the last good one)."""
         rep = self.controller.apply(cmd)
-        # Only the controller's joints changed (the 1 kHz path): the legs' and hands' entries stay as they are.
-        ctrl, ts = self.controller, self.tq_sel
-        self._k_all[ts], self._d_all[ts] = ctrl.k, ctrl.d
-        self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = ctrl.q_d, ctrl.qd_d, ctrl.tau_ff
+        self._sync_controller()     # only the controller's joints changed (legs and hands keep their entries)
         return rep
 
     def hold_compliant(self, k_hold: float, d_hold: float, mask: np.ndarray | None = None) -> np.ndarray:
