@@ -349,23 +349,48 @@ static int realized_arm(const double *Ja, const double *ca, const double *Ka, do
  * the joint stiffness of c, k = clip(1 / c, k_lo, k_hi) [n][7].
  * Returns 1 at a KKT point (of every arm), 0 if not, -1 if anything is non-finite (singular at c).
  */
+/* The output block of cvr_realized_point / _start (cycle_kernel.realized_point_size): K_c, dK [n][6][6],
+ * W [n][6][7], lin [n][7], f [n], c [n][7], k [n][7]. */
+typedef struct {
+    double *Kc, *dK, *W, *lin, *f, *c, *k;
+} RealizedOut;
+
+static RealizedOut realized_out(int n, double *out)
+{
+    RealizedOut o;
+    o.Kc = out;
+    o.dK = o.Kc + n * NC * NC;
+    o.W = o.dK + n * NC * NC;
+    o.lin = o.W + n * NC * NJ;
+    o.f = o.lin + n * NJ;
+    o.c = o.f + n;
+    o.k = o.c + n * NJ;
+    return o;
+}
+
+/* Arm a's joint stiffness k = clip(1 / c) from its chosen compliances, and its KKT result r (1 / 0 / -1)
+ * folded into the call's result: -1 if any arm is non-finite, else 1 only if every arm is at a KKT point. */
+static void realized_finish(RealizedOut o, int a, int r, const double *k_lo, const double *k_hi, int *kkt, int *bad)
+{
+    for (int i = 0; i < NJ; ++i)
+        o.k[a * NJ + i] = clip(1.0 / o.c[a * NJ + i], k_lo[i], k_hi[i]);
+    if (r < 0)
+        *bad = 1;
+    else if (r == 0)
+        *kkt = 0;
+}
+
 int cvr_realized_point(int n, const double *J, const double *c, const double *K_d, const double *nrm2,
                        const double *k_lo, const double *k_hi, const double *c_lo, const double *c_hi, double *out)
 {
-    double *Kc = out, *dK = out + n * NC * NC, *W = out + 2 * n * NC * NC, *lin = W + n * NC * NJ;
-    double *f = lin + n * NJ, *c_out = f + n, *k_out = c_out + n * NJ;
+    RealizedOut o = realized_out(n, out);
     int kkt = 1, bad = 0;
     for (int a = 0; a < n; ++a) {
         int r = realized_arm(J + a * NC * NJ, c + a * NJ, K_d + a * NC * NC, nrm2[a], c_lo, c_hi,
-                             Kc + a * NC * NC, dK + a * NC * NC, W + a * NC * NJ, lin + a * NJ, f + a);
-        for (int i = 0; i < NJ; ++i) {
-            c_out[a * NJ + i] = c[a * NJ + i];
-            k_out[a * NJ + i] = clip(1.0 / c[a * NJ + i], k_lo[i], k_hi[i]);
-        }
-        if (r < 0)
-            bad = 1;
-        else if (r == 0)
-            kkt = 0;
+                             o.Kc + a * NC * NC, o.dK + a * NC * NC, o.W + a * NC * NJ, o.lin + a * NJ, o.f + a);
+        for (int i = 0; i < NJ; ++i)
+            o.c[a * NJ + i] = c[a * NJ + i];
+        realized_finish(o, a, r, k_lo, k_hi, &kkt, &bad);
     }
     return bad ? -1 : kkt;
 }
@@ -380,8 +405,8 @@ int cvr_realized_point(int n, const double *J, const double *c, const double *K_
 int cvr_realized_start(int n, const double *J, const double *c_prev, const double *K_d, const double *nrm2,
                        const double *k_lo, const double *k_hi, const double *c_lo, const double *c_hi, double *out)
 {
-    double *Kc = out, *dK = out + n * NC * NC, *W = out + 2 * n * NC * NC, *lin = W + n * NC * NJ;
-    double *f = lin + n * NJ, *c_out = f + n, *k_out = c_out + n * NJ;
+    RealizedOut o = realized_out(n, out);
+    double *f = o.f, *c_out = o.c;
     int kkt = 1, bad = 0;
     for (int a = 0; a < n; ++a) {
         const double *Ja = J + a * NC * NJ, *Ka = K_d + a * NC * NC;
@@ -396,7 +421,7 @@ int cvr_realized_start(int n, const double *J, const double *c_prev, const doubl
             }
             cp[i] = 1.0 / clip(v, k_lo[i], k_hi[i]);
         }
-        double *Kca = Kc + a * NC * NC, *dKa = dK + a * NC * NC, *Wa = W + a * NC * NJ, *la = lin + a * NJ;
+        double *Kca = o.Kc + a * NC * NC, *dKa = o.dK + a * NC * NC, *Wa = o.W + a * NC * NJ, *la = o.lin + a * NJ;
         int r = realized_arm(Ja, cp, Ka, nrm2[a], c_lo, c_hi, Kca, dKa, Wa, la, f + a);
         for (int i = 0; i < NJ; ++i)
             c_out[a * NJ + i] = cp[i];
@@ -420,12 +445,7 @@ int cvr_realized_start(int n, const double *J, const double *c_prev, const doubl
                 r = r2;
             }
         }
-        for (int i = 0; i < NJ; ++i)
-            k_out[a * NJ + i] = clip(1.0 / c_out[a * NJ + i], k_lo[i], k_hi[i]);
-        if (r < 0)
-            bad = 1;
-        else if (r == 0)
-            kkt = 0;
+        realized_finish(o, a, r, k_lo, k_hi, &kkt, &bad);
     }
     return bad ? -1 : kkt;
 }
