@@ -14,7 +14,8 @@ MSG_PREFIX ?= $(abspath $(VENV))
 PYTEST_ARGS ?=
 
 MSG_SOURCES := $(shell find $(MSG_SRC) -type f -not -name '*~' 2>/dev/null)
-PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros $(wildcard coman_valve_ros/*/*.c) $(wildcard config/*.yaml) \
+PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros \
+               $(wildcard coman_valve_ros/*/*.c coman_valve_ros/*/*.h) $(wildcard config/*.yaml) \
                $(shell find sim -type f 2>/dev/null)
 
 .PHONY: setup test demo bench msgs clean distclean

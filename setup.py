@@ -22,12 +22,13 @@ EXECUTABLES = {
 }
 
 
-# The numeric core of the impedance planner's cycle and of the manipulation CLIK step (plain C, loaded with
-# ctypes by core/cycle_kernel.py). Optional: without a C compiler the build goes on and both use their numpy
-# paths (same results, two to ten times the time).
+# The numeric core of the impedance planner's cycle and its sensing, and of the manipulation CLIK step (plain C,
+# loaded with ctypes by core/cycle_kernel.py). Optional: without a C compiler the build goes on and both use their
+# numpy paths (same results, two to ten times the time).
 CYCLE_KERNEL = Extension(
     PACKAGE + '.core._cycle_kernel',
-    sources=[PACKAGE + '/core/_cycle_kernel.c', PACKAGE + '/core/_clik_kernel.c'],
+    sources=[PACKAGE + '/core/' + f for f in ('_cycle_kernel.c', '_clik_kernel.c', '_sense_kernel.c')],
+    depends=[PACKAGE + '/core/_chain.h'],
     extra_compile_args=['-O2', '-std=c99'], libraries=['m'], optional=True)
 
 

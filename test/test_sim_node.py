@@ -14,7 +14,7 @@ from coman_valve_ros import names
 from coman_valve_ros.nodes.sim_node import SimNode
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
 
 
 def _sim(ros, camera: bool = False, **params) -> SimNode:
@@ -72,8 +72,10 @@ def test_alone_free_runs_and_publishes_contract(ros):
     js = ros.collect(JointState, names.JOINT_STATES)
     clock = ros.collect(Clock, names.CLOCK)
     gt = ros.collect(ValveGroundTruth, names.GROUND_TRUTH_VALVE)
+    imu = ros.collect(Imu, names.IMU)
     ros.wait_for_messages(js, 50, 20.0, 'joint_states')
     ros.wait_for_messages(gt, 1, 10.0, 'valve ground truth')
+    ros.wait_for_messages(imu, 2, 10.0, 'imu')
     m = js[-1]
     assert list(m.name) == [*names.ROBOT_JOINTS, 'LSoftHandSynergy', 'RSoftHandSynergy']
     assert len(m.position) == len(m.velocity) == len(m.effort) == 33
@@ -82,6 +84,10 @@ def test_alone_free_runs_and_publishes_contract(ros):
     assert np.allclose(ticks, np.round(ticks)) and np.all(ticks >= 1)   # (free-run: slow readers drop some)
     assert clock and clock[-1].clock.sec * 1e9 + clock[-1].clock.nanosec > 0
     assert gt[-1].present and abs(gt[-1].radius - 0.15) < 1e-9
+    # the standing robot's IMU (serialized by sim_node from a template): upright, at rest, in the base frame
+    i = imu[-1]
+    assert i.header.frame_id == names.FRAME_BASE and i.header.stamp.sec * 1e9 + i.header.stamp.nanosec > 0
+    assert abs(i.orientation.w) == pytest.approx(1.0) and i.linear_acceleration.z == pytest.approx(9.81, abs=0.01)
     del sim
 
 

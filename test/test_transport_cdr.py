@@ -7,7 +7,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand
 from geometry_msgs.msg import WrenchStamped
-from sensor_msgs.msg import JointState
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
 
 from coman_valve_ros.transport import cdr
 
@@ -61,6 +62,33 @@ def test_wrench_round_trips() -> None:
         assert [f.x, f.y, f.z, t.x, t.y, t.z] == w.tolist() and msg.header.frame_id == frame
         np.testing.assert_array_equal(cdr.Decoder(cdr.WRENCH_STAMPED).decode(serialize_message(msg))['wrench'], w)
         np.testing.assert_array_equal(cdr.Decoder(cdr.WRENCH_STAMPED).decode(raw)['wrench'], w)
+
+
+@pytest.mark.parametrize('frame', ['', 'base', 'waist_imu'])
+def test_imu_round_trips(frame: str) -> None:
+    quat, gyro, acc = np.array([0.1, -0.2, 0.3, 0.9]), np.array([1e-3, -2.5, 7.0]), np.array([0.2, -0.1, 9.81])
+    raw = cdr.Encoder(cdr.IMU, frame).encode(-4, 999_999_999, orientation=quat, angular_velocity=gyro,
+                                             linear_acceleration=acc)
+    msg = deserialize_message(raw, Imu)
+    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+    assert [o.x, o.y, o.z, o.w] == quat.tolist() and [w.x, w.y, w.z] == gyro.tolist()
+    assert [a.x, a.y, a.z] == acc.tolist()
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (-4, 999_999_999, frame)
+    for cov in (msg.orientation_covariance, msg.angular_velocity_covariance, msg.linear_acceleration_covariance):
+        assert list(cov) == [0.0] * 9
+    assert len(raw) == len(serialize_message(msg))          # (alignment padding is unspecified, not compared)
+    s = cdr.Decoder(cdr.IMU).decode(serialize_message(msg))
+    np.testing.assert_array_equal(s['linear_acceleration'], acc)
+    np.testing.assert_array_equal(s['orientation_covariance'], np.zeros(9))
+
+
+def test_clock_is_what_rclpy_writes() -> None:
+    for sec, nsec in ((0, 0), (12, 345_678_901), (2**31 - 1, 999_999_999)):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = sec, nsec
+        assert cdr.encode_clock(sec, nsec) == serialize_message(msg)
+        back = deserialize_message(cdr.encode_clock(sec, nsec), Clock)
+        assert (back.clock.sec, back.clock.nanosec) == (sec, nsec)
 
 
 @pytest.mark.parametrize('n', [0, 14])

@@ -1,12 +1,15 @@
 """The compiled numeric core of the two 1 kHz cycles: the impedance planner's and the manipulation CLIK step.
 
-One shared library, built by ``setup.py`` next to this module from two plain C files, loaded with ctypes (no
+One shared library, built by ``setup.py`` next to this module from three plain C files, loaded with ctypes (no
 Python headers, no extra dependency). Pure module (no rclpy).
 
 * ``_cycle_kernel.c`` (:meth:`ImpedancePlanner.cycle <coman_valve_ros.core.impedance.ImpedancePlanner.cycle>`):
   Eq. (1)/(5), Eqs. (7)-(8) and the realized stiffness with its fit error for both arms in one call.
 * ``_clik_kernel.c`` (:meth:`PhaseMotion.step <coman_valve_ros.manipulation.motion.PhaseMotion.step>`): forward
   kinematics, clamped singularity-robust CLIK and integration of both arms in one call.
+* ``_sense_kernel.c`` (:meth:`ImpedanceLoop.cycle <coman_valve_ros.manipulation.impedance_loop.ImpedanceLoop.cycle>`):
+  hand kinematics, the F/T wrench re-expressed at the hands and the safety checks (force filter, efforts).
+  ``_chain.h`` holds the arm chain kinematics it shares with ``_clik_kernel.c``.
 
 If the library is missing (a checkout that was not built, a platform without a C compiler) :func:`load`
 returns None and both run their numpy reference paths (``impedance.py``, ``motion.py``): same results, two to
@@ -91,6 +94,9 @@ def load() -> ctypes._CFuncPtr | None:
     lib.cvr_chain_fk.restype = None
     lib.cvr_sample_targets.argtypes = [p, ctypes.c_double, p]
     lib.cvr_sample_targets.restype = ctypes.c_int
+    d, i = ctypes.c_double, ctypes.c_int
+    lib.cvr_planner_sense.argtypes = [p, p, i, p, p, p, i, lng, d, d, p, p, p, p, p, p]
+    lib.cvr_planner_sense.restype = ctypes.c_int
     _lib = lib
     return fn
 
@@ -121,6 +127,12 @@ def load_chain_fk() -> ctypes._CFuncPtr | None:
     return None if load() is None else _lib.cvr_chain_fk  # type: ignore[union-attr]
 
 
+def load_planner_sense() -> ctypes._CFuncPtr | None:
+    """``cvr_planner_sense`` (the impedance loop's kinematics, wrench re-expression and safety checks of both
+    arms, see ``_sense_kernel.c``), or None."""
+    return None if load() is None else _lib.cvr_planner_sense  # type: ignore[union-attr]
+
+
 #: doubles per arm chain in the CLIK kernel's input: rot0 [7,3,3], pos0 [7,3], axes [7,3], hand_rot [3,3],
 #: hand_pos [3] (the fields of :class:`~coman_valve_ros.core.kinematics.ArmChain`)
 CHAIN_SIZE = 7 * 9 + 7 * 3 + 7 * 3 + 9 + 3
@@ -136,6 +148,24 @@ def pack_chains(chains) -> np.ndarray:
         out[i] = np.concatenate((np.ravel(c.rot0), np.ravel(c.pos0), np.ravel(c.axes), np.ravel(c.hand_rot),
                                  np.ravel(c.hand_pos)))
     return out
+
+
+#: doubles per arm of ``cvr_planner_sense``'s F/T frame input: parent joint index, rotation [3,3], origin [3]
+FT_SIZE = 1 + 9 + 3
+#: doubles in ``cvr_planner_sense``'s output: p [2,3], R [2,3,3], hand wrench [2,6], hand-frame force [2,3],
+#: then the largest effort ratio and its joint index
+SENSE_OUT_SIZE = 6 + 18 + 12 + 6 + 2
+#: longest running-median window of the compiled force filter [samples]
+SENSE_MAX_WINDOW = 64
+
+
+def pack_ft_frames(chains) -> np.ndarray | None:
+    """``[2, FT_SIZE]`` F/T frame input of both arms (a mapping 'left'/'right' -> ArmChain), None when a chain
+    has no F/T frame."""
+    if any(chains[a].ft_joint is None for a in ('left', 'right')):
+        return None
+    return np.array([np.concatenate(((chains[a].ft_joint,), np.ravel(chains[a].ft_rot), chains[a].ft_pos))
+                     for a in ('left', 'right')])
 
 
 def realized_point_size(n_arms: int) -> int:

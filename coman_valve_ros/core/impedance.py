@@ -990,6 +990,8 @@ class ImpedancePlanner:
         #: the numeric core in use: 'c' or 'numpy'
         self.backend = 'numpy' if self._kernel is None else 'c'
         self._J = np.empty((2, 6, 7))                            # Jacobians (written by kin.hands)
+        #: ``[2, 6, 7]`` buffer of the Jacobians in the frame of K_d (see ``hands`` of :meth:`cycle`)
+        self.jacobians = self._J
         self._F = np.empty((2, 6))                               # wrenches as received (torso)
         self._F_frame = np.empty((2, 2, 3))                      # ... in the frame of K_d
         self._params = np.concatenate(([self._sqrt_2xi, c.d_min, c.d_max], self.k_lo, self.k_hi))
@@ -1134,7 +1136,7 @@ class ImpedancePlanner:
     def cycle(self, q: Mapping[str, float] | tuple | None = None, phase: str = 'hold',
               desired: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
               wrenches: Mapping[str, np.ndarray] | None = None, mapping: str | None = None,
-              adapt: bool = True) -> ImpedanceCycle:
+              adapt: bool = True, hands: tuple[np.ndarray, np.ndarray] | None = None) -> ImpedanceCycle:
         """Plan both arms' joint impedance for the current configuration.
 
         Args:
@@ -1148,6 +1150,10 @@ class ImpedancePlanner:
                 hand's own weight is part of it unless compensated).
             mapping: override of ``config.mapping`` ('paper' | 'realized').
             adapt: run the update law this cycle (Rotate only).
+            hands: the hand positions ``[2, 3]`` [m] and rotations ``[2, 3, 3]`` in torso for the current
+                configuration, computed by the caller (the impedance loop's compiled sensing), which also wrote
+                the Jacobians into :attr:`jacobians` in the frame of K_d (the hand frame during Rotate);
+                None: from ``kin.hands``.
         Raises:
             NonFiniteInput, SingularConfiguration, ValueError (unknown mapping).
         """
@@ -1163,7 +1169,10 @@ class ImpedancePlanner:
         rotate = phase == PHASE_ROTATE
         # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
         # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
-        p, R, Jf = kin.hands(rotate, self._J)
+        if hands is None:
+            p, R, Jf = kin.hands(rotate, self._J)
+        else:
+            (p, R), Jf = hands, self._J
         Minv = kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:

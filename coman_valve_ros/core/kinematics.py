@@ -103,6 +103,8 @@ class ArmChain:
         axes: ``[7, 3]`` unit joint axes in their own joint frames.
         hand_rot, hand_pos: hand frame in the last joint's frame [m].
         lower, upper: joint limits [rad].
+        ft_joint, ft_rot, ft_pos: the forearm F/T sensor frame: index (0-6) of the joint whose moving frame it
+            is fixed to, and its placement in that frame [m] (None when the URDF has no such frame).
     """
 
     arm: str
@@ -114,6 +116,9 @@ class ArmChain:
     hand_pos: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    ft_joint: int | None = None
+    ft_rot: np.ndarray | None = None
+    ft_pos: np.ndarray | None = None
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Batched forward kinematics.
@@ -285,8 +290,13 @@ class DualArmKinematics:
             prev = d.oMi[jid]
         rel = prev.actInv(hand)
         lo, hi = self.joint_limits(arm)
+        ft = (None, None, None)
+        fid = self._fid.get(FT_FRAMES[arm])
+        if fid is not None and m.frames[fid].parentJoint in jids:
+            place = m.frames[fid].placement       # in the moving frame of its joint, as Pinocchio's oMi
+            ft = (jids.index(m.frames[fid].parentJoint), place.rotation.copy(), place.translation.copy())
         return ArmChain(arm, names.ARM_JOINTS[arm], rot0, pos0, axes, rel.rotation.copy(),
-                        rel.translation.copy(), lo, hi)
+                        rel.translation.copy(), lo, hi, *ft)
 
     # ---------------------------------------------------------------------------------------- state
     @property

@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from coman_valve_ros import names
+from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.errors import NonFiniteInput, all_finite
 from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
@@ -182,6 +183,27 @@ class ImpedanceLoop:
         self._prev_phase = ''
         self.stats = LoopStats()
         self.last_hand_force = np.zeros((2, 3))   # measured wrist force in the hand frames [N]
+        self._sense, self._sense_buf, self._sensed_local = self._compiled_sensing()
+        #: the sensing path in use: 'c' (``_sense_kernel.c``) or 'numpy'
+        self.sense_backend = 'numpy' if self._sense is None else 'c'
+
+    def _compiled_sensing(self) -> tuple:
+        """``(kernel or None, its buffers with their addresses, False)``: the compiled sensing runs with the
+        planner's compiled core, when the arm chains carry their F/T frames and the median window fits."""
+        fn = cycle_kernel.load_planner_sense() if self.planner.backend == 'c' else None
+        ft = cycle_kernel.pack_ft_frames(self.kin.chains)
+        if fn is None or ft is None or len(self._force_hist) > cycle_kernel.SENSE_MAX_WINDOW:
+            return None, {}, False
+        out = np.zeros(cycle_kernel.SENSE_OUT_SIZE)
+        b = {'chains': cycle_kernel.pack_chains(self.kin.chains), 'ft': ft, 'q': np.zeros(14), 'W': np.zeros((2, 6)),
+             'effort': np.zeros(14), 'effort_limit': np.ascontiguousarray(self.effort_limit, dtype=float),
+             'hist': self._force_hist, 'filt': self._force_filt, 'J': self.planner.jacobians, 'out': out}
+        for k in list(b):
+            b[k + '_ptr'] = b[k].ctypes.data
+        hw = out[24:36].reshape(2, 6)
+        b.update(hands=(out[:6].reshape(2, 3), out[6:24].reshape(2, 3, 3)), fh=out[36:42].reshape(2, 3),
+                 hand_wrench={'left': hw[0], 'right': hw[1]}, peak=(None, 0))
+        return fn, b, False
 
     # ---------------------------------------------------------------------------------- inputs
     def set_targets(self, targets: Targets) -> str | None:
@@ -230,15 +252,18 @@ class ImpedanceLoop:
         else:
             self.kin.update(q_by_name)
             q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
-        # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
-        hand_wrench = None
         both = wrench_sensor is not None and len(wrench_sensor) == 2
-        if both:
-            try:
-                hand_wrench = self.kin.sensor_wrenches_to_hands(wrench_sensor['left'], wrench_sensor['right'])
-            except NonFiniteInput:
-                hand_wrench = None      # the safety check skips this cycle; the planner raises below
-        tripped = self._safety(q, t, dt, effort, hand_wrench)
+        if self._sense is not None:
+            hands, hand_wrench, tripped = self._sense_compiled(q, t, dt, effort, wrench_sensor if both else None)
+        else:
+            # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
+            hands, hand_wrench = None, None
+            if both:
+                try:
+                    hand_wrench = self.kin.sensor_wrenches_to_hands(wrench_sensor['left'], wrench_sensor['right'])
+                except NonFiniteInput:
+                    hand_wrench = None      # the safety check skips this cycle; the planner raises below
+            tripped = self._safety(q, t, dt, effort, hand_wrench)
         if self.targets is None and not self.fault:
             return None, tripped
         if self.fault and self._fault_q is not None:
@@ -255,8 +280,12 @@ class ImpedanceLoop:
             # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
             # values raise NonFiniteInput here, as before.)
             wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+        if hands is not None and (phase == 'rotate') != self._sensed_local:
+            # this cycle tripped during Rotate: the sensing wrote hand-frame Jacobians, the hold needs torso ones
+            J, R = self.planner.jacobians, hands[1]
+            J[:, :3], J[:, 3:] = R @ J[:, :3], R @ J[:, 3:]
         self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
-        cyc = self.planner.cycle(None, phase, desired, wrenches)
+        cyc = self.planner.cycle(None, phase, desired, wrenches, hands=hands)
         # (np.minimum/np.maximum: the same as np.clip, without its ~5 us of dispatch)
         K = np.minimum(np.maximum(cyc.K_joint.reshape(14), self.k_lo), self.k_hi)
         D = np.minimum(np.maximum(cyc.D_joint.reshape(14), self.config.d_min), self.config.d_max)
@@ -264,11 +293,53 @@ class ImpedanceLoop:
             self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
         return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped
 
+    def _sense_compiled(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
+                        wrench_sensor: dict[str, np.ndarray] | None) -> tuple:
+        """Kinematics, wrench re-expression and the safety checks in one kernel call (``_sense_kernel.c``; the
+        reference is the numpy path: :meth:`DualArmKinematics.sensor_wrenches_to_hands`, :meth:`_safety`).
+
+        Returns ``(hands (p [2,3] [m], R [2,3,3]) for the planner, per arm the hand wrench in torso [N, Nm] or
+        None when the reading is missing or not finite, fault reason or None)``. The Jacobians are written into
+        the planner's buffer, in the hand frame when the phase (as known before this cycle's checks) is Rotate.
+        """
+        lim = self.limits
+        b = self._sense_buf
+        b['q'][:] = q
+        w_ptr = None
+        if wrench_sensor is not None:
+            W = b['W']
+            W[0], W[1] = wrench_sensor['left'], wrench_sensor['right']     # (a shape error raises here)
+            w_ptr = b['W_ptr']
+        e_ptr = None
+        if effort is not None:
+            b['effort'][:] = effort
+            e_ptr = b['effort_ptr']
+        # the phase as cycle() will choose it unless this cycle trips (then it holds: see cycle)
+        local = (self.targets is not None and self.targets.phase == 'rotate'
+                 and not (self.fault and self._fault_q is not None))
+        self._sensed_local = local
+        peak = self.stats.peak_force_yz
+        if peak is not b['peak'][0]:            # reset_stats: a new LoopStats
+            b['peak'] = (peak, peak.ctypes.data)
+        alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
+        flags = self._sense(b['chains_ptr'], b['q_ptr'], local, b['ft_ptr'], w_ptr, b['hist_ptr'],
+                            len(self._force_hist), self._force_n, alpha, lim.wrist_force_limit, b['filt_ptr'],
+                            b['peak'][1], e_ptr, b['effort_limit_ptr'], b['J_ptr'], b['out_ptr'])
+        hand_wrench = None
+        if w_ptr is not None and not flags & 16:
+            self._force_n += 1
+            self.last_hand_force[...] = b['fh']
+            hand_wrench = b['hand_wrench']
+        ratio = None if effort is None or flags & 32 else b['out'][42]
+        reason = self._verdict(q, t, flags & 15, ratio, int(b['out'][43]), effort)
+        return b['hands'], hand_wrench, reason
+
     def _safety(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
                 hand_wrench: dict[str, np.ndarray] | None) -> str | None:
-        """``hand_wrench``: per arm the finite wrench re-expressed at the hand in torso [N, Nm] (or None)."""
+        """The numpy path of the safety checks. ``hand_wrench``: per arm the finite wrench re-expressed at the
+        hand in torso [N, Nm] (or None)."""
         lim = self.limits
-        reason = None
+        over = 0
         if hand_wrench is not None:
             alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
             # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
@@ -289,19 +360,32 @@ class ImpedanceLoop:
             filt = self._force_filt
             filt += alpha * (med - filt)
             np.maximum(self.stats.peak_force_yz, filt, out=self.stats.peak_force_yz)
-            if max(filt.ravel().tolist()) > lim.wrist_force_limit:      # (4 floats: no numpy reduction)
-                for k, arm in enumerate(ARMS):
-                    for j, axis in ((0, 'y'), (1, 'z')):
-                        if reason is None and filt[k, j] > lim.wrist_force_limit:
-                            reason = (f'wrist force {filt[k, j]:.1f} N along {arm} hand {axis} exceeds '
-                                      f'{lim.wrist_force_limit:.1f} N')
+            over = sum(1 << c for c, v in enumerate(filt.ravel().tolist()) if v > lim.wrist_force_limit)
+        ratio, joint = None, -1
         if effort is not None and all_finite(effort):
-            ratio = np.abs(effort) / self.effort_limit
-            if ratio.max() > lim.effort_fraction:
+            r = np.abs(effort) / self.effort_limit
+            joint = int(np.argmax(r))
+            ratio = float(r[joint])
+        return self._verdict(q, t, over, ratio, joint, effort)
+
+    def _verdict(self, q: np.ndarray, t: float, force_over: int, effort_ratio: float | None, effort_joint: int,
+                 effort: np.ndarray | None) -> str | None:
+        """The safety decision of both paths: ``force_over`` bit mask of the filtered forces above the limit
+        (left y, left z, right y, right z), the largest effort ratio [-] (None: no usable efforts) and its joint.
+        Trips the loop (holds ``q``) on the first violation; returns its reason, else None."""
+        lim = self.limits
+        reason = None
+        if force_over:
+            c = (force_over & -force_over).bit_length() - 1        # the first channel over the limit
+            k, j = divmod(c, 2)
+            reason = (f'wrist force {self._force_filt[k, j]:.1f} N along {ARMS[k]} hand {"yz"[j]} exceeds '
+                      f'{lim.wrist_force_limit:.1f} N')
+        if effort_ratio is not None:
+            if effort_ratio > lim.effort_fraction:
                 if self._effort_since is None:
                     self._effort_since = t
                 if t - self._effort_since >= lim.effort_duration and reason is None:
-                    i = int(np.argmax(ratio))
+                    i = effort_joint
                     reason = (f'joint effort {effort[i]:.1f} Nm of {ARM_JOINTS[i]} exceeds '
                               f'{lim.effort_fraction:.2f} x {self.effort_limit[i]:.0f} Nm')
             else:
@@ -312,4 +396,3 @@ class ImpedanceLoop:
             self._fault_acked = False
             return reason
         return None
-

@@ -191,6 +191,7 @@ class SimNode(Node):
         self._js_enc = cdr.Encoder(cdr.JOINT_STATE, '', {'position': n, 'velocity': n, 'effort': n},
                                    name=self._joint_names)
         self._wrench_enc = {side: cdr.Encoder(cdr.WRENCH_STAMPED, f'{side}_ft_sensor') for side in ('left', 'right')}
+        self._imu_enc = cdr.Encoder(cdr.IMU, names.FRAME_BASE)
         self._cmd_dec = cdr.Decoder(cdr.JOINT_IMPEDANCE_COMMAND)
 
         self.pub_js = self.create_publisher(JointState, names.JOINT_STATES, RELIABLE)
@@ -471,16 +472,14 @@ class SimNode(Node):
         nxt = self._next
         if t + 1e-9 >= nxt['clock']:
             nxt['clock'] = t + self._period['clock']
-            stamp = TimeMsg(sec=sec, nanosec=nsec)
-            self.pub_clock.publish(ClockMsg(clock=stamp))
+            self.pub_clock.publish(cdr.encode_clock(sec, nsec))
         self._publish_state(sec, nsec)
         self.link_stats.tick(ns, time.monotonic())
-        if stamp is None and (t + 1e-9 >= min(nxt['imu'], nxt['gt'], nxt['cam'] if self._camera_on else math.inf)
-                              or w.events or w.step_events or w.walker.busy):
+        if t + 1e-9 >= min(nxt['gt'], nxt['cam'] if self._camera_on else math.inf) or w.step_events or w.walker.busy:
             stamp = TimeMsg(sec=sec, nanosec=nsec)
         if t + 1e-9 >= nxt['imu']:
             nxt['imu'] = t + self._period['imu']
-            self._publish_imu(stamp)
+            self._publish_imu(sec, nsec)
         if t + 1e-9 >= nxt['gt']:
             nxt['gt'] = t + self._period['gt']
             self._publish_ground_truth(stamp)
@@ -514,16 +513,11 @@ class SimNode(Node):
         for side in ('left', 'right'):
             self.pub_wrench[side].publish(self._wrench_enc[side].encode(sec, nsec, wrench=self.world.wrench(side)))
 
-    def _publish_imu(self, stamp: TimeMsg) -> None:
+    def _publish_imu(self, sec: int, nsec: int) -> None:
         s = self.world.imu()
-        m = Imu()
-        m.header.stamp = stamp
-        m.header.frame_id = names.FRAME_BASE
-        m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(x) for x in s.orientation)
-        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(x) for x in s.angular_velocity)
-        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
-            float(x) for x in s.linear_acceleration)
-        self.pub_imu.publish(m)
+        self.pub_imu.publish(self._imu_enc.encode(sec, nsec, orientation=s.orientation,
+                                                  angular_velocity=s.angular_velocity,
+                                                  linear_acceleration=s.linear_acceleration))
 
     def _publish_ground_truth(self, stamp: TimeMsg) -> None:
         pos, quat = self.world.base_pose()

@@ -1,8 +1,11 @@
-"""Serialized (CDR) form of the four 1 kHz control messages, without building Python message objects.
+"""Serialized (CDR) form of the 1 kHz control messages and the simulator's other periodic streams, without
+building Python message objects.
 
 Why: at 1 kHz each of sim_node, manipulation_node and impedance_planner_node spent 25-50 % of its CPU in
 rclpy's message conversion (Python message <-> C struct <-> CDR) of sensor_msgs/JointState (33 names),
-geometry_msgs/WrenchStamped, coman_valve_msgs/ArmTargets and JointImpedanceCommand. rclpy publishes ``bytes``
+geometry_msgs/WrenchStamped, coman_valve_msgs/ArmTargets and JointImpedanceCommand; a typed publish of
+sensor_msgs/Imu cost ~300 us (message construction + conversion), 6 % of a core at the IMU's 200 Hz, and
+rosgraph_msgs/Clock ~100 us (:data:`IMU`, :func:`encode_clock`). rclpy publishes ``bytes``
 as they are and hands ``raw=True`` subscriptions the bytes, so these nodes encode from numpy into a per-content
 template (names and strings fixed, numbers patched in) and decode straight into numpy views. The wire format
 is unchanged: every other subscriber (recorder, ``ros2 topic echo``, tests) sees ordinary messages.
@@ -158,7 +161,7 @@ def _view(raw: bytes, off: int, n: int) -> np.ndarray:
 class Layout:
     """A message as CDR sees it: ``std_msgs/Header`` first, then ``text`` fields (each 'string' or 'strings'),
     then ``numbers`` fields (each ('seq', name): float64[], ('fixed', name, n): n float64 of nested structs,
-    ('bool', name)). All four 1 kHz messages have this shape: their text comes before their numbers, so one
+    ('zeros', name, n): the same, always zero when encoded, ('bool', name)). All four 1 kHz messages have this shape: their text comes before their numbers, so one
     sender's messages share the bytes from the frame id to the first number."""
 
     type_name: str
@@ -172,6 +175,11 @@ WRENCH_STAMPED = Layout('geometry_msgs/msg/WrenchStamped', (), (('fixed', 'wrenc
 JOINT_IMPEDANCE_COMMAND = Layout('coman_valve_msgs/msg/JointImpedanceCommand', (('strings', 'name'),),
                                  (('seq', 'position'), ('seq', 'velocity'), ('seq', 'stiffness'),
                                   ('seq', 'damping'), ('seq', 'effort')))
+#: the covariances stay zero (not reported, as sim_node always sent them)
+IMU = Layout('sensor_msgs/msg/Imu', (),
+             (('fixed', 'orientation', 4), ('zeros', 'orientation_covariance', 9),
+              ('fixed', 'angular_velocity', 3), ('zeros', 'angular_velocity_covariance', 9),
+              ('fixed', 'linear_acceleration', 3), ('zeros', 'linear_acceleration_covariance', 9)))
 #: poses as 7 doubles: position x y z, orientation x y z w
 ARM_TARGETS = Layout('coman_valve_msgs/msg/ArmTargets', (('string', 'phase'), ('strings', 'joint_names')),
                      (('seq', 'position'), ('seq', 'velocity'), ('fixed', 'left_hand', 7),
@@ -210,6 +218,8 @@ class Encoder:
                 slots.append((name, 'f', w.doubles(n), n))
             elif kind == 'fixed':
                 slots.append((name, 'f', w.fixed_doubles(item[2]), item[2]))
+            elif kind == 'zeros':
+                w.fixed_doubles(item[2])        # left as zeros in the template
             else:
                 slots.append((name, 'b', w.boolean(), 1))
         self.layout = layout
@@ -272,13 +282,19 @@ class Decoder:
                 c0, off, n = r.doubles()
                 counts.append((c0, n))
                 slots.append((name, 'f', off, n))
-            elif kind == 'fixed':
+            elif kind in ('fixed', 'zeros'):
                 slots.append((name, 'f', r.fixed_doubles(item[2]), item[2]))
             else:
                 slots.append((name, 'b', r.boolean(), 1))
         self._prefix = raw[12:end_text]
         self._cache = (len(raw), text, tuple(counts), tuple(slots))
         return self._cache
+
+
+def encode_clock(sec: int, nanosec: int) -> bytes:
+    """A serialized rosgraph_msgs/Clock (no header: one builtin_interfaces/Time) for ``sec`` [s] + ``nanosec``
+    [ns]."""
+    return _HEADER + _STAMP.pack(sec, nanosec)
 
 
 def _put(buf: bytearray, off: int, n: int, values: np.ndarray, what: str) -> None:

@@ -16,7 +16,9 @@
    wall time); see :func:`separate_processes` for what is counted and how. Reported per wall second:
    joint_states (ticks), ArmTargets, commands; the fraction of ticks answered within the tick; command age
    [ticks] and latency [us] median / p99; CPU % of each process (100 = one core) and CPU us per tick; the
-   1-minute load average (other processes on the machine make every real-time number pessimistic).
+   1-minute load average (other processes on the machine make every real-time number pessimistic) and the
+   machine's CPU time split over the window (``host_cpu_percent``; ``steal`` = time the hypervisor ran other
+   guests while this VM wanted the CPU).
    ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
    raises this session's scheduler priority over other users' work, ``--nice manipulation_node=10`` starts a node
    at a lower priority (see :func:`separate_processes`); ``--composed`` runs manipulation_node and
@@ -202,6 +204,22 @@ def _cpu_seconds(pid: int) -> float:
     with open(f'/proc/{pid}/stat') as f:
         fields = f.read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _host_cpu_jiffies() -> list[int]:
+    """The machine's CPU time so far by kind (/proc/stat 'cpu' line): user, nice, system, idle, iowait, irq,
+    softirq, steal [clock ticks]."""
+    with open('/proc/stat') as f:
+        return [int(v) for v in f.readline().split()[1:9]]
+
+
+def _host_cpu_split(j0: list[int], j1: list[int]) -> dict[str, float]:
+    """Percent of all CPUs' time between two :func:`_host_cpu_jiffies` readings by kind; ``steal`` is what the
+    hypervisor gave to other guests while this VM wanted to run (it makes every real-time number here worse)."""
+    d = [b - a for a, b in zip(j0, j1)]
+    total = max(1, sum(d))
+    return {k: round(100.0 * v / total, 1) for k, v in
+            zip(('user', 'nice', 'system', 'idle', 'iowait', 'irq', 'softirq', 'steal'), d)}
 
 
 #: the processes separate_processes() can start (``--nice`` takes these names)
@@ -408,12 +426,14 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         spin_for(1.0)
         state0 = st['state']
         cpu0 = {n: _cpu_seconds(p) for n, p in pids.items()}
+        host0 = _host_cpu_jiffies()
         w0 = time.perf_counter()
         st['on'] = True
         spin_for(seconds)
         st['on'] = False
         wall = time.perf_counter() - w0
         cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
+        host_split = _host_cpu_split(host0, _host_cpu_jiffies())
         cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
         alive = {n: p.poll() is None for n, p in procs.items()}
         out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
@@ -462,7 +482,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         out.update({'cpu_percent': cpu,
                     'cpu_us_per_tick': {n: round(1e6 * c / max(1.0, ticks), 1) for n, c in cpu_s.items()},
                     'manipulation_state': [state0, st['state']], 'processes_alive': alive,
-                    'load_average_1min': round(os.getloadavg()[0], 2), 'niceness': niceness,
+                    'load_average_1min': round(os.getloadavg()[0], 2), 'host_cpu_percent': host_split,
+                    'niceness': niceness,
                     'autogroup': open('/proc/self/autogroup').read().strip()})
         return out
     finally:
