@@ -183,17 +183,17 @@ class ImpedanceLoop:
         self._prev_phase = ''
         self.stats = LoopStats()
         self.last_hand_force = np.zeros((2, 3))   # measured wrist force in the hand frames [N]
-        self._sense, self._sense_buf, self._sensed_local = self._compiled_sensing()
+        self._sense, self._sense_buf = self._compiled_sensing()
         #: the sensing path in use: 'c' (``_sense_kernel.c``) or 'numpy'
         self.sense_backend = 'numpy' if self._sense is None else 'c'
 
     def _compiled_sensing(self) -> tuple:
-        """``(kernel or None, its buffers with their addresses, False)``: the compiled sensing runs with the
+        """``(kernel or None, its buffers with their addresses)``: the compiled sensing runs with the
         planner's compiled core, when the arm chains carry their F/T frames and the median window fits."""
         fn = cycle_kernel.load_planner_sense() if self.planner.backend == 'c' else None
         ft = cycle_kernel.pack_ft_frames(self.kin.chains)
         if fn is None or ft is None or len(self._force_hist) > cycle_kernel.SENSE_MAX_WINDOW:
-            return None, {}, False
+            return None, {}
         out = np.zeros(cycle_kernel.SENSE_OUT_SIZE)
         b = {'chains': cycle_kernel.pack_chains(self.kin.chains), 'ft': ft, 'q': np.zeros(14), 'W': np.zeros((2, 6)),
              'effort': np.zeros(14), 'effort_limit': np.ascontiguousarray(self.effort_limit, dtype=float),
@@ -203,7 +203,7 @@ class ImpedanceLoop:
         hw = out[24:36].reshape(2, 6)
         b.update(hands=(out[:6].reshape(2, 3), out[6:24].reshape(2, 3, 3)), fh=out[36:42].reshape(2, 3),
                  hand_wrench={'left': hw[0], 'right': hw[1]}, peak=(None, 0))
-        return fn, b, False
+        return fn, b
 
     # ---------------------------------------------------------------------------------- inputs
     def set_targets(self, targets: Targets) -> str | None:
@@ -253,8 +253,11 @@ class ImpedanceLoop:
             self.kin.update(q_by_name)
             q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
         both = wrench_sensor is not None and len(wrench_sensor) == 2
+        # the phase planned unless this cycle's safety checks trip (then: hold)
+        rotate_before = self._phase() == 'rotate'
         if self._sense is not None:
-            hands, hand_wrench, tripped = self._sense_compiled(q, t, dt, effort, wrench_sensor if both else None)
+            hands, hand_wrench, tripped = self._sense_compiled(q, t, dt, effort, wrench_sensor if both else None,
+                                                               rotate_before)
         else:
             # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
             hands, hand_wrench = None, None
@@ -264,14 +267,15 @@ class ImpedanceLoop:
                 except NonFiniteInput:
                     hand_wrench = None      # the safety check skips this cycle; the planner raises below
             tripped = self._safety(q, t, dt, effort, hand_wrench)
-        if self.targets is None and not self.fault:
+        phase = self._phase()
+        if phase is None:
             return None, tripped
-        if self.fault and self._fault_q is not None:
-            phase, q_d, qd_d, desired = 'hold', self._fault_q, np.zeros(14), None
+        if self._holding_fault():
+            q_d, qd_d, desired = self._fault_q, np.zeros(14), None
         else:
             tg = self.targets
             assert tg is not None
-            phase, q_d, qd_d, desired = tg.phase, tg.q_d, tg.qd_d, tg.desired
+            q_d, qd_d, desired = tg.q_d, tg.qd_d, tg.desired
             if t - tg.stamp > self.target_timeout:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
         wrenches = hand_wrench
@@ -280,7 +284,7 @@ class ImpedanceLoop:
             # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
             # values raise NonFiniteInput here, as before.)
             wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
-        if hands is not None and (phase == 'rotate') != self._sensed_local:
+        if hands is not None and (phase == 'rotate') != rotate_before:
             # this cycle tripped during Rotate: the sensing wrote hand-frame Jacobians, the hold needs torso ones
             J, R = self.planner.jacobians, hands[1]
             J[:, :3], J[:, 3:] = R @ J[:, :3], R @ J[:, 3:]
@@ -293,14 +297,29 @@ class ImpedanceLoop:
             self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
         return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped
 
+    def _holding_fault(self) -> bool:
+        """A tripped fault holds its pose (until a new motion clears it, see :meth:`set_targets`)."""
+        return bool(self.fault) and self._fault_q is not None
+
+    def _phase(self) -> str | None:
+        """The phase a cycle plans now: 'hold' while a fault holds, else the targets' (None: nothing yet)."""
+        if self._holding_fault():
+            return 'hold'
+        return None if self.targets is None else self.targets.phase
+
+    def _filter_gain(self, dt: float) -> float:
+        """Gain [-] of the wrist force low-pass for a cycle of ``dt`` [s] (1 = no filter)."""
+        tau = self.limits.force_filter
+        return 1.0 if tau <= 0.0 or dt <= 0.0 else min(1.0, dt / tau)
+
     def _sense_compiled(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
-                        wrench_sensor: dict[str, np.ndarray] | None) -> tuple:
+                        wrench_sensor: dict[str, np.ndarray] | None, local: bool) -> tuple:
         """Kinematics, wrench re-expression and the safety checks in one kernel call (``_sense_kernel.c``; the
         reference is the numpy path: :meth:`DualArmKinematics.sensor_wrenches_to_hands`, :meth:`_safety`).
 
         Returns ``(hands (p [2,3] [m], R [2,3,3]) for the planner, per arm the hand wrench in torso [N, Nm] or
         None when the reading is missing or not finite, fault reason or None)``. The Jacobians are written into
-        the planner's buffer, in the hand frame when the phase (as known before this cycle's checks) is Rotate.
+        the planner's buffer, in the hand frame when ``local`` (the phase before this cycle's checks is Rotate).
         """
         lim = self.limits
         b = self._sense_buf
@@ -314,16 +333,12 @@ class ImpedanceLoop:
         if effort is not None:
             b['effort'][:] = effort
             e_ptr = b['effort_ptr']
-        # the phase as cycle() will choose it unless this cycle trips (then it holds: see cycle)
-        local = (self.targets is not None and self.targets.phase == 'rotate'
-                 and not (self.fault and self._fault_q is not None))
-        self._sensed_local = local
         peak = self.stats.peak_force_yz
         if peak is not b['peak'][0]:            # reset_stats: a new LoopStats
             b['peak'] = (peak, peak.ctypes.data)
-        alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
         flags = self._sense(b['chains_ptr'], b['q_ptr'], local, b['ft_ptr'], w_ptr, b['hist_ptr'],
-                            len(self._force_hist), self._force_n, alpha, lim.wrist_force_limit, b['filt_ptr'],
+                            len(self._force_hist), self._force_n, self._filter_gain(dt), lim.wrist_force_limit,
+                            b['filt_ptr'],
                             b['peak'][1], e_ptr, b['effort_limit_ptr'], b['J_ptr'], b['out_ptr'])
         hand_wrench = None
         if w_ptr is not None and not flags & 16:
@@ -341,7 +356,7 @@ class ImpedanceLoop:
         lim = self.limits
         over = 0
         if hand_wrench is not None:
-            alpha = 1.0 if lim.force_filter <= 0.0 or dt <= 0.0 else min(1.0, dt / lim.force_filter)
+            alpha = self._filter_gain(dt)
             # Hand rotations from the planner's fast path (the planner cycle reuses them for this q).
             Rh = self.kin.hand_rotations()
             # f_hand[k] = Rh[k]^T f_torso[k] = f_torso[k] Rh[k] (a vector-matrix product: np.einsum's parsing
