@@ -21,8 +21,9 @@
    guests while this VM wanted the CPU).
    ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
    raises this session's scheduler priority over other users' work, ``--nice manipulation_node=10`` starts a node
-   at a lower priority (see :func:`separate_processes`); ``--composed`` runs manipulation_node and
-   impedance_planner_node composed in one process (``control_container``).
+   at a lower priority, ``--pin sim_node=0`` runs a node on one CPU (see :func:`separate_processes`);
+   ``--composed`` runs manipulation_node and impedance_planner_node composed in one process
+   (``control_container``).
 
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py [--calls 2000] [--ticks 2000]
   .venv/bin/python test/benchmarks/bench_manipulation_rate.py --only-processes --processes 10 [--robot sim]
@@ -228,7 +229,8 @@ PROCESSES = ('sim_node', 'manipulation_node', 'impedance_planner_node', 'control
 
 def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False, priority: int = 0,
                        rate: float = 1000.0, clock_rate: float = 100.0, sim_params: tuple[str, ...] = (),
-                       niceness: dict[str, int] | None = None, composed: bool = False) -> dict:
+                       niceness: dict[str, int] | None = None, composed: bool = False,
+                       pinning: dict[str, int] | None = None) -> dict:
     """The nodes as their own processes (console scripts, as ``ros2 run`` starts them), in real time.
     ``composed``: manipulation_node and impedance_planner_node in one process (``control_container``)
     instead of two.
@@ -257,7 +259,9 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     control stack would be run. Needs root; the value is reported. ``niceness``: per node (``sim_node``,
     ``manipulation_node``, ``impedance_planner_node``) the nice increment it starts with, e.g.
     ``{'manipulation_node': 10}``: the joint loop (sim <-> planner) first, the set-point generator after it, as
-    on a robot whose joint loop has the real-time priority.
+    on a robot whose joint loop has the real-time priority. ``pinning``: per node the one CPU it runs on (set
+    before exec, so every thread it starts inherits it), e.g. ``{'sim_node': 0, 'control_container': 1}``: each
+    process keeps its core's caches, and a message's wake-ups inside one process stay on one core.
     """
     import struct
     import subprocess
@@ -285,11 +289,18 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         with open('/proc/self/autogroup', 'w') as f:   # the whole session: this process and the nodes
             f.write(str(priority))
     niceness = dict(niceness or {})
+    pinning = dict(pinning or {})
 
     def quiet_as(name: str) -> dict:
-        n = niceness.get(name, 0)
+        n, cpu = niceness.get(name, 0), pinning.get(name)
+
+        def before_exec() -> None:      # in the child: every thread the node makes inherits both
+            if n:
+                os.nice(n)
+            if cpu is not None:
+                os.sched_setaffinity(0, {cpu})
         return dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    preexec_fn=(lambda: os.nice(n)) if n else None)
+                    preexec_fn=before_exec if (n or cpu is not None) else None)
     procs: dict[str, subprocess.Popen] = {}
     if robot == 'sim':
         procs['sim_node'] = subprocess.Popen(
@@ -483,7 +494,7 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
                     'cpu_us_per_tick': {n: round(1e6 * c / max(1.0, ticks), 1) for n, c in cpu_s.items()},
                     'manipulation_state': [state0, st['state']], 'processes_alive': alive,
                     'load_average_1min': round(os.getloadavg()[0], 2), 'host_cpu_percent': host_split,
-                    'niceness': niceness,
+                    'niceness': niceness, 'pinning': pinning,
                     'autogroup': open('/proc/self/autogroup').read().strip()})
         return out
     finally:
@@ -523,6 +534,8 @@ def main() -> None:
                          '(control_container)')
     ap.add_argument('--nice', action='append', default=[], metavar='NODE=N',
                     help='with --processes: start NODE with nice increment N (repeatable), e.g. manipulation_node=10')
+    ap.add_argument('--pin', action='append', default=[], metavar='NODE=CPU',
+                    help='with --processes: run NODE (all its threads) on CPU only (repeatable), e.g. sim_node=0')
     args = ap.parse_args()
     niceness = {}
     for item in args.nice:
@@ -530,6 +543,13 @@ def main() -> None:
         if node not in PROCESSES or not n.lstrip('-').isdigit():
             ap.error(f'--nice wants NODE=N with NODE one of {", ".join(PROCESSES)}: {item!r}')
         niceness[node] = int(n)
+    pinning = {}
+    for item in args.pin:
+        node, _, cpu = item.partition('=')
+        if node not in PROCESSES or not cpu.isdigit() or int(cpu) not in os.sched_getaffinity(0):
+            ap.error(f'--pin wants NODE=CPU with NODE one of {", ".join(PROCESSES)} and a CPU of this '
+                     f'machine {sorted(os.sched_getaffinity(0))}: {item!r}')
+        pinning[node] = int(cpu)
     sys.stdout.flush()
     fd = os.dup(1)
     os.dup2(2, 1)          # C-level warnings away from the JSON
@@ -543,7 +563,7 @@ def main() -> None:
             out[f'separate_processes_{args.rate:g}hz_{robot}'] = separate_processes(args.processes, robot, args.camera,
                                                                          args.priority, args.rate,
                                                                          args.clock_rate, tuple(args.sim_param),
-                                                                         niceness, args.composed)
+                                                                         niceness, args.composed, pinning)
     sys.stdout.flush()
     os.dup2(fd, 1)
     print(json.dumps(out))
