@@ -989,9 +989,9 @@ class ImpedancePlanner:
             raise ModelError(f'backend c requested: {cycle_kernel.UNAVAILABLE_REASON}')
         #: the numeric core in use: 'c' or 'numpy'
         self.backend = 'numpy' if self._kernel is None else 'c'
-        self._J = np.empty((2, 6, 7))                            # Jacobians (written by kin.hands)
-        #: ``[2, 6, 7]`` buffer of the Jacobians in the frame of K_d (see ``hands`` of :meth:`cycle`)
-        self.jacobians = self._J
+        #: ``[2, 6, 7]`` buffer of the Jacobians in the frame of K_d, written by kin.hands or by the caller (see
+        #: ``hands`` of :meth:`cycle`); the compiled kernel reads it at a fixed address
+        self.jacobians = np.empty((2, 6, 7))
         self._F = np.empty((2, 6))                               # wrenches as received (torso)
         self._F_frame = np.empty((2, 2, 3))                      # ... in the frame of K_d
         self._params = np.concatenate(([self._sqrt_2xi, c.d_min, c.d_max], self.k_lo, self.k_hi))
@@ -1000,7 +1000,7 @@ class ImpedancePlanner:
         self._out_pool = cycle_kernel.BlockPool(cycle_kernel.OUT_SIZE)
         self._K_pool = cycle_kernel.BlockPool(72)                # Rotate's K_des while Eq. (6) adapts
         self._K_ptr: tuple[np.ndarray, int] | None = None        # (that K_des, its address)
-        self._buf_ptr = (self._J.ctypes.data, self._F.ctypes.data, self._F_frame.ctypes.data,
+        self._buf_ptr = (self.jacobians.ctypes.data, self._F.ctypes.data, self._F_frame.ctypes.data,
                          self._params.ctypes.data)
 
     def _profile(self, kd: np.ndarray) -> tuple:
@@ -1070,7 +1070,7 @@ class ImpedancePlanner:
     def _core_kernel(self, Minv: np.ndarray, prof: tuple, F: np.ndarray | None,
                      k_in: np.ndarray | None) -> tuple[np.ndarray, ...]:
         """Eq. (1)/(5), Eqs. (7)-(8), realized stiffness and fit error of both arms in one call of the compiled
-        kernel (see :meth:`_core_numpy`, the reference; the Jacobians are read from ``self._J``, where
+        kernel (see :meth:`_core_numpy`, the reference; the Jacobians are read from ``self.jacobians``, where
         ``kin.hands`` wrote them; ``F`` is ``self._F`` or ``self._F_frame``). Returns views of one new output
         block and whether all of it is finite."""
         if Minv is not self._minv_view:  # Pinocchio's M^-1 storage: address and strides, taken once
@@ -1170,9 +1170,9 @@ class ImpedancePlanner:
         # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
         # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
         if hands is None:
-            p, R, Jf = kin.hands(rotate, self._J)
+            p, R, Jf = kin.hands(rotate, self.jacobians)
         else:
-            (p, R), Jf = hands, self._J
+            (p, R), Jf = hands, self.jacobians
         Minv = kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:

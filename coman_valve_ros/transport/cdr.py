@@ -3,9 +3,9 @@ building Python message objects.
 
 Why: at 1 kHz each of sim_node, manipulation_node and impedance_planner_node spent 25-50 % of its CPU in
 rclpy's message conversion (Python message <-> C struct <-> CDR) of sensor_msgs/JointState (33 names),
-geometry_msgs/WrenchStamped, coman_valve_msgs/ArmTargets and JointImpedanceCommand; a typed publish of
-sensor_msgs/Imu cost ~300 us (message construction + conversion), 6 % of a core at the IMU's 200 Hz, and
-rosgraph_msgs/Clock ~100 us (:data:`IMU`, :func:`encode_clock`). rclpy publishes ``bytes``
+geometry_msgs/WrenchStamped, coman_valve_msgs/ArmTargets and JointImpedanceCommand; in sim_node the typed
+sensor_msgs/Imu (200 Hz) and rosgraph_msgs/Clock cost ~0.1 ms per publish in the conversion alone, the IMU
+message's construction as much again (:data:`IMU`, :func:`encode_clock`). rclpy publishes ``bytes``
 as they are and hands ``raw=True`` subscriptions the bytes, so these nodes encode from numpy into a per-content
 template (names and strings fixed, numbers patched in) and decode straight into numpy views. The wire format
 is unchanged: every other subscriber (recorder, ``ros2 topic echo``, tests) sees ordinary messages.
@@ -161,8 +161,9 @@ def _view(raw: bytes, off: int, n: int) -> np.ndarray:
 class Layout:
     """A message as CDR sees it: ``std_msgs/Header`` first, then ``text`` fields (each 'string' or 'strings'),
     then ``numbers`` fields (each ('seq', name): float64[], ('fixed', name, n): n float64 of nested structs,
-    ('zeros', name, n): the same, always zero when encoded, ('bool', name)). All four 1 kHz messages have this shape: their text comes before their numbers, so one
-    sender's messages share the bytes from the frame id to the first number."""
+    ('zeros', name, n): the same, always zero when encoded, ('bool', name)). All the messages here have this
+    shape: their text comes before their numbers, so one sender's messages share the bytes from the frame id
+    to the first number."""
 
     type_name: str
     text: tuple[tuple[str, str], ...]          # (kind, field name)
