@@ -93,8 +93,7 @@ class JointImpedanceController:
         self._resume_steps = 0
         self._resume_done = 0
         self.commanded = np.zeros(n, dtype=bool)   # named in an accepted command since construction
-        self._plans: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[str]]] = {}   # see _plan
-        self._bounds5: dict[int, tuple] = {}                                               # see _plan_bounds5
+        self._plans: dict[tuple[str, ...], tuple] = {}   # see _plan
 
     # -- build: validate a command against the contract --------------------------------------------
     def validate(self, cmd: ImpedanceCommand) -> None:
@@ -125,18 +124,23 @@ class JointImpedanceController:
                 bad = names[int(np.flatnonzero(arr < 0)[0])]
                 raise CommandRejected(f'negative {fname} for {bad}', joint=bad, field_name=fname)
 
-    def _plan(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, list[str], tuple[np.ndarray, ...]]:
+    def _plan(self, names: list[str]) -> tuple:
         """For a validated name order: (positions in the command of the torque-driven joints, their controller
-        indices, the ignored names); cached (a controller sends one order at 1 kHz)."""
+        indices, the ignored names, their bounds (q_min, q_max, k_min, k_max, d_min, d_max), the same as [5, n]
+        lower and upper bounds of (position, velocity, stiffness, damping, effort) with velocity and effort
+        unbounded); cached (a controller sends one order at 1 kHz)."""
         key = tuple(names)
         plan = self._plans.get(key)
         if plan is None:
             sel = [j for j, n in enumerate(names) if n in self.index]
             idx = np.array([self.index[names[j]] for j in sel], dtype=np.intp)
             b = self.bounds
-            plan = (np.array(sel, dtype=np.intp), idx, [n for n in names if n not in self.index],
-                    # the bounds of these joints, gathered once (fancy indexing per command costs)
-                    tuple(getattr(b, f)[idx] for f in ('q_min', 'q_max', 'k_min', 'k_max', 'd_min', 'd_max')))
+            # the bounds of these joints, gathered once (fancy indexing per command costs)
+            q_lo, q_hi, k_lo, k_hi, d_lo, d_hi = bounds = tuple(
+                getattr(b, f)[idx] for f in ('q_min', 'q_max', 'k_min', 'k_max', 'd_min', 'd_max'))
+            inf = np.full(len(idx), np.inf)
+            plan = (np.array(sel, dtype=np.intp), idx, [n for n in names if n not in self.index], bounds,
+                    (np.stack((q_lo, -inf, k_lo, d_lo, -inf)), np.stack((q_hi, inf, k_hi, d_hi, inf))))
             if len(self._plans) < 64:
                 self._plans[key] = plan
         return plan
@@ -150,7 +154,7 @@ class JointImpedanceController:
         self.validate(cmd)
         rep = ClampReport()
         names = list(cmd.names)
-        sel, idx, ignored, (q_lo, q_hi, k_lo, k_hi, d_lo, d_hi) = self._plan(names)
+        sel, idx, ignored, (q_lo, q_hi, k_lo, k_hi, d_lo, d_hi), _ = self._plan(names)
         pos, vel, stf, dmp, eff = (np.asarray(getattr(cmd, f), dtype=float)
                                    for f in ('position', 'velocity', 'stiffness', 'damping', 'effort'))
         # One vectorised pass over the named joints (the 1 kHz path; names are unique after validate()).
@@ -190,8 +194,7 @@ class JointImpedanceController:
             return None
         if M.shape != (5, n) or not math.isfinite(np.vdot(M, M)) or M[2:4].min() < 0.0:
             return None
-        sel, idx, ignored, _ = plan
-        lo, hi = self._plan_bounds5(plan)
+        sel, idx, ignored, _, (lo, hi) = plan
         X = M[:, sel]
         Y = np.minimum(np.maximum(X, lo), hi)
         rep = ClampReport()
@@ -205,17 +208,6 @@ class JointImpedanceController:
         self.q_d[idx], self.qd_d[idx], self.k[idx], self.d[idx], self.tau_ff[idx] = Y
         self.last_stamp = cmd.stamp
         return rep
-
-    def _plan_bounds5(self, plan: tuple) -> tuple[np.ndarray, np.ndarray]:
-        """[5, n] lower and upper bounds of (position, velocity, stiffness, damping, effort) for a plan's joints
-        (velocity and effort unbounded here), cached with it."""
-        b5 = self._bounds5.get(id(plan))
-        if b5 is None or b5[0] is not plan:
-            q_lo, q_hi, k_lo, k_hi, d_lo, d_hi = plan[3]
-            inf = np.full(len(q_lo), np.inf)
-            b5 = (plan, np.stack((q_lo, -inf, k_lo, d_lo, -inf)), np.stack((q_hi, inf, k_hi, d_hi, inf)))
-            self._bounds5[id(plan)] = b5
-        return b5[1], b5[2]
 
     def hold(self, q: np.ndarray) -> None:
         """Set q_d to ``q`` (zero velocity and feed-forward), keeping K and D."""
