@@ -268,9 +268,9 @@ class ComanWorld:
         self.finger_sel = {s: np.array([pos[P + f] for f in FINGER_JOINT_SUFFIXES])
                            for s, P in (('left', 'L'), ('right', 'R'))}
         self.ft_ids = {s: self.joint_index[f'{P}_ft_sensor_joint'] for s, P in (('left', 'L'), ('right', 'R'))}
-        self.ft_com = {s: np.array(pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
+        # the F/T child link's COM in its frame [m], as floats for wrench() at 1 kHz
+        self.ft_com = {s: tuple(float(v) for v in pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
                        for s in self.ft_ids}
-        self._ft_com_xyz = {s: tuple(float(v) for v in c) for s, c in self.ft_com.items()}
         self._js_names = (*names.ROBOT_JOINTS, names.HAND_SYNERGY_JOINTS['left'], names.HAND_SYNERGY_JOINTS['right'])
         self.camera_link = self.link_index[names.FRAME_CAMERA]
         # Upper body = every link whose chain passes through the torso (for the walking pseudo-forces).
@@ -515,7 +515,7 @@ class ComanWorld:
         in the sensor frame, moments about the sensor origin."""
         fx, fy, fz, mx, my, mz = pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2]
         fx, fy, fz, mx, my, mz = -fx, -fy, -fz, -mx, -my, -mz
-        cx, cy, cz = self._ft_com_xyz[side]
+        cx, cy, cz = self.ft_com[side]
         # PyBullet reports moments about the child COM (URDF: at the origin): m += c x f (written out: np.cross
         # costs ~20x more on 3-vectors)
         return np.array((fx, fy, fz, mx + cy * fz - cz * fy, my + cz * fx - cx * fz, mz + cx * fy - cy * fx))
