@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from coman_valve_msgs.msg import JointImpedanceCommand
 from coman_valve_ros import names
@@ -50,6 +51,10 @@ def test_rules_publisher_gone_and_lockstep_unanswered():
     assert wd.check(0.1, publishers=0) == ''           # never saw a publisher poll > 0 (e.g. a one-shot pub)
     assert wd.check(0.1, publishers=2) == ''
     assert wd.check(0.105, publishers=0) == 'joint impedance command publisher gone'
+    # Answering the trip tick, but delivered with no publisher left: queued by the dead one, stale whatever its stamp.
+    assert 'publisher is gone' in wd.stale(0.105, publishers=0) and 'publisher is gone' in wd.stale(9.0, publishers=0)
+    assert 'before the trip' in wd.stale(0.1, publishers=1)
+    assert wd.stale(0.105, publishers=1) == '' and wd.stale(0.105) == ''
     wd.command_accepted(0.2)
     assert wd.check(0.3, publishers=0) == ''           # a resumed controller must be seen again first
     assert wd.check(0.3, publishers=1, lockstep_unanswered=2.0).startswith('lockstep: no joint impedance')
@@ -303,6 +308,13 @@ def test_sim_node_lockstep_controller_gone_trips_and_free_runs(ros):
     assert np.abs(sim.world.joint_state().velocity[[names.ROBOT_JOINTS.index(j) for j in ARMS]]).max() < 0.05
     assert [j for j in TORQUE_JOINTS if sim.world.controller.commanded[sim.world.controller.index[j]]] == list(ARMS)
     assert sim.watchdog.tripped and status[-1].data.startswith('tripped: joint impedance command publisher gone')
+    # A stiff command answering a state after the trip, but delivered with no publisher matched (queued by the
+    # dead controller, as a race on a loaded host delivers it): ignored, the hold stays.
+    late = JointImpedanceCommand(name=list(ARMS), position=ctl.q.tolist(), stiffness=[800.0] * len(ARMS),
+                                 damping=[8.0] * len(ARMS))
+    late.header.stamp.sec, late.header.stamp.nanosec = divmod(int(round((t_trip + 0.01) * 1e9)), 1_000_000_000)
+    sim._on_cmd(serialize_message(late))
+    assert sim.watchdog.tripped and np.all(sim.world.controller.k[ix] <= 40.0)
 
 
 def test_sim_node_lockstep_silent_controller_trips_free_runs_and_resumes(ros):

@@ -589,10 +589,10 @@ class SimNode(Node):
         stamp_ns = msg['sec'] * 1_000_000_000 + msg['nanosec']
         self.link_stats.command(stamp_ns, time.monotonic())
         self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
-        if self.watchdog.stale(stamp_ns * 1e-9):
-            self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand stamped '
-                                 f'{stamp_ns * 1e-9:.3f} s, before the trip at '
-                                 f'{self.watchdog.trip_time:.3f} s (still holding)')
+        # While tripped only (a graph query per message): is the publisher of a resuming command still there?
+        stale = self.watchdog.tripped and self.watchdog.stale(stamp_ns * 1e-9, self.sub_cmd.get_publisher_count())
+        if stale:
+            self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand {stale} (still holding)')
             if self.mode == 'lockstep':
                 self._run_lockstep(time.monotonic() + 0.015)
             return
