@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -281,3 +285,25 @@ def test_clock_rate_and_controller_link_diagnostics(ros):
     assert values['ticks_per_s'] > 50.0 and values['commands_per_s'] == pytest.approx(values['ticks_per_s'], rel=0.05)
     assert values['fraction_answered'] >= 0.98 and values['fraction_in_tick'] >= 0.98   # lockstep: every tick
     assert values['age_ticks_median'] == 0.0 and values['latency_us_median'] > 0.0
+
+
+def test_sim_node_console_script_stops_quietly_on_sigint_mid_tick(ros):
+    """Ctrl-C while the 1 kHz tick publishes: exit 0, no FATAL log, no traceback. As fast as possible
+    (real_time_factor 0) the tick runs nearly all the time, so the signal lands inside it (before the fix,
+    6 of 6 runs logged "Exception in 'timers' callback: ... publisher's context is invalid")."""
+    exe = os.path.join(os.path.dirname(sys.executable), 'sim_node')
+    proc = subprocess.Popen([exe, '--ros-args', '-p', 'camera_enabled:=false', '-p', 'joint_states_rate:=1000.0',
+                             '-p', 'real_time_factor:=0.0'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        js = ros.collect(JointState, names.JOINT_STATES, qos_profile_sensor_data)
+        ros.wait_until(lambda: len(js) >= 200, 60.0, 'joint_states from the sim_node process')
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    assert proc.returncode == 0, out
+    for bad in ('FATAL', 'Traceback', 'Error occurred'):
+        assert bad not in out, out

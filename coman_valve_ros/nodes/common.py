@@ -1,14 +1,20 @@
 """Small helpers shared by the node shells (no Node class here)."""
 from __future__ import annotations
 
+import functools
 import gc
-from collections.abc import Container, Mapping
-from typing import Any
+import threading
+from collections.abc import Callable, Container, Mapping
+from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 from coman_valve_ros.transport.cdr import CdrError
+
+_Callback = TypeVar('_Callback', bound=Callable[..., Any])
+#: a KeyboardInterrupt caught inside a callback (:func:`quiet_at_shutdown`), re-raised by :func:`spin_events`
+_INTERRUPTED = threading.Event()
 
 
 def prefer_sim_time(node: Any) -> None:
@@ -21,6 +27,30 @@ def prefer_sim_time(node: Any) -> None:
     """
     if 'use_sim_time' not in getattr(node, '_parameter_overrides', {}):
         node.set_parameters([Parameter('use_sim_time', value=True)])
+
+
+def quiet_at_shutdown(callback: _Callback) -> _Callback:
+    """A node method used as a callback that ends quietly when a SIGINT / SIGTERM stops the node under it.
+
+    The signal reaches a running callback in two ways: Python raises KeyboardInterrupt inside it, or rclpy's
+    handler shuts the context down and the callback's next publish() raises "publisher's context is invalid".
+    Either escaped into the EventsExecutor, which logged it as FATAL with a traceback before the node exited 0:
+    about every second Ctrl-C of sim_node at 1 kHz. Here the KeyboardInterrupt is kept for
+    :func:`spin_events` to raise outside the executor, and the error of a shut-down context is dropped. Any
+    other exception, or one while the context is still up, propagates as before.
+    """
+    @functools.wraps(callback)
+    def guarded(self: Any, *args: Any) -> Any:
+        try:
+            return callback(self, *args)
+        except KeyboardInterrupt:
+            _INTERRUPTED.set()
+            return None
+        except Exception:
+            if self.context.ok():
+                raise
+            return None
+    return guarded  # type: ignore[return-value]
 
 
 def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tuple[float, float]]],
@@ -60,6 +90,8 @@ def spin_events(*nodes: Any) -> None:
         # at a shutdown, so a signal ends the loop. Not spin_once either: it returns to Python after every
         # callback, 50 instead of 32 us of CPU per message (measured at 2 kHz, 40-double messages).
         while context.ok():
+            if _INTERRUPTED.is_set():
+                raise KeyboardInterrupt     # caught in a callback (quiet_at_shutdown): the main()'s to handle
             try:
                 executor.spin_until_future_complete(never, timeout_sec=0.1)
             except Exception:  # noqa: BLE001 - re-raised unless the context was just shut down

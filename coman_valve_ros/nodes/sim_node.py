@@ -55,7 +55,7 @@ from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand
     ValveGroundTruth
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
-from coman_valve_ros.nodes.common import decode_raw, spin_events
+from coman_valve_ros.nodes.common import decode_raw, quiet_at_shutdown, spin_events
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
 from coman_valve_ros.simulation.link_stats import ControllerLinkStats
@@ -364,6 +364,7 @@ class SimNode(Node):
             posture={j: float(g(f'initial_posture.{j}')) for j in TORQUE_JOINTS})
 
     # ---------------------------------------------------------------------------------- loop
+    @quiet_at_shutdown
     def _on_timer(self) -> None:
         budget_end = time.monotonic() + 0.015      # leave the executor to other callbacks regularly
         if self.mode == 'lockstep':
@@ -394,6 +395,7 @@ class SimNode(Node):
         if self._timer.is_canceled():          # budget used up, not blocked: keep going on the fast timer
             self._timer.reset()
 
+    @quiet_at_shutdown
     def _on_slow_timer(self) -> None:
         if self.mode == 'lockstep':
             if self._timer.is_canceled():
@@ -582,6 +584,7 @@ class SimNode(Node):
         self.pub_status.publish(m)
 
     # ------------------------------------------------------------------------------ inputs
+    @quiet_at_shutdown
     def _on_cmd(self, raw: bytes) -> None:
         msg = decode_raw(self, raw, self._cmd_dec, JointImpedanceCommand)
         if msg is None:
