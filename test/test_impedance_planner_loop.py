@@ -46,8 +46,19 @@ def test_target_validation(kin) -> None:
     with pytest.raises(TargetError, match='lengths'):
         Targets.build(list(ARM_JOINTS), [0.0], [0.0] * 14, {}, 'hold', 0.0)
     des = {a: (np.array([np.nan, 0, 0]), np.eye(3)) for a in ARMS}
-    with pytest.raises(TargetError, match='non-finite'):
+    with pytest.raises(TargetError, match='non-finite left hand pose') as err:
         Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, 'hold', 0.0)
+    assert err.value.field == 'left_hand'
+    R_bad = np.eye(3)
+    R_bad[2, 1] = np.inf
+    des = {'left': (np.zeros(3), np.eye(3)), 'right': (np.zeros(3), R_bad)}      # only the culprit is named
+    with pytest.raises(TargetError, match='non-finite right hand pose') as err:
+        Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, 'hold', 0.0)
+    assert err.value.field == 'right_hand'
+    des['right'] = (np.zeros(3), np.eye(3))
+    with pytest.raises(TargetError, match='non-finite joint set-points'):
+        Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 13 + [np.nan], des, 'hold', 0.0)
+    assert Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, 'hold', 0.0).phase == 'hold'
 
 
 def test_nothing_before_targets_then_bounded_command(kin) -> None:

@@ -106,6 +106,14 @@ def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:
     np.testing.assert_allclose(cmd.position, Q0)
     assert np.all(np.array(cmd.damping) >= 0.0)
     assert b.states and b.states[-1].phase == 'hold' and b.states[-1].left.frame_id == 'torso'
+    st = b.states[-1]                     # this cycle's state (one per cycle here) carries this command's gains
+    for k, arm in enumerate(('left', 'right')):
+        a = getattr(st, arm)
+        assert list(a.joint_names) == list(ARM_JOINTS[7 * k:7 * k + 7])
+        np.testing.assert_array_equal(a.joint_stiffness, K[7 * k:7 * k + 7])
+        np.testing.assert_array_equal(a.joint_damping, np.array(cmd.damping)[7 * k:7 * k + 7])
+        assert np.all(np.isfinite(a.realized_stiffness)) and a.tracking_error_x >= 0.0
+    assert st.mapping == 'paper' and st.k_x_d > 0.0
 
     # 60 N along the hand z of both hands, sustained: fault, hold the measured pose compliantly.
     q_moved = Q0 + 0.05

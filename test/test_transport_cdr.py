@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand
+from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
@@ -181,3 +181,36 @@ def test_node_fallback_gives_the_same_fields_and_drops_garbage() -> None:
     assert decode_raw(node, serialize_message(js), cdr.Decoder(cdr.JOINT_STATE), JointState)['name'] == ('x',)
     assert decode_raw(node, b'\x00\x01\x00\x00\x01', cdr.Decoder(cdr.JOINT_STATE), JointState) is None
     assert len(node.logger.errors) == 1 and 'JointState dropped' in node.logger.errors[0]
+
+
+@pytest.mark.parametrize('frames', [('torso', 'torso'), ('left_hand', 'right_hand')])
+@pytest.mark.parametrize('n_joints', [7, 0])
+def test_impedance_state_is_what_rclpy_writes(frames: tuple[str, str], n_joints: int) -> None:
+    rng = np.random.default_rng(2)
+    text = {'phase': 'rotate', 'mapping': 'realized'}
+    numbers: dict = {'e_x': 0.004, 'k_x_d': 812.5, 'adapting': True}
+    msg = ImpedanceState(phase='rotate', mapping='realized', e_x=0.004, k_x_d=812.5, adapting=True)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345
+    lengths = {}
+    for arm, frame in zip(('left', 'right'), frames):
+        a = ArmImpedance(frame_id=frame, joint_names=[f'{arm}{i}' for i in range(n_joints)])
+        text[f'{arm}.frame_id'], text[f'{arm}.joint_names'] = frame, list(a.joint_names)
+        for f in ('desired_stiffness', 'realized_stiffness', 'desired_damping'):
+            m = rng.normal(size=(6, 6))
+            setattr(a, f, m.reshape(36))
+            numbers[f'{arm}.{f}'] = m            # a 6x6 matrix goes in row-major, as the planner hands it over
+        for f in ('joint_stiffness', 'joint_damping'):
+            v = rng.uniform(1.0, 900.0, size=n_joints)
+            setattr(a, f, v.tolist())
+            numbers[f'{arm}.{f}'], lengths[f'{arm}.{f}'] = v, n_joints
+        a.tracking_error_x, a.stiffness_fit_error = rng.uniform(size=2).tolist()
+        numbers[f'{arm}.tracking_error_x'] = np.array([a.tracking_error_x])
+        numbers[f'{arm}.stiffness_fit_error'] = np.array([a.stiffness_fit_error])
+        setattr(msg, arm, a)
+    enc = cdr.Encoder(cdr.IMPEDANCE_STATE, '', lengths, **text)
+    raw = enc.encode(12, 345, **numbers)
+    # Fields, not bytes: rclpy leaves its alignment padding uninitialised.
+    assert len(raw) == len(serialize_message(msg))
+    assert deserialize_message(raw, ImpedanceState) == msg
+    with pytest.raises(ValueError, match='encode-only'):
+        cdr.Decoder(cdr.IMPEDANCE_STATE)

@@ -110,12 +110,13 @@ class Targets:
         q_d, qd_d = np.empty(14), np.empty(14)
         q_d[order] = np.asarray(position, dtype=float)
         qd_d[order] = np.asarray(velocity, dtype=float)
-        if not (all_finite(q_d) and all_finite(qd_d)):
-            raise TargetError('non-finite joint set-points', 'position')
-        for a in ARMS:
-            p, R = desired[a]
-            if not (all_finite(p) and all_finite(R)):
-                raise TargetError(f'non-finite {a} hand pose', f'{a}_hand')
+        # One test over every number (the 1 kHz path); only a failure looks for the culprit.
+        (pl, Rl), (pr, Rr) = desired['left'], desired['right']
+        if not all_finite(np.concatenate((q_d, qd_d, np.ravel(pl), np.ravel(Rl), np.ravel(pr), np.ravel(Rr)))):
+            if not (all_finite(q_d) and all_finite(qd_d)):
+                raise TargetError('non-finite joint set-points', 'position')
+            bad = next(a for a in ARMS if not all(all_finite(np.asarray(x, dtype=float)) for x in desired[a]))
+            raise TargetError(f'non-finite {bad} hand pose', f'{bad}_hand')
         return Targets(q_d, qd_d, desired, phase, stamp, reset)
 
 

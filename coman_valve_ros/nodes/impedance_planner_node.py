@@ -22,7 +22,6 @@ joints (legs, waist, neck are never commanded here: the simulator holds them) an
 """
 from __future__ import annotations
 
-import array
 import math
 from typing import Any
 
@@ -30,7 +29,6 @@ import time
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
@@ -43,7 +41,7 @@ from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, Paramet
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from coman_valve_msgs.msg import ArmImpedance, ArmTargets, ImpedanceState, JointImpedanceCommand
+from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
 
 from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, quiet_at_shutdown,
                                           spin_events)
@@ -147,6 +145,7 @@ class ImpedancePlannerNode(Node):
         self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
         self._targets_dec = cdr.Decoder(cdr.ARM_TARGETS)
         self._wrench_dec = {a: cdr.Decoder(cdr.WRENCH_STAMPED) for a in ARMS}   # one per sender (frame id)
+        self._state_enc: dict[tuple[str, ...], cdr.Encoder] = {}   # ImpedanceState templates (see _publish_state)
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
@@ -303,7 +302,7 @@ class ImpedancePlannerNode(Node):
             self._diag['ages'].append(t - self._targets_stamp)
         if cmd.cycle is not None and t - self._t_state >= self._state_period - 1e-9:
             self._t_state = t
-            self._publish_state(cmd, Time(sec=sec, nanosec=nsec))
+            self._publish_state(cmd, sec, nsec)
 
     def _publish_diagnostics(self) -> None:
         d, now = self._diag, time.monotonic()
@@ -340,51 +339,39 @@ class ImpedancePlannerNode(Node):
         self._pub_cmd.publish(self._cmd_enc.encode(sec, nanosec, position=cmd.q_d, velocity=cmd.qd_d,
                                                    stiffness=cmd.K, damping=cmd.D, effort=self._zeros))
 
-    def _publish_state(self, cmd: JointCommand, stamp: Any) -> None:
+    def _publish_state(self, cmd: JointCommand, sec: int, nanosec: int) -> None:
+        # Serialized from a template per (phase, mapping, frames) like the 1 kHz streams: the typed message
+        # (3 x 2 x 36 doubles) cost ~300 us to build and convert, a spike every state_rate period.
         cyc: ImpedanceCycle = cmd.cycle  # type: ignore[assignment]
-        msg = ImpedanceState()
-        msg.header.stamp = stamp
-        msg.phase, msg.mapping = cyc.phase, cyc.mapping
+        key = (cyc.phase, cyc.mapping, *cyc.frames)
+        enc = self._state_enc.get(key)
+        if enc is None:
+            text: dict[str, Any] = {'phase': cyc.phase, 'mapping': cyc.mapping}
+            lengths = {}
+            for k, arm in enumerate(ARMS):
+                text[f'{arm}.frame_id'], text[f'{arm}.joint_names'] = cyc.frames[k], self._arm_names[arm]
+                lengths[f'{arm}.joint_stiffness'] = lengths[f'{arm}.joint_damping'] = 7
+            enc = self._state_enc[key] = cdr.Encoder(cdr.IMPEDANCE_STATE, '', lengths, **text)
+        numbers: dict[str, Any] = {'e_x': float(cyc.e_x), 'k_x_d': float(cyc.k_x), 'adapting': bool(cyc.adapting)}
         for k, arm in enumerate(ARMS):
-            a = ArmImpedance()
-            a.frame_id = cyc.frames[k]
-            # float64[36] fields take a float64 numpy array as is (a list is checked element by element).
-            a.desired_stiffness = _f36(cyc.K_desired[k])
-            a.realized_stiffness = _f36(cyc.K_realized[k])
-            a.desired_damping = _f36(cyc.D_desired[k])
-            a.joint_names = self._arm_names[arm]
-            a.joint_stiffness = _darray(cmd.K[7 * k:7 * k + 7])
-            a.joint_damping = _darray(cmd.D[7 * k:7 * k + 7])
-            a.tracking_error_x = abs(float(cyc.x_error[k]))
-            a.stiffness_fit_error = float(cyc.fit_error[k])
-            setattr(msg, arm, a)
-        msg.e_x, msg.k_x_d, msg.adapting = float(cyc.e_x), float(cyc.k_x), bool(cyc.adapting)
-        self._pub_state.publish(msg)
+            numbers[f'{arm}.desired_stiffness'] = cyc.K_desired[k]       # 6x6, written row-major
+            numbers[f'{arm}.realized_stiffness'] = cyc.K_realized[k]
+            numbers[f'{arm}.desired_damping'] = cyc.D_desired[k]
+            numbers[f'{arm}.joint_stiffness'] = cmd.K[7 * k:7 * k + 7]
+            numbers[f'{arm}.joint_damping'] = cmd.D[7 * k:7 * k + 7]
+            numbers[f'{arm}.tracking_error_x'] = abs(float(cyc.x_error[k]))
+            numbers[f'{arm}.stiffness_fit_error'] = float(cyc.fit_error[k])
+        self._pub_state.publish(enc.encode(sec, nanosec, **numbers))
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
 
-def _darray(v: np.ndarray) -> array.array:
-    """float64[] field from numpy without a Python list (cheaper at 1 kHz)."""
-    out = array.array('d')
-    out.frombytes(np.ascontiguousarray(v, dtype=np.float64).tobytes())
-    return out
-
-
-def _f36(m: np.ndarray) -> np.ndarray:
-    """A 6x6 matrix as a float64[36] message field (row-major copy)."""
-    return np.array(m, dtype=np.float64).reshape(36)
-
-
 def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """geometry_msgs/Pose as 7 numbers (position x y z [m], orientation x y z w) -> (p, R)."""
-    p = np.array(pose7[:3], dtype=float)
-    if not all_finite(p):
-        raise ValueError('non-finite hand position')
+    """geometry_msgs/Pose as 7 numbers (position x y z [m], orientation x y z w) -> (p, R); a non-finite
+    position is left to Targets.build, which names the hand."""
     qx, qy, qz, qw = pose7[3:7].tolist()
-    return p, quaternion_to_matrix(qx, qy, qz, qw)
-
+    return np.array(pose7[:3], dtype=float), quaternion_to_matrix(qx, qy, qz, qw)
 
 
 def main(args: list[str] | None = None) -> None:

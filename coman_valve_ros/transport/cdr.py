@@ -187,6 +187,17 @@ ARM_TARGETS = Layout('coman_valve_msgs/msg/ArmTargets', (('string', 'phase'), ('
                       ('fixed', 'right_hand', 7), ('bool', 'reset_stiffness_adaptation')))
 
 
+#: Its arms' strings sit between numbers, so the text goes in ``numbers`` too (('string' | 'strings', name): the
+#: encoder's fixed text); ('fixed', name, 1) is a float64 field. Encode only: nothing decodes it at a high rate.
+IMPEDANCE_STATE = Layout('coman_valve_msgs/msg/ImpedanceState', (), (
+    ('string', 'phase'), ('string', 'mapping'),
+    *((kind, f'{arm}.{name}', *n) for arm in ('left', 'right') for kind, name, *n in (
+        ('string', 'frame_id'), ('fixed', 'desired_stiffness', 36), ('fixed', 'realized_stiffness', 36),
+        ('fixed', 'desired_damping', 36), ('strings', 'joint_names'), ('seq', 'joint_stiffness'),
+        ('seq', 'joint_damping'), ('fixed', 'tracking_error_x', 1), ('fixed', 'stiffness_fit_error', 1))),
+    ('fixed', 'e_x', 1), ('fixed', 'k_x_d', 1), ('bool', 'adapting')))
+
+
 class Sample(dict):
     """A decoded message: ``sec``, ``nanosec`` (header stamp [s], [ns]), ``frame_id``, the text fields (str,
     tuple of str), float64 fields as read-only numpy views of the bytes, bool fields as bool."""
@@ -214,7 +225,10 @@ class Encoder:
         slots = []
         for item in layout.numbers:
             kind, name = item[0], item[1]
-            if kind == 'seq':
+            if kind in ('string', 'strings'):   # fixed text between numbers (IMPEDANCE_STATE)
+                v = text[name]
+                w.string(v) if kind == 'string' else w.strings(list(v))  # type: ignore[arg-type]
+            elif kind == 'seq':
                 n = int(lengths[name])
                 slots.append((name, 'f', w.doubles(n), n))
             elif kind == 'fixed':
@@ -251,6 +265,8 @@ class Decoder:
     whose sequence counts match reuse it and the number offsets."""
 
     def __init__(self, layout: Layout) -> None:
+        if any(item[0] in ('string', 'strings') for item in layout.numbers):
+            raise ValueError(f'{layout.type_name}: text among the numbers is encode-only')
         self.layout = layout
         self._prefix = b''
         self._cache: tuple | None = None
