@@ -232,6 +232,19 @@ def test_wrench_sign_and_imu_at_rest(world):
     world.set_external_force('left_hand', np.array([4.0, 0.0, 0.0]))
     world.step(1500)
     f1 = world.wrench('left')
+    # joint_state() reads the F/T joints with the others; wrench() reuses that reading only while no step ran
+    world.joint_state()
+    assert np.array_equal(world.wrench('left'), f1)
+    world.set_external_force('left_hand', np.array([40.0, 0.0, 0.0]))
+    world.step(1)                                     # a new physics state: a fresh reading, not the cached one
+    f_fresh = world.wrench('left')
+    assert np.linalg.norm(f_fresh[:3] - f1[:3]) > 1.0, (f_fresh, f1)
+    world.joint_state()
+    np.testing.assert_array_equal(world.wrench('left'), f_fresh)
+    world.step(1500)
+    world.set_external_force('left_hand', np.array([4.0, 0.0, 0.0]))
+    world.step(1500)
+    f1 = world.wrench('left')
     world.set_external_force('left_hand', None)
     _, r_sensor = world.link_pose('left_ft_sensor')
     f1_world = r_sensor @ f1[:3]

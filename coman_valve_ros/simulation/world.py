@@ -271,6 +271,9 @@ class ComanWorld:
         # the F/T child link's COM in its frame [m], as floats for wrench() at 1 kHz
         self.ft_com = {s: tuple(float(v) for v in pb.getDynamicsInfo(r, self.ft_ids[s], physicsClientId=cid)[3])
                        for s in self.ft_ids}
+        # joint_state() reads the revolute joints and both F/T joints in one PyBullet call (wrench() then
+        # reuses the reaction forces while no physics step ran since)
+        self._state_ids = [*self.rev_ids, self.ft_ids['left'], self.ft_ids['right']]
         self._js_names = (*names.ROBOT_JOINTS, names.HAND_SYNERGY_JOINTS['left'], names.HAND_SYNERGY_JOINTS['right'])
         self.camera_link = self.link_index[names.FRAME_CAMERA]
         # Upper body = every link whose chain passes through the torso (for the walking pseudo-forces).
@@ -291,6 +294,7 @@ class ComanWorld:
     def _init_robot_state(self) -> None:
         c, cid, r = self.config, self.cid, self.robot
         self._states_read = None      # the joints are reset below: nothing read before holds
+        self._ft_read: tuple[int, dict[str, tuple]] | None = None   # (step, side -> F/T reaction) of joint_state()
         q0 = np.array([c.posture.get(n, 0.0) for n in TORQUE_JOINTS])
         for n, q in zip(TORQUE_JOINTS, q0):
             pb.resetJointState(r, self.joint_index[n], float(q), 0.0, physicsClientId=cid)
@@ -494,7 +498,9 @@ class ComanWorld:
     # ---------------------------------------------------------------------------------- outputs
     def joint_state(self) -> JointStateSample:
         """31 robot joints (names.ROBOT_JOINTS order) + the two synergies."""
-        st = pb.getJointStates(self.robot, self.rev_ids, physicsClientId=self.cid)
+        st = pb.getJointStates(self.robot, self._state_ids, physicsClientId=self.cid)
+        self._ft_read = (self.steps, {'left': st[-2][2], 'right': st[-1][2]})
+        st = st[:-2]
         q = [s[0] for s in st]
         q_arr, qd = np.array(q), np.fromiter((s[1] for s in st), float, len(st))
         self._states_read = (self.steps, q, q_arr, qd)   # step() starts from these while no physics step ran since
@@ -513,7 +519,11 @@ class ComanWorld:
     def wrench(self, side: str) -> np.ndarray:
         """[Fx Fy Fz Mx My Mz] ([N], [Nm]) the hand + environment exert on the ``side`` F/T sensor,
         in the sensor frame, moments about the sensor origin."""
-        fx, fy, fz, mx, my, mz = pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2]
+        read = self._ft_read
+        if read is not None and read[0] == self.steps:
+            fx, fy, fz, mx, my, mz = read[1][side]
+        else:
+            fx, fy, fz, mx, my, mz = pb.getJointState(self.robot, self.ft_ids[side], physicsClientId=self.cid)[2]
         fx, fy, fz, mx, my, mz = -fx, -fy, -fz, -mx, -my, -mz
         cx, cy, cz = self.ft_com[side]
         # PyBullet reports moments about the child COM (URDF: at the origin): m += c x f (written out: np.cross
