@@ -81,11 +81,14 @@ class JointImpedanceController:
         self.accepted = set(self.joints) | set(accepted_names)
         self.bounds = bounds
         n = len(self.joints)
-        self.q_d = np.array(q_init, dtype=float).copy()
-        self.qd_d = np.zeros(n)
-        self.k = np.clip(np.asarray(k_init, dtype=float), bounds.k_min, bounds.k_max)
-        self.d = np.clip(np.asarray(d_init, dtype=float), bounds.d_min, bounds.d_max)
-        self.tau_ff = np.zeros(n)
+        #: the command in effect, one row per JointImpedanceCommand array (in its order): q_d [rad],
+        #: qd_d [rad/s], k [Nm/rad], d [Nm s/rad], tau_ff [Nm]; the attributes of those names are views of the
+        #: rows (updated in place, never rebound), so an accepted command is stored with one assignment
+        self.command_state = np.zeros((5, n))
+        self.q_d, self.qd_d, self.k, self.d, self.tau_ff = self.command_state
+        self.q_d[:] = np.asarray(q_init, dtype=float)
+        self.k[:] = np.clip(np.asarray(k_init, dtype=float), bounds.k_min, bounds.k_max)
+        self.d[:] = np.clip(np.asarray(d_init, dtype=float), bounds.d_min, bounds.d_max)
         self.tau = np.zeros(n)          # last applied torque [Nm] (the "measured effort")
         self.saturated = np.zeros(n, dtype=bool)
         self.last_stamp = -math.inf
@@ -205,13 +208,13 @@ class JointImpedanceController:
                 if ch[row].any():
                     clamped.extend(names[j] for j in sel[ch[row]])
         self.commanded[idx] = True
-        self.q_d[idx], self.qd_d[idx], self.k[idx], self.d[idx], self.tau_ff[idx] = Y
+        self.command_state[:, idx] = Y
         self.last_stamp = cmd.stamp
         return rep
 
     def hold(self, q: np.ndarray) -> None:
         """Set q_d to ``q`` (zero velocity and feed-forward), keeping K and D."""
-        self.q_d = np.clip(np.asarray(q, dtype=float), self.bounds.q_min, self.bounds.q_max)
+        self.q_d[:] = np.clip(np.asarray(q, dtype=float), self.bounds.q_min, self.bounds.q_max)
         self.qd_d[:] = 0.0
         self.tau_ff[:] = 0.0
 

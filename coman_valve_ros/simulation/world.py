@@ -327,16 +327,16 @@ class ComanWorld:
                 lambda j, q: pb.resetJointState(r, j, q, 0.0, physicsClientId=cid))
         nj = len(self.rev_ids)
         self._tau_all = np.zeros(nj)
-        self._k_all, self._d_all, self._ff_all = np.zeros(nj), np.zeros(nj), np.zeros(nj)
-        self._qref_all, self._qdref_all = np.zeros(nj), np.zeros(nj)
+        # The fused law's set-points and gains of all joints, rows in the controller's command_state order (views,
+        # never rebound: the controller's joints are copied in with one assignment, _sync_controller)
+        self._cmd_all = np.zeros((5, nj))
+        self._qref_all, self._qdref_all, self._k_all, self._d_all, self._ff_all = self._cmd_all
         self._lim_all = self.rev_effort.copy()
         self._sync_gains()
 
     def _sync_controller(self) -> None:
         """Copy the controller's set-points and gains into the fused 39-joint arrays."""
-        ctrl, ts = self.controller, self.tq_sel
-        self._k_all[ts], self._d_all[ts] = ctrl.k, ctrl.d
-        self._qref_all[ts], self._qdref_all[ts], self._ff_all[ts] = ctrl.q_d, ctrl.qd_d, ctrl.tau_ff
+        self._cmd_all[:, self.tq_sel] = self.controller.command_state
 
     def _sync_gains(self) -> None:
         """Copy the set-points of the controller, the legs and the hands into the fused 39-joint arrays."""
