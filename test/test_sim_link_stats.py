@@ -31,6 +31,16 @@ def test_answers_ages_latency_and_unmatched() -> None:
     assert out['latency_us_median'] == pytest.approx(1100.0)
 
 
+def test_a_tick_answered_twice_in_time_counts_once() -> None:
+    s = ControllerLinkStats()
+    s.tick(1 * MS, 1.0)
+    s.command(1 * MS, 1.0002)
+    s.command(1 * MS, 1.0003)           # the controller answered the same tick again
+    s.tick(2 * MS, 1.001)               # tick 2 gets no answer
+    out = s.summary(0.002)
+    assert out['fraction_answered'] == pytest.approx(0.5) and out['fraction_in_tick'] == pytest.approx(0.5)
+
+
 def test_empty_window_and_forgotten_ticks() -> None:
     s = ControllerLinkStats()
     out = s.summary(1.0)

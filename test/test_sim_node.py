@@ -105,7 +105,7 @@ def test_bad_commands_rejected_last_good_kept(ros):
 
     def send(names_, pos, k):
         c = JointImpedanceCommand()
-        c.header.stamp.sec = 10_000          # far in the future: never blocks the lockstep
+        c.header.stamp.sec = 10_000          # far in the future: answers no tick (lockstep waits; still applied)
         c.name, c.position, c.stiffness = names_, pos, k
         pub.publish(c)
 
@@ -140,6 +140,19 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
     bad = ResetWorld.Request()
     bad.valve_radius = 0.5
     assert not ros.call_service(cli, bad, 10.0).success
+    # Non-finite fields are refused by name (a NaN used to fail the "given?" test and become the default), and
+    # the world is left as it was.
+    for field_name, value in (('friction_torque', math.nan), ('valve_radius', math.nan), ('stand_height', math.inf)):
+        bad = ResetWorld.Request()
+        setattr(bad, field_name, value)
+        res = ros.call_service(cli, bad, 10.0)
+        assert not res.success and 'not finite' in res.message and field_name in res.message, res.message
+    bad = ResetWorld.Request()
+    bad.valve_pose.position.x = math.nan
+    bad.valve_pose.orientation.w = 1.0
+    res = ros.call_service(cli, bad, 10.0)
+    assert not res.success and 'valve_pose.position.x' in res.message, res.message
+    assert sim.world.valve is v and abs(v.params.radius - 0.12) < 1e-12
 
     status = ros.collect(BaseStepStatus, names.BASE_STEP_STATUS)
     base = ros.collect(PoseStamped, names.GROUND_TRUTH_BASE)
@@ -184,14 +197,23 @@ def test_camera_topics_share_stamp_and_intrinsics(ros):
 
 
 def test_lockstep_timeout_advances_without_answers(ros):
-    sim = _sim(ros, lockstep_timeout=0.05)
+    # (watchdog off: a matched controller that never answers would trip it, and a tripped sim free-runs)
+    sim = _sim(ros, lockstep_timeout=0.05, **{'watchdog.command_timeout': 0.0})
     silent = ros.make_node('silent_controller')
-    silent.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)   # matched, never answers
+    pub = silent.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)   # matched, never answers
     ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0, 5.0, 'matched')
     t0 = sim.ticks
     ros.spin_for(0.6)
     n = sim.ticks - t0
     assert 3 <= n <= 20, n          # ~one tick per 50 ms timeout, not free-running (hundreds)
+    # A command stamped ahead of sim time (a wall-clock stamp) answers no tick: it must not unblock lockstep.
+    future = JointImpedanceCommand(name=['LElbj'])
+    future.header.stamp.sec = 1_700_000_000
+    pub.publish(future)
+    t0 = sim.ticks
+    ros.spin_for(0.6)
+    n = sim.ticks - t0
+    assert 3 <= n <= 20, n
 
 
 def test_paced_mode_tracks_wall_time(ros):
@@ -204,6 +226,18 @@ def test_paced_mode_tracks_wall_time(ros):
     ros.spin_for(1.0)
     sim_dt, wall_dt = sim.world.time - s0, time.monotonic() - w0
     assert 0.2 * wall_dt < sim_dt <= 1.05 * wall_dt + 0.01, (sim_dt, wall_dt)
+
+
+def test_clock_mode_switch_at_run_time_restarts_the_pacing(ros):
+    import time
+    w0 = time.monotonic()
+    sim = _sim(ros)                # lockstep and no controller matched: as fast as it can, ahead of wall time
+    ros.wait_until(lambda: sim.world.time > time.monotonic() - w0 + 2.0, 60.0, 'lockstep 2 s ahead of wall time')
+    assert sim.set_parameters([Parameter('clock_mode', value='paced')])[0].successful
+    s0 = sim.world.time
+    ros.spin_for(0.5)
+    # Paced at real_time_factor 1 from the switch on (an anchor from the start froze it until wall time caught up)
+    assert sim.world.time - s0 > 0.1, (s0, sim.world.time)
 
 
 def test_hands_command_and_valve_dynamics_service(ros):
@@ -293,7 +327,8 @@ def test_sim_node_console_script_stops_quietly_on_sigint_mid_tick(ros):
     6 of 6 runs logged "Exception in 'timers' callback: ... publisher's context is invalid")."""
     exe = os.path.join(os.path.dirname(sys.executable), 'sim_node')
     proc = subprocess.Popen([exe, '--ros-args', '-p', 'camera_enabled:=false', '-p', 'joint_states_rate:=1000.0',
-                             '-p', 'real_time_factor:=0.0'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                             '-p', 'real_time_factor:=0.0'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         js = ros.collect(JointState, names.JOINT_STATES, qos_profile_sensor_data)
         ros.wait_until(lambda: len(js) >= 200, 60.0, 'joint_states from the sim_node process')

@@ -37,7 +37,8 @@ def test_rules_timeout_resume_and_not_before_first_command():
     assert wd.tripped and wd.trip_time == 1.25
     assert wd.status().startswith('tripped: no joint impedance command for 0.25 s')
     assert wd.check(5.0, publishers=0) == ''                       # latched: one trip, one log
-    assert wd.stale(1.2499) and not wd.stale(1.25) and not wd.stale(7.0)   # computed before the trip: stale
+    # computed from a state at or before the trip: stale; a state published after it: a resume
+    assert wd.stale(1.2499) and wd.stale(1.25) and not wd.stale(1.255) and not wd.stale(7.0)
     assert wd.command_accepted(5.0)                                 # resume clears it
     assert wd.status() == 'ok' and not wd.tripped
     assert not wd.command_accepted(5.001)                           # only the first one is a "resume"
@@ -51,10 +52,10 @@ def test_rules_publisher_gone_and_lockstep_unanswered():
     assert wd.check(0.1, publishers=0) == ''           # never saw a publisher poll > 0 (e.g. a one-shot pub)
     assert wd.check(0.1, publishers=2) == ''
     assert wd.check(0.105, publishers=0) == 'joint impedance command publisher gone'
-    # Answering the trip tick, but delivered with no publisher left: queued by the dead one, stale whatever its stamp.
-    assert 'publisher is gone' in wd.stale(0.105, publishers=0) and 'publisher is gone' in wd.stale(9.0, publishers=0)
-    assert 'before the trip' in wd.stale(0.1, publishers=1)
-    assert wd.stale(0.105, publishers=1) == '' and wd.stale(0.105) == ''
+    # Delivered with no publisher left: queued by the dead one, stale whatever its stamp.
+    assert 'publisher is gone' in wd.stale(0.11, publishers=0) and 'publisher is gone' in wd.stale(9.0, publishers=0)
+    assert 'not after the trip' in wd.stale(0.1, publishers=1) and 'not after the trip' in wd.stale(0.105, 1)
+    assert wd.stale(0.11, publishers=1) == '' and wd.stale(0.11) == ''
     wd.command_accepted(0.2)
     assert wd.check(0.3, publishers=0) == ''           # a resumed controller must be seen again first
     assert wd.check(0.3, publishers=1, lockstep_unanswered=2.0).startswith('lockstep: no joint impedance')
@@ -106,6 +107,14 @@ def test_soft_resume_moves_the_set_point_from_the_held_pose_to_the_command():
     np.testing.assert_allclose(taus[3], 800.0 * 0.5 * np.ones(n))
     np.testing.assert_allclose(taus[4], taus[3])           # ramp over: the plain command
     assert np.all(np.diff(np.stack(taus)[:4], axis=0) > 0)
+    # A second trip in the middle of the next ramp holds where the arm is: the ramp is cancelled, it does not
+    # blend the new hold back toward the first held pose.
+    c.soft_resume(held, 10)
+    c.torque(held, zeros, zeros)
+    here = np.array([0.3, 0.2])
+    c.compliant_hold(here, k_hold=40.0, d_hold=0.0)
+    assert c.resume_step() is None
+    np.testing.assert_allclose(c.torque(here, zeros, zeros), zeros, atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------ physics of the hold
@@ -274,6 +283,23 @@ def test_sim_node_timeout_trips_holds_still_resumes_and_can_be_disabled(ros):
     vel = np.array([np.asarray(m.velocity)[sel] for m in after])
     print(f'node hold: drift {np.abs(pos - q_trip).max() * 1e3:.2f} mrad, |qd| max {np.abs(vel).max():.4f} rad/s')
     assert np.abs(pos - q_trip).max() < 3e-3 and np.abs(vel).max() < 0.05
+
+    # Hold gains changed while holding apply to the hold in effect (K never rises during a hold).
+    assert sim.set_parameters([Parameter('watchdog.hold_damping', value=6.0)])[0].successful
+    np.testing.assert_allclose(ctrl.d[ix], np.clip(6.0, ctrl.bounds.d_min[ix], ctrl.bounds.d_max[ix]))
+    assert np.all(ctrl.k[ix] <= 40.0) and sim.watchdog.tripped
+    # A command for the left arm only does not end the hold of both (status would say 'ok', the right held).
+    left = ros.make_node('left_arm_only').create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+    ros.wait_until(lambda: left.get_subscription_count() > 0, 5.0, 'left-arm publisher matched')
+    partial = JointImpedanceCommand(name=list(names.LEFT_ARM_JOINTS), position=q_trip[:7].tolist(),
+                                    stiffness=[300.0] * 7, damping=[4.0] * 7)
+    partial.header.stamp.sec, partial.header.stamp.nanosec = js[-1].header.stamp.sec, js[-1].header.stamp.nanosec
+    n_status = len(status)
+    left.publish(partial)
+    ros.spin_for(0.2)
+    # the same trip throughout: no 'ok' in between (a resume would be followed by a new timeout trip)
+    assert sim.watchdog.tripped and sim.watchdog.trip_time == t_trip and np.all(ctrl.k[ix] <= 40.0)
+    assert all(m.data.startswith('tripped') for m in status[n_status - 1:]), [m.data for m in status[n_status - 1:]]
 
     ctl.q, ctl.k, ctl.d, ctl.on = q_trip, 100.0, 4.0, True           # the controller comes back
     ros.wait_until(lambda: status[-1].data == 'ok', 10.0, 'watchdog cleared')

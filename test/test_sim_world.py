@@ -158,6 +158,8 @@ def test_valve_request_faces_robot_and_validates():
     assert v.position[2] == 0.9
     with pytest.raises(ValueError):
         ValveParams(radius=0.5).validate()
+    with pytest.raises(ValueError, match='position'):
+        ValveParams(position=(float('nan'), 0.0, 0.85)).validate()
 
 
 def test_grasp_constraint_only_when_closed_on_the_rim():

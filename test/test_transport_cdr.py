@@ -181,6 +181,20 @@ def test_node_fallback_gives_the_same_fields_and_drops_garbage() -> None:
     assert decode_raw(node, serialize_message(js), cdr.Decoder(cdr.JOINT_STATE), JointState)['name'] == ('x',)
     assert decode_raw(node, b'\x00\x01\x00\x00\x01', cdr.Decoder(cdr.JOINT_STATE), JointState) is None
     assert len(node.logger.errors) == 1 and 'JointState dropped' in node.logger.errors[0]
+    # A joint name that is not UTF-8 (hand-made bytes): a CdrError for the decoder, then whatever rclpy's
+    # deserializer makes of it; never an exception into the node's callback.
+    raw = serialize_message(JointImpedanceCommand(name=['ab'], position=[1.0]))
+    bad = raw.replace(b'ab\x00', b'\xff\xfe\x00')
+    with pytest.raises(cdr.CdrError, match='not UTF-8'):
+        cdr.Decoder(cdr.JOINT_IMPEDANCE_COMMAND).decode(bad)
+    out = decode_raw(node, bad, cdr.Decoder(cdr.JOINT_IMPEDANCE_COMMAND), JointImpedanceCommand)
+    assert out is None or out['name'] != ('ab',)
+    # The cached path checks the encapsulation too: the same bytes marked big-endian are not read as little.
+    dec = cdr.Decoder(cdr.JOINT_STATE)
+    good = serialize_message(js)
+    dec.decode(good)
+    with pytest.raises(cdr.CdrError, match='little-endian'):
+        dec.decode(good[:1] + b'\x00' + good[2:])
 
 
 @pytest.mark.parametrize('frames', [('torso', 'torso'), ('left_hand', 'right_hand')])

@@ -1,20 +1,16 @@
 """Small helpers shared by the node shells (no Node class here)."""
 from __future__ import annotations
 
-import functools
 import gc
+import signal
 import threading
-from collections.abc import Callable, Container, Mapping
-from typing import Any, TypeVar
+from collections.abc import Container, Mapping
+from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 from coman_valve_ros.transport.cdr import CdrError
-
-_Callback = TypeVar('_Callback', bound=Callable[..., Any])
-#: a KeyboardInterrupt caught inside a callback (:func:`quiet_at_shutdown`), re-raised by :func:`spin_events`
-_INTERRUPTED = threading.Event()
 
 
 def prefer_sim_time(node: Any) -> None:
@@ -27,30 +23,6 @@ def prefer_sim_time(node: Any) -> None:
     """
     if 'use_sim_time' not in getattr(node, '_parameter_overrides', {}):
         node.set_parameters([Parameter('use_sim_time', value=True)])
-
-
-def quiet_at_shutdown(callback: _Callback) -> _Callback:
-    """A node method used as a callback that ends quietly when a SIGINT / SIGTERM stops the node under it.
-
-    The signal reaches a running callback in two ways: Python raises KeyboardInterrupt inside it, or rclpy's
-    handler shuts the context down and the callback's next publish() raises "publisher's context is invalid".
-    Either escaped into the EventsExecutor, which logged it as FATAL with a traceback before the node exited 0:
-    about every second Ctrl-C of sim_node at 1 kHz. Here the KeyboardInterrupt is kept for
-    :func:`spin_events` to raise outside the executor, and the error of a shut-down context is dropped. Any
-    other exception, or one while the context is still up, propagates as before.
-    """
-    @functools.wraps(callback)
-    def guarded(self: Any, *args: Any) -> Any:
-        try:
-            return callback(self, *args)
-        except KeyboardInterrupt:
-            _INTERRUPTED.set()
-            return None
-        except Exception:
-            if self.context.ok():
-                raise
-            return None
-    return guarded  # type: ignore[return-value]
 
 
 def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tuple[float, float]]],
@@ -76,7 +48,24 @@ def spin_events(*nodes: Any) -> None:
 
     context = nodes[0].context
     executor = EventsExecutor(context=context)
-    never = Future()   # spin until shutdown, in slices that return to Python
+    stop = Future()    # spin until shutdown or a signal, in slices that return to Python
+    # SIGINT / SIGTERM only ask the loop to stop. rclpy's own handlers shut the context down, and Python raises
+    # KeyboardInterrupt, at whatever bytecode the main thread is at: inside a 1 kHz callback that is the next
+    # publish() ("publisher's context is invalid") or the callback's first line, which the EventsExecutor logged
+    # as FATAL with a traceback (about every second Ctrl-C of sim_node at 1 kHz). Now the handler completes the
+    # future the executor spins on: the running callback ends normally, then the loop raises KeyboardInterrupt
+    # for main(). (A 0.1 s slice alone is not enough: the executor does not return while callbacks keep it busy.)
+    requested: list[int] = []
+    previous = {}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        requested.append(signum)
+        if not stop.done():
+            stop.set_result(signum)     # ends spin_until_future_complete even while callbacks keep it busy
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
     try:
         for node in nodes:
             executor.add_node(node)
@@ -85,21 +74,26 @@ def spin_events(*nodes: Any) -> None:
         # Measured with the three 1 kHz nodes in one process: a full collection took 15-23 ms (that many
         # missed 1 kHz ticks) before, 0.1 ms after.
         gc.freeze()
-        # Not executor.spin(): in rclpy 7.1.6 it ignores SIGINT/SIGTERM (the context's shutdown does not end
-        # it). spin_until_future_complete returns to Python every 0.1 s, or raises ExternalShutdownException
-        # at a shutdown, so a signal ends the loop. Not spin_once either: it returns to Python after every
-        # callback, 50 instead of 32 us of CPU per message (measured at 2 kHz, 40-double messages).
+        # Not executor.spin(): in rclpy 7.1.6 it ignores a context shutdown (ros2 lifecycle, another thread).
+        # spin_until_future_complete returns when the future completes (a signal), raises
+        # ExternalShutdownException at a shutdown, and returns every 0.1 s unless callbacks keep it busy. Not
+        # spin_once: it returns to Python after every callback, 50 instead of 32 us of CPU per message
+        # (measured at 2 kHz, 40-double messages).
         while context.ok():
-            if _INTERRUPTED.is_set():
-                raise KeyboardInterrupt     # caught in a callback (quiet_at_shutdown): the main()'s to handle
+            if requested:
+                raise KeyboardInterrupt
             try:
-                executor.spin_until_future_complete(never, timeout_sec=0.1)
+                executor.spin_until_future_complete(stop, timeout_sec=0.1)
             except Exception:  # noqa: BLE001 - re-raised unless the context was just shut down
-                # A SIGINT/SIGTERM shuts the context down while a callback runs: its publish() then raises
-                # "publisher's context is invalid". That is the requested shutdown, not a failure (exit 0).
+                # A context shut down elsewhere while a callback runs: its publish() then raises "publisher's
+                # context is invalid". That is the requested shutdown, not a failure (exit 0).
                 if context.ok():
                     raise
     finally:
+        for sig, handler in previous.items():
+            # (None: the handler was not Python's, i.e. rclpy's; the default ones end a second signal at once)
+            signal.signal(sig, handler if handler is not None else
+                          signal.default_int_handler if sig == signal.SIGINT else signal.SIG_DFL)
         executor.shutdown()
 
 

@@ -43,8 +43,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
 
-from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, quiet_at_shutdown,
-                                          spin_events)
+from coman_valve_ros.nodes.common import declare_float_parameters, decode_raw, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import CoreError, all_finite
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
@@ -254,7 +253,6 @@ class ImpedancePlannerNode(Node):
             self._wrench[arm] = w
 
     # ------------------------------------------------------------------------------------ the cycle
-    @quiet_at_shutdown
     def _on_joint_states(self, raw: bytes) -> None:
         # 1 kHz path: positions stay arrays (cached name -> index map), parameters are cached (see _refresh).
         msg = decode_raw(self, raw, self._js_dec, JointState)

@@ -39,8 +39,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
-from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, quiet_at_shutdown,
-                                          spin_events)
+from coman_valve_ros.nodes.common import declare_float_parameters, decode_raw, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.core.errors import all_finite
@@ -267,7 +266,6 @@ class ManipulationNode(Node):
             if first:
                 self._publish_state()
 
-    @quiet_at_shutdown
     def _on_joint_states(self, raw: bytes) -> None:
         msg = decode_raw(self, raw, self._js_dec, JointState)
         if msg is None or len(msg['position']) != len(msg['name']):

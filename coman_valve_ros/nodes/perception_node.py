@@ -35,7 +35,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from coman_valve_msgs.msg import ValveData
-from coman_valve_ros.nodes.common import prefer_sim_time, quiet_at_shutdown, spin_events
+from coman_valve_ros.nodes.common import prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
                                         ValveTracker)
@@ -256,11 +256,9 @@ class PerceptionNode(Node):
                 self._note('bad_joint_states', str(exc))
         return self._pose_source.pose()
 
-    @quiet_at_shutdown
     def _on_colour(self, msg: Image) -> None:
         self._pair(msg, self._colour, self._depth, colour_first=True)
 
-    @quiet_at_shutdown
     def _on_depth(self, msg: Image) -> None:
         self._pair(msg, self._depth, self._colour, colour_first=False)
 

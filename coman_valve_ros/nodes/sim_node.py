@@ -55,7 +55,7 @@ from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand
     ValveGroundTruth
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
-from coman_valve_ros.nodes.common import decode_raw, quiet_at_shutdown, spin_events
+from coman_valve_ros.nodes.common import decode_raw, spin_events
 from coman_valve_ros.simulation.camera import CameraParams
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
 from coman_valve_ros.simulation.link_stats import ControllerLinkStats
@@ -226,6 +226,7 @@ class SimNode(Node):
         self._camera_on = bool(g('camera_enabled').value)
         self._last_tick_ns: int | None = None
         self._last_cmd_ns = -1
+        self._held_joints: list[str] = []   # the joints the watchdog's last trip holds
         self._wait_start = 0.0
         self._pub_count = 0
         self._pub_count_checked = -1.0
@@ -306,11 +307,21 @@ class SimNode(Node):
             self._period['cam'] = 1.0 / float(value)
             self._next['cam'] = min(self._next['cam'], self.world.time + self._period['cam'])
         elif name == 'clock_mode':
+            # Restart the pacing and the lockstep wait from now: an old anchor would freeze a paced sim until
+            # wall time caught up, an old wait start would time out (and trip the watchdog) at once.
             self.mode = value
+            self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
+            self._wait_start = time.monotonic()
         elif name == 'real_time_factor':
             self._wall_anchor, self._sim_anchor = time.monotonic(), self.world.time
         elif name.startswith('watchdog.') and name != 'watchdog.resume_ramp':   # read at each resume
             setattr(self.watchdog.config, name.split('.', 1)[1], float(value))
+            if self.watchdog.tripped and name in ('watchdog.hold_stiffness', 'watchdog.hold_damping'):
+                # The hold in effect takes the new gains now (re-held where the arms are: no jump; K never rises)
+                cfg = self.watchdog.config
+                self.world.hold_compliant(cfg.hold_stiffness, cfg.hold_damping)
+                self.get_logger().info(f'WATCHDOG: holding with K <= {cfg.hold_stiffness:g} Nm/rad, '
+                                       f'D {cfg.hold_damping:g} Nm s/rad from now on')
             self._publish_watchdog()
         elif name == 'camera_render_ground':
             self.world.set_ground_visible(bool(value))
@@ -364,7 +375,6 @@ class SimNode(Node):
             posture={j: float(g(f'initial_posture.{j}')) for j in TORQUE_JOINTS})
 
     # ---------------------------------------------------------------------------------- loop
-    @quiet_at_shutdown
     def _on_timer(self) -> None:
         budget_end = time.monotonic() + 0.015      # leave the executor to other callbacks regularly
         if self.mode == 'lockstep':
@@ -395,7 +405,6 @@ class SimNode(Node):
         if self._timer.is_canceled():          # budget used up, not blocked: keep going on the fast timer
             self._timer.reset()
 
-    @quiet_at_shutdown
     def _on_slow_timer(self) -> None:
         if self.mode == 'lockstep':
             if self._timer.is_canceled():
@@ -444,6 +453,7 @@ class SimNode(Node):
         cfg = wd.config
         self.world.hold_compliant(cfg.hold_stiffness, cfg.hold_damping)
         joints = [n for n, c in zip(self.world.controller.joints, self.world.controller.commanded) if c]
+        self._held_joints = joints
         self.get_logger().warn(
             f'WATCHDOG tripped at sim time {self.world.time:.3f} s: {reason}. Holding the measured posture '
             f'compliantly (K <= {cfg.hold_stiffness:g} Nm/rad, D {cfg.hold_damping:g} Nm s/rad, gravity '
@@ -584,14 +594,22 @@ class SimNode(Node):
         self.pub_status.publish(m)
 
     # ------------------------------------------------------------------------------ inputs
-    @quiet_at_shutdown
     def _on_cmd(self, raw: bytes) -> None:
         msg = decode_raw(self, raw, self._cmd_dec, JointImpedanceCommand)
         if msg is None:
             return
         stamp_ns = msg['sec'] * 1_000_000_000 + msg['nanosec']
         self.link_stats.command(stamp_ns, time.monotonic())
-        self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
+        if self._last_tick_ns is None:
+            pass                    # no tick published yet: nothing to answer
+        elif stamp_ns > self._last_tick_ns:
+            # Not an answer to any tick (a controller stamping wall time, or a bag): it must not unblock
+            # lockstep until sim time gets there.
+            self._warn_throttled('future', 2.0, f'JointImpedanceCommand stamped {stamp_ns * 1e-9:.3f} s, ahead of '
+                                 f'sim time {self._last_tick_ns * 1e-9:.3f} s: does not answer a tick (lockstep '
+                                 'waits on); stamp commands with the joint_states they answer')
+        else:
+            self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
         # While tripped only (a graph query per message): is the publisher of a resuming command still there?
         stale = self.watchdog.tripped and self.watchdog.stale(stamp_ns * 1e-9, self.sub_cmd.get_publisher_count())
         if stale:
@@ -599,6 +617,16 @@ class SimNode(Node):
             if self.mode == 'lockstep':
                 self._run_lockstep(time.monotonic() + 0.015)
             return
+        if self.watchdog.tripped:
+            missing = [n for n in self._held_joints if n not in msg['name']]
+            if missing:
+                # A command for some of the held joints must not report 'ok' while the others stay held.
+                self._warn_throttled('partial', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand that does not name '
+                                     f'the held joints {missing} (still holding; a resuming command names every '
+                                     'held joint)')
+                if self.mode == 'lockstep':
+                    self._run_lockstep(time.monotonic() + 0.015)
+                return
         cmd = ImpedanceCommand(list(msg['name']), msg['position'], msg['velocity'], msg['stiffness'],
                                msg['damping'], msg['effort'], stamp_ns * 1e-9)
         held_q = self.world.controller.q_d.copy() if self.watchdog.tripped else None
@@ -668,6 +696,16 @@ class SimNode(Node):
                 raise ValueError('robot_start is not finite')
             valve = None
             if not req.remove_valve:
+                # A NaN would fail the "given?" tests below and silently become the default: refuse it instead.
+                p, o = req.valve_pose.position, req.valve_pose.orientation
+                fields = {'valve_radius': req.valve_radius, 'friction_torque': req.friction_torque,
+                          'spring_stiffness': req.spring_stiffness, 'viscous_damping': req.viscous_damping,
+                          'stand_height': req.stand_height, 'valve_pose.position.x': p.x,
+                          'valve_pose.position.y': p.y, 'valve_pose.position.z': p.z,
+                          'valve_pose.orientation': math.fsum((o.x, o.y, o.z, o.w))}
+                bad = [k for k, v in fields.items() if not math.isfinite(float(v))]
+                if bad:
+                    raise ValueError(f'not finite: {", ".join(bad)}')
                 base = ValveParams(**{**self._default_valve.__dict__})
                 base.position = self._default_valve_xy
                 if req.valve_radius > 0.0:
@@ -676,7 +714,6 @@ class SimNode(Node):
                     v = float(getattr(req, field_name))
                     if v >= 0.0:
                         setattr(base, field_name, v)
-                p, o = req.valve_pose.position, req.valve_pose.orientation
                 valve = valve_from_request(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]),
                                            float(req.stand_height), start, base)
                 valve.validate()

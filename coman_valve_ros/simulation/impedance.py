@@ -226,6 +226,8 @@ class JointImpedanceController:
         commanded: they still hold the initial posture at their default gains). Returns the held mask."""
         m = self.commanded.copy() if mask is None else np.asarray(mask, dtype=bool)
         b = self.bounds
+        # A resume ramp still running must not blend the hold set-point back toward the earlier held pose.
+        self.soft_resume(q, 0)
         q = np.clip(np.asarray(q, dtype=float), b.q_min, b.q_max)
         self.q_d[m] = q[m]
         self.qd_d[m] = 0.0

@@ -60,10 +60,10 @@ class ControllerLinkStats:
         age = self._index - index
         self._ages.append(age)
         self._latency_s.append(wall_s - wall_tick)
-        self.n_in_tick += age == 0
-        if stamp_ns not in self._answered:
+        if stamp_ns not in self._answered:     # a tick answered twice counts once, in both fractions
             self._answered.add(stamp_ns)
             self.n_answered += 1
+            self.n_in_tick += age == 0
 
     def summary(self, window_s: float) -> dict[str, float]:
         """Rates over the window of ``window_s`` wall seconds, then start a new window.

@@ -53,6 +53,8 @@ class ValveParams:
     wheel_mass: float = 1.5              # [kg]
 
     def validate(self) -> None:
+        if not all(math.isfinite(float(v)) for v in self.position):
+            raise ValveConfigError('position', float('nan'), 'finite x, y, z')
         lo, hi = RADIUS_RANGE
         if not (lo <= self.radius <= hi):
             raise ValveConfigError('radius', self.radius, f'{lo}..{hi} m')

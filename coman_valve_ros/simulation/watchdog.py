@@ -15,12 +15,13 @@ posture, as always):
 * lockstep only: a tick stayed unanswered for the whole ``lockstep_timeout`` (wall) although a publisher is
   matched (a SIGKILLed process stays "matched" until its DDS lease expires, ~20 s with Fast DDS).
 
-The next valid command stamped at or after the trip instant, from a matched publisher, clears the trip and is
-followed as usual (the controller is responsible for not jumping: a resumed command may raise the stiffness at
-once). Commands stamped before the trip are stale (queued from a dead publisher, or a stalled controller
-catching up on old joint_states) and are ignored while tripped; so is any command delivered while no publisher
-is matched: it was queued by a publisher that is gone, whatever its stamp (a controller killed right after
-answering the trip tick).
+The next valid command stamped after the trip instant (it answers a state published after the trip), from a
+matched publisher, clears the trip and is followed as usual (the controller is responsible for not jumping: a
+resumed command may raise the stiffness at once). Commands stamped at or before the trip are stale (queued from
+a dead publisher, such as one killed right after answering the tick at the trip instant, or a stalled
+controller catching up on old joint_states) and are ignored while tripped; so is any command delivered while
+no publisher is matched: it was queued by a publisher that is gone, whatever its stamp. (sim_node also keeps
+the hold until a command names every held joint.)
 """
 from __future__ import annotations
 
@@ -99,13 +100,14 @@ class CommandWatchdog:
         """While tripped: why a command stamped ``stamp`` [s sim] must not end the hold ('' = it may).
         ``publishers``: matched command publishers when it was delivered (None = not polled).
 
-        Stale: older than the trip (computed before it: still queued from a dead publisher, or a stalled
-        controller catching up), or delivered with no publisher matched (queued by one that is gone). The first
-        command from a matched publisher answering a state from the trip on ends the hold."""
+        Stale: stamped at or before the trip (computed from a state the hold started from: still queued from a
+        dead publisher, or a stalled controller catching up), or delivered with no publisher matched (queued by
+        one that is gone). The first command from a matched publisher answering a state published after the
+        trip ends the hold."""
         if not self.tripped:
             return ''
-        if stamp < self.trip_time - 5e-10:
-            return f'stamped {stamp:.3f} s, before the trip at {self.trip_time:.3f} s'
+        if stamp <= self.trip_time + 5e-10:
+            return f'stamped {stamp:.3f} s, not after the trip at {self.trip_time:.3f} s'
         if publishers == 0:
             return f'stamped {stamp:.3f} s, but its publisher is gone (no command publisher matched)'
         return ''

@@ -125,7 +125,10 @@ class _Reader:
         p = self._need(n, 'string')
         if n == 0 or self.raw[p + n - 1] != 0:
             raise CdrError('string without NUL', p, self.size)
-        return self.raw[p:p + n - 1].decode('utf-8')
+        try:
+            return self.raw[p:p + n - 1].decode('utf-8')
+        except UnicodeDecodeError:
+            raise CdrError('string that is not UTF-8', p, self.size) from None
 
     def strings(self) -> tuple[str, ...]:
         n = self.u32('string count')
@@ -274,7 +277,7 @@ class Decoder:
     def decode(self, raw: bytes) -> Sample:
         """Raises :class:`CdrError` on bytes it does not decode."""
         c = self._cache
-        if not (c is not None and len(raw) == c[0] and raw.startswith(self._prefix, 12)
+        if not (c is not None and len(raw) == c[0] and raw[1] == 1 and raw.startswith(self._prefix, 12)
                 and all(_U32.unpack_from(raw, off)[0] == n for off, n in c[2])):
             c = self._parse(raw)
         _, text, _, slots = c
