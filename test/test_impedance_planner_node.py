@@ -150,6 +150,16 @@ def test_rotate_profile_and_update_law_raise_k_x(ros) -> None:
     s = b.states[-1]
     assert abs(s.e_x - 0.03) < 1e-3 and s.adapting
     assert s.k_x_d > s0.k_x_d + 10.0             # Eq. (6): k_x grows while e_x > eps_x
+    # A parameter set mid-Rotate (one that rebuilds the loop, one that does not) keeps the adapted k_x and the
+    # force filter; before, every parameter change restarted k_x at k_rotate[0].
+    filt = b.node.loop._force_filt.copy()
+    for prm in (Parameter('wrist_force_limit', value=29.0), Parameter('state_rate', value=1000.0)):
+        assert b.node.set_parameters([prm])[0].successful
+        k_before = b.states[-1].k_x_d
+        b.tick()
+        assert b.states[-1].k_x_d >= k_before and b.states[-1].adapting, prm.name
+    assert b.node.loop.limits.wrist_force_limit == 29.0
+    np.testing.assert_allclose(b.node.loop._force_filt, filt, atol=1e-9)   # zero wrench: it stays where it was
     # A new Rotate restarts the adaptation at the profile's k_x.
     b.targets('rotate', x_offset=0.0, reset=True)
     b.tick()
@@ -168,6 +178,39 @@ def test_bad_targets_are_rejected_and_last_good_kept(ros) -> None:
     cmd = b.tick()
     np.testing.assert_allclose(cmd.position, good.position)
     assert b.states[-1].phase == 'hold'
+
+
+def test_non_finite_or_incomplete_joint_states_keep_the_last_command(ros) -> None:
+    """A NaN in any joint the model reads (here the waist, not an arm joint) is refused before planning; it
+    used to raise out of the callback (the fault path re-planned with the same NaN) and kill the node."""
+    b = Bench(ros)
+    b.targets('hold')
+    b.tick()
+    n = len(b.cmds)
+    for names_, pos in ((list(ARM_JOINTS) + ['WaistLat'], [*Q0.tolist(), float('nan')]),
+                        (list(ARM_JOINTS)[1:], Q0.tolist()[1:]),                   # an arm joint missing
+                        (list(ARM_JOINTS), Q0.tolist()[:13])):                     # lengths differ
+        js = JointState(name=names_, position=pos)
+        js.header.stamp.sec = 2
+        b.pub_js.publish(js)
+        ros.spin_for(0.1)                   # one at a time: the planner keeps only the latest joint_states
+    assert len(b.cmds) == n                                   # no command answered them, and the node lives
+    assert b.faults[-1].data == ''                            # a bad reading is dropped, not a planning fault
+    cmd = b.tick()
+    np.testing.assert_allclose(cmd.position, Q0)
+
+
+def test_time_going_back_restarts_the_planner_clocks(ros) -> None:
+    b = Bench(ros, state_rate=10.0)                 # one ImpedanceState per 0.1 s of sim time
+    b.targets('hold')
+    for _ in range(3):
+        b.tick()
+    n = len(b.states)
+    b.t = 0.5                                        # a sim reset / bag loop: time goes back 0.5 s
+    b.tick()
+    b.tick()
+    assert len(b.states) > n                         # the state stream goes on (it waited for the old timeline)
+    assert b.node.loop.targets.stamp <= b.t + 1e-9
 
 
 def test_invalid_parameter_is_refused(ros) -> None:

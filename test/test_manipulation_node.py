@@ -160,6 +160,27 @@ def test_control_ticks_follow_joint_states_stamps_without_clock(ros) -> None:
     assert np.all(np.abs(stamps * 1000.0 - np.round(stamps * 1000.0)) < 1e-6)  # = joint_states stamps (1 ms grid)
 
 
+def test_time_going_back_mid_motion_stops_it_and_holds(ros) -> None:
+    """A sim reset or a bag loop sends time back while a Reach runs: its clock is on the old timeline (it would
+    replay from its start), so it stops with the reason and the arms hold where they are measured."""
+    r = FakeRobot(ros)
+    r.say('switch', 'start')
+    r.valve()
+    ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
+    assert r.say('cmd', 'reach', math.pi / 2).state == 'reaching'
+    r.advance(0.3)
+    n = len(r.states)
+    r.t -= 2.0                                       # time goes back 2 s
+    r.advance(0.1)
+    ros.wait_until(lambda: len(r.states) > n, 5.0, 'state after the jump')
+    assert r.state.state != 'reaching' and 'time went back' in r.state.reason, r.state
+    n1 = len(r.targets)
+    r.advance(0.05)
+    held = r.targets[n1:]
+    assert held and all(m.phase == 'hold' for m in held)
+    np.testing.assert_allclose(held[-1].position, r.q, atol=1e-9)
+
+
 def test_impedance_fault_enters_fault_and_start_acknowledges(ros) -> None:
     r = FakeRobot(ros)
     r.say('switch', 'start')

@@ -18,6 +18,7 @@ is ``c_x / 1000``).
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -226,6 +227,32 @@ class ImpedanceLoop:
     def reset_stats(self) -> None:
         self.stats = LoopStats()
 
+    def carry_over(self, old: 'ImpedanceLoop') -> None:
+        """Take over the running state of ``old`` (the loop this one replaces after a parameter change): the
+        targets and the phase memory, the fault latch and its handshake, the wrist force filter and peaks, the
+        effort timer, the cycle clock, and Eq. (6)'s k_x (within this loop's [k_rotate[0], k_x_max]). Without
+        it a parameter set mid-Rotate restarted k_x at k_rotate[0] and the force filter at zero."""
+        self.targets, self._prev_phase = old.targets, old._prev_phase
+        self.fault, self._fault_q, self._fault_acked = old.fault, old._fault_q, old._fault_acked
+        self._force_filt[...] = old._force_filt           # in place: the compiled sensing holds these buffers
+        if old._force_hist.shape == self._force_hist.shape:
+            self._force_hist[...] = old._force_hist
+            self._force_n = old._force_n
+        self.last_hand_force[...] = old.last_hand_force
+        self._effort_since, self._t_last = old._effort_since, old._t_last
+        self.stats = old.stats
+        law, prev = self.planner.update_law, old.planner.update_law
+        law.k_x = min(max(prev.k_x, law.k_init), law.k_max)
+        law.e_x, law.adapting = prev.e_x, prev.adapting
+
+    def restart_clock(self, t: float) -> None:
+        """Time went back to ``t`` [s] (a sim reset, a bag loop): the next cycle steps nothing (no filter or
+        Eq. (6) step over a negative dt), the effort timer restarts, and the targets count as received now."""
+        self._t_last = None
+        self._effort_since = None
+        if self.targets is not None:
+            self.targets = dataclasses.replace(self.targets, stamp=t)
+
     # ---------------------------------------------------------------------------------- the cycle
     def cycle(self, q_by_name: Mapping[str, float] | JointPositions, t: float, effort: np.ndarray | None = None,
               wrench_sensor: dict[str, np.ndarray] | None = None) -> tuple[JointCommand | None, str | None]:
@@ -309,9 +336,13 @@ class ImpedanceLoop:
         return None if self.targets is None else self.targets.phase
 
     def _filter_gain(self, dt: float) -> float:
-        """Gain [-] of the wrist force low-pass for a cycle of ``dt`` [s] (1 = no filter)."""
+        """Gain [-] of the wrist force low-pass for a cycle of ``dt`` [s] (1 = no filter, 0 = no step)."""
         tau = self.limits.force_filter
-        return 1.0 if tau <= 0.0 or dt <= 0.0 else min(1.0, dt / tau)
+        if tau <= 0.0:
+            return 1.0
+        # No time step (the first cycle, a repeated stamp): no filter step, or one raw sample (the contact
+        # impulses the median is there for) would become the filtered force.
+        return min(1.0, dt / tau) if dt > 0.0 else 0.0
 
     def _sense_compiled(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
                         wrench_sensor: dict[str, np.ndarray] | None, local: bool) -> tuple:

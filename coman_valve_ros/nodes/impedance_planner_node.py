@@ -93,6 +93,8 @@ ARRAY_PARAMS: dict[str, tuple[list[float], str, int]] = {
     'k_joint_max': (list(K_JOINT_MAX), 'upper joint stiffness bound per arm joint (controller stability), '
                     'shoulder->wrist [Nm/rad]', 7),
 }
+#: the parameters the planning loop is built from (a change rebuilds it; the others are only re-read)
+LOOP_PARAMS = frozenset((*FLOAT_PARAMS, *ARRAY_PARAMS, 'mapping', 'use_wrench'))
 
 
 class ImpedancePlannerNode(Node):
@@ -121,7 +123,8 @@ class ImpedancePlannerNode(Node):
         bad = self._check(dict(self._values()))
         if bad:
             raise ValueError(f'impedance_planner_node: invalid parameters: {bad}')
-        self._dirty = False
+        self._dirty = False           # a parameter of the planning loop changed: rebuild it at the next cycle
+        self._refresh_due = False     # a parameter the cycle caches changed: re-read them at the next cycle
         self._refresh()
         self.add_on_set_parameters_callback(self._validate)
 
@@ -184,9 +187,8 @@ class ImpedancePlannerNode(Node):
                               float(self._p('effort_limit_fraction')), float(self._p('effort_limit_duration')))
         loop = ImpedanceLoop(self._kin, cfg, limits, float(self._p('c_x')), float(self._p('target_timeout')))
         old = getattr(self, 'loop', None)
-        if old is not None:  # keep targets and the fault latch across a parameter change
-            loop.targets, loop.fault = old.targets, old.fault
-            loop._fault_q, loop._fault_acked = old._fault_q, old._fault_acked
+        if old is not None:   # a parameter change mid-motion: the running state goes on
+            loop.carry_over(old)
         return loop
 
     @staticmethod
@@ -216,9 +218,12 @@ class ImpedancePlannerNode(Node):
         bad = self._check(values)
         if bad:
             return SetParametersResult(successful=False, reason=bad)
-        # Takes effect at the next cycle (a rebuilt planner restarts Eq. (6) at k_rotate[0]; cached values
-        # such as keepalive and state_rate are re-read then).
-        self._dirty = True
+        # Takes effect at the next cycle: a loop parameter rebuilds the planning loop, which takes over the
+        # running state (targets, fault latch, Eq. (6) k_x, force filter, effort timer: ImpedanceLoop.carry_over);
+        # cached values such as keepalive and state_rate are re-read then.
+        if any(prm.name in LOOP_PARAMS for prm in params):
+            self._dirty = True
+        self._refresh_due = True
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------------------------ inputs
@@ -256,24 +261,47 @@ class ImpedancePlannerNode(Node):
     def _on_joint_states(self, raw: bytes) -> None:
         # 1 kHz path: positions stay arrays (cached name -> index map), parameters are cached (see _refresh).
         msg = decode_raw(self, raw, self._js_dec, JointState)
-        if msg is None or len(msg['position']) != len(msg['name']):
+        if msg is None:
+            return
+        log = self.get_logger()
+        if len(msg['position']) != len(msg['name']):
+            log.error(f"joint_states dropped: {len(msg['name'])} names but {len(msg['position'])} positions "
+                      '(keeping the last command)', throttle_duration_sec=2.0)
             return
         idx = arm_index(msg['name'])
         if idx is None:
+            log.error(f'joint_states dropped: an arm joint is missing (has {list(msg["name"])}); keeping the last '
+                      'command', throttle_duration_sec=2.0)
             return
         positions = np.asarray(msg['position'], dtype=float)
-        if not all_finite(positions[idx]):
-            self.get_logger().error('non-finite joint_states: keeping the last command', throttle_duration_sec=2.0)
+        # every joint, not only the arms': the kinematic model reads the waist too (and a NaN there is as wrong)
+        if not all_finite(positions):
+            bad = [n for n, v in zip(msg['name'], positions.tolist()) if not math.isfinite(v)]
+            log.error(f'non-finite joint_states {bad}: keeping the last command', throttle_duration_sec=2.0)
             return
-        effort = np.asarray(msg['effort'], dtype=float)[idx] if len(msg['effort']) == len(msg['name']) else None
+        effort = None
+        if len(msg['effort']) == len(msg['name']):
+            effort = np.asarray(msg['effort'], dtype=float)[idx]
+        elif self.loop.targets is not None:
+            log.warning(f"joint_states without one effort per joint ({len(msg['effort'])} for "
+                        f"{len(msg['name'])}): the joint effort limit is not checked", throttle_duration_sec=5.0)
         if self._dirty:
             self._dirty = False
             self.loop = self._build_loop()
+        if self._refresh_due:
+            self._refresh_due = False
             self._refresh()
         q = JointPositions(msg['name'], positions)
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
-        if t > self._t_js:
+        if t < self._t_js - 1e-9:
+            # A sim reset or a bag loop: restart every clock of the loop from here (state throttle, target age,
+            # effort timer, filter step), or they would wait until time caught up with the old timeline.
+            log.warning(f'joint_states time went back {self._t_js - t:.3f} s (reset robot or replayed bag?): '
+                        'planner clocks restarted')
+            self.loop.restart_clock(t)
+            self._t_state = -math.inf
+        elif t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
         self._t_js = t
         try:
@@ -283,7 +311,15 @@ class ImpedancePlannerNode(Node):
             self.loop.fault, self.loop._fault_q, self.loop._fault_acked = (f'impedance planning failed: {exc}',
                                                                            positions[idx], False)
             tripped = self.loop.fault
-            cmd, _ = self.loop.cycle(q, t, effort, None)
+            try:
+                cmd, _ = self.loop.cycle(q, t, effort, None)
+            except CoreError as again:
+                # Not even the hold plans here: no command this cycle. The simulated robot keeps the last one
+                # and its watchdog holds compliantly if this lasts (a real robot's DSPs likewise).
+                log.error(f'SAFETY: {tripped}; the hold cannot be planned either ({again}): no command',
+                          throttle_duration_sec=1.0)
+                self._pub_fault.publish(String(data=tripped))
+                return
         if tripped:
             self.get_logger().error(f'SAFETY: {tripped}; holding the measured pose compliantly')
             self._pub_fault.publish(String(data=tripped))

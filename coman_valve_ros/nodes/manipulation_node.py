@@ -268,7 +268,11 @@ class ManipulationNode(Node):
 
     def _on_joint_states(self, raw: bytes) -> None:
         msg = decode_raw(self, raw, self._js_dec, JointState)
-        if msg is None or len(msg['position']) != len(msg['name']):
+        if msg is None:
+            return
+        if len(msg['position']) != len(msg['name']):
+            self.get_logger().error(f"joint_states dropped: {len(msg['name'])} names but {len(msg['position'])} "
+                                    'positions', throttle_duration_sec=2.0)
             return
         if msg['name'] != self._js_names:       # a sender keeps one order: map the names once
             self._js_names = tuple(msg['name'])
@@ -277,11 +281,16 @@ class ManipulationNode(Node):
                             if all(n in pos_of for n in self._joint_names) else None)
             self._js_synergy = {side: pos_of[jn] for side, jn in names.HAND_SYNERGY_JOINTS.items() if jn in pos_of}
         if self._js_idx is None:
+            self.get_logger().error(f'joint_states dropped: an arm joint is missing (has {list(msg["name"])})',
+                                    throttle_duration_sec=2.0)
             return
         positions = np.asarray(msg['position'], dtype=float)
         q = positions[self._js_idx]
         if all_finite(q):
             self._q_meas = q
+        else:
+            self.get_logger().error('non-finite arm joint_states: the measured arm keeps its last good value',
+                                    throttle_duration_sec=2.0)
         effort = msg['effort']
         has_effort = len(effort) == len(positions)
         for side, i in self._js_synergy.items():
@@ -292,6 +301,15 @@ class ManipulationNode(Node):
             self.get_logger().warn(f'joint_states time went back {self._t_js - t:.3f} s (restarted robot or '
                                    'replayed bag?): control ticks rescheduled')
             self._next_tick = -math.inf
+            self._last_progress_pub = -math.inf
+            if self._motion is not None:
+                # Its clock started on the old timeline: it would replay from its start (a Rotate sending the
+                # arc-start poses while k_x winds up). Stop it and hold where the arms are, as a failed motion.
+                motion = self._motion
+                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} stopped: time went back '
+                                              f'{self._t_js - t:.3f} s')
+                self._halt()
+                self._report(self._last[0], False, fail.reason)
         self._t_js, self._stamp_js = t, (msg['sec'], msg['nanosec'])
         if t + 1e-6 >= self._next_tick:
             # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
