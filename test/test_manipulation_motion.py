@@ -265,3 +265,26 @@ def test_rotate_samples_the_rigidly_carried_start_poses(planner) -> None:
             np.testing.assert_allclose(got[a][2], np.cross(axis * thd, p - c), atol=1e-12)
             np.testing.assert_allclose(got[a][3], axis * thd, atol=1e-12)
     assert abs(arc.angle(arc.duration)[0]) > 0.5
+
+
+@pytest.mark.parametrize('backend', ['c', 'numpy'])
+def test_clik_gains_set_at_run_time_are_the_gains_the_planner_is_built_with(backend: str) -> None:
+    """manipulation_node's clik_gain / null_gain parameters: set between motions they act like gains given at
+    construction, on both CLIK paths (they were accepted and ignored)."""
+    def middle_of_reach(p: MotionPlanner) -> np.ndarray:
+        m = p.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)
+        t, sp = 0.0, None
+        while t < 0.6 * m.duration:
+            sp = m.step(t)
+            t += 0.005
+        return sp.q_d
+    reference = middle_of_reach(MotionPlanner(MotionConfig(backend=backend)))
+    changed = MotionPlanner(MotionConfig(backend=backend))
+    changed.set_clik_gains(2.0, 0.0)
+    built = MotionPlanner(MotionConfig(backend=backend, clik_gain=2.0, null_gain=0.0))
+    q_changed, q_built = middle_of_reach(changed), middle_of_reach(built)
+    np.testing.assert_array_equal(q_changed, q_built)
+    assert np.abs(q_changed - reference).max() > 1e-4
+    with pytest.raises(ValueError, match='CLIK gains'):
+        changed.set_clik_gains(float('nan'), 0.0)
+

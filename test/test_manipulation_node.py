@@ -160,6 +160,21 @@ def test_control_ticks_follow_joint_states_stamps_without_clock(ros) -> None:
     assert np.all(np.abs(stamps * 1000.0 - np.round(stamps * 1000.0)) < 1e-6)  # = joint_states stamps (1 ms grid)
 
 
+def test_rotate_angle_parameters_at_run_time(ros) -> None:
+    r = FakeRobot(ros)
+    node = r.node
+    assert node.set_parameters([Parameter('default_rotate_angle', value=1.0)])[0].successful
+    assert node._sm.rotate_angle == 1.0                # it re-defines the angle of a 'rotate' with angle 0
+    assert node.set_parameters([Parameter('max_rotate_angle', value=0.5)])[0].successful
+    res = node.set_parameters([Parameter('default_rotate_angle', value=0.9)])[0]
+    assert not res.successful and 'max_rotate_angle' in res.reason and node._sm.rotate_angle == 1.0
+    r.say('switch', 'start')
+    r.valve()
+    ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
+    st = r.say('cmd', 'reach')                          # angle 0 = 1.0 rad, above the lowered bound
+    assert not st.last_command_accepted and 'exceeds the limit' in st.reason, st.reason
+
+
 def test_time_going_back_mid_motion_stops_it_and_holds(ros) -> None:
     """A sim reset or a bag loop sends time back while a Reach runs: its clock is on the old timeline (it would
     replay from its start), so it stops with the reason and the arms hold where they are measured."""

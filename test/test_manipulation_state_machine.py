@@ -116,6 +116,17 @@ def test_rotate_angle_redefined_and_kept() -> None:
     assert sm.angle_turned == pytest.approx(0.5) and sm.rotate_angle == 1.0
 
 
+def test_a_lowered_max_rotate_angle_bounds_the_angle_defined_before() -> None:
+    sm = started()
+    run(sm, 'reach', 1.5)
+    run(sm, 'grasp')
+    sm.max_rotate_angle = 1.0                     # lowered at run time, below the angle defined before
+    d = sm.command('rotate')                      # angle 0 = that angle
+    assert not d.accepted and 'exceeds the limit' in d.reason and sm.state == State.GRASPED
+    run(sm, 'rotate', 0.8)                        # an explicit angle within the bound is fine
+    assert sm.rotate_angle == 0.8
+
+
 def test_valve_data_ignored_in_contact() -> None:
     sm = started()
     run(sm, 'reach')

@@ -12,6 +12,7 @@ homogeneous matrices in torso [m].
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -462,6 +463,10 @@ class CompiledClikStep:
         self._targets_ptr = self.targets.ctypes.data
         self._sample = cycle_kernel.load_sample_targets()
 
+    def set_gains(self, g: ClikGains) -> None:
+        """Take over ``g`` (the kernel reads its gains buffer at every step)."""
+        self._gains[:] = (g.k_pos, g.k_rot, g.k_null, g.null_max, g.sigma_eps, g.lambda_max, g.velocity_scale)
+
     def set_target(self, i: int, sample: Sample) -> None:
         """Hand ``i`` (0 = left, 1 = right) target: a trajectory :data:`Sample` (p, R, v, w)."""
         row = self.targets[i]
@@ -764,6 +769,16 @@ class MotionPlanner:
     def forget_spokes(self) -> None:
         """Clear the spoke memory and the measured turn (a new valve)."""
         self.spokes, self.turned_total, self._rotate_start = [], 0.0, None
+
+    def set_clik_gains(self, gain: float, null_gain: float) -> None:
+        """Streaming CLIK task-error gain ``gain`` [1/s] (position and orientation) and null-space gain
+        ``null_gain`` [rad^2/s], for both CLIK paths; call it between motions (the running one uses them too)."""
+        if not (math.isfinite(gain) and gain > 0.0 and math.isfinite(null_gain) and null_gain >= 0.0):
+            raise ValueError(f'CLIK gains must be finite, gain > 0 and null gain >= 0, got {gain}, {null_gain}')
+        self.clik.gains = dataclasses.replace(self.clik.gains, k_pos=float(gain), k_rot=float(gain),
+                                              k_null=float(null_gain))
+        if self._compiled is not None:
+            self._compiled.set_gains(self.clik.gains)
 
     def abandon(self, q_hold: np.ndarray | None) -> None:
         """A motion was halted: the next primitive starts from the held pose (re-read from ``q_hold``)."""

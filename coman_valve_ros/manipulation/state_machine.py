@@ -229,9 +229,11 @@ class ValveTurnStateMachine:
                                                f"'{self.state.value}': {_HINTS[cmd]} (allowed here: {allowed})")
         if not math.isfinite(angle):
             return Decision(False, self.state, f'rotation angle must be finite, got {angle}')
-        if cmd in (Command.ROTATE, Command.REACH) and angle != 0.0:
-            if abs(angle) > self.max_rotate_angle:
-                return Decision(False, self.state, f'|rotation angle| {math.degrees(abs(angle)):.1f} deg exceeds '
+        if cmd in (Command.ROTATE, Command.REACH):
+            # angle 0 = the angle defined before, which a lowered max_rotate_angle also bounds
+            a = angle if angle != 0.0 else self.rotate_angle
+            if abs(a) > self.max_rotate_angle:
+                return Decision(False, self.state, f'|rotation angle| {math.degrees(abs(a)):.1f} deg exceeds '
                                                    f'the limit {math.degrees(self.max_rotate_angle):.1f} deg')
         if cmd == Command.REACH and not self.has_valve_data:
             return Decision(False, self.state, 'no confirmed valve data: cannot plan the reach')

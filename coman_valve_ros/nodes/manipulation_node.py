@@ -195,12 +195,22 @@ class ManipulationNode(Node):
                     return SetParametersResult(successful=False, reason=f'{prm.name} must be a finite number')
                 if prm.name == 'default_rotate_angle' and float(v) == 0.0:
                     return SetParametersResult(successful=False, reason='default_rotate_angle must be non-zero')
+        new = {prm.name: float(prm.value) for prm in params if prm.name in FLOAT_PARAMS}
+        if 'default_rotate_angle' in new:
+            limit = new.get('max_rotate_angle', float(self.get_parameter('max_rotate_angle').value))
+            if abs(new['default_rotate_angle']) > limit:
+                return SetParametersResult(successful=False, reason=f"|default_rotate_angle| exceeds "
+                                                                    f"max_rotate_angle {limit:g} rad")
+            # Setting it re-defines the angle a 'rotate' with angle 0 turns, as a rotate command with an angle does.
+            self._sm.rotate_angle = new['default_rotate_angle']
         return SetParametersResult(successful=True)
 
     def _apply_runtime_params(self) -> None:
-        # Motion parameters take effect at the next planned motion (never in the middle of one).
+        # Motion parameters take effect at the next planned motion (never in the middle of one: called once a
+        # command is accepted, when no motion runs), the CLIK gains included.
         p = self._params()
         self._planner.config = self._motion_config(p)
+        self._planner.set_clik_gains(p['clik_gain'], p['null_gain'])
         self._sm.max_rotate_angle = p['max_rotate_angle']
 
     # ------------------------------------------------------------------------------------ ports
@@ -214,15 +224,18 @@ class ManipulationNode(Node):
         self._report(word, d.accepted, d.reason)
 
     def _on_command(self, msg: ManipulationCommand) -> None:
-        self._apply_runtime_params()
         cmd = msg.command.strip().lower()
+        self._sm.max_rotate_angle = float(self.get_parameter('max_rotate_angle').value)   # checked on this command
+        angle_before = self._sm.rotate_angle
         d = self._sm.command(cmd, float(msg.angle))
         if not d.accepted:
             self._report(cmd, False, d.reason)
             return
         assert d.motion is not None
+        self._apply_runtime_params()
         if self._q_meas is None:
             fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan')
+            self._sm.rotate_angle = angle_before
             self._report(cmd, False, fail.reason)
             return
         try:
@@ -230,7 +243,12 @@ class ManipulationNode(Node):
                                         self._sm.rotate_angle, self._closure)
         except MotionPlanningError as exc:
             fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}')
-            self._halt()
+            self._sm.rotate_angle = angle_before          # a refused command re-defines nothing
+            # Nothing moved: the hold in force (a grasp's squeeze) stays; only without one hold the measured pose.
+            if self._hold_q is None:
+                self._halt()
+            else:
+                self._planner.abandon(self._hold_q)
             self._report(cmd, False, fail.reason)
             return
         self._motion = motion
