@@ -96,6 +96,21 @@ def test_single_spike_ignored_sustained_force_trips_and_latch_handshake(kin) -> 
     assert 'cleared' in loop.set_targets(targets(kin, 'reach', t)) and not loop.fault
 
 
+def test_a_spike_on_a_cycle_without_a_time_step_is_not_taken_raw(kin) -> None:
+    """The first cycle (and a repeated stamp) has no time step: the force filter must not take that one raw
+    sample (a median of one) as the filtered force. Before, a 400 N contact impulse there tripped the loop."""
+    quiet = {a: sensor_force_for_hand_z(kin, a, 0.0) for a in ARMS}
+    spike = dict(quiet, left=sensor_force_for_hand_z(kin, 'left', 400.0))
+    loop = ImpedanceLoop(kin, limits=SafetyLimits(wrist_force_limit=30.0))
+    loop.set_targets(targets(kin, 'grasp', 0.0))
+    assert loop.cycle(q_by(), 0.005, None, spike)[1] is None              # the very first cycle
+    assert loop.cycle(q_by(), 0.010, None, quiet)[1] is None
+    assert loop.cycle(q_by(), 0.010, None, spike)[1] is None              # the same stamp again
+    for k in range(5):
+        assert loop.cycle(q_by(), 0.015 + 0.005 * k, None, quiet)[1] is None
+    assert not loop.fault
+
+
 def test_effort_limit_needs_duration(kin) -> None:
     loop = ImpedanceLoop(kin, limits=SafetyLimits(effort_fraction=0.9, effort_duration=0.05))
     loop.set_targets(targets(kin, 'hold', 0.0))

@@ -22,7 +22,8 @@
  * parent joint's frame */
 #define FT_SIZE 13
 
-/* Median of n values (n <= SENSE_MAX_WINDOW), as numpy's: the middle one, or the mean of the two middle. */
+/* Median of n values (n <= SENSE_MAX_WINDOW): the middle one, for an even count the lower of the two middle
+ * ones (a spike among two samples must not pass at half its size; as the numpy path of impedance_loop.py). */
 static double median(const double *x, int n)
 {
     double s[SENSE_MAX_WINDOW];
@@ -33,7 +34,7 @@ static double median(const double *x, int n)
             s[j] = s[j - 1];
         s[j] = v;
     }
-    return n % 2 ? s[n / 2] : (s[n / 2 - 1] + s[n / 2]) / 2.0;
+    return s[(n - 1) / 2];
 }
 
 /*

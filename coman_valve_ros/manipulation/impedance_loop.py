@@ -124,9 +124,9 @@ class Targets:
 @dataclass
 class SafetyLimits:
     """``wrist_force_limit`` [N] along hand y and z; ``force_filter`` low-pass time constant [s] applied after a
-    running median over ``median_window`` samples (single-sample contact impulses of the rigid-body simulator,
-    hundreds of N for one step, are not interaction forces); ``effort_fraction`` [-] of the URDF effort limit;
-    ``effort_duration`` [s] it must be exceeded."""
+    running median over ``median_window`` samples (the lower middle one while an even number has been taken;
+    single-sample contact impulses of the rigid-body simulator, hundreds of N for one step, are not interaction
+    forces); ``effort_fraction`` [-] of the URDF effort limit; ``effort_duration`` [s] it must be exceeded."""
 
     wrist_force_limit: float = 30.0
     force_filter: float = 0.02
@@ -400,10 +400,9 @@ class ImpedanceLoop:
             np.abs(self.last_hand_force[:, 1:3], out=hist[self._force_n % len(hist)])
             self._force_n += 1
             n = min(self._force_n, len(hist))
-            if n % 2:   # odd count: the middle of the sorted samples (np.median costs ~4x more)
-                med = np.sort(hist[:n], axis=0)[n // 2]
-            else:
-                med = np.median(hist[:n], axis=0)
+            # the middle of the sorted samples, the lower middle one for an even count (the first samples after
+            # a start: a spike among two must not pass at half its size)
+            med = np.sort(hist[:n], axis=0)[(n - 1) // 2]
             filt = self._force_filt
             filt += alpha * (med - filt)
             np.maximum(self.stats.peak_force_yz, filt, out=self.stats.peak_force_yz)
