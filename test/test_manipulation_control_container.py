@@ -3,7 +3,6 @@ as `ros2 run coman_valve_ros control_container` starts it)."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 
@@ -13,6 +12,7 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ManipulationState
 from coman_valve_ros import names
+from coman_valve_ros.testing.proc_tree import interrupt_then_kill
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -46,11 +46,6 @@ def test_container_runs_both_nodes_with_their_parameters_and_stops_cleanly(ros) 
         assert faults[-1].data == ''
         assert proc.poll() is None
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=20.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = interrupt_then_kill(proc, timeout=20.0)
     assert proc.returncode == 0, out
     assert 'Traceback' not in out, out

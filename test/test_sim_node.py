@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import subprocess
 import sys
 
@@ -16,6 +15,7 @@ from coman_valve_msgs.msg import BaseStep, BaseStepStatus, JointImpedanceCommand
 from coman_valve_msgs.srv import ResetWorld
 from coman_valve_ros import names
 from coman_valve_ros.nodes.sim_node import SimNode
+from coman_valve_ros.testing.proc_tree import interrupt_then_kill
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
@@ -333,12 +333,7 @@ def test_sim_node_console_script_stops_quietly_on_sigint_mid_tick(ros):
         js = ros.collect(JointState, names.JOINT_STATES, qos_profile_sensor_data)
         ros.wait_until(lambda: len(js) >= 200, 60.0, 'joint_states from the sim_node process')
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=20.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = interrupt_then_kill(proc, timeout=20.0)
     assert proc.returncode == 0, out
     for bad in ('FATAL', 'Traceback', 'Error occurred'):
         assert bad not in out, out

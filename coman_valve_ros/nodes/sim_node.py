@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -610,23 +611,12 @@ class SimNode(Node):
                                  'waits on); stamp commands with the joint_states they answer')
         else:
             self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
-        # While tripped only (a graph query per message): is the publisher of a resuming command still there?
-        stale = self.watchdog.tripped and self.watchdog.stale(stamp_ns * 1e-9, self.sub_cmd.get_publisher_count())
-        if stale:
-            self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand {stale} (still holding)')
+        refused = self._resume_refused(stamp_ns, msg['name']) if self.watchdog.tripped else ''
+        if refused:
+            self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand {refused} (still holding)')
             if self.mode == 'lockstep':
                 self._run_lockstep(time.monotonic() + 0.015)
             return
-        if self.watchdog.tripped:
-            missing = [n for n in self._held_joints if n not in msg['name']]
-            if missing:
-                # A command for some of the held joints must not report 'ok' while the others stay held.
-                self._warn_throttled('partial', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand that does not name '
-                                     f'the held joints {missing} (still holding; a resuming command names every '
-                                     'held joint)')
-                if self.mode == 'lockstep':
-                    self._run_lockstep(time.monotonic() + 0.015)
-                return
         cmd = ImpedanceCommand(list(msg['name']), msg['position'], msg['velocity'], msg['stiffness'],
                                msg['damping'], msg['effort'], stamp_ns * 1e-9)
         held_q = self.world.controller.q_d.copy() if self.watchdog.tripped else None
@@ -651,6 +641,16 @@ class SimNode(Node):
                     f'{rep.damping_clamped}, position {rep.position_clamped}', throttle_duration_sec=2.0)
         if self.mode == 'lockstep':
             self._run_lockstep(time.monotonic() + 0.015)
+
+    def _resume_refused(self, stamp_ns: int, joint_names: Sequence[str]) -> str:
+        """While tripped: why this command must not end the hold ('' = it may). Stale (CommandWatchdog.stale;
+        the publisher count is a graph query, made only while tripped), or not naming every held joint (a
+        command for some of them must not report 'ok' while the others stay held)."""
+        stale = self.watchdog.stale(stamp_ns * 1e-9, self.sub_cmd.get_publisher_count())
+        if stale:
+            return stale
+        missing = [n for n in self._held_joints if n not in joint_names]
+        return f'that does not name the held joints {missing}' if missing else ''
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
@@ -698,12 +698,12 @@ class SimNode(Node):
             if not req.remove_valve:
                 # A NaN would fail the "given?" tests below and silently become the default: refuse it instead.
                 p, o = req.valve_pose.position, req.valve_pose.orientation
-                fields = {'valve_radius': req.valve_radius, 'friction_torque': req.friction_torque,
-                          'spring_stiffness': req.spring_stiffness, 'viscous_damping': req.viscous_damping,
-                          'stand_height': req.stand_height, 'valve_pose.position.x': p.x,
-                          'valve_pose.position.y': p.y, 'valve_pose.position.z': p.z,
-                          'valve_pose.orientation': math.fsum((o.x, o.y, o.z, o.w))}
-                bad = [k for k, v in fields.items() if not math.isfinite(float(v))]
+                fields = {'valve_radius': (req.valve_radius,), 'friction_torque': (req.friction_torque,),
+                          'spring_stiffness': (req.spring_stiffness,), 'viscous_damping': (req.viscous_damping,),
+                          'stand_height': (req.stand_height,), 'valve_pose.position.x': (p.x,),
+                          'valve_pose.position.y': (p.y,), 'valve_pose.position.z': (p.z,),
+                          'valve_pose.orientation': (o.x, o.y, o.z, o.w)}
+                bad = [k for k, vs in fields.items() if not all(math.isfinite(float(v)) for v in vs)]
                 if bad:
                     raise ValueError(f'not finite: {", ".join(bad)}')
                 base = ValveParams(**{**self._default_valve.__dict__})

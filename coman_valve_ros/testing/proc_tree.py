@@ -54,14 +54,15 @@ def alive(pid: int) -> bool:
     return stat.rsplit(')', 1)[1].split()[0] != 'Z'
 
 
-def interrupt_then_kill(proc: Any, timeout: float = 30.0) -> None:
+def interrupt_then_kill(proc: Any, timeout: float = 30.0) -> Any:
     """SIGINT a ``subprocess.Popen`` still running (a runner then stops its own nodes), SIGKILL it if it has not
-    exited within ``timeout`` [s wall]; waits for it either way."""
-    if proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGINT)
+    exited within ``timeout`` [s wall]; waits for it either way. Returns what it wrote to a piped stdout (None
+    when stdout is not a pipe)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
     try:
-        proc.wait(timeout=timeout)
+        out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        proc.wait()
+        out, _ = proc.communicate()
+    return out
