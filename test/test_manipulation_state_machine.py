@@ -127,6 +127,28 @@ def test_a_lowered_max_rotate_angle_bounds_the_angle_defined_before() -> None:
     assert sm.rotate_angle == 0.8
 
 
+@pytest.mark.parametrize('interrupt', ['stop', 'fault', 'failure'])
+def test_valve_data_ignored_after_an_interrupted_grasp_until_the_next_motion(interrupt: str) -> None:
+    """A Grasp stopped, faulted or failed resumes in 'reached' (not a contact state) although the fingers may
+    be closed on the rim: valve data stays ignored until the next motion completes."""
+    sm = started()
+    run(sm, 'reach')
+    assert sm.command('grasp').accepted
+    if interrupt == 'stop':
+        sm.switch('stop')
+        sm.switch('start')
+    elif interrupt == 'fault':
+        sm.fault('wrist force')
+        sm.switch('start')
+    else:
+        sm.motion_failed(State.GRASPING, 'unreachable')
+    assert sm.state == State.REACHED
+    d = sm.set_valve_data(True)
+    assert not d.accepted and 'interrupted' in d.reason
+    run(sm, 'reach')                              # the hands pre-shape and move to the pre-grasp again
+    assert sm.set_valve_data(True).accepted
+
+
 def test_valve_data_ignored_in_contact() -> None:
     sm = started()
     run(sm, 'reach')

@@ -154,6 +154,9 @@ class ValveTurnStateMachine:
         self._resume: State = State.IDLE    # stable state to resume in after disabled / fault
         self._origin: State | None = None   # stable state the running motion was commanded from
         self._cycle_rotated: bool = False   # a Rotate completed since the last Reach
+        # a Grasp was stopped or failed: the hands may be on the rim although the state it resumes in (reached) is
+        # not a contact state; valve data stays ignored until the next motion completes
+        self._grasp_interrupted: bool = False
 
     # ---------------------------------------------------------------------------------------- queries
     @property
@@ -176,6 +179,9 @@ class ValveTurnStateMachine:
         if s in CONTACT_STATES:
             return False, (f'valve data ignored in state {self.state.value}: the hands are in contact with the '
                            f'valve (grasp/rotate use the estimate they started with)')
+        if self._grasp_interrupted:
+            return False, ('valve data ignored: a Grasp was interrupted and the hands may still be on the valve '
+                           '(until the next motion completes)')
         return True, ''
 
     # ----------------------------------------------------------------------------------------- events
@@ -266,6 +272,7 @@ class ValveTurnStateMachine:
             self.cycles += 1
             self._cycle_rotated = False
         self._origin = None
+        self._grasp_interrupted = False
         self.state = COMPLETIONS[motion]
         return Decision(True, self.state)
 
@@ -305,6 +312,8 @@ class ValveTurnStateMachine:
     # -------------------------------------------------------------------------------------- internals
     def _abandon_motion(self) -> None:
         origin = self._origin if self._origin is not None else State.IDLE
+        if self.state == State.GRASPING:
+            self._grasp_interrupted = True
         if self.state == State.ROTATING:
             # The part already turned counts; the next rotate starts from where the hands are.
             self.angle_turned += self.rotate_progress
