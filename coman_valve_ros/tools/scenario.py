@@ -648,6 +648,20 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                 f' N/m {text:<30}')
         print(line, end='', flush=True)
 
+    # 0. The recording: every run is recorded from its start. The recorder is started first but at a lower
+    #    priority, and under load its first graph poll came after walking_node had died in a kill test (no
+    #    walking state in the bag). Wait until it subscribes to each robot node's state topic.
+    if config.record:
+        topics = (names.JOINT_STATES, names.WALK_STATE, names.MANIPULATION_STATE, names.IMPEDANCE_FAULT,
+                  names.VALVE_DATA)
+
+        def unrecorded() -> list[str]:
+            return [t for t in topics if not any(i.node_name == RECORDER_NODE[0]
+                                                 for i in node.get_subscriptions_info_by_topic(t))]
+        if not pilot.spin_until(lambda: not unrecorded(), 60.0):
+            raise MissionFailed(f'the recorder did not subscribe to {unrecorded()} within 60 s: the run would not '
+                                'be recorded from its start')
+
     # 1. World.
     reset = node.create_client(reset_type, names.SIM_RESET)
     if not pilot.spin_until(reset.service_is_ready, 60.0):
