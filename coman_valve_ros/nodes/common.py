@@ -55,11 +55,9 @@ def spin_events(*nodes: Any) -> None:
     # as FATAL with a traceback (about every second Ctrl-C of sim_node at 1 kHz). Now the handler completes the
     # future the executor spins on: the running callback ends normally, then the loop raises KeyboardInterrupt
     # for main(). (A 0.1 s slice alone is not enough: the executor does not return while callbacks keep it busy.)
-    requested: list[int] = []
     previous = {}
 
     def on_signal(signum: int, _frame: Any) -> None:
-        requested.append(signum)
         if not stop.done():
             stop.set_result(signum)     # ends spin_until_future_complete even while callbacks keep it busy
 
@@ -80,7 +78,7 @@ def spin_events(*nodes: Any) -> None:
         # spin_once: it returns to Python after every callback, 50 instead of 32 us of CPU per message
         # (measured at 2 kHz, 40-double messages).
         while context.ok():
-            if requested:
+            if stop.done():             # only a signal completes it
                 raise KeyboardInterrupt
             try:
                 executor.spin_until_future_complete(stop, timeout_sec=0.1)

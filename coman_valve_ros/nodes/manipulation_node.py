@@ -211,7 +211,6 @@ class ManipulationNode(Node):
         p = self._params()
         self._planner.config = self._motion_config(p)
         self._planner.set_clik_gains(p['clik_gain'], p['null_gain'])
-        self._sm.max_rotate_angle = p['max_rotate_angle']
 
     # ------------------------------------------------------------------------------------ ports
     def _on_switch(self, msg: String) -> None:
