@@ -145,8 +145,44 @@ def test_valve_data_ignored_after_an_interrupted_grasp_until_the_next_motion(int
     assert sm.state == State.REACHED
     d = sm.set_valve_data(True)
     assert not d.accepted and 'interrupted' in d.reason
-    run(sm, 'reach')                              # the hands pre-shape and move to the pre-grasp again
+    run(sm, 'release')                            # the hands open in place
+    assert sm.state == State.RELEASED
     assert sm.set_valve_data(True).accepted
+
+
+@pytest.mark.parametrize('origin', ['reached', 'released'])
+def test_after_an_interrupted_grasp_the_arms_move_away_only_once_the_hands_opened(origin: str) -> None:
+    """Reach or Disengage with the fingers perhaps closed on the rim would drag the valve: refused, with what to
+    do instead; release (open in place) is allowed from the resumed state, and afterwards disengage is."""
+    sm = started()
+    run(sm, 'reach')
+    if origin == 'released':
+        run(sm, 'grasp'); run(sm, 'release')
+    assert sm.command('grasp').accepted
+    sm.switch('stop')
+    sm.switch('start')
+    assert sm.state == State(origin)
+    for cmd in ('reach', 'disengage'):
+        d = sm.command(cmd)
+        assert not d.accepted and 'closed on the rim' in d.reason and "'release'" in d.reason, cmd
+        assert sm.state == State(origin) and not sm.in_motion
+    d = sm.command('release')
+    assert d.accepted and d.motion == State.RELEASING
+    sm.motion_done(State.RELEASING)
+    assert sm.state == State.RELEASED
+    run(sm, 'disengage')
+    assert sm.state == State.DISENGAGED
+
+
+def test_grasp_may_be_redone_after_an_interrupted_grasp() -> None:
+    sm = started()
+    run(sm, 'reach')
+    assert sm.command('grasp').accepted
+    sm.motion_failed(State.GRASPING, 'not holding')
+    run(sm, 'grasp')
+    assert sm.state == State.GRASPED
+    d = sm.command('reach')                       # the rule ends with the completed motion; the table decides
+    assert not d.accepted and 'not allowed' in d.reason
 
 
 def test_valve_data_ignored_in_contact() -> None:

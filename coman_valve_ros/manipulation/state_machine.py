@@ -20,6 +20,9 @@ Rules (each rejection carries a human-readable reason):
   command to redo it from the current pose). A fault is acknowledged by ``start`` (or ``stop`` then ``start``).
 * Valve data is accepted only while the hands are not in contact with the valve (not grasping / grasped /
   rotating / rotated / releasing, also when that is the state a stop or fault would resume to).
+* After a Grasp was stopped, faulted or failed, the hands may be closed on the rim although the state resumed
+  in (reached / released) is not a contact state: ``reach`` and ``disengage`` are refused and ``release``
+  (opening the hands in place) is allowed until the next motion completes; ``grasp`` may be redone.
 """
 from __future__ import annotations
 
@@ -123,7 +126,8 @@ class Decision:
 
 
 def allowed_commands(state: State) -> tuple[Command, ...]:
-    """Commands the table allows in ``state`` (ignoring the enable switch)."""
+    """Commands the table allows in ``state`` (ignoring the enable switch and the rule after an interrupted
+    Grasp, :meth:`ValveTurnStateMachine.command`)."""
     return tuple(c for (s, c) in TRANSITIONS if s == state)
 
 
@@ -229,6 +233,15 @@ class ValveTurnStateMachine:
             return Decision(False, self.state, f'busy: {self.state.value} in progress; wait for it to finish '
                                                f"or send 'stop'")
         nxt = TRANSITIONS.get((self.state, cmd))
+        if self._grasp_interrupted:
+            # The fingers may be closed on the rim (the Grasp was stopped or failed while closing): moving the
+            # arms away would drag the valve. Only opening the hands in place (release) or grasping again.
+            if cmd == Command.RELEASE:
+                nxt = State.RELEASING
+            elif cmd in (Command.REACH, Command.DISENGAGE):
+                return Decision(False, self.state, f"command '{cmd.value}' refused: a Grasp was interrupted and "
+                                                   "the hands may still be closed on the rim; send 'release' "
+                                                   "first (opens them in place) or 'grasp' again")
         if nxt is None:
             allowed = ', '.join(c.value for c in allowed_commands(self.state)) or 'none'
             return Decision(False, self.state, f"command '{cmd.value}' not allowed in state "
