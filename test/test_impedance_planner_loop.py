@@ -61,6 +61,30 @@ def test_target_validation(kin) -> None:
     assert Targets.build(list(ARM_JOINTS), list(Q0), [0.0] * 14, des, 'hold', 0.0).phase == 'hold'
 
 
+def test_set_points_outside_the_joint_range_or_speed_are_refused_and_change_nothing(kin) -> None:
+    """A finite but absurd q_d (the sim would clamp it to the limit and drive the arm there) or qd_d (the
+    damping torque would saturate) is refused naming the joint; the targets in force stay."""
+    loop = ImpedanceLoop(kin)
+    good = targets(kin, 'reach', 0.0)
+    loop.set_targets(good)
+    i = ARM_JOINTS.index('RElbj')
+    for field, value, match in (('q_d', 100.0, 'RElbj set-point 100.000 rad outside its range'),
+                                ('q_d', 0.2, 'RElbj set-point 0.200 rad outside'),           # upper limit 0 + 0.1
+                                ('qd_d', -12.5, 'RElbj velocity set-point -12.500 rad/s above 12.0')):
+        arrays = {'q_d': good.q_d.copy(), 'qd_d': good.qd_d.copy()}
+        arrays[field][i] = value
+        bad = Targets(arrays['q_d'], arrays['qd_d'], good.desired, 'rotate', 0.1)
+        with pytest.raises(TargetError, match=match) as err:
+            loop.set_targets(bad)
+        assert err.value.field == ('position' if field == 'q_d' else 'velocity')
+        assert loop.targets is good and loop._prev_phase == 'reach'
+    # within the margin of a measured hold at the limit: accepted
+    q = good.q_d.copy()
+    q[i] = 0.05
+    loop.set_targets(Targets(q, good.qd_d, good.desired, 'hold', 0.2))
+    assert loop.targets.phase == 'hold'
+
+
 def test_nothing_before_targets_then_bounded_command(kin) -> None:
     loop = ImpedanceLoop(kin)
     assert loop.cycle(q_by(), 0.0)[0] is None

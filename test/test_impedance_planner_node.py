@@ -137,6 +137,41 @@ def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:
     assert b.states[-1].phase == 'reach'
 
 
+def test_a_planning_failure_latches_a_fault_and_holds_the_measured_pose(ros) -> None:
+    """The control core raising in a cycle (here: a singular arm, injected) is a fault like a force limit:
+    reported once with the reason, the measured pose held compliantly with zero velocity; a second failure while
+    latched keeps the first reason and pose."""
+    from coman_valve_ros.core.errors import SingularConfiguration
+    b = Bench(ros)
+    b.targets('reach', Q0 + 0.02)
+    b.tick()
+    planner = b.node.loop.planner
+    real_cycle = planner.cycle
+    fails = {'n': 0}
+
+    def failing(q, phase, *args, **kwargs):
+        if phase != 'hold':                 # the hold still plans
+            fails['n'] += 1
+            raise SingularConfiguration('left', 1e-9, 'injected')
+        return real_cycle(q, phase, *args, **kwargs)
+
+    planner.cycle = failing
+    q_meas = Q0 + 0.01
+    cmd = b.tick(q_meas)
+    ros.wait_until(lambda: b.faults[-1].data != '', 5.0, 'fault published')
+    first = b.faults[-1].data
+    assert first.startswith('impedance planning failed') and 'left' in first and fails['n'] == 1
+    np.testing.assert_allclose(cmd.position, q_meas, atol=1e-12)
+    assert np.allclose(cmd.velocity, 0.0) and b.states[-1].phase == 'hold'
+    assert b.node.loop.fault == first
+    # latched: later cycles plan the hold (no failure); a failure now would not replace the cause
+    assert not b.node.loop.latch_fault('another reason', Q0)
+    cmd = b.tick(Q0 + 0.03)
+    np.testing.assert_allclose(cmd.position, q_meas, atol=1e-12)
+    assert b.node.loop.fault == first and fails['n'] == 1
+    planner.cycle = real_cycle
+
+
 def test_rotate_profile_and_update_law_raise_k_x(ros) -> None:
     b = Bench(ros, eps_x=0.005)
     b.targets('rotate', x_offset=0.03, reset=True)    # desired 3 cm ahead along hand x: e_x = 0.03 m
@@ -160,6 +195,21 @@ def test_rotate_profile_and_update_law_raise_k_x(ros) -> None:
         assert b.states[-1].k_x_d >= k_before and b.states[-1].adapting, prm.name
     assert b.node.loop.limits.wrist_force_limit == 29.0
     np.testing.assert_allclose(b.node.loop._force_filt, filt, atol=1e-9)   # zero wrench: it stays where it was
+    # Out of Rotate k_x_d is the stiffness in force along hand x (k_fixed, 200 N/m in every torso direction),
+    # not the value the last Rotate adapted to.
+    adapted = b.states[-1].k_x_d
+    b.targets('release')
+    b.tick()
+    st = b.states[-1]
+    assert adapted > 220.0 and st.phase == 'release' and st.k_x_d == pytest.approx(200.0) and not st.adapting
+    assert st.e_x == 0.0
+    assert b.node.set_parameters([Parameter('k_fixed', value=[300.0, 200.0, 200.0, 50.0, 50.0, 50.0])])[0].successful
+    b.tick()
+    x_hands = [np.array(getattr(b.states[-1], a).desired_stiffness).reshape(6, 6) for a in ('left', 'right')]
+    assert all(x[0, 0] == 300.0 for x in x_hands)           # the fixed profile is diagonal in torso
+    L, R = _fk(b.kin, Q0)
+    expect = np.mean([300.0 * T[0, 0] ** 2 + 200.0 * (T[1, 0] ** 2 + T[2, 0] ** 2) for T in (L, R)])
+    assert b.states[-1].k_x_d == pytest.approx(expect, rel=1e-6)
     # A new Rotate restarts the adaptation at the profile's k_x.
     b.targets('rotate', x_offset=0.0, reset=True)
     b.tick()
@@ -175,6 +225,13 @@ def test_bad_targets_are_rejected_and_last_good_kept(ros) -> None:
     nan = ArmTargets(phase='dance', joint_names=list(ARM_JOINTS), position=[0.0] * 14, velocity=[0.0] * 14)
     b.pub_tg.publish(nan)
     ros.spin_for(0.05)
+    cmd = b.tick()
+    np.testing.assert_allclose(cmd.position, good.position)
+    assert b.states[-1].phase == 'hold'
+    # finite but outside the joint range (the sim would clamp it and drive the arm to the limit): refused too
+    far = Q0.copy()
+    far[ARM_JOINTS.index('LElbj')] = 50.0
+    b.targets('reach', far)
     cmd = b.tick()
     np.testing.assert_allclose(cmd.position, good.position)
     assert b.states[-1].phase == 'hold'

@@ -909,7 +909,9 @@ class ImpedanceCycle:
         phase, mapping: as used; frames: per arm the frame of the 6x6 matrices ('torso' or the hand frame).
         joint_names: per arm joint names; K_joint, D_joint: ``[2, 7]`` [Nm/rad], [Nm s/rad].
         K_desired, K_realized, D_desired: ``[2, 6, 6]``; fit_error: ``[2]`` relative Frobenius error [-].
-        x_error: ``[2]`` signed error along the desired hand x [m] (0 when no target); e_x, k_x, adapting: Eq. (6).
+        x_error: ``[2]`` signed error along the desired hand x [m] (0 when no target); e_x, adapting: Eq. (6)
+        (0 and False outside Rotate); k_x [N/m]: the stiffness along the hand x axes, Eq. (6)'s in Rotate, the
+        fixed profile's outside it.
     """
 
     phase: str
@@ -1211,5 +1213,9 @@ class ImpedancePlanner:
         if not (ok and math.isfinite(x_err @ x_err)):
             self._raise_non_finite(x_err, wrenches if c.use_wrench else None)
         law = self.update_law
+        # k_x reports the stiffness in force along the hand x axes: Eq. (6)'s k_x in Rotate; else the fixed
+        # torso profile's (diagonal) along them, sum_i kd_i x_i^2 averaged over the hands, not the k_x
+        # the last Rotate adapted to (the next Rotate restarts Eq. (6) anyway).
+        k_x = law.k_x if rotate else float(np.vdot(prof[0][:, :3], R[:, :, 0] * R[:, :, 0])) * 0.5
         return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
-                              law.e_x if rotate else 0.0, law.k_x, law.adapting if rotate else False)
+                              law.e_x if rotate else 0.0, k_x, law.adapting if rotate else False)

@@ -36,6 +36,10 @@ PHASES = ('hold', 'reach', 'grasp', 'rotate', 'release', 'disengage')
 #: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
 K_JOINT_MIN = (10.0,) * 7
 K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+#: how far a set-point may lie outside the URDF joint range [rad] (a hold of a measured pose at a limit)
+TARGET_POSITION_MARGIN = 0.1
+#: a velocity set-point may reach this multiple of the URDF joint speed [-]
+TARGET_VELOCITY_FACTOR = 2.0
 #: validated ArmTargets name orders -> index into ARM_JOINTS (a sender uses one order; checked once)
 _TARGET_ORDERS: dict[tuple[str, ...], np.ndarray] = {}
 #: JointPositions name orders -> index of each ARM_JOINTS entry in the message (None: an arm joint is missing)
@@ -172,6 +176,11 @@ class ImpedanceLoop:
         self.k_lo = np.tile(np.broadcast_to(np.asarray(self.config.k_min, float), (7,)), 2)
         self.k_hi = np.tile(np.broadcast_to(np.asarray(self.config.k_max, float), (7,)), 2)
         self.effort_limit = np.concatenate([kin.effort_limits(a) for a in ARMS])
+        # Bounds of acceptable set-points (ARM_JOINTS order): the URDF range widened by the margin of a measured
+        # hold (the simulated joints overshoot their limits by a few hundredths of a radian), and the URDF speed.
+        self.q_lo = np.concatenate([kin.joint_limits(a)[0] for a in ARMS]) - TARGET_POSITION_MARGIN
+        self.q_hi = np.concatenate([kin.joint_limits(a)[1] for a in ARMS]) + TARGET_POSITION_MARGIN
+        self.qd_max = np.concatenate([kin.velocity_limits(a) for a in ARMS]) * TARGET_VELOCITY_FACTOR
         self.targets: Targets | None = None
         self.fault = ''
         self._fault_q: np.ndarray | None = None
@@ -209,7 +218,13 @@ class ImpedanceLoop:
 
     # ---------------------------------------------------------------------------------- inputs
     def set_targets(self, targets: Targets) -> str | None:
-        """New targets. Returns a log line when the fault latch changed (cleared), else None."""
+        """New targets. Returns a log line when the fault latch changed (cleared), else None.
+
+        Raises :class:`TargetError` (nothing changes: the targets in force stay, and go stale after
+        ``target_timeout``) for a set-point outside the joint range by more than :data:`TARGET_POSITION_MARGIN`
+        or faster than :data:`TARGET_VELOCITY_FACTOR` x the URDF speed: the simulator would clamp such a q_d to
+        the limit and drive the arm there at the commanded stiffness, or saturate the damping torque."""
+        self._check_range(targets)
         if targets.reset or (targets.phase == 'rotate' and self._prev_phase != 'rotate'):
             self.planner.reset_adaptation()
         self._prev_phase = targets.phase
@@ -223,6 +238,19 @@ class ImpedanceLoop:
                 self.fault, self._fault_q, self._fault_acked = '', None, False
                 return msg
         return None
+
+    def _check_range(self, targets: Targets) -> None:
+        q, qd = targets.q_d, targets.qd_d
+        out = (q < self.q_lo) | (q > self.q_hi)
+        if out.any():
+            i = int(np.argmax(out))
+            raise TargetError(f'{ARM_JOINTS[i]} set-point {q[i]:.3f} rad outside its range [{self.q_lo[i]:.2f}, '
+                              f'{self.q_hi[i]:.2f}] rad (URDF limits +- {TARGET_POSITION_MARGIN} rad)', 'position')
+        fast = np.abs(qd) > self.qd_max
+        if fast.any():
+            i = int(np.argmax(fast))
+            raise TargetError(f'{ARM_JOINTS[i]} velocity set-point {qd[i]:.3f} rad/s above {self.qd_max[i]:.1f} rad/s '
+                              f'({TARGET_VELOCITY_FACTOR} x the URDF limit)', 'velocity')
 
     def reset_stats(self) -> None:
         self.stats = LoopStats()
@@ -436,9 +464,15 @@ class ImpedanceLoop:
                               f'{lim.effort_fraction:.2f} x {self.effort_limit[i]:.0f} Nm')
             else:
                 self._effort_since = None
-        if reason is not None and not self.fault:
-            self.fault = reason
-            self._fault_q = q.copy()
-            self._fault_acked = False
+        if reason is not None and self.latch_fault(reason, q):
             return reason
         return None
+
+    def latch_fault(self, reason: str, q: np.ndarray) -> bool:
+        """Trip the loop: from the next cycle it holds ``q`` [14] [rad] (ARM_JOINTS order) with the compliant
+        fixed profile until the handshake of :meth:`set_targets` clears it. Returns False (nothing changes) when a
+        fault is latched already: the first reason is the cause, later ones are consequences."""
+        if self.fault:
+            return False
+        self.fault, self._fault_q, self._fault_acked = reason, np.array(q, dtype=float), False
+        return True

@@ -239,12 +239,13 @@ class ImpedancePlannerNode(Node):
             desired = {a: _pose(msg[f'{a}_hand']) for a in ARMS}
             tg = Targets.build(msg['joint_names'], msg['position'], msg['velocity'], desired, msg['phase'],
                                self._t_js, bool(msg['reset_stiffness_adaptation']))
+            note = self.loop.set_targets(tg)      # (checks the set-points against the joint range and speed)
         except (TargetError, ValueError) as exc:
+            # The targets in force stay; without fresh ones they go stale and are held (target_timeout).
             self.get_logger().warning(f'ArmTargets rejected: {exc}', throttle_duration_sec=2.0)
             return
         self._diag['targets'] += 1
         self._targets_stamp = msg['sec'] + msg['nanosec'] * 1e-9
-        note = self.loop.set_targets(tg)
         if note:
             self.get_logger().info(note)
             self._pub_fault.publish(String(data=''))
@@ -308,17 +309,17 @@ class ImpedancePlannerNode(Node):
             cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
         except CoreError as exc:
             # A planning failure is a fault like any other: hold compliantly and tell manipulation.
-            self.loop.fault, self.loop._fault_q, self.loop._fault_acked = (f'impedance planning failed: {exc}',
-                                                                           positions[idx], False)
-            tripped = self.loop.fault
+            reason = f'impedance planning failed: {exc}'
+            # (a fault latched already keeps its reason and hold pose: it was the cause; no new report)
+            tripped = reason if self.loop.latch_fault(reason, positions[idx]) else None
             try:
                 cmd, _ = self.loop.cycle(q, t, effort, None)
             except CoreError as again:
                 # Not even the hold plans here: no command this cycle. The simulated robot keeps the last one
                 # and its watchdog holds compliantly if this lasts (a real robot's DSPs likewise).
-                log.error(f'SAFETY: {tripped}; the hold cannot be planned either ({again}): no command',
+                log.error(f'SAFETY: {reason}; the hold cannot be planned either ({again}): no command',
                           throttle_duration_sec=1.0)
-                self._pub_fault.publish(String(data=tripped))
+                self._pub_fault.publish(String(data=self.loop.fault))
                 return
         if tripped:
             self.get_logger().error(f'SAFETY: {tripped}; holding the measured pose compliantly')

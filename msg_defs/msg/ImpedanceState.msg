@@ -6,5 +6,5 @@ string mapping                  # "paper" (diagonal fit of Eq. 1/5) or "realized
 ArmImpedance left
 ArmImpedance right
 float64 e_x                     # Eq. (6): max over both hands of |x_d - x_m| along hand x [m]
-float64 k_x_d                   # Eq. (6): current translational stiffness along hand x [N/m]
+float64 k_x_d                   # stiffness along hand x [N/m]: Eq. (6)'s k_x in rotate, the fixed profile's otherwise
 bool adapting                   # true when e_x > eps_x and k_x_d < k_x_max in this cycle
