@@ -178,6 +178,48 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
     assert [s.status for s in status if s.step_id == 8] == [BaseStepStatus.REJECTED]
 
 
+def test_after_a_reset_old_commands_are_ignored_and_the_first_new_one_ramps(ros):
+    """A command stamped for the world before a ResetWorld (queued, or from a controller still on that world)
+    is not applied to the fresh robot; the first command after the reset starts with the resume ramp from the
+    fresh posture instead of snapping to its set-point."""
+    sim = _sim(ros, clock_mode='paced', **{'watchdog.command_timeout': 0.0, 'watchdog.resume_ramp': 0.5})
+    node = ros.make_node('reset_cmd_sender')
+    pub = node.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, 10)
+    cli = node.create_client(ResetWorld, names.SIM_RESET)
+    ros.wait_until(lambda: sim.sub_cmd.get_publisher_count() > 0 and sim.ticks > 5, 10.0, 'matched, ticking')
+    ctrl = sim.world.controller
+    i = ctrl.index['LElbj']
+
+    def send(stamp_ns: int, q: float) -> None:
+        c = JointImpedanceCommand()
+        c.header.stamp.sec, c.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        c.name, c.position, c.stiffness = ['LElbj'], [q], [150.0]
+        pub.publish(c)
+
+    before = int(round(sim.world.time * 1e9))
+    send(before, -1.2)
+    ros.wait_until(lambda: abs(ctrl.q_d[i] + 1.2) < 1e-12, 5.0, 'command applied before the reset')
+    res = ros.call_service(cli, ResetWorld.Request(), 10.0)
+    assert res.success, res.message
+    ctrl = sim.world.controller                         # the fresh robot's
+    fresh = ctrl.q_d[i]
+    assert abs(fresh + 1.2) > 0.1                       # the fresh robot holds its initial posture
+    send(before, -1.2)                                  # an answer to a tick of the old world
+    ros.spin_for(0.2)
+    assert ctrl.q_d[i] == fresh and ctrl.resume_step() is None
+    ros.wait_until(lambda: sim._last_tick_ns > sim._reset_ns, 10.0, 'a tick after the reset')
+    send(sim._last_tick_ns, -1.0)
+    ros.wait_until(lambda: ctrl.q_d[i] == -1.0, 5.0, 'first command after the reset applied')
+    assert ctrl._resume_steps == int(round(0.5 * sim.physics_hz))
+    q_from = ctrl._resume_from[i] if ctrl._resume_from is not None else None
+    assert q_from is not None and q_from == pytest.approx(fresh)
+    # the next commands are plain (no second ramp)
+    steps = ctrl._resume_steps
+    send(sim._last_tick_ns, -0.9)
+    ros.wait_until(lambda: ctrl.q_d[i] == -0.9, 5.0, 'second command applied')
+    assert ctrl._resume_steps == steps and not sim._ramp_next_command
+
+
 def test_camera_topics_share_stamp_and_intrinsics(ros):
     _sim(ros, camera=True)
     rgb = ros.collect(Image, names.CAMERA_COLOR, qos_profile_sensor_data)

@@ -228,6 +228,10 @@ class SimNode(Node):
         self._last_tick_ns: int | None = None
         self._last_cmd_ns = -1
         self._held_joints: list[str] = []   # the joints the watchdog's last trip holds
+        # ResetWorld: sim time of the reset [ns] (commands stamped up to it answered the world before it) and
+        # whether the first command for the fresh robot is still to come (it starts with the resume ramp)
+        self._reset_ns = -1
+        self._ramp_next_command = False
         self._wait_start = 0.0
         self._pub_count = 0
         self._pub_count_checked = -1.0
@@ -612,6 +616,14 @@ class SimNode(Node):
         else:
             self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
         refused = self._resume_refused(stamp_ns, msg['name']) if self.watchdog.tripped else ''
+        if stamp_ns <= self._reset_ns:
+            # Planned for the world before a ResetWorld (queued, or a controller that has not seen the fresh
+            # robot yet): it answered that world's tick, but its set-point means nothing for this robot.
+            self._warn_throttled('reset', 1.0, f'ignoring a JointImpedanceCommand stamped {stamp_ns * 1e-9:.3f} s, '
+                                 f'at or before the world reset at {self._reset_ns * 1e-9:.3f} s')
+            if self.mode == 'lockstep':
+                self._run_lockstep(time.monotonic() + 0.015)
+            return
         if refused:
             self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand {refused} (still holding)')
             if self.mode == 'lockstep':
@@ -619,7 +631,7 @@ class SimNode(Node):
             return
         cmd = ImpedanceCommand(list(msg['name']), msg['position'], msg['velocity'], msg['stiffness'],
                                msg['damping'], msg['effort'], stamp_ns * 1e-9)
-        held_q = self.world.controller.q_d.copy() if self.watchdog.tripped else None
+        held_q = self.world.controller.q_d.copy() if self.watchdog.tripped or self._ramp_next_command else None
         try:
             rep = self.world.set_command(cmd)
         except CommandRejected as exc:
@@ -627,6 +639,14 @@ class SimNode(Node):
             self.get_logger().warn(f'JointImpedanceCommand rejected ({exc.reason}); keeping the last good command '
                                    f'[{self._rejected} rejected so far]', throttle_duration_sec=1.0)
         else:
+            if self._ramp_next_command:
+                # The first command after a ResetWorld: soft start from the fresh robot's posture, like a resume
+                # (the controller may still be on its targets for the world before the reset).
+                self._ramp_next_command = False
+                ramp = float(self.get_parameter('watchdog.resume_ramp').value)
+                self.world.controller.soft_resume(held_q, int(round(ramp * self.physics_hz)))
+                self.get_logger().info(f'first command after the world reset: set-point ramped from the initial '
+                                       f'posture over {ramp:g} s')
             if self.watchdog.command_accepted(self.world.time):
                 ramp = float(self.get_parameter('watchdog.resume_ramp').value)
                 if held_q is not None:
@@ -721,6 +741,8 @@ class SimNode(Node):
                 a = self.world.walker.active
                 self._publish_status(_stamp(self.world.time), a.step_id, 4, 'world reset', self.world.walker.done())
             self.world.reset(ResetOptions(robot_start=start, valve=valve, seed=int(req.seed)))
+            self._reset_ns = int(round(self.world.time * 1e9))     # (sim time goes on across a reset)
+            self._ramp_next_command = True
             # A fresh robot holds its initial posture until the next command arms the watchdog again.
             self.watchdog.reset()
             self._publish_watchdog()
