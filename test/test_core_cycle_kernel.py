@@ -131,3 +131,36 @@ def test_x_errors_fast_path_matches_the_array_expression() -> None:
     nan_left = (np.full(3, np.nan), dl[1])
     out = _x_errors(p, nan_left, dr)
     assert np.isnan(out[0]) and np.isfinite(out[1])
+
+
+def test_realized_point_clips_the_joint_stiffness_of_compliances_outside_the_bounds(kin_pair) -> None:
+    """k = clip(1 / c, k_lo, k_hi) in cvr_realized_point: compliances outside [1/k_hi, 1/k_lo] (a start from
+    another loop's bounds) never give a joint stiffness outside the bounds; inside them k = 1 / c exactly, and the
+    fit itself (f) is evaluated at the given c, not at the clipped one."""
+    import ctypes
+    fn = cycle_kernel.load_realized_point()
+    assert fn is not None, cycle_kernel.UNAVAILABLE_REASON
+    kin = kin_pair[0]
+    joint_names, q = _start_posture(kin)
+    kin.update_positions(joint_names, q)
+    J = np.ascontiguousarray(kin.hands(False, np.zeros((2, 6, 7)))[2])
+    K_d = np.ascontiguousarray(np.tile(np.diag([200.0, 200.0, 200.0, 50.0, 50.0, 50.0]), (2, 1, 1)))
+    nrm2 = np.einsum('aij,aij->a', K_d, K_d)
+    k_lo, k_hi = np.full(7, 10.0), np.array([1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0])
+    c_lo, c_hi = 1.0 / k_hi, 1.0 / k_lo
+    c = np.ascontiguousarray(np.tile(1.0 / np.array([50.0, 80.0, 40.0, 60.0, 30.0, 20.0, 25.0]), (2, 1)))
+    c[0, 0], c[0, 4], c[1, 2] = 1.0 / 5000.0, 1.0, 1.0 / 601.0      # stiffer than k_hi, softer than k_lo, just over
+    out = np.zeros(cycle_kernel.realized_point_size(2))
+    ptr = [a.ctypes.data_as(ctypes.c_void_p) for a in (J, c, K_d, nrm2, k_lo, k_hi, c_lo, c_hi, out)]
+    r = fn(2, *ptr)
+    assert r in (0, 1)
+    k = out[-14:].reshape(2, 7)
+    expect = np.clip(1.0 / c, k_lo, k_hi)
+    np.testing.assert_allclose(k, expect, rtol=1e-12)
+    assert k[0, 0] == 1000.0 and k[0, 4] == 10.0 and k[1, 2] == 600.0
+    np.testing.assert_allclose(out[-28:-14].reshape(2, 7), c, rtol=0)             # c is returned as given
+    # f at the unclipped c: the reference formula ||(J C J^T)^-1 - K_d||^2 / ||K_d||^2
+    f = out[-30:-28]
+    for a in range(2):
+        Kc = np.linalg.inv(J[a] @ np.diag(c[a]) @ J[a].T)
+        assert f[a] == pytest.approx(np.sum((Kc - K_d[a]) ** 2) / nrm2[a], rel=1e-8)

@@ -278,7 +278,9 @@ def test_sim_node_timeout_trips_holds_still_resumes_and_can_be_disabled(ros):
     np.testing.assert_array_equal(ctrl.q_d[ix], q_trip)
     ros.wait_until(lambda: _ns(js[-1].header.stamp) * 1e-9 >= t_trip + 2.0, 30.0, '2 s of sim after the trip')
     after = [m for m in js if t_trip < _ns(m.header.stamp) * 1e-9 <= t_trip + 2.0]
-    assert len(after) > 20                    # (a reader this slow loses some of the 500 Hz stream)
+    # (a reader this slow loses much of the 500 Hz stream: the sim runs at real_time_factor 0 in its executor,
+    # and the writer keeps 20 samples; 19 arrived once under a full 2-core load) - spread over the whole window
+    assert len(after) >= 10 and _ns(after[-1].header.stamp) * 1e-9 > t_trip + 1.0, len(after)
     pos = np.array([np.asarray(m.position)[sel] for m in after])
     vel = np.array([np.asarray(m.velocity)[sel] for m in after])
     print(f'node hold: drift {np.abs(pos - q_trip).max() * 1e3:.2f} mrad, |qd| max {np.abs(vel).max():.4f} rad/s')
