@@ -18,7 +18,8 @@
    [ticks] and latency [us] median / p99; CPU % of each process (100 = one core) and CPU us per tick; the
    1-minute load average (other processes on the machine make every real-time number pessimistic) and the
    machine's CPU time split over the window (``host_cpu_percent``; ``steal`` = time the hypervisor ran other
-   guests while this VM wanted the CPU).
+   guests while this VM wanted the CPU); with ``--robot sim`` also the fraction answered per 1 s window against
+   that window's steal, and its mean over the windows without any (see :func:`_by_steal`).
    ``--rate`` sets the robot's joint_states rate and control_rate together (default 1000 Hz); ``--priority``
    raises this session's scheduler priority over other users' work, ``--nice manipulation_node=10`` starts a node
    at a lower priority, ``--pin sim_node=0`` runs a node on one CPU (see :func:`separate_processes`);
@@ -223,6 +224,29 @@ def _host_cpu_split(j0: list[int], j1: list[int]) -> dict[str, float]:
             zip(('user', 'nice', 'system', 'idle', 'iowait', 'irq', 'softirq', 'steal'), d)}
 
 
+def _by_steal(windows: list[dict]) -> dict:
+    """The sim's 1 s diagnostics windows against the hypervisor's steal in each (the /proc/stat reading at the
+    arrival of a window minus the one at the previous window's): per window (steal % of both CPUs, fraction
+    answered), the mean fraction answered over the windows with no steal at all and over the others, and their
+    correlation. The windows' edges are the arrival of the diagnostics, a few ms after the sim closed them."""
+    pairs = []
+    for prev, row in zip(windows, windows[1:]):
+        d = [b - a for a, b in zip(prev['host_jiffies'], row['host_jiffies'])]
+        pairs.append((round(100.0 * d[7] / max(1, sum(d)), 2), row['fraction_answered']))
+    if not pairs:
+        return {}
+    calm = [a for st, a in pairs if st == 0.0]
+    stolen = [a for st, a in pairs if st > 0.0]
+    x, y = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    corr = float(np.corrcoef(x, y)[0, 1]) if x.std() > 0 and y.std() > 0 else math.nan
+    return {'windows_steal_percent_and_answered': pairs,
+            'fraction_answered_windows_without_steal': round(float(np.mean(calm)), 4) if calm else None,
+            'windows_without_steal': len(calm),
+            'fraction_answered_windows_with_steal': round(float(np.mean(stolen)), 4) if stolen else None,
+            'windows_with_steal': len(stolen),
+            'correlation_steal_answered': round(corr, 3)}
+
+
 #: the processes separate_processes() can start (``--nice`` takes these names)
 PROCESSES = ('sim_node', 'manipulation_node', 'impedance_planner_node', 'control_container')
 
@@ -253,8 +277,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     With ``robot='fake'`` this process is the robot and measures with raw (not deserialized) subscriptions on an
     EventsExecutor: ArmTargets, JointImpedanceCommand (stamp parsed from the CDR header). A tick counts as
     answered within the tick when a command stamped with it arrives before the next tick is published; wall
-    latency = arrival of that command - publication of its tick. ``priority`` != 0: the nice value of this session's scheduler autogroup
-    (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
+    latency = arrival of that command - publication of its tick. ``priority`` != 0: the nice value of this
+    session's scheduler autogroup (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
     users' sessions); negative = the measured processes get precedence over other work on the machine, as a
     control stack would be run. Needs root; the value is reported. ``niceness``: per node (``sim_node``,
     ``manipulation_node``, ``impedance_planner_node``) the nice increment it starts with, e.g.
@@ -372,7 +396,11 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
         for s in msg.status:
             key = 'sim' if s.name.startswith('sim_node') else 'planner' if s.name.startswith('impedance') else ''
             if key and st['on']:
-                diags[key].append({kv.key: float(kv.value) for kv in s.values})
+                row = {kv.key: float(kv.value) for kv in s.values}
+                if key == 'sim':
+                    # the machine's CPU time at the end of this window: per window, how much the hypervisor stole
+                    row['host_jiffies'] = _host_cpu_jiffies()
+                diags[key].append(row)
 
     if robot == 'fake':
         mon.create_subscription(ArmTargets, names.ARM_TARGETS, on_targets, reliable, raw=True)
@@ -474,7 +502,8 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
                 'command_latency_us_p99_worst_window': worst(ds, 'latency_us_p99'),
                 'target_age_ticks_median': float(np.median([r.get('target_age_ticks_median', np.nan) for r in dp])),
                 'target_age_ticks_p99_worst_window': worst(dp, 'target_age_ticks_p99'),
-                'fraction_targets_within_1_tick': mean(dp, 'fraction_targets_within_1_tick')})
+                'fraction_targets_within_1_tick': mean(dp, 'fraction_targets_within_1_tick'),
+                **_by_steal(diags['sim'])})
         else:
             ticks = st['ticks']
             ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
