@@ -615,7 +615,6 @@ class SimNode(Node):
                                  'waits on); stamp commands with the joint_states they answer')
         else:
             self._last_cmd_ns = max(self._last_cmd_ns, stamp_ns)   # any answer unblocks the tick
-        refused = self._resume_refused(stamp_ns, msg['name']) if self.watchdog.tripped else ''
         if stamp_ns <= self._reset_ns:
             # Planned for the world before a ResetWorld (queued, or a controller that has not seen the fresh
             # robot yet): it answered that world's tick, but its set-point means nothing for this robot.
@@ -624,6 +623,7 @@ class SimNode(Node):
             if self.mode == 'lockstep':
                 self._run_lockstep(time.monotonic() + 0.015)
             return
+        refused = self._resume_refused(stamp_ns, msg['name']) if self.watchdog.tripped else ''
         if refused:
             self._warn_throttled('stale', 1.0, f'WATCHDOG: ignoring a JointImpedanceCommand {refused} (still holding)')
             if self.mode == 'lockstep':
@@ -639,22 +639,22 @@ class SimNode(Node):
             self.get_logger().warn(f'JointImpedanceCommand rejected ({exc.reason}); keeping the last good command '
                                    f'[{self._rejected} rejected so far]', throttle_duration_sec=1.0)
         else:
-            if self._ramp_next_command:
-                # The first command after a ResetWorld: soft start from the fresh robot's posture, like a resume
-                # (the controller may still be on its targets for the world before the reset).
-                self._ramp_next_command = False
-                ramp = float(self.get_parameter('watchdog.resume_ramp').value)
-                self.world.controller.soft_resume(held_q, int(round(ramp * self.physics_hz)))
-                self.get_logger().info(f'first command after the world reset: set-point ramped from the initial '
-                                       f'posture over {ramp:g} s')
-            if self.watchdog.command_accepted(self.world.time):
+            # One soft start for both cases: the command ending a watchdog hold, and the first command after a
+            # ResetWorld (from the fresh posture: the controller may still be on its targets for the old world).
+            after_reset, self._ramp_next_command = self._ramp_next_command, False
+            resumed = self.watchdog.command_accepted(self.world.time)
+            if resumed or after_reset:
                 ramp = float(self.get_parameter('watchdog.resume_ramp').value)
                 if held_q is not None:
                     self.world.controller.soft_resume(held_q, int(round(ramp * self.physics_hz)))
-                self.get_logger().info(f'WATCHDOG cleared at sim time {self.world.time:.3f} s: valid '
-                                       f'JointImpedanceCommands again, following them (set-point ramped from '
-                                       f'the held pose over {ramp:g} s)')
-                self._publish_watchdog()
+                if after_reset:
+                    self.get_logger().info(f'first command after the world reset: set-point ramped from the '
+                                           f'initial posture over {ramp:g} s')
+                if resumed:
+                    self.get_logger().info(f'WATCHDOG cleared at sim time {self.world.time:.3f} s: valid '
+                                           f'JointImpedanceCommands again, following them (set-point ramped from '
+                                           f'the held pose over {ramp:g} s)')
+                    self._publish_watchdog()
             if rep.any():
                 self.get_logger().warn(
                     f'JointImpedanceCommand clamped: stiffness {rep.stiffness_clamped}, damping '
