@@ -278,10 +278,11 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     EventsExecutor: ArmTargets, JointImpedanceCommand (stamp parsed from the CDR header). A tick counts as
     answered within the tick when a command stamped with it arrives before the next tick is published; wall
     latency = arrival of that command - publication of its tick. ``priority`` != 0: the nice value of this
-    session's scheduler autogroup (Linux autogroups share the CPU between sessions first, so a per-process nice does nothing against other
-    users' sessions); negative = the measured processes get precedence over other work on the machine, as a
-    control stack would be run. Needs root; the value is reported. ``niceness``: per node (``sim_node``,
-    ``manipulation_node``, ``impedance_planner_node``) the nice increment it starts with, e.g.
+    session's scheduler autogroup (Linux autogroups share the CPU between sessions first, so a per-process
+    nice does nothing against other users' sessions); negative = the measured processes get precedence over
+    other work on the machine, as a control stack would be run. Needs root; the value is reported.
+    ``niceness``: per node (``sim_node``, ``manipulation_node``, ``impedance_planner_node``) the nice increment
+    it starts with, e.g.
     ``{'manipulation_node': 10}``: the joint loop (sim <-> planner) first, the set-point generator after it, as
     on a robot whose joint loop has the real-time priority. ``pinning``: per node the one CPU it runs on (set
     before exec, so every thread it starts inherits it), e.g. ``{'sim_node': 0, 'control_container': 1}``: each
