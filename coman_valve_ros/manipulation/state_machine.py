@@ -300,7 +300,8 @@ class ValveTurnStateMachine:
         return Decision(False, self.state, reason, halt=True)
 
     def fault(self, reason: str) -> Decision:
-        """A safety limit tripped (wrist force, joint effort, planning failure): halt and hold compliantly."""
+        """A safety limit tripped (wrist force, joint effort, an impedance planning failure: the planner's fault
+        topic): halt and hold compliantly. A motion that cannot be planned is :meth:`motion_failed`, no fault."""
         if self.state == State.FAULT:
             # Keep the first reason: it is the cause, later ones are consequences.
             return Decision(False, self.state, self.fault_reason, halt=True)
