@@ -166,12 +166,26 @@ def test_after_an_interrupted_grasp_the_arms_move_away_only_once_the_hands_opene
         d = sm.command(cmd)
         assert not d.accepted and 'closed on the rim' in d.reason and "'release'" in d.reason, cmd
         assert sm.state == State(origin) and not sm.in_motion
+    d = sm.command('rotate')                      # the reason lists what is allowed now, the rule applied
+    assert not d.accepted and d.reason.endswith('(allowed here: grasp, release)'), d.reason
+    assert sm.allowed_now() == (Command.GRASP, Command.RELEASE)
     d = sm.command('release')
     assert d.accepted and d.motion == State.RELEASING
     sm.motion_done(State.RELEASING)
     assert sm.state == State.RELEASED
     run(sm, 'disengage')
     assert sm.state == State.DISENGAGED
+
+
+def test_a_grasp_refused_at_planning_leaves_no_interrupted_grasp_behind() -> None:
+    """Nothing moved (motion_failed with moved=False): reach, disengage and valve data stay allowed."""
+    sm = started()
+    run(sm, 'reach')
+    assert sm.command('grasp').accepted
+    sm.motion_failed(State.GRASPING, 'grasp could not be planned', moved=False)
+    assert sm.state == State.REACHED and sm.allowed_now() == allowed_commands(State.REACHED)
+    assert sm.set_valve_data(True).accepted
+    run(sm, 'disengage')
 
 
 def test_grasp_may_be_redone_after_an_interrupted_grasp() -> None:

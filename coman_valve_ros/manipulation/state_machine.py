@@ -158,8 +158,9 @@ class ValveTurnStateMachine:
         self._resume: State = State.IDLE    # stable state to resume in after disabled / fault
         self._origin: State | None = None   # stable state the running motion was commanded from
         self._cycle_rotated: bool = False   # a Rotate completed since the last Reach
-        # a Grasp was stopped or failed: the hands may be on the rim although the state it resumes in (reached) is
-        # not a contact state; valve data stays ignored until the next motion completes
+        # a Grasp was stopped, faulted or failed after it started moving: the hands may be on the rim although the
+        # state it resumes in (reached / released) is not a contact state. Until the next motion completes, valve
+        # data stays ignored and the arms may not move away (reach, disengage) before a release (see command)
         self._grasp_interrupted: bool = False
 
     # ---------------------------------------------------------------------------------------- queries
@@ -187,6 +188,15 @@ class ValveTurnStateMachine:
             return False, ('valve data ignored: a Grasp was interrupted and the hands may still be on the valve '
                            '(until the next motion completes)')
         return True, ''
+
+    def allowed_now(self) -> tuple[Command, ...]:
+        """The commands :meth:`command` accepts in the current state (ignoring the enable switch): the table's,
+        with the rule after an interrupted Grasp applied."""
+        allowed = allowed_commands(self.state)
+        if self._grasp_interrupted:
+            allowed = tuple(c for c in allowed if c not in (Command.REACH, Command.DISENGAGE))
+            allowed += () if Command.RELEASE in allowed else (Command.RELEASE,)
+        return allowed
 
     # ----------------------------------------------------------------------------------------- events
     def switch(self, word: str) -> Decision:
@@ -243,7 +253,7 @@ class ValveTurnStateMachine:
                                                    "the hands may still be closed on the rim; send 'release' "
                                                    "first (opens them in place) or 'grasp' again")
         if nxt is None:
-            allowed = ', '.join(c.value for c in allowed_commands(self.state)) or 'none'
+            allowed = ', '.join(c.value for c in self.allowed_now()) or 'none'
             return Decision(False, self.state, f"command '{cmd.value}' not allowed in state "
                                                f"'{self.state.value}': {_HINTS[cmd]} (allowed here: {allowed})")
         if not math.isfinite(angle):
@@ -289,13 +299,15 @@ class ValveTurnStateMachine:
         self.state = COMPLETIONS[motion]
         return Decision(True, self.state)
 
-    def motion_failed(self, motion: State, reason: str) -> Decision:
+    def motion_failed(self, motion: State, reason: str, moved: bool = True) -> Decision:
         """The running ``motion`` could not be planned or executed (e.g. unreachable target): it is abandoned
-        and the state returns to the stable state it was commanded from. Returns a rejection with ``reason``."""
+        and the state returns to the stable state it was commanded from. Returns a rejection with ``reason``.
+        ``moved`` False: it failed before anything moved (refused at planning), so a Grasp leaves no hands on
+        the rim behind it."""
         if self.state != motion or motion not in MOTION_STATES:
             raise StateMachineError(f'failure of {motion.value} but it is not running', self.state,
                                     f'failed:{motion.value}')
-        self._abandon_motion()
+        self._abandon_motion(moved)
         self.state = self._resume
         return Decision(False, self.state, reason, halt=True)
 
@@ -324,9 +336,9 @@ class ValveTurnStateMachine:
         return Decision(True, self.state)
 
     # -------------------------------------------------------------------------------------- internals
-    def _abandon_motion(self) -> None:
+    def _abandon_motion(self, moved: bool = True) -> None:
         origin = self._origin if self._origin is not None else State.IDLE
-        if self.state == State.GRASPING:
+        if self.state == State.GRASPING and moved:
             self._grasp_interrupted = True
         if self.state == State.ROTATING:
             # The part already turned counts; the next rotate starts from where the hands are.

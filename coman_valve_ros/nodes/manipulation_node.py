@@ -233,7 +233,7 @@ class ManipulationNode(Node):
         assert d.motion is not None
         self._apply_runtime_params()
         if self._q_meas is None:
-            fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan')
+            fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan', moved=False)
             self._sm.rotate_angle = angle_before
             self._report(cmd, False, fail.reason)
             return
@@ -241,7 +241,7 @@ class ManipulationNode(Node):
             motion = self._planner.plan(d.motion, self._q_meas, self._current_q_d(), self._valve,
                                         self._sm.rotate_angle, self._closure)
         except MotionPlanningError as exc:
-            fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}')
+            fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}', moved=False)
             self._sm.rotate_angle = angle_before          # a refused command re-defines nothing
             # Nothing moved: the hold in force (a grasp's squeeze) stays; only without one hold the measured pose.
             if self._hold_q is None:
