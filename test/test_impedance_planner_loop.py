@@ -82,7 +82,13 @@ def test_set_points_outside_the_joint_range_or_speed_are_refused_and_change_noth
     q = good.q_d.copy()
     q[i] = 0.05
     loop.set_targets(Targets(q, good.qd_d, good.desired, 'hold', 0.2))
-    assert loop.targets.phase == 'hold'
+    assert loop.targets.phase == 'hold' and loop.targets.q_d[i] == 0.05
+    # a hold is never refused (it acknowledges a fault): beyond the margin it is clipped into it
+    loop.fault, loop._fault_q = 'wrist force', Q0.copy()
+    q[i] = 0.4
+    loop.set_targets(Targets(q, good.qd_d, good.desired, 'hold', 0.3))
+    assert loop.targets.q_d[i] == pytest.approx(0.1) and loop._fault_acked
+    np.testing.assert_array_equal(np.delete(loop.targets.q_d, i), np.delete(q, i))
 
 
 def test_nothing_before_targets_then_bounded_command(kin) -> None:

@@ -169,6 +169,34 @@ def test_a_planning_failure_latches_a_fault_and_holds_the_measured_pose(ros) -> 
     cmd = b.tick(Q0 + 0.03)
     np.testing.assert_allclose(cmd.position, q_meas, atol=1e-12)
     assert b.node.loop.fault == first and fails['n'] == 1
+    assert sum(1 for f in b.faults if f.data) == 1                 # reported once
+    planner.cycle = real_cycle
+
+
+def test_a_trip_whose_hold_fails_to_plan_with_the_wrench_is_still_reported(ros) -> None:
+    """The cycle's safety check latches a wrist-force fault, then planning the hold with the measured wrench
+    raises; the retry without the wrench plans it. The fault must reach manipulation with the force reason
+    (the latch alone would hold the arm while manipulation went on with its motion)."""
+    from coman_valve_ros.core.errors import SingularConfiguration
+    b = Bench(ros)
+    b.targets('reach')
+    b.tick()
+    planner = b.node.loop.planner
+    real_cycle = planner.cycle
+
+    def failing(q, phase, desired, wrenches, **kwargs):
+        if phase == 'hold' and wrenches is not None:
+            raise SingularConfiguration('right', 1e-9, 'injected: loaded realized stiffness')
+        return real_cycle(q, phase, desired, wrenches, **kwargs)
+
+    planner.cycle = failing
+    for _ in range(12):
+        cmd = b.tick(Q0, wrench=np.array([0.0, 0.0, 60.0]))
+    ros.wait_until(lambda: any(f.data for f in b.faults), 5.0, 'fault published')
+    reported = [f.data for f in b.faults if f.data]
+    assert len(reported) == 1 and 'wrist force' in reported[0] and 'exceeds 30.0 N' in reported[0], reported
+    assert b.node.loop.fault == reported[0] and b.states[-1].phase == 'hold'
+    np.testing.assert_allclose(cmd.position, Q0, atol=1e-12)
     planner.cycle = real_cycle
 
 

@@ -223,8 +223,9 @@ class ImpedanceLoop:
         Raises :class:`TargetError` (nothing changes: the targets in force stay, and go stale after
         ``target_timeout``) for a set-point outside the joint range by more than :data:`TARGET_POSITION_MARGIN`
         or faster than :data:`TARGET_VELOCITY_FACTOR` x the URDF speed: the simulator would clamp such a q_d to
-        the limit and drive the arm there at the commanded stiffness, or saturate the damping torque."""
-        self._check_range(targets)
+        the limit and drive the arm there at the commanded stiffness, or saturate the damping torque. A
+        ``hold`` is clipped into those bounds instead (never refused)."""
+        targets = self._check_range(targets)
         if targets.reset or (targets.phase == 'rotate' and self._prev_phase != 'rotate'):
             self.planner.reset_adaptation()
         self._prev_phase = targets.phase
@@ -239,18 +240,24 @@ class ImpedanceLoop:
                 return msg
         return None
 
-    def _check_range(self, targets: Targets) -> None:
+    def _check_range(self, targets: Targets) -> Targets:
+        """``targets``, or raises :class:`TargetError`; a ``hold`` is never refused (manipulation acknowledges a
+        fault with one, from a measured pose that may lie past a limit): it is clipped into the bounds."""
         q, qd = targets.q_d, targets.qd_d
         out = (q < self.q_lo) | (q > self.q_hi)
+        fast = np.abs(qd) > self.qd_max
+        if not (out.any() or fast.any()):
+            return targets
+        if targets.phase == 'hold':
+            return dataclasses.replace(targets, q_d=np.clip(q, self.q_lo, self.q_hi),
+                                       qd_d=np.clip(qd, -self.qd_max, self.qd_max))
         if out.any():
             i = int(np.argmax(out))
             raise TargetError(f'{ARM_JOINTS[i]} set-point {q[i]:.3f} rad outside its range [{self.q_lo[i]:.2f}, '
                               f'{self.q_hi[i]:.2f}] rad (URDF limits +- {TARGET_POSITION_MARGIN} rad)', 'position')
-        fast = np.abs(qd) > self.qd_max
-        if fast.any():
-            i = int(np.argmax(fast))
-            raise TargetError(f'{ARM_JOINTS[i]} velocity set-point {qd[i]:.3f} rad/s above {self.qd_max[i]:.1f} rad/s '
-                              f'({TARGET_VELOCITY_FACTOR} x the URDF limit)', 'velocity')
+        i = int(np.argmax(fast))
+        raise TargetError(f'{ARM_JOINTS[i]} velocity set-point {qd[i]:.3f} rad/s above {self.qd_max[i]:.1f} rad/s '
+                          f'({TARGET_VELOCITY_FACTOR} x the URDF limit)', 'velocity')
 
     def reset_stats(self) -> None:
         self.stats = LoopStats()
@@ -469,9 +476,10 @@ class ImpedanceLoop:
         return None
 
     def latch_fault(self, reason: str, q: np.ndarray) -> bool:
-        """Trip the loop: from the next cycle it holds ``q`` [14] [rad] (ARM_JOINTS order) with the compliant
-        fixed profile until the handshake of :meth:`set_targets` clears it. Returns False (nothing changes) when a
-        fault is latched already: the first reason is the cause, later ones are consequences."""
+        """Trip the loop: from now on (this cycle's plan included) it holds ``q`` [14] [rad] (ARM_JOINTS order)
+        with the compliant fixed profile until the handshake of :meth:`set_targets` clears it. Returns False
+        (nothing changes) when a fault is latched already: the first reason is the cause, later ones are
+        consequences."""
         if self.fault:
             return False
         self.fault, self._fault_q, self._fault_acked = reason, np.array(q, dtype=float), False

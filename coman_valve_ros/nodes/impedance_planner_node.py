@@ -305,13 +305,16 @@ class ImpedancePlannerNode(Node):
         elif t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
         self._t_js = t
+        latched_before = self.loop.fault
         try:
             cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
         except CoreError as exc:
             # A planning failure is a fault like any other: hold compliantly and tell manipulation.
             reason = f'impedance planning failed: {exc}'
-            # (a fault latched already keeps its reason and hold pose: it was the cause; no new report)
-            tripped = reason if self.loop.latch_fault(reason, positions[idx]) else None
+            # A fault latched already keeps its reason and hold pose (it was the cause). If this very cycle's
+            # safety check latched it before the planning failed, it is still to be reported.
+            self.loop.latch_fault(reason, positions[idx])
+            tripped = None if latched_before else self.loop.fault
             try:
                 cmd, _ = self.loop.cycle(q, t, effort, None)
             except CoreError as again:
