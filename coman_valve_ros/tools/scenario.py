@@ -732,6 +732,20 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         pilot.spin_until(lambda: node.manipulation_state is not None
                          and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
 
+    def back_off_arms() -> Any:
+        """From reached / released after failed grasps: open the hands in place first (the module refuses to
+        move the arms away while a Grasp that was interrupted may have left the fingers closed on the rim; it
+        refuses 'release' when none was), then disengage. Returns the state after it (None: no answer)."""
+        if pilot.command('release', 0.0, 10.0).accepted:
+            pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout, progress=lambda: progress('release'))
+        state = node.manipulation_state
+        if state is None or state.state not in ('reached', 'released'):
+            return state
+        refused = pilot.command('disengage', 0.0, 10.0)
+        if not refused.accepted:
+            raise MissionFailed(f'cycle {result.cycles + 1}: disengage refused: {refused.describe()}')
+        return pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout, progress=lambda: progress('disengage'))
+
     def reapproach(why: str) -> None:
         """A pilot's recovery when every grasp of a cycle failed (the hands close on air or meet spokes: the
         estimate carried to the stance or the stance itself is off): back the arms off, walk back until the
@@ -743,10 +757,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
             acknowledge_fault('re-approach: ')
             state = node.manipulation_state
         if state is not None and state.state in ('reached', 'released'):
-            if not pilot.command('disengage', 0.0, 10.0).accepted:
-                raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: disengage refused')
-            state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
-                                         progress=lambda: progress('disengage'))
+            state = back_off_arms()
         if state is None or state.state not in ('disengaged', 'idle'):
             raise MissionFailed(f'cycle {result.cycles + 1}: re-approach: arms not disengaged '
                                 f'({state.state if state else "no state"})')
@@ -802,9 +813,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                     # Only a top-up was left and the valve is within the tolerance already: back off, stop.
                     result.faults.append(f'cycle {result.cycles + 1}: top-up grasp failed, stopped within '
                                          f'{ANGLE_TOLERANCE_DEG:g} deg of the target: {state.reason}')
-                    if pilot.command('disengage', 0.0, 10.0).accepted:
-                        pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
-                                             progress=lambda: progress('disengage'))
+                    back_off_arms()
                     break
                 why = (f'no grasp after {grasp_attempts - 1} attempts: '
                        f'{last_grasp_failure or (state.reason if state else "")}')
