@@ -121,7 +121,7 @@ sim_node:
       command_timeout: 0.25                 # [s sim] no valid JointImpedanceCommand for this long: hold the measured posture compliantly; 0 = watchdog off
       hold_stiffness: 40.0                  # [Nm/rad] watchdog hold: K = min(commanded K, this), then clamped to the joint's bounds
       hold_damping: 4.0                     # [Nm s/rad] watchdog hold damping (clamped to the joint's bounds)
-      resume_ramp: 0.5                      # [s sim] after a hold, the set-point moves from the held pose to the resumed command over this time (soft start); 0 = at once
+      resume_ramp: 0.5                      # [s sim] after a hold, and for the first command after a ResetWorld, the set-point moves from the held (fresh) pose to the command over this time (soft start); 0 = at once
     initial_posture:
       WaistLat: 0.0                         # [rad] initial position of WaistLat
       WaistSag: 0.0                         # [rad] initial position of WaistSag

@@ -213,11 +213,13 @@ def test_after_a_reset_old_commands_are_ignored_and_the_first_new_one_ramps(ros)
     assert ctrl._resume_steps == int(round(0.5 * sim.physics_hz))
     q_from = ctrl._resume_from[i] if ctrl._resume_from is not None else None
     assert q_from is not None and q_from == pytest.approx(fresh)
-    # the next commands are plain (no second ramp)
-    steps = ctrl._resume_steps
+    # the next commands are plain: the ramp in progress goes on (no second one starts from the new command)
+    ros.wait_until(lambda: ctrl._resume_done > 10, 5.0, 'the ramp advancing')
+    done = ctrl._resume_done
     send(sim._last_tick_ns, -0.9)
     ros.wait_until(lambda: ctrl.q_d[i] == -0.9, 5.0, 'second command applied')
-    assert ctrl._resume_steps == steps and not sim._ramp_next_command
+    assert ctrl._resume_done >= done and not sim._ramp_next_command
+    ros.wait_until(lambda: ctrl._resume_from is None, 10.0, 'the ramp finished')
 
 
 def test_camera_topics_share_stamp_and_intrinsics(ros):

@@ -146,8 +146,9 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
                                 "joint's bounds", (0.0, 1000.0), False),
     'watchdog.hold_damping': (4.0, "[Nm s/rad] watchdog hold damping (clamped to the joint's bounds)",
                               (0.0, 100.0), False),
-    'watchdog.resume_ramp': (0.5, '[s sim] after a hold, the set-point moves from the held pose to the resumed '
-                              'command over this time (soft start); 0 = at once', (0.0, 10.0), False),
+    'watchdog.resume_ramp': (0.5, '[s sim] after a hold, and for the first command after a ResetWorld, the '
+                              'set-point moves from the held (fresh) pose to the command over this time (soft '
+                              'start); 0 = at once', (0.0, 10.0), False),
 }
 for _s, _v in DEFAULT_K_MAX.items():
     PARAMS[f'impedance.k_max.{_s}'] = (_v, f'[Nm/rad] stiffness upper bound of {_s}', (0.0, 10000.0), True)
