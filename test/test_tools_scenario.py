@@ -5,6 +5,7 @@ import math
 import os
 
 import numpy as np
+import pytest
 
 from coman_valve_ros.perception.geometry import quaternion_to_rotation
 from coman_valve_ros.tools.scenario import ScenarioConfig, montecarlo_configs, node_class
@@ -126,3 +127,56 @@ def test_montecarlo_trials_get_domains_of_their_own(monkeypatch):
     assert 1 <= first <= 100 and 1 <= second <= 100 and first != second
     assert os.environ['ROS_DOMAIN_ID'] == str(second)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+class _StateMachinePilot:
+    """A pilot whose manipulation module is the real transition table, with motions that complete at once."""
+
+    def __init__(self, sm) -> None:
+        from types import SimpleNamespace
+        self.sm, self.sent = sm, []
+        self.node = SimpleNamespace(manipulation_state=None)
+        self._sync()
+
+    def _sync(self) -> None:
+        from types import SimpleNamespace
+        self.node.manipulation_state = SimpleNamespace(state=self.sm.state.value)
+
+    def command(self, word, angle=0.0, timeout_sec=5.0):
+        from coman_valve_ros.tools.pilot import CommandOutcome
+        self.sent.append(word)
+        d = self.sm.command(word, angle)
+        if d.accepted:
+            self.sm.motion_done(d.motion)
+        self._sync()
+        return CommandOutcome(word, d.accepted, d.reason, self.sm.state.value)
+
+    def wait_for_state(self, states, timeout_sec, progress=None):
+        if progress is not None:
+            progress()
+        return self.node.manipulation_state
+
+
+@pytest.mark.parametrize('grasp_ended', ['failed', 'stopped', 'never started'])
+def test_backing_off_after_failed_grasps_releases_first_when_the_module_asks_for_it(grasp_ended):
+    """The re-approach's first step: after a Grasp that moved and failed (or was stopped), the module refuses
+    disengage until the hands opened; the runner releases first and ends disengaged. After a Grasp refused at
+    planning nothing is to be opened: release is refused and disengage goes at once."""
+    from coman_valve_ros.manipulation.state_machine import State, ValveTurnStateMachine
+    from coman_valve_ros.tools.scenario import back_off_arms_after_failed_grasps
+    sm = ValveTurnStateMachine()
+    sm.switch('start')
+    sm.set_valve_data(True)
+    sm.motion_done(sm.command('reach').motion)
+    assert sm.command('grasp').accepted
+    if grasp_ended == 'stopped':
+        sm.switch('stop')
+        sm.switch('start')
+    else:
+        sm.motion_failed(State.GRASPING, 'grasp not holding', moved=grasp_ended == 'failed')
+    pilot = _StateMachinePilot(sm)
+    waited = []
+    state = back_off_arms_after_failed_grasps(pilot, 1.0, waited.append, 'cycle 1: ')
+    assert state.state == 'disengaged'
+    assert pilot.sent == ['release', 'disengage']
+    assert waited == (['release', 'disengage'] if grasp_ended != 'never started' else ['disengage'])

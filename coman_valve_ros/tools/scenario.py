@@ -441,6 +441,23 @@ class MissionFailed(RuntimeError):
     """The mission stopped; the message says where and why."""
 
 
+def back_off_arms_after_failed_grasps(pilot: Any, step_timeout: float, progress: Any, where: str = '') -> Any:
+    """From reached / released after failed grasps: open the hands in place first (manipulation_node refuses to
+    move the arms away while an interrupted Grasp may have left the fingers closed on the rim, and refuses
+    'release' when none was), then disengage. ``pilot``: a :class:`~coman_valve_ros.tools.pilot.Pilot`;
+    ``progress(primitive)`` is called while waiting. Returns the manipulation state after it (None: no answer);
+    raises :class:`MissionFailed` when disengage is refused."""
+    if pilot.command('release', 0.0, 10.0).accepted:
+        pilot.wait_for_state(set(NEXT_PRIMITIVE), step_timeout, progress=lambda: progress('release'))
+    state = pilot.node.manipulation_state
+    if state is None or state.state not in ('reached', 'released'):
+        return state
+    outcome = pilot.command('disengage', 0.0, 10.0)
+    if not outcome.accepted:
+        raise MissionFailed(f'{where}disengage refused: {outcome.describe()}')
+    return pilot.wait_for_state(set(NEXT_PRIMITIVE), step_timeout, progress=lambda: progress('disengage'))
+
+
 def mission_domain(requested: int) -> int:
     """The DDS domain for a mission's nodes (inherited by the node processes through the environment):
     ``requested`` >= 0, else ``$ROS_DOMAIN_ID`` when set, else a free domain claimed for this process (with
@@ -733,18 +750,8 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
                          and node.manipulation_state.state in NEXT_PRIMITIVE, 10.0)
 
     def back_off_arms() -> Any:
-        """From reached / released after failed grasps: open the hands in place first (the module refuses to
-        move the arms away while a Grasp that was interrupted may have left the fingers closed on the rim; it
-        refuses 'release' when none was), then disengage. Returns the state after it (None: no answer)."""
-        if pilot.command('release', 0.0, 10.0).accepted:
-            pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout, progress=lambda: progress('release'))
-        state = node.manipulation_state
-        if state is None or state.state not in ('reached', 'released'):
-            return state
-        refused = pilot.command('disengage', 0.0, 10.0)
-        if not refused.accepted:
-            raise MissionFailed(f'cycle {result.cycles + 1}: disengage refused: {refused.describe()}')
-        return pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout, progress=lambda: progress('disengage'))
+        return back_off_arms_after_failed_grasps(pilot, config.step_timeout, progress,
+                                                 f'cycle {result.cycles + 1}: ')
 
     def reapproach(why: str) -> None:
         """A pilot's recovery when every grasp of a cycle failed (the hands close on air or meet spokes: the
