@@ -176,6 +176,47 @@ def test_new_command_while_walking_replaces_goal_anchored_at_receipt():
     assert ex.steps_taken == len(base.steps) - 1  # the first goal's step is not counted for the new goal
 
 
+@pytest.mark.parametrize('stop_ends_by', ['aborted report', 'status timeout'])
+def test_a_goal_accepted_while_a_stop_is_on_its_way_is_walked_once_the_base_stands(stop_ends_by):
+    """A pilot takes over from an approach: the approach's stop aborts the step in flight, and the pilot's
+    command arrives before the base answered the stop. Once it did, the new goal is planned from where the base
+    stopped (before: 'walking' for ever, nothing sent)."""
+    ex = WalkExecutor()
+    first = ex.command(1.0, 0, 0, 0.0)[0]
+    ex.on_status(first.step_id, STATUS_EXECUTING, Pose2D(0.03, 0, 0), '', 0.3)
+    stop = ex.stop('approach cancelled', 0.35)
+    assert isinstance(stop[0], StopRequest)
+    assert ex.command(0, 0.2, 0, 0.36) == [] and ex.state == WALKING      # waits for the base's answer
+    if stop_ends_by == 'aborted report':
+        actions = ex.on_status(first.step_id, STATUS_ABORTED, Pose2D(0.04, 0, 0), 'stop', 0.4)
+        start = Pose2D(0.04, 0, 0)
+    else:                                   # the base never answered: after the timeout, from its last report
+        actions = ex.tick(0.35 + ex.config.status_timeout + 3 * first.duration + 0.1)
+        start = Pose2D(0.03, 0, 0)
+    assert actions and isinstance(actions[0], StepRequest) and ex.state == WALKING, (actions, ex.reason)
+    base = FakeBase(ex)
+    base.pose = start
+    base.run(actions)
+    assert ex.state == DONE, ex.reason
+    target = Pose2D(0.03, 0.2, 0.0)        # anchored where the estimate was when the command came
+    assert (target.inverse() @ base.pose).distance < ex.config.position_tolerance + 1e-9
+
+
+@pytest.mark.parametrize('done', [Pose2D(1e308, 0, 0), Pose2D(1e7, 0, 0), Pose2D(0.1, 0, 500.0)])
+def test_an_implausible_step_report_stops_instead_of_planning_from_it(done):
+    """A finite but absurd displacement report (1e308 m used to raise OverflowError out of the node's callback;
+    1e7 m planned ~10^8 steps): the walk stops with the reason, the odometry keeps the last plausible report."""
+    ex = WalkExecutor()
+    step = ex.command(0.3, 0, 0, 0.0)[0]
+    ex.on_status(step.step_id, STATUS_EXECUTING, Pose2D(0.02, 0, 0), '', 0.2)
+    actions = ex.on_status(step.step_id, STATUS_DONE, done, '', 0.5)
+    assert len(actions) == 1 and isinstance(actions[0], StopRequest)
+    assert ex.state == STOPPED and 'implausible report' in ex.reason and not ex.busy
+    assert ex.odom == Pose2D(0.02, 0, 0)
+    # the executor is usable again
+    assert isinstance(ex.command(0.1, 0, 0, 1.0)[0], StepRequest) and ex.state == WALKING
+
+
 def test_base_rejection_and_silence_stop_the_walk():
     ex = WalkExecutor()
     step = ex.command(0.3, 0, 0, 0.0)[0]

@@ -209,6 +209,17 @@ class WalkExecutor:
             return []  # stale or foreign: not the step we wait for
         if not done.is_finite():
             done = active.done
+        implausible = self._implausible(active.request, done)
+        if implausible:
+            # A report far beyond the step asked for (a broken odometry source, a foreign base) would put an
+            # absurd pose into the odometry and the next plan: keep the last plausible report, stop.
+            self.odom = active.start @ active.done
+            self._active = None
+            self._stop_pending = False
+            self._goal_odom = None
+            self._queue = []
+            self._set(STOPPED, f'implausible report for step {step_id}: {implausible}')
+            return [StopRequest(self.reason, self._take_id())]
         active.done = done
         active.last_heard = now
         if status in (STATUS_ACCEPTED, STATUS_EXECUTING):
@@ -220,7 +231,9 @@ class WalkExecutor:
             self.steps_taken += 1
         if self._stop_pending:
             self._stop_pending = False
-            return []
+            # A goal accepted while the stop was on its way (a pilot taking over from an approach): the base
+            # stands now, plan it from here. Otherwise the state said 'walking' with nothing ever sent.
+            return self._resume_goal(now)
         if self.state != WALKING:
             return []
         if status == STATUS_REJECTED:
@@ -258,7 +271,7 @@ class WalkExecutor:
         if self._stop_pending:
             self._stop_pending = False
             self.version += 1
-            return []
+            return self._resume_goal(now)
         self._goal_odom = None
         self._set(STOPPED, f'no status for step {active.request.step_id} within {limit:.1f} s')
         return [StopRequest(self.reason, self._take_id())]
@@ -282,9 +295,32 @@ class WalkExecutor:
             return [StopRequest('stop', self._take_id())]
         return [StopRequest('stop', self._take_id())] if force else []
 
+    def _resume_goal(self, now: float) -> list[Action]:
+        """After a stop completed: plan the goal accepted meanwhile, if any."""
+        if self.state == WALKING and self._goal_odom is not None:
+            return self._plan_and_send(now)
+        return []
+
+    def _implausible(self, request: StepRequest, done: Pose2D) -> str:
+        """Why a step report ``done`` [m, m, rad] cannot be true for ``request`` ('' = it can): more than
+        twice the step's displacement plus 5 cm / 0.1 rad (the base may overshoot a little, never that)."""
+        asked = math.hypot(request.forward, request.lateral)
+        if done.distance > 2.0 * asked + 0.05:
+            return f'{done.distance:.3g} m done of a {asked:.3f} m step'
+        if abs(done.theta) > 2.0 * abs(request.rotate) + 0.1:
+            return f'{done.theta:.3g} rad done of a {request.rotate:.3f} rad step'
+        return ''
+
     def _plan_and_send(self, now: float) -> list[Action]:
         assert self._goal_odom is not None
         remaining = self.odom.inverse() @ self._goal_odom
+        if (remaining.distance > 2.0 * self.config.max_distance
+                or abs(remaining.theta) > 2.0 * self.config.max_rotation):
+            # Never plan thousands of steps from a corrupted odometry (a goal is at most max_distance away)
+            self._goal_odom, self._queue = None, []
+            self._set(STOPPED, f'remaining displacement {remaining.distance:.3g} m / {remaining.theta:.3g} rad '
+                               'is beyond any goal: odometry corrupted?')
+            return [StopRequest(self.reason, self._take_id())]
         if (remaining.distance <= self.config.position_tolerance
                 and abs(remaining.theta) <= self.config.heading_tolerance):
             self._queue = []
