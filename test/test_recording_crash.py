@@ -111,3 +111,15 @@ def test_sigkill_keeps_everything_older_than_flush_period(ros, publisher, tmp_pa
     assert values == [float(i) for i in range(len(values))]  # a gap-free prefix of what was sent
     assert len(values) >= must_have, (len(values), must_have, len(sent))
     print(f"SIGKILL: sent {len(sent)}, recovered {len(values)}, required {must_have}")
+
+
+@pytest.mark.parametrize('param', ['flush_period:=2', 'flush_period:=0.0', 'queue_depth:=0'])
+def test_a_bad_parameter_value_exits_1_with_a_message_not_a_traceback(tmp_path: Path, param: str) -> None:
+    """A parameter of the wrong type (an integer for a double) or out of its range is a user error: one line
+    saying why, exit code 1 (it used to escape as a ParameterException traceback)."""
+    proc = subprocess.run(
+        [sys.executable, '-m', 'coman_valve_ros.nodes.recorder_node', '--ros-args', '-p', 'use_sim_time:=false',
+         '-p', f'output_dir:={tmp_path}', '-p', param], capture_output=True, text=True, timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert 'cannot start recording' in out and 'Traceback' not in out, out

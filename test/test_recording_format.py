@@ -165,12 +165,21 @@ def test_truncated_bag_names_file_and_offset_and_recovers(tmp_path: Path) -> Non
         assert sum(1 for _ in ar.messages()) == len(partial)
 
 
-def test_corrupt_chunk_is_reported_and_skipped_with_recover(tmp_path: Path) -> None:
-    bag = make_bag(tmp_path, compression='none')
+@pytest.mark.parametrize('compression,where', [('none', 'middle'), ('zstd', 'middle'), ('zstd', 'frame header'),
+                                               ('lz4', 'middle'), ('lz4', 'frame header')])
+def test_corrupt_chunk_is_reported_and_skipped_with_recover(tmp_path: Path, compression: str, where: str) -> None:
+    """A damaged chunk: a CRC mismatch (uncompressed), or a decompression error (zstandard.ZstdError, lz4's
+    RuntimeError) that used to escape as a traceback from replay, plot and recovery."""
+    if compression == 'lz4':
+        pytest.importorskip('lz4')
+    bag = make_bag(tmp_path, compression=compression)
     data = bytearray((bag / 'bag_0.mcap').read_bytes())
     chunks = [(pos, length) for pos, opcode, length in top_level_records(data) if opcode == 0x06]
     first_chunk, length = max(chunks[:3], key=lambda c: c[1])  # an early chunk with messages
-    data[first_chunk + 9 + length // 2] ^= 0xFF  # flip a byte of its (uncompressed) data: CRC mismatch
+    # chunk body: start, end, uncompressed size (3 x u64), CRC (u32), compression (u32 length + name),
+    # records length (u64), then the (compressed) records
+    records = first_chunk + 9 + 8 * 3 + 4 + 4 + len(compression if compression != 'none' else '') + 8
+    data[records + 1 if where == 'frame header' else first_chunk + 9 + length // 2] ^= 0xFF
     bad = tmp_path / 'bad.mcap'
     bad.write_bytes(bytes(data))
     with pytest.raises(BagCorruptError) as info:

@@ -28,6 +28,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -189,6 +190,9 @@ class RecorderNode(Node):
                 self.get_logger().error(f'{topic}: {err}; not recorded')
                 self._skipped.add(topic)
                 continue
+            except OSError as err:          # the channel records are flushed at once: disk full, I/O error
+                self._fail(f'cannot write to {self.recorder.path}: {err}')
+                return
             for warning in self.recorder.warnings:
                 self.get_logger().warning(warning)
             self.recorder.warnings.clear()
@@ -279,6 +283,7 @@ class RecorderNode(Node):
         try:
             summary = self.recorder.close()
         except OSError as err:
+            self.failure = self.failure or f'finalising {self.recorder.path} failed: {err}'
             self.get_logger().error(f'finalising {self.recorder.path} failed: {err}')
             return self.recorder.summary()
         dropped = {t: n for t, n in self._limiter.dropped.items() if n}
@@ -299,7 +304,8 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)  # installs SIGINT and SIGTERM handlers: both end spin() and finalise the bag
     try:
         node = RecorderNode()
-    except (ValueError, RecorderError, OSError) as err:
+    except (ValueError, RecorderError, OSError, ParameterException) as err:
+        # (ParameterException: a parameter of the wrong type or out of its range, e.g. flush_period:=2)
         rclpy.logging.get_logger('recorder_node').error(f'cannot start recording: {err}')
         rclpy.try_shutdown()
         raise SystemExit(1) from None
@@ -313,6 +319,8 @@ def main(args: list[str] | None = None) -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    if node.failure:        # recording stopped on an I/O error (disk full): a failed run, whatever ended it
+        raise SystemExit(1)
 
 
 if __name__ == '__main__':

@@ -27,6 +27,18 @@ from mcap.stream_reader import breakup_chunk
 from .qos import QosDict, parse_qos_yaml
 from .writer import RecorderOptions, Recorder, RecorderError
 
+
+def _decompression_errors() -> tuple[type[BaseException], ...]:
+    """The exception types a damaged zstd chunk raises (mcap decompresses with zstandard when installed)."""
+    try:
+        import zstandard
+    except ImportError:
+        return ()
+    return (zstandard.ZstdError,)
+
+
+_DECOMPRESSION_ERRORS = _decompression_errors()
+
 MAGIC = b'\x89MCAP0\r\n'
 
 
@@ -225,7 +237,9 @@ class BagReader:
                         raise
                     self.result.problems.append(err)
                     continue
-                except (McapError, ValueError, struct.error, UnicodeDecodeError, EOFError) as exc:
+                except (McapError, ValueError, struct.error, UnicodeDecodeError, EOFError, RuntimeError,
+                        MemoryError, *_DECOMPRESSION_ERRORS) as exc:
+                    # (a damaged compressed chunk: zstandard.ZstdError, lz4's RuntimeError, or a huge size field)
                     err = self._corrupt(offset, f'bad record (opcode 0x{opcode:02x}): '
                                         f'{type(exc).__name__}: {exc}')
                     if not self.recover:
