@@ -112,6 +112,20 @@ def test_damaged_bag_error_and_recover(tmp_path: Path, bag: Path) -> None:
     assert 'published' in err and 'damaged bag' in err
 
 
+@pytest.mark.parametrize('args,expect', [
+    (('--rate', 'nan'), '--rate must be in'), (('--rate', '1e300'), '--rate must be in'),
+    (('--start-offset', 'inf'), '--start-offset must be finite'), (('--delay', 'inf'), '--delay must be finite'),
+    (('--clock', '0'), '--clock rate must be finite and > 0'),
+    (('--topics', '/not/recorded'), 'nothing to replay'),
+    (('--start-offset', '1000', '--loop'), 'beyond the bag')])
+def test_bad_replay_requests_exit_2_with_the_reason(bag: Path, args: tuple, expect: str) -> None:
+    """NaN or infinite arguments used to raise tracebacks (or --delay inf an OverflowError); a filter matching
+    nothing, or an offset past the end, ended 'successfully' having published nothing (with --loop: a tight
+    loop no signal ended)."""
+    code, err = finish(run_replay(str(bag), '--delay', '0', *args))
+    assert code == 2 and expect in err and 'Traceback' not in err, (code, err)
+
+
 def test_python_api_loop_and_clock(ros, bag: Path) -> None:  # noqa: ANN001
     """replay_bag from a node of this process: --loop repeats, --clock publishes bag time."""
     from rosgraph_msgs.msg import Clock

@@ -16,6 +16,7 @@ Python API: :func:`replay_bag` (publishes from a node you pass in).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
@@ -29,6 +30,8 @@ from coman_valve_ros.recording import BagCorruptError, BagError, BagReader, Topi
 from coman_valve_ros.recording.qos import QosDict
 
 VOLATILE_DEPTH = 1000  # keep bursts (e.g. a slow subscriber) without loss for reliable topics
+#: the fastest --rate [-]: beyond it the bag clock overflows /clock's int32 seconds within one bag
+MAX_RATE = 1000.0
 
 
 class ReplayError(RuntimeError):
@@ -97,12 +100,15 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
     """
     from rosgraph_msgs.msg import Clock
 
-    if not rate > 0.0:
-        raise ReplayError(f'--rate must be > 0, got {rate}')
-    if start_offset < 0.0:
-        raise ReplayError(f'--start-offset must be >= 0, got {start_offset}')
-    if clock and not clock_rate > 0.0:
-        raise ReplayError(f'--clock rate must be > 0, got {clock_rate}')
+    if not 0.0 < rate <= MAX_RATE:      # (False for NaN too)
+        raise ReplayError(f'--rate must be in (0, {MAX_RATE:g}], got {rate}')
+    if not (math.isfinite(start_offset) and start_offset >= 0.0):
+        raise ReplayError(f'--start-offset must be finite and >= 0, got {start_offset}')
+    if clock and not (math.isfinite(clock_rate) and clock_rate > 0.0):
+        raise ReplayError(f'--clock rate must be finite and > 0, got {clock_rate}')
+    for flag, value in (('--delay', delay), ('--wait-for-subscribers', wait_for_subscribers)):
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ReplayError(f'{flag} must be finite and >= 0, got {value}')
     stop = stop or threading.Event()
     log = log or (lambda text: print(text, file=sys.stderr))
     reader = BagReader(path, recover=recover)
@@ -128,10 +134,14 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
     clock_pub = node.create_publisher(Clock, names.CLOCK, 10) if clock else None
     stats = ReplayStats(counts=dict.fromkeys(publishers, 0))
     if info.start_ns is None or not publishers:
-        log(f'bag_replay: nothing to replay in {reader.mcap_path}')
-        return stats
+        # a failure, not a quiet success: an empty bag, a --topics filter matching nothing, only unknown types
+        raise ReplayError(f'nothing to replay in {reader.mcap_path}'
+                          + (f' (selected topics: {sorted(topics)})' if topics else ''))
     t_first = info.start_ns + int(start_offset * 1e9)
     t_end = info.end_ns
+    if t_end is not None and t_first > t_end:
+        raise ReplayError(f'--start-offset {start_offset:g} s is beyond the bag '
+                          f'({(t_end - info.start_ns) * 1e-9:.3f} s long)')
     started = time.monotonic()
     if wait_for_subscribers > 0.0:
         deadline = started + wait_for_subscribers
@@ -179,7 +189,11 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
                                   f'{err.reason} (after publishing {stats.published} messages)') from err
         stats.problems = list(reader.result.problems)
         stats.loops += 1
-        if not loop:
+        if not stats.published and not stop.is_set():
+            # (the selected topics have channels but no messages from the offset on: --loop would re-read
+            # the file in a tight loop that no signal ends)
+            raise ReplayError(f'no message of {sorted(publishers)} from bag time {start_offset:g} s on')
+        if not loop or not node.context.ok():
             break
     time.sleep(0.2)  # let reliable writers hand the last samples to DDS before the node goes
     stats.wall_time = time.monotonic() - started
@@ -238,7 +252,8 @@ def main(args: list[str] | None = None) -> None:
     try:
         stats = replay_bag(options.bag, node, rate=options.rate, start_offset=options.start_offset,
                            topics=options.topics, loop=options.loop, clock=options.clock is not None,
-                           clock_rate=options.clock or 100.0, recover=options.recover,
+                           clock_rate=options.clock if options.clock is not None else 100.0,
+                           recover=options.recover,
                            delay=options.delay, wait_for_subscribers=options.wait_for_subscribers,
                            stop=stop)
         print(f'bag_replay: published {stats.published} messages {stats.counts} in '
