@@ -37,6 +37,20 @@ def test_cli_actions_print_and_return_status(ros):
     assert any(line.startswith('valve: no estimate received') for line in lines)
 
 
+def test_status_with_nobody_answering_fails_and_bad_numbers_are_usage_errors(ros):
+    from coman_valve_ros.tools.cli import EXIT_USAGE
+    node = ros.add(PilotNode('lonely_pilot', context=ros.context))
+    pilot = Pilot(node, ros.executor)
+    lines: list[str] = []
+    assert run_pilot_action(pilot, argparse.Namespace(action='status', timeout=0.3), out=lines.append) == EXIT_FAILED
+    assert any('manipulation' in line for line in lines)
+    for args in (argparse.Namespace(action='status', timeout=float('nan')),
+                 argparse.Namespace(action='approach', angle_deg=float('nan'), timeout=1.0)):
+        lines.clear()
+        assert run_pilot_action(pilot, args, out=lines.append) == EXIT_USAGE
+        assert 'must be finite' in lines[-1]
+
+
 def test_bad_input_is_refused_before_sending(ros):
     pilot = make_pilot(ros)
     for bad in (lambda: pilot.node.send_command('spin'), lambda: pilot.node.send_switch('go'),

@@ -65,6 +65,10 @@ def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
                                              format_walking_state)
 
     node = pilot.node
+    timeout = getattr(args, 'timeout', 5.0)
+    if not (math.isfinite(timeout) and timeout >= 0.0):       # (a NaN timeout waited for ever)
+        out(f'--timeout must be finite and >= 0, got {timeout}')
+        return EXIT_USAGE
     if args.action == 'status':
         pilot.spin_until(lambda: node.manipulation_state is not None and node.valve is not None, args.timeout)
         out(format_manipulation_state(node.manipulation_state))
@@ -73,7 +77,8 @@ def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
         if node.impedance is not None:
             out(f'impedance: phase={node.impedance.phase} k_x_d={node.impedance.k_x_d:.1f} N/m '
                 f'e_x={node.impedance.e_x * 1000:.1f} mm')
-        return EXIT_OK
+        # unanswered = neither module's latched state arrived (a missing valve estimate alone is no failure)
+        return EXIT_OK if node.manipulation_state is not None or node.walking_state is not None else EXIT_FAILED
     if args.action == 'switch':
         outcome = pilot.switch(args.word, args.timeout)
         out(outcome.describe())
@@ -105,6 +110,9 @@ def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
         out(format_walking_state(state))
         return EXIT_OK if state is not None and state.state in ('done', 'stopped', 'idle') else EXIT_FAILED
     if args.action == 'approach':
+        if not math.isfinite(args.angle_deg):
+            out(f'approach angle must be finite, got {args.angle_deg}')
+            return EXIT_USAGE
         result = pilot.approach_valve(math.radians(args.angle_deg), timeout_sec=300.0,
                                       feedback=lambda fb: out(f'  {fb.feedback.phase}: '
                                                               f'{fb.feedback.distance_to_stance:.3f} m to go'))
