@@ -128,6 +128,41 @@ def test_bad_commands_rejected_and_stop_always_honoured(ros, graph):
     assert walking.set_parameters([Parameter('step.max_forward', value=0.05)])[0].successful
 
 
+def test_wrong_frame_is_one_rejection_and_unusable_valve_data_is_ignored(ros, graph):
+    """A walk command in another frame is rejected once, with the frame as the reason (a first rejection said
+    'NaN component'). ValveData with a NaN auxiliary field (it would be republished in the dead-reckoned
+    estimate) or stamped ahead of the node's clock (it would count as fresh in every observation) is ignored."""
+    sim, walking, helper, client, pub, states = graph
+    ros.wait_until(lambda: bool(states), 10.0, 'latched state')
+    n = len(states)
+    msg = FlatWalkCommand()
+    msg.forward = 0.2
+    msg.header.frame_id = 'odom'
+    pub.publish(msg)
+    rejected = wait_state(ros, states, 'rejected', n)
+    assert "unsupported frame_id 'odom'" in rejected.reason
+    ros.spin_for(0.2)
+    assert [s.reason for s in states[n:] if s.state == 'rejected'] == [rejected.reason]
+    vpub = helper.create_publisher(ValveData, names.VALVE_DATA, 10)
+    ros.wait_until(lambda: vpub.get_subscription_count() > 0, 5.0, 'walking subscribed to valve data')
+    now = walking.get_clock().now().nanoseconds * 1e-9
+
+    def valve(stamp: float, **fields) -> ValveData:
+        v = ValveData(radius=0.15, confidence=1.0, confirmed=True, detections=5)
+        v.header.frame_id = names.FRAME_TORSO
+        v.header.stamp.sec, v.header.stamp.nanosec = int(stamp), int((stamp % 1) * 1e9)
+        v.center.position.x, v.center.orientation.w = 1.0, 1.0
+        for k, val in fields.items():
+            setattr(v, k, val)
+        return v
+    for bad in (valve(now, confidence=math.nan), valve(now, spoke_angles=[0.0, math.inf]), valve(now + 5.0)):
+        vpub.publish(bad)
+        ros.spin_for(0.2)
+        assert walking._valve is None
+    vpub.publish(valve(max(0.0, now - 0.1)))
+    ros.wait_until(lambda: walking._valve is not None, 5.0, 'a good estimate taken')
+
+
 class TruthValvePublisher:
     """TEST STAND-IN FOR PERCEPTION: publishes ValveData computed from the simulator's ground truth."""
 

@@ -61,6 +61,9 @@ STATUS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=Hi
 ESTIMATES = QoSProfile(depth=2, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 
 ODOM_FRAME = 'odom'
+#: ValveData stamped further ahead of this node's clock is refused [s] (a sim-time node sees /clock in steps of
+#: 1/clock_rate; a real estimate is always older than the image it came from)
+FUTURE_TOLERANCE = 0.25
 
 # name: (default, description, (min, max)); defaults mirror config/walking.yaml.
 FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
@@ -378,11 +381,10 @@ class WalkingNode(Node):
         if self._approach is not None and self._approach.active:
             self._finish_approach(self._approach.cancel('aborted: overridden by a walk command'))
         if frame not in ('', names.FRAME_BASE):
-            self._send(self._executor.command(math.nan, 0.0, 0.0, now))
-            self._executor.reason = f"unsupported frame_id '{frame}' (use '' or 'base')"
-            self._executor.version += 1
+            # (one rejection with this reason; it used to go out first as 'a NaN component')
+            actions = self._executor.reject(f"unsupported frame_id '{frame}' (use '' or 'base')", now)
             self.get_logger().warn(f'walk command rejected: {self._executor.reason}')
-            self._publish_state()
+            self._send(actions)
             return
         self._executor.config = self._executor_config()
         try:
@@ -427,14 +429,23 @@ class WalkingNode(Node):
                 R = quaternion_to_matrix(o.x, o.y, o.z, o.w)
                 if not (np.all(np.isfinite(center)) and math.isfinite(msg.radius) and msg.radius > 0.0):
                     raise ValueError('non-finite centre or radius <= 0')
+                # carried into the dead-reckoned estimate this node republishes: never pass a NaN on
+                if not (math.isfinite(msg.confidence) and math.isfinite(msg.fit_residual)
+                        and all(math.isfinite(a) for a in msg.spoke_angles)):
+                    raise ValueError('non-finite confidence, fit_residual or spoke_angles')
             except ValueError as err:
                 why = f'bad ValveData: {err}'
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if not why and stamp > self._now() + FUTURE_TOLERANCE:
+            # an estimate from the future (another clock, a replayed bag ahead of the sim) would count as fresh
+            # in every observation phase of an approach
+            why = (f'ValveData stamped {stamp - self._now():.3f} s ahead of this node\'s clock '
+                   '(another clock, or a bag replayed over a running sim?)')
         if why:
             if why != self._valve_warned:
                 self.get_logger().warn(why + ' (ignored)')
                 self._valve_warned = why
             return
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self._valve = ValveObservation(stamp, ValveEstimate(center, R, float(msg.radius)),
                                        self._T_base_torso.copy())
         if self._executor.state != 'walking':

@@ -178,10 +178,7 @@ class WalkExecutor:
             goal = validate_walk_command(forward, lateral, rotate, self.config.max_distance,
                                          self.config.max_rotation)
         except InvalidWalkCommand as err:
-            actions = self._halt(now)
-            self._set(REJECTED, err.reason)
-            self._goal_odom = None
-            return actions
+            return self.reject(err.reason, now)
         self._goal_odom = self.estimate() @ goal
         self.steps_taken = 0
         self._corrections = 0
@@ -194,6 +191,14 @@ class WalkExecutor:
             self.steps_planned = 0
             return []
         return self._plan_and_send(now)
+
+    def reject(self, reason: str, now: float) -> list[Action]:
+        """Refuse a command the caller found unusable (e.g. its frame): the safe state of an invalid command
+        (a walk in progress is stopped), with ``reason``; returns the actions to send."""
+        actions = self._halt(now)
+        self._goal_odom = None
+        self._set(REJECTED, reason)
+        return actions
 
     def stop(self, reason: str, now: float) -> list[Action]:
         """Stop now (always honoured): abort the step in flight; returns the stop action."""
