@@ -134,6 +134,32 @@ def test_unpaired_and_stale_frames_are_dropped(ros):
     assert node.last_detection.reason == 'ok'
 
 
+def test_frames_that_cannot_be_evaluated_leave_the_track_alone(ros):
+    """A depth image in another frame, or a pair whose sizes disagree with each other or with camera_info, is
+    no news about the valve: nothing published, the tracker not touched (one such frame de-confirmed a
+    confirmed track); the diagnostic says why."""
+    c_cam = np.array([0.0, 0.0, 1.2])
+    rgb, depth = render(CAM, Scene([SceneValve(c_cam, np.array([0.0, 0.0, -1.0]), 0.15)]), seed=0)
+    node, _, pubs, got, _ = start(ros, confirm_detections=2)
+    for k in range(2):
+        send(ros, pubs, frame_msgs(rgb, depth, 10 + k), got, 1)
+    assert got[-1].confirmed
+    col, dep, info = frame_msgs(rgb, depth, 12)
+    dep.header.frame_id = 'somewhere_else'
+    publish_until(ros, pubs, (col, dep, info), lambda: node._last_detail.startswith('wrong_frame'), 'wrong frame')
+    assert 'depth image frame_id' in node._last_detail
+    small = frame_msgs(rgb[:240, :320].copy(), depth[:240, :320].copy(), 13)
+    for m in small[:2]:
+        m.height, m.width, m.step = 240, 320, m.step // 2
+    publish_until(ros, pubs, (small[0], small[1], info), lambda: node._last_detail.startswith('bad_input'),
+                  'size mismatch noticed')
+    n = len(got)
+    ros.spin_for(0.2)
+    assert len(got) == n and node.tracker.state().confirmed
+    send(ros, pubs, frame_msgs(rgb, depth, 14), got, 1)
+    assert got[-1].confirmed and got[-1].detections == 3
+
+
 def test_bad_parameters_rejected(ros):
     node, *_ = start(ros)
     res = node.set_parameters([Parameter('radius_min', value=0.5)])       # > radius_max

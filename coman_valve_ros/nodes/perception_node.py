@@ -158,6 +158,7 @@ class PerceptionNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._camera: PinholeCamera | None = None
+        self._camera_frame_id = ''          # frame_id of the camera_info in use
         self._colour: dict[int, Image] = {}
         self._depth: dict[int, Image] = {}
         self._reasons: Counter[str] = Counter()
@@ -240,7 +241,7 @@ class PerceptionNode(Node):
                 self.get_logger().warning('camera_info has distortion coefficients; images are used as '
                                           'rectified (no undistortion)')
             self.get_logger().info(f'camera: {cam.width}x{cam.height}, fx {cam.fx:.1f} fy {cam.fy:.1f} px')
-        self._camera = cam
+        self._camera, self._camera_frame_id = cam, msg.header.frame_id
 
     def _on_joints(self, msg: JointState) -> None:
         # 500 Hz: only keep the latest; the model is evaluated once per processed frame.
@@ -286,7 +287,7 @@ class PerceptionNode(Node):
         self._frames += 1
         # A frame that cannot be evaluated carries no news about the valve: nothing is published for it
         # (the tracker is not touched either), only the diagnostic says why.
-        reason = self._check_frame(colour)
+        reason = self._check_frame(colour, depth)
         if reason is not None:
             self._note(*reason)
             return
@@ -298,6 +299,11 @@ class PerceptionNode(Node):
         t_torso_camera = self._camera_pose()
         det = self.detector.detect(rgb, dep, self._camera, t_torso_camera)
         self.last_detection = det
+        if det.reason == 'bad_input':
+            # sizes that disagree (colour vs depth vs camera_info) or no usable camera pose: no news about the
+            # valve either, so no miss for the tracker (one such frame de-confirmed the track) and no publish
+            self._note(det.reason, det.detail)
+            return
         state = self.tracker.update(det.estimate)
         if det.estimate is None:
             self._note(det.reason, det.detail)
@@ -306,14 +312,18 @@ class PerceptionNode(Node):
                                             'consistent detections')
         self._publish(colour, state, det, rgb, t_torso_camera)
 
-    def _check_frame(self, colour: Image) -> tuple[str, str] | None:
+    def _check_frame(self, colour: Image, depth: Image) -> tuple[str, str] | None:
         if self._pose_source is None:
             return 'no_camera_pose', self._pose_error
         if self._camera is None:
             return 'no_camera_info', f'nothing received on {names.CAMERA_INFO} yet'
         frame = self.get_parameter('camera_frame').value
-        if frame and colour.header.frame_id != frame:
-            return 'wrong_frame', f'image frame_id {colour.header.frame_id!r}, expected {frame!r}'
+        if frame:
+            for what, image in (('colour', colour), ('depth', depth)):
+                if image.header.frame_id != frame:
+                    return 'wrong_frame', f'{what} image frame_id {image.header.frame_id!r}, expected {frame!r}'
+            if self._camera_frame_id not in ('', frame):
+                return 'wrong_frame', f'camera_info frame_id {self._camera_frame_id!r}, expected {frame!r}'
         now = self.get_clock().now().nanoseconds
         age = (now - stamp_ns(colour)) * 1e-9
         if now > 0 and age > self.get_parameter('max_frame_age').value:
