@@ -13,7 +13,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from coman_valve_ros import names
-from coman_valve_ros.recording import (BagCorruptError, BagReader, MessageDefinitionSource, Recorder,
+from coman_valve_ros.recording import (BagCorruptError, BagError, BagReader, MessageDefinitionSource, Recorder,
                                        RecorderError, RecorderOptions, make_qos, recover_bag)
 from coman_valve_ros.recording.msgdefs import DELIMITER
 from coman_valve_ros.recording.qos import adapt_subscription, parse_qos_yaml, qos_yaml
@@ -218,3 +218,20 @@ def test_default_run_names_do_not_collide(tmp_path: Path) -> None:
     second.close()
     with pytest.raises(RecorderError):
         Recorder.create(tmp_path, first.path.name)  # an explicit name is never overwritten
+
+
+def test_malformed_or_split_metadata(tmp_path: Path) -> None:
+    """metadata.yaml that is not a mapping (AttributeError before) falls back to the .mcap in the folder; a bag
+    split over several files is refused by name instead of silently reading the first."""
+    bag = make_bag(tmp_path)
+    meta = bag / 'metadata.yaml'
+    good = meta.read_text()
+    meta.write_text('rosbag2_bagfile_information: [1, 2]\n')
+    assert len(list(BagReader(bag).messages())) == 80
+    meta.write_bytes(b'\xff\xfe not utf-8')
+    assert len(list(BagReader(bag).messages())) == 80
+    split = yaml.safe_load(good)
+    split['rosbag2_bagfile_information']['relative_file_paths'] = ['bag_0.mcap', 'bag_1.mcap']
+    meta.write_text(yaml.safe_dump(split))
+    with pytest.raises(BagError, match='split into 2 files'):
+        BagReader(bag)

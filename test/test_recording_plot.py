@@ -99,7 +99,14 @@ def test_missing_topics_are_named(ts, tmp_path: Path, capsys: pytest.CaptureFixt
     empty = Recorder(tmp_path / 'empty')
     empty.add_topic(names.JOINT_STATES, JS)
     empty.close()
-    bag_plot.main([str(tmp_path / 'empty'), '--out', str(tmp_path / 'p2')])
-    out = capsys.readouterr().out
-    assert names.GROUND_TRUTH_VALVE in out and names.WRIST_WRENCH['left'] in out
-    assert 'nothing to plot' in out
+    with pytest.raises(SystemExit) as done:          # no figure written: a failure (it exited 0)
+        bag_plot.main([str(tmp_path / 'empty'), '--out', str(tmp_path / 'p2')])
+    assert done.value.code == 1
+    captured = capsys.readouterr()
+    assert names.GROUND_TRUTH_VALVE in captured.out and names.WRIST_WRENCH['left'] in captured.out
+    assert 'nothing to plot' in captured.err
+    # an output path that cannot be a folder: one line and exit 2, no traceback
+    (tmp_path / 'a_file').write_text('')
+    with pytest.raises(SystemExit) as done:
+        bag_plot.main([str(bag), '--out', str(tmp_path / 'a_file')])
+    assert done.value.code == 2 and 'cannot write the plots' in capsys.readouterr().err

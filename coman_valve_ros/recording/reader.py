@@ -104,11 +104,15 @@ def resolve_mcap(path: str | Path) -> Path:
         if meta.is_file():
             try:
                 info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
-                files = [path / Path(f).name for f in info.get('relative_file_paths', [])]
-                if files and files[0].is_file():
-                    return files[0]
-            except (yaml.YAMLError, KeyError, TypeError):
-                pass  # fall back to globbing; the MCAP itself is the truth
+                listed = info.get('relative_file_paths', [])
+                files = [path / Path(f).name for f in listed]
+            except (yaml.YAMLError, KeyError, TypeError, AttributeError, ValueError, OSError):
+                files = []  # unreadable or malformed metadata: fall back to globbing; the MCAP itself is the truth
+            if len(files) > 1:
+                raise BagError(f'{path}: a bag split into {len(files)} files ({[f.name for f in files]}); '
+                               'this reader reads one file: give the .mcap file to read')
+            if files and files[0].is_file():
+                return files[0]
         found = sorted(path.glob('*.mcap'))
         if not found:
             raise BagError(f'{path}: no .mcap file in bag directory')
@@ -217,7 +221,11 @@ class BagReader:
         self._channels.clear()
         if self.recover:
             self._preload_from_summary()
-        with open(self.mcap_path, 'rb') as f:
+        try:
+            f = open(self.mcap_path, 'rb')
+        except OSError as err:        # permissions, a directory named *.mcap, ...: a user error, no traceback
+            raise BagError(f'{self.mcap_path}: cannot read: {err.strerror or err}') from err
+        with f:
             records = self._records(f)
             while True:
                 try:

@@ -12,6 +12,7 @@ See :mod:`coman_valve_ros.recording.plots` for the content of each figure.
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 
 from coman_valve_ros.recording import BagCorruptError, BagError
@@ -34,6 +35,13 @@ def main(args: list[str] | None = None) -> None:
     except BagError as err:
         print(f'bag_plot: ERROR: {err}', file=sys.stderr)
         sys.exit(2)
+    except OSError as err:            # --out not writable, an existing file, disk full
+        print(f'bag_plot: ERROR: cannot write the plots: {err}', file=sys.stderr)
+        sys.exit(2)
+    except (ValueError, struct.error, AttributeError, KeyError) as err:
+        # a schema this reader cannot decode (an older ImpedanceState, a message cut short inside a chunk)
+        print(f'bag_plot: ERROR: cannot decode the bag\'s messages: {type(err).__name__}: {err}', file=sys.stderr)
+        sys.exit(2)
     for path in report.paths:
         print(f'wrote {path}')
     for line in report.missing:
@@ -41,7 +49,8 @@ def main(args: list[str] | None = None) -> None:
     for line in report.problems:
         print(f'damaged bag (plotted the readable part): {line}')
     if not report.paths:
-        print('bag_plot: nothing to plot: none of the topics of the figures is in the bag')
+        print('bag_plot: nothing to plot: none of the topics of the figures is in the bag', file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == '__main__':
