@@ -6,7 +6,8 @@ Usage::
 
 ``BAG`` is a bag directory or ``.mcap`` file; ``DIR`` defaults to ``<bag dir>/plots``. Prints the files
 written and, for every figure, what the bag lacks. Exit status 2 if the bag cannot be read (a damaged
-bag is named with the byte offset; ``--recover`` plots its readable part).
+bag is named with the byte offset; ``--recover`` plots its readable part) or the plots cannot be written, 1 if
+the bag has none of the figures' topics.
 See :mod:`coman_valve_ros.recording.plots` for the content of each figure.
 """
 from __future__ import annotations
