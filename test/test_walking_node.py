@@ -314,3 +314,41 @@ def test_steps_are_held_until_the_base_subscribes(ros):
         advance(0.05)
     assert steps, 'the held step was never sent'
     assert steps[0].forward > 0.0 and not steps[0].stop and not walking._unsent_steps
+
+
+def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
+    """A restarted sim or a replayed bag: the status and approach timeouts counted from a time now in the
+    future, and the estimates belong to the old timeline. The walk stops with the reason; estimates are gone."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('time_back_helper')
+    clock = helper.create_publisher(Clock, names.CLOCK, 10)
+    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
+    states: list[WalkingState] = []
+    helper.create_subscription(WalkingState, names.WALK_STATE, states.append, LATCHED)
+
+    def at(seconds: float, wall: float = 0.3) -> None:
+        ns = int(seconds * 1e9)
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+            ros.spin_for(0.02)
+
+    ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
+                   'walking_node subscribed')
+    at(20.0)
+    command(pub, 0.10, 0.0, 0.0)
+    at(20.1)
+    assert walking._executor.state == 'walking'
+    walking._valve = object()                     # an estimate of the old timeline (its content is not read)
+    at(2.0)
+    assert walking._executor.state == "stopped" and "time went back" in walking._executor.reason
+    assert walking._valve is None
+    ros.wait_until(lambda: states and 'time went back' in states[-1].reason, 5.0, 'reason in the state')
+    # the walk goes on from here on the new timeline
+    n = len(states)
+    command(pub, 0.10, 0.0, 0.0)
+    at(2.6)
+    assert walking._executor.state == 'walking' and any(s.state == 'walking' for s in states[n:])

@@ -33,6 +33,8 @@ import rclpy
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -213,6 +215,11 @@ class WalkingNode(Node):
         self._action = ActionServer(self, ApproachValve, names.WALK_APPROACH_VALVE, self._execute_approach,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
         self._timer = self.create_timer(1.0 / float(self.get_parameter('control_rate').value), self._tick)
+        # Time going back (a restarted sim, a replayed bag): every timeout here would count from a time now in
+        # the future, and the estimates are of the old timeline; handled when /clock jumps.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1_000_000), on_clock_change=False),
+            post_callback=lambda jump: self._time_went_back(-jump.delta.nanoseconds * 1e-9, self._now()))
         self._publish_state(force=True)
 
     # ---------------------------------------------------------------------------------- parameters
@@ -532,7 +539,12 @@ class WalkingNode(Node):
             return
         ex = self._executor
         plan_before = controller.plan
-        out = controller.update(now, self._valve, ex.state, ex.reason, ex.steps_taken, ex.estimate())
+        try:
+            out = controller.update(now, self._valve, ex.state, ex.reason, ex.steps_taken, ex.estimate())
+        except Exception as exc:  # noqa: BLE001 - the stance search / IK raising must end the goal, not the node
+            self.get_logger().error(f'approach_valve failed: {type(exc).__name__}: {exc}')
+            self._finish_approach(controller.cancel(f'aborted: planning failed: {type(exc).__name__}: {exc}'))
+            return
         if controller.plan is not None and controller.plan is not plan_before:
             plan = controller.plan
             self.get_logger().info(
@@ -572,6 +584,18 @@ class WalkingNode(Node):
         self._step_approach(now)
         self._publish_odometry()
         self._publish_dead_reckoned(now)
+
+    def _time_went_back(self, by: float, now: float) -> None:
+        """The clock jumped back (a restarted sim, a replayed bag): every timeout counts from a time that is now
+        in the future, and the valve estimates belong to the old timeline. Stop, end an approach, forget them."""
+        reason = f'time went back {by:.3f} s (restarted sim or replayed bag?)'
+        self.get_logger().warning(f'{reason}: walking stopped, valve estimates dropped')
+        if self._approach is not None and self._approach.active:
+            self._finish_approach(self._approach.cancel(f'aborted: {reason}'))
+        if self._executor.state == 'walking':
+            self._send(self._executor.stop(reason, now))
+        self._valve = self._valve_source = self._dead_reckoned = None
+        self._last_dead_reckoned = -math.inf
 
     def _publish_dead_reckoned(self, now: float) -> None:
         """Republish the last confirmed valve estimate carried over by odometry (see _finish_approach).
