@@ -68,7 +68,7 @@ def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int, publish_
         ros.spin_for(0.5)
     finally:
         out = stop(proc, sig)
-    assert proc.returncode in (0, -sig), out
+    assert proc.returncode == 0 and 'Traceback' not in out, out     # a requested stop is a normal end
     bag = tmp_path / 'sig'
     assert (bag / 'metadata.yaml').is_file(), out
     with AnyReader([bag]) as ar:

@@ -34,9 +34,10 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
 
 
-def spin_events(*nodes: Any) -> None:
+def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
     """Spin ``nodes`` (usually one; several in ``control_container``) on one rclpy EventsExecutor until
-    shutdown (the nodes' ``main()``).
+    shutdown (the nodes' ``main()``); ``single_threaded``: on a SingleThreadedExecutor instead (for callbacks
+    that need what the EventsExecutor cannot give, e.g. the message info), with the same signal handling.
 
     Why not ``rclpy.spin``: its SingleThreadedExecutor rebuilds the wait set in Python on every callback,
     ~90-110 us per message here; the EventsExecutor (C++, in rclpy since Jazzy 7.1.4) dispatches in ~6-35 us,
@@ -47,7 +48,11 @@ def spin_events(*nodes: Any) -> None:
     from rclpy.task import Future
 
     context = nodes[0].context
-    executor = EventsExecutor(context=context)
+    if single_threaded:
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor(context=context)
+    else:
+        executor = EventsExecutor(context=context)
     stop = Future()    # spin until shutdown or a signal, in slices that return to Python
     # SIGINT / SIGTERM only ask the loop to stop. rclpy's own handlers shut the context down, and Python raises
     # KeyboardInterrupt, at whatever bytecode the main thread is at: inside a 1 kHz callback that is the next

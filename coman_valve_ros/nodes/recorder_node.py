@@ -20,7 +20,9 @@ more than ``flush_period`` seconds (+ the 0.1 s flush-timer period) before the k
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 from typing import Any
 
 import rclpy
@@ -301,7 +303,7 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)  # installs SIGINT and SIGTERM handlers: both end spin() and finalise the bag
+    rclpy.init(args=args)  # SIGINT / SIGTERM end the spin (spin_events) and the bag is finalised
     try:
         node = RecorderNode()
     except (ValueError, RecorderError, OSError, ParameterException) as err:
@@ -310,13 +312,15 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         raise SystemExit(1) from None
     try:
-        if node.publish_times:
-            rclpy.spin(node)
-        else:
-            spin_events(node)
+        # Signals only end the spin (spin_events): with rclpy.spin, Ctrl-C raised KeyboardInterrupt wherever the
+        # main thread was, possibly inside a write, losing up to a chunk before close() finalised the bag.
+        spin_events(node, single_threaded=node.publish_times)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # A second Ctrl-C while the bag is finalised (well under a second) would cut the summary short.
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         node.destroy_node()
         rclpy.try_shutdown()
     if node.failure:        # recording stopped on an I/O error (disk full): a failed run, whatever ended it
