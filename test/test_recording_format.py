@@ -235,3 +235,32 @@ def test_malformed_or_split_metadata(tmp_path: Path) -> None:
     meta.write_text(yaml.safe_dump(split))
     with pytest.raises(BagError, match='split into 2 files'):
         BagReader(bag)
+
+
+def test_a_type_without_its_definition_keeps_its_name_and_a_failed_close_still_leaves_a_bag(tmp_path: Path,
+                                                                                             monkeypatch) -> None:
+    """No .msg installed for a type: recorded with an empty definition that still names the type (schema id 0
+    lost it: replay said "cannot load message type ''"). A finish() that fails (disk full) still closes the
+    file and writes metadata.yaml, and the error reaches the caller."""
+    rec = Recorder(tmp_path / 'b')
+    rec.add_topic('/custom', 'nowhere_pkg/msg/Thing')
+    assert any('without its message definition' in w for w in rec.warnings)
+    rec.write('/custom', b'\x00\x01\x00\x00', 1_000)
+    rec.close()
+    reader = BagReader(tmp_path / 'b')
+    assert reader.summary().topics['/custom'].type_name == 'nowhere_pkg/msg/Thing'
+    assert [m.data for m in reader.messages()] == [b'\x00\x01\x00\x00']
+
+    rec = Recorder(tmp_path / 'c')
+    rec.add_topic(names.JOINT_STATES, JS)
+    rec.write(names.JOINT_STATES, joint_state(1), 1_000)
+
+    def disk_full() -> None:
+        raise OSError(28, 'No space left on device')
+    monkeypatch.setattr(rec._writer, 'finish', disk_full)
+    with pytest.raises(OSError):
+        rec.close()
+    assert rec.closed and rec._file.closed and (tmp_path / 'c' / 'metadata.yaml').is_file()
+    assert rec.close().counts == {names.JOINT_STATES: 1}        # idempotent after the failure
+    # what was flushed before stays readable (here nothing: the one message was in the chunk finish() writes)
+    assert [m.data for m in BagReader(tmp_path / 'c', recover=True).messages()] in ([], [joint_state(1)])

@@ -163,7 +163,8 @@ class Recorder:
         """Register a topic: its schema (complete ros2msg text, looked up if not given) and channel.
 
         ``offered_qos`` is the list of the publishers' profiles; it goes identically into the channel
-        metadata and metadata.yaml. Raises :class:`MessageDefinitionError` if no .msg is installed.
+        metadata and metadata.yaml. A type without an installed .msg is recorded with an empty definition (a
+        warning in :attr:`warnings`).
         """
         with self._lock:
             self._check_open()
@@ -177,11 +178,12 @@ class Recorder:
                 try:
                     text = definition if definition is not None else self._definitions.full_text(type_name)
                 except MessageDefinitionError as err:
-                    # Record anyway (losing data is worse): schema id 0 = "no schema" in MCAP.
-                    self.warnings.append(f'{name}: {err}; recorded without a schema')
+                    # Record anyway (losing data is worse), with an empty definition as rosbag2 does: the
+                    # schema still carries the type name, which MCAP channels do not (schema id 0 lost it).
+                    self.warnings.append(f'{name}: {err}; recorded without its message definition')
                     text = ''
-                self._schemas[type_name] = (self._writer.register_schema(
-                    name=type_name, encoding='ros2msg', data=text.encode()) if text else 0)
+                self._schemas[type_name] = self._writer.register_schema(
+                    name=type_name, encoding='ros2msg', data=text.encode())
             if type_hash is None:
                 type_hash = self._definitions.type_hash(type_name)
             profiles = [dict(p) for p in offered_qos]
@@ -252,13 +254,19 @@ class Recorder:
         with self._lock:
             if not self._closed:
                 self._closed = True
-                self._writer.finish()
-                self._file.flush()
-                if self.options.fsync:
-                    os.fsync(self._file.fileno())
-                self._file.close()
-                write_metadata(self.path, [self.mcap_path.name], list(self._topics.values()),
-                               self._start_ns or 0, self._end_ns)
+                try:
+                    self._writer.finish()
+                    self._file.flush()
+                    if self.options.fsync:
+                        os.fsync(self._file.fileno())
+                finally:
+                    # Whatever failed (disk full): the file is closed and metadata.yaml still written, so the
+                    # bag is readable with recover_bag; the error goes on to the caller.
+                    try:
+                        self._file.close()
+                    finally:
+                        write_metadata(self.path, [self.mcap_path.name], list(self._topics.values()),
+                                       self._start_ns or 0, self._end_ns)
         return self.summary()
 
     @property
