@@ -160,6 +160,28 @@ def test_frames_that_cannot_be_evaluated_leave_the_track_alone(ros):
     assert got[-1].confirmed and got[-1].detections == 3
 
 
+def test_a_late_pair_is_dropped_and_time_going_back_restarts_pairing_and_tracking(ros):
+    """An older pair arriving after a newer one would publish an older estimate after it: dropped. A stamp far
+    before the last pair (a restarted sim): the old timeline's unpaired frames and track are forgotten, and the
+    new frames pair again (they were evicted by the old ones before)."""
+    c_cam = np.array([0.0, 0.0, 1.2])
+    rgb, depth = render(CAM, Scene([SceneValve(c_cam, np.array([0.0, 0.0, -1.0]), 0.15)]), seed=0)
+    node, _, pubs, got, _ = start(ros, confirm_detections=2)
+    send(ros, pubs, frame_msgs(rgb, depth, 30), got, 1)
+    publish_until(ros, pubs, frame_msgs(rgb, depth, 29), lambda: node._last_detail.startswith('out_of_order'),
+                  'late pair noticed')
+    assert got[-1].header.stamp.sec == 30
+    # old-timeline leftovers that never found a partner
+    for k in range(4):
+        pubs[0].publish(frame_msgs(rgb, depth, 31 + k)[0])
+    ros.spin_for(0.3)
+    send(ros, pubs, frame_msgs(rgb, depth, 3), got, 1)           # the sim restarted: 3 s
+    assert got[-1].header.stamp.sec == 3 and got[-1].detections == 1 and not got[-1].confirmed
+    assert node._reasons['time_went_back'] == 1
+    send(ros, pubs, frame_msgs(rgb, depth, 4), got, 1)
+    assert got[-1].confirmed
+
+
 def test_bad_parameters_rejected(ros):
     node, *_ = start(ros)
     res = node.set_parameters([Parameter('radius_min', value=0.5)])       # > radius_max

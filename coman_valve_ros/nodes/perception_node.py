@@ -103,6 +103,8 @@ NODE_PARAMS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     'urdf_path': ('', 'robot URDF for the camera pose; empty = the simulation model', None),
 }
 READ_ONLY = {'urdf_path'}
+#: a frame this much older than the last pair processed means time went back (not a late frame) [ns]
+TIME_BACK_NS = 1_000_000_000
 
 
 def image_to_rgb(msg: Image) -> np.ndarray:
@@ -160,6 +162,7 @@ class PerceptionNode(Node):
         self._camera: PinholeCamera | None = None
         self._camera_frame_id = ''          # frame_id of the camera_info in use
         self._colour: dict[int, Image] = {}
+        self._last_pair_ns: int | None = None    # stamp of the last pair processed (out of order, time back)
         self._depth: dict[int, Image] = {}
         self._reasons: Counter[str] = Counter()
         self._last_detail = ''
@@ -266,6 +269,15 @@ class PerceptionNode(Node):
     def _pair(self, msg: Image, mine: dict[int, Image], other: dict[int, Image], colour_first: bool) -> None:
         """Match by stamp; keep only a few unmatched frames (older ones can no longer pair: dropped)."""
         t = stamp_ns(msg)
+        if self._last_pair_ns is not None and t < self._last_pair_ns - TIME_BACK_NS:
+            # A restarted sim or a replayed bag: the frames kept from the old timeline would never pair (their
+            # stamps stay ahead) and would evict the new ones, and the track belongs to the old world.
+            self._note('time_went_back', f'frame stamped {(self._last_pair_ns - t) * 1e-9:.3f} s before the last '
+                       'pair: pairing and tracking restarted')
+            self._colour.clear()
+            self._depth.clear()
+            self._last_pair_ns = None
+            self.tracker = ValveTracker(self.tracker.params)
         tol = int(self.get_parameter('sync_tolerance').value * 1e9)
         match = min(other, key=lambda k: abs(k - t), default=None)
         if match is not None and abs(match - t) <= tol:
@@ -275,6 +287,13 @@ class PerceptionNode(Node):
             for k in [k for k in mine if k <= t]:
                 del mine[k]
             colour, depth = (msg, partner) if colour_first else (partner, msg)
+            pair_ns = stamp_ns(colour)
+            if self._last_pair_ns is not None and pair_ns <= self._last_pair_ns:
+                # a late pair older than one already processed: it would publish an older estimate after a newer
+                self._note('out_of_order', f'pair stamped {(self._last_pair_ns - pair_ns) * 1e-9:.3f} s before the '
+                           'last one processed')
+                return
+            self._last_pair_ns = pair_ns
             self.process(colour, depth)
             return
         mine[t] = msg
