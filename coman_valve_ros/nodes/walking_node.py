@@ -398,24 +398,34 @@ class WalkingNode(Node):
             actions = self._executor.command(msg.forward, msg.lateral, msg.rotate, now)
         except StepPlanningError as err:
             actions = self._executor.stop(f'cannot plan: {err}', now)
+            self.get_logger().warning(f'walk command stopped: {self._executor.reason}')
         if self._executor.state == 'rejected':
             self.get_logger().warn(f'walk command rejected: {self._executor.reason}')
         self._send(actions)
 
     def _on_status(self, msg: BaseStepStatus) -> None:
         done = Pose2D(msg.forward_done, msg.lateral_done, msg.rotate_done)
+        if not done.is_finite():
+            self.get_logger().warning(f'BaseStepStatus of step {msg.step_id} with a non-finite displacement: the '
+                                      'odometry keeps the last report', throttle_duration_sec=5.0)
+        state_before = self._executor.state
         try:
             actions = self._executor.on_status(msg.step_id, msg.status, done, msg.reason, self._now())
         except StepPlanningError as err:
             actions = self._executor.stop(f'cannot plan: {err}', self._now())
         self._send(actions)
-        if msg.status in (BaseStepStatus.REJECTED, BaseStepStatus.ABORTED) and self._executor.reason:
-            self.get_logger().warn(self._executor.reason)
+        if self._executor.state == 'stopped' and state_before == 'walking':   # rejected, aborted, implausible
+            self.get_logger().warn(f'walk stopped: {self._executor.reason}')
 
     def _on_joint_states(self, msg: JointState) -> None:
         changed = False
         for name, pos in zip(msg.name, msg.position):
-            if name in names.WAIST_JOINTS and math.isfinite(pos) and self._waist.get(name) != pos:
+            if name not in names.WAIST_JOINTS:
+                continue
+            if not math.isfinite(pos):
+                self.get_logger().warning(f'non-finite {name} in joint_states: the torso pose keeps its last good '
+                                          'value', throttle_duration_sec=5.0)
+            elif self._waist.get(name) != pos:
                 self._waist[name] = float(pos)
                 changed = True
         if changed:
