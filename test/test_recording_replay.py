@@ -154,3 +154,27 @@ def test_python_api_loop_and_clock(ros, bag: Path) -> None:  # noqa: ANN001
     bag_times = [c.clock.sec + c.clock.nanosec * 1e-9 for c in clocks]
     assert len(bag_times) > 10
     assert all(5.0 <= t <= 7.1 for t in bag_times)  # the bag spans 5.00 .. 6.99 s
+
+
+def test_foreign_channels_are_skipped_by_name(tmp_path: Path) -> None:
+    """A foreign MCAP: a JSON-encoded channel is not replayed as if it were CDR, a schema name that is no
+    ROS type is refused with the reason, and unreadable QoS metadata is no traceback. Nothing left to
+    replay: exit 2, naming each."""
+    from mcap.writer import Writer
+    path = tmp_path / 'foreign.mcap'
+    with open(path, 'wb') as f:
+        w = Writer(f)
+        w.start()
+        js = w.register_schema(name='pkg/msg/Thing', encoding='jsonschema', data=b'{}')
+        odd = w.register_schema(name='/x/y', encoding='ros2msg', data=b'int32 a')
+        c1 = w.register_channel(topic='/json_topic', message_encoding='json', schema_id=js,
+                                metadata={'offered_qos_profiles': ': not [yaml'})
+        c2 = w.register_channel(topic='/odd_topic', message_encoding='cdr', schema_id=odd)
+        for i in range(3):
+            w.add_message(c1, log_time=i * 1000, data=b'{"a": 1}', publish_time=i * 1000)
+            w.add_message(c2, log_time=i * 1000 + 1, data=b'\x00\x01\x00\x00\x01\x00\x00\x00', publish_time=0)
+        w.finish()
+    code, err = finish(run_replay(str(path), '--delay', '0'))
+    assert code == 2 and 'Traceback' not in err, err
+    assert "/json_topic not replayed: messages encoded as 'json'" in err
+    assert '/odd_topic not replayed: cannot load message type' in err and 'nothing to replay' in err

@@ -67,6 +67,7 @@ class TopicInfo:
     offered_qos: list[QosDict]
     type_hash: str
     count: int = 0
+    message_encoding: str = 'cdr'     # of the channel: what ROS 2 replay can publish is 'cdr' only
 
 
 @dataclass(frozen=True)
@@ -176,13 +177,18 @@ class BagReader:
         self._channels[channel.id] = channel
         if channel.topic not in self.result.topics:
             schema = self._schemas.get(channel.schema_id)
+            try:
+                offered = parse_qos_yaml(channel.metadata.get('offered_qos_profiles', ''))
+            except (yaml.YAMLError, ValueError, TypeError):
+                offered = []        # foreign or damaged metadata: the QoS is unknown, the messages are not
             self.result.topics[channel.topic] = TopicInfo(
                 name=channel.topic,
                 type_name=schema.name if schema else '',
                 schema_encoding=schema.encoding if schema else '',
                 schema_text=schema.data.decode(errors='replace') if schema else '',
-                offered_qos=parse_qos_yaml(channel.metadata.get('offered_qos_profiles', '')),
-                type_hash=channel.metadata.get('topic_type_hash', ''))
+                offered_qos=offered,
+                type_hash=channel.metadata.get('topic_type_hash', ''),
+                message_encoding=channel.message_encoding)
 
     def _message(self, msg: Message, offset: int) -> RawMessage:
         channel = self._channels.get(msg.channel_id)

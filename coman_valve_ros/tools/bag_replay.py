@@ -71,7 +71,7 @@ def _message_class(type_name: str) -> Any:
 
     try:
         return message_class(type_name)
-    except (ImportError, AttributeError, ValueError) as err:
+    except (ImportError, AttributeError, ValueError, TypeError) as err:   # (TypeError: a name like /x/y)
         raise ReplayError(f'cannot load message type {type_name!r}: {err}') from err
 
 
@@ -125,6 +125,10 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
         wanted.pop(names.CLOCK, None)  # we are the clock now
     publishers = {}
     for name, topic in wanted.items():
+        if topic.message_encoding != 'cdr':
+            log(f'bag_replay: WARNING: {name} not replayed: messages encoded as {topic.message_encoding!r}, '
+                'not CDR')
+            continue
         try:
             msg_class = _message_class(topic.type_name)
         except ReplayError as err:
