@@ -220,6 +220,20 @@ def test_default_run_names_do_not_collide(tmp_path: Path) -> None:
         Recorder.create(tmp_path, first.path.name)  # an explicit name is never overwritten
 
 
+def test_two_recorders_racing_for_one_default_name_get_two_bags(tmp_path: Path, monkeypatch) -> None:
+    """Two recorders started in the same second both saw the name free and opened the same file ('wb'): the
+    file is now created exclusively, and the loser takes the next name."""
+    from coman_valve_ros.recording import writer
+    monkeypatch.setattr(writer, 'default_run_name', lambda: 'run_same_second')
+    first = Recorder.create(tmp_path)
+    real_exists = Path.exists
+    monkeypatch.setattr(Path, 'exists', lambda self: False if self.name == 'run_same_second' else real_exists(self))
+    second = Recorder.create(tmp_path)            # its existence check passes: the race
+    assert first.path.name == 'run_same_second' and second.path.name == 'run_same_second_1'
+    first.close()
+    second.close()
+
+
 def test_malformed_or_split_metadata(tmp_path: Path) -> None:
     """metadata.yaml that is not a mapping (AttributeError before) falls back to the .mcap in the folder; a bag
     split over several files is refused by name instead of silently reading the first."""

@@ -117,7 +117,11 @@ class Recorder:
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
         self._definitions = definitions or MessageDefinitionSource()
         self._lock = threading.Lock()
-        self._file = open(self.mcap_path, 'wb')  # noqa: SIM115 - closed in close()
+        try:
+            # exclusive: a second recorder given the same folder at the same moment must not share the file
+            self._file = open(self.mcap_path, 'xb')  # noqa: SIM115 - closed in close()
+        except FileExistsError:
+            raise RecorderError(f'output bag directory {self.path} exists and is not empty') from None
         self._writer = Writer(self._file, chunk_size=self.options.chunk_size,
                               compression=COMPRESSIONS[self.options.compression])
         self._writer.start(profile=PROFILE, library=LIBRARY)
@@ -144,11 +148,15 @@ class Recorder:
         if run_name:
             return cls(Path(output_dir) / run_name, options)
         base = default_run_name()
-        candidate, k = Path(output_dir) / base, 0
-        while candidate.exists():
-            k += 1
-            candidate = Path(output_dir) / f'{base}_{k}'
-        return cls(candidate, options)
+        for k in range(1000):
+            candidate = Path(output_dir) / (base if k == 0 else f'{base}_{k}')
+            if candidate.exists():
+                continue
+            try:
+                return cls(candidate, options)
+            except RecorderError:
+                continue    # another recorder took this name between the check and the file (same second)
+        raise RecorderError(f'no free run name {base}[_k] under {output_dir}')
 
     # --- topics -------------------------------------------------------------------------------
     @property
