@@ -9,7 +9,10 @@
   <maintainer email="dev@coman-valve.invalid">coman_valve_ros developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
+  <!-- 7.1.4: the first Jazzy rclpy with rclpy.experimental.EventsExecutor, which every node spins on -->
+  <exec_depend version_gte="7.1.4">rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>coman_valve_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -21,8 +24,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Not in rosdep's default keys: pybullet, pin (Pinocchio), qpsolvers, proxsuite, mcap,
-       mcap-ros2-support. Install them with pip from requirements.txt (see README). -->
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>pinocchio</exec_depend>
+  <!-- Not in rosdep's keys (or without their Python module there): pybullet, qpsolvers, proxsuite, mcap,
+       mcap-ros2-support. On a ROS install: pip install -r requirements-ros.txt (see README). -->
 
   <test_depend>python3-pytest</test_depend>
 

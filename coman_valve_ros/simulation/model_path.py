@@ -17,6 +17,20 @@ class ModelNotFoundError(FileNotFoundError):
         self.searched = searched
 
 
+def package_prefixes() -> list[Path]:
+    """Install prefixes that may hold this package (``lib/<pkg>/<exe>``, ``share/<pkg>/...``): the one the ament
+    index names (a colcon or apt install, where ``sys.prefix`` is ``/usr``), then ``sys.prefix`` (the venv)."""
+    prefixes: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_prefix
+        prefixes.append(Path(get_package_prefix(PACKAGE)))
+    except Exception:  # noqa: BLE001 - not installed through ament, or ament_index missing
+        pass
+    if Path(sys.prefix) not in prefixes:
+        prefixes.append(Path(sys.prefix))
+    return prefixes
+
+
 def sim_dir() -> Path:
     """Folder holding the robot model and sim assets (source tree first, then installed share/).
 
@@ -28,12 +42,7 @@ def sim_dir() -> Path:
     if env:
         candidates.append(Path(env))
     candidates.append(Path(__file__).resolve().parents[2] / 'sim')
-    try:  # installed with colcon: the ament index knows the share folder
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory(PACKAGE)) / 'sim')
-    except Exception:  # noqa: BLE001 - not installed through ament, or ament_index missing
-        pass
-    candidates.append(Path(sys.prefix) / 'share' / PACKAGE / 'sim')
+    candidates += [prefix / 'share' / PACKAGE / 'sim' for prefix in package_prefixes()]
     for c in candidates:
         if (c / URDF_NAME).is_file():
             return c

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from coman_valve_ros import names
+from coman_valve_ros.simulation.model_path import package_prefixes
 
 #: The robot's nodes, in start order: executable name -> module.
 ROBOT_NODES = {
@@ -184,7 +185,7 @@ def config_file(node_name: str) -> Path | None:
     """config/<node>.yaml from the source tree, or the installed share/coman_valve_ros/config."""
     short = node_name.removesuffix('_node')
     candidates = [Path(__file__).resolve().parents[2] / 'config',
-                  Path(sys.prefix) / 'share' / 'coman_valve_ros' / 'config']
+                  *(prefix / 'share' / 'coman_valve_ros' / 'config' for prefix in package_prefixes())]
     for folder in candidates:
         for name in (f'{node_name}.yaml', f'{short}.yaml'):
             if (folder / name).is_file():
@@ -285,9 +286,12 @@ class NodeProcesses:
         self.logs: dict[str, Any] = {}
 
     def start(self, name: str, _module: str, params: dict[str, Any]) -> None:
-        exe = Path(sys.prefix) / 'lib' / 'coman_valve_ros' / name
-        if not exe.exists():
-            exe = Path(sys.executable).parent / name
+        # lib/coman_valve_ros/<exe> of the install (colcon, apt: where `ros2 run` looks), else next to python
+        found = [*(p / 'lib' / 'coman_valve_ros' / name for p in package_prefixes()),
+                 Path(sys.executable).parent / name]
+        exe = next((e for e in found if e.exists()), None)
+        if exe is None:
+            raise MissionFailed(f'executable {name} not found (looked in {[str(e) for e in found]})')
         cmd = [str(exe), '--ros-args']
         path = config_file(name)
         if path is not None:
