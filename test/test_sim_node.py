@@ -178,7 +178,7 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
     assert [s.status for s in status if s.step_id == 8] == [BaseStepStatus.REJECTED]
 
 
-def test_after_a_reset_old_commands_are_ignored_and_the_first_new_one_ramps(ros):
+def test_the_first_command_ramps_and_after_a_reset_old_commands_are_ignored(ros):
     """A command stamped for the world before a ResetWorld (queued, or from a controller still on that world)
     is not applied to the fresh robot; the first command after the reset starts with the resume ramp from the
     fresh posture instead of snapping to its set-point."""
@@ -197,8 +197,12 @@ def test_after_a_reset_old_commands_are_ignored_and_the_first_new_one_ramps(ros)
         pub.publish(c)
 
     before = int(round(sim.world.time * 1e9))
+    initial = ctrl.q_d[i]
     send(before, -1.2)
     ros.wait_until(lambda: abs(ctrl.q_d[i] + 1.2) < 1e-12, 5.0, 'command applied before the reset')
+    # the very first command soft-starts too (a sim restarted under running controllers gets their old
+    # set-points first)
+    assert ctrl._resume_from is not None and ctrl._resume_from[i] == pytest.approx(initial)
     res = ros.call_service(cli, ResetWorld.Request(), 10.0)
     assert res.success, res.message
     ctrl = sim.world.controller                         # the fresh robot's

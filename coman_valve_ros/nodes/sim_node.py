@@ -232,7 +232,8 @@ class SimNode(Node):
         # ResetWorld: sim time of the reset [ns] (commands stamped up to it answered the world before it) and
         # whether the first command for the fresh robot is still to come (it starts with the resume ramp)
         self._reset_ns = -1
-        self._ramp_next_command = False
+        # True from the start too: a sim restarted under running controllers gets their old set-points first
+        self._ramp_next_command = True
         self._wait_start = 0.0
         self._pub_count = 0
         self._pub_count_checked = -1.0
@@ -649,8 +650,8 @@ class SimNode(Node):
                 if held_q is not None:
                     self.world.controller.soft_resume(held_q, int(round(ramp * self.physics_hz)))
                 if after_reset:
-                    self.get_logger().info(f'first command after the world reset: set-point ramped from the '
-                                           f'initial posture over {ramp:g} s')
+                    self.get_logger().info(f'first command for this robot (start or world reset): set-point '
+                                           f'ramped from the initial posture over {ramp:g} s')
                 if resumed:
                     self.get_logger().info(f'WATCHDOG cleared at sim time {self.world.time:.3f} s: valid '
                                            f'JointImpedanceCommands again, following them (set-point ramped from '
