@@ -314,6 +314,20 @@ def test_hands_command_and_valve_dynamics_service(ros):
     assert res.success, res.message
     p = sim.world.valve.params
     assert (p.friction_torque, p.spring_stiffness, p.viscous_damping) == (3.5, 0.0, 0.2)
+    # Finite but impossible values are refused by name and change nothing: a spring or damper past the explicit
+    # integration's stability (the wheel angle went to NaN within a few steps), friction past 100 Nm.
+    for fields, name in (((-1.0, 1e12, -1.0), 'spring_stiffness'), ((-1.0, -1.0, 1e6), 'viscous_damping'),
+                         ((1e12, -1.0, -1.0), 'friction_torque')):
+        req.friction_torque, req.spring_stiffness, req.viscous_damping = fields
+        res = ros.call_service(cli, req, 10.0)
+        assert not res.success and name in res.message, res.message
+        assert sim.world.valve.params == p
+    reset = node.create_client(ResetWorld, names.SIM_RESET)
+    bad = ResetWorld.Request()
+    bad.valve_pose.orientation.w, bad.spring_stiffness = 1.0, 1e9
+    bad.friction_torque = bad.viscous_damping = -1.0
+    res = ros.call_service(reset, bad, 10.0)
+    assert not res.success and 'spring_stiffness' in res.message and sim.world.valve.params == p
 
 
 def test_camera_rate_changes_at_run_time_through_the_parameter_service(ros):

@@ -739,6 +739,7 @@ class SimNode(Node):
                 valve = valve_from_request(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]),
                                            float(req.stand_height), start, base)
                 valve.validate()
+                valve.check_stable(self.world.dt)
             if self.world.walker.busy:
                 a = self.world.walker.active
                 self._publish_status(_stamp(self.world.time), a.step_id, 4, 'world reset', self.world.walker.done())

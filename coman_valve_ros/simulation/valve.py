@@ -23,6 +23,7 @@ import numpy as np
 RIM_RGBA = (200 / 255, 30 / 255, 30 / 255, 1.0)
 STAND_RGBA = (0.25, 0.25, 0.27, 1.0)
 RADIUS_RANGE = (0.08, 0.25)          # [m]
+MAX_FRICTION_TORQUE = 100.0          # [Nm] (sim_node's valve.friction_torque range)
 CENTRE_HEIGHT_RANGE = (0.6, 1.0)     # [m] valve centre above ground (stand height)
 
 
@@ -65,6 +66,21 @@ class ValveParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValveConfigError(name, v, 'finite, >= 0')
+        if self.friction_torque > MAX_FRICTION_TORQUE:
+            raise ValveConfigError('friction_torque', self.friction_torque, f'<= {MAX_FRICTION_TORQUE:g} Nm')
+
+    def check_stable(self, dt: float) -> None:
+        """The spring and damper are applied as explicit joint torques each physics step of ``dt`` [s]: beyond
+        k dt^2 / I = 1 or b dt / I = 1 (half the stability limits) the wheel angle diverges to inf/NaN within
+        a few steps. I = the wheel's inertia about its axis [kg m^2]. Raises :class:`ValveConfigError`."""
+        inertia = self.wheel_mass * self.radius ** 2
+        k_max, b_max = inertia / dt ** 2, inertia / dt
+        if self.spring_stiffness > k_max:
+            raise ValveConfigError('spring_stiffness', self.spring_stiffness,
+                                   f'<= {k_max:.4g} Nm/rad for this wheel at a {dt * 1e3:g} ms physics step')
+        if self.viscous_damping > b_max:
+            raise ValveConfigError('viscous_damping', self.viscous_damping,
+                                   f'<= {b_max:.4g} Nm s/rad for this wheel at a {dt * 1e3:g} ms physics step')
         r = np.asarray(self.rotation, dtype=float)
         if r.shape != (3, 3) or not np.allclose(r.T @ r, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
             raise ValveConfigError('rotation', float('nan'), 'a proper rotation matrix')

@@ -134,8 +134,10 @@ class ImuSample:
 class _Valve:
     """The valve body in the world and its joint dynamics (see valve.py)."""
 
-    def __init__(self, cid: int, params: ValveParams, folder: str) -> None:
+    def __init__(self, cid: int, params: ValveParams, folder: str, dt: float) -> None:
         params.validate()
+        params.check_stable(dt)
+        self.dt = dt
         self.cid = cid
         self.params = copy.deepcopy(params)     # runtime changes must not leak into the caller's defaults
         self.position = np.asarray(params.position, dtype=float)
@@ -152,13 +154,16 @@ class _Valve:
 
     def set_dynamics(self, friction: float, spring: float, damping: float) -> None:
         """Negative values keep the current one. [Nm], [Nm/rad], [Nm s/rad]."""
-        p = self.params
+        p = copy.deepcopy(self.params)       # checked before it takes effect: a refusal changes nothing
         if friction >= 0.0:
             p.friction_torque = friction
         if spring >= 0.0:
             p.spring_stiffness = spring
         if damping >= 0.0:
             p.viscous_damping = damping
+        p.validate()
+        p.check_stable(self.dt)
+        self.params = p
         # Coulomb friction = velocity motor to zero with bounded force.
         pb.setJointMotorControl2(self.body, 0, pb.VELOCITY_CONTROL, targetVelocity=0.0,
                                  force=p.friction_torque, physicsClientId=self.cid)
@@ -205,7 +210,11 @@ class ComanWorld:
 
     # ------------------------------------------------------------------------------------- build
     def reset(self, opts: ResetOptions) -> None:
-        """Rebuild the world from scratch (bit-identical given the same options and inputs)."""
+        """Rebuild the world from scratch (bit-identical given the same options and inputs). A valve that
+        cannot be simulated raises ValveConfigError before anything changes."""
+        if opts.valve is not None:
+            opts.valve.validate()
+            opts.valve.check_stable(self.dt)
         c = self.config
         cid = self.cid
         for h in self.hands.values():
@@ -228,7 +237,7 @@ class ComanWorld:
                                  useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
         self._index_robot()
         self._init_robot_state()
-        self.valve = _Valve(cid, opts.valve, self._tmp.name) if opts.valve is not None else None
+        self.valve = _Valve(cid, opts.valve, self._tmp.name, self.dt) if opts.valve is not None else None
         self.rng = np.random.default_rng(opts.seed)
         self.events.clear()
         self.step_events.clear()
