@@ -147,6 +147,12 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
         setattr(bad, field_name, value)
         res = ros.call_service(cli, bad, 10.0)
         assert not res.success and 'not finite' in res.message and field_name in res.message, res.message
+    for field_name in ('robot_start', 'valve_pose'):      # finite but absurd: refused by name
+        bad = ResetWorld.Request()
+        bad.valve_pose.orientation.w = 1.0
+        (bad.robot_start if field_name == 'robot_start' else bad.valve_pose.position).x = 1e9
+        res = ros.call_service(cli, bad, 10.0)
+        assert not res.success and f'{field_name}' in res.message and 'outside' in res.message, res.message
     bad = ResetWorld.Request()
     bad.valve_pose.position.x = math.nan
     bad.valve_pose.orientation.w = 1.0

@@ -70,6 +70,9 @@ from coman_valve_ros.simulation.world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_
 from coman_valve_ros.transport import cdr
 
 # name: (default, description, (min, max) or choices or None, read_only)
+#: |x|, |y| of a robot start or valve position a ResetWorld may ask for [m], as the robot_start parameters
+WORLD_HALF_SIZE = 50.0
+
 PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'clock_mode': ('paced', "'paced' (real-time factor) or 'lockstep' (driven by the controller)",
                    ('paced', 'lockstep'), False),
@@ -110,8 +113,8 @@ PARAMS: dict[str, tuple[Any, str, Any, bool]] = {
     'gui': (False, 'PyBullet GUI instead of DIRECT', None, True),
     'seed': (0, 'random seed (sensor noise) of the initial world; ResetWorld sets its own', (0, 2 ** 31 - 1),
              True),
-    'robot_start.x': (0.0, '[m] initial base x in world', (-50.0, 50.0), True),
-    'robot_start.y': (0.0, '[m] initial base y in world', (-50.0, 50.0), True),
+    'robot_start.x': (0.0, '[m] initial base x in world', (-WORLD_HALF_SIZE, WORLD_HALF_SIZE), True),
+    'robot_start.y': (0.0, '[m] initial base y in world', (-WORLD_HALF_SIZE, WORLD_HALF_SIZE), True),
     'robot_start.yaw': (0.0, '[rad] initial base yaw in world', (-math.pi, math.pi), True),
     'valve.present': (True, 'initial world has a valve', None, True),
     'valve.x': (1.0, '[m] default valve hub x in world', (-50.0, 50.0), True),
@@ -716,6 +719,13 @@ class SimNode(Node):
             start = (float(req.robot_start.x), float(req.robot_start.y), float(req.robot_start.theta))
             if not all(math.isfinite(v) for v in start):
                 raise ValueError('robot_start is not finite')
+            # far out the renderer's float32 view matrix loses centimetres (64 m at 1e9 m): the camera is useless
+            far = [f'{k} {v:g} m' for k, v in (('robot_start.x', start[0]), ('robot_start.y', start[1]),
+                                                ('valve_pose.position.x', float(req.valve_pose.position.x)),
+                                                ('valve_pose.position.y', float(req.valve_pose.position.y)))
+                   if math.isfinite(v) and abs(v) > WORLD_HALF_SIZE]
+            if far:
+                raise ValueError(f'outside the +-{WORLD_HALF_SIZE:g} m world: {", ".join(far)}')
             valve = None
             if not req.remove_valve:
                 # A NaN would fail the "given?" tests below and silently become the default: refuse it instead.
