@@ -173,6 +173,15 @@ def test_rotate_angle_parameters_at_run_time(ros) -> None:
     ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
     st = r.say('cmd', 'reach')                          # angle 0 = 1.0 rad, above the lowered bound
     assert not st.last_command_accepted and 'exceeds the limit' in st.reason, st.reason
+    # valid alone, not together: a CLIK gain whose correction per tick overshoots at this control rate
+    res = node.set_parameters([Parameter('clik_gain', value=250.0)])[0]          # x 5 ms = 1.25
+    assert not res.successful and 'must be < 1' in res.reason
+    assert node.set_parameters([Parameter('clik_gain', value=150.0)])[0].successful
+    # the default angle cannot change under a running motion (it would re-define what that motion turns)
+    assert node.set_parameters([Parameter('max_rotate_angle', value=3.0)])[0].successful
+    assert r.say('cmd', 'reach', 0.8).state == 'reaching'
+    res = node.set_parameters([Parameter('default_rotate_angle', value=1.2)])[0]
+    assert not res.successful and 'while a motion runs' in res.reason and node._sm.rotate_angle == 0.8
 
 
 def test_time_going_back_mid_motion_stops_it_and_holds(ros) -> None:

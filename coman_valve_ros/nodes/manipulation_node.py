@@ -161,6 +161,9 @@ class ManipulationNode(Node):
         self._contact_ticks = 0
         self._regrasps = 0
         self._period = 1.0 / p['control_rate']     # control period [s]
+        if p['clik_gain'] * self._period >= 1.0:
+            raise ValueError(f"manipulation_node: clik_gain {p['clik_gain']:g} 1/s x the control period "
+                             f'{self._period:g} s must be < 1')
         self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
         self._stamp_js: tuple[int, int] | None = None   # ... as (sec, nanosec)
         self._next_tick = -math.inf                 # control instant of the next tick [s]
@@ -196,6 +199,16 @@ class ManipulationNode(Node):
                 if prm.name == 'default_rotate_angle' and float(v) == 0.0:
                     return SetParametersResult(successful=False, reason='default_rotate_angle must be non-zero')
         new = {prm.name: float(prm.value) for prm in params if prm.name in FLOAT_PARAMS}
+        if 'clik_gain' in new and new['clik_gain'] * self._period >= 1.0:
+            # the streaming CLIK corrects (1 - gain x period) of the task error per tick: past 1 it overshoots,
+            # past 2 the set-points chatter at about the joint speed limit
+            return SetParametersResult(successful=False, reason=f"clik_gain {new['clik_gain']:g} 1/s x the control "
+                                       f'period {self._period:g} s must be < 1 (below {1.0 / self._period:g} 1/s '
+                                       'at this control_rate)')
+        if 'default_rotate_angle' in new and self._sm.in_motion:
+            # it would re-define the angle of the Rotate running now, and what that Rotate counts as turned
+            return SetParametersResult(successful=False, reason='default_rotate_angle cannot change while a motion '
+                                       f'runs ({self._sm.state.value}); set it once it is done')
         if 'default_rotate_angle' in new:
             limit = new.get('max_rotate_angle', float(self.get_parameter('max_rotate_angle').value))
             if abs(new['default_rotate_angle']) > limit:
