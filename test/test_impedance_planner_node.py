@@ -298,6 +298,21 @@ def test_time_going_back_restarts_the_planner_clocks(ros) -> None:
     assert b.node.loop.targets.stamp <= b.t + 1e-9
 
 
+def test_time_jumping_far_ahead_restarts_the_clocks_instead_of_one_huge_step(ros) -> None:
+    """Wall-clock stamps after sim time (or another robot's): one Eq. (6) step of c_x dt with dt = 1e9 s threw
+    k_x to k_x_max at once."""
+    b = Bench(ros, eps_x=0.005)
+    b.targets('rotate', x_offset=0.03, reset=True)
+    for _ in range(3):
+        b.tick()
+    k_before = b.states[-1].k_x_d
+    b.t += 1.7e9                                     # a wall-clock stamp
+    b.tick()
+    assert b.states[-1].k_x_d < k_before + 50.0 < 3000.0, b.states[-1].k_x_d
+    b.tick()                                          # and it goes on adapting from there, at the normal rate
+    assert k_before < b.states[-1].k_x_d < k_before + 100.0
+
+
 def test_invalid_parameter_is_refused(ros) -> None:
     b = Bench(ros)
     res = b.node.set_parameters([Parameter('mapping', value='magic')])

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -184,9 +185,11 @@ def test_rotate_angle_parameters_at_run_time(ros) -> None:
     assert not res.successful and 'while a motion runs' in res.reason and node._sm.rotate_angle == 0.8
 
 
-def test_time_going_back_mid_motion_stops_it_and_holds(ros) -> None:
+@pytest.mark.parametrize('jump', [-2.0, 1.7e9])
+def test_time_going_back_or_far_ahead_mid_motion_stops_it_and_holds(ros, jump: float) -> None:
     """A sim reset or a bag loop sends time back while a Reach runs: its clock is on the old timeline (it would
-    replay from its start), so it stops with the reason and the arms hold where they are measured."""
+    replay from its start), so it stops with the reason and the arms hold where they are measured. Far ahead
+    (wall-clock stamps) it jumped to its end, whose set-point became the hold."""
     r = FakeRobot(ros)
     r.say('switch', 'start')
     r.valve()
@@ -194,10 +197,11 @@ def test_time_going_back_mid_motion_stops_it_and_holds(ros) -> None:
     assert r.say('cmd', 'reach', math.pi / 2).state == 'reaching'
     r.advance(0.3)
     n = len(r.states)
-    r.t -= 2.0                                       # time goes back 2 s
+    r.t += jump
     r.advance(0.1)
     ros.wait_until(lambda: len(r.states) > n, 5.0, 'state after the jump')
-    assert r.state.state != 'reaching' and 'time went back' in r.state.reason, r.state
+    expect = 'time went back' if jump < 0 else 'ahead'
+    assert r.state.state != 'reaching' and expect in r.state.reason, r.state
     n1 = len(r.targets)
     r.advance(0.05)
     held = r.targets[n1:]

@@ -54,6 +54,8 @@ from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX
 from coman_valve_ros.manipulation.motion import quaternion_to_matrix
 from coman_valve_ros.transport import cdr
 
+#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
+TIME_JUMP_AHEAD = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 # Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
@@ -133,6 +135,7 @@ class ImpedancePlannerNode(Node):
         self._wrench: dict[str, np.ndarray] = {}
         self._cycles = 0
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
+        self._cycles_seen = False   # a joint_states was taken (the first one may be at any time)
         self._t_state = -math.inf
         self._names = list(ARM_JOINTS)
         self._arm_names = {a: list(names.ARM_JOINTS[a]) for a in ARMS}
@@ -295,16 +298,19 @@ class ImpedancePlannerNode(Node):
         q = JointPositions(msg['name'], positions)
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
-        if t < self._t_js - 1e-9:
-            # A sim reset or a bag loop: restart every clock of the loop from here (state throttle, target age,
-            # effort timer, filter step), or they would wait until time caught up with the old timeline.
-            log.warning(f'joint_states time went back {self._t_js - t:.3f} s (reset robot or replayed bag?): '
-                        'planner clocks restarted')
+        if t < self._t_js - 1e-9 or (self._cycles_seen and t > self._t_js + TIME_JUMP_AHEAD):
+            # A sim reset or a bag loop (back), wall-clock stamps or another robot (far ahead): restart every clock
+            # of the loop from here (state throttle, target age, effort timer, filter step). Back, they would wait
+            # until time caught up with the old timeline; ahead, one step of c_x dt would throw k_x to k_x_max and
+            # the force filter would take a raw sample.
+            what = f'went back {self._t_js - t:.3f} s' if t < self._t_js else f'jumped {t - self._t_js:.3f} s ahead'
+            log.warning(f'joint_states time {what} (reset robot or replayed bag?): planner clocks restarted')
             self.loop.restart_clock(t)
             self._t_state = -math.inf
         elif t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
         self._t_js = t
+        self._cycles_seen = True
         latched_before = self.loop.fault
         try:
             cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)

@@ -49,6 +49,8 @@ from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, Mo
                                                  ValveEstimate, matrix_to_quaternion, valve_estimate)
 from coman_valve_ros.manipulation.state_machine import State, StateMachineError, ValveTurnStateMachine
 
+#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
+TIME_JUMP_AHEAD = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -327,19 +329,23 @@ class ManipulationNode(Node):
             self._synergy[side] = float(positions[i])
             self._grip[side] = float(effort[i]) if has_effort else math.nan
         t = msg['sec'] + msg['nanosec'] * 1e-9
-        if self._t_js is not None and t < self._t_js - self._period:
-            self.get_logger().warn(f'joint_states time went back {self._t_js - t:.3f} s (restarted robot or '
-                                   'replayed bag?): control ticks rescheduled')
+        if self._t_js is not None and (t < self._t_js - self._period or t > self._t_js + TIME_JUMP_AHEAD):
+            # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played
+            # over the sim. Either way the motion's clock is on another timeline (back: it would replay from its
+            # start; ahead: it would jump to its end, its last set-point becoming the hold).
+            what = (f'went back {self._t_js - t:.3f} s' if t < self._t_js
+                    else f'jumped {t - self._t_js:.3f} s ahead')
+            self.get_logger().warn(f'joint_states time {what} (restarted robot or replayed bag?): control ticks '
+                                   'rescheduled, the arms held where they are measured')
             self._next_tick = -math.inf
             self._last_progress_pub = -math.inf
             if self._motion is not None:
-                # Its clock started on the old timeline: it would replay from its start (a Rotate sending the
-                # arc-start poses while k_x winds up). Stop it and hold where the arms are, as a failed motion.
                 motion = self._motion
-                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} stopped: time went back '
-                                              f'{self._t_js - t:.3f} s')
+                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} stopped: time {what}')
                 self._halt()
                 self._report(self._last[0], False, fail.reason)
+            elif self._hold_q is not None:
+                self._halt()            # the hold of the old timeline may be far from a restarted robot
         self._t_js, self._stamp_js = t, (msg['sec'], msg['nanosec'])
         if t + 1e-6 >= self._next_tick:
             # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
