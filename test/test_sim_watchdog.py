@@ -302,6 +302,13 @@ def test_sim_node_timeout_trips_holds_still_resumes_and_can_be_disabled(ros):
     # the same trip throughout: no 'ok' in between (a resume would be followed by a new timeout trip)
     assert sim.watchdog.tripped and sim.watchdog.trip_time == t_trip and np.all(ctrl.k[ix] <= 40.0)
     assert all(m.data.startswith('tripped') for m in status[n_status - 1:]), [m.data for m in status[n_status - 1:]]
+    # A full command stamped ahead of sim time (wall clock, a bag) answers no tick: no resume either.
+    ahead = JointImpedanceCommand(name=list(ARMS), position=q_trip.tolist(), stiffness=[300.0] * len(ARMS),
+                                  damping=[4.0] * len(ARMS))
+    ahead.header.stamp.sec = js[-1].header.stamp.sec + 1000
+    left.publish(ahead)
+    ros.spin_for(0.2)
+    assert sim.watchdog.tripped and sim.watchdog.trip_time == t_trip and np.all(ctrl.k[ix] <= 40.0)
 
     ctl.q, ctl.k, ctl.d, ctl.on = q_trip, 100.0, 4.0, True           # the controller comes back
     ros.wait_until(lambda: status[-1].data == 'ok', 10.0, 'watchdog cleared')

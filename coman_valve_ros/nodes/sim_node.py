@@ -669,11 +669,14 @@ class SimNode(Node):
 
     def _resume_refused(self, stamp_ns: int, joint_names: Sequence[str]) -> str:
         """While tripped: why this command must not end the hold ('' = it may). Stale (CommandWatchdog.stale;
-        the publisher count is a graph query, made only while tripped), or not naming every held joint (a
-        command for some of them must not report 'ok' while the others stay held)."""
+        the publisher count is a graph query, made only while tripped), stamped ahead of sim time, or not naming
+        every held joint (a command for some of them must not report 'ok' while the others stay held)."""
         stale = self.watchdog.stale(stamp_ns * 1e-9, self.sub_cmd.get_publisher_count())
         if stale:
             return stale
+        if self._last_tick_ns is not None and stamp_ns > self._last_tick_ns:
+            # answers no tick (wall-clock stamps, a bag): not proof of a controller following this robot
+            return f'stamped {stamp_ns * 1e-9:.3f} s, ahead of sim time {self._last_tick_ns * 1e-9:.3f} s'
         missing = [n for n in self._held_joints if n not in joint_names]
         return f'that does not name the held joints {missing}' if missing else ''
 
