@@ -34,6 +34,21 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
 
 
+#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
+TIME_JUMP_AHEAD = 1.0
+
+
+def time_jump(previous: float, t: float, back_tolerance: float) -> str:
+    """How a stamp ``t`` [s] left the timeline of ``previous`` [s]: 'went back ... s' (more than
+    ``back_tolerance`` [s] before it: a restarted robot, a looped bag), 'jumped ... s ahead' (more than
+    :data:`TIME_JUMP_AHEAD`: wall-clock stamps, another robot), or '' (the same timeline)."""
+    if t < previous - back_tolerance:
+        return f'went back {previous - t:.3f} s'
+    if t > previous + TIME_JUMP_AHEAD:
+        return f'jumped {t - previous:.3f} s ahead'
+    return ''
+
+
 def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
     """Spin ``nodes`` (usually one; several in ``control_container``) on one rclpy EventsExecutor until
     shutdown (the nodes' ``main()``); ``single_threaded``: on a SingleThreadedExecutor instead (for callbacks

@@ -43,7 +43,8 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
 
-from coman_valve_ros.nodes.common import declare_float_parameters, decode_raw, prefer_sim_time, spin_events
+from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, spin_events,
+                                         time_jump)
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import CoreError, all_finite
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
@@ -54,8 +55,6 @@ from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX
 from coman_valve_ros.manipulation.motion import quaternion_to_matrix
 from coman_valve_ros.transport import cdr
 
-#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
-TIME_JUMP_AHEAD = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 # Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
@@ -298,12 +297,12 @@ class ImpedancePlannerNode(Node):
         q = JointPositions(msg['name'], positions)
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
-        if t < self._t_js - 1e-9 or (self._cycles_seen and t > self._t_js + TIME_JUMP_AHEAD):
+        what = time_jump(self._t_js, t, 1e-9) if self._cycles_seen else ''
+        if what:
             # A sim reset or a bag loop (back), wall-clock stamps or another robot (far ahead): restart every clock
             # of the loop from here (state throttle, target age, effort timer, filter step). Back, they would wait
             # until time caught up with the old timeline; ahead, one step of c_x dt would throw k_x to k_x_max and
             # the force filter would take a raw sample.
-            what = f'went back {self._t_js - t:.3f} s' if t < self._t_js else f'jumped {t - self._t_js:.3f} s ahead'
             log.warning(f'joint_states time {what} (reset robot or replayed bag?): planner clocks restarted')
             self.loop.restart_clock(t)
             self._t_state = -math.inf

@@ -39,7 +39,8 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
-from coman_valve_ros.nodes.common import declare_float_parameters, decode_raw, prefer_sim_time, spin_events
+from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, spin_events,
+                                         time_jump)
 from coman_valve_ros import names
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.core.errors import all_finite
@@ -49,8 +50,6 @@ from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, Mo
                                                  ValveEstimate, matrix_to_quaternion, valve_estimate)
 from coman_valve_ros.manipulation.state_machine import State, StateMachineError, ValveTurnStateMachine
 
-#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
-TIME_JUMP_AHEAD = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -163,9 +162,8 @@ class ManipulationNode(Node):
         self._contact_ticks = 0
         self._regrasps = 0
         self._period = 1.0 / p['control_rate']     # control period [s]
-        if p['clik_gain'] * self._period >= 1.0:
-            raise ValueError(f"manipulation_node: clik_gain {p['clik_gain']:g} 1/s x the control period "
-                             f'{self._period:g} s must be < 1')
+        if self._clik_gain_problem(p['clik_gain']):
+            raise ValueError(f"manipulation_node: {self._clik_gain_problem(p['clik_gain'])}")
         self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
         self._stamp_js: tuple[int, int] | None = None   # ... as (sec, nanosec)
         self._next_tick = -math.inf                 # control instant of the next tick [s]
@@ -192,6 +190,15 @@ class ManipulationNode(Node):
             spoke_clearance=p['spoke_clearance'], max_grasp_shift=p['max_grasp_shift'],
             adapt_grasp_to_height=bool(p['adapt_grasp_to_height']))
 
+    def _clik_gain_problem(self, gain: float) -> str:
+        """'' or why ``gain`` [1/s] cannot run at this control period: the streaming CLIK corrects
+        (1 - gain x period) of the task error per tick; past 1 it overshoots, past 2 the set-points chatter at
+        about the joint speed limit."""
+        if gain * self._period < 1.0:
+            return ''
+        return (f'clik_gain {gain:g} 1/s x the control period {self._period:g} s must be < 1 (below '
+                f'{1.0 / self._period:g} 1/s at this control_rate)')
+
     def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
         for prm in params:
             if prm.name in FLOAT_PARAMS:
@@ -201,12 +208,8 @@ class ManipulationNode(Node):
                 if prm.name == 'default_rotate_angle' and float(v) == 0.0:
                     return SetParametersResult(successful=False, reason='default_rotate_angle must be non-zero')
         new = {prm.name: float(prm.value) for prm in params if prm.name in FLOAT_PARAMS}
-        if 'clik_gain' in new and new['clik_gain'] * self._period >= 1.0:
-            # the streaming CLIK corrects (1 - gain x period) of the task error per tick: past 1 it overshoots,
-            # past 2 the set-points chatter at about the joint speed limit
-            return SetParametersResult(successful=False, reason=f"clik_gain {new['clik_gain']:g} 1/s x the control "
-                                       f'period {self._period:g} s must be < 1 (below {1.0 / self._period:g} 1/s '
-                                       'at this control_rate)')
+        if 'clik_gain' in new and self._clik_gain_problem(new['clik_gain']):
+            return SetParametersResult(successful=False, reason=self._clik_gain_problem(new['clik_gain']))
         if 'default_rotate_angle' in new and self._sm.in_motion:
             # it would re-define the angle of the Rotate running now, and what that Rotate counts as turned
             return SetParametersResult(successful=False, reason='default_rotate_angle cannot change while a motion '
@@ -329,12 +332,11 @@ class ManipulationNode(Node):
             self._synergy[side] = float(positions[i])
             self._grip[side] = float(effort[i]) if has_effort else math.nan
         t = msg['sec'] + msg['nanosec'] * 1e-9
-        if self._t_js is not None and (t < self._t_js - self._period or t > self._t_js + TIME_JUMP_AHEAD):
+        what = time_jump(self._t_js, t, self._period) if self._t_js is not None else ''
+        if what:
             # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played
             # over the sim. Either way the motion's clock is on another timeline (back: it would replay from its
             # start; ahead: it would jump to its end, its last set-point becoming the hold).
-            what = (f'went back {self._t_js - t:.3f} s' if t < self._t_js
-                    else f'jumped {t - self._t_js:.3f} s ahead')
             self.get_logger().warn(f'joint_states time {what} (restarted robot or replayed bag?): control ticks '
                                    'rescheduled, the arms held where they are measured')
             self._next_tick = -math.inf

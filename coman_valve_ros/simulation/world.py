@@ -136,8 +136,7 @@ class _Valve:
 
     def __init__(self, cid: int, params: ValveParams, folder: str, dt: float) -> None:
         params.validate()
-        params.check_stable(dt)
-        self.dt = dt
+        self.dt = dt        # set_dynamics below checks the dynamics' stability for it
         self.cid = cid
         self.params = copy.deepcopy(params)     # runtime changes must not leak into the caller's defaults
         self.position = np.asarray(params.position, dtype=float)
