@@ -7,6 +7,7 @@ fault topic, and that config/manipulation.yaml equals the declared defaults.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -263,3 +264,37 @@ def test_a_grasp_whose_hands_hold_nothing_is_retried_then_refused(ros) -> None:
                      and r.state.state == 'reached', 30.0, 'grasp refused')
     assert 'grasped' not in seen
     assert 'grip below' in r.state.reason and 'after 1 re-grasps' in r.state.reason, r.state.reason
+
+
+def test_a_long_planning_pause_is_not_a_time_jump_and_the_motion_starts_from_its_beginning(ros) -> None:
+    """Planning a Reach holds the node's executor (spoke-clear grasp search: seconds on a loaded machine) while
+    the sim goes on: the next joint_states is seconds ahead of the one the plan started from. That is a pause of
+    this node (the wall time explains it), not another timeline: the Reach is accepted and starts from its
+    beginning at the next tick, instead of being refused as a time jump (or leaping to its end)."""
+    r = FakeRobot(ros)
+    r.say('switch', 'start')
+    r.valve()
+    ros.wait_until(lambda: r.state.valve_data_valid, 5.0, 'valve accepted')
+    node = r.node
+    plan = node._planner.plan
+
+    def slow_plan(*args, **kwargs):
+        out = plan(*args, **kwargs)
+        time.sleep(0.15)                   # the planning's wall time, while the robot ran on
+        r.t += 1.5
+        js = JointState(name=[*ARM, *names.HAND_SYNERGY_JOINTS.values()],
+                        position=[float(v) for v in r.q] + [0.0, 0.0], effort=[0.0] * (len(ARM) + 2))
+        js.header.stamp.sec, js.header.stamp.nanosec = int(r.t), int(round((r.t % 1) * 1e9))
+        r.pub_js.publish(js)
+        return out
+
+    node._planner.plan = slow_plan
+    n0 = len(r.targets)
+    st = r.say('cmd', 'reach', math.pi / 2)
+    assert st.last_command_accepted and st.state == 'reaching', st
+    r.advance(0.3)
+    assert r.state.state == 'reaching' and r.state.last_command_accepted, r.state
+    got = r.targets[n0:]
+    assert got and all(m.phase == 'reach' for m in got)
+    # from its beginning: the first set-points are where the arms are (a quintic starts at rest)
+    np.testing.assert_allclose(got[0].position, r.q, atol=2e-3)

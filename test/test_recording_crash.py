@@ -123,3 +123,37 @@ def test_a_bad_parameter_value_exits_1_with_a_message_not_a_traceback(tmp_path: 
     out = proc.stdout + proc.stderr
     assert proc.returncode == 1, out
     assert 'cannot start recording' in out and 'Traceback' not in out, out
+
+
+# recorder_node with a DDS teardown that never returns (as one Publisher.destroy was seen to block in the DDS
+# writer's destructor): the process must still exit, with the bag complete.
+_STUCK_TEARDOWN = '''
+import sys, time
+import rclpy.node
+from coman_valve_ros.nodes import recorder_node
+recorder_node.TEARDOWN_TIMEOUT = 1.0
+rclpy.node.Node.destroy_node = lambda self: time.sleep(3600)
+recorder_node.main(sys.argv[1:])
+'''
+
+
+def test_a_stuck_dds_teardown_does_not_keep_the_recorder_alive(ros, publisher, tmp_path: Path) -> None:  # noqa: ANN001
+    _, pub = publisher
+    proc = subprocess.Popen(
+        [sys.executable, '-c', _STUCK_TEARDOWN, '--ros-args', '-p', 'use_sim_time:=false',
+         '-p', f'output_dir:={tmp_path}', '-p', 'run_name:=stuck', '-p', 'discovery_period:=0.1'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_subscribed(ros, pub, proc)
+        for i in range(20):
+            pub.publish(JointState(name=['x'], position=[float(i)]))
+            ros.spin_for(0.005)
+        ros.spin_for(0.3)
+        started = time.monotonic()
+    finally:
+        out = stop(proc, signal.SIGINT)
+    assert proc.returncode == 0, out
+    assert time.monotonic() - started < 10.0 and 'DDS teardown did not finish within 1 s' in out, out
+    with AnyReader([tmp_path / 'stuck']) as ar:
+        assert [ar.deserialize(raw, c.msgtype).position[0] for c, _, raw in ar.messages()] == \
+            [float(i) for i in range(20)]

@@ -153,6 +153,11 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
         (bad.robot_start if field_name == 'robot_start' else bad.valve_pose.position).x = 1e9
         res = ros.call_service(cli, bad, 10.0)
         assert not res.success and f'{field_name}' in res.message and 'outside' in res.message, res.message
+    for field_name, value in (('valve_radius', -0.5), ('valve_radius', -1e9), ('stand_height', -0.7)):
+        bad = ResetWorld.Request()          # negative: no radius or height at all, not "the default"
+        setattr(bad, field_name, value)
+        res = ros.call_service(cli, bad, 10.0)
+        assert not res.success and 'negative' in res.message and field_name in res.message, res.message
     bad = ResetWorld.Request()
     bad.valve_pose.position.x = math.nan
     bad.valve_pose.orientation.w = 1.0

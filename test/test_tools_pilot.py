@@ -72,7 +72,7 @@ def test_walk_waits_for_walking_node_and_a_late_latched_idle_is_no_answer(ros):
 
     pilot = Pilot(ros.add(PilotNode('walk_pilot', context=ros.context)), ros.executor)
     assert pilot.walk(0.1, 0.0, 0.0, timeout_sec=1.0) is None
-    fake = ros.make_node('fake_walking_node')
+    fake = ros.make_node('walking_node')      # the name the pilot waits for
     state_pub = fake.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
     state_pub.publish(WalkingState(state='idle'))          # latched: the pilot gets it when it matches
 
@@ -83,3 +83,68 @@ def test_walk_waits_for_walking_node_and_a_late_latched_idle_is_no_answer(ros):
     fake.create_subscription(FlatWalkCommand, names.WALK_COMMAND, on_command, 10)
     answer = pilot.walk(0.1, 0.0, 0.0, timeout_sec=10.0)
     assert answer is not None and answer.state == 'done'
+
+
+def _fake_manipulation_node(ros, name: str = 'manipulation_node'):
+    """A node of that name with an old latched state ('reach' rejected) that, on a command, first republishes
+    that old state (as a valve update or a progress tick would) and then answers, echoing the command_id."""
+    from std_msgs.msg import String
+
+    from coman_valve_msgs.msg import ManipulationCommand, ManipulationState
+    from coman_valve_ros import names
+    from coman_valve_ros.nodes.manipulation_node import LATCHED
+
+    fake = ros.make_node(name)
+    pub = fake.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
+    old = ManipulationState(state='idle', last_command='reach', last_command_accepted=False,
+                            reason='|rotation angle| 57295779513.1 deg exceeds the limit', commands_received=1)
+    pub.publish(old)
+    received = []
+
+    def on_command(msg: ManipulationCommand) -> None:
+        received.append(msg)
+        pub.publish(old)
+        pub.publish(ManipulationState(state='reaching', last_command=msg.command, last_command_accepted=True,
+                                      last_command_id=msg.command_id, commands_received=1 + len(received)))
+
+    fake.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, on_command, 10)
+    fake.create_subscription(String, names.MANIPULATION_SWITCH, lambda _m: None, 10)
+    return received
+
+
+def test_the_answer_is_the_one_to_the_command_sent_not_an_earlier_latched_one(ros):
+    received = _fake_manipulation_node(ros)
+    pilot = Pilot(ros.add(PilotNode('answer_pilot', context=ros.context)), ros.executor)
+    outcome = pilot.command('reach', 1.0, timeout_sec=10.0)
+    assert received and outcome.accepted is True and outcome.state == 'reaching', outcome
+    outcome = pilot.command('reach', 1.0, timeout_sec=10.0)       # the ids differ: again its own answer
+    assert len(received) == 2 and received[0].command_id != received[1].command_id != 0
+    assert outcome.accepted is True, outcome
+
+
+def test_a_recorder_listening_is_not_manipulation_node_being_there(ros):
+    """Another subscriber of the command topic (a recorder, ros2 topic echo) does not count: the command is not
+    sent into the void, and the answer says which node is missing."""
+    received = _fake_manipulation_node(ros, name='recorder_node')
+    pilot = Pilot(ros.add(PilotNode('early_pilot', context=ros.context)), ros.executor)
+    outcome = pilot.command('reach', 1.0, timeout_sec=1.0)
+    assert outcome.accepted is None and 'manipulation_node is not there' in outcome.reason, outcome
+    assert not received
+
+
+def test_every_cli_option_has_help_with_unit_or_default():
+    import argparse
+
+    from coman_valve_ros.tools.cli import build_parser
+
+    def parsers(p: argparse.ArgumentParser):
+        yield p
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    yield from parsers(sub)
+
+    missing = [f'{p.prog} {"/".join(a.option_strings) or a.dest}' for p in parsers(build_parser())
+               for a in p._actions if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction))
+               and not a.help]
+    assert not missing, missing

@@ -36,6 +36,9 @@ PHASES = ('hold', 'reach', 'grasp', 'rotate', 'release', 'disengage')
 #: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
 K_JOINT_MIN = (10.0,) * 7
 K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+#: longest step a cycle integrates (force filter, Eq. (6)) [s]: 10 cycles at 200 Hz; a longer gap between
+#: joint_states is a pause of the loop, not a time to integrate over
+MAX_CYCLE_STEP = 0.05
 #: how far a set-point may lie outside the URDF joint range [rad] (a hold of a measured pose at a limit)
 TARGET_POSITION_MARGIN = 0.1
 #: a velocity set-point may reach this multiple of the URDF joint speed [-]
@@ -303,7 +306,9 @@ class ImpedanceLoop:
         Returns:
             ``(command or None when nothing is commanded yet, fault reason when this cycle tripped or None)``.
         """
-        dt = 0.0 if self._t_last is None else max(0.0, t - self._t_last)
+        # A gap in joint_states (a pause of this node, not another timeline) is not integrated: one filter or
+        # Eq. (6) step over seconds would throw k_x to k_x_max on one sample.
+        dt = 0.0 if self._t_last is None else min(max(0.0, t - self._t_last), MAX_CYCLE_STEP)
         self._t_last = t
         if isinstance(q_by_name, JointPositions):
             idx = arm_index(q_by_name.names)

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import gc
+import os
 import signal
+import sys
 import threading
 from collections.abc import Container, Mapping
 from typing import Any
@@ -34,18 +36,26 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
 
 
-#: a joint_states stamp this far ahead of the previous one is another timeline, not a late sample [s]
+#: a joint_states stamp this far ahead of the previous one, beyond what the wall time between them explains, is
+#: another timeline, not a late sample [s]
 TIME_JUMP_AHEAD = 1.0
+#: the fastest a simulator (or a replayed bag) advances here [sim s per wall s]: PyBullet's COMAN steps at 2-6x
+#: real time on this class of machine with nothing to render; 20 leaves a wide margin. A node that received
+#: nothing for a while (a long planning callback, a starved process) sees sim time ahead by at most this x the
+#: wall time it was away, which is a pause, not another timeline.
+MAX_SIM_SPEED = 20.0
 
 
-def time_jump(previous: float, t: float, back_tolerance: float) -> str:
-    """How a stamp ``t`` [s] left the timeline of ``previous`` [s]: 'went back ... s' (more than
-    ``back_tolerance`` [s] before it: a restarted robot, a looped bag), 'jumped ... s ahead' (more than
-    :data:`TIME_JUMP_AHEAD`: wall-clock stamps, another robot), or '' (the same timeline)."""
+def time_jump(previous: float, t: float, back_tolerance: float, wall_elapsed: float = 0.0) -> str:
+    """How a stamp ``t`` [s] left the timeline of ``previous`` [s], received ``wall_elapsed`` [s of wall time]
+    apart: 'went back ... s' (more than ``back_tolerance`` [s] before it: a restarted robot, a looped bag),
+    'jumped ... s ahead' (more than :data:`TIME_JUMP_AHEAD` beyond what :data:`MAX_SIM_SPEED` x
+    ``wall_elapsed`` explains: wall-clock stamps, another robot, a bag over the sim), or '' (the same timeline;
+    a gap the wall time explains is a pause of the receiver, e.g. an idle or a busy node)."""
     if t < previous - back_tolerance:
         return f'went back {previous - t:.3f} s'
-    if t > previous + TIME_JUMP_AHEAD:
-        return f'jumped {t - previous:.3f} s ahead'
+    if t > previous + TIME_JUMP_AHEAD + MAX_SIM_SPEED * max(0.0, wall_elapsed):
+        return f'jumped {t - previous:.3f} s ahead in {max(0.0, wall_elapsed):.3f} s of wall time'
     return ''
 
 
@@ -113,6 +123,24 @@ def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
             signal.signal(sig, handler if handler is not None else
                           signal.default_int_handler if sig == signal.SIGINT else signal.SIG_DFL)
         executor.shutdown()
+
+
+def exit_if_stuck(seconds: float, exit_code: int, what: str) -> threading.Event:
+    """Guard a teardown that may never return: unless the returned event is set within ``seconds`` [s wall],
+    print why on stderr and end the process with ``exit_code`` at once (``os._exit``: no further clean-up).
+
+    For what follows the part worth waiting for: e.g. recorder_node's DDS teardown after the bag is complete,
+    where a DDS writer's destructor was seen to block for minutes (until SIGTERM)."""
+    done = threading.Event()
+
+    def guard() -> None:
+        if not done.wait(seconds):
+            print(f'{what} did not finish within {seconds:g} s: exiting anyway', file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(exit_code)
+
+    threading.Thread(target=guard, name='exit_if_stuck', daemon=True).start()
+    return done
 
 
 def decode_raw(node: Any, raw: bytes, decoder: Any, msg_type: type) -> dict | None:

@@ -134,6 +134,7 @@ class ImpedancePlannerNode(Node):
         self._wrench: dict[str, np.ndarray] = {}
         self._cycles = 0
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
+        self._wall_js = 0.0     # when it was received [s, monotonic]
         self._cycles_seen = False   # a joint_states was taken (the first one may be at any time)
         self._t_state = -math.inf
         self._names = list(ARM_JOINTS)
@@ -297,7 +298,8 @@ class ImpedancePlannerNode(Node):
         q = JointPositions(msg['name'], positions)
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
-        what = time_jump(self._t_js, t, 1e-9) if self._cycles_seen else ''
+        wall = time.monotonic()
+        what = time_jump(self._t_js, t, 1e-9, wall - self._wall_js) if self._cycles_seen else ''
         if what:
             # A sim reset or a bag loop (back), wall-clock stamps or another robot (far ahead): restart every clock
             # of the loop from here (state throttle, target age, effort timer, filter step). Back, they would wait
@@ -308,7 +310,7 @@ class ImpedancePlannerNode(Node):
             self._t_state = -math.inf
         elif t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
-        self._t_js = t
+        self._t_js, self._wall_js = t, wall
         self._cycles_seen = True
         latched_before = self.loop.fault
         try:

@@ -25,6 +25,7 @@ how often /clock arrives: the simulator may publish /clock more slowly than join
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -64,6 +65,10 @@ STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, histor
 # a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
 # tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+
+#: a gap between joint_states longer than this [s sim] pauses a running motion instead of advancing it: 20 ticks at
+#: 200 Hz, well beyond the few samples a busy node skips, and below the planner's target_timeout (0.5 s)
+MOTION_PAUSE = 0.1
 
 # name: (default, description, (min, max)); defaults mirror config/manipulation.yaml.
 FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
@@ -146,6 +151,8 @@ class ManipulationNode(Node):
         self._hold_q: np.ndarray | None = None      # compliant hold set-point [rad] after stop/fault/completion
         self._closure = (0.0, 0.0)                  # last hand set-points
         self._last = ('', False, '')                # last command, accepted, reason
+        self._last_id = 0                           # its ManipulationCommand.command_id (0: a switch word)
+        self._received = 0                          # commands and switch words received
         self._ignored_valve_logged = False
 
         self._pub_state = self.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
@@ -165,6 +172,7 @@ class ManipulationNode(Node):
         if self._clik_gain_problem(p['clik_gain']):
             raise ValueError(f"manipulation_node: {self._clik_gain_problem(p['clik_gain'])}")
         self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
+        self._wall_js = 0.0                         # when it was received [s, monotonic]
         self._stamp_js: tuple[int, int] | None = None   # ... as (sec, nanosec)
         self._next_tick = -math.inf                 # control instant of the next tick [s]
         self._publish_state()
@@ -233,6 +241,7 @@ class ManipulationNode(Node):
     # ------------------------------------------------------------------------------------ ports
     def _on_switch(self, msg: String) -> None:
         word = msg.data.strip().lower()
+        self._received, self._last_id = self._received + 1, 0
         d = self._sm.switch(word)
         if d.halt:
             self._halt()
@@ -242,6 +251,7 @@ class ManipulationNode(Node):
 
     def _on_command(self, msg: ManipulationCommand) -> None:
         cmd = msg.command.strip().lower()
+        self._received, self._last_id = self._received + 1, int(msg.command_id)
         self._sm.max_rotate_angle = float(self.get_parameter('max_rotate_angle').value)   # checked on this command
         angle_before = self._sm.rotate_angle
         d = self._sm.command(cmd, float(msg.angle))
@@ -255,6 +265,7 @@ class ManipulationNode(Node):
             self._sm.rotate_angle = angle_before
             self._report(cmd, False, fail.reason)
             return
+        planning_started = time.monotonic()
         try:
             motion = self._planner.plan(d.motion, self._q_meas, self._current_q_d(), self._valve,
                                         self._sm.rotate_angle, self._closure)
@@ -278,8 +289,11 @@ class ManipulationNode(Node):
         if motion.state == State.REACHING:
             spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
             extra = f' (grasp shift {math.degrees(self._planner.grasp_shift):+.0f} deg; spokes felt at [{spokes}] deg)'
+        # (while planning ran, this callback held the executor: joint_states queued, the sim went on; the motion
+        # starts at the next tick, see _on_joint_states)
         self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from '
-                               f't={self._motion_t0:.3f}{extra}')
+                               f't={self._motion_t0:.3f}{extra}; planned in '
+                               f'{time.monotonic() - planning_started:.3f} s')
         self._report(cmd, True, '')
 
     def _on_valve(self, msg: ValveData) -> None:
@@ -332,7 +346,8 @@ class ManipulationNode(Node):
             self._synergy[side] = float(positions[i])
             self._grip[side] = float(effort[i]) if has_effort else math.nan
         t = msg['sec'] + msg['nanosec'] * 1e-9
-        what = time_jump(self._t_js, t, self._period) if self._t_js is not None else ''
+        wall = time.monotonic()
+        what = time_jump(self._t_js, t, self._period, wall - self._wall_js) if self._t_js is not None else ''
         if what:
             # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played
             # over the sim. Either way the motion's clock is on another timeline (back: it would replay from its
@@ -348,7 +363,13 @@ class ManipulationNode(Node):
                 self._report(self._last[0], False, fail.reason)
             elif self._hold_q is not None:
                 self._halt()            # the hold of the old timeline may be far from a restarted robot
-        self._t_js, self._stamp_js = t, (msg['sec'], msg['nanosec'])
+        elif self._motion is not None and t - self._t_js > MOTION_PAUSE:
+            # A pause on the same timeline: nothing came for a while (this node was planning, or starved) while
+            # the robot ran on. Nothing moved the set-point meanwhile (the planner held the last one), so the
+            # motion resumes where it was instead of leaping ahead by the gap: its clock skips the pause. (Shorter
+            # gaps are samples a busy node skipped, LATEST keeps only the newest: the motion keeps sim time.)
+            self._motion_t0 += t - self._t_js - self._period
+        self._t_js, self._stamp_js, self._wall_js = t, (msg['sec'], msg['nanosec']), wall
         if t + 1e-6 >= self._next_tick:
             # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
             # this stamp instead of firing a burst of catch-up ticks.
@@ -406,6 +427,7 @@ class ManipulationNode(Node):
         if d.accepted:
             self.get_logger().error(f'safety fault: {msg.data}; holding compliantly')
             self._halt()
+            self._last_id = 0                       # not an answer to any command
             self._report('fault', False, d.reason)
 
     # ------------------------------------------------------------------------------------ streaming
@@ -583,6 +605,7 @@ class ManipulationNode(Node):
         msg.state = self._sm.state.value
         msg.enabled = self._sm.enabled
         msg.last_command, msg.last_command_accepted, msg.reason = self._last
+        msg.last_command_id, msg.commands_received = self._last_id, self._received
         if self._sm.state == State.FAULT and not msg.reason:
             msg.reason = self._sm.fault_reason
         msg.rotate_angle = float(self._sm.rotate_angle)

@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from coman_valve_ros.nodes.common import prefer_sim_time, spin_events
+from coman_valve_ros.nodes.common import exit_if_stuck, prefer_sim_time, spin_events
 from coman_valve_ros import names
 from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
                                        RecorderOptions, adapt_subscription, make_qos)
@@ -44,6 +44,8 @@ from coman_valve_ros.recording.topics import PatternError, RateLimiter, TopicFil
 
 DEFAULT_INCLUDE = [f'{names.NAMESPACE}/**', names.CLOCK]
 DEFAULT_RATE_LIMITS = ['/coman/camera/**=2.0', f'{names.PERCEPTION_OVERLAY}=2.0']
+#: [s wall] how long DDS teardown may take after the bag is complete before the process exits anyway
+TEARDOWN_TIMEOUT = 5.0
 FLUSH_TIMER_PERIOD = 0.1  # [s] steady clock: how late after flush_period an idle bag is flushed
 
 
@@ -321,8 +323,13 @@ def main(args: list[str] | None = None) -> None:
         # A second Ctrl-C while the bag is finalised (well under a second) would cut the summary short.
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        node.close()
+        # The bag is complete. What is left is DDS teardown, where a writer's destructor once blocked for
+        # minutes: bounded, so a stopped recorder always exits.
+        done = exit_if_stuck(TEARDOWN_TIMEOUT, 1 if node.failure else 0, 'recorder_node: DDS teardown')
         node.destroy_node()
         rclpy.try_shutdown()
+        done.set()
     if node.failure:        # recording stopped on an I/O error (disk full): a failed run, whatever ended it
         raise SystemExit(1)
 

@@ -741,6 +741,11 @@ class SimNode(Node):
                 bad = [k for k, vs in fields.items() if not all(math.isfinite(float(v)) for v in vs)]
                 if bad:
                     raise ValueError(f'not finite: {", ".join(bad)}')
+                # 0 means "the default" (ResetWorld.srv); a negative value is no radius or height at all
+                negative = [f'{k} {float(getattr(req, k)):g}' for k in ('valve_radius', 'stand_height')
+                            if float(getattr(req, k)) < 0.0]
+                if negative:
+                    raise ValueError(f'negative: {", ".join(negative)} m (0 = the default)')
                 base = ValveParams(**{**self._default_valve.__dict__})
                 base.position = self._default_valve_xy
                 if req.valve_radius > 0.0:

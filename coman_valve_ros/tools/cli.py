@@ -29,19 +29,24 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:
     sub.add_parser('status', help='show the latched states and the last valve estimate')
     p = sub.add_parser('switch', help='start / stop the manipulation module')
-    p.add_argument('word', choices=['start', 'stop'])
+    p.add_argument('word', choices=['start', 'stop'], help='start (also acknowledges a fault) or stop (hold)')
     p = sub.add_parser('command', help='send a manipulation primitive')
-    p.add_argument('primitive', choices=['reach', 'grasp', 'rotate', 'release', 'disengage'])
+    p.add_argument('primitive', choices=['reach', 'grasp', 'rotate', 'release', 'disengage'],
+                   help='the paper\'s primitive')
     p.add_argument('--angle-deg', type=float, default=0.0,
-                   help='rotation for rotate [deg], right-handed about the valve axis (0 = keep the current)')
-    p.add_argument('--wait', action='store_true', help='wait until the motion has finished')
+                   help='rotation for reach / rotate [deg], right-handed about the valve axis (default: 0 = keep '
+                        'the current)')
+    p.add_argument('--wait', action='store_true', help='wait until the motion has finished (at most 600 s)')
     p = sub.add_parser('walk', help='flatWalk: forward / lateral [m], rotate [deg]; all zero = stop')
-    p.add_argument('--forward', type=float, default=0.0)
-    p.add_argument('--lateral', type=float, default=0.0)
-    p.add_argument('--rotate-deg', type=float, default=0.0)
-    p.add_argument('--no-wait', action='store_true', help='do not wait for the walk to finish')
+    p.add_argument('--forward', type=float, default=0.0, help='forward [m], base frame (default: %(default)s)')
+    p.add_argument('--lateral', type=float, default=0.0, help='lateral [m], left positive (default: %(default)s)')
+    p.add_argument('--rotate-deg', type=float, default=0.0,
+                   help='rotation [deg], counter-clockwise positive (default: %(default)s)')
+    p.add_argument('--no-wait', action='store_true', help='do not wait for the walk to finish (default: wait up '
+                   'to 600 s)')
     p = sub.add_parser('approach', help='plan a stance, walk there, refine (ApproachValve action)')
-    p.add_argument('--angle-deg', type=float, default=90.0, help='valve rotation the stance must allow [deg]')
+    p.add_argument('--angle-deg', type=float, default=90.0,
+                   help='valve rotation the stance must allow [deg] (default: %(default)s)')
     sub.add_parser('shell', help='interactive prompt')
 
 
@@ -49,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='coman-valve', description=__doc__.split('\n\n')[0])
     sub = parser.add_subparsers(dest='tool', required=True)
     pilot = sub.add_parser('pilot', help='commands for a person driving nodes started by hand')
-    pilot.add_argument('--timeout', type=float, default=5.0, help='seconds to wait for an answer [s]')
+    pilot.add_argument('--timeout', type=float, default=5.0,
+                       help='how long to wait for the node and for its answer [s] (default: %(default)s)')
     _add_pilot_commands(pilot.add_subparsers(dest='action', required=True))
     from coman_valve_ros.tools import scenario  # noqa: PLC0415 - heavy imports only when needed
 
@@ -70,7 +76,8 @@ def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
         out(f'--timeout must be finite and >= 0, got {timeout}')
         return EXIT_USAGE
     if args.action == 'status':
-        pilot.spin_until(lambda: node.manipulation_state is not None and node.valve is not None, args.timeout)
+        # every state asked for, each given the whole timeout (a latched one arrives once discovery matched)
+        pilot.spin_until(lambda: None not in (node.manipulation_state, node.walking_state, node.valve), args.timeout)
         out(format_manipulation_state(node.manipulation_state))
         out(format_walking_state(node.walking_state))
         out(format_valve(node.valve))

@@ -7,6 +7,7 @@ the robot only through the public topics and the ApproachValve action, exactly l
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -22,8 +23,13 @@ from coman_valve_msgs.msg import (FlatWalkCommand, ImpedanceState, ManipulationC
 from coman_valve_ros import names
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Reading latched states: transient-local (a late joiner gets the last one) and deep, so that two states published
+# in quick succession (an answer, then the motion's end) both reach a pilot that was busy for a moment.
+STATES = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 MANIPULATION_COMMANDS = ('reach', 'grasp', 'rotate', 'release', 'disengage')
+MANIPULATION_NODE = 'manipulation_node'
+WALKING_NODE = 'walking_node'
 
 
 @dataclass
@@ -57,11 +63,13 @@ class PilotNode(Node):
         self.walking_updates = 0
         self.valve: ValveData | None = None
         self.impedance: ImpedanceState | None = None
-        self.create_subscription(ManipulationState, names.MANIPULATION_STATE, self._on_manipulation, LATCHED)
-        self.create_subscription(WalkingState, names.WALK_STATE, self._on_walking, LATCHED)
+        self.create_subscription(ManipulationState, names.MANIPULATION_STATE, self._on_manipulation, STATES)
+        self.create_subscription(WalkingState, names.WALK_STATE, self._on_walking, STATES)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, 10)
         self.create_subscription(ImpedanceState, names.IMPEDANCE_STATE, self._on_impedance, 10)
         self.approach_client = ActionClient(self, ApproachValve, names.WALK_APPROACH_VALVE)
+        # command ids: this pilot's own range (pid-seeded), so two pilots rarely share one; never 0 (= none)
+        self._next_id = (os.getpid() * 7919) % 0xFFFF0000 + 1
 
     # --- subscriptions ---------------------------------------------------------------------------
     def _on_manipulation(self, msg: ManipulationState) -> None:
@@ -84,15 +92,24 @@ class PilotNode(Node):
             raise ValueError(f'switch takes {" or ".join(names.MANIPULATION_SWITCH_WORDS)}, not {word!r}')
         self.switch_pub.publish(String(data=word))
 
-    def send_command(self, command: str, angle: float = 0.0) -> None:
-        """Publish a manipulation primitive; ``angle`` [rad] is used by rotate (0 keeps the node's)."""
+    def send_command(self, command: str, angle: float = 0.0) -> int:
+        """Publish a manipulation primitive; ``angle`` [rad] is used by rotate (0 keeps the node's). Returns
+        its command_id, which manipulation_node echoes in ManipulationState.last_command_id."""
         if command not in MANIPULATION_COMMANDS:
             raise ValueError(f'unknown command {command!r}; one of {", ".join(MANIPULATION_COMMANDS)}')
         if not math.isfinite(angle):
             raise ValueError(f'rotate angle must be finite, got {angle}')
-        msg = ManipulationCommand(command=command, angle=float(angle))
+        command_id, self._next_id = self._next_id, self._next_id % 0xFFFFFFFF + 1
+        msg = ManipulationCommand(command=command, angle=float(angle), command_id=command_id)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.command_pub.publish(msg)
+        return command_id
+
+    def listened_by(self, publisher: Any, node_name: str) -> bool:
+        """Does a node called ``node_name`` subscribe to ``publisher``'s topic? (A recorder or ``ros2 topic
+        echo`` matching it is no sign that the node the pilot talks to is there.)"""
+        return any(info.node_name == node_name
+                   for info in self.get_subscriptions_info_by_topic(publisher.topic_name))
 
     def send_walk(self, forward: float, lateral: float, rotate: float) -> None:
         """Publish a flatWalk command: forward, lateral [m], rotate [rad]; all zero = stop."""
@@ -130,18 +147,29 @@ class Pilot:
         return True
 
     def wait_for_manipulation_node(self, timeout_sec: float) -> bool:
-        return self.spin_until(lambda: self.node.command_pub.get_subscription_count() > 0, timeout_sec)
+        """Until manipulation_node listens to both command topics and its latched state has arrived (the state
+        an answer is told from)."""
+        node = self.node
+        return self.spin_until(lambda: node.manipulation_state is not None
+                               and node.listened_by(node.command_pub, MANIPULATION_NODE)
+                               and node.listened_by(node.switch_pub, MANIPULATION_NODE), timeout_sec)
 
     def _await_answer(self, word: str, send, timeout_sec: float) -> CommandOutcome:
-        if not self.wait_for_manipulation_node(min(timeout_sec, 5.0)):
-            return CommandOutcome(word, None, 'nobody subscribes to ' + names.MANIPULATION_COMMAND, '?')
-        before = self.node.manipulation_updates
-        send()
+        """Send (``send()`` returns the command_id, or 0 for a switch word) and wait for the state answering
+        it: the one echoing its command_id; for a switch word, the first one counting one more word received
+        that names it."""
+        if not self.wait_for_manipulation_node(timeout_sec):
+            return CommandOutcome(word, None, f'{MANIPULATION_NODE} is not there (no subscriber of that name on '
+                                  f'{names.MANIPULATION_COMMAND}, or no latched state)', '?')
+        received_before = self.node.manipulation_state.commands_received
+        command_id = send()
 
         def answered() -> bool:
             state = self.node.manipulation_state
-            return (self.node.manipulation_updates > before and state is not None
-                    and state.last_command == word)
+            if command_id:
+                return state.last_command_id == command_id
+            return (state.commands_received > received_before and state.last_command == word
+                    and state.last_command_id == 0)
 
         if not self.spin_until(answered, timeout_sec):
             state = self.node.manipulation_state
@@ -151,7 +179,7 @@ class Pilot:
         return CommandOutcome(word, state.last_command_accepted, state.reason, state.state)
 
     def switch(self, word: str, timeout_sec: float = 5.0) -> CommandOutcome:
-        return self._await_answer(word, lambda: self.node.send_switch(word), timeout_sec)
+        return self._await_answer(word, lambda: self.node.send_switch(word) or 0, timeout_sec)
 
     def command(self, command: str, angle: float = 0.0, timeout_sec: float = 5.0) -> CommandOutcome:
         return self._await_answer(command, lambda: self.node.send_command(command, angle), timeout_sec)
@@ -174,7 +202,7 @@ class Pilot:
         # walking_node must listen, and its latched state must have arrived first: else a command can be lost
         # before discovery matched, and that first latched 'idle' would pass for the answer (Monte Carlo seed 7
         # trial 6: 'turn of +20 deg not done (idle: )' 4 s into the mission).
-        if not self.spin_until(lambda: self.node.walk_pub.get_subscription_count() > 0
+        if not self.spin_until(lambda: self.node.listened_by(self.node.walk_pub, WALKING_NODE)
                                and self.node.walking_state is not None, min(timeout_sec, 10.0)):
             return None
         before = self.node.walking_updates

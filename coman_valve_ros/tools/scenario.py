@@ -53,6 +53,31 @@ NEXT_PRIMITIVE = {'idle': 'reach', 'disengaged': 'reach', 'reached': 'grasp', 'g
                   'rotated': 'release', 'released': 'disengage'}
 
 
+class ProgressPrinter:
+    """The mission's progress: on a terminal one live line, redrawn at most ``period`` [s wall] apart; into a
+    file or a pipe one line per phase change (``make demo > log`` wrote thousands of ``\\r``-joined copies)."""
+
+    def __init__(self, stream: Any, period: float = 0.1) -> None:
+        self.stream = stream
+        self.live = bool(getattr(stream, 'isatty', lambda: False)())
+        self.period = period
+        self._phase: str | None = None
+        self._shown = -math.inf
+
+    def show(self, line: str, phase: str) -> None:
+        """``line``: the full status; ``phase``: what must change for a new line in a file."""
+        if self.live:
+            now = time.monotonic()
+            if phase != self._phase or now - self._shown >= self.period:
+                self._phase, self._shown = phase, now
+                self.stream.write('\r' + line)
+                self.stream.flush()
+        elif phase != self._phase:
+            self._phase = phase
+            self.stream.write(line.rstrip() + '\n')
+            self.stream.flush()
+
+
 @dataclass
 class ScenarioConfig:
     """One mission. Distances [m], angles [deg] (human-facing), friction [Nm], spring [Nm/rad]."""
@@ -657,17 +682,19 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     pilot.spin_until = lambda predicate, timeout_sec: plain_spin_until(
         lambda: (check_alive() or True) and predicate(), timeout_sec)
 
+    printer = ProgressPrinter(sys.stdout)
+
     def progress(text: str = '') -> None:
         check_alive()
         if not config.progress:
             return
         state = node.manipulation_state
         angle = observer.valve_angle
-        line = (f'\r[{observer.sim_time:7.1f} s sim] {state.state if state else "-":<12} '
-                f'cycle {result.cycles + 1} valve {math.degrees(angle) if angle is not None else float("nan"):7.1f}'
-                f' / {config.target_angle:.0f} deg  k_x_d {observer.k_x_d[-1] if observer.k_x_d else float("nan"):6.1f}'
-                f' N/m {text:<30}')
-        print(line, end='', flush=True)
+        phase = f'{state.state if state else "-":<12} cycle {result.cycles + 1}'
+        printer.show(f'[{observer.sim_time:7.1f} s sim] {phase} valve '
+                     f'{math.degrees(angle) if angle is not None else float("nan"):7.1f} / {config.target_angle:.0f}'
+                     f' deg  k_x_d {observer.k_x_d[-1] if observer.k_x_d else float("nan"):6.1f} N/m {text:<30}',
+                     phase=f'{phase} {text}')
 
     # 0. The recording: every run is recorded from its start. The recorder is started first but at a lower
     #    priority, and under load its first graph poll came after walking_node had died in a kill test (no
@@ -874,31 +901,78 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     result.angle_commanded_deg = commanded() - commanded0
     result.angle_measured_deg = module_turned() - turned0
     result.angle_turned_deg = turned()
-    if config.progress:
-        print()
+    if config.progress and printer.live:
+        print()         # end the live line
 
 
 # --- command line -----------------------------------------------------------------------------------
+#: help of every ScenarioConfig field as a CLI option (unit in brackets; argparse adds the default)
+OPTION_HELP: dict[str, str] = {
+    'valve_distance': 'valve centre from the robot start, horizontal [m]',
+    'valve_bearing': 'direction of the valve seen from the start, left positive [deg]',
+    'valve_height': 'valve centre above the ground [m] (0.6..1.0)',
+    'valve_radius': 'rim radius [m] (0.08..0.25)',
+    'valve_face_yaw': 'valve face turned away from the start direction [deg]',
+    'friction': 'Coulomb friction torque of the valve joint [Nm]',
+    'spring': 'torsional spring of the valve joint [Nm/rad]',
+    'start_x': 'robot base start x in the world [m]',
+    'start_y': 'robot base start y in the world [m]',
+    'start_yaw': 'robot base start heading in the world [deg]',
+    'target_angle': 'total valve opening to reach [deg]',
+    'rotate_step': 'valve rotation per Reach-Grasp-Rotate-Release-Disengage cycle [deg]; halved while no stance '
+                   'allows it',
+    'min_rotate_step': 'smallest rotation per cycle the halving goes down to [deg]',
+    'grasp_retries': 'grasp attempts after one that ended back in "reached" [-]',
+    'max_reapproaches': 'back-off-and-approach-anew rounds when every grasp of a cycle failed [-]',
+    'reapproach_backoff': 'distance walked backwards before a re-approach [m]',
+    'max_faults': 'safety faults acknowledged (switch start) and recovered from per mission [-]',
+    'seed': 'random seed of the world (sensor noise) [-]; lockstep runs with one seed repeat',
+    'gui': 'open the PyBullet window',
+    'processes': 'every node as its own process (as ros2 run starts them) instead of composed in this one',
+    'record': 'record the mission to bags/<run-name>/ (MCAP)',
+    'record_all': 'record the camera streams at full rate too (about 2 MB per RGB-D pair at 640x480)',
+    'camera_record_rate': 'rate of the camera streams in the default bag [Hz]',
+    'camera_rate_manipulating': 'sim camera rate while manipulating [Hz]; 0 = unchanged',
+    'run_name': 'bag folder name under --bags-dir; empty = run_<date>_<time>',
+    'bags_dir': 'folder of the bags [path]',
+    'clock_mode': 'lockstep (the sim waits for the controllers: the outcome does not depend on the machine\'s '
+                  'speed) or paced (real time)',
+    'real_time_factor': 'paced mode: sim seconds per wall second [-]; 0 = as fast as possible',
+    'domain_id': 'ROS_DOMAIN_ID of the mission\'s nodes; -1 = $ROS_DOMAIN_ID if set, else a free one',
+    'mission_timeout': 'whole mission bound [s wall]',
+    'step_timeout': 'bound per primitive (reach, grasp, ...) [s wall]',
+    'progress': 'show progress: a live line on a terminal, one line per phase change otherwise',
+    'plots': 'write the plots (paper Figs. 7-9, valve angle) beside the bag',
+    'after_death': 'after a node died, how long the others keep running so the bag shows the robot come to '
+                   'rest [s sim]',
+}
+
+
 def add_arguments(parser: argparse.ArgumentParser, demo: bool) -> None:
     # The demo runs every node as its own process, as users start them with `ros2 run` (and it uses
     # both cores); `scenario` composes them in this process unless --processes.
     defaults = ScenarioConfig(processes=True, run_name='') if demo else ScenarioConfig()
     for name, value in asdict(defaults).items():
         flag = '--' + name.replace('_', '-')
+        text = OPTION_HELP[name] + ' (default: %(default)s)'
         if isinstance(value, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, help=OPTION_HELP[name])
         else:
-            parser.add_argument(flag, type=type(value), default=value)
-    parser.add_argument('--summary', type=str, default='', help='also write the summary JSON here')
+            parser.add_argument(flag, type=type(value), default=value, help=text)
+    parser.add_argument('--summary', type=str, default='', help='also write the summary JSON here [path] '
+                        '(default: none)')
 
 
 def add_montecarlo_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--trials', type=int, default=20)
-    parser.add_argument('--seed', type=int, default=7)
-    parser.add_argument('--target-angle', type=float, default=90.0, help='valve opening per trial [deg]')
-    parser.add_argument('--processes', action='store_true')
-    parser.add_argument('--record', action=argparse.BooleanOptionalAction, default=False)
-    parser.add_argument('--output', type=str, default='', help='write the JSON here too')
+    parser.add_argument('--trials', type=int, default=20, help='randomised missions to run [-] (default: %(default)s)')
+    parser.add_argument('--seed', type=int, default=7, help='seed of the randomisation [-] (default: %(default)s)')
+    parser.add_argument('--target-angle', type=float, default=90.0,
+                        help='valve opening per trial [deg] (default: %(default)s)')
+    parser.add_argument('--processes', action='store_true',
+                        help='every node as its own process (default: composed in this one)')
+    parser.add_argument('--record', action=argparse.BooleanOptionalAction, default=False,
+                        help='record each trial to bags/montecarlo_<seed>_<k>/')
+    parser.add_argument('--output', type=str, default='', help='write the JSON here too [path] (default: none)')
 
 
 def montecarlo_configs(trials: int, seed: int, target_angle: float) -> list[ScenarioConfig]:

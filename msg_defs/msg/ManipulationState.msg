@@ -7,6 +7,8 @@ string state                    # current state name
 bool enabled                    # switch: true after "start", false after "stop"
 string last_command             # last command or switch word received
 bool last_command_accepted      # whether it was accepted
+uint32 last_command_id          # command_id of that command (0: a switch word, or a command sent without one)
+uint32 commands_received        # commands and switch words received since the node started [-]
 string reason                   # human-readable reason when rejected or faulted; empty otherwise
 float64 rotate_angle            # angle the next/current rotate will turn [rad]
 float64 angle_turned            # total commanded valve angle completed so far by Rotate [rad]
