@@ -352,3 +352,44 @@ def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
     command(pub, 0.10, 0.0, 0.0)
     at(2.6)
     assert walking._executor.state == 'walking' and any(s.state == 'walking' for s in states[n:])
+
+
+def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
+    """A callback that held walking_node for seconds (the approach's stance search: 9.7 s under load) while the
+    sim ran on: the next tick sees the clock far ahead of the step it had just sent. The base's statuses of that
+    time are still queued, so the walk goes on (it stopped with 'no status for step 1'); a base that really stays
+    silent still stops it."""
+    from builtin_interfaces.msg import Time
+    from coman_valve_msgs.msg import BaseStep, BaseStepStatus
+    from rosgraph_msgs.msg import Clock
+
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('pause_helper')
+    clock = helper.create_publisher(Clock, names.CLOCK, 10)
+    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
+    steps: list[BaseStep] = []
+    helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
+    helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
+
+    def at(seconds: float, wall: float = 0.3) -> None:
+        ns = int(seconds * 1e9)
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+            ros.spin_for(0.02)
+
+    ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
+                   'walking_node subscribed')
+    at(20.0)
+    command(pub, 0.10, 0.0, 0.0)
+    at(20.05)
+    ros.wait_until(lambda: steps, 10.0, 'the first step sent')
+    assert walking._executor.state == 'walking'
+    limit = walking._executor.config.status_timeout + 3.0 * steps[0].duration
+    at(20.05 + 2.0 * limit)                # one jump: the node did not tick in between
+    assert walking._executor.state == 'walking', walking._executor.reason
+    for k in range(1, int(2.0 * limit / 0.1)):     # ticking (0.1 s: 2 tick periods), the base silent: stopped
+        at(20.05 + 2.0 * limit + 0.1 * k, wall=0.03)
+        if walking._executor.state != 'walking':
+            break
+    assert walking._executor.state == 'stopped' and 'no status' in walking._executor.reason

@@ -242,3 +242,16 @@ def test_a_held_step_times_out_only_after_it_was_sent():
 def test_tiny_command_is_done_without_steps():
     ex = WalkExecutor()
     assert ex.command(0.001, 0, 0.001, 0.0) == [] and ex.state == DONE and ex.steps_planned == 0
+
+
+def test_a_pause_of_the_node_is_not_silence_of_the_base():
+    """The node could not listen for a while (its stance search held the executor for seconds while the sim ran
+    on): that time is not the base's silence. The base falling silent after it still stops the walk."""
+    ex = WalkExecutor()
+    step = ex.command(0.3, 0, 0, 0.0)[0]
+    limit = ex.config.status_timeout + 3 * step.duration
+    ex.paused(3.0 * limit)
+    assert ex.tick(3.0 * limit + 0.5 * limit) == [] and ex.state != STOPPED
+    actions = ex.tick(4.0 * limit + 0.1)
+    assert isinstance(actions[0], StopRequest) and 'no status' in ex.reason
+    ex.paused(1.0)                         # nothing in flight: nothing to do

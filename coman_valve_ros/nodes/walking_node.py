@@ -63,6 +63,8 @@ STATUS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=Hi
 ESTIMATES = QoSProfile(depth=2, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 
 ODOM_FRAME = 'odom'
+#: ticks this many periods apart mean this node did not run in between (a pause), not a silent base [-]
+TICK_PAUSE = 5.0
 #: ValveData stamped further ahead of this node's clock is refused [s] (a sim-time node sees /clock in steps of
 #: 1/clock_rate; a real estimate is always older than the image it came from)
 FUTURE_TOLERANCE = 0.25
@@ -214,7 +216,9 @@ class WalkingNode(Node):
                                  event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._action = ActionServer(self, ApproachValve, names.WALK_APPROACH_VALVE, self._execute_approach,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
-        self._timer = self.create_timer(1.0 / float(self.get_parameter('control_rate').value), self._tick)
+        self._period = 1.0 / float(self.get_parameter('control_rate').value)    # tick period [s]
+        self._last_tick = math.inf      # time of the last tick [s] (none yet)
+        self._timer = self.create_timer(self._period, self._tick)
         # Time going back (a restarted sim, a replayed bag): every timeout here would count from a time now in
         # the future, and the estimates are of the old timeline; handled when /clock jumps.
         self._jump_handle = self.get_clock().create_jump_callback(
@@ -590,6 +594,12 @@ class WalkingNode(Node):
     def _tick(self) -> None:
         self._send_unsent_steps()
         now = self._now()
+        # Ticks far apart: this node did not run meanwhile (its callbacks were held, e.g. by the approach's
+        # stance search, seconds on a busy machine), not the base falling silent.
+        gap = now - self._last_tick
+        if self._period * TICK_PAUSE < gap:
+            self._executor.paused(gap - self._period)
+        self._last_tick = now
         self._send(self._executor.tick(now))
         self._step_approach(now)
         self._publish_odometry()

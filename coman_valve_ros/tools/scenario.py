@@ -187,6 +187,8 @@ class MissionResult:
     real_time_factor: float = 0.0
     approach: dict[str, Any] = field(default_factory=dict)
     dead_nodes: list[str] = field(default_factory=list)
+    node_exit_codes: dict[str, int] = field(default_factory=dict)   # --processes: each node's exit status at the
+                                             # end (0 = clean; -9 = SIGKILLed after not exiting on SIGINT)
     search_turns_deg: list[float] = field(default_factory=list)  # turns in place made to find the valve [deg]
     domain_id: int = -1                      # ROS_DOMAIN_ID the mission ran on
     bag: str = ''
@@ -309,6 +311,7 @@ class NodeProcesses:
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Any] = {}
+        self.exit_codes: dict[str, int] = {}     # of the stopped nodes
 
     def start(self, name: str, _module: str, params: dict[str, Any]) -> None:
         # lib/coman_valve_ros/<exe> of the install (colcon, apt: where `ros2 run` looks), else next to python
@@ -359,6 +362,7 @@ class NodeProcesses:
                       file=sys.stderr, flush=True)
                 proc.kill()
                 proc.wait(timeout=5)
+            self.exit_codes[name] = proc.returncode
             log = self.logs.pop(name, None)
             if log:
                 log.close()
@@ -596,6 +600,7 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         if recorder_started and config.processes:
             runner.stop(RECORDER_NODE[0])  # SIGINT: the recorder finalizes the bag while the robot still runs
         runner.shutdown()
+        result.node_exit_codes = dict(getattr(runner, 'exit_codes', {}))
         if config.processes:
             executor.shutdown(timeout_sec=2.0)
             pilot_node.destroy_node()

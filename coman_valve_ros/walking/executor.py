@@ -262,6 +262,12 @@ class WalkExecutor:
         if self._active is not None:
             self._active.last_heard = now
 
+    def paused(self, gap: float) -> None:
+        """This node could not listen for ``gap`` [s] (a long stance search held its executor, a starved
+        process): the base's reports of that time are still queued, so the step's silence does not count it."""
+        if self._active is not None:
+            self._active.last_heard += gap
+
     def tick(self, now: float) -> list[Action]:
         """Clock tick [s]: stops when the base stopped reporting on the step in flight."""
         active = self._active
