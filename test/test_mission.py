@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
+from coman_valve_ros.testing.cpu_load import cpu_bound_processes
+
 VENV_BIN = Path(sys.executable).parent
 TARGET_DEG = 120.0
 MISSION_TOPICS = {'/coman/joint_states', '/coman/joint_impedance_cmd', '/coman/manipulation/state',
@@ -19,23 +21,13 @@ MISSION_TOPICS = {'/coman/joint_states', '/coman/joint_impedance_cmd', '/coman/m
                   '/coman/valve/data', '/coman/impedance/state', '/coman/sim/ground_truth/valve', '/clock'}
 
 
-def cpu_burners(n: int) -> list[subprocess.Popen]:
-    """``n`` processes spinning a core each (a busy machine), stopped by the caller."""
-    return [subprocess.Popen(['/bin/sh', '-c', 'while :; do :; done']) for _ in range(n)]
-
-
 @pytest.mark.parametrize('load', [0, 2], ids=['quiet', 'two_cpu_bound_processes_beside'])
 def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     cmd = [str(VENV_BIN / 'coman-valve'), 'scenario', '--processes', '--no-progress', '--no-plots',
            '--clock-mode', 'lockstep', '--target-angle', str(TARGET_DEG), '--mission-timeout', '420',
            '--bags-dir', str(tmp_path), '--run-name', 'mission']
-    burners = cpu_burners(load)
-    try:
+    with cpu_bound_processes(load):
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=480)
-    finally:
-        for b in burners:
-            b.kill()
-            b.wait()
     bag = tmp_path / 'mission'
     summary = json.loads((bag / 'summary.json').read_text())
     assert proc.returncode == 0 and summary['success'], (summary['failure_reason'], proc.stderr[-3000:])

@@ -42,6 +42,16 @@ PHASE_HOLD = 'hold'
 Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v [m/s], w [rad/s])
 
 
+#: a hand pose counts as reachable when CLIK gets within these of it [m], [rad]
+REACH_TOL_POS = 0.01
+REACH_TOL_ROT = math.radians(5.0)
+#: grasp candidates checked together (one vectorised CLIK solve per arm and check): the best one alone first
+#: (usually reachable), then this many at once, since an unreachable candidate costs every iteration and
+#: restart of the solver and a batch of them costs about what one does (spokes at the nominal grasp: 7 s one
+#: by one, 2.7 s in batches of 12; 1 or 32 at once cost more) [-]
+GRASP_CANDIDATE_BATCH = 12
+
+
 class MotionPlanningError(RuntimeError):
     """A phase motion cannot be planned or continued (unreachable pose, missing valve data, NaN).
 
@@ -64,6 +74,18 @@ class ValveEstimate:
     R: np.ndarray
     radius: float
     spokes: tuple[float, ...] = ()
+
+
+def _unreachable(motion: State, what: str, errors: Mapping[str, tuple[float, float]]) -> MotionPlanningError:
+    """The error for hand poses ``what`` that CLIK missed: ``errors`` = arm -> (pos_err [m], rot_err [rad])."""
+    bad = sorted(errors)
+    return MotionPlanningError(motion, f'{what} not reachable by the {"/".join(bad)} arm',
+                               pos_err={a: round(errors[a][0], 4) for a in bad},
+                               rot_err_deg={a: round(math.degrees(errors[a][1]), 1) for a in bad})
+
+
+def _unreachable_text(motion: State, what: str, errors: Mapping[str, tuple[float, float]]) -> str:
+    return str(_unreachable(motion, what, errors))
 
 
 def valve_estimate(position: np.ndarray, quaternion_xyzw: np.ndarray, radius: float,
@@ -544,24 +566,54 @@ class MotionPlanner:
         return {'left': (L[:3, 3].copy(), L[:3, :3].copy()), 'right': (R[:3, 3].copy(), R[:3, :3].copy())}
 
     def _check_reachable(self, motion: State, q14: np.ndarray, goals: dict[str, tuple[np.ndarray, np.ndarray]],
-                         what: str, tol_pos: float = 0.01, tol_rot: float = math.radians(5.0),
+                         what: str, tol_pos: float = REACH_TOL_POS, tol_rot: float = REACH_TOL_ROT,
                          retry_seed: bool = True) -> np.ndarray:
         """Raise :class:`MotionPlanningError` unless CLIK reaches ``goals`` from ``q14`` (or, ``retry_seed``,
         from a neutral posture); returns the solution [14] [rad]."""
-        res = self.clik.solve({'left': q14[:7], 'right': q14[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
-        if not res.all_converged and retry_seed:
+        ok, q, errors = self._reachable_rows(np.asarray(q14, float)[None, :], [goals], tol_pos, tol_rot, retry_seed)
+        if not ok[0]:
+            raise _unreachable(motion, what, errors[0])
+        return q[0]
+
+    def _reachable_rows(self, q0: np.ndarray, goals: Sequence[Mapping[str, tuple[np.ndarray, np.ndarray]]],
+                        tol_pos: float = REACH_TOL_POS, tol_rot: float = REACH_TOL_ROT,
+                        retry_seed: bool = True) -> tuple[np.ndarray, np.ndarray, list[dict[str, tuple[float, float]]]]:
+        """Can CLIK reach each of N pairs of hand ``goals`` (torso frame [m]) from the rows of ``q0`` [N, 14]
+        [rad] (or, ``retry_seed``, from a neutral posture)? One vectorised solve per arm for all rows: an
+        unreachable goal costs every iteration and restart of the solver, so N of them together cost about
+        what one alone does.
+
+        Returns ``(ok [N], q [N, 14] [rad], errors)``; ``errors[i]``: per arm that missed its goal in row i
+        (from q0), ``(pos_err [m], rot_err [rad])``."""
+        n = len(goals)
+        q = np.array(np.broadcast_to(q0, (n, 14)), dtype=float)
+        conv = np.ones(n, bool)
+        errors: list[dict[str, tuple[float, float]]] = [{} for _ in range(n)]
+        sl = {'left': slice(0, 7), 'right': slice(7, 14)}
+        targets = {a: (np.array([g[a][0] for g in goals]), np.array([g[a][1] for g in goals])) for a in ARMS}
+        for a in ARMS:
+            qa, ca, pe, re, _ = self.clik.solve_batch(a, q[:, sl[a]], *targets[a], tol_pos, tol_rot,
+                                                      max_iter=100, restarts=5)
+            q[:, sl[a]] = qa
+            conv &= ca
+            for i in np.nonzero(~ca)[0]:
+                errors[i][a] = (float(pe[i]), float(re[i]))
+        retry = np.nonzero(~conv)[0]
+        if retry.size and retry_seed:
             # A local solver from a poor seed (an arm pressed against something, at a limit): retry from a
             # neutral bent-elbow posture before calling the pose unreachable.
             seed = self._ready_posture(np.zeros(14))
-            res2 = self.clik.solve({'left': seed[:7], 'right': seed[7:]}, goals, tol_pos=tol_pos, tol_rot=tol_rot)
-            if res2.all_converged:
-                return np.concatenate((res2.q['left'], res2.q['right']))
-        if not res.all_converged:
-            bad = [a for a, c in res.converged.items() if not c]
-            raise MotionPlanningError(motion, f'{what} not reachable by the {"/".join(bad)} arm',
-                                      pos_err={a: round(res.pos_err[a], 4) for a in bad},
-                                      rot_err_deg={a: round(math.degrees(res.rot_err[a]), 1) for a in bad})
-        return np.concatenate((res.q['left'], res.q['right']))
+            q2 = np.empty((retry.size, 14))
+            conv2 = np.ones(retry.size, bool)
+            for a in ARMS:
+                qa, ca, *_ = self.clik.solve_batch(a, seed[sl[a]], targets[a][0][retry], targets[a][1][retry],
+                                                   tol_pos, tol_rot, max_iter=100, restarts=5)
+                q2[:, sl[a]] = qa
+                conv2 &= ca
+            for k, i in enumerate(retry):
+                if conv2[k]:
+                    q[i], conv[i], errors[i] = q2[k], True, {}
+        return conv, q, errors
 
     # ------------------------------------------------------------------------------------ planning
     def plan(self, motion: State, q_meas: np.ndarray | None, q_d: np.ndarray | None,
@@ -949,29 +1001,60 @@ class MotionPlanner:
                     candidates += [(0.0, self.grasp_geometry(valve, rotate_angle, 0.0, variant), k)]
                 else:
                     candidates += [(s, g, k) for s, g, _ in clear + rest]
-            # Nothing felt yet, the height's variant: the nominal plan with the original checks (pre-grasp,
-            # grasp; the arc end is checked at the Rotate, from the grasped arm: from the start posture the local
-            # solver misses the nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it).
-            # Else (spokes felt, or a fallback variant) the arc end too, from the grasp solution.
-            for s, geo, k in candidates:
-                check_arc = bool(self.known_spokes() or avoid or k > 0)
-                try:
-                    what = f'(grasp shift {math.degrees(s):+.0f} deg, variant {k})'
-                    self._check_reachable(motion, q0, geo.pregrasp, f'pre-grasp pose {what}')
-                    q_g = self._check_reachable(motion, q0, geo.grasp, f'grasp pose {what}')
-                    if check_arc:
-                        # From the grasp solution, as the Rotate starts from the grasped arm.
-                        end = {a: (valve.center + Re @ (geo.grasp[a][0] - valve.center), Re @ geo.grasp[a][1])
-                               for a in ARMS}
-                        self._check_reachable(motion, q_g, end, f'arc end {what}', retry_seed=False)
-                except MotionPlanningError as exc:
-                    errors.append(str(exc))
-                    continue
-                return geo, s
+            first, size = 0, 1
+            while first < len(candidates):
+                # In order, a batch at a time: the first candidate passing every check wins, as if one by one.
+                batch = candidates[first:first + size]
+                found = self._first_reachable_grasp(motion, q0, valve, Re, batch, errors,
+                                                    check_arc=bool(self.known_spokes() or avoid))
+                if found is not None:
+                    return found
+                first, size = first + size, GRASP_CANDIDATE_BATCH
         finally:
             self.valve = prev_valve
         raise MotionPlanningError(motion, 'no reachable grasp: ' + ('; '.join(errors[:3]) or 'no candidate'),
                                   spokes_deg=[round(math.degrees(a), 1) for a in self.known_spokes()])
+
+    def _first_reachable_grasp(self, motion: State, q0: np.ndarray, valve: ValveEstimate, Re: np.ndarray,
+                               batch: list[tuple[float, GraspGeometry, int]], errors: list[str],
+                               check_arc: bool) -> tuple[GraspGeometry, float] | None:
+        """The first of ``batch`` (shift [rad], geometry, variant index) whose pre-grasp and grasp poses are
+        reachable from ``q0`` [14] [rad] and, with ``check_arc`` (spokes felt or grasps to avoid) or for a
+        fallback variant, whose arc end (``Re``: the turn's rotation) is reachable from the grasp solution; else None,
+        with why each failed appended to ``errors``.
+
+        Nothing felt yet, the height's variant: the nominal plan with the original checks (pre-grasp, grasp; the
+        arc end is checked at the Rotate, from the grasped arm: from the start posture the local solver misses
+        the nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it). Else (spokes felt, or
+        a fallback variant) the arc end too, from the grasp solution."""
+        what = [f'(grasp shift {math.degrees(s):+.0f} deg, variant {k})' for s, _, k in batch]
+        why: list[str] = [''] * len(batch)
+        ok_pre, _, err_pre = self._reachable_rows(q0, [geo.pregrasp for _, geo, _ in batch])
+        rows = [i for i in range(len(batch)) if ok_pre[i]]
+        ok_grasp, q_grasp, err_grasp = (self._reachable_rows(q0, [batch[i][1].grasp for i in rows]) if rows
+                                        else (np.zeros(0, bool), np.zeros((0, 14)), []))
+        passed: dict[int, bool] = {}
+        arc_rows = []
+        for j, i in enumerate(rows):
+            if not ok_grasp[j]:
+                why[i] = _unreachable_text(motion, f'grasp pose {what[i]}', err_grasp[j])
+            elif check_arc or batch[i][2] > 0:
+                arc_rows.append((i, j))
+            else:
+                passed[i] = True
+        if arc_rows:
+            ends = [{a: (valve.center + Re @ (batch[i][1].grasp[a][0] - valve.center), Re @ batch[i][1].grasp[a][1])
+                     for a in ARMS} for i, _ in arc_rows]
+            ok_arc, _, err_arc = self._reachable_rows(q_grasp[[j for _, j in arc_rows]], ends, retry_seed=False)
+            for m, (i, _) in enumerate(arc_rows):
+                passed[i] = bool(ok_arc[m])
+                if not ok_arc[m]:
+                    why[i] = _unreachable_text(motion, f'arc end {what[i]}', err_arc[m])
+        for i, (s, geo, _) in enumerate(batch):
+            if passed.get(i):
+                return geo, s
+            errors.append(why[i] or _unreachable_text(motion, f'pre-grasp pose {what[i]}', err_pre[i]))
+        return None
 
     def _hand_rim_angles(self, q14: np.ndarray) -> dict[str, float]:
         fk = self._fk(q14)

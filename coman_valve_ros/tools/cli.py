@@ -24,6 +24,8 @@ import sys
 from typing import Any
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+#: status waits at most this long for the latched states [s] (they arrive once discovery matched)
+STATUS_TIMEOUT = 5.0
 
 
 def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:
@@ -54,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='coman-valve', description=__doc__.split('\n\n')[0])
     sub = parser.add_subparsers(dest='tool', required=True)
     pilot = sub.add_parser('pilot', help='commands for a person driving nodes started by hand')
-    pilot.add_argument('--timeout', type=float, default=5.0,
-                       help='how long to wait for the node and for its answer [s] (default: %(default)s)')
+    pilot.add_argument('--timeout', type=float, default=30.0,
+                       help='how long to wait for an answer [s]: a state, the node (at most 10 s), a command\'s '
+                            'answer (a Reach plans for up to a few seconds first) (default: %(default)s)')
     _add_pilot_commands(pilot.add_subparsers(dest='action', required=True))
     from coman_valve_ros.tools import scenario  # noqa: PLC0415 - heavy imports only when needed
 
@@ -71,13 +74,14 @@ def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
                                              format_walking_state)
 
     node = pilot.node
-    timeout = getattr(args, 'timeout', 5.0)
+    timeout = getattr(args, 'timeout', 30.0)
     if not (math.isfinite(timeout) and timeout >= 0.0):       # (a NaN timeout waited for ever)
         out(f'--timeout must be finite and >= 0, got {timeout}')
         return EXIT_USAGE
     if args.action == 'status':
         # every state asked for, each given the whole timeout (a latched one arrives once discovery matched)
-        pilot.spin_until(lambda: None not in (node.manipulation_state, node.walking_state, node.valve), args.timeout)
+        pilot.spin_until(lambda: None not in (node.manipulation_state, node.walking_state, node.valve),
+                         min(args.timeout, STATUS_TIMEOUT))
         out(format_manipulation_state(node.manipulation_state))
         out(format_walking_state(node.walking_state))
         out(format_valve(node.valve))

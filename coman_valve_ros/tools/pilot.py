@@ -29,6 +29,11 @@ STATES = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability
 COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 MANIPULATION_COMMANDS = ('reach', 'grasp', 'rotate', 'release', 'disengage')
 MANIPULATION_NODE = 'manipulation_node'
+#: how long a command waits at most for the node to be there (discovery: a second or two) [s]
+DISCOVERY_TIMEOUT = 10.0
+#: how long a command waits by default for its answer [s]: a Reach plans its grasp before answering (up to a
+#: few seconds with spokes to avoid, on a loaded machine)
+ANSWER_TIMEOUT = 30.0
 WALKING_NODE = 'walking_node'
 
 
@@ -158,7 +163,7 @@ class Pilot:
         """Send (``send()`` returns the command_id, or 0 for a switch word) and wait for the state answering
         it: the one echoing its command_id; for a switch word, the first one counting one more word received
         that names it."""
-        if not self.wait_for_manipulation_node(timeout_sec):
+        if not self.wait_for_manipulation_node(min(timeout_sec, DISCOVERY_TIMEOUT)):
             return CommandOutcome(word, None, f'{MANIPULATION_NODE} is not there (no subscriber of that name on '
                                   f'{names.MANIPULATION_COMMAND}, or no latched state)', '?')
         received_before = self.node.manipulation_state.commands_received
@@ -181,7 +186,7 @@ class Pilot:
     def switch(self, word: str, timeout_sec: float = 5.0) -> CommandOutcome:
         return self._await_answer(word, lambda: self.node.send_switch(word) or 0, timeout_sec)
 
-    def command(self, command: str, angle: float = 0.0, timeout_sec: float = 5.0) -> CommandOutcome:
+    def command(self, command: str, angle: float = 0.0, timeout_sec: float = ANSWER_TIMEOUT) -> CommandOutcome:
         return self._await_answer(command, lambda: self.node.send_command(command, angle), timeout_sec)
 
     def wait_for_state(self, states: set[str], timeout_sec: float, progress=None) -> ManipulationState | None:

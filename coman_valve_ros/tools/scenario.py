@@ -480,12 +480,12 @@ def back_off_arms_after_failed_grasps(pilot: Any, step_timeout: float, progress:
     'release' when none was), then disengage. ``pilot``: a :class:`~coman_valve_ros.tools.pilot.Pilot`;
     ``progress(primitive)`` is called while waiting. Returns the manipulation state after it (None: no answer);
     raises :class:`MissionFailed` when disengage is refused."""
-    if pilot.command('release', 0.0, 10.0).accepted:
+    if pilot.command('release', 0.0).accepted:
         pilot.wait_for_state(set(NEXT_PRIMITIVE), step_timeout, progress=lambda: progress('release'))
     state = pilot.node.manipulation_state
     if state is None or state.state not in ('reached', 'released'):
         return state
-    outcome = pilot.command('disengage', 0.0, 10.0)
+    outcome = pilot.command('disengage', 0.0)
     if not outcome.accepted:
         raise MissionFailed(f'{where}disengage refused: {outcome.describe()}')
     return pilot.wait_for_state(set(NEXT_PRIMITIVE), step_timeout, progress=lambda: progress('disengage'))
@@ -868,7 +868,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         # Reach plans the grasp for the coming turn, so it gets the angle too. (After a fault in Rotate the
         # module resumes in 'rotated' when the valve had turned, 'grasped' when not: the cycle goes on.)
         angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
-        outcome = pilot.command(primitive, angle, 10.0)
+        outcome = pilot.command(primitive, angle)
         if not outcome.accepted:
             raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
         state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
@@ -898,7 +898,7 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
     state = node.manipulation_state
     for primitive in ('release', 'disengage'):
         if state is not None and NEXT_PRIMITIVE.get(state.state) == primitive:
-            if pilot.command(primitive, 0.0, 10.0).accepted:
+            if pilot.command(primitive, 0.0).accepted:
                 state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
                                              progress=lambda: progress(primitive))
             if state is not None and state.state == 'disengaged':
