@@ -72,6 +72,18 @@ def command(pub, forward: float, lateral: float, rotate: float) -> None:
     pub.publish(msg)
 
 
+def hold_clock_at(ros, clock, seconds: float, wall: float) -> None:
+    """Publish /clock = ``seconds`` [s sim] on ``clock`` for ``wall`` [s] of wall time, spinning."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    ns = int(seconds * 1e9)
+    end = time.monotonic() + wall
+    while time.monotonic() < end:
+        clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+        ros.spin_for(0.02)
+
+
 def wait_state(ros, states, state: str, after: int, timeout: float = 30.0) -> WalkingState:
     ros.wait_until(lambda: any(s.state == state for s in states[after:]), timeout, f'walking state {state}')
     return next(s for s in states[after:] if s.state == state)
@@ -319,7 +331,6 @@ def test_steps_are_held_until_the_base_subscribes(ros):
 def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
     """A restarted sim or a replayed bag: the status and approach timeouts counted from a time now in the
     future, and the estimates belong to the old timeline. The walk stops with the reason; estimates are gone."""
-    from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
 
     walking = ros.add(WalkingNode(context=ros.context))
@@ -330,11 +341,7 @@ def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
     helper.create_subscription(WalkingState, names.WALK_STATE, states.append, LATCHED)
 
     def at(seconds: float, wall: float = 0.3) -> None:
-        ns = int(seconds * 1e9)
-        end = time.monotonic() + wall
-        while time.monotonic() < end:
-            clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
-            ros.spin_for(0.02)
+        hold_clock_at(ros, clock, seconds, wall)
 
     ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
                    'walking_node subscribed')
@@ -359,7 +366,6 @@ def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
     sim ran on: the next tick sees the clock far ahead of the step it had just sent. The base's statuses of that
     time are still queued, so the walk goes on (it stopped with 'no status for step 1'); a base that really stays
     silent still stops it."""
-    from builtin_interfaces.msg import Time
     from coman_valve_msgs.msg import BaseStep, BaseStepStatus
     from rosgraph_msgs.msg import Clock
 
@@ -372,11 +378,7 @@ def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
     helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
 
     def at(seconds: float, wall: float = 0.3) -> None:
-        ns = int(seconds * 1e9)
-        end = time.monotonic() + wall
-        while time.monotonic() < end:
-            clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
-            ros.spin_for(0.02)
+        hold_clock_at(ros, clock, seconds, wall)
 
     ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
                    'walking_node subscribed')
