@@ -288,3 +288,24 @@ def test_clik_gains_set_at_run_time_are_the_gains_the_planner_is_built_with(back
     with pytest.raises(ValueError, match='CLIK gains'):
         changed.set_clik_gains(float('nan'), 0.0)
 
+
+
+def test_a_rotate_whose_arc_end_is_out_of_reach_turns_what_is_reachable() -> None:
+    """Refused for a few cm at its end, a Rotate turned nothing and ended the mission (Monte Carlo: 'end of the
+    arc not reachable by the right arm', 12 mm off). It turns the largest reachable fraction of the angle
+    instead (the next cycle turns the rest); with none reachable it is still refused, saying so."""
+    p = MotionPlanner(MotionConfig(arc_centering=2.0 / 3.0))
+    q = run(p.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)).q_d
+    grasp = p.plan(State.GRASPING, q, q, VALVE, math.pi / 2)
+    sp = run(grasp)
+    r = p.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, math.radians(150.0), sp.closure)
+    assert math.radians(75.0) - 1e-9 <= r.rotation < math.radians(150.0)
+    end = run(r)
+    assert end.progress == pytest.approx(r.rotation)
+    p._check_reachable(State.ROTATING, sp.q_d, r.final, 'the shortened arc end')     # raises if not
+    p.hand_goal, p._last_motion = None, grasp
+    r = p.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, math.radians(60.0), sp.closure)
+    assert r.rotation == pytest.approx(math.radians(60.0))                              # reachable: as asked
+    p.hand_goal, p._last_motion = None, grasp
+    with pytest.raises(MotionPlanningError, match='nor 50% of the turn'):
+        p.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, math.radians(250.0), sp.closure)

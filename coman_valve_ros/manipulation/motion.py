@@ -45,6 +45,8 @@ Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v 
 #: a hand pose counts as reachable when CLIK gets within these of it [m], [rad]
 REACH_TOL_POS = 0.01
 REACH_TOL_ROT = math.radians(5.0)
+#: a Rotate whose arc end is not reachable turns the largest of these fractions of its angle that is [-]
+ROTATE_FRACTIONS = (0.9, 0.8, 0.7, 0.6, 0.5)
 #: grasp candidates checked together (one vectorised CLIK solve per arm and check): the best one alone first
 #: (usually reachable), then this many at once, since an unreachable candidate costs every iteration and
 #: restart of the solver and a batch of them costs about what one does (spokes at the nominal grasp: 7 s one
@@ -273,6 +275,7 @@ class PhaseMotion:
         self._t_last: float | None = None
         self._reset_flag = state == State.ROTATING
         self._approach_index: int | None = None    # Grasp: index of the approach segment (set by the planner)
+        self.rotation: float | None = None          # Rotate: the valve rotation it turns [rad] (set by the planner)
         self.final: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         last = segments[-1].sampler(segments[-1].duration)
         self.final = {a: (last[a][0].copy(), last[a][1].copy()) for a in ARMS}
@@ -696,11 +699,12 @@ class MotionPlanner:
             start = self.hand_goal or self._fk(q0)
             if not (math.isfinite(rotate_angle) and rotate_angle != 0.0):
                 raise MotionPlanningError(motion, f'invalid rotation angle {rotate_angle}')
-            arc = self._arc(start, rotate_angle)
+            rotation = self._reachable_rotation(motion, q0, start, rotate_angle)
+            arc = self._arc(start, rotation)
             end = arc.sample(arc.duration)
             if self._rotate_start is None:      # measured valve turn: from here to the Release
                 self._rotate_start = {a: self.rim_angle(start[a][0]) for a in ARMS}
-            self._check_reachable(motion, q0, {a: (end[a][0], end[a][1]) for a in ARMS}, 'end of the arc')
+            rotate_angle = rotation
             segs = [Segment(arc.duration, arc.sample, lambda t: closure,
                             lambda t, arc=arc: arc.angle(t)[0], block=arc.block())]
             if c.rotate_settle > 0:
@@ -726,6 +730,8 @@ class MotionPlanner:
         else:
             raise MotionPlanningError(motion, 'not a motion state')
         pm = PhaseMotion(motion, segs, q0, self.clik, self._compiled)
+        if motion == State.ROTATING:
+            pm.rotation = float(rotate_angle)
         if motion == State.GRASPING:
             pm._approach_index = approach_idx
         self._last_motion = pm
@@ -883,6 +889,28 @@ class MotionPlanner:
     def _squeezed(self, grasp: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         s = self.config.grasp_squeeze
         return {a: (grasp[a][0] + s * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
+
+    def _reachable_rotation(self, motion: State, q0: np.ndarray, start: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                            rotation: float) -> float:
+        """``rotation`` [rad] when the arc's end is reachable from the grasped arms ``q0`` [14] [rad], else the
+        largest of :data:`ROTATE_FRACTIONS` of it that is (the next cycle turns the rest: a Rotate refused for
+        1.2 cm at its end turned nothing and ended the mission). Raises :class:`MotionPlanningError` when none
+        is."""
+        def end(angle: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+            arc = self._arc(start, angle)
+            e = arc.sample(arc.duration)
+            return {a: (e[a][0], e[a][1]) for a in ARMS}
+
+        try:
+            self._check_reachable(motion, q0, end(rotation), 'end of the arc')
+            return rotation
+        except MotionPlanningError as exc:
+            full = exc
+        ok, _, _ = self._reachable_rows(np.asarray(q0, float), [end(f * rotation) for f in ROTATE_FRACTIONS])
+        for f, reachable in zip(ROTATE_FRACTIONS, ok):
+            if reachable:
+                return f * rotation
+        raise MotionPlanningError(motion, f'{full.detail}, nor {ROTATE_FRACTIONS[-1]:.0%} of the turn', **full.data)
 
     def _arc(self, start: Mapping[str, tuple[np.ndarray, np.ndarray]], rotation: float) -> ValveArc:
         """Arc of both hands from their current desired poses, about the valve axis by ``rotation`` [rad]."""

@@ -279,6 +279,10 @@ class ManipulationNode(Node):
                 self._planner.abandon(self._hold_q)
             self._report(cmd, False, fail.reason)
             return
+        if motion.rotation is not None and motion.rotation != self._sm.rotate_angle:
+            self.get_logger().warning(f'{cmd}: the end of a {math.degrees(self._sm.rotate_angle):.1f} deg arc is not '
+                                      f'reachable from the grasp: turning {math.degrees(motion.rotation):.1f} deg')
+            self._sm.rotate_angle = motion.rotation     # what this Rotate turns, and counts as turned
         self._motion = motion
         self._motion_t0 = self._now()
         self._hold_q = None

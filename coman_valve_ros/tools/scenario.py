@@ -869,10 +869,15 @@ def _drive_mission(config: ScenarioConfig, pilot: Any, observer: Observer, runne
         # module resumes in 'rotated' when the valve had turned, 'grasped' when not: the cycle goes on.)
         angle = math.radians(step) if primitive in ('reach', 'rotate') else 0.0
         outcome = pilot.command(primitive, angle)
-        if not outcome.accepted:
+        if outcome.accepted is False and outcome.state == 'fault':
+            # A safety stop that came between reading the state and sending (the planner's fault is
+            # asynchronous): the same recovery as a fault that ends a primitive.
+            state = node.manipulation_state
+        elif not outcome.accepted:
             raise MissionFailed(f'cycle {result.cycles + 1}: {outcome.describe()}')
-        state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
-                                     progress=lambda: progress(primitive))
+        else:
+            state = pilot.wait_for_state(set(NEXT_PRIMITIVE), config.step_timeout,
+                                         progress=lambda: progress(primitive))
         if state is None:
             raise MissionFailed(f'cycle {result.cycles + 1}: {primitive} did not finish within '
                                 f'{config.step_timeout:.0f} s')
