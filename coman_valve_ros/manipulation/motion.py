@@ -45,6 +45,11 @@ Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v 
 #: a hand pose counts as reachable when CLIK gets within these of it [m], [rad]
 REACH_TOL_POS = 0.01
 REACH_TOL_ROT = math.radians(5.0)
+#: random restarts of each reachability solve, beside the retry from a neutral posture [-]. An unreachable pose
+#: costs (1 + restarts) x 100 iterations: with 5, a Reach with spokes to avoid planned for 10-90 s under load (the
+#: pilot gave up, a re-grasp held the control loop for a minute); 1 chose the same grasps in 12 of 12 sampled
+#: valve poses and spoke patterns (0 changed 2), 7x faster
+REACH_RESTARTS = 1
 #: a Rotate whose arc end is not reachable turns the largest of these fractions of its angle that is [-]
 ROTATE_FRACTIONS = (0.9, 0.8, 0.7, 0.6, 0.5)
 #: grasp candidates checked together (one vectorised CLIK solve per arm and check): the best one alone first
@@ -596,7 +601,7 @@ class MotionPlanner:
         targets = {a: (np.array([g[a][0] for g in goals]), np.array([g[a][1] for g in goals])) for a in ARMS}
         for a in ARMS:
             qa, ca, pe, re, _ = self.clik.solve_batch(a, q[:, sl[a]], *targets[a], tol_pos, tol_rot,
-                                                      max_iter=100, restarts=5)
+                                                      max_iter=100, restarts=REACH_RESTARTS)
             q[:, sl[a]] = qa
             conv &= ca
             for i in np.nonzero(~ca)[0]:
@@ -610,7 +615,7 @@ class MotionPlanner:
             conv2 = np.ones(retry.size, bool)
             for a in ARMS:
                 qa, ca, *_ = self.clik.solve_batch(a, seed[sl[a]], targets[a][0][retry], targets[a][1][retry],
-                                                   tol_pos, tol_rot, max_iter=100, restarts=5)
+                                                   tol_pos, tol_rot, max_iter=100, restarts=REACH_RESTARTS)
                 q2[:, sl[a]] = qa
                 conv2 &= ca
             for k, i in enumerate(retry):
