@@ -361,7 +361,7 @@ def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
     assert walking._executor.state == 'walking' and any(s.state == 'walking' for s in states[n:])
 
 
-def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
+def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros, monkeypatch):
     """A callback that held walking_node for seconds (the approach's stance search: 9.7 s under load) while the
     sim ran on: the next tick sees the clock far ahead of the step it had just sent. The base's statuses of that
     time are still queued, so the walk goes on (it stopped with 'no status for step 1'); a base that really stays
@@ -369,6 +369,8 @@ def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
     from coman_valve_msgs.msg import BaseStep, BaseStepStatus
     from rosgraph_msgs.msg import Clock
 
+    from coman_valve_ros.nodes import walking_node
+    monkeypatch.setattr(walking_node, 'STEP_HOLD_TIMEOUT', 0.05)    # [s wall] for the first status
     walking = ros.add(WalkingNode(context=ros.context))
     helper = ros.make_node('pause_helper')
     clock = helper.create_publisher(Clock, names.CLOCK, 10)
@@ -392,6 +394,44 @@ def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros):
     assert walking._executor.state == 'walking', walking._executor.reason
     for k in range(1, int(2.0 * limit / 0.1)):     # ticking (0.1 s: 2 tick periods), the base silent: stopped
         at(20.05 + 2.0 * limit + 0.1 * k, wall=0.03)
+        if walking._executor.state != 'walking':
+            break
+    assert walking._executor.state == 'stopped' and 'no status' in walking._executor.reason, (
+        walking._executor.state, walking._executor._active, walking._now())
+
+
+def test_the_status_timeout_counts_from_the_first_status_a_base_sent(ros):
+    """Right after start-up the base's first statuses can go to nobody (discovery is not symmetric) while a
+    lockstep sim runs the status timeout out in sim time: until a first status of the step came (bounded in wall
+    time), silence is not counted. A walk whose base answers late in sim time goes on."""
+    from coman_valve_msgs.msg import BaseStep, BaseStepStatus
+    from rosgraph_msgs.msg import Clock
+
+    walking = ros.add(WalkingNode(context=ros.context))
+    helper = ros.make_node('late_status_helper')
+    clock = helper.create_publisher(Clock, names.CLOCK, 10)
+    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
+    steps: list[BaseStep] = []
+    helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
+    status = helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
+    ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
+                   'walking_node subscribed')
+    hold_clock_at(ros, clock, 20.0, 0.3)
+    command(pub, 0.10, 0.0, 0.0)
+    hold_clock_at(ros, clock, 20.05, 0.3)
+    ros.wait_until(lambda: steps, 10.0, 'the first step sent')
+    limit = walking._executor.config.status_timeout + 3.0 * steps[0].duration
+    t = 20.05
+    while t < 20.05 + 2.0 * limit:          # a lockstep sim far ahead of the wall clock, the statuses lost
+        t += 0.1
+        hold_clock_at(ros, clock, t, 0.01)
+    assert walking._executor.state == 'walking', walking._executor.reason
+    msg = BaseStepStatus(step_id=steps[0].step_id, status=BaseStepStatus.EXECUTING)
+    status.publish(msg)
+    hold_clock_at(ros, clock, t + 0.1, 0.3)
+    assert walking._executor.state == 'walking' and walking._executor.unanswered_step() is None
+    for k in range(1, int(2.0 * limit / 0.1)):     # answered once: now silence counts again
+        hold_clock_at(ros, clock, t + 0.1 + 0.1 * k, 0.03)
         if walking._executor.state != 'walking':
             break
     assert walking._executor.state == 'stopped' and 'no status' in walking._executor.reason

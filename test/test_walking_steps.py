@@ -250,8 +250,11 @@ def test_a_pause_of_the_node_is_not_silence_of_the_base():
     ex = WalkExecutor()
     step = ex.command(0.3, 0, 0, 0.0)[0]
     limit = ex.config.status_timeout + 3 * step.duration
-    ex.paused(3.0 * limit)
+    ex.paused(3.0 * limit, 3.0 * limit)
     assert ex.tick(3.0 * limit + 0.5 * limit) == [] and ex.state != STOPPED
     actions = ex.tick(4.0 * limit + 0.1)
     assert isinstance(actions[0], StopRequest) and 'no status' in ex.reason
-    ex.paused(1.0)                         # nothing in flight: nothing to do
+    ex.paused(1.0, 10.0)                   # nothing in flight: nothing to do
+    step = ex.command(0.3, 0, 0, 20.0)[0]
+    ex.paused(5.0, 20.0)                   # never later than now: the silence from now on still counts
+    assert isinstance(ex.tick(20.0 + limit + 0.1)[0], StopRequest)

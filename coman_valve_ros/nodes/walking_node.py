@@ -200,6 +200,7 @@ class WalkingNode(Node):
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
         self._unsent_steps: list[BaseStep] = []     # held until the base's subscription is matched
         self._held_since: float | None = None       # [s monotonic] since when steps are held
+        self._unanswered: tuple[int, float] | None = None   # (step id, [s monotonic] sent) while no status came
         self._no_base_warned = -math.inf
         self._pub_state = self.create_publisher(WalkingState, names.WALK_STATE, LATCHED)
         self._pub_odom = self.create_publisher(Odometry, names.WALK_ODOMETRY, COMMANDS)
@@ -344,6 +345,22 @@ class WalkingNode(Node):
             self._pub_step.publish(msg)
         self._unsent_steps.clear()
         self._held_since = None
+
+    def _await_first_status(self) -> None:
+        """Sent, but no status of it yet: the status timeout counts from the first one, for at most
+        STEP_HOLD_TIMEOUT wall seconds. Matched both ways by this node's graph view is not matched both ways by
+        the base's: right after start-up (discovery takes seconds on a loaded machine) the base's first
+        statuses can go to nobody while a lockstep sim runs the status timeout out in sim time (Monte Carlo seed
+        7, trial 5: 'no status for step 1 within 4.4 s', 4.4 s of wall time into the mission)."""
+        step_id = self._executor.unanswered_step()
+        if step_id is None or self._unsent_steps:
+            self._unanswered = None
+            return
+        wall = time.monotonic()
+        if self._unanswered is None or self._unanswered[0] != step_id:
+            self._unanswered = (step_id, wall)
+        if wall - self._unanswered[1] <= STEP_HOLD_TIMEOUT:
+            self._executor.not_sent_yet(self._now())
 
     def _warn_no_base(self) -> None:
         now = time.monotonic()
@@ -593,12 +610,13 @@ class WalkingNode(Node):
     # ----------------------------------------------------------------------------------------- tick
     def _tick(self) -> None:
         self._send_unsent_steps()
+        self._await_first_status()
         now = self._now()
         # Ticks far apart: this node did not run meanwhile (its callbacks were held, e.g. by the approach's
         # stance search, seconds on a busy machine), not the base falling silent.
         gap = now - self._last_tick
         if self._period * TICK_PAUSE < gap:
-            self._executor.paused(gap - self._period)
+            self._executor.paused(gap - self._period, now)
         self._last_tick = now
         self._send(self._executor.tick(now))
         self._step_approach(now)

@@ -125,6 +125,7 @@ class _ActiveStep:
     planned_end: Pose2D     # odometry pose the plan expected after it
     last_heard: float       # [s] time of the last status (or of sending)
     done: Pose2D = field(default_factory=Pose2D)   # displacement reported so far
+    answered: bool = False  # a status of this step came
 
 
 class WalkExecutor:
@@ -227,6 +228,7 @@ class WalkExecutor:
             return [StopRequest(self.reason, self._take_id())]
         active.done = done
         active.last_heard = now
+        active.answered = True
         if status in (STATUS_ACCEPTED, STATUS_EXECUTING):
             return []
         self.odom = active.start @ done
@@ -262,11 +264,17 @@ class WalkExecutor:
         if self._active is not None:
             self._active.last_heard = now
 
-    def paused(self, gap: float) -> None:
-        """This node could not listen for ``gap`` [s] (a long stance search held its executor, a starved
-        process): the base's reports of that time are still queued, so the step's silence does not count it."""
+    def unanswered_step(self) -> int | None:
+        """The id of the step in flight while no status of it came yet, else None."""
+        a = self._active
+        return a.request.step_id if a is not None and not a.answered else None
+
+    def paused(self, gap: float, now: float) -> None:
+        """This node could not listen for ``gap`` [s] until ``now`` [s] (a long stance search held its executor,
+        a starved process): the base's reports of that time are still queued, so the step's silence does not
+        count it."""
         if self._active is not None:
-            self._active.last_heard += gap
+            self._active.last_heard = min(self._active.last_heard + gap, now)
 
     def tick(self, now: float) -> list[Action]:
         """Clock tick [s]: stops when the base stopped reporting on the step in flight."""
