@@ -156,6 +156,28 @@ def test_regrasp_moves_the_grasp_along_the_rim_and_keeps_an_approach(planner) ->
     np.testing.assert_allclose(L[:3, 3], planner._squeezed(planner.geometry.grasp)['left'][0], atol=3e-3)
 
 
+def test_a_regrasp_from_closed_hands_opens_them_in_place_before_backing_out(planner) -> None:
+    """A grasp that closed one hand on the rim and the other on air: backing out with the closed hand still on
+    the rim dragged the wheel along (30-34 N along hand z, safety faults). The hands open where they are first,
+    as a Release does, then the re-grasp goes on as from open hands."""
+    planner = MotionPlanner(kin=planner.kin)
+    q = run(planner.plan(State.REACHING, Q0, None, VALVE, math.pi / 2)).q_d
+    g = planner.plan(State.GRASPING, q, q, VALVE, math.pi / 2)
+    sp = run(g)
+    assert sp.closure == (1.0, 1.0)
+    r = planner.regrasp(sp.q_d, math.pi / 2, 1, closure=sp.closure)
+    c = planner.config
+    opening = c.open_duration + c.release_settle
+    assert len(r.segments) == len(g.segments) + 4
+    start = r.step(0.0, sp.q_d)
+    for t in (0.5 * c.open_duration, opening - 0.01):     # the hands stay put while they open
+        p = r.step(t, sp.q_d)
+        np.testing.assert_allclose(p.left[:3, 3], start.left[:3, 3], atol=1e-6)
+    assert r.step(opening - 0.01, sp.q_d).closure == (c.approach_closure,) * 2
+    assert not r.in_approach(opening - 0.01)
+    # (from open hands, a blocked approach: no opening, see test_regrasp_moves_the_grasp_along_the_rim...)
+
+
 def test_spoke_memory_advances_with_the_measured_turn_and_grasps_clear_of_it(planner) -> None:
     p = MotionPlanner(MotionConfig(), kin=planner.kin)
     rot = math.radians(60.0)

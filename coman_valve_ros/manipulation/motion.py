@@ -682,6 +682,12 @@ class MotionPlanner:
             if regrasp_from is not None:
                 # Re-grasp: back out to the old pre-grasp, slide along the rim at the stand-off, approach again.
                 back, pre_new = regrasp_from, geo.pregrasp
+                if max(closure) > c.approach_closure + 1e-9:
+                    # A hand closed on the rim (the other closed on air) would drag the wheel out with it: open
+                    # both where they are first, as a Release does (Monte Carlo: 30-34 N along hand z, 4 faults).
+                    opening = tuple(_ramp(closure[k], c.approach_closure, c.open_duration) for k in (0, 1))
+                    segs += [_hold_segment(c.open_duration, start, lambda t: (opening[0](t), opening[1](t))),
+                             _hold_segment(c.release_settle, start, lambda t: (c.approach_closure,) * 2)]
                 segs += [self._quintic(start, back, max(0.6, self._travel_time(start, back) * 0.5),
                                        (c.approach_closure,) * 2),
                          self._quintic(back, pre_new, self._travel_time(back, pre_new), (c.approach_closure,) * 2)]
@@ -779,7 +785,8 @@ class MotionPlanner:
         return -s * float(np.sign(x_c))
 
     def regrasp(self, q_meas: np.ndarray, rotate_angle: float, attempt: int, direction: float = 0.0,
-                arm: str | None = None, dwrench_hand: np.ndarray | None = None) -> PhaseMotion:
+                arm: str | None = None, dwrench_hand: np.ndarray | None = None,
+                closure: tuple[float, float] | None = None) -> PhaseMotion:
         """A Grasp whose approach was blocked (contact before the rim, e.g. a finger on a spoke): move the grasp
         points ``regrasp_shift`` [rad] along the rim (first in ``direction`` (+1/-1 about the valve axis, from
         :meth:`regrasp_direction`), or against the turn when 0; the other way if unreachable; repeated attempts
@@ -788,10 +795,12 @@ class MotionPlanner:
         With the blocked ``arm`` and its wrench change ``dwrench_hand`` [6] (hand frame) the obstacle is
         remembered (:meth:`remember_spoke`) and the new grasp is the smallest shift that clears every remembered
         spoke (:meth:`choose_grasp`; shifts blocked in this Grasp are not tried again).
+        ``closure``: the SoftHand set-points now (left, right) [0..1]; closed hands open in place first.
         Raises :class:`MotionPlanningError` when no shifted grasp is reachable."""
         c = self.config
         if self.geometry is None or self.valve is None:
             raise MotionPlanningError(State.GRASPING, 'no grasp plan to shift')
+        closure = closure if closure is not None else (c.approach_closure,) * 2
         old = self.geometry
         v = self.valve
         q0 = np.asarray(q_meas, float)
@@ -803,8 +812,7 @@ class MotionPlanner:
             self.geometry = geo
             self.hand_goal = self._fk(q0)
             self._last_motion = None
-            return self.plan(State.GRASPING, q0, q0, v, rotate_angle, (c.approach_closure,) * 2,
-                             regrasp_from=old.pregrasp)
+            return self.plan(State.GRASPING, q0, q0, v, rotate_angle, closure, regrasp_from=old.pregrasp)
         sgn = 1.0 if rotate_angle >= 0 else -1.0
         errors = []
         first = direction if direction != 0.0 else -sgn    # away from the obstacle, else back against the turn
@@ -827,7 +835,7 @@ class MotionPlanner:
         self.geometry = geo
         self.hand_goal = self._fk(q0)
         self._last_motion = None
-        return self.plan(State.GRASPING, q0, q0, v, rotate_angle, (c.approach_closure,) * 2, regrasp_from=back)
+        return self.plan(State.GRASPING, q0, q0, v, rotate_angle, closure, regrasp_from=back)
 
     def forget_spokes(self) -> None:
         """Clear the spoke memory and the measured turn (a new valve)."""

@@ -510,10 +510,11 @@ class ManipulationNode(Node):
                 dw = self._contact_delta[('left', 'right').index(arm)]
                 direction = self._planner.regrasp_direction(arm, dw)
                 self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps,
-                                                     direction, arm, dw)
+                                                     direction, arm, dw, closure=self._closure)
             else:
                 arm, dw, direction = 'none', np.zeros(6), 0.0
-                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps)
+                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps,
+                                                     closure=self._closure)
         except MotionPlanningError as exc:
             fail = self._sm.motion_failed(motion.state, f'{what} ({blocked}); no reachable re-grasp: {exc}')
             self._halt()
