@@ -63,7 +63,6 @@ class PilotNode(Node):
         self.command_pub = self.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, COMMANDS)
         self.walk_pub = self.create_publisher(FlatWalkCommand, names.WALK_COMMAND, COMMANDS)
         self.manipulation_state: ManipulationState | None = None
-        self.manipulation_updates = 0
         self.walking_state: WalkingState | None = None
         self.walking_updates = 0
         self.valve: ValveData | None = None
@@ -79,7 +78,6 @@ class PilotNode(Node):
     # --- subscriptions ---------------------------------------------------------------------------
     def _on_manipulation(self, msg: ManipulationState) -> None:
         self.manipulation_state = msg
-        self.manipulation_updates += 1
 
     def _on_walking(self, msg: WalkingState) -> None:
         self.walking_state = msg
