@@ -1,6 +1,7 @@
 # coman_valve_ros: one-command set-up, tests and demo. Everything lands in .venv (an ament prefix).
 #   make demo     set up (if needed), then run the valve-turning mission
-#   make test     set up (if needed), then run the test suite
+#   make test     set up (if needed), lint, then run the test suite (PYTEST_ARGS='-m "not ros"': the pure layers)
+#   make lint     ruff over the sources (ruff.toml)
 #   make setup    only set up; re-running on a set-up tree is a near no-op
 # Variables: PYTHON (interpreter that creates the venv, 3.10-3.13), VENV (default .venv).
 
@@ -18,13 +19,17 @@ PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros \
                $(wildcard coman_valve_ros/*/*.c coman_valve_ros/*/*.h) $(wildcard config/*.yaml) \
                $(shell find sim -type f 2>/dev/null)
 
-.PHONY: setup test demo bench msgs clean distclean
+.PHONY: setup test lint demo bench msgs clean distclean
 .DELETE_ON_ERROR:
 
 setup: $(STAMPS)/package
 
-test: setup
+test: setup lint
 	$(VPY) -m pytest test $(PYTEST_ARGS)
+
+# ruff.toml: pyflakes, pycodestyle, bugbear, complexity <= 15 (documented numeric hot paths say why in a noqa)
+lint: setup
+	$(VENV)/bin/ruff check coman_valve_ros test sim
 
 demo: setup
 	$(VENV)/bin/coman-valve demo

@@ -21,6 +21,9 @@ MISSION_TOPICS = {'/coman/joint_states', '/coman/joint_impedance_cmd', '/coman/m
                   '/coman/valve/data', '/coman/impedance/state', '/coman/sim/ground_truth/valve', '/clock'}
 
 
+pytestmark = pytest.mark.mission
+
+
 @pytest.mark.parametrize('load', [0, 2], ids=['quiet', 'two_cpu_bound_processes_beside'])
 def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     cmd = [str(VENV_BIN / 'coman-valve'), 'scenario', '--processes', '--no-progress', '--no-plots',

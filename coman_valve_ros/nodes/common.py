@@ -6,11 +6,13 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Container, Mapping
+from collections.abc import Container, Iterable, Mapping
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.parameter import Parameter
+
+from coman_valve_ros.params import ParamSpec, by_name, choice_problem
 
 from coman_valve_ros.transport.cdr import CdrError
 
@@ -34,6 +36,52 @@ def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tu
         node.declare_parameter(name, float(default), ParameterDescriptor(
             description=description, read_only=name in read_only,
             floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
+
+
+def descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
+    """The rclpy descriptor of ``spec``: type, description with unit, range, choices (as a note), read-only."""
+    d = spec.default
+    kind = (ParameterType.PARAMETER_BOOL if isinstance(d, bool) else
+            ParameterType.PARAMETER_INTEGER if isinstance(d, int) else
+            ParameterType.PARAMETER_DOUBLE if isinstance(d, float) else
+            ParameterType.PARAMETER_STRING if isinstance(d, str) else
+            ParameterType.PARAMETER_STRING_ARRAY if d and all(isinstance(x, str) for x in d) else
+            ParameterType.PARAMETER_DOUBLE_ARRAY)
+    desc = ParameterDescriptor(description=spec.full_description, type=kind, read_only=spec.read_only)
+    if spec.range is not None:
+        low, high = spec.range
+        if kind == ParameterType.PARAMETER_INTEGER:
+            desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        elif kind == ParameterType.PARAMETER_DOUBLE:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    if spec.choices is not None:
+        desc.additional_constraints = f'one of {list(spec.choices)}'
+    return desc
+
+
+def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on ``node`` (overrides from the command line / a params file / ``parameter_overrides``
+    apply; rclpy checks type, range and read-only) and return ``{name: value}``. A value outside its choices
+    raises ValueError naming the parameter (rclpy has no choice list)."""
+    table = by_name(specs)
+    values = {}
+    for name, spec in table.items():
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        value = node.declare_parameter(name, default, descriptor_of(spec)).value
+        problem = choice_problem(table, name, value)
+        if problem:
+            raise ValueError(f'parameter {problem}')
+        values[name] = tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+    return values
+
+
+def spec_values(node: Any, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """The current ``{name: value}`` of the declared ``specs`` (arrays as tuples)."""
+    out = {}
+    for spec in specs:
+        v = node.get_parameter(spec.name).value
+        out[spec.name] = tuple(v) if isinstance(v, (list, tuple)) or hasattr(v, 'tolist') else v
+    return out
 
 
 #: a joint_states stamp this far ahead of the previous one, beyond what the wall time between them explains, is
