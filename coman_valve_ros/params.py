@@ -5,7 +5,8 @@ Pure (no rclpy): each node module lists its specs as ``PARAMETERS`` and declares
 (``MotionConfig``, ``ImpedanceConfig``, ...) takes its default from that field (:func:`from_field`), so a default
 is written once in code; ``config/*.yaml`` repeat them for users and are tested against the specs
 (:func:`yaml_drift`) and the specs against the dataclasses (:func:`field_drift`). rclpy itself enforces the
-type, the range (NaN included: it is in no range) and read-only, on declare and on set; the nodes check only the choices (:func:`choice_problem`) and their cross-parameter rules.
+type, the range (NaN included: it is in no range) and read-only, on declare and on set; the nodes check only
+the choices (:func:`choice_problem`) and their cross-parameter rules.
 """
 from __future__ import annotations
 

@@ -127,12 +127,9 @@ def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
     else:
         executor = EventsExecutor(context=context)
     stop = Future()    # spin until shutdown or a signal, in slices that return to Python
-    # SIGINT / SIGTERM only ask the loop to stop. rclpy's own handlers shut the context down, and Python raises
-    # KeyboardInterrupt, at whatever bytecode the main thread is at: inside a 1 kHz callback that is the next
-    # publish() ("publisher's context is invalid") or the callback's first line, which the EventsExecutor logged
-    # as FATAL with a traceback (about every second Ctrl-C of sim_node at 1 kHz). Now the handler completes the
-    # future the executor spins on: the running callback ends normally, then the loop raises KeyboardInterrupt
-    # for main(). (A 0.1 s slice alone is not enough: the executor does not return while callbacks keep it busy.)
+    # SIGINT / SIGTERM only complete this future: rclpy's own handlers would shut the context down and raise
+    # KeyboardInterrupt inside whatever 1 kHz callback runs (a publish on an invalid context, logged as FATAL).
+    # This way the running callback ends normally, then the loop raises KeyboardInterrupt for main().
     previous = {}
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -145,22 +142,19 @@ def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
     try:
         for node in nodes:
             executor.add_node(node)
-        # Everything built so far (modules, models, the nodes) lives as long as the process: move it out of the
-        # cyclic collector's generations, so that a collection traverses only what the callbacks allocate.
-        # Measured with the three 1 kHz nodes in one process: a full collection took 15-23 ms (that many
-        # missed 1 kHz ticks) before, 0.1 ms after.
+        # Everything built so far lives as long as the process: keep it out of the cyclic collector's
+        # generations, so that a collection (otherwise 15-23 ms: that many missed 1 kHz ticks) traverses only
+        # what the callbacks allocate.
         gc.freeze()
-        # Not executor.spin(): in rclpy 7.1.6 it ignores a context shutdown (ros2 lifecycle, another thread).
-        # spin_until_future_complete returns when the future completes (a signal), raises
-        # ExternalShutdownException at a shutdown, and returns every 0.1 s unless callbacks keep it busy. Not
-        # spin_once: it returns to Python after every callback, 50 instead of 32 us of CPU per message
-        # (measured at 2 kHz, 40-double messages).
+        # Not executor.spin(): in rclpy 7.1.6 it ignores a context shutdown. Not spin_once: it returns to Python
+        # after every callback (about 1.5x the CPU per message). spin_until_future_complete returns at a signal,
+        # raises ExternalShutdownException at a shutdown, and returns every 0.1 s unless callbacks keep it busy.
         while context.ok():
             if stop.done():             # only a signal completes it
                 raise KeyboardInterrupt
             try:
                 executor.spin_until_future_complete(stop, timeout_sec=0.1)
-            except Exception:  # noqa: BLE001 - re-raised unless the context was just shut down
+            except Exception:
                 # A context shut down elsewhere while a callback runs: its publish() then raises "publisher's
                 # context is invalid". That is the requested shutdown, not a failure (exit 0).
                 if context.ok():
