@@ -102,7 +102,7 @@ def test_colcon_build_lays_out_a_ros2_run_prefix(tmp_path):
     # The scenario runner and the model lookup find that install through the ament index (a colcon or apt
     # install: sys.prefix is /usr there, and the runner used to look for its executables only under it).
     probe = subprocess.run(
-        [sys.executable, '-c', 'from coman_valve_ros.simulation.model_path import package_prefixes; '
+        [sys.executable, '-c', 'from coman_valve_ros.model import package_prefixes; '
          'print(package_prefixes()[0])'],
         capture_output=True, text=True, timeout=60,
         env={**os.environ, 'AMENT_PREFIX_PATH': f'{prefix}{os.pathsep}{VENV}'})

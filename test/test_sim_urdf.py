@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from coman_valve_ros import names
-from coman_valve_ros.simulation.model_path import coman_urdf_path
+from coman_valve_ros.model import coman_urdf_path
 
 STAND_BASE_HEIGHT = 0.5168   # [m] waist above ground with straight legs (0.1024+0.1234+0.201+0.09)
 
@@ -77,12 +77,12 @@ def test_pybullet_loads_and_matches_pinocchio():
 
 
 def test_model_path_env_override_and_missing(tmp_path, monkeypatch):
-    from coman_valve_ros.simulation import model_path
+    from coman_valve_ros import model as model_path
     (tmp_path / 'coman.urdf').write_text('<robot name="x"/>')
     monkeypatch.setenv('COMAN_VALVE_SIM_DIR', str(tmp_path))
     assert model_path.coman_urdf_path() == str(tmp_path / 'coman.urdf')
     monkeypatch.setenv('COMAN_VALVE_SIM_DIR', str(tmp_path / 'nowhere'))
-    monkeypatch.setattr(model_path, '__file__', str(tmp_path / 'a' / 'b' / 'model_path.py'))
+    monkeypatch.setattr(model_path, '__file__', str(tmp_path / 'a' / 'model.py'))
     monkeypatch.setattr(model_path.sys, 'prefix', str(tmp_path / 'prefix'))
     monkeypatch.setitem(__import__('sys').modules, 'ament_index_python', None)
     monkeypatch.setitem(__import__('sys').modules, 'ament_index_python.packages', None)

@@ -9,7 +9,7 @@ import pytest
 
 from coman_valve_ros import names
 from coman_valve_ros.simulation.impedance import CommandRejected, ImpedanceCommand
-from coman_valve_ros.simulation.model_path import coman_urdf_path
+from coman_valve_ros.model import coman_urdf_path
 from coman_valve_ros.simulation.valve import ValveParams
 from coman_valve_ros.simulation.world import ComanWorld, ResetOptions, WorldConfig, valve_from_request
 

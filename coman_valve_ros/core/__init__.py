@@ -1,4 +1,4 @@
-"""The control core (paper Sec. III): pure modules, no rclpy. Frames and units: see ARCHITECTURE.md.
+"""The control core (paper Sec. III): pure modules, no rclpy. Frames and units: see README.md, section Architecture.
 
 Modules (import them directly, e.g. ``from coman_valve_ros.core.clik import DualArmClik``):
 

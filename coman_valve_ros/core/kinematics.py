@@ -1,6 +1,6 @@
 """Dual-arm kinematics of the COMAN-like robot in the torso frame (paper's Sigma_t), with Pinocchio.
 
-Pure module (no rclpy). Conventions (team-wide, see ARCHITECTURE.md):
+Pure module (no rclpy). Conventions (team-wide, see README.md, section Architecture):
 
 * every pose/Jacobian returned here is expressed in the URDF link ``torso`` (x forward, y left, z up) [m];
 * Jacobians are ``[6, 7]``: rows 0-2 the linear velocity of the hand-frame origin [m/s per rad/s], rows 3-5
@@ -43,9 +43,9 @@ _TRIU7 = np.triu(np.ones((7, 7), bool))  # crba fills the upper triangle only
 def default_urdf_path() -> Path:
     """The robot URDF of the simulation package (``sim/coman.urdf``)."""
     try:
-        from coman_valve_ros.simulation.model_path import coman_urdf_path
-    except ImportError as exc:  # the simulation package provides the path helper
-        raise ModelError('coman_valve_ros.simulation.model_path.coman_urdf_path is not available; '
+        from coman_valve_ros.model import coman_urdf_path
+    except ImportError as exc:  # coman_valve_ros.model provides the path helper
+        raise ModelError('coman_valve_ros.model.coman_urdf_path is not available; '
                          'pass the URDF path explicitly') from exc
     return Path(coman_urdf_path())
 

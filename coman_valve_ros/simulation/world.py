@@ -33,7 +33,7 @@ from .. import names
 from .camera import CameraParams, Intrinsics, depth_from_zbuffer, intrinsics, projection_matrix, \
     sensor_depth, view_matrix
 from .impedance import ClampReport, ImpedanceCommand, JointBounds, JointImpedanceController
-from .model_path import coman_urdf_path
+from ..model import coman_urdf_path
 from .softhand import FINGER_JOINT_SUFFIXES, HandParams, SoftHand
 from ..core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from .valve import ValveParams, facing_rotation, write_valve_urdf

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from coman_valve_ros import names
-from coman_valve_ros.simulation.model_path import package_prefixes
+from coman_valve_ros.model import package_prefixes
 
 #: The robot's nodes, in start order: executable name -> module.
 ROBOT_NODES = {

@@ -1,4 +1,7 @@
-"""Where the robot model lives: ``sim/coman.urdf`` in the source tree or ``share/coman_valve_ros/sim``."""
+"""Where the robot model lives: ``sim/coman.urdf`` in the source tree or ``share/coman_valve_ros/sim``.
+
+Pure and layer-neutral (core kinematics, the simulator and the tools all look the model up here).
+"""
 from __future__ import annotations
 
 import os
@@ -41,7 +44,7 @@ def sim_dir() -> Path:
     env = os.environ.get('COMAN_VALVE_SIM_DIR')
     if env:
         candidates.append(Path(env))
-    candidates.append(Path(__file__).resolve().parents[2] / 'sim')
+    candidates.append(Path(__file__).resolve().parents[1] / 'sim')
     candidates += [prefix / 'share' / PACKAGE / 'sim' for prefix in package_prefixes()]
     for c in candidates:
         if (c / URDF_NAME).is_file():
