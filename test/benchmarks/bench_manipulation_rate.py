@@ -36,8 +36,10 @@ import argparse
 import json
 import math
 import os
+import struct
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -112,21 +114,82 @@ def pure(n: int) -> dict:
     return out
 
 
+def _valve_message():
+    """The valve estimate both ROS parts send manipulation_node: 0.15 m radius, 0.30 m ahead of the torso,
+    confirmed."""
+    from coman_valve_msgs.msg import ValveData
+    from coman_valve_ros.manipulation.motion import matrix_to_quaternion
+
+    v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
+    v.header.frame_id = 'torso'
+    v.center.position.x = 0.30
+    o = v.center.orientation
+    o.x, o.y, o.z, o.w = matrix_to_quaternion(np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    return v
+
+
+class _LockstepRobot:
+    """through_ros's fake robot node: publishes /clock + arm joint_states one 1 ms sim tick at a time and
+    waits for the planner's command answering it; counts ArmTargets and commands."""
+
+    def __init__(self, ctx, ex) -> None:
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+
+        from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand, ManipulationCommand, ValveData
+        from coman_valve_ros import names
+        from coman_valve_ros.manipulation.motion import ARM_JOINT_NAMES
+        from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+        self._clock_type, self._joint_state_type = Clock, JointState
+        self.ex = ex
+        self.node = robot = Node('fake_robot', context=ctx)
+        self.pub_clock = robot.create_publisher(Clock, names.CLOCK, 10)
+        self.pub_js = robot.create_publisher(JointState, names.JOINT_STATES, 10)
+        self.pub_sw = robot.create_publisher(String, names.MANIPULATION_SWITCH, 10)
+        self.pub_cmd = robot.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
+        self.pub_valve = robot.create_publisher(ValveData, names.VALVE_DATA, 10)
+        self.got = {'targets': 0, 'cmds': 0, 'last_cmd_ns': -1}
+        robot.create_subscription(ArmTargets, names.ARM_TARGETS,
+                                  lambda m: self.got.__setitem__('targets', self.got['targets'] + 1), 10)
+        robot.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, self._on_cmd, 10)
+        self.joint_names = list(ARM_JOINT_NAMES)
+        self.q = [DEFAULT_POSTURE[j] for j in ARM_JOINT_NAMES]
+        self.t_ns = 10 * 10 ** 9
+
+    def _on_cmd(self, m) -> None:
+        self.got['cmds'] += 1
+        self.got['last_cmd_ns'] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+
+    def tick(self) -> None:
+        self.t_ns += 10 ** 6
+        c = self._clock_type()
+        c.clock.sec, c.clock.nanosec = self.t_ns // 10 ** 9, self.t_ns % 10 ** 9
+        self.pub_clock.publish(c)
+        js = self._joint_state_type(name=self.joint_names, position=self.q)
+        js.header.stamp = c.clock
+        self.pub_js.publish(js)
+        deadline = time.monotonic() + 1.0
+        while self.got['last_cmd_ns'] < self.t_ns and time.monotonic() < deadline:   # lockstep: wait for the answer
+            self.ex.spin_once(timeout_sec=0.001)
+        self.ex.spin_once(timeout_sec=0.0)
+
+    def ticks(self, n: int) -> None:
+        for _ in range(n):
+            self.tick()
+
+
 def through_ros(ticks: int) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from coman_valve_msgs.msg import ArmTargets, JointImpedanceCommand, ManipulationCommand, ValveData
-    from coman_valve_ros import names
-    from coman_valve_ros.manipulation.motion import ARM_JOINT_NAMES, matrix_to_quaternion
+    from coman_valve_msgs.msg import ManipulationCommand
     from coman_valve_ros.nodes.impedance_planner_node import ImpedancePlannerNode
     from coman_valve_ros.nodes.manipulation_node import ManipulationNode
-    from coman_valve_ros.simulation.world import DEFAULT_POSTURE
     from coman_valve_ros.testing.ros_harness import isolate_dds
 
     isolate_dds()
@@ -135,62 +198,24 @@ def through_ros(ticks: int) -> dict:
     ex = SingleThreadedExecutor(context=ctx)
     manip = ManipulationNode(context=ctx, parameter_overrides=[Parameter('control_rate', value=1000.0)])
     planner = ImpedancePlannerNode(context=ctx)
-    robot = Node('fake_robot', context=ctx)
-    for n in (manip, planner, robot):
+    robot = _LockstepRobot(ctx, ex)
+    for n in (manip, planner, robot.node):
         ex.add_node(n)
-    pub_clock = robot.create_publisher(Clock, names.CLOCK, 10)
-    pub_js = robot.create_publisher(JointState, names.JOINT_STATES, 10)
-    pub_sw = robot.create_publisher(String, names.MANIPULATION_SWITCH, 10)
-    pub_cmd = robot.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
-    pub_valve = robot.create_publisher(ValveData, names.VALVE_DATA, 10)
-    got = {'targets': 0, 'cmds': 0, 'last_cmd_ns': -1}
-    robot.create_subscription(ArmTargets, names.ARM_TARGETS,
-                              lambda m: got.__setitem__('targets', got['targets'] + 1), 10)
-
-    def on_cmd(m):
-        got['cmds'] += 1
-        got['last_cmd_ns'] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
-    robot.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_cmd, 10)
-    q = [DEFAULT_POSTURE[j] for j in ARM_JOINT_NAMES]
-    t_ns = 10 * 10 ** 9
-
-    def tick() -> None:
-        nonlocal t_ns
-        t_ns += 10 ** 6
-        c = Clock()
-        c.clock.sec, c.clock.nanosec = t_ns // 10 ** 9, t_ns % 10 ** 9
-        pub_clock.publish(c)
-        js = JointState(name=list(ARM_JOINT_NAMES), position=q)
-        js.header.stamp = c.clock
-        pub_js.publish(js)
-        deadline = time.monotonic() + 1.0
-        while got['last_cmd_ns'] < t_ns and time.monotonic() < deadline:   # lockstep: wait for the answer
-            ex.spin_once(timeout_sec=0.001)
-        ex.spin_once(timeout_sec=0.0)
-
-    for _ in range(200):
-        tick()
-    pub_sw.publish(String(data='start'))
-    v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
-    v.header.frame_id = 'torso'
-    v.center.position.x = 0.30
-    o = v.center.orientation
-    o.x, o.y, o.z, o.w = matrix_to_quaternion(np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
-    pub_valve.publish(v)
-    for _ in range(50):
-        tick()
-    pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
-    for _ in range(50):
-        tick()
+    robot.ticks(200)
+    robot.pub_sw.publish(String(data='start'))
+    robot.pub_valve.publish(_valve_message())
+    robot.ticks(50)
+    robot.pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
+    robot.ticks(50)
+    got = robot.got
     n0, c0 = got['targets'], got['cmds']
     w0 = time.perf_counter()
-    for _ in range(ticks):
-        tick()
+    robot.ticks(ticks)
     wall = time.perf_counter() - w0
     sim = ticks * 1e-3
     res = {'sim_ms_per_wall_s': round(ticks / wall, 1), 'arm_targets_per_sim_s': round((got['targets'] - n0) / sim, 1),
            'commands_per_sim_s': round((got['cmds'] - c0) / sim, 1), 'ticks': ticks, 'wall_s': round(wall, 2)}
-    for n in (manip, planner, robot):
+    for n in (manip, planner, robot.node):
         ex.remove_node(n)
         n.destroy_node()
     ex.shutdown()
@@ -247,6 +272,305 @@ def _by_steal(windows: list[dict]) -> dict:
             'correlation_steal_answered': round(corr, 3)}
 
 
+def _set_autogroup_niceness(priority: int) -> None:
+    """The nice value of this session's scheduler autogroup: this process and the nodes it starts."""
+    if priority:
+        with open('/proc/self/autogroup', 'w') as f:
+            f.write(str(priority))
+
+
+def _popen_options(name: str, niceness: dict[str, int], pinning: dict[str, int]) -> dict:
+    """Popen options of node process ``name``: output discarded, started at its nice increment and pinned to
+    its CPU (set before exec: every thread the node makes inherits both)."""
+    import subprocess
+
+    n, cpu = niceness.get(name, 0), pinning.get(name)
+
+    def before_exec() -> None:
+        if n:
+            os.nice(n)
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+    return dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                preexec_fn=before_exec if (n or cpu is not None) else None)
+
+
+def _start_processes(robot: str, camera: bool, rate: float, clock_rate: float, sim_params: tuple[str, ...],
+                     niceness: dict[str, int], composed: bool, pinning: dict[str, int]) -> dict:
+    """Start the node processes separate_processes() measures (console scripts next to this interpreter)."""
+    import subprocess
+
+    bindir = os.path.dirname(sys.executable)
+    procs: dict[str, subprocess.Popen] = {}
+    if robot == 'sim':
+        procs['sim_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'sim_node'), '--ros-args', '--log-level', 'warn',
+             *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}',
+             '-p', f'joint_states_rate:={rate}', '-p', f'clock_rate:={clock_rate}',
+             *[a for kv in sim_params for a in ('-p', kv)]],
+            **_popen_options('sim_node', niceness, pinning))
+    if composed:
+        procs['control_container'] = subprocess.Popen(
+            [os.path.join(bindir, 'control_container'), '--ros-args', '--log-level', 'warn',
+             '-p', f'manipulation_node:control_rate:={rate}', '-p', 'manipulation_node:reach_speed:=0.03'],
+            **_popen_options('control_container', niceness, pinning))
+    else:
+        procs['manipulation_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
+             '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'],
+            **_popen_options('manipulation_node', niceness, pinning))
+        procs['impedance_planner_node'] = subprocess.Popen(
+            [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
+            **_popen_options('impedance_planner_node', niceness, pinning))
+    return procs
+
+
+def _stop_processes(procs: dict) -> None:
+    """SIGTERM every node, SIGKILL one that has not exited within 5 s."""
+    import subprocess
+
+    for p in procs.values():
+        p.terminate()
+    for p in procs.values():
+        try:
+            p.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+#: CDR: 4-byte encapsulation header, then header.stamp (sec, nanosec)
+_CDR_STAMP = struct.Struct('<iI')
+
+
+class _RateMonitor:
+    """separate_processes()'s own ROS node on an EventsExecutor: commands manipulation_node, and either reads
+    the nodes' /diagnostics (``robot='sim'``) or is the fake robot and counts the answers with raw
+    subscriptions (``robot='fake'``). Counting happens only while ``st['on']``."""
+
+    def __init__(self, robot: str, rate: float) -> None:
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import String
+
+        from coman_valve_msgs.msg import (ArmTargets, JointImpedanceCommand, ManipulationCommand, ManipulationState,
+                                          ValveData)
+        from coman_valve_ros import names
+
+        self._rclpy = rclpy
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.mon = mon = Node('rate_monitor', context=self.ctx)
+        self.ex.add_node(mon)
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+        self.pub_sw = mon.create_publisher(String, names.MANIPULATION_SWITCH, 10)
+        self.pub_cmd = mon.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
+        self.pub_valve = mon.create_publisher(ValveData, names.VALVE_DATA, 10)
+        self.st = {'on': False, 'ticks': 0, 'targets': 0, 'cmds': 0, 'full': 0, 'in_tick': 0, 'last_clock': -1,
+                   'ages': [], 'lat_us': [], 'clock_wall': {}, 'state': ''}
+        self.tick_ns = int(round(1e9 / rate))     # robot tick [ns] (sim time = wall time)
+        self.diags: dict[str, list[dict[str, float]]] = {'sim': [], 'planner': []}
+        if robot == 'fake':
+            mon.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, reliable, raw=True)
+            mon.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, self._on_command, reliable,
+                                    raw=True)
+        else:
+            mon.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, reliable)
+        mon.create_subscription(ManipulationState, names.MANIPULATION_STATE,
+                                lambda m: self.st.__setitem__('state', m.state), latched)
+        self.fake = self._fake_robot(mon) if robot == 'fake' else {}
+        self.t_ns = 10 * 10 ** 9
+
+    @staticmethod
+    def _fake_robot(mon) -> dict:
+        """Publishers and the reused joint_states message of the fake robot (the sim's 33 joints + hand
+        synergies, zero velocities and efforts)."""
+        import array
+
+        from geometry_msgs.msg import WrenchStamped
+        from rclpy.qos import QoSProfile
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        from coman_valve_ros import names
+        from coman_valve_ros.simulation.world import DEFAULT_POSTURE
+
+        fake: dict = {'clock_type': Clock, 'wrench_type': WrenchStamped}
+        fake['clock'] = mon.create_publisher(Clock, names.CLOCK, QoSProfile(depth=20))
+        fake['js'] = mon.create_publisher(JointState, names.JOINT_STATES, QoSProfile(depth=20))
+        fake['wr'] = [mon.create_publisher(WrenchStamped, names.WRIST_WRENCH[a], QoSProfile(depth=20))
+                      for a in ('left', 'right')]
+        jn = [*names.ROBOT_JOINTS, *names.HAND_SYNERGY_JOINTS.values()]
+        fake['msg'] = JointState(name=jn)
+        fake['msg'].position = array.array('d', [DEFAULT_POSTURE.get(j, 0.0) for j in jn])
+        fake['msg'].velocity = array.array('d', bytes(8 * len(jn)))
+        fake['msg'].effort = array.array('d', bytes(8 * len(jn)))
+        return fake
+
+    def _on_tick(self, t: int) -> None:      # the fake robot published tick t [ns]
+        st = self.st
+        st['last_clock'] = t
+        if st['on']:
+            st['ticks'] += 1
+            cw = st['clock_wall']
+            cw[t] = time.perf_counter()
+            if len(cw) > 200:
+                del cw[next(iter(cw))]
+
+    def _on_targets(self, raw: bytes) -> None:
+        self.st['targets'] += self.st['on']
+
+    def _on_command(self, raw: bytes) -> None:
+        st = self.st
+        if not st['on']:
+            return
+        sec, nsec = _CDR_STAMP.unpack_from(raw, 4)
+        t = sec * 1_000_000_000 + nsec
+        st['cmds'] += 1
+        st['full'] += len(raw) > 600      # 14 x 5 float64 arrays: an empty keep-alive is ~330 bytes
+        age = st['last_clock'] - t
+        st['ages'].append(age / self.tick_ns)
+        st['in_tick'] += age == 0
+        w = st['clock_wall'].get(t)
+        if w is not None:
+            st['lat_us'].append((time.perf_counter() - w) * 1e6)
+
+    def _on_diagnostics(self, msg) -> None:
+        for s in msg.status:
+            key = 'sim' if s.name.startswith('sim_node') else 'planner' if s.name.startswith('impedance') else ''
+            if key and self.st['on']:
+                row = {kv.key: float(kv.value) for kv in s.values}
+                if key == 'sim':
+                    # the machine's CPU time at the end of this window: per window, how much the hypervisor stole
+                    row['host_jiffies'] = _host_cpu_jiffies()
+                self.diags[key].append(row)
+
+    def _publish_fake_tick(self) -> None:
+        fake = self.fake
+        self.t_ns += self.tick_ns
+        c = fake['clock_type']()
+        c.clock.sec, c.clock.nanosec = divmod(self.t_ns, 10 ** 9)
+        fake['clock'].publish(c)
+        m = fake['msg']
+        m.header.stamp = c.clock
+        fake['js'].publish(m)
+        self._on_tick(self.t_ns)
+        for p in fake['wr']:
+            w = fake['wrench_type']()
+            w.header.stamp = c.clock
+            p.publish(w)
+
+    def spin_for(self, wall_s: float) -> None:
+        """Spin for ``wall_s`` wall seconds; as the fake robot, publish a tick every ``tick_ns`` meanwhile."""
+        fake = self.fake
+        end = time.perf_counter() + wall_s
+        nxt = time.perf_counter()
+        while (now := time.perf_counter()) < end:
+            if fake and now >= nxt:
+                nxt += self.tick_ns * 1e-9
+                self._publish_fake_tick()
+                continue
+            self.ex.spin_once(timeout_sec=max(0.0, min(end, nxt) - now) if fake else min(0.01, end - now))
+
+    def start_reach(self, robot: str) -> None:
+        """Wait (at most 60 s) for manipulation_node (and the sim's joint_states), then switch it on, send
+        the valve and a slowed-down Reach, and let it stream for 1 s."""
+        from std_msgs.msg import String
+
+        from coman_valve_msgs.msg import ManipulationCommand
+        from coman_valve_ros import names
+
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and (self.pub_cmd.get_subscription_count() < 1 or robot == 'sim'
+                                                and self.mon.count_publishers(names.JOINT_STATES) < 1):
+            self.spin_for(0.05)
+        self.spin_for(2.0)
+        self.pub_sw.publish(String(data='start'))
+        self.pub_valve.publish(_valve_message())
+        self.spin_for(0.5)
+        self.pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
+        self.spin_for(1.0)
+
+    def close(self) -> None:
+        self.ex.remove_node(self.mon)
+        self.mon.destroy_node()
+        self.ex.shutdown()
+        self._rclpy.try_shutdown(context=self.ctx)
+
+
+def _mean(rows: list[dict], k: str) -> float:
+    return round(float(np.nanmean([r.get(k, np.nan) for r in rows])), 3)
+
+
+def _worst(rows: list[dict], k: str) -> float:
+    return round(float(np.nanmax([r.get(k, np.nan) for r in rows])), 1)
+
+
+def _sim_figures(diags: dict[str, list[dict]], wall: float, clock_rate: float,
+                 sim_params: tuple[str, ...]) -> tuple[dict, float]:
+    """``robot='sim'``: the figures from the nodes' /diagnostics windows, and the ticks in the window."""
+    ds, dp = diags['sim'][1:], diags['planner'][1:]   # the first window started before the measurement
+    if not ds or not dp:
+        raise RuntimeError(f'no /diagnostics windows from the nodes (sim {len(ds)}, planner {len(dp)})')
+    ticks = _mean(ds, 'ticks_per_s') * wall
+    return {
+        'clock_rate_hz': clock_rate, 'sim_params': list(sim_params), 'diagnostics_windows': [len(ds), len(dp)],
+        'joint_states_per_wall_s': round(_mean(ds, 'ticks_per_s'), 1),
+        'arm_targets_per_wall_s': round(_mean(dp, 'arm_targets_per_s'), 1),
+        'planner_cycles_per_wall_s': round(_mean(dp, 'cycles_per_s'), 1),
+        'commands_per_wall_s': round(_mean(ds, 'commands_per_s'), 1),
+        'fraction_answered': _mean(ds, 'fraction_answered'),
+        'fraction_answered_within_tick': _mean(ds, 'fraction_in_tick'),
+        'command_age_ticks_median': float(np.median([r['age_ticks_median'] for r in ds])),
+        'command_age_ticks_p99_worst_window': _worst(ds, 'age_ticks_p99'),
+        'command_latency_us_median': round(float(np.median([r['latency_us_median'] for r in ds])), 1),
+        'command_latency_us_p99_worst_window': _worst(ds, 'latency_us_p99'),
+        'target_age_ticks_median': float(np.median([r.get('target_age_ticks_median', np.nan) for r in dp])),
+        'target_age_ticks_p99_worst_window': _worst(dp, 'target_age_ticks_p99'),
+        'fraction_targets_within_1_tick': _mean(dp, 'fraction_targets_within_1_tick'),
+        **_by_steal(diags['sim'])}, ticks
+
+
+def _fake_figures(st: dict, wall: float) -> tuple[dict, float]:
+    """``robot='fake'``: the figures this process counted as the robot, and the ticks in the window."""
+    ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
+    lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
+    return {
+        'joint_states_per_wall_s': round(st['ticks'] / wall, 1),
+        'arm_targets_per_wall_s': round(st['targets'] / wall, 1),
+        'commands_per_wall_s': round(st['cmds'] / wall, 1),
+        'full_commands_per_wall_s': round(st['full'] / wall, 1),
+        'fraction_answered_within_tick': round(st['in_tick'] / max(1, st['ticks']), 3),
+        'fraction_answered': round(st['cmds'] / max(1, st['ticks']), 3),
+        'command_age_ticks_median': float(np.median(ages)),
+        'command_age_ticks_p99': float(np.percentile(ages, 99)),
+        'command_latency_us_median': round(float(np.median(lat)), 1),
+        'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1)}, st['ticks']
+
+
+def _measure(monitor: _RateMonitor, procs: dict, robot: str, seconds: float) -> dict:
+    """CPU of every process (and of this one) over ``seconds`` of counting by ``monitor``."""
+    pids = {n: p.pid for n, p in procs.items()}
+    pids['this (monitor' + (' + fake robot)' if robot == 'fake' else ')')] = os.getpid()
+    st = monitor.st
+    state0 = st['state']
+    cpu0 = {n: _cpu_seconds(p) for n, p in pids.items()}
+    host0 = _host_cpu_jiffies()
+    w0 = time.perf_counter()
+    st['on'] = True
+    monitor.spin_for(seconds)
+    st['on'] = False
+    wall = time.perf_counter() - w0
+    cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
+    return {'wall': wall, 'cpu_s': cpu_s, 'host_split': _host_cpu_split(host0, _host_cpu_jiffies()),
+            'alive': {n: p.poll() is None for n, p in procs.items()}, 'states': [state0, st['state']]}
+
+
 #: the processes separate_processes() can start (``--nice`` takes these names)
 PROCESSES = ('sim_node', 'manipulation_node', 'impedance_planner_node', 'control_container')
 
@@ -288,257 +612,37 @@ def separate_processes(seconds: float, robot: str = 'sim', camera: bool = False,
     before exec, so every thread it starts inherits it), e.g. ``{'sim_node': 0, 'control_container': 1}``: each
     process keeps its core's caches, and a message's wake-ups inside one process stay on one core.
     """
-    import struct
-    import subprocess
-
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import WrenchStamped
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
-
-    from coman_valve_msgs.msg import (ArmTargets, JointImpedanceCommand, ManipulationCommand, ManipulationState,
-                                      ValveData)
-    from coman_valve_ros import names
-    from coman_valve_ros.manipulation.motion import matrix_to_quaternion
-    from coman_valve_ros.simulation.world import DEFAULT_POSTURE
     from coman_valve_ros.testing.ros_harness import isolate_dds
 
     isolate_dds()
-    bindir = os.path.dirname(sys.executable)
-    if priority:
-        with open('/proc/self/autogroup', 'w') as f:   # the whole session: this process and the nodes
-            f.write(str(priority))
+    _set_autogroup_niceness(priority)
     niceness = dict(niceness or {})
     pinning = dict(pinning or {})
-
-    def quiet_as(name: str) -> dict:
-        n, cpu = niceness.get(name, 0), pinning.get(name)
-
-        def before_exec() -> None:      # in the child: every thread the node makes inherits both
-            if n:
-                os.nice(n)
-            if cpu is not None:
-                os.sched_setaffinity(0, {cpu})
-        return dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    preexec_fn=before_exec if (n or cpu is not None) else None)
-    procs: dict[str, subprocess.Popen] = {}
-    if robot == 'sim':
-        procs['sim_node'] = subprocess.Popen(
-            [os.path.join(bindir, 'sim_node'), '--ros-args', '--log-level', 'warn',
-             *[a for kv in SIM_PARAMS for a in ('-p', kv)], '-p', f'camera_enabled:={str(camera).lower()}',
-             '-p', f'joint_states_rate:={rate}', '-p', f'clock_rate:={clock_rate}',
-             *[a for kv in sim_params for a in ('-p', kv)]],
-            **quiet_as('sim_node'))
-    if composed:
-        procs['control_container'] = subprocess.Popen(
-            [os.path.join(bindir, 'control_container'), '--ros-args', '--log-level', 'warn',
-             '-p', f'manipulation_node:control_rate:={rate}', '-p', 'manipulation_node:reach_speed:=0.03'],
-            **quiet_as('control_container'))
-    else:
-        procs['manipulation_node'] = subprocess.Popen(
-            [os.path.join(bindir, 'manipulation_node'), '--ros-args', '--log-level', 'warn',
-             '-p', f'control_rate:={rate}', '-p', 'reach_speed:=0.03'], **quiet_as('manipulation_node'))
-        procs['impedance_planner_node'] = subprocess.Popen(
-            [os.path.join(bindir, 'impedance_planner_node'), '--ros-args', '--log-level', 'warn'],
-            **quiet_as('impedance_planner_node'))
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    ex = EventsExecutor(context=ctx)
-    mon = Node('rate_monitor', context=ctx)
-    ex.add_node(mon)
-    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
-    pub_sw = mon.create_publisher(String, names.MANIPULATION_SWITCH, 10)
-    pub_cmd = mon.create_publisher(ManipulationCommand, names.MANIPULATION_COMMAND, 10)
-    pub_valve = mon.create_publisher(ValveData, names.VALVE_DATA, 10)
-    st = {'on': False, 'ticks': 0, 'targets': 0, 'cmds': 0, 'full': 0, 'in_tick': 0, 'last_clock': -1,
-          'ages': [], 'lat_us': [], 'clock_wall': {}, 'state': ''}
-    tick_ns = int(round(1e9 / rate))     # robot tick [ns] (sim time = wall time)
-    stamp = struct.Struct('<iI')      # CDR: 4-byte encapsulation header, then header.stamp (sec, nanosec)
-
-    def ns_of(raw: bytes) -> int:
-        sec, nsec = stamp.unpack_from(raw, 4)
-        return sec * 1_000_000_000 + nsec
-
-    def on_tick(t: int) -> None:      # the fake robot published tick t [ns]
-        st['last_clock'] = t
-        if st['on']:
-            st['ticks'] += 1
-            cw = st['clock_wall']
-            cw[t] = time.perf_counter()
-            if len(cw) > 200:
-                del cw[next(iter(cw))]
-
-    def on_targets(raw: bytes) -> None:
-        st['targets'] += st['on']
-
-    def on_command(raw: bytes) -> None:
-        if not st['on']:
-            return
-        t = ns_of(raw)
-        st['cmds'] += 1
-        st['full'] += len(raw) > 600      # 14 x 5 float64 arrays: an empty keep-alive is ~330 bytes
-        age = st['last_clock'] - t
-        st['ages'].append(age / tick_ns)
-        st['in_tick'] += age == 0
-        w = st['clock_wall'].get(t)
-        if w is not None:
-            st['lat_us'].append((time.perf_counter() - w) * 1e6)
-
-    diags: dict[str, list[dict[str, float]]] = {'sim': [], 'planner': []}
-
-    def on_diagnostics(msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            key = 'sim' if s.name.startswith('sim_node') else 'planner' if s.name.startswith('impedance') else ''
-            if key and st['on']:
-                row = {kv.key: float(kv.value) for kv in s.values}
-                if key == 'sim':
-                    # the machine's CPU time at the end of this window: per window, how much the hypervisor stole
-                    row['host_jiffies'] = _host_cpu_jiffies()
-                diags[key].append(row)
-
-    if robot == 'fake':
-        mon.create_subscription(ArmTargets, names.ARM_TARGETS, on_targets, reliable, raw=True)
-        mon.create_subscription(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, on_command, reliable, raw=True)
-    else:
-        mon.create_subscription(DiagnosticArray, names.DIAGNOSTICS, on_diagnostics, reliable)
-    mon.create_subscription(ManipulationState, names.MANIPULATION_STATE,
-                            lambda m: st.__setitem__('state', m.state), latched)
-    fake: dict = {}
-    if robot == 'fake':
-        fake['clock'] = mon.create_publisher(Clock, names.CLOCK, QoSProfile(depth=20))
-        fake['js'] = mon.create_publisher(JointState, names.JOINT_STATES, QoSProfile(depth=20))
-        fake['wr'] = [mon.create_publisher(WrenchStamped, names.WRIST_WRENCH[a], QoSProfile(depth=20))
-                      for a in ('left', 'right')]
-        jn = [*names.ROBOT_JOINTS, *names.HAND_SYNERGY_JOINTS.values()]
-        fake['msg'] = JointState(name=jn)
-        import array
-        fake['msg'].position = array.array('d', [DEFAULT_POSTURE.get(j, 0.0) for j in jn])
-        fake['msg'].velocity = array.array('d', bytes(8 * len(jn)))
-        fake['msg'].effort = array.array('d', bytes(8 * len(jn)))
-    t_ns = 10 * 10 ** 9
-    pids = {n: p.pid for n, p in procs.items()}
-    pids['this (monitor' + (' + fake robot)' if robot == 'fake' else ')')] = os.getpid()
-
-    def spin_for(wall_s: float) -> None:
-        nonlocal t_ns
-        end = time.perf_counter() + wall_s
-        nxt = time.perf_counter()
-        while (now := time.perf_counter()) < end:
-            if fake and now >= nxt:
-                nxt += tick_ns * 1e-9
-                t_ns += tick_ns
-                c = Clock()
-                c.clock.sec, c.clock.nanosec = divmod(t_ns, 10 ** 9)
-                fake['clock'].publish(c)
-                m = fake['msg']
-                m.header.stamp = c.clock
-                fake['js'].publish(m)
-                on_tick(t_ns)
-                for p in fake['wr']:
-                    w = WrenchStamped()
-                    w.header.stamp = c.clock
-                    p.publish(w)
-                continue
-            ex.spin_once(timeout_sec=max(0.0, min(end, nxt) - now) if fake else min(0.01, end - now))
-
+    procs = _start_processes(robot, camera, rate, clock_rate, sim_params, niceness, composed, pinning)
+    monitor = None
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and (pub_cmd.get_subscription_count() < 1
-                                                or robot == 'sim' and mon.count_publishers(names.JOINT_STATES) < 1):
-            spin_for(0.05)
-        spin_for(2.0)
-        pub_sw.publish(String(data='start'))
-        v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
-        v.header.frame_id = 'torso'
-        v.center.position.x = 0.30
-        o = v.center.orientation
-        o.x, o.y, o.z, o.w = matrix_to_quaternion(np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
-        pub_valve.publish(v)
-        spin_for(0.5)
-        pub_cmd.publish(ManipulationCommand(command='reach', angle=math.pi / 2))
-        spin_for(1.0)
-        state0 = st['state']
-        cpu0 = {n: _cpu_seconds(p) for n, p in pids.items()}
-        host0 = _host_cpu_jiffies()
-        w0 = time.perf_counter()
-        st['on'] = True
-        spin_for(seconds)
-        st['on'] = False
-        wall = time.perf_counter() - w0
-        cpu_s = {n: _cpu_seconds(p) - cpu0[n] for n, p in pids.items()}
-        host_split = _host_cpu_split(host0, _host_cpu_jiffies())
-        cpu = {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()}
-        alive = {n: p.poll() is None for n, p in procs.items()}
+        monitor = _RateMonitor(robot, rate)
+        monitor.start_reach(robot)
+        window = _measure(monitor, procs, robot, seconds)
+        wall, cpu_s = window['wall'], window['cpu_s']
         out = {'robot': robot + (' (camera on)' if camera and robot == 'sim' else ''), 'rate_hz': rate,
                'composed': composed, 'wall_s': round(wall, 2)}
         if robot == 'sim':
-            ds, dp = diags['sim'][1:], diags['planner'][1:]   # the first window started before the measurement
-            if not ds or not dp:
-                raise RuntimeError(f'no /diagnostics windows from the nodes (sim {len(ds)}, planner {len(dp)})')
-
-            def mean(rows: list[dict], k: str) -> float:
-                return round(float(np.nanmean([r.get(k, np.nan) for r in rows])), 3)
-
-            def worst(rows: list[dict], k: str) -> float:
-                return round(float(np.nanmax([r.get(k, np.nan) for r in rows])), 1)
-            ticks = mean(ds, 'ticks_per_s') * wall
-            out.update({
-                'clock_rate_hz': clock_rate, 'sim_params': list(sim_params), 'diagnostics_windows': [len(ds), len(dp)],
-                'joint_states_per_wall_s': round(mean(ds, 'ticks_per_s'), 1),
-                'arm_targets_per_wall_s': round(mean(dp, 'arm_targets_per_s'), 1),
-                'planner_cycles_per_wall_s': round(mean(dp, 'cycles_per_s'), 1),
-                'commands_per_wall_s': round(mean(ds, 'commands_per_s'), 1),
-                'fraction_answered': mean(ds, 'fraction_answered'),
-                'fraction_answered_within_tick': mean(ds, 'fraction_in_tick'),
-                'command_age_ticks_median': float(np.median([r['age_ticks_median'] for r in ds])),
-                'command_age_ticks_p99_worst_window': worst(ds, 'age_ticks_p99'),
-                'command_latency_us_median': round(float(np.median([r['latency_us_median'] for r in ds])), 1),
-                'command_latency_us_p99_worst_window': worst(ds, 'latency_us_p99'),
-                'target_age_ticks_median': float(np.median([r.get('target_age_ticks_median', np.nan) for r in dp])),
-                'target_age_ticks_p99_worst_window': worst(dp, 'target_age_ticks_p99'),
-                'fraction_targets_within_1_tick': mean(dp, 'fraction_targets_within_1_tick'),
-                **_by_steal(diags['sim'])})
+            figures, ticks = _sim_figures(monitor.diags, wall, clock_rate, sim_params)
         else:
-            ticks = st['ticks']
-            ages = np.array(st['ages']) if st['ages'] else np.zeros(1)
-            lat = np.array(st['lat_us']) if st['lat_us'] else np.full(1, np.nan)
-            out.update({
-                'joint_states_per_wall_s': round(st['ticks'] / wall, 1),
-                'arm_targets_per_wall_s': round(st['targets'] / wall, 1),
-                'commands_per_wall_s': round(st['cmds'] / wall, 1),
-                'full_commands_per_wall_s': round(st['full'] / wall, 1),
-                'fraction_answered_within_tick': round(st['in_tick'] / max(1, st['ticks']), 3),
-                'fraction_answered': round(st['cmds'] / max(1, st['ticks']), 3),
-                'command_age_ticks_median': float(np.median(ages)),
-                'command_age_ticks_p99': float(np.percentile(ages, 99)),
-                'command_latency_us_median': round(float(np.median(lat)), 1),
-                'command_latency_us_p99': round(float(np.percentile(lat, 99)), 1)})
-        out.update({'cpu_percent': cpu,
+            figures, ticks = _fake_figures(monitor.st, wall)
+        out.update(figures)
+        out.update({'cpu_percent': {n: round(100.0 * c / wall, 1) for n, c in cpu_s.items()},
                     'cpu_us_per_tick': {n: round(1e6 * c / max(1.0, ticks), 1) for n, c in cpu_s.items()},
-                    'manipulation_state': [state0, st['state']], 'processes_alive': alive,
-                    'load_average_1min': round(os.getloadavg()[0], 2), 'host_cpu_percent': host_split,
+                    'manipulation_state': window['states'], 'processes_alive': window['alive'],
+                    'load_average_1min': round(os.getloadavg()[0], 2), 'host_cpu_percent': window['host_split'],
                     'niceness': niceness, 'pinning': pinning,
-                    'autogroup': open('/proc/self/autogroup').read().strip()})
+                    'autogroup': Path('/proc/self/autogroup').read_text().strip()})
         return out
     finally:
-        for p in procs.values():
-            p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        ex.remove_node(mon)
-        mon.destroy_node()
-        ex.shutdown()
-        rclpy.try_shutdown(context=ctx)
+        _stop_processes(procs)
+        if monitor is not None:
+            monitor.close()
 
 
 def main() -> None:
