@@ -6,8 +6,8 @@ import pytest
 
 from coman_valve_ros.core.clik import DualArmClik
 from coman_valve_ros.core.errors import CoreError
-from coman_valve_ros.core.grasp_planner import (ValveModel, check_reachability, max_reachable_rotation,
-                                                plan_grasps)
+from coman_valve_ros.core.grasp_planner import (GraspVariant, ValveModel, check_reachability,
+                                                max_reachable_rotation, plan_grasp_geometry, plan_grasps)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
 
 Q0 = {'left': np.array([0.0, 0.1, 0.0, -1.57, 0.0, 0.0, 0.0]),
@@ -87,3 +87,26 @@ def test_default_case_reachability_on_the_robot(clik):
         bad = [f for f in rep.failures if 'arc' in f or 'grasp' == f.split()[-1] or 'release' in f]
         assert not bad, rep.failures
         assert rep.q_arc['left'].shape == (7, 7)
+
+
+def test_the_commanded_grasp_model_starts_from_the_paper_plan():
+    """plan_grasp_geometry (what manipulation_node commands) with no centring, pitch, shift or variant is
+    plan_grasps' grasp; centring turns both grasp points back by arc_centering x rotation about the valve axis;
+    a failing core plan is named."""
+    valve = ValveModel.facing_robot([0.4, 0.0, 0.16], 0.15)
+    rotation = np.pi / 2
+    paper = plan_grasps(valve, rotation, pregrasp_offset=0.08)
+    geo = plan_grasp_geometry(valve, rotation, 0.08, arc_centering=0.0, grasp_pitch=0.0, variant=GraspVariant())
+    for arm in ARMS:
+        for got, want in ((geo.grasp[arm], paper.arm(arm).grasp), (geo.pregrasp[arm], paper.arm(arm).pregrasp)):
+            np.testing.assert_allclose(got[0], want[0], atol=1e-12)
+            np.testing.assert_allclose(got[1], want[1], atol=1e-12)
+        assert geo.angles[arm] == pytest.approx(paper.arm(arm).rim_angle)
+    centred = plan_grasp_geometry(valve, rotation, 0.08, arc_centering=0.5)
+    back = axis_angle_matrix(valve.axis, -0.25 * np.pi)
+    for arm in ARMS:
+        np.testing.assert_allclose(centred.grasp[arm][0] - valve.center,
+                                   back @ (paper.arm(arm).grasp[0] - valve.center), atol=1e-12)
+    along_y = ValveModel(np.array([0.4, 0.0, 0.16]), np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]), 0.15)
+    with pytest.raises(CoreError, match='^grasp planning failed: valve axis'):
+        plan_grasp_geometry(along_y, rotation, 0.08)

@@ -1,4 +1,4 @@
-"""Grasp variants for valve heights (manipulation.motion.height_grasp_variant / plan_grasp_geometry): pure, no ROS.
+"""Grasp variants for valve heights (core.grasp_planner.height_grasp_variant / plan_grasp_geometry): pure, no ROS.
 
 COMAN reaches a valve with the hands at 9/3 o'clock only when its centre is within ~0.1 m above the torso origin;
 higher valves are grasped lower on the rim, lower valves higher, each hand turned about the rim tangent.
@@ -10,10 +10,12 @@ import math
 import numpy as np
 import pytest
 
+from coman_valve_ros.core.errors import CoreError
+from coman_valve_ros.core.grasp_planner import (GraspVariant, grasp_variants, height_grasp_variant,
+                                                plan_grasp_geometry)
 from coman_valve_ros.core.kinematics import DualArmKinematics
 from coman_valve_ros.manipulation import motion
-from coman_valve_ros.manipulation.motion import (GraspVariant, MotionPlanningError, ValveEstimate, grasp_variants,
-                                                 height_grasp_variant, plan_grasp_geometry)
+from coman_valve_ros.manipulation.motion import MotionPlanner, MotionPlanningError, ValveEstimate
 from coman_valve_ros.walking.ik_evaluator import IkStanceEvaluator
 from coman_valve_ros.walking import placement
 
@@ -39,8 +41,20 @@ def test_higher_valves_grasp_lower_on_the_rim_and_lower_valves_higher() -> None:
     droops = [height_grasp_variant(z).droop for z in (-0.15, -0.08, 0.0, 0.05, 0.12, 0.2, 0.3, 0.4)]
     assert all(b >= a for a, b in zip(droops, droops[1:]))
     assert droops[0] < 0.0 < droops[-1]
-    with pytest.raises(MotionPlanningError):
+    with pytest.raises(CoreError, match='not finite'):
         height_grasp_variant(float('nan'))
+
+
+def test_the_planner_reports_a_core_grasp_failure_as_a_reach_planning_error(evaluator) -> None:
+    """The core raises CoreError; the planner turns it into the MotionPlanningError of the Reach, same text."""
+    planner = MotionPlanner(kin=evaluator.kin)
+    bad = ValveEstimate(np.array([0.3, 0.0, float('nan')]), R_FACING, 0.15)
+    with pytest.raises(MotionPlanningError, match=r'^reaching: valve centre height .*nan.* is not finite$'):
+        planner.default_variant(bad)
+    along_y = ValveEstimate(np.array([0.3, 0.0, 0.0]), np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]), 0.15)
+    with pytest.raises(MotionPlanningError, match='^reaching: grasp planning failed: valve axis'):
+        planner.grasp_geometry(along_y, 1.0, variant=GraspVariant())
+    assert motion.plan_grasp_geometry is plan_grasp_geometry     # one function, re-exported for old imports
 
 
 @pytest.mark.parametrize('droop_deg,tilt_deg', [(40.0, -20.0), (-30.0, 25.0)])

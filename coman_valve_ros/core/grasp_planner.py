@@ -9,10 +9,23 @@ the radial direction is torso +y (left hand) / -y (right hand) projected onto th
 follow Fig. 4: z into the valve face (= -valve z), x tangent to the rim, y = z x x. The tangent's sign is
 chosen per hand so that x points "up" (torso +z): for a vertical valve in front of the robot both hands
 then have the same orientation (least wrist roll), and the Eq. (6) error |x_d - x_m| is sign-independent.
+
+Two grasp models live here, both in use:
+
+* :func:`plan_grasps` is the paper's plan (Fig. 4): grasp points at 9/3 o'clock, with the release and disengage
+  poses and the Rotate arc. :func:`check_reachability` and :func:`max_reachable_rotation` use it, and so does
+  walking_node's stance check when ``ik.grasp_model`` is ``core``.
+* :func:`plan_grasp_geometry` is what manipulation_node commands: :func:`plan_grasps`' grasp moved back along the
+  rim to centre the Rotate arc (``arc_centering``), the hands pitched off the wrist limit (``grasp_pitch``),
+  shifted away from spokes and adapted to the valve height (:class:`GraspVariant`, :func:`height_grasp_variant`).
+  walking_node checks stances with it by default (``ik.grasp_model: manipulation``): the stance is then
+  checked for the poses the arms will really be sent to. ``core`` stays as the paper's reference plan.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -246,3 +259,109 @@ def max_reachable_rotation(clik: DualArmClik, valve: ValveModel, direction: floa
             break
         q, reached = r.q, th
     return reached, q
+
+
+# ------------------------------------------------------------------ the grasp manipulation_node commands
+class RimValve(Protocol):
+    """What :func:`plan_grasp_geometry` reads of a valve (a :class:`ValveModel` or manipulation's
+    ``ValveEstimate``): ``center [3]`` [m] and ``R [3,3]`` in torso (z = rotation axis), rim ``radius`` [m]."""
+
+    center: np.ndarray
+    R: np.ndarray
+    radius: float
+
+
+@dataclass
+class GraspGeometry:
+    """Where the hands go on the rim (torso): per arm ``pregrasp``/``grasp`` (p [m], R) and the rim ``angles``
+    [rad] of the grasp points in the valve x-y plane (from valve x, right-handed about valve z)."""
+
+    pregrasp: dict[str, tuple[np.ndarray, np.ndarray]]
+    grasp: dict[str, tuple[np.ndarray, np.ndarray]]
+    angles: dict[str, float]
+
+
+@dataclass(frozen=True)
+class GraspVariant:
+    """Where on the rim and from which side the hands grasp: ``droop`` [rad] both grasp points moved down the
+    rim from 9/3 o'clock (negative: up), ``approach_tilt`` [rad] each hand turned about its own x (the rim
+    tangent; positive approaches from above on the left, mirrored on the right)."""
+
+    droop: float = 0.0
+    approach_tilt: float = 0.0
+
+
+# Valve centre height in torso [m] -> (droop, approach tilt) [deg], from a reachability sweep of sim/coman.urdf
+# (IkStanceEvaluator over droop x tilt, 60 deg turns, radius 0.10/0.15/0.20 m, stances 0.20-0.33 m, lateral
+# +-0.04 m; the best of each height row kept): with the hands at 9/3 o'clock COMAN turns valves whose centre is
+# at most ~0.03 m from the torso origin's height (Wrj1 +-0.52 rad and the shoulder limit the palm-forward
+# wrist); lower grasp points serve higher valves, higher grasp points lower ones. Flat at 0 around the torso
+# height, where the paper's grasp works (the default mission).
+_HEIGHT_TABLE_Z = (-0.08, -0.033, 0.0, 0.03, 0.067, 0.117, 0.217, 0.317)
+_HEIGHT_TABLE_DROOP = (-40.0, -20.0, 0.0, 0.0, 20.0, 30.0, 40.0, 60.0)
+_HEIGHT_TABLE_TILT = (40.0, 40.0, 0.0, 0.0, 0.0, 0.0, -40.0, -30.0)
+
+
+def height_grasp_variant(center_z: float) -> GraspVariant:
+    """The grasp variant for a valve centre ``center_z`` [m] above the torso origin (interpolated in the
+    measured table above, held constant beyond its ends). Raises :class:`CoreError` if it is not finite."""
+    z = float(center_z)
+    if not math.isfinite(z):
+        raise CoreError(f'valve centre height {center_z!r} is not finite')
+    return GraspVariant(math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_DROOP))),
+                        math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_TILT))))
+
+
+def grasp_variants(center_z: float, step: float = math.radians(15.0)) -> list[GraspVariant]:
+    """:func:`height_grasp_variant` first, then its neighbours (droop +-``step``, tilt +-``step`` [rad]),
+    nearest first: the fallbacks manipulation's grasp choice tries when the first is unreachable."""
+    v = height_grasp_variant(center_z)
+    out = [v]
+    for dd, dt in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step), (step, -step), (-step, step)):
+        out.append(GraspVariant(v.droop + dd, v.approach_tilt + dt))
+    return out
+
+
+def plan_grasp_geometry(valve: RimValve, rotate_angle: float, pregrasp_offset: float,
+                        arc_centering: float = 0.5, grasp_pitch: float = 0.0,
+                        grasp_shift: float = 0.0, variant: GraspVariant = GraspVariant()) -> GraspGeometry:
+    """Grasp and pre-grasp poses of both hands from :func:`plan_grasps` (rim points at the robot's left/right,
+    hand z into the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back
+    about the valve axis by ``arc_centering`` x ``rotate_angle`` [rad] so that the Rotate arc is centred on the 3
+    and 9 o'clock points (0 = start there as :func:`plan_grasps` plans). Centred, a 90 deg turn stays within
+    COMAN's wrist and shoulder ranges; starting at 3/9 o'clock it does not (measured with the reachability check).
+    ``grasp_pitch`` [rad] tilts each hand about its own y axis (mirrored: +left, -right) so that the wrist
+    pitch joint Wrj1 (+-0.52 rad), which a 90 deg turn sweeps over ~1 rad, starts away from its limit; the rim
+    tangent stays within cos(pitch) of hand x (the SoftHand captures up to 45 deg).
+    ``grasp_shift`` [rad]: both grasp points moved further along the rim (right-handed about the valve axis),
+    e.g. away from a spoke (manipulation's grasp choice); 0 = the nominal grasp the walking placement checks.
+    ``variant``: the grasp adapted to the valve height (:func:`height_grasp_variant`): both grasp points moved
+    ``variant.droop`` [rad] down the rim (mirrored about the valve's vertical), each hand turned
+    ``variant.approach_tilt`` [rad] about its own x (the rim tangent: still a wrap grasp of the tube, approached
+    from below or above).
+
+    Raises:
+        CoreError: ``'grasp planning failed: ...'`` when :func:`plan_grasps` does (invalid valve, axis along y).
+    """
+    try:
+        plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
+    except CoreError as exc:
+        raise CoreError(f'grasp planning failed: {exc}') from exc
+    shift = -arc_centering * rotate_angle + grasp_shift
+    Rs = axis_angle_matrix(valve.R[:, 2], shift)
+
+    mirror = {'left': 1.0, 'right': -1.0}
+    # A positive angle about the valve axis (toward the robot) moves the left (robot's left) rim point down and
+    # the right one up, hence the mirrored droop.
+    Rd = {a: Rs @ axis_angle_matrix(valve.R[:, 2], mirror[a] * variant.droop) for a in ARMS}
+
+    def turn(pose: tuple[np.ndarray, np.ndarray], arm: str) -> tuple[np.ndarray, np.ndarray]:
+        s = mirror[arm]
+        tilt = (axis_angle_matrix(np.array([0.0, 1.0, 0.0]), s * grasp_pitch)
+                @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), s * variant.approach_tilt))
+        return valve.center + Rd[arm] @ (pose[0] - valve.center), Rd[arm] @ pose[1] @ tilt
+
+    grasp = {a: turn(plan.arm(a).grasp, a) for a in ARMS}
+    # Pre-grasp straight back along the (tilted) approach axis, so the approach is a pure z motion.
+    pre = {a: (grasp[a][0] - pregrasp_offset * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
+    return GraspGeometry(pre, grasp, {a: plan.arm(a).rim_angle + shift + mirror[a] * variant.droop for a in ARMS})

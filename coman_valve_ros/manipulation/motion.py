@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,22 +25,24 @@ from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
 from coman_valve_ros.core.errors import CoreError, ModelError, all_finite
-from coman_valve_ros.core.grasp_planner import ValveModel, plan_grasps
+from coman_valve_ros.core.grasp_planner import (GraspGeometry, GraspVariant, grasp_variants,
+                                                height_grasp_variant, plan_grasp_geometry)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
 from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
 from coman_valve_ros.core.trajectories import CartesianQuintic, ValveArc, quintic_profile
+from coman_valve_ros.interfaces import ArmPhase
 from coman_valve_ros.manipulation.state_machine import State
 
 ARM_JOINT_NAMES: tuple[str, ...] = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
 
-#: ArmTargets.phase for each motion state (string constants of coman_valve_msgs/ArmTargets).
-PHASES: dict[State, str] = {
-    State.REACHING: 'reach', State.GRASPING: 'grasp', State.ROTATING: 'rotate',
-    State.RELEASING: 'release', State.DISENGAGING: 'disengage',
+#: ArmTargets.phase of each motion state
+PHASE_OF: dict[State, ArmPhase] = {
+    State.REACHING: ArmPhase.REACH, State.GRASPING: ArmPhase.GRASP, State.ROTATING: ArmPhase.ROTATE,
+    State.RELEASING: ArmPhase.RELEASE, State.DISENGAGING: ArmPhase.DISENGAGE,
 }
-PHASE_HOLD = 'hold'
 
 Sample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (p [m], R, v [m/s], w [rad/s])
+HandPoses = dict[str, tuple[np.ndarray, np.ndarray]]               # arm -> (p [m], R) in torso
 
 
 #: a hand pose counts as reachable when CLIK gets within these of it [m], [rad]
@@ -119,38 +122,54 @@ def homogeneous(p: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 @dataclass
 class MotionConfig:
-    """Timing and geometry of the phase motions (defaults = config/manipulation.yaml).
+    """Timing and geometry of the phase motions (the defaults of manipulation_node's parameters).
 
-    Attributes: ``reach_speed`` mean hand speed of Reach/Disengage [m/s]; ``reach_min_duration`` [s];
-    ``pregrasp_offset`` pre-grasp standoff along -approach [m]; ``approach_duration`` [s]; ``close_duration``
-    [s]; ``grasp_settle`` [s]; ``grasp_closure`` synergy when grasped [0..1]; ``rotate_speed`` mean valve speed
-    [rad/s]; ``rotate_settle`` [s]; ``open_duration`` [s]; ``release_settle`` [s]; ``disengage_retreat``
-    retreat along -approach [m]; ``clik_gain`` task-error gain [1/s]; ``null_gain`` [rad^2/s] and
-    ``null_max`` [rad/s]: Chan & Dubey joint-limit gradient gain and clamp of its null-space velocity;
-    ``grasp_squeeze`` how far past the rim centre line the approach ends along hand z [m] (< 0: stop short,
-    the closing fingers pull the hand onto the tube);
-    Reach first bends an elbow straighter than ``min_elbow_bend`` [rad] to ``preshape_elbow`` [rad] in
-    ``preshape_duration`` [s] (joint space: CLIK cannot leave the stretched-arm singularity along the arm);
-    ``approach_closure`` [0..1] SoftHand pre-shape during Reach and the Grasp approach (fingers nearly straight,
-    not splayed, tips not yet curled in: the narrowest envelope that still clears the rim tube);
-    ``start_from_measured``: Rotate, Release and Disengage start from the measured arm pose (no pre-load);
-    ``reach_standoff`` [m] Reach passes through the pre-grasp pose moved this much further back first;
-    ``arc_centering`` [-] fraction of the planned rotation the grasp points are moved back (0.5 = centred arc);
-    ``grasp_pitch`` [rad] hand tilt about its y axis at the grasp (see :func:`plan_grasp_geometry`);
-    ``approach_contact_force`` [N]: a change of the wrist force along hand y or z larger than this during the
-    Grasp approach means the fingers hit something before the rim (a spoke): re-grasp ``regrasp_shift`` [rad]
-    along the rim, at most ``max_regrasps`` times;
-    spoke memory: where a blocked approach felt an obstacle is remembered (valve body frame, advanced by the
-    measured turn since); grasp points are then shifted (at most ``max_grasp_shift`` [rad], in steps of
-    ``grasp_shift_step`` [rad], smallest shift first) to stay ``spoke_clearance`` [rad] away from every
-    remembered spoke with the whole Rotate arc reachable;
-    ``adapt_grasp_to_height``: grasp points and approach adapted to the valve height
-    (:func:`height_grasp_variant`, with :func:`grasp_variants` as fallbacks; off = always 9/3 o'clock);
-    ``follow_while_closing``: while the SoftHands close (and settle) the joint set-point follows the measured
-    arm, so the impedance does not fight the hand being dragged onto the rim;
-    ``backend``: numeric path of the streaming CLIK steps: 'auto' (the compiled kernel of ``_clik_kernel.c`` if
-    built, else numpy), 'c' (raises :class:`~coman_valve_ros.core.errors.ModelError` if not built) or 'numpy'
-    (the reference).
+    Attributes:
+        reach_speed: mean Cartesian hand speed of Reach/Disengage quintics [m/s].
+        reach_min_duration: shortest Reach/Disengage [s].
+        pregrasp_offset: pre-grasp standoff from the rim along -approach (hand -z) [m].
+        approach_duration: Grasp, approach from pre-grasp to grasp pose [s].
+        close_duration: Grasp, SoftHand closing ramp [s].
+        grasp_settle: Grasp, wait after closing before grasped [s].
+        grasp_closure: SoftHand synergy set-point when grasped [0..1].
+        rotate_speed: mean valve angular speed of Rotate [rad/s].
+        rotate_settle: Rotate, hold at the arc end before rotated (Eq. (6) keeps adapting) [s].
+        open_duration: Release, SoftHand opening ramp [s].
+        release_settle: Release, wait after opening [s].
+        disengage_retreat: Disengage, retreat from the rim along -approach [m].
+        clik_gain: streaming CLIK task-error gain [1/s].
+        null_gain: Chan & Dubey joint-limit gradient gain in the CLIK null space [rad^2/s].
+        null_max: clamp of that null-space joint velocity [rad/s].
+        grasp_squeeze: how far past the rim centre line the approach ends along hand z [m] (< 0: stop short, the
+            closing fingers pull the hand onto the tube).
+        min_elbow_bend: Reach first bends an elbow straighter than this [rad] ...
+        preshape_elbow: ... to this elbow angle [rad] ...
+        preshape_duration: ... in this time [s] (joint space: CLIK cannot leave the stretched-arm singularity
+            along the arm).
+        arc_centering: fraction of the planned rotation the grasp points are moved back (0.5 = arc centred on
+            3/9 o'clock, 0 = start there) [-].
+        grasp_pitch: hand tilt about its y axis at the grasp (see :func:`plan_grasp_geometry`) [rad].
+        follow_while_closing: while the SoftHands close (and settle) the joint set-point follows the measured
+            arm, so the impedance does not fight the hand being dragged onto the rim.
+        approach_contact_force: a change of the wrist force along hand y or z larger than this during the Grasp
+            approach means the fingers hit something before the rim (a spoke): re-grasp [N]
+            (:class:`~coman_valve_ros.manipulation.grasp_monitor.GraspMonitor`).
+        regrasp_shift: how far along the rim a re-grasp without a felt obstacle moves the grasp points [rad].
+        max_regrasps: re-grasps before a Grasp gives up [-].
+        spoke_clearance: grasp points keep this angle from every remembered spoke (spoke memory: where a blocked
+            approach felt an obstacle, valve body frame, advanced by the measured turn since) [rad].
+        max_grasp_shift: largest shift of the grasp points along the rim from the nominal plan to clear the
+            spokes, with the whole Rotate arc reachable [rad] ...
+        grasp_shift_step: ... tried in steps of this, smallest shift first [rad].
+        approach_closure: SoftHand pre-shape during Reach and the Grasp approach (fingers nearly straight, not
+            splayed, tips not yet curled in: the narrowest envelope that still clears the rim tube) [0..1].
+        start_from_measured: Rotate, Release and Disengage start from the measured arm pose (no pre-load).
+        reach_standoff: Reach passes through the pre-grasp pose moved this much further back first [m].
+        adapt_grasp_to_height: grasp points and approach adapted to the valve height
+            (:func:`height_grasp_variant`, with :func:`grasp_variants` as fallbacks); off = always 9/3 o'clock.
+        backend: numeric path of the streaming CLIK steps: 'auto' (the compiled kernel of ``_clik_kernel.c`` if
+            built, else numpy), 'c' (raises :class:`~coman_valve_ros.core.errors.ModelError` if not built) or
+            'numpy' (the reference).
     """
 
     reach_speed: float = 0.12
@@ -266,7 +285,7 @@ class PhaseMotion:
         if not segments:
             raise MotionPlanningError(state, 'empty motion')
         self.state = state
-        self.phase = PHASES[state]
+        self.phase: ArmPhase = PHASE_OF[state]
         self.segments = segments
         self.duration = float(sum(s.duration for s in segments))
         self._clik = clik
@@ -279,7 +298,7 @@ class PhaseMotion:
         self._q = {'left': np.array(q_d0[:7], float), 'right': np.array(q_d0[7:], float)}
         self._t_last: float | None = None
         self._reset_flag = state == State.ROTATING
-        self._approach_index: int | None = None    # Grasp: index of the approach segment (set by the planner)
+        self._approach_index: int | None = None    # Grasp: index of the approach segment (set_approach_segment)
         self.rotation: float | None = None          # Rotate: the valve rotation it turns [rad] (set by the planner)
         self.final: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         last = segments[-1].sampler(segments[-1].duration)
@@ -370,6 +389,12 @@ class PhaseMotion:
         kin.set_arm_q('left', q[:7])
         kin.set_arm_q('right', q[7:])
         return kin.hands()
+
+    def set_approach_segment(self, index: int) -> None:
+        """Segment ``index`` is the Grasp's approach (what :meth:`in_approach` reports)."""
+        if not 0 <= index < len(self.segments):
+            raise MotionPlanningError(self.state, f'approach segment {index} of {len(self.segments)}')
+        self._approach_index = index
 
     def in_approach(self, t: float) -> bool:
         """True while a Grasp is in its approach (the segment before the SoftHands close)."""
@@ -514,14 +539,30 @@ class CompiledClikStep:
         return self._fn(*self._args, dt, self._limits_ptr, self._out_ptr) == 0
 
 
-@dataclass
-class GraspGeometry:
-    """Where the hands go on the rim (torso): per arm ``pregrasp``/``grasp``/``retreat`` (p [m], R) and the rim
-    ``angle`` [rad] of the grasp point in the valve x-y plane (from valve x, right-handed about valve z)."""
+@dataclass(frozen=True)
+class _PlanRequest:
+    """What :meth:`MotionPlanner.plan` was asked: the motion state, the start configuration ``q0`` [14] [rad]
+    (set-point or measured), the measured arm ``q_meas`` [14] [rad], the valve, the Rotate angle [rad], the
+    SoftHand set-points now (left, right) [0..1] and, for a re-grasp, the old pre-grasp poses to back out to."""
 
-    pregrasp: dict[str, tuple[np.ndarray, np.ndarray]]
-    grasp: dict[str, tuple[np.ndarray, np.ndarray]]
-    angles: dict[str, float]
+    motion: State
+    q0: np.ndarray
+    q_meas: np.ndarray | None
+    valve: ValveEstimate | None
+    rotate_angle: float
+    closure: tuple[float, float]
+    regrasp_from: dict[str, tuple[np.ndarray, np.ndarray]] | None
+
+
+@dataclass
+class _PhasePlan:
+    """A planned motion before it runs: its segments, the joint configuration it starts from [14] [rad], the
+    Rotate's turn [rad] (None for the others) and the Grasp's approach segment (None for the others)."""
+
+    segments: list[Segment]
+    q0: np.ndarray
+    rotation: float | None = None
+    approach_index: int | None = None
 
 
 class MotionPlanner:
@@ -636,118 +677,148 @@ class MotionPlanner:
         if q0 is None or not np.all(np.isfinite(q0)):
             raise MotionPlanningError(motion, 'no valid joint configuration to start from')
         q0 = np.asarray(q0, float)
-        c = self.config
         if motion in (State.ROTATING, State.RELEASING, State.DISENGAGING) and q_meas is not None \
-                and c.start_from_measured:
+                and self.config.start_from_measured:
             # In contact the grasp holds the hands where the rim is, not where they were commanded: start from
             # the measured pose so no spring pre-load (Cartesian stiffness x offset) squeezes the grasp.
             q0 = np.asarray(q_meas, float)
             self.hand_goal = self._fk(q0)
-        if motion == State.REACHING:
-            # Reach always starts from where the arms are (measured), not from a stale set-point.
-            if q_meas is not None:
-                q0 = np.asarray(q_meas, float)
-            if valve is None:
-                raise MotionPlanningError(motion, 'no valve data')
-            if self.valve is not None and float(np.linalg.norm(valve.center - self.valve.center)) > 0.05:
-                self.forget_spokes()      # another valve (or the robot moved): the memory no longer applies
-            self.see_spokes(valve)
-            # Grasp points clear of the spokes felt so far, with pre-grasp, grasp and arc end reachable.
-            geo, self.grasp_shift = self.choose_grasp(motion, q0, valve, rotate_angle)
-            self._blocked_shifts, self._rotate_start = [], None
-            self.valve, self.geometry = valve, geo
-            segs = []
-            q_ready = self._ready_posture(q0)
-            if q_ready is not None:
-                segs.append(self._joint_quintic(q0, q_ready, c.preshape_duration,
-                                                (c.approach_closure, c.approach_closure)))
-                q0_cart = q_ready
-            else:
-                q0_cart = q0
-            start = self._fk(q0_cart)
-            pre = (c.approach_closure, c.approach_closure)
-            if c.reach_standoff > 0.0:
-                # Turn the hands to the grasp orientation well back from the rim first, so that the fingers
-                # never sweep through the wheel on the way up from the start posture.
-                far = {a: (geo.pregrasp[a][0] - c.reach_standoff * geo.pregrasp[a][1][:, 2], geo.pregrasp[a][1])
-                       for a in ARMS}
-                segs.append(self._quintic(start, far, self._travel_time(start, far), pre))
-                start = far
-            segs.append(self._quintic(start, geo.pregrasp, self._travel_time(start, geo.pregrasp), pre))
-        elif motion == State.GRASPING:
-            geo = self._need_geometry(motion)
-            start = self.hand_goal or self._fk(q0)
-            g = self._squeezed(geo.grasp)
-            segs = []
-            if regrasp_from is not None:
-                # Re-grasp: back out to the old pre-grasp, slide along the rim at the stand-off, approach again.
-                back, pre_new = regrasp_from, geo.pregrasp
-                if max(closure) > c.approach_closure + 1e-9:
-                    # A hand closed on the rim (the other closed on air) would drag the wheel out with it: open
-                    # both where they are first, as a Release does (Monte Carlo: 30-34 N along hand z, 4 faults).
-                    opening = tuple(_ramp(closure[k], c.approach_closure, c.open_duration) for k in (0, 1))
-                    segs += [_hold_segment(c.open_duration, start, lambda t: (opening[0](t), opening[1](t))),
-                             _hold_segment(c.release_settle, start, lambda t: (c.approach_closure,) * 2)]
-                segs += [self._quintic(start, back, max(0.6, self._travel_time(start, back) * 0.5),
-                                       (c.approach_closure,) * 2),
-                         self._quintic(back, pre_new, self._travel_time(back, pre_new), (c.approach_closure,) * 2)]
-                start = pre_new
-            closed = (c.grasp_closure, c.grasp_closure)
-            pre = (c.approach_closure, c.approach_closure)
-            # While the fingers close they drag the hand onto the rim tube (about 1 cm): the set-point follows
-            # the measured arm (``follow``) so the arm spring does not fight the grasp being formed.
-            follow = c.follow_while_closing
-            approach_idx = len(segs)
-            segs += [self._quintic(start, g, c.approach_duration, pre),
-                     _hold_segment(c.close_duration, g,
-                                   lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
-                                              _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
-            if c.grasp_settle > 0:
-                segs.append(_hold_segment(c.grasp_settle, g, lambda t: closed, follow=follow))
-        elif motion == State.ROTATING:
-            if self.valve is None:
-                raise MotionPlanningError(motion, 'no valve estimate from the reach')
-            start = self.hand_goal or self._fk(q0)
-            if not (math.isfinite(rotate_angle) and rotate_angle != 0.0):
-                raise MotionPlanningError(motion, f'invalid rotation angle {rotate_angle}')
-            rotation = self._reachable_rotation(motion, q0, start, rotate_angle)
-            arc = self._arc(start, rotation)
-            end = arc.sample(arc.duration)
-            if self._rotate_start is None:      # measured valve turn: from here to the Release
-                self._rotate_start = {a: self.rim_angle(start[a][0]) for a in ARMS}
-            rotate_angle = rotation
-            segs = [Segment(arc.duration, arc.sample, lambda t: closure,
-                            lambda t, arc=arc: arc.angle(t)[0], block=arc.block())]
-            if c.rotate_settle > 0:
-                fin = {a: (end[a][0], end[a][1]) for a in ARMS}
-                segs.append(_hold_segment(c.rotate_settle, fin, lambda t: closure, lambda t: float(rotate_angle)))
-        elif motion == State.RELEASING:
-            start = self.hand_goal or self._fk(q0)
-            if self._rotate_start is not None and self.valve is not None:
-                # The hands still hold the rim: their angle change is the valve's turn (spoke memory advances).
-                self.turned_total += float(np.mean([_wrap(self.rim_angle(start[a][0]) - self._rotate_start[a])
-                                                    for a in ARMS]))
-                self._rotate_start = None
-            segs = [_hold_segment(c.open_duration, start,
-                                  lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
-                                             _ramp(closure[1], 0.0, c.open_duration)(t)))]
-            if c.release_settle > 0:
-                segs.append(_hold_segment(c.release_settle, start, lambda t: (0.0, 0.0)))
-        elif motion == State.DISENGAGING:
-            start = self.hand_goal or self._fk(q0)
-            # Back off along each hand's approach axis (-z_hand), hands open (opening again is harmless).
-            goal = {a: (start[a][0] - c.disengage_retreat * start[a][1][:, 2], start[a][1]) for a in ARMS}
-            segs = [self._quintic(start, goal, self._travel_time(start, goal), (0.0, 0.0))]
-        else:
+        planner = self._PLANNERS.get(motion)
+        if planner is None:
             raise MotionPlanningError(motion, 'not a motion state')
-        pm = PhaseMotion(motion, segs, q0, self.clik, self._compiled)
-        if motion == State.ROTATING:
-            pm.rotation = float(rotate_angle)
-        if motion == State.GRASPING:
-            pm._approach_index = approach_idx
+        phase = planner(self, _PlanRequest(motion, q0, q_meas, valve, rotate_angle, closure, regrasp_from))
+        pm = PhaseMotion(motion, phase.segments, phase.q0, self.clik, self._compiled)
+        pm.rotation = phase.rotation
+        if phase.approach_index is not None:
+            pm.set_approach_segment(phase.approach_index)
         self._last_motion = pm
         self.hand_goal = pm.final
         return pm
+
+    def _start(self, q0: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The hand poses a motion starts from: where the last one ended, else the FK of ``q0`` [14] [rad]."""
+        return self.hand_goal or self._fk(q0)
+
+    def _plan_reach(self, req: _PlanRequest) -> _PhasePlan:
+        """Reach: (elbows pre-shaped,) stand-off behind the pre-grasp, pre-grasp; grasp points chosen here."""
+        c, motion = self.config, req.motion
+        # Reach always starts from where the arms are (measured), not from a stale set-point.
+        q0 = np.asarray(req.q_meas, float) if req.q_meas is not None else req.q0
+        valve = req.valve
+        if valve is None:
+            raise MotionPlanningError(motion, 'no valve data')
+        if self.valve is not None and float(np.linalg.norm(valve.center - self.valve.center)) > 0.05:
+            self.forget_spokes()      # another valve (or the robot moved): the memory no longer applies
+        self.see_spokes(valve)
+        # Grasp points clear of the spokes felt so far, with pre-grasp, grasp and arc end reachable.
+        geo, self.grasp_shift = self.choose_grasp(motion, q0, valve, req.rotate_angle)
+        self._blocked_shifts, self._rotate_start = [], None
+        self.valve, self.geometry = valve, geo
+        segs = []
+        pre = (c.approach_closure, c.approach_closure)
+        q_ready = self._ready_posture(q0)
+        if q_ready is not None:
+            segs.append(self._joint_quintic(q0, q_ready, c.preshape_duration, pre))
+        start = self._fk(q_ready if q_ready is not None else q0)
+        if c.reach_standoff > 0.0:
+            # Turn the hands to the grasp orientation well back from the rim first, so that the fingers
+            # never sweep through the wheel on the way up from the start posture.
+            far = {a: (geo.pregrasp[a][0] - c.reach_standoff * geo.pregrasp[a][1][:, 2], geo.pregrasp[a][1])
+                   for a in ARMS}
+            segs.append(self._quintic(start, far, self._travel_time(start, far), pre))
+            start = far
+        segs.append(self._quintic(start, geo.pregrasp, self._travel_time(start, geo.pregrasp), pre))
+        return _PhasePlan(segs, q0)
+
+    def _plan_grasp(self, req: _PlanRequest) -> _PhasePlan:
+        """Grasp: (re-grasp: open, back out, slide at the stand-off,) approach, close the SoftHands, settle."""
+        c = self.config
+        geo = self._need_geometry(req.motion)
+        start = self._start(req.q0)
+        g = self._squeezed(geo.grasp)
+        segs = []
+        if req.regrasp_from is not None:
+            segs, start = self._regrasp_segments(start, req.regrasp_from, geo.pregrasp, req.closure)
+        closed = (c.grasp_closure, c.grasp_closure)
+        pre = (c.approach_closure, c.approach_closure)
+        # While the fingers close they drag the hand onto the rim tube (about 1 cm): the set-point follows
+        # the measured arm (``follow``) so the arm spring does not fight the grasp being formed.
+        follow = c.follow_while_closing
+        approach_idx = len(segs)
+        segs += [self._quintic(start, g, c.approach_duration, pre),
+                 _hold_segment(c.close_duration, g,
+                               lambda t: (_ramp(pre[0], closed[0], c.close_duration)(t),
+                                          _ramp(pre[1], closed[1], c.close_duration)(t)), follow=follow)]
+        if c.grasp_settle > 0:
+            segs.append(_hold_segment(c.grasp_settle, g, lambda t: closed, follow=follow))
+        return _PhasePlan(segs, req.q0, approach_index=approach_idx)
+
+    def _regrasp_segments(self, start: HandPoses, back: HandPoses, pre_new: HandPoses,
+                          closure: tuple[float, float]) -> tuple[list[Segment], HandPoses]:
+        """Re-grasp: back out from ``start`` to the old pre-grasp ``back``, slide along the rim at the stand-off
+        to ``pre_new``; returns the segments and where they end."""
+        c = self.config
+        segs = []
+        if max(closure) > c.approach_closure + 1e-9:
+            # A hand closed on the rim (the other closed on air) would drag the wheel out with it: open
+            # both where they are first, as a Release does (Monte Carlo: 30-34 N along hand z, 4 faults).
+            opening = tuple(_ramp(closure[k], c.approach_closure, c.open_duration) for k in (0, 1))
+            segs += [_hold_segment(c.open_duration, start, lambda t: (opening[0](t), opening[1](t))),
+                     _hold_segment(c.release_settle, start, lambda t: (c.approach_closure,) * 2)]
+        segs += [self._quintic(start, back, max(0.6, self._travel_time(start, back) * 0.5),
+                               (c.approach_closure,) * 2),
+                 self._quintic(back, pre_new, self._travel_time(back, pre_new), (c.approach_closure,) * 2)]
+        return segs, pre_new
+
+    def _plan_rotate(self, req: _PlanRequest) -> _PhasePlan:
+        """Rotate: both hands carried rigidly along the valve arc (shortened when its end is not reachable),
+        then held at its end while Eq. (6) keeps adapting."""
+        c, motion, closure = self.config, req.motion, req.closure
+        if self.valve is None:
+            raise MotionPlanningError(motion, 'no valve estimate from the reach')
+        start = self._start(req.q0)
+        if not (math.isfinite(req.rotate_angle) and req.rotate_angle != 0.0):
+            raise MotionPlanningError(motion, f'invalid rotation angle {req.rotate_angle}')
+        rotation = self._reachable_rotation(motion, req.q0, start, req.rotate_angle)
+        arc = self._arc(start, rotation)
+        end = arc.sample(arc.duration)
+        if self._rotate_start is None:      # measured valve turn: from here to the Release
+            self._rotate_start = {a: self.rim_angle(start[a][0]) for a in ARMS}
+        segs = [Segment(arc.duration, arc.sample, lambda t: closure,
+                        lambda t, arc=arc: arc.angle(t)[0], block=arc.block())]
+        if c.rotate_settle > 0:
+            fin = {a: (end[a][0], end[a][1]) for a in ARMS}
+            segs.append(_hold_segment(c.rotate_settle, fin, lambda t: closure, lambda t: float(rotation)))
+        return _PhasePlan(segs, req.q0, rotation=float(rotation))
+
+    def _plan_release(self, req: _PlanRequest) -> _PhasePlan:
+        """Release: open the SoftHands in place, settle; the hands' turn since the Rotate start is counted."""
+        c, closure = self.config, req.closure
+        start = self._start(req.q0)
+        if self._rotate_start is not None and self.valve is not None:
+            # The hands still hold the rim: their angle change is the valve's turn (spoke memory advances).
+            self.turned_total += float(np.mean([_wrap(self.rim_angle(start[a][0]) - self._rotate_start[a])
+                                                for a in ARMS]))
+            self._rotate_start = None
+        segs = [_hold_segment(c.open_duration, start,
+                              lambda t: (_ramp(closure[0], 0.0, c.open_duration)(t),
+                                         _ramp(closure[1], 0.0, c.open_duration)(t)))]
+        if c.release_settle > 0:
+            segs.append(_hold_segment(c.release_settle, start, lambda t: (0.0, 0.0)))
+        return _PhasePlan(segs, req.q0)
+
+    def _plan_disengage(self, req: _PlanRequest) -> _PhasePlan:
+        """Disengage: back off along each hand's approach axis (-z_hand), hands open (opening again is
+        harmless)."""
+        start = self._start(req.q0)
+        goal = {a: (start[a][0] - self.config.disengage_retreat * start[a][1][:, 2], start[a][1]) for a in ARMS}
+        return _PhasePlan([self._quintic(start, goal, self._travel_time(start, goal), (0.0, 0.0))], req.q0)
+
+    #: the planner of each motion state
+    _PLANNERS: dict[State, Callable[[MotionPlanner, _PlanRequest], _PhasePlan]] = {
+        State.REACHING: _plan_reach, State.GRASPING: _plan_grasp, State.ROTATING: _plan_rotate,
+        State.RELEASING: _plan_release, State.DISENGAGING: _plan_disengage,
+    }
 
     def hand_wrenches(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
         """``[2, 6]`` wrist wrenches (force [N], moment about the hand origin [Nm]) in the hand frames
@@ -761,10 +832,6 @@ class MotionPlanner:
             w = kin.sensor_wrench_to_hand(a, np.asarray(wrench_sensor[a], float))
             out[k] = np.concatenate((R.T @ w[:3], R.T @ w[3:]))
         return out
-
-    def hand_forces(self, q_meas: np.ndarray, wrench_sensor: Mapping[str, np.ndarray]) -> np.ndarray:
-        """``[2, 3]`` wrist forces [N] in the hand frames (see :meth:`hand_wrenches`)."""
-        return self.hand_wrenches(q_meas, wrench_sensor)[:, :3]
 
     def regrasp_direction(self, arm: str, dwrench_hand: np.ndarray) -> float:
         """+1 / -1: the rim direction (right-handed about the valve axis) away from an obstacle felt by ``arm``
@@ -947,18 +1014,23 @@ class MotionPlanner:
         (:func:`height_grasp_variant`; the nominal 9/3 o'clock grasp when ``adapt_grasp_to_height`` is off)."""
         if variant is None:
             variant = self.default_variant(valve)
-        return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering,
-                                   self.config.grasp_pitch, shift, variant)
+        with _grasp_planning():
+            return plan_grasp_geometry(valve, rotate_angle, self.config.pregrasp_offset, self.config.arc_centering,
+                                       self.config.grasp_pitch, shift, variant)
 
     def default_variant(self, valve: ValveEstimate) -> GraspVariant:
         """The grasp variant the walking placement checks for this valve (see :func:`height_grasp_variant`)."""
-        return height_grasp_variant(valve.center[2]) if self.config.adapt_grasp_to_height else GraspVariant()
+        if not self.config.adapt_grasp_to_height:
+            return GraspVariant()
+        with _grasp_planning():
+            return height_grasp_variant(valve.center[2])
 
     def variants(self, valve: ValveEstimate) -> list[GraspVariant]:
         """Grasp variants in the order :meth:`choose_grasp` tries them."""
         if not self.config.adapt_grasp_to_height:
             return [GraspVariant()]
-        return grasp_variants(valve.center[2])
+        with _grasp_planning():
+            return grasp_variants(valve.center[2])
 
     # ------------------------------------------------------------------------------ spoke memory
     def rim_angle(self, p: np.ndarray, valve: ValveEstimate | None = None) -> float:
@@ -1097,9 +1169,14 @@ class MotionPlanner:
             errors.append(why[i] or _unreachable_text(motion, f'pre-grasp pose {what[i]}', err_pre[i]))
         return None
 
-    def _hand_rim_angles(self, q14: np.ndarray) -> dict[str, float]:
-        fk = self._fk(q14)
-        return {a: self.rim_angle(fk[a][0]) for a in ARMS}
+
+@contextmanager
+def _grasp_planning() -> Iterator[None]:
+    """The core grasp planner's :class:`CoreError` as the :class:`MotionPlanningError` of the Reach that asked."""
+    try:
+        yield
+    except CoreError as exc:
+        raise MotionPlanningError(State.REACHING, str(exc)) from exc
 
 
 def _wrap(a: float) -> float:
@@ -1139,88 +1216,3 @@ class _RigidArc:
             v = np.array((wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx))
             out[a] = (c + r, rot @ self.start[a][1], v, w)
         return out
-
-
-@dataclass(frozen=True)
-class GraspVariant:
-    """Where on the rim and from which side the hands grasp: ``droop`` [rad] both grasp points moved down the
-    rim from 9/3 o'clock (negative: up), ``approach_tilt`` [rad] each hand turned about its own x (the rim
-    tangent; positive approaches from above on the left, mirrored on the right)."""
-
-    droop: float = 0.0
-    approach_tilt: float = 0.0
-
-
-# Valve centre height in torso [m] -> (droop, approach tilt) [deg], from a reachability sweep of sim/coman.urdf
-# (IkStanceEvaluator over droop x tilt, 60 deg turns, radius 0.10/0.15/0.20 m, stances 0.20-0.33 m, lateral
-# +-0.04 m; the best of each height row kept): with the hands at 9/3 o'clock COMAN turns valves whose centre is
-# at most ~0.03 m from the torso origin's height (Wrj1 +-0.52 rad and the shoulder limit the palm-forward
-# wrist); lower grasp points serve higher valves, higher grasp points lower ones. Flat at 0 around the torso
-# height, where the paper's grasp works (the default mission).
-_HEIGHT_TABLE_Z = (-0.08, -0.033, 0.0, 0.03, 0.067, 0.117, 0.217, 0.317)
-_HEIGHT_TABLE_DROOP = (-40.0, -20.0, 0.0, 0.0, 20.0, 30.0, 40.0, 60.0)
-_HEIGHT_TABLE_TILT = (40.0, 40.0, 0.0, 0.0, 0.0, 0.0, -40.0, -30.0)
-
-
-def height_grasp_variant(center_z: float) -> GraspVariant:
-    """The grasp variant for a valve centre ``center_z`` [m] above the torso origin (interpolated in the
-    measured table above, held constant beyond its ends)."""
-    z = float(center_z)
-    if not math.isfinite(z):
-        raise MotionPlanningError(State.REACHING, f'valve centre height {center_z!r} is not finite')
-    return GraspVariant(math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_DROOP))),
-                        math.radians(float(np.interp(z, _HEIGHT_TABLE_Z, _HEIGHT_TABLE_TILT))))
-
-
-def grasp_variants(center_z: float, step: float = math.radians(15.0)) -> list[GraspVariant]:
-    """:func:`height_grasp_variant` first, then its neighbours (droop +-``step``, tilt +-``step`` [rad]),
-    nearest first: the fallbacks :meth:`MotionPlanner.choose_grasp` tries when the first is unreachable."""
-    v = height_grasp_variant(center_z)
-    out = [v]
-    for dd, dt in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step), (step, -step), (-step, step)):
-        out.append(GraspVariant(v.droop + dd, v.approach_tilt + dt))
-    return out
-
-def plan_grasp_geometry(valve: ValveEstimate, rotate_angle: float, pregrasp_offset: float,
-                        arc_centering: float = 0.5, grasp_pitch: float = 0.0,
-                        grasp_shift: float = 0.0, variant: GraspVariant = GraspVariant()) -> GraspGeometry:
-    """Grasp and pre-grasp poses of both hands from the control core's grasp planner
-    (:func:`coman_valve_ros.core.grasp_planner.plan_grasps`: rim points at the robot's left/right, hand z into
-    the face, x tangent and "up", pre-grasp ``pregrasp_offset`` [m] back along hand z), turned back about the
-    valve axis by ``arc_centering`` x ``rotate_angle`` [rad] so that the Rotate arc is centred on the 3 and
-    9 o'clock points (0 = start there as the core plans). Centred, a 90 deg turn stays within COMAN's wrist
-    and shoulder ranges; starting at 3/9 o'clock it does not (measured with the core's reachability check).
-    ``grasp_pitch`` [rad] tilts each hand about its own y axis (mirrored: +left, -right) so that the wrist
-    pitch joint Wrj1 (+-0.52 rad), which a 90 deg turn sweeps over ~1 rad, starts away from its limit; the rim
-    tangent stays within cos(pitch) of hand x (the SoftHand captures up to 45 deg).
-    ``grasp_shift`` [rad]: both grasp points moved further along the rim (right-handed about the valve axis),
-    e.g. away from a spoke (:meth:`MotionPlanner.choose_grasp`); 0 = the nominal grasp the walking placement
-    checks.
-    ``variant``: the grasp adapted to the valve height (:func:`height_grasp_variant`): both grasp points moved
-    ``variant.droop`` [rad] down the rim (mirrored about the valve's vertical), each hand turned
-    ``variant.approach_tilt`` [rad] about its own x (the rim tangent: still a wrap grasp of the tube, approached
-    from below or above).
-    """
-    try:
-        plan = plan_grasps(ValveModel(valve.center, valve.R, valve.radius), rotate_angle, pregrasp_offset)
-    except CoreError as exc:
-        raise MotionPlanningError(State.REACHING, f'grasp planning failed: {exc}') from exc
-    shift = -arc_centering * rotate_angle + grasp_shift
-    Rs = axis_angle_matrix(valve.R[:, 2], shift)
-
-    mirror = {'left': 1.0, 'right': -1.0}
-    # A positive angle about the valve axis (toward the robot) moves the left (robot's left) rim point down and
-    # the right one up, hence the mirrored droop.
-    Rd = {a: Rs @ axis_angle_matrix(valve.R[:, 2], mirror[a] * variant.droop) for a in ARMS}
-
-    def turn(pose: tuple[np.ndarray, np.ndarray], arm: str) -> tuple[np.ndarray, np.ndarray]:
-        s = mirror[arm]
-        tilt = (axis_angle_matrix(np.array([0.0, 1.0, 0.0]), s * grasp_pitch)
-                @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), s * variant.approach_tilt))
-        return valve.center + Rd[arm] @ (pose[0] - valve.center), Rd[arm] @ pose[1] @ tilt
-
-    grasp = {a: turn(plan.arm(a).grasp, a) for a in ARMS}
-    # Pre-grasp straight back along the (tilted) approach axis, so the approach is a pure z motion.
-    pre = {a: (grasp[a][0] - pregrasp_offset * grasp[a][1][:, 2], grasp[a][1]) for a in ARMS}
-    return GraspGeometry(pre, grasp, {a: plan.arm(a).rim_angle + shift + mirror[a] * variant.droop for a in ARMS})
-

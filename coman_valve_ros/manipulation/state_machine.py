@@ -30,6 +30,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from coman_valve_ros.interfaces import ManipulationCommandWord
+
 
 class State(str, Enum):
     """Manipulation states (the wire names of ManipulationState.state)."""
@@ -49,14 +51,8 @@ class State(str, Enum):
     FAULT = 'fault'
 
 
-class Command(str, Enum):
-    """Manipulation primitives (the wire names of ManipulationCommand.command)."""
-
-    REACH = 'reach'
-    GRASP = 'grasp'
-    ROTATE = 'rotate'
-    RELEASE = 'release'
-    DISENGAGE = 'disengage'
+#: Manipulation primitives (the wire names of ManipulationCommand.command)
+Command = ManipulationCommandWord
 
 
 #: (stable state, command) -> motion state. The whole command table: anything else is rejected.
@@ -169,11 +165,6 @@ class ValveTurnStateMachine:
         """True while a motion primitive runs."""
         return self.state in MOTION_STATES
 
-    @property
-    def resume_state(self) -> State:
-        """The stable state ``start`` would resume in (meaningful while disabled / faulted)."""
-        return self._resume
-
     def effective_state(self) -> State:
         """The physical situation: the current state, or the one a stop/fault left us in."""
         return self._resume if self.state in (State.DISABLED, State.FAULT) else self.state
@@ -234,38 +225,13 @@ class ValveTurnStateMachine:
         except ValueError:
             return Decision(False, self.state, f'unknown command {name!r} (expected one of '
                                                f'{", ".join(c.value for c in Command)})')
-        if self.state == State.FAULT:
-            return Decision(False, self.state, f"in fault ({self.fault_reason}); send 'start' on the switch "
-                                               f'to acknowledge')
-        if not self.enabled:
-            return Decision(False, self.state, "manipulation disabled: send 'start' on the switch first")
-        if self.state in MOTION_STATES:
-            return Decision(False, self.state, f'busy: {self.state.value} in progress; wait for it to finish '
-                                               f"or send 'stop'")
-        nxt = TRANSITIONS.get((self.state, cmd))
-        if self._grasp_interrupted:
-            # The fingers may be closed on the rim (the Grasp was stopped or failed while closing): moving the
-            # arms away would drag the valve. Only opening the hands in place (release) or grasping again.
-            if cmd == Command.RELEASE:
-                nxt = State.RELEASING
-            elif cmd in (Command.REACH, Command.DISENGAGE):
-                return Decision(False, self.state, f"command '{cmd.value}' refused: a Grasp was interrupted and "
-                                                   "the hands may still be closed on the rim; send 'release' "
-                                                   "first (opens them in place) or 'grasp' again")
-        if nxt is None:
-            allowed = ', '.join(c.value for c in self.allowed_now()) or 'none'
-            return Decision(False, self.state, f"command '{cmd.value}' not allowed in state "
-                                               f"'{self.state.value}': {_HINTS[cmd]} (allowed here: {allowed})")
-        if not math.isfinite(angle):
-            return Decision(False, self.state, f'rotation angle must be finite, got {angle}')
-        if cmd in (Command.ROTATE, Command.REACH):
-            # angle 0 = the angle defined before, which a lowered max_rotate_angle also bounds
-            a = angle if angle != 0.0 else self.rotate_angle
-            if abs(a) > self.max_rotate_angle:
-                return Decision(False, self.state, f'|rotation angle| {math.degrees(abs(a)):.1f} deg exceeds '
-                                                   f'the limit {math.degrees(self.max_rotate_angle):.1f} deg')
-        if cmd == Command.REACH and not self.has_valve_data:
-            return Decision(False, self.state, 'no confirmed valve data: cannot plan the reach')
+        nxt, refused = self._next_state(cmd)
+        if not refused:
+            refused = self._angle_problem(cmd, angle)
+        if not refused and cmd == Command.REACH and not self.has_valve_data:
+            refused = 'no confirmed valve data: cannot plan the reach'
+        if nxt is None or refused:
+            return Decision(False, self.state, refused)
         if cmd in (Command.ROTATE, Command.REACH) and angle != 0.0:
             self.rotate_angle = float(angle)
         self._origin = self.state
@@ -275,6 +241,42 @@ class ValveTurnStateMachine:
         if nxt == State.REACHING:
             self._cycle_rotated = False
         return Decision(True, self.state, motion=nxt)
+
+    def _next_state(self, cmd: Command) -> tuple[State | None, str]:
+        """The motion state ``cmd`` enters now, or (None, why not): fault, disabled, busy, the rule after an
+        interrupted Grasp, the table."""
+        if self.state == State.FAULT:
+            return None, f"in fault ({self.fault_reason}); send 'start' on the switch to acknowledge"
+        if not self.enabled:
+            return None, "manipulation disabled: send 'start' on the switch first"
+        if self.state in MOTION_STATES:
+            return None, f"busy: {self.state.value} in progress; wait for it to finish or send 'stop'"
+        nxt = TRANSITIONS.get((self.state, cmd))
+        if self._grasp_interrupted:
+            # The fingers may be closed on the rim (the Grasp was stopped or failed while closing): moving the
+            # arms away would drag the valve. Only opening the hands in place (release) or grasping again.
+            if cmd == Command.RELEASE:
+                nxt = State.RELEASING
+            elif cmd in (Command.REACH, Command.DISENGAGE):
+                return None, (f"command '{cmd.value}' refused: a Grasp was interrupted and the hands may still be "
+                              "closed on the rim; send 'release' first (opens them in place) or 'grasp' again")
+        if nxt is None:
+            allowed = ', '.join(c.value for c in self.allowed_now()) or 'none'
+            return None, (f"command '{cmd.value}' not allowed in state '{self.state.value}': {_HINTS[cmd]} "
+                          f'(allowed here: {allowed})')
+        return nxt, ''
+
+    def _angle_problem(self, cmd: Command, angle: float) -> str:
+        """'' or why ``angle`` [rad] cannot go with ``cmd`` (not finite; the Rotate angle above the bound)."""
+        if not math.isfinite(angle):
+            return f'rotation angle must be finite, got {angle}'
+        if cmd in (Command.ROTATE, Command.REACH):
+            # angle 0 = the angle defined before, which a lowered max_rotate_angle also bounds
+            a = angle if angle != 0.0 else self.rotate_angle
+            if abs(a) > self.max_rotate_angle:
+                return (f'|rotation angle| {math.degrees(abs(a)):.1f} deg exceeds the limit '
+                        f'{math.degrees(self.max_rotate_angle):.1f} deg')
+        return ''
 
     def set_rotate_progress(self, progress: float) -> None:
         """Angle [rad] of the running Rotate completed so far (from the trajectory in execution)."""
