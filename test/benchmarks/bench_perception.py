@@ -1,4 +1,4 @@
-"""Benchmark of the valve detector on frames rendered by the simulator (PyBullet, 640x480, default noise).
+r"""Benchmark of the valve detector on frames rendered by the simulator (PyBullet, 640x480, default noise).
 
 Drives the pure simulation module directly (no ROS): for each randomised valve pose (distance 0.5-2.0 m,
 lateral +-0.4 m, centre height 0.6-1.0 m, yaw and tilt of the face +-30 deg, radius 0.08-0.25 m) the world is
@@ -178,10 +178,12 @@ def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     a = np.array([r['axis_deg'] for r in rows])
     r = np.array([r['radius_mm'] for r in rows])
     along = np.array([r['center_along_axis_mm'] for r in rows])
-    return {'n': len(rows), 'center_err_median_mm': float(np.median(c)), 'center_err_p95_mm': float(np.percentile(c, 95)),
+    return {'n': len(rows), 'center_err_median_mm': float(np.median(c)),
+            'center_err_p95_mm': float(np.percentile(c, 95)),
             'center_err_max_mm': float(c.max()), 'center_bias_along_axis_mean_mm': float(along.mean()),
             'axis_err_median_deg': float(np.median(a)), 'axis_err_p95_deg': float(np.percentile(a, 95)),
-            'radius_err_median_abs_mm': float(np.median(np.abs(r))), 'radius_err_p95_abs_mm': float(np.percentile(np.abs(r), 95)),
+            'radius_err_median_abs_mm': float(np.median(np.abs(r))),
+            'radius_err_p95_abs_mm': float(np.percentile(np.abs(r), 95)),
             'radius_bias_mean_mm': float(r.mean())}
 
 
@@ -218,6 +220,65 @@ def main() -> None:
     print()
 
 
+def random_poses(world: ComanWorld, cam: PinholeCamera, t_torso_cam: np.ndarray, detector: ValveDetector,
+                 bare: ValveDetector | None, rng: np.random.Generator, poses: int, seed: int) -> dict:
+    """The issue's pose distribution: per frame the detector's estimate against the truth, tallied by how much
+    of the rim is in view (whole rim, partly, not at all); ``bare`` (when given) fits the whole-rim frames
+    again with a bare circle."""
+    tally: dict = {'visible_rows': [], 'visible_bare': [], 'times': [], 'times_visible': [], 'cpu_visible': [],
+                   'reasons_missed': {}, 'n_visible': 0, 'n_detected': 0, 'n_partial': 0, 'n_partial_accepted': 0,
+                   'partial_rows': []}
+    for i in range(poses):
+        valve = random_valve(rng)
+        world.reset(ResetOptions(valve=valve, seed=seed * 1000 + i))
+        world.step(1)
+        frame = world.render_camera()
+        center_t, axis_t = truth_in_torso(world, valve)
+        vis = rim_visible_fraction(frame, cam, t_torso_cam, center_t, axis_t, valve.radius, valve.tube_radius)
+        c0 = time.process_time()
+        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+        cpu = time.process_time() - c0
+        tally['times'].append(det.elapsed)
+        if vis >= 0.97:
+            tally['n_visible'] += 1
+            tally['times_visible'].append(det.elapsed)
+            tally['cpu_visible'].append(cpu)
+            if det.estimate is not None:
+                tally['n_detected'] += 1
+                tally['visible_rows'].append(errors(det.estimate, center_t, axis_t, valve.radius))
+            else:
+                tally['reasons_missed'][det.reason] = tally['reasons_missed'].get(det.reason, 0) + 1
+            if bare is not None:
+                b = bare.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+                if b.estimate is not None:
+                    tally['visible_bare'].append(errors(b.estimate, center_t, axis_t, valve.radius))
+        elif vis > 0.05:
+            tally['n_partial'] += 1
+            if det.estimate is not None:
+                tally['n_partial_accepted'] += 1
+                tally['partial_rows'].append(errors(det.estimate, center_t, axis_t, valve.radius))
+    return tally
+
+
+def false_detections(world: ComanWorld, cam: PinholeCamera, t_torso_cam: np.ndarray, detector: ValveDetector,
+                     frames: int) -> int:
+    """Estimates on ``frames`` frames without a valve in view (no valve, or one behind the robot)."""
+    found = 0
+    for j in range(frames):
+        if j % 2 == 0:
+            opts = ResetOptions(valve=None, seed=j)
+        else:   # a valve behind the robot
+            rot = rot_z(math.pi) @ FACING
+            opts = ResetOptions(valve=ValveParams(position=(-1.0, 0.1 * j, 0.8),
+                                                  rotation=tuple(tuple(float(v) for v in r) for r in rot)), seed=j)
+        world.reset(opts)
+        world.step(1)
+        frame = world.render_camera()
+        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
+        found += int(det.estimate is not None)
+    return found
+
+
 def run(args: argparse.Namespace) -> dict:
     """The benchmark proper; returns the JSON object."""
     rng = np.random.default_rng(args.seed)
@@ -229,79 +290,37 @@ def run(args: argparse.Namespace) -> dict:
                              DetectorParams(min_angular_coverage=args.min_angular_coverage))
     bare = ValveDetector(DetectorParams(tube_radius=0.0, visible_residual=False, band_floor=0.015,
                                         max_residual=0.015, max_hole_occupancy=1.0))
-    visible_rows, visible_bare, times, times_visible, cpu_visible, reasons_missed = [], [], [], [], [], {}
-    n_visible = n_detected = n_partial = n_partial_accepted = 0
-    partial_rows = []
-    for i in range(args.poses):
-        valve = random_valve(rng)
-        world.reset(ResetOptions(valve=valve, seed=args.seed * 1000 + i))
-        world.step(1)
-        frame = world.render_camera()
-        center_t, axis_t = truth_in_torso(world, valve)
-        vis = rim_visible_fraction(frame, cam, t_torso_cam, center_t, axis_t, valve.radius, valve.tube_radius)
-        c0 = time.process_time()
-        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
-        cpu = time.process_time() - c0
-        times.append(det.elapsed)
-        if vis >= 0.97:
-            n_visible += 1
-            times_visible.append(det.elapsed)
-            cpu_visible.append(cpu)
-            if det.estimate is not None:
-                n_detected += 1
-                visible_rows.append(errors(det.estimate, center_t, axis_t, valve.radius))
-            else:
-                reasons_missed[det.reason] = reasons_missed.get(det.reason, 0) + 1
-            if args.compare_bare:
-                b = bare.detect(frame.rgb, frame.depth, cam, t_torso_cam)
-                if b.estimate is not None:
-                    visible_bare.append(errors(b.estimate, center_t, axis_t, valve.radius))
-        elif vis > 0.05:
-            n_partial += 1
-            if det.estimate is not None:
-                n_partial_accepted += 1
-                partial_rows.append(errors(det.estimate, center_t, axis_t, valve.radius))
-    false_detections = 0
-    for j in range(args.empty):
-        if j % 2 == 0:
-            opts = ResetOptions(valve=None, seed=j)
-        else:   # a valve behind the robot
-            rot = rot_z(math.pi) @ FACING
-            opts = ResetOptions(valve=ValveParams(position=(-1.0, 0.1 * j, 0.8),
-                                                  rotation=tuple(tuple(float(v) for v in r) for r in rot)), seed=j)
-        world.reset(opts)
-        world.step(1)
-        frame = world.render_camera()
-        det = detector.detect(frame.rgb, frame.depth, cam, t_torso_cam)
-        false_detections += int(det.estimate is not None)
+    tally = random_poses(world, cam, t_torso_cam, detector, bare if args.compare_bare else None, rng,
+                         args.poses, args.seed)
+    n_false = false_detections(world, cam, t_torso_cam, detector, args.empty)
     close = close_range(world, cam, t_torso_cam, detector, args.close_poses, args.seed)
     world.close()
-    t = np.array(times) * 1e3
-    tv = np.array(times_visible or [np.nan]) * 1e3
+    t = np.array(tally['times']) * 1e3
+    tv = np.array(tally['times_visible'] or [np.nan]) * 1e3
+    n_visible, n_detected, partial_rows = tally['n_visible'], tally['n_detected'], tally['partial_rows']
     out = {
         'benchmark': 'perception', 'poses': args.poses, 'seed': args.seed,
-        'image': f'{cam.width}x{cam.height}', 'min_angular_coverage': detector.params.min_angular_coverage, 'noise': {'depth_noise_std_1m': CameraParams().depth_noise_std_1m,
-                                                        'dropout': CameraParams().depth_dropout},
+        'image': f'{cam.width}x{cam.height}', 'min_angular_coverage': detector.params.min_angular_coverage,
+        'noise': {'depth_noise_std_1m': CameraParams().depth_noise_std_1m, 'dropout': CameraParams().depth_dropout},
         'whole_rim_visible': n_visible, 'detected_when_visible': n_detected,
-        'detection_rate_visible': n_detected / max(1, n_visible), 'missed_reasons': reasons_missed,
-        **summary(visible_rows),
-        'partial_views': n_partial, 'partial_accepted': n_partial_accepted,
+        'detection_rate_visible': n_detected / max(1, n_visible), 'missed_reasons': tally['reasons_missed'],
+        **summary(tally['visible_rows']),
+        'partial_views': tally['n_partial'], 'partial_accepted': tally['n_partial_accepted'],
         'partial_accepted_center_err_max_mm': max((r['center_mm'] for r in partial_rows), default=None),
         'partial_accepted_errors': summary(partial_rows),
-        'empty_frames': args.empty, 'false_detections': false_detections,
+        'empty_frames': args.empty, 'false_detections': n_false,
         'time_per_frame_median_ms': float(np.median(t)), 'time_per_frame_p95_ms': float(np.percentile(t, 95)),
         'time_per_frame_min_ms': float(t.min()),
         'time_visible_rim_median_ms': float(np.median(tv)), 'time_visible_rim_p95_ms': float(np.percentile(tv, 95)),
-        'cpu_time_visible_rim_median_ms': 1e3 * float(np.median(cpu_visible or [np.nan])),
+        'cpu_time_visible_rim_median_ms': 1e3 * float(np.median(tally['cpu_visible'] or [np.nan])),
         'load_average_1min': os.getloadavg()[0],
         'targets': {'center_err_median_mm': 5.0, 'center_err_p95_mm': 10.0, 'axis_err_median_deg': 2.0,
                     'radius_err_median_abs_mm': 3.0, 'detection_rate_visible': 0.95, 'time_per_frame_ms': 30.0},
     }
     out['close_range'] = close
     if args.compare_bare:
-        out['bare_circle'] = summary(visible_bare)
+        out['bare_circle'] = summary(tally['visible_bare'])
     return out
-
 
 if __name__ == '__main__':
     t0 = time.time()
