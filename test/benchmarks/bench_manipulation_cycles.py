@@ -4,8 +4,9 @@ rig of test/test_manipulation_integration.py (robot placed in front of the valve
 
 THE VALVE DATA IS GROUND TRUTH PUBLISHED BY THE TEST RIG (perception is benchmarked elsewhere); the turned angle is
 the simulator's ground-truth valve angle, which no robot node reads. Cycles run until the valve has turned
-``--target`` deg (the last one turns what remains, at least 10 deg), a cycle fails, or ``--max-cycles``. Per cycle: ground-truth angle turned, re-grasps, grasp
-shift, spokes remembered, converged k_x_d, peak filtered hand y/z wrist forces during Rotate, sim and wall time.
+``--target`` deg (the last one turns what remains, at least 10 deg), a cycle fails, or ``--max-cycles``. Per
+cycle: ground-truth angle turned, re-grasps, grasp shift, spokes remembered, converged k_x_d, peak filtered
+hand y/z wrist forces during Rotate, sim and wall time.
 
   .venv/bin/python test/benchmarks/bench_manipulation_cycles.py [--step 60] [--target 360] [--friction 2]
 """
@@ -54,8 +55,8 @@ def run_cycles(rig, ros, step: float, target: float, max_cycles: int) -> dict:
                 a_rot = rig.angle()
             st = rig.command(cmd, angle if cmd in ('reach', 'rotate') else 0.0)
             if st.last_command_accepted:
-                ros.wait_until(lambda: rig.state.state in (done, 'fault') or not rig.state.last_command_accepted,
-                               tmi.SIM_TIME_BUDGET, f'{cmd} -> {done}')
+                ros.wait_until(lambda done=done: rig.state.state in (done, 'fault')
+                               or not rig.state.last_command_accepted, tmi.SIM_TIME_BUDGET, f'{cmd} -> {done}')
             if cmd == 'grasp':
                 rec['regrasps'] = int(rig.manip._regrasps)
                 rec['grasp_shift_deg'] = round(math.degrees(rig.manip._planner.grasp_shift), 1)

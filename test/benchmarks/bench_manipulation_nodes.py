@@ -51,7 +51,7 @@ def run(friction: float, series_hz: float) -> dict:
             if not st.last_command_accepted:
                 out['fault'] = f'{cmd} rejected: {st.reason}'
                 break
-            ros.wait_until(lambda: rig.state.state in (done, 'fault') or not rig.state.last_command_accepted,
+            ros.wait_until(lambda done=done: rig.state.state in (done, 'fault') or not rig.state.last_command_accepted,
                            tmi.SIM_TIME_BUDGET, f'{cmd} -> {done}')
             if rig.state.state != done:
                 out['fault'] = f'{cmd}: {rig.state.state}: {rig.state.reason}'

@@ -102,7 +102,8 @@ def run(mode: str, watchdog: bool = True) -> dict[str, Any]:
         ros.wait_until(sample, 120.0, '2 s of sim after the trip')
         p, v = np.array(pos), np.array(vel)
         return {
-            'mode': mode if watchdog else f'{mode}, watchdog disabled (baseline)', 'status': status[-1].data if status else None,
+            'mode': mode if watchdog else f'{mode}, watchdog disabled (baseline)',
+            'status': status[-1].data if status else None,
             'still_tripped': sim.watchdog.tripped,
             'sim_s_kill_to_trip': round(t_trip - t_kill, 4), 'wall_s_kill_to_trip': round(wall_trip - wall_kill, 3),
             'arm_k_before_max': float(k_before.max()), 'arm_k_after_max': float(ctrl.k[ix].max()),
