@@ -4,8 +4,13 @@ from __future__ import annotations
 import argparse
 
 from coman_valve_ros.nodes.manipulation_node import ManipulationNode
-from coman_valve_ros.tools.cli import EXIT_FAILED, EXIT_OK, run_pilot_action
+from coman_valve_ros.tools.cli import EXIT_FAILED, EXIT_OK, build_parser, run_pilot_action
 from coman_valve_ros.tools.pilot import Pilot, PilotNode
+
+
+def pilot_args(*argv: str, timeout: float) -> argparse.Namespace:
+    """``coman-valve pilot --timeout T <argv>`` as the command line parses it."""
+    return build_parser().parse_args(['pilot', '--timeout', str(timeout), *argv])
 
 
 def make_pilot(ros) -> Pilot:
@@ -28,10 +33,10 @@ def test_commands_get_answers_and_rejections_say_why(ros):
 def test_cli_actions_print_and_return_status(ros):
     pilot = make_pilot(ros)
     lines: list[str] = []
-    status = run_pilot_action(pilot, argparse.Namespace(action='command', primitive='release', angle_deg=0.0,
-                                                        wait=False, timeout=10.0), out=lines.append)
+    status = run_pilot_action(pilot, pilot_args('command', 'release', '--angle-deg', '0', timeout=10.0),
+                              out=lines.append)
     assert status == EXIT_FAILED and 'REJECTED' in lines[-1]
-    status = run_pilot_action(pilot, argparse.Namespace(action='status', timeout=5.0), out=lines.append)
+    status = run_pilot_action(pilot, pilot_args('status', timeout=5.0), out=lines.append)
     assert status == EXIT_OK
     assert any(line.startswith('manipulation: state=disabled') for line in lines)
     assert any(line.startswith('valve: no estimate received') for line in lines)
@@ -42,10 +47,10 @@ def test_status_with_nobody_answering_fails_and_bad_numbers_are_usage_errors(ros
     node = ros.add(PilotNode('lonely_pilot', context=ros.context))
     pilot = Pilot(node, ros.executor)
     lines: list[str] = []
-    assert run_pilot_action(pilot, argparse.Namespace(action='status', timeout=0.3), out=lines.append) == EXIT_FAILED
+    assert run_pilot_action(pilot, pilot_args('status', timeout=0.3), out=lines.append) == EXIT_FAILED
     assert any('manipulation' in line for line in lines)
-    for args in (argparse.Namespace(action='status', timeout=float('nan')),
-                 argparse.Namespace(action='approach', angle_deg=float('nan'), timeout=1.0)):
+    for args in (pilot_args('status', timeout=float('nan')),
+                 pilot_args('approach', '--angle-deg', 'nan', timeout=1.0)):
         lines.clear()
         assert run_pilot_action(pilot, args, out=lines.append) == EXIT_USAGE
         assert 'must be finite' in lines[-1]
@@ -68,7 +73,7 @@ def test_walk_waits_for_walking_node_and_a_late_latched_idle_is_no_answer(ros):
     state arrives only after the command was sent, the command is sent once it listens and answered 'done'."""
     from coman_valve_msgs.msg import FlatWalkCommand, WalkingState
     from coman_valve_ros import names
-    from coman_valve_ros.nodes.walking_node import LATCHED
+    from coman_valve_ros.nodes.qos import LATCHED
 
     pilot = Pilot(ros.add(PilotNode('walk_pilot', context=ros.context)), ros.executor)
     assert pilot.walk(0.1, 0.0, 0.0, timeout_sec=1.0) is None
@@ -92,7 +97,7 @@ def _fake_manipulation_node(ros, name: str = 'manipulation_node'):
 
     from coman_valve_msgs.msg import ManipulationCommand, ManipulationState
     from coman_valve_ros import names
-    from coman_valve_ros.nodes.manipulation_node import LATCHED
+    from coman_valve_ros.nodes.qos import LATCHED
 
     fake = ros.make_node(name)
     pub = fake.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
@@ -133,10 +138,6 @@ def test_a_recorder_listening_is_not_manipulation_node_being_there(ros):
 
 
 def test_every_cli_option_has_help_with_unit_or_default():
-    import argparse
-
-    from coman_valve_ros.tools.cli import build_parser
-
     def parsers(p: argparse.ArgumentParser):
         yield p
         for action in p._actions:

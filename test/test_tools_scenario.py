@@ -1,4 +1,5 @@
-"""Scenario runner pieces that need no running robot: the world it asks for, and the Monte Carlo ranges."""
+"""Mission runner pieces that need no running robot: the world it asks for, the Monte Carlo ranges, the nodes'
+parameters and domains, and the mission's decisions on fake answers."""
 from __future__ import annotations
 
 import math
@@ -8,7 +9,9 @@ import numpy as np
 import pytest
 
 from coman_valve_ros.perception.geometry import quaternion_to_rotation
-from coman_valve_ros.tools.scenario import ScenarioConfig, montecarlo_configs, node_class
+from coman_valve_ros.tools.mission.config import ScenarioConfig
+from coman_valve_ros.tools.mission.launcher import node_class
+from coman_valve_ros.tools.mission.montecarlo import montecarlo_configs
 
 
 def test_world_request_places_the_valve_facing_the_start():
@@ -37,10 +40,56 @@ def test_montecarlo_ranges_follow_the_issue():
         assert 0.6 <= c.valve_height <= 1.0 and 0.1 <= c.valve_radius <= 0.2 and 0.5 <= c.friction <= 3.0
 
 
-def test_every_robot_node_module_has_exactly_one_node_class():
-    from coman_valve_ros.tools.scenario import RECORDER_NODE, ROBOT_NODES
-    for module in (*ROBOT_NODES.values(), RECORDER_NODE[1]):
-        assert node_class(module).__module__ == module
+def test_every_robot_node_is_started_by_its_executable_and_named_after_it(monkeypatch):
+    """The launcher starts each node by its executable name and writes the run's parameters under that name:
+    the module's one Node class must be the one its console script runs, and name its node so."""
+    import re
+    from pathlib import Path
+
+    from rclpy.node import Node
+
+    from coman_valve_ros.tools.mission.launcher import RECORDER_NODE, ROBOT_NODES
+
+    class Named(Exception):
+        pass
+
+    def capture_name(self, node_name, *args, **kwargs):
+        raise Named(node_name)
+
+    setup = (Path(__file__).resolve().parents[1] / 'setup.py').read_text()
+    monkeypatch.setattr(Node, '__init__', capture_name)
+    for executable, module in (*ROBOT_NODES.items(), RECORDER_NODE):
+        assert re.search(rf"'{executable}': '{re.escape(module)}:main'", setup), executable
+        with pytest.raises(Named) as named:
+            node_class(module)()
+        assert named.value.args[0] == executable
+
+
+def test_run_parameters_go_in_a_yaml_file_after_the_config_and_the_mission_profile(tmp_path):
+    """--processes: a node's command line is its config/<node>.yaml, config/mission.yaml when it has a section
+    for the node, then the run's values in a generated file; the values keep their types (a string that reads
+    as a number or a bool, a list of strings with colons)."""
+    from pathlib import Path
+
+    import yaml
+
+    from coman_valve_ros.tools.mission.launcher import NodeProcesses, config_file, config_path, node_parameters
+
+    runner = NodeProcesses(tmp_path / 'logs')
+    config = ScenarioConfig(seed=12, clock_mode='paced', real_time_factor=0.5)
+    cmd = runner.command('walking_node', {'use_sim_time': True, 'odd': ['a:1', 'true'], 'name': '007'})
+    files = [cmd[k + 1] for k, arg in enumerate(cmd) if arg == '--params-file']
+    assert cmd[1] == '--ros-args' and '-p' not in cmd
+    assert files[:2] == [str(config_file('walking_node')), str(config_path('mission.yaml'))]
+    assert yaml.safe_load(Path(files[2]).read_text()) == {'walking_node': {'ros__parameters': {
+        'use_sim_time': True, 'odd': ['a:1', 'true'], 'name': '007'}}}
+    profile = yaml.safe_load(Path(files[1]).read_text())
+    assert profile['walking_node']['ros__parameters']['placement.distance_max'] == 0.33
+    sim_files = [a for a in runner.command('sim_node', node_parameters('sim_node', config, tmp_path / 'run'))
+                 if a.endswith('.yaml')]
+    assert len(sim_files) == 2 and 'mission' not in sim_files[0]       # no section for sim_node: not passed
+    assert yaml.safe_load(Path(sim_files[1]).read_text())['sim_node']['ros__parameters'] == {
+        'use_sim_time': True, 'gui': False, 'seed': 12, 'clock_mode': 'paced', 'real_time_factor': 0.5}
 
 
 def test_mission_domain_isolates_missions_unless_told(monkeypatch):
@@ -49,15 +98,15 @@ def test_mission_domain_isolates_missions_unless_told(monkeypatch):
     import subprocess
     import sys
 
-    from coman_valve_ros.tools import scenario
+    from coman_valve_ros.tools.mission import launcher
 
-    monkeypatch.setattr(scenario, '_CLAIMED_DOMAIN', None)
+    monkeypatch.setattr(launcher, '_claimed_domain', None)
     monkeypatch.setenv('ROS_DOMAIN_ID', '42')
-    assert scenario.mission_domain(-1) == 42
-    assert scenario.mission_domain(7) == 7 and scenario.os.environ['ROS_DOMAIN_ID'] == '7'
+    assert launcher.mission_domain(-1) == 42
+    assert launcher.mission_domain(7) == 7 and os.environ['ROS_DOMAIN_ID'] == '7'
     # Without $ROS_DOMAIN_ID: each process claims a free domain (held while it runs), so two at once differ.
     code = ('import os, sys; os.environ.pop("ROS_DOMAIN_ID", None); '
-            'from coman_valve_ros.tools import scenario; print(scenario.mission_domain(-1), flush=True); '
+            'from coman_valve_ros.tools.mission import launcher; print(launcher.mission_domain(-1), flush=True); '
             'sys.stdin.read()')
     procs = [subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
@@ -73,7 +122,7 @@ def test_nodes_off_the_control_loop_start_niced_and_the_loop_does_not():
     import subprocess
     import sys
 
-    from coman_valve_ros.tools.scenario import BACKGROUND_NICENESS, ROBOT_NODES, _prepare_child
+    from coman_valve_ros.tools.mission.launcher import BACKGROUND_NICENESS, ROBOT_NODES, _prepare_child
 
     loop = {'sim_node', 'impedance_planner_node', 'manipulation_node'}
     assert loop <= set(ROBOT_NODES) and not loop & set(BACKGROUND_NICENESS)
@@ -91,17 +140,17 @@ def test_nodes_off_the_control_loop_start_niced_and_the_loop_does_not():
 def test_the_pilot_thread_is_niced_alone_and_restored():
     import threading
 
-    from coman_valve_ros.tools.scenario import _nice_this_thread
+    from coman_valve_ros.tools.mission.launcher import nice_this_thread
 
     seen: dict[str, int | None] = {}
 
     def body() -> None:
         tid = threading.get_native_id()
         start = os.getpriority(os.PRIO_PROCESS, tid)
-        seen['before'] = _nice_this_thread(5)
+        seen['before'] = nice_this_thread(5)
         seen['niced'] = os.getpriority(os.PRIO_PROCESS, tid)
         seen['main'] = os.getpriority(os.PRIO_PROCESS, main_tid)
-        _nice_this_thread(start, absolute=True)
+        nice_this_thread(start, absolute=True)
         seen['after'], seen['start'] = os.getpriority(os.PRIO_PROCESS, tid), start
 
     main_tid = threading.get_native_id()
@@ -116,11 +165,11 @@ def test_the_pilot_thread_is_niced_alone_and_restored():
 
 
 def test_montecarlo_trials_get_domains_of_their_own(monkeypatch):
-    from coman_valve_ros.testing import ros_harness
-    from coman_valve_ros.tools.scenario import trial_domain
+    from coman_valve_ros import dds
+    from coman_valve_ros.tools.mission.launcher import trial_domain
 
-    # This test process keeps its own domain and lock afterwards (claiming replaces the held lock).
-    monkeypatch.setattr(ros_harness, '_DOMAIN_LOCK', ros_harness._DOMAIN_LOCK)
+    # This test process keeps its own domain claimed meanwhile (a claim releases the one held before).
+    monkeypatch.setattr(dds, '_claim', None)
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
     first, second = trial_domain(0), trial_domain(1)
@@ -163,7 +212,7 @@ def test_backing_off_after_failed_grasps_releases_first_when_the_module_asks_for
     disengage until the hands opened; the runner releases first and ends disengaged. After a Grasp refused at
     planning nothing is to be opened: release is refused and disengage goes at once."""
     from coman_valve_ros.manipulation.state_machine import State, ValveTurnStateMachine
-    from coman_valve_ros.tools.scenario import back_off_arms_after_failed_grasps
+    from coman_valve_ros.tools.mission.mission import back_off_arms_after_failed_grasps
     sm = ValveTurnStateMachine()
     sm.switch('start')
     sm.set_valve_data(True)
@@ -180,3 +229,112 @@ def test_backing_off_after_failed_grasps_releases_first_when_the_module_asks_for
     assert state.state == 'disengaged'
     assert pilot.sent == ['release', 'disengage']
     assert waited == (['release', 'disengage'] if grasp_ended != 'never started' else ['disengage'])
+
+
+class _ApproachPilot:
+    """A pilot whose ApproachValve answers come from a list (walking_node's outcomes, faked)."""
+
+    def __init__(self, answers) -> None:
+        from types import SimpleNamespace
+        self.answers, self.asked = list(answers), []
+        self.node = SimpleNamespace(manipulation_state=None)
+
+    def approach_valve(self, rotation_angle, timeout_sec, feedback=None):
+        self.asked.append(round(math.degrees(rotation_angle), 6))
+        return self.answers.pop(0)
+
+
+def _approach_answer(success: bool, outcome, message: str = ''):
+    from coman_valve_msgs.action import ApproachValve
+    return ApproachValve.Result(success=success, outcome=int(outcome), message=message)
+
+
+def _mission(pilot, **config):
+    from types import SimpleNamespace
+
+    from coman_valve_ros.tools.mission.config import MissionResult
+    from coman_valve_ros.tools.mission.mission import Mission
+    observer = SimpleNamespace(valve_angle=None, sim_time=0.0, k_x_d=[])
+    return Mission(ScenarioConfig(progress=False, **config), pilot, observer, MissionResult(), lambda: None)
+
+
+def test_an_infeasible_approach_asks_for_half_the_turn_and_other_failures_end_the_mission():
+    """The runner halves the turn per cycle when walking_node says no stance allows it (outcome INFEASIBLE, not
+    the words of its message) down to min_rotate_step; any other failed approach fails the mission."""
+    from coman_valve_ros.interfaces import ApproachOutcome
+    from coman_valve_ros.tools.mission.config import MissionFailed
+
+    pilot = _ApproachPilot([_approach_answer(False, ApproachOutcome.INFEASIBLE, 'placement failed'),
+                            _approach_answer(True, ApproachOutcome.SUCCEEDED, 'within tolerance')])
+    mission = _mission(pilot, rotate_step=60.0, min_rotate_step=20.0)
+    assert mission.approach(60.0) == 30.0 and pilot.asked == [60.0, 30.0]
+    assert [a['success'] for a in mission.result.approach['attempts']] == [False, True]
+    assert mission.result.approach['rotate_step_deg'] == 30.0
+    # Words do not decide: a walk failure whose message says 'feasible' is no reason to ask for less.
+    pilot = _ApproachPilot([_approach_answer(False, ApproachOutcome.WALK_FAILED, 'no feasible step')])
+    with pytest.raises(MissionFailed, match='approach_valve failed: no feasible step'):
+        _mission(pilot).approach(60.0)
+    # Infeasible down to the smallest step: fails with walking_node's reason.
+    pilot = _ApproachPilot([_approach_answer(False, ApproachOutcome.INFEASIBLE, 'no stance')] * 3)
+    with pytest.raises(MissionFailed, match='no stance'):
+        _mission(pilot, min_rotate_step=20.0).approach(60.0)
+    assert pilot.asked == [60.0, 30.0]
+
+
+def test_pilot_results_of_walks_and_manipulation_states():
+    from types import SimpleNamespace
+
+    from coman_valve_ros.tools.pilot import TaskResult, manipulation_result, walk_result
+
+    def walking(state):
+        return SimpleNamespace(state=state)
+
+    assert walk_result(None) is None
+    assert walk_result(walking('done')) is TaskResult.SUCCEEDED
+    assert walk_result(walking('rejected')) is TaskResult.REJECTED
+    assert walk_result(walking('stopped')) is TaskResult.STOPPED
+    assert walk_result(walking('walking')) is None and walk_result(walking('idle')) is None
+    assert walk_result(walking('idle'), stop_command=True) is TaskResult.SUCCEEDED
+    awaited = {'reached', 'idle'}
+    assert manipulation_result(None, awaited) is None
+    assert manipulation_result(SimpleNamespace(state='reached'), awaited) is TaskResult.SUCCEEDED
+    assert manipulation_result(SimpleNamespace(state='reaching'), awaited) is None
+    assert manipulation_result(SimpleNamespace(state='fault'), awaited) is TaskResult.FAULT
+    assert manipulation_result(SimpleNamespace(state='disabled'), awaited) is TaskResult.STOPPED
+
+
+def test_the_pilot_watch_ends_every_wait_unless_unwatched():
+    """The mission's liveness check is the pilot's watch: called at every check of a wait, what it raises ends
+    the wait; an unwatched wait (after a node died) runs to its own end."""
+    from types import SimpleNamespace
+
+    from coman_valve_ros.tools.pilot import Pilot
+
+    class Died(Exception):
+        pass
+
+    calls = []
+
+    def watch():
+        calls.append(1)
+        if len(calls) >= 3:
+            raise Died
+
+    pilot = Pilot(SimpleNamespace(), None, watch=watch)
+    with pytest.raises(Died):
+        pilot.spin_until(lambda: False, 5.0)
+    assert len(calls) == 3
+    assert pilot.spin_until(lambda: False, 0.05, watched=False) is False and len(calls) == 3
+    assert Pilot(SimpleNamespace(), None).spin_until(lambda: True, 1.0) is True
+
+
+def test_domain_claims_differ_and_are_released_by_the_next(monkeypatch):
+    from coman_valve_ros import dds
+
+    monkeypatch.setattr(dds, '_claim', None)      # this test process keeps its own claim meanwhile
+    first = dds.claim_domain(3)
+    held = dds._claim
+    second = dds.claim_domain(3)          # tries the same ids first: the first is held, so the next one
+    assert 1 <= first <= 100 and second != first and dds._claim is not held
+    third = dds.claim_domain(3)           # the first was released by the second claim
+    assert third == first

@@ -19,12 +19,12 @@ from coman_valve_msgs.msg import WalkingState
 from coman_valve_ros import names
 from coman_valve_ros.recording import BagReader
 from coman_valve_ros.testing.proc_tree import alive, descendants, find_node
-from coman_valve_ros.tools.scenario import NodeProcesses
+from coman_valve_ros.tools.mission.launcher import NodeProcesses
 
 VENV_BIN = Path(sys.executable).parent
 
 
-def test_runner_reports_a_node_killed_mid_mission(ros, tmp_path: Path) -> None:  # noqa: ANN001
+def test_runner_reports_a_node_killed_mid_mission(ros, tmp_path: Path) -> None:
     walking = ros.collect(WalkingState, names.WALK_STATE, QoSProfile(
         depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     cmd = [str(VENV_BIN / 'coman-valve'), 'scenario', '--processes', '--no-progress', '--no-plots',
@@ -76,10 +76,11 @@ def test_runner_reports_a_node_killed_mid_mission(ros, tmp_path: Path) -> None: 
     assert bag.topics[names.WALK_STATE].count > 0
 
 
-def test_shutdown_signals_all_nodes_at_once_and_kills_those_that_ignore_sigint(tmp_path: Path, capfd) -> None:  # noqa: ANN001
+def test_shutdown_signals_all_nodes_at_once_and_kills_those_that_ignore_sigint(tmp_path: Path, capfd) -> None:
     runner = NodeProcesses(tmp_path)
     runner.stop_timeout = 3.0
-    ignore = 'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print("up", flush=True); time.sleep(60)'
+    ignore = ('import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print("up", flush=True); '
+              'time.sleep(60)')
     obey = 'import time; print("up", flush=True); time.sleep(60)'
     for name, code in (('stubborn_a', ignore), ('polite', obey), ('stubborn_b', ignore)):
         runner.logs[name] = open(tmp_path / f'{name}.log', 'w')  # noqa: SIM115 - closed by the runner

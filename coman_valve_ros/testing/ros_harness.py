@@ -3,56 +3,17 @@
 Every test gets a private :class:`rclpy.context.Context` and a single-threaded executor built on it;
 every wait spins with ``spin_once(timeout_sec=...)`` against a deadline, so no test can hang; teardown
 destroys nodes, executor and context. DDS isolation (a unique ``ROS_DOMAIN_ID`` per test process and
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) is set by :func:`isolate_dds` before rclpy initialises.
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) is set by :func:`isolate_dds` (:mod:`coman_valve_ros.dds`, over
+``domain_coordinator``) before rclpy initialises.
 """
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-DOMAIN_ID_ENV = 'ROS_DOMAIN_ID'
-_DOMAIN_LOCK: Any = None  # the lock file held for this process's lifetime
-
-
-def _claim_domain(start: int) -> int:
-    """Claim a free domain id in 1..100 (ROS's safe range for Fast DDS on Linux) with an advisory lock.
-
-    Test processes running at the same time on one machine (two pytest runs, a benchmark) would otherwise
-    collide when their pid-derived ids coincide. The lock is released when the process exits.
-    """
-    import fcntl
-    import tempfile
-
-    global _DOMAIN_LOCK
-    for k in range(100):
-        domain_id = 1 + (start + k) % 100
-        path = os.path.join(tempfile.gettempdir(), f'coman_valve_ros_dds_domain_{domain_id}.lock')
-        handle = open(path, 'a')  # noqa: SIM115 - held open on purpose
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _DOMAIN_LOCK = handle
-        return domain_id
-    return 1 + start % 100  # all taken: fall back to the pid-derived id
-
-
-def isolate_dds(domain_id: int | None = None) -> int:
-    """Give this process its own DDS domain on localhost only; returns the domain id used.
-
-    Unless given, the id is the first free one (advisory lock, see :func:`_claim_domain`) from a
-    pid-derived start. Child processes inherit the environment, so they join the same domain.
-    """
-    if domain_id is None:
-        domain_id = _claim_domain(os.getpid())
-    os.environ[DOMAIN_ID_ENV] = str(domain_id)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ.pop('ROS_STATIC_PEERS', None)
-    return domain_id
+from coman_valve_ros.dds import DOMAIN_ID_ENV, isolate_dds  # noqa: F401 - the harness's DDS isolation (re-exported)
 
 
 class WaitTimeout(AssertionError):

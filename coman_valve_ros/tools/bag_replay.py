@@ -11,7 +11,8 @@ start_offset) / rate``. ``--clock`` publishes /clock with the bag time at HZ (de
 ``use_sim_time`` run on bag time; a recorded /clock is then not replayed. A truncated or corrupt bag
 makes the tool exit with status 2 and a message naming the file and byte offset, unless ``--recover``
 is given, in which case the readable part is replayed (and the damage reported).
-Python API: :func:`replay_bag` (publishes from a node you pass in).
+Python API: :func:`replay` with :class:`ReplayOptions`, or :func:`replay_bag` with keywords (publishes from a
+node you pass in).
 """
 from __future__ import annotations
 
@@ -85,44 +86,57 @@ def _sleep_until(target: float, stop: threading.Event, tick: Any) -> None:
         stop.wait(min(remaining, 0.01))
 
 
-def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: float = 0.0,
-               topics: Sequence[str] | None = None, loop: bool = False, clock: bool = False,
-               clock_rate: float = 100.0, recover: bool = False, delay: float = 0.5,
-               wait_for_subscribers: float = 0.0, stop: threading.Event | None = None,
-               log: Any = None) -> ReplayStats:
-    """Publish the bag's messages from ``node`` (an rclpy Node) with the recorded timing.
+def _finite_non_negative(value: float) -> bool:
+    return math.isfinite(value) and value >= 0.0
 
-    rate: time scale (2.0 = twice as fast) [-]; start_offset: bag time skipped at the start [s];
-    topics: only these topics (None = all); loop: repeat until ``stop`` is set; clock: publish /clock
-    with bag time at ``clock_rate`` [Hz]; recover: replay the readable part of a damaged bag instead of
-    raising :class:`BagCorruptError`; delay: wait after creating publishers so subscribers match [s];
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How to replay: rate: time scale (2.0 = twice as fast) [-]; start_offset: bag time skipped at the start
+    [s]; topics: only these topics (None = all); loop: repeat until stopped; clock: publish /clock with bag time
+    at ``clock_rate`` [Hz]; recover: replay the readable part of a damaged bag instead of raising
+    :class:`BagCorruptError`; delay: wait after creating publishers so subscribers match [s];
     wait_for_subscribers: first wait up to this long until every publisher has a subscriber [s].
-    """
-    from rosgraph_msgs.msg import Clock
+    Checked when made: :class:`ReplayError` names the option (as its command-line flag)."""
 
-    if not 0.0 < rate <= MAX_RATE:      # (False for NaN too)
-        raise ReplayError(f'--rate must be in (0, {MAX_RATE:g}], got {rate}')
-    if not (math.isfinite(start_offset) and start_offset >= 0.0):
-        raise ReplayError(f'--start-offset must be finite and >= 0, got {start_offset}')
-    if clock and not (math.isfinite(clock_rate) and clock_rate > 0.0):
-        raise ReplayError(f'--clock rate must be finite and > 0, got {clock_rate}')
-    for flag, value in (('--delay', delay), ('--wait-for-subscribers', wait_for_subscribers)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ReplayError(f'{flag} must be finite and >= 0, got {value}')
-    stop = stop or threading.Event()
-    log = log or (lambda text: print(text, file=sys.stderr))
-    reader = BagReader(path, recover=recover)
-    info = reader.summary()  # without recover: raises BagCorruptError on a truncated file
-    for problem in info.problems:
-        log(f'bag_replay: WARNING: {problem} (replaying the readable part)')
+    rate: float = 1.0
+    start_offset: float = 0.0
+    topics: Sequence[str] | None = None
+    loop: bool = False
+    clock: bool = False
+    clock_rate: float = 100.0
+    recover: bool = False
+    delay: float = 0.5
+    wait_for_subscribers: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.rate <= MAX_RATE:      # (False for NaN too)
+            raise ReplayError(f'--rate must be in (0, {MAX_RATE:g}], got {self.rate}')
+        if not _finite_non_negative(self.start_offset):
+            raise ReplayError(f'--start-offset must be finite and >= 0, got {self.start_offset}')
+        if self.clock and not (math.isfinite(self.clock_rate) and self.clock_rate > 0.0):
+            raise ReplayError(f'--clock rate must be finite and > 0, got {self.clock_rate}')
+        for flag, value in (('--delay', self.delay), ('--wait-for-subscribers', self.wait_for_subscribers)):
+            if not _finite_non_negative(value):
+                raise ReplayError(f'{flag} must be finite and >= 0, got {value}')
+
+
+def _selected_topics(info: Any, options: ReplayOptions, log: Any) -> dict[str, TopicInfo]:
+    """The bag's topics to replay: ``options.topics`` (those missing said), without /clock when we are the clock."""
     wanted: dict[str, TopicInfo] = dict(info.topics)
-    if topics:
-        missing = [t for t in topics if t not in wanted]
+    if options.topics:
+        missing = [t for t in options.topics if t not in wanted]
         if missing:
             log(f'bag_replay: WARNING: topics not in the bag: {missing}; bag has {sorted(wanted)}')
-        wanted = {t: i for t, i in wanted.items() if t in set(topics)}
-    if clock:
+        wanted = {t: i for t, i in wanted.items() if t in set(options.topics)}
+    if options.clock:
         wanted.pop(names.CLOCK, None)  # we are the clock now
+    return wanted
+
+
+def _make_publishers(node: Any, wanted: dict[str, TopicInfo], log: Any) -> dict[str, Any]:
+    """A publisher per topic with the recorded QoS; a topic that is not CDR or of an unknown type is skipped
+    (and said)."""
     publishers = {}
     for name, topic in wanted.items():
         if topic.message_encoding != 'cdr':
@@ -135,73 +149,129 @@ def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: 
             log(f'bag_replay: WARNING: {name} not replayed: {err}')
             continue
         publishers[name] = node.create_publisher(msg_class, name, publisher_qos(topic.offered_qos))
-    clock_pub = node.create_publisher(Clock, names.CLOCK, 10) if clock else None
-    stats = ReplayStats(counts=dict.fromkeys(publishers, 0))
-    if info.start_ns is None or not publishers:
-        # a failure, not a quiet success: an empty bag, a --topics filter matching nothing, only unknown types
-        raise ReplayError(f'nothing to replay in {reader.mcap_path}'
-                          + (f' (selected topics: {sorted(topics)})' if topics else ''))
-    t_first = info.start_ns + int(start_offset * 1e9)
-    t_end = info.end_ns
-    if t_end is not None and t_first > t_end:
-        raise ReplayError(f'--start-offset {start_offset:g} s is beyond the bag '
-                          f'({(t_end - info.start_ns) * 1e-9:.3f} s long)')
-    started = time.monotonic()
-    if wait_for_subscribers > 0.0:
-        deadline = started + wait_for_subscribers
-        while not stop.is_set() and time.monotonic() < deadline and any(
-                p.get_subscription_count() == 0 for p in publishers.values()):
-            stop.wait(0.02)
-        lonely = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
-        if lonely:
-            log(f'bag_replay: no subscriber after {wait_for_subscribers:.1f} s for {lonely}; going on')
-    stop.wait(max(0.0, delay))
+    return publishers
 
-    while not stop.is_set():
-        wall0 = time.monotonic()
-        state = {'next_clock': wall0}
 
-        def bag_now(wall: float) -> int:
-            return t_first + int((wall - wall0) * rate * 1e9)
+def _wait_for_subscribers(publishers: dict[str, Any], timeout: float, stop: threading.Event, log: Any) -> None:
+    """Up to ``timeout`` [s] until every publisher has a subscriber (those without one said)."""
+    if timeout <= 0.0:
+        return
+    deadline = time.monotonic() + timeout
+    while not stop.is_set() and time.monotonic() < deadline and any(
+            p.get_subscription_count() == 0 for p in publishers.values()):
+        stop.wait(0.02)
+    lonely = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
+    if lonely:
+        log(f'bag_replay: no subscriber after {timeout:.1f} s for {lonely}; going on')
 
-        def tick() -> None:
-            if not node.context.ok():  # SIGINT/SIGTERM shut the context down
-                stop.set()
-            if clock_pub is None:
-                return
-            now = time.monotonic()
-            if now >= state['next_clock']:
-                # Bag time, never past the bag's end: a replayer that runs late (a loaded machine) must not
-                # announce a time the bag does not have (the next pass starts again at t_first).
-                ns = bag_now(now) if t_end is None else min(bag_now(now), t_end)
-                msg = Clock()
-                msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
-                clock_pub.publish(msg)
-                state['next_clock'] = now + 1.0 / clock_rate
 
+class Replayer:
+    """The timing loop: each pass publishes the bag's messages from ``t_first`` [ns bag time] on at
+    ``wall0 + (t_log - t_first) / rate``, with /clock (``clock_pub``) ticking meanwhile; passes repeat while
+    ``options.loop``, until ``stop`` is set or the node's context shuts down."""
+
+    def __init__(self, reader: BagReader, node: Any, publishers: dict[str, Any], clock_pub: Any,
+                 options: ReplayOptions, t_first: int, t_end: int | None, stop: threading.Event) -> None:
+        self.reader, self.node, self.publishers, self.clock_pub = reader, node, publishers, clock_pub
+        self.options, self.t_first, self.t_end, self.stop = options, t_first, t_end, stop
+        self._wall0 = self._next_clock = time.monotonic()
+        from rosgraph_msgs.msg import Clock
+
+        self._clock_type = Clock
+
+    def run(self, stats: ReplayStats) -> None:
+        """Every pass, counting into ``stats``."""
+        while not self.stop.is_set():
+            self._pass(stats)
+            stats.problems = list(self.reader.result.problems)
+            stats.loops += 1
+            if not stats.published and not self.stop.is_set():
+                # (the selected topics have channels but no messages from the offset on: --loop would re-read
+                # the file in a tight loop that no signal ends)
+                raise ReplayError(f'no message of {sorted(self.publishers)} from bag time '
+                                  f'{self.options.start_offset:g} s on')
+            if not self.options.loop or not self.node.context.ok():
+                break
+
+    def _pass(self, stats: ReplayStats) -> None:
+        self._wall0 = self._next_clock = time.monotonic()
+        rate = self.options.rate
         try:
-            for msg in reader.messages(set(publishers)):
-                if msg.log_time < t_first:
+            for msg in self.reader.messages(set(self.publishers)):
+                if msg.log_time < self.t_first:
                     continue
-                _sleep_until(wall0 + (msg.log_time - t_first) / rate / 1e9, stop, tick)
-                if stop.is_set():
+                _sleep_until(self._wall0 + (msg.log_time - self.t_first) / rate / 1e9, self.stop, self._tick)
+                if self.stop.is_set():
                     break
-                publishers[msg.topic].publish(msg.data)
+                self.publishers[msg.topic].publish(msg.data)
                 stats.counts[msg.topic] += 1
         except BagCorruptError as err:
             raise BagCorruptError(err.file, err.offset,
                                   f'{err.reason} (after publishing {stats.published} messages)') from err
-        stats.problems = list(reader.result.problems)
-        stats.loops += 1
-        if not stats.published and not stop.is_set():
-            # (the selected topics have channels but no messages from the offset on: --loop would re-read
-            # the file in a tight loop that no signal ends)
-            raise ReplayError(f'no message of {sorted(publishers)} from bag time {start_offset:g} s on')
-        if not loop or not node.context.ok():
-            break
+
+    def _bag_now(self, wall: float) -> int:
+        """[ns] the bag time at monotonic ``wall`` [s] of this pass."""
+        return self.t_first + int((wall - self._wall0) * self.options.rate * 1e9)
+
+    def _tick(self) -> None:
+        """While waiting: notice a shut-down context (SIGINT/SIGTERM), publish /clock when it is due."""
+        if not self.node.context.ok():
+            self.stop.set()
+        if self.clock_pub is None:
+            return
+        now = time.monotonic()
+        if now >= self._next_clock:
+            # Bag time, never past the bag's end: a replayer that runs late (a loaded machine) must not
+            # announce a time the bag does not have (the next pass starts again at t_first).
+            ns = self._bag_now(now) if self.t_end is None else min(self._bag_now(now), self.t_end)
+            msg = self._clock_type()
+            msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+            self.clock_pub.publish(msg)
+            self._next_clock = now + 1.0 / self.options.clock_rate
+
+
+def replay(path: str | Path, node: Any, options: ReplayOptions, stop: threading.Event | None = None,
+           log: Any = None) -> ReplayStats:
+    """Publish the bag's messages from ``node`` (an rclpy Node) with the recorded timing (see
+    :class:`ReplayOptions`); ``stop`` ends it; ``log(text)`` says warnings (default: stderr)."""
+    from rosgraph_msgs.msg import Clock
+
+    stop = stop or threading.Event()
+    log = log or (lambda text: print(text, file=sys.stderr))
+    reader = BagReader(path, recover=options.recover)
+    info = reader.summary()  # without recover: raises BagCorruptError on a truncated file
+    for problem in info.problems:
+        log(f'bag_replay: WARNING: {problem} (replaying the readable part)')
+    publishers = _make_publishers(node, _selected_topics(info, options, log), log)
+    clock_pub = node.create_publisher(Clock, names.CLOCK, 10) if options.clock else None
+    stats = ReplayStats(counts=dict.fromkeys(publishers, 0))
+    if info.start_ns is None or not publishers:
+        # a failure, not a quiet success: an empty bag, a --topics filter matching nothing, only unknown types
+        raise ReplayError(f'nothing to replay in {reader.mcap_path}'
+                          + (f' (selected topics: {sorted(options.topics)})' if options.topics else ''))
+    t_first = info.start_ns + int(options.start_offset * 1e9)
+    if info.end_ns is not None and t_first > info.end_ns:
+        raise ReplayError(f'--start-offset {options.start_offset:g} s is beyond the bag '
+                          f'({(info.end_ns - info.start_ns) * 1e-9:.3f} s long)')
+    started = time.monotonic()
+    _wait_for_subscribers(publishers, options.wait_for_subscribers, stop, log)
+    stop.wait(max(0.0, options.delay))
+    Replayer(reader, node, publishers, clock_pub, options, t_first, info.end_ns, stop).run(stats)
     time.sleep(0.2)  # let reliable writers hand the last samples to DDS before the node goes
     stats.wall_time = time.monotonic() - started
     return stats
+
+
+def replay_bag(path: str | Path, node: Any, *, rate: float = 1.0, start_offset: float = 0.0,
+               topics: Sequence[str] | None = None, loop: bool = False, clock: bool = False,
+               clock_rate: float = 100.0, recover: bool = False, delay: float = 0.5,
+               wait_for_subscribers: float = 0.0, stop: threading.Event | None = None,
+               log: Any = None) -> ReplayStats:
+    """:func:`replay` with the options as keywords (see :class:`ReplayOptions`)."""
+    options = ReplayOptions(rate=rate, start_offset=start_offset, topics=topics, loop=loop, clock=clock,
+                            clock_rate=clock_rate, recover=recover, delay=delay,
+                            wait_for_subscribers=wait_for_subscribers)
+    return replay(path, node, options, stop, log)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -221,22 +291,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _ros_free_args(argv: list[str]) -> list[str]:
-    """``argv`` without a ``--ros-args ... [--]`` section (rclpy not imported yet)."""
-    out, inside = [], False
-    for arg in argv:
-        if arg == '--ros-args':
-            inside = True
-        elif inside and arg == '--':
-            inside = False
-        elif not inside:
-            out.append(arg)
-    return out
+def _replay_options(args: argparse.Namespace) -> ReplayOptions:
+    """The command line's options (raises :class:`ReplayError` for a bad one)."""
+    return ReplayOptions(rate=args.rate, start_offset=args.start_offset, topics=args.topics, loop=args.loop,
+                         clock=args.clock is not None, clock_rate=args.clock if args.clock is not None else 100.0,
+                         recover=args.recover, delay=args.delay, wait_for_subscribers=args.wait_for_subscribers)
 
 
 def main(args: list[str] | None = None) -> None:
+    from rclpy.utilities import remove_ros_args
+
     argv = sys.argv[1:] if args is None else args
-    options = build_parser().parse_args(_ros_free_args(argv))
+    options = build_parser().parse_args(remove_ros_args(['bag_replay', *argv])[1:])
     if not options.recover:  # fail fast, before starting ROS, on a damaged or missing bag
         try:
             BagReader(options.bag).summary()
@@ -254,12 +320,7 @@ def main(args: list[str] | None = None) -> None:
     stop = threading.Event()
     status = 0
     try:
-        stats = replay_bag(options.bag, node, rate=options.rate, start_offset=options.start_offset,
-                           topics=options.topics, loop=options.loop, clock=options.clock is not None,
-                           clock_rate=options.clock if options.clock is not None else 100.0,
-                           recover=options.recover,
-                           delay=options.delay, wait_for_subscribers=options.wait_for_subscribers,
-                           stop=stop)
+        stats = replay(options.bag, node, _replay_options(options), stop=stop)
         print(f'bag_replay: published {stats.published} messages {stats.counts} in '
               f'{stats.wall_time:.2f} s ({stats.loops} pass(es))', file=sys.stderr)
         for problem in stats.problems:

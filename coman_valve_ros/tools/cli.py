@@ -21,24 +21,38 @@ import cmd
 import math
 import shlex
 import sys
+from collections.abc import Callable
 from typing import Any
+
+from coman_valve_ros import names
+from coman_valve_ros.interfaces import ManipulationCommandWord
+from coman_valve_ros.manipulation.state_machine import State
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 #: status waits at most this long for the latched states [s] (they arrive once discovery matched)
 STATUS_TIMEOUT = 5.0
+#: the stable state each primitive ends in when it finished (``command --wait``)
+PRIMITIVE_ENDS_IN = {ManipulationCommandWord.REACH: State.REACHED, ManipulationCommandWord.GRASP: State.GRASPED,
+                     ManipulationCommandWord.ROTATE: State.ROTATED, ManipulationCommandWord.RELEASE: State.RELEASED,
+                     ManipulationCommandWord.DISENGAGE: State.DISENGAGED}
 
 
 def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:
-    sub.add_parser('status', help='show the latched states and the last valve estimate')
+    """The pilot's subcommands; each names the function that runs it (``pilot_action``)."""
+    sub.add_parser('status', help='show the latched states and the last valve estimate').set_defaults(
+        pilot_action=pilot_status)
     p = sub.add_parser('switch', help='start / stop the manipulation module')
-    p.add_argument('word', choices=['start', 'stop'], help='start (also acknowledges a fault) or stop (hold)')
+    p.add_argument('word', choices=list(names.MANIPULATION_SWITCH_WORDS),
+                   help='start (also acknowledges a fault) or stop (hold)')
+    p.set_defaults(pilot_action=pilot_switch)
     p = sub.add_parser('command', help='send a manipulation primitive')
-    p.add_argument('primitive', choices=['reach', 'grasp', 'rotate', 'release', 'disengage'],
+    p.add_argument('primitive', choices=[word.value for word in ManipulationCommandWord],
                    help='the paper\'s primitive')
     p.add_argument('--angle-deg', type=float, default=0.0,
                    help='rotation for reach / rotate [deg], right-handed about the valve axis (default: 0 = keep '
                         'the current)')
     p.add_argument('--wait', action='store_true', help='wait until the motion has finished (at most 600 s)')
+    p.set_defaults(pilot_action=pilot_command)
     p = sub.add_parser('walk', help='flatWalk: forward / lateral [m], rotate [deg]; all zero = stop')
     p.add_argument('--forward', type=float, default=0.0, help='forward [m], base frame (default: %(default)s)')
     p.add_argument('--lateral', type=float, default=0.0, help='lateral [m], left positive (default: %(default)s)')
@@ -46,10 +60,12 @@ def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:
                    help='rotation [deg], counter-clockwise positive (default: %(default)s)')
     p.add_argument('--no-wait', action='store_true', help='do not wait for the walk to finish (default: wait up '
                    'to 600 s)')
+    p.set_defaults(pilot_action=pilot_walk)
     p = sub.add_parser('approach', help='plan a stance, walk there, refine (ApproachValve action)')
     p.add_argument('--angle-deg', type=float, default=90.0,
                    help='valve rotation the stance must allow [deg] (default: %(default)s)')
-    sub.add_parser('shell', help='interactive prompt')
+    p.set_defaults(pilot_action=pilot_approach)
+    sub.add_parser('shell', help='interactive prompt').set_defaults(pilot_action=pilot_shell)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,85 +75,105 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_argument('--timeout', type=float, default=30.0,
                        help='how long to wait for an answer [s]: a state, the node (at most 10 s), a command\'s '
                             'answer (a Reach plans for up to a few seconds first) (default: %(default)s)')
+    pilot.set_defaults(func=run_pilot)
     _add_pilot_commands(pilot.add_subparsers(dest='action', required=True))
-    from coman_valve_ros.tools import scenario  # noqa: PLC0415 - heavy imports only when needed
+    from coman_valve_ros.tools.mission import cli as mission_cli   # (its heavy imports only when a mission runs)
 
-    scenario.add_arguments(sub.add_parser('scenario', help='run one mission'), demo=False)
-    scenario.add_arguments(sub.add_parser('demo', help='the default mission (what make demo runs)'), demo=True)
-    scenario.add_montecarlo_arguments(sub.add_parser('montecarlo', help='randomised missions, JSON statistics'))
+    mission_cli.add_arguments(sub.add_parser('scenario', help='run one mission'), demo=False)
+    mission_cli.add_arguments(sub.add_parser('demo', help='the default mission (what make demo runs)'), demo=True)
+    mission_cli.add_montecarlo_arguments(sub.add_parser('montecarlo', help='randomised missions, JSON statistics'))
     return parser
 
 
-def run_pilot_action(pilot: Any, args: argparse.Namespace, out=print) -> int:
-    """Execute one pilot action; returns an exit status."""
-    from coman_valve_ros.tools.pilot import (format_manipulation_state, format_valve,  # noqa: PLC0415
-                                             format_walking_state)
-
-    node = pilot.node
+def run_pilot_action(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any] = print) -> int:
+    """Execute one pilot action (``args`` parsed by :func:`build_parser` or the shell); returns an exit status."""
     timeout = getattr(args, 'timeout', 30.0)
     if not (math.isfinite(timeout) and timeout >= 0.0):       # (a NaN timeout waited for ever)
         out(f'--timeout must be finite and >= 0, got {timeout}')
         return EXIT_USAGE
-    if args.action == 'status':
-        # every state asked for, each given the whole timeout (a latched one arrives once discovery matched)
-        pilot.spin_until(lambda: None not in (node.manipulation_state, node.walking_state, node.valve),
-                         min(args.timeout, STATUS_TIMEOUT))
-        out(format_manipulation_state(node.manipulation_state))
-        out(format_walking_state(node.walking_state))
-        out(format_valve(node.valve))
-        if node.impedance is not None:
-            out(f'impedance: phase={node.impedance.phase} k_x_d={node.impedance.k_x_d:.1f} N/m '
-                f'e_x={node.impedance.e_x * 1000:.1f} mm')
-        # unanswered = neither module's latched state arrived (a missing valve estimate alone is no failure)
-        return EXIT_OK if node.manipulation_state is not None or node.walking_state is not None else EXIT_FAILED
-    if args.action == 'switch':
-        outcome = pilot.switch(args.word, args.timeout)
-        out(outcome.describe())
-        return EXIT_OK if outcome.accepted else EXIT_FAILED
-    if args.action == 'command':
-        if not math.isfinite(args.angle_deg):
-            out('rotate angle must be finite')
-            return EXIT_USAGE
-        outcome = pilot.command(args.primitive, math.radians(args.angle_deg), args.timeout)
-        out(outcome.describe())
-        if not outcome.accepted:
-            return EXIT_FAILED
-        if args.wait:
-            done = {'reach': 'reached', 'grasp': 'grasped', 'rotate': 'rotated', 'release': 'released',
-                    'disengage': 'disengaged'}[args.primitive]
-            state = pilot.wait_for_state({done}, 600.0)
-            out(format_manipulation_state(state))
-            return EXIT_OK if state is not None and state.state == done else EXIT_FAILED
+    return args.pilot_action(pilot, args, out)
+
+
+def pilot_status(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any]) -> int:
+    """The latched states and the last valve estimate; fails when neither module's state arrived."""
+    from coman_valve_ros.tools.pilot import format_manipulation_state, format_valve, format_walking_state
+
+    node = pilot.node
+    # every state asked for, each given the whole timeout (a latched one arrives once discovery matched)
+    pilot.spin_until(lambda: None not in (node.manipulation_state, node.walking_state, node.valve),
+                     min(args.timeout, STATUS_TIMEOUT))
+    out(format_manipulation_state(node.manipulation_state))
+    out(format_walking_state(node.walking_state))
+    out(format_valve(node.valve))
+    if node.impedance is not None:
+        out(f'impedance: phase={node.impedance.phase} k_x_d={node.impedance.k_x_d:.1f} N/m '
+            f'e_x={node.impedance.e_x * 1000:.1f} mm')
+    # unanswered = neither module's latched state arrived (a missing valve estimate alone is no failure)
+    return EXIT_OK if node.manipulation_state is not None or node.walking_state is not None else EXIT_FAILED
+
+
+def pilot_switch(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any]) -> int:
+    outcome = pilot.switch(args.word, args.timeout)
+    out(outcome.describe())
+    return EXIT_OK if outcome.accepted else EXIT_FAILED
+
+
+def pilot_command(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any]) -> int:
+    """A manipulation primitive; with ``--wait`` until the module is in the state the primitive ends in."""
+    from coman_valve_ros.tools.pilot import TaskResult, format_manipulation_state, manipulation_result
+
+    if not math.isfinite(args.angle_deg):
+        out('rotate angle must be finite')
+        return EXIT_USAGE
+    outcome = pilot.command(args.primitive, math.radians(args.angle_deg), args.timeout)
+    out(outcome.describe())
+    if not outcome.accepted:
+        return EXIT_FAILED
+    if args.wait:
+        done = PRIMITIVE_ENDS_IN[args.primitive]
+        state = pilot.wait_for_state({done}, 600.0)
+        out(format_manipulation_state(state))
+        return EXIT_OK if manipulation_result(state, {done}) is TaskResult.SUCCEEDED else EXIT_FAILED
+    return EXIT_OK
+
+
+def pilot_walk(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any]) -> int:
+    """A flatWalk command; unless ``--no-wait`` until walking_node answers it (done or stopped: success)."""
+    from coman_valve_ros.tools.pilot import TaskResult, format_walking_state, walk_result
+
+    values = (args.forward, args.lateral, args.rotate_deg)
+    if not all(math.isfinite(v) for v in values):
+        out(f'walk command must be finite, got {values}')
+        return EXIT_USAGE
+    if args.no_wait:
+        pilot.node.send_walk(args.forward, args.lateral, math.radians(args.rotate_deg))
         return EXIT_OK
-    if args.action == 'walk':
-        values = (args.forward, args.lateral, args.rotate_deg)
-        if not all(math.isfinite(v) for v in values):
-            out(f'walk command must be finite, got {values}')
-            return EXIT_USAGE
-        if args.no_wait:
-            node.send_walk(args.forward, args.lateral, math.radians(args.rotate_deg))
-            return EXIT_OK
-        state = pilot.walk(args.forward, args.lateral, math.radians(args.rotate_deg), timeout_sec=600.0)
-        out(format_walking_state(state))
-        return EXIT_OK if state is not None and state.state in ('done', 'stopped', 'idle') else EXIT_FAILED
-    if args.action == 'approach':
-        if not math.isfinite(args.angle_deg):
-            out(f'approach angle must be finite, got {args.angle_deg}')
-            return EXIT_USAGE
-        result = pilot.approach_valve(math.radians(args.angle_deg), timeout_sec=300.0,
-                                      feedback=lambda fb: out(f'  {fb.feedback.phase}: '
-                                                              f'{fb.feedback.distance_to_stance:.3f} m to go'))
-        if result is None:
-            out('approach_valve: no answer from walking_node')
-            return EXIT_FAILED
-        out(f'approach_valve: {"succeeded" if result.success else "FAILED"}: {result.message} '
-            f'(steps {result.steps_taken}, position error {result.stance_error_position * 1000:.1f} mm, '
-            f'heading error {math.degrees(result.stance_error_heading):.2f} deg)')
-        return EXIT_OK if result.success else EXIT_FAILED
-    if args.action == 'shell':
-        PilotShell(pilot, args.timeout).cmdloop()
-        return EXIT_OK
-    raise AssertionError(args.action)
+    state = pilot.walk(args.forward, args.lateral, math.radians(args.rotate_deg), timeout_sec=600.0)
+    out(format_walking_state(state))
+    answer = walk_result(state, stop_command=not any(values))
+    return EXIT_OK if answer in (TaskResult.SUCCEEDED, TaskResult.STOPPED) else EXIT_FAILED
+
+
+def pilot_approach(pilot: Any, args: argparse.Namespace, out: Callable[[str], Any]) -> int:
+    """The ApproachValve action, its feedback printed as it comes."""
+    if not math.isfinite(args.angle_deg):
+        out(f'approach angle must be finite, got {args.angle_deg}')
+        return EXIT_USAGE
+    result = pilot.approach_valve(math.radians(args.angle_deg), timeout_sec=300.0,
+                                  feedback=lambda fb: out(f'  {fb.feedback.phase}: '
+                                                          f'{fb.feedback.distance_to_stance:.3f} m to go'))
+    if result is None:
+        out('approach_valve: no answer from walking_node')
+        return EXIT_FAILED
+    out(f'approach_valve: {"succeeded" if result.success else "FAILED"}: {result.message} '
+        f'(steps {result.steps_taken}, position error {result.stance_error_position * 1000:.1f} mm, '
+        f'heading error {math.degrees(result.stance_error_heading):.2f} deg)')
+    return EXIT_OK if result.success else EXIT_FAILED
+
+
+def pilot_shell(pilot: Any, args: argparse.Namespace, _out: Callable[[str], Any]) -> int:
+    PilotShell(pilot, args.timeout).cmdloop()
+    return EXIT_OK
 
 
 class PilotShell(cmd.Cmd):
@@ -174,27 +210,18 @@ class PilotShell(cmd.Cmd):
     def emptyline(self) -> bool:
         return False
 
-    def do_EOF(self, _line: str) -> bool:  # noqa: N802 - cmd's naming
+    def do_EOF(self, _line: str) -> bool:   # (cmd's naming)
         return True
 
 
-def main(argv: list[str] | None = None) -> int:
-    import rclpy  # noqa: PLC0415
-    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
+def run_pilot(args: argparse.Namespace) -> int:
+    """``coman-valve pilot ...``: a pilot node on its own executor, one action."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser()
-    args = parser.parse_args(remove_ros_args(['coman-valve', *argv])[1:])
-    if args.tool in ('scenario', 'demo', 'montecarlo'):
-        from coman_valve_ros.tools import scenario  # noqa: PLC0415
+    from coman_valve_ros.tools.pilot import Pilot, PilotNode
 
-        return scenario.run_from_args(args)
-
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: PLC0415
-
-    from coman_valve_ros.tools.pilot import Pilot, PilotNode  # noqa: PLC0415
-
-    rclpy.init(args=['coman-valve', *argv])
+    rclpy.init(args=['coman-valve', *args.ros_argv])
     node = PilotNode(parameter_overrides=[])
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -209,6 +236,15 @@ def main(argv: list[str] | None = None) -> int:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(remove_ros_args(['coman-valve', *argv])[1:])
+    args.ros_argv = argv        # rclpy.init takes the --ros-args section from the whole command line
+    return args.func(args)
 
 
 if __name__ == '__main__':

@@ -9,25 +9,24 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 from rclpy.action import ActionClient
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import (FlatWalkCommand, ImpedanceState, ManipulationCommand, ManipulationState,
                                   ValveData, WalkingState)
 from coman_valve_ros import names
+from coman_valve_ros.interfaces import ManipulationCommandWord, WalkingStateName
+from coman_valve_ros.manipulation.state_machine import State
+from coman_valve_ros.nodes.qos import COMMANDS, STATES
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Reading latched states: transient-local (a late joiner gets the last one) and deep, so that two states published
-# in quick succession (an answer, then the motion's end) both reach a pilot that was busy for a moment.
-STATES = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-MANIPULATION_COMMANDS = ('reach', 'grasp', 'rotate', 'release', 'disengage')
+MANIPULATION_COMMANDS = tuple(word.value for word in ManipulationCommandWord)
 MANIPULATION_NODE = 'manipulation_node'
 #: how long a command waits at most for the node to be there (discovery: a second or two) [s]
 DISCOVERY_TIMEOUT = 10.0
@@ -35,6 +34,43 @@ DISCOVERY_TIMEOUT = 10.0
 #: few seconds with spokes to avoid, on a loaded machine)
 ANSWER_TIMEOUT = 30.0
 WALKING_NODE = 'walking_node'
+
+
+class TaskResult(Enum):
+    """How a walk or a manipulation motion the pilot waited for ended (nav2_simple_commander's TaskResult, for
+    this robot's two modules)."""
+
+    SUCCEEDED = 'succeeded'     # the walk is done (idle, answering a stop); the module is in a state waited for
+    REJECTED = 'rejected'       # walking_node refused the walk
+    STOPPED = 'stopped'         # stopped from outside: a flatWalk stop, the manipulation switch 'stop' (disabled)
+    FAULT = 'fault'             # a safety fault ended the manipulation motion
+
+
+#: walking_node's answers to a flatWalk command (its WalkingState.state)
+WALK_RESULTS = {WalkingStateName.DONE: TaskResult.SUCCEEDED, WalkingStateName.REJECTED: TaskResult.REJECTED,
+                WalkingStateName.STOPPED: TaskResult.STOPPED}
+#: manipulation states that end every wait: the motion waited for cannot finish from there
+MANIPULATION_STOPS = {State.FAULT: TaskResult.FAULT, State.DISABLED: TaskResult.STOPPED}
+
+
+def walk_result(state: WalkingState | None, stop_command: bool = False) -> TaskResult | None:
+    """What walking_node's ``state`` says of the flatWalk command sent (``stop_command``: the all-zero stop, which
+    idle answers too); None: no answer in it."""
+    if state is None:
+        return None
+    if stop_command and state.state == WalkingStateName.IDLE:
+        return TaskResult.SUCCEEDED
+    return WALK_RESULTS.get(state.state)
+
+
+def manipulation_result(state: ManipulationState | None, awaited: set[str]) -> TaskResult | None:
+    """What manipulation_node's ``state`` says of a motion waited for until one of ``awaited`` (state names);
+    None: neither there nor stopped yet."""
+    if state is None:
+        return None
+    if state.state in MANIPULATION_STOPS:
+        return MANIPULATION_STOPS[state.state]
+    return TaskResult.SUCCEEDED if state.state in awaited else None
 
 
 @dataclass
@@ -129,17 +165,29 @@ class Pilot:
     """Blocking, bounded helpers on top of a :class:`PilotNode`.
 
     ``executor``: the executor to spin while waiting, or None when another thread already spins the node
-    (then waits just poll the state the callbacks keep up to date).
+    (then waits just poll the state the callbacks keep up to date). ``watch``: called before every check of
+    every wait; what it raises ends the wait (the mission runner's check that its nodes live and its time is
+    not up: a node killed mid-wait sends nothing more that a wait could notice).
     """
 
-    def __init__(self, node: PilotNode, executor: Any | None) -> None:
+    def __init__(self, node: PilotNode, executor: Any | None, watch: Callable[[], None] | None = None) -> None:
         self.node = node
         self.executor = executor
+        self.watch = watch
         self._param_clients: dict[str, Any] = {}
 
-    def spin_until(self, predicate, timeout_sec: float) -> bool:
+    def spin_until(self, predicate: Callable[[], Any], timeout_sec: float, watched: bool = True) -> bool:
+        """Spin (or poll) until ``predicate()`` is true: True, or False after ``timeout_sec`` [s wall].
+        ``watched=False``: without :attr:`watch` (e.g. to let the others run on after a node died)."""
+        watch = self.watch if watched else None
+
+        def done() -> bool:
+            if watch is not None:
+                watch()
+            return bool(predicate())
+
         deadline = time.monotonic() + timeout_sec
-        while not predicate():
+        while not done():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
@@ -188,20 +236,19 @@ class Pilot:
         return self._await_answer(command, lambda: self.node.send_command(command, angle), timeout_sec)
 
     def wait_for_state(self, states: set[str], timeout_sec: float, progress=None) -> ManipulationState | None:
-        """Spin until the manipulation state is one of ``states`` (or fault/disabled); returns it, or None."""
-        stop_states = set(states) | {'fault', 'disabled'}
-
+        """Spin until the manipulation state is one of ``states`` (or fault/disabled: :data:`MANIPULATION_STOPS`);
+        returns it, or None. ``progress()`` is called at every check."""
         def reached() -> bool:
             if progress is not None:
                 progress()
-            state = self.node.manipulation_state
-            return state is not None and state.state in stop_states
+            return manipulation_result(self.node.manipulation_state, states) is not None
 
         return self.node.manipulation_state if self.spin_until(reached, timeout_sec) else None
 
     def walk(self, forward: float, lateral: float, rotate: float, timeout_sec: float = 60.0) -> WalkingState | None:
-        """Send a flatWalk command and wait until walking_node reports done / rejected / stopped (idle too for the
-        all-zero stop command). None: no answer within ``timeout_sec``, or walking_node not there."""
+        """Send a flatWalk command and wait until walking_node answers it (:func:`walk_result`: done / rejected /
+        stopped, idle too for the all-zero stop command). None: no answer within ``timeout_sec``, or walking_node
+        not there."""
         # walking_node must listen, and its latched state must have arrived first: else a command can be lost
         # before discovery matched, and that first latched 'idle' would pass for the answer (Monte Carlo seed 7
         # trial 6: 'turn of +20 deg not done (idle: )' 4 s into the mission).
@@ -210,11 +257,11 @@ class Pilot:
             return None
         before = self.node.walking_updates
         self.node.send_walk(forward, lateral, rotate)
-        answers = ('done', 'rejected', 'stopped') + (('idle',) if forward == lateral == rotate == 0.0 else ())
+        stop_command = forward == lateral == rotate == 0.0
 
         def finished() -> bool:
-            state = self.node.walking_state
-            return self.node.walking_updates > before and state is not None and state.state in answers
+            return (self.node.walking_updates > before
+                    and walk_result(self.node.walking_state, stop_command) is not None)
 
         return self.node.walking_state if self.spin_until(finished, timeout_sec) else None
 
@@ -239,8 +286,8 @@ class Pilot:
     def set_parameters(self, node_name: str, values: dict[str, Any], timeout_sec: float = 5.0) -> str:
         """Set parameters of another node through its standard ``<node>/set_parameters`` service (what
         ``ros2 param set`` does); returns '' on success, else the reason."""
-        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415
-        from rclpy.parameter import Parameter  # noqa: PLC0415
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
 
         client = self._param_clients.get(node_name)
         if client is None:
