@@ -6,7 +6,7 @@ from pathlib import Path
 import yaml
 from rclpy.parameter import Parameter
 
-from coman_valve_ros.nodes.sim_node import PARAMS, SimNode
+from coman_valve_ros.nodes.sim_node import PARAMETERS, SimNode
 
 YAML = Path(__file__).resolve().parents[1] / 'config' / 'sim.yaml'
 
@@ -23,8 +23,8 @@ def _flatten(d: dict, prefix: str = '') -> dict:
 
 def test_yaml_matches_declared_defaults():
     flat = _flatten(yaml.safe_load(YAML.read_text())['sim_node']['ros__parameters'])
-    assert set(flat) == set(PARAMS)
-    for name, (default, *_rest) in PARAMS.items():
+    assert set(flat) == {s.name for s in PARAMETERS}
+    for name, default in ((s.name, s.default) for s in PARAMETERS):
         assert flat[name] == default and type(flat[name]) is type(default), name
 
 

@@ -222,8 +222,8 @@ def test_the_first_command_ramps_and_after_a_reset_old_commands_are_ignored(ros)
     send(before, -1.2)                                  # an answer to a tick of the old world
     ros.spin_for(0.2)
     assert ctrl.q_d[i] == fresh and ctrl.resume_step() is None
-    ros.wait_until(lambda: sim._last_tick_ns > sim._reset_ns, 10.0, 'a tick after the reset')
-    send(sim._last_tick_ns, -1.0)
+    ros.wait_until(lambda: sim.intake.last_tick_ns > sim.intake.reset_ns, 10.0, 'a tick after the reset')
+    send(sim.intake.last_tick_ns, -1.0)
     ros.wait_until(lambda: ctrl.q_d[i] == -1.0, 5.0, 'first command after the reset applied')
     assert ctrl._resume_steps == int(round(0.5 * sim.physics_hz))
     q_from = ctrl._resume_from[i] if ctrl._resume_from is not None else None
@@ -231,9 +231,9 @@ def test_the_first_command_ramps_and_after_a_reset_old_commands_are_ignored(ros)
     # the next commands are plain: the ramp in progress goes on (no second one starts from the new command)
     ros.wait_until(lambda: ctrl._resume_done > 10, 5.0, 'the ramp advancing')
     done = ctrl._resume_done
-    send(sim._last_tick_ns, -0.9)
+    send(sim.intake.last_tick_ns, -0.9)
     ros.wait_until(lambda: ctrl.q_d[i] == -0.9, 5.0, 'second command applied')
-    assert ctrl._resume_done >= done and not sim._ramp_next_command
+    assert ctrl._resume_done >= done and not sim.intake.ramp_next_command
     ros.wait_until(lambda: ctrl._resume_from is None, 10.0, 'the ramp finished')
 
 

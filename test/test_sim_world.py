@@ -257,7 +257,9 @@ def test_wrench_sign_and_imu_at_rest(world):
 
 
 def test_walker_respects_limits():
-    from coman_valve_ros.simulation.walker import ACCEPTED, DONE, REJECTED, BaseWalker, WalkerLimits
+    from coman_valve_ros.interfaces import BaseStepStatusCode
+    from coman_valve_ros.simulation.walker import BaseWalker, WalkerLimits
+    ACCEPTED, DONE, REJECTED = BaseStepStatusCode.ACCEPTED, BaseStepStatusCode.DONE, BaseStepStatusCode.REJECTED
     lim = WalkerLimits(max_linear_velocity=0.2, max_linear_acceleration=0.5)
     w = BaseWalker(lim)
     w.reset((0.0, 0.0, 0.0))

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ACCEPTED, EXECUTING, DONE, REJECTED, ABORTED = 0, 1, 2, 3, 4   # = BaseStepStatus constants
+from ..interfaces import BaseStepStatusCode as Status
+
 V_PEAK, A_PEAK = 1.875, 5.7735
 
 
@@ -33,10 +34,10 @@ class WalkerLimits:
 
 @dataclass
 class StepEvent:
-    """A status change of a step (status = BaseStepStatus constant)."""
+    """A status change of a step."""
 
     step_id: int
-    status: int
+    status: Status
     reason: str = ''
     done: tuple[float, float, float] = (0.0, 0.0, 0.0)     # forward, lateral [m], rotate [rad]
 
@@ -85,8 +86,8 @@ class BaseWalker:
         """Start (or with ``stop`` abort) a step; returns the resulting events."""
         if stop:
             if self.active is None:
-                return [StepEvent(step_id, DONE, 'stop while standing')]
-            ev = StepEvent(self.active.step_id, ABORTED, f'stopped by step {step_id}', self.done())
+                return [StepEvent(step_id, Status.DONE, 'stop while standing')]
+            ev = StepEvent(self.active.step_id, Status.ABORTED, f'stopped by step {step_id}', self.done())
             self.active = None
             self.velocity[:] = 0.0
             self.acceleration[:] = 0.0
@@ -94,19 +95,19 @@ class BaseWalker:
         lim = self.limits
         vals = (forward, lateral, rotate, duration)
         if not all(math.isfinite(v) for v in vals):
-            return [StepEvent(step_id, REJECTED, 'non-finite field')]
+            return [StepEvent(step_id, Status.REJECTED, 'non-finite field')]
         if self.active is not None:
-            return [StepEvent(step_id, REJECTED, f'busy with step {self.active.step_id}')]
+            return [StepEvent(step_id, Status.REJECTED, f'busy with step {self.active.step_id}')]
         if abs(forward) > lim.max_step_forward or abs(lateral) > lim.max_step_lateral \
                 or abs(rotate) > lim.max_step_rotate:
-            return [StepEvent(step_id, REJECTED,
+            return [StepEvent(step_id, Status.REJECTED,
                               f'step ({forward:.3f} m, {lateral:.3f} m, {rotate:.3f} rad) exceeds limits '
                               f'({lim.max_step_forward}, {lim.max_step_lateral}, {lim.max_step_rotate})')]
         if duration < 0.0 or duration > lim.max_step_duration:
-            return [StepEvent(step_id, REJECTED, f'duration {duration} outside 0..{lim.max_step_duration} s')]
+            return [StepEvent(step_id, Status.REJECTED, f'duration {duration} outside 0..{lim.max_step_duration} s')]
         t = self.duration_for(forward, lateral, rotate, duration)
         self.active = _Active(step_id, self.pose.copy(), np.array([forward, lateral, rotate]), t)
-        return [StepEvent(step_id, ACCEPTED)]
+        return [StepEvent(step_id, Status.ACCEPTED)]
 
     def done(self) -> tuple[float, float, float]:
         """Executed displacement of the active step (base frame at its start)."""
@@ -128,7 +129,7 @@ class BaseWalker:
         self.velocity = sd / a.duration * dw
         self.acceleration = sdd / a.duration ** 2 * dw
         if a.t >= a.duration:
-            ev = StepEvent(a.step_id, DONE, '', tuple(float(x) for x in a.delta))
+            ev = StepEvent(a.step_id, Status.DONE, '', tuple(float(x) for x in a.delta))
             self.active = None
             self.velocity[:] = 0.0
             self.acceleration[:] = 0.0

@@ -44,6 +44,9 @@ STAND_BASE_HEIGHT = 0.5168       # [m] waist height with straight legs (0.1024 +
 GROUND_RGBA = (0.62, 0.62, 0.58, 1.0)
 TORQUE_JOINTS = (*names.WAIST_JOINTS, *names.LEFT_ARM_JOINTS, *names.RIGHT_ARM_JOINTS, *names.NECK_JOINTS)
 LEG_JOINTS = (*names.LEFT_LEG_JOINTS, *names.RIGHT_LEG_JOINTS)
+#: |x|, |y| of a robot start or valve position a ResetWorld may ask for [m] (also the robot_start and valve
+#: parameters' range): farther out the renderer's float32 view matrix loses centimetres (64 m at 1e9 m)
+WORLD_HALF_SIZE = 50.0
 
 
 def _suffix(joint: str) -> str:
@@ -622,6 +625,69 @@ def valve_from_request(position: np.ndarray | None, quat_xyzw: np.ndarray | None
     v.rotation = tuple(tuple(float(x) for x in row) for row in rot)
     return v
 
+
+
+@dataclass
+class ResetRequest:
+    """A ResetWorld request as plain numbers, defaults as in the message (sim_node decodes the service request
+    into it; ResetWorld.srv documents the fields): 0 = the default for ``valve_radius`` and ``stand_height``, a
+    negative dynamics field keeps the default one; an all-zero position with identity orientation = the default
+    valve pose."""
+
+    robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)    # x, y [m], yaw [rad]
+    remove_valve: bool = False
+    valve_position: tuple[float, float, float] = (0.0, 0.0, 0.0)             # [m] world
+    valve_orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)   # x, y, z, w
+    valve_radius: float = 0.0            # [m]
+    stand_height: float = 0.0            # [m]
+    friction_torque: float = 0.0         # [Nm]
+    spring_stiffness: float = 0.0        # [Nm/rad]
+    viscous_damping: float = 0.0         # [Nm s/rad]
+    seed: int = 0
+
+
+def reset_options(req: ResetRequest, default_valve: ValveParams, default_position: tuple[float, float, float],
+                  dt: float) -> ResetOptions:
+    """The world a ResetWorld asks for, from the configured ``default_valve`` at ``default_position`` [m]
+    (physics step ``dt`` [s]). Raises ValueError (not finite, outside the world, negative radius or height) or
+    ValveConfigError (a valve that cannot be simulated) naming the fields; nothing is changed then."""
+    start = tuple(float(v) for v in req.robot_start)
+    if not all(math.isfinite(v) for v in start):
+        raise ValueError('robot_start is not finite')
+    px, py, pz = (float(v) for v in req.valve_position)
+    far = [f'{k} {v:g} m' for k, v in (('robot_start.x', start[0]), ('robot_start.y', start[1]),
+                                        ('valve_pose.position.x', px), ('valve_pose.position.y', py))
+           if math.isfinite(v) and abs(v) > WORLD_HALF_SIZE]
+    if far:
+        raise ValueError(f'outside the +-{WORLD_HALF_SIZE:g} m world: {", ".join(far)}')
+    if req.remove_valve:
+        return ResetOptions(robot_start=start, valve=None, seed=int(req.seed))
+    # A NaN would fail the "given?" tests below and silently become the default: refuse it instead.
+    fields = {'valve_radius': (req.valve_radius,), 'friction_torque': (req.friction_torque,),
+              'spring_stiffness': (req.spring_stiffness,), 'viscous_damping': (req.viscous_damping,),
+              'stand_height': (req.stand_height,), 'valve_pose.position.x': (px,), 'valve_pose.position.y': (py,),
+              'valve_pose.position.z': (pz,), 'valve_pose.orientation': req.valve_orientation}
+    bad = [k for k, vs in fields.items() if not all(math.isfinite(float(v)) for v in vs)]
+    if bad:
+        raise ValueError(f'not finite: {", ".join(bad)}')
+    # 0 means "the default" (ResetWorld.srv); a negative value is no radius or height at all
+    negative = [f'{k} {float(getattr(req, k)):g}' for k in ('valve_radius', 'stand_height')
+                if float(getattr(req, k)) < 0.0]
+    if negative:
+        raise ValueError(f'negative: {", ".join(negative)} m (0 = the default)')
+    base = ValveParams(**{**default_valve.__dict__})
+    base.position = default_position
+    if req.valve_radius > 0.0:
+        base.radius = float(req.valve_radius)
+    for field_name in ('friction_torque', 'spring_stiffness', 'viscous_damping'):
+        v = float(getattr(req, field_name))
+        if v >= 0.0:
+            setattr(base, field_name, v)
+    valve = valve_from_request(np.array([px, py, pz]), np.array(req.valve_orientation, dtype=float),
+                               float(req.stand_height), start, base)
+    valve.validate()
+    valve.check_stable(dt)
+    return ResetOptions(robot_start=start, valve=valve, seed=int(req.seed))
 
 TORSO_X_IN_BASE = 0.0203    # [m] torso origin ahead of the base (waist) origin at zero waist angles
 
