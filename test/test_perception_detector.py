@@ -7,7 +7,7 @@ import pytest
 from coman_valve_ros.perception import REASONS, DetectorParams, PinholeCamera, ValveDetector, valve_frame_rotation
 from coman_valve_ros.perception.geometry import quaternion_to_rotation, rotation_to_quaternion
 from coman_valve_ros.perception.segmentation import SegmentationParams, red_mask
-from coman_valve_ros.perception.synthetic import Scene, SceneNoise, SceneValve, render
+from coman_valve_ros.testing.synthetic import Scene, SceneNoise, SceneValve, render
 
 CAM = PinholeCamera.from_fov(640, 480, 58.0, 45.0)
 

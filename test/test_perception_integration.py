@@ -83,7 +83,7 @@ def test_valve_found_within_tolerance_for_reset_poses(ros, graph):
         if quat is not None:
             kw['quat'] = quat
         t0 = reset(ros, sim, client, **kw)
-        ros.wait_until(lambda: any(m.confirmed and stamp_s(m) > t0 for m in got), 30.0,
+        ros.wait_until(lambda t0=t0: any(m.confirmed and stamp_s(m) > t0 for m in got), 30.0,
                        f'confirmed valve for pose {i}')
         msg = [m for m in got if m.confirmed and stamp_s(m) > t0][-1]
         # Truth in torso, from the simulator (tests only).

@@ -11,11 +11,11 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from coman_valve_msgs.msg import ValveData
 from coman_valve_ros import names
-from coman_valve_ros.nodes.perception_node import DETECTOR_PARAMS, NODE_PARAMS, TRACKER_PARAMS, PerceptionNode
+from coman_valve_ros.nodes.perception_node import PARAMETERS, PerceptionNode
 from coman_valve_ros.perception import DetectorParams, PinholeCamera
 from coman_valve_ros.perception.camera_pose import CameraPoseSource
 from coman_valve_ros.perception.geometry import quaternion_to_rotation
-from coman_valve_ros.perception.synthetic import Scene, SceneValve, render
+from coman_valve_ros.testing.synthetic import Scene, SceneValve, render
 
 CAM = PinholeCamera.from_fov(640, 480, 58.0, 45.0)
 
@@ -80,7 +80,7 @@ def test_valve_confirmed_in_torso_frame(ros):
     node, _, pubs, got, overlays = start(ros, confirm_detections=3)
     for k in range(3):
         send(ros, pubs, frame_msgs(rgb, depth, 10 + k), got, 1)
-    assert [m.confirmed for m in got] == [False, False, True], node._last_detail
+    assert [m.confirmed for m in got] == [False, False, True], node.why.last_detail
     assert got[0].confidence <= 0.5 < got[2].confidence
     msg = got[-1]
     t = CameraPoseSource().pose()
@@ -127,7 +127,7 @@ def test_unpaired_and_stale_frames_are_dropped(ros):
     ros.wait_until(lambda: clock.get_subscription_count() > 0, 5.0, '/clock subscription')
     clock.publish(Clock(clock=Time(sec=20)))
     ros.wait_until(lambda: node.get_clock().now().nanoseconds >= 20_000_000_000, 5.0, 'sim time')
-    publish_until(ros, pubs, frame_msgs(rgb, depth, 3), lambda: node._last_detail.startswith('stale_frame'),
+    publish_until(ros, pubs, frame_msgs(rgb, depth, 3), lambda: node.why.last_detail.startswith('stale_frame'),
                   'stale frame noticed')
     assert got == [] and node.last_detection is None          # nothing published, nothing evaluated
     send(ros, pubs, frame_msgs(rgb, depth, 20), got, 1)
@@ -146,12 +146,12 @@ def test_frames_that_cannot_be_evaluated_leave_the_track_alone(ros):
     assert got[-1].confirmed
     col, dep, info = frame_msgs(rgb, depth, 12)
     dep.header.frame_id = 'somewhere_else'
-    publish_until(ros, pubs, (col, dep, info), lambda: node._last_detail.startswith('wrong_frame'), 'wrong frame')
-    assert 'depth image frame_id' in node._last_detail
+    publish_until(ros, pubs, (col, dep, info), lambda: node.why.last_detail.startswith('wrong_frame'), 'wrong frame')
+    assert 'depth image frame_id' in node.why.last_detail
     small = frame_msgs(rgb[:240, :320].copy(), depth[:240, :320].copy(), 13)
     for m in small[:2]:
         m.height, m.width, m.step = 240, 320, m.step // 2
-    publish_until(ros, pubs, (small[0], small[1], info), lambda: node._last_detail.startswith('bad_input'),
+    publish_until(ros, pubs, (small[0], small[1], info), lambda: node.why.last_detail.startswith('bad_input'),
                   'size mismatch noticed')
     n = len(got)
     ros.spin_for(0.2)
@@ -168,7 +168,7 @@ def test_a_late_pair_is_dropped_and_time_going_back_restarts_pairing_and_trackin
     rgb, depth = render(CAM, Scene([SceneValve(c_cam, np.array([0.0, 0.0, -1.0]), 0.15)]), seed=0)
     node, _, pubs, got, _ = start(ros, confirm_detections=2)
     send(ros, pubs, frame_msgs(rgb, depth, 30), got, 1)
-    publish_until(ros, pubs, frame_msgs(rgb, depth, 29), lambda: node._last_detail.startswith('out_of_order'),
+    publish_until(ros, pubs, frame_msgs(rgb, depth, 29), lambda: node.why.last_detail.startswith('out_of_order'),
                   'late pair noticed')
     assert got[-1].header.stamp.sec == 30
     # old-timeline leftovers that never found a partner
@@ -177,7 +177,7 @@ def test_a_late_pair_is_dropped_and_time_going_back_restarts_pairing_and_trackin
     ros.spin_for(0.3)
     send(ros, pubs, frame_msgs(rgb, depth, 3), got, 1)           # the sim restarted: 3 s
     assert got[-1].header.stamp.sec == 3 and got[-1].detections == 1 and not got[-1].confirmed
-    assert node._reasons['time_went_back'] == 1
+    assert node.why.reasons['time_went_back'] == 1
     send(ros, pubs, frame_msgs(rgb, depth, 4), got, 1)
     assert got[-1].confirmed
 
@@ -194,9 +194,8 @@ def test_yaml_matches_declared_defaults():
     with open('config/perception.yaml') as f:
         values = yaml.safe_load(f)['perception_node']['ros__parameters']
     defaults = DetectorParams()
-    for name in DETECTOR_PARAMS:
-        assert values[name] == getattr(defaults, name), name
-    for table in (TRACKER_PARAMS, NODE_PARAMS):
-        for name, (default, _, _) in table.items():
-            assert values[name] == default, name
-    assert set(values) == {'use_sim_time', *DETECTOR_PARAMS, *TRACKER_PARAMS, *NODE_PARAMS}
+    for spec in PARAMETERS:
+        assert values[spec.name] == spec.default, spec.name
+        if spec.field is not None and spec.field[0] is DetectorParams:
+            assert spec.default == getattr(defaults, spec.name), spec.name
+    assert set(values) == {'use_sim_time', *(spec.name for spec in PARAMETERS)}

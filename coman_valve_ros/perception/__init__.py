@@ -6,7 +6,10 @@
 - :mod:`.tracker`: N consistent detections confirm a valve; smoothed estimate and confidence.
 - :mod:`.overlay`: the fitted model drawn on the colour image.
 - :mod:`.camera_pose`: the optical frame's pose in ``torso`` from the robot model.
-- :mod:`.synthetic`: synthetic RGB-D frames of a valve for tests and benchmarks.
+- :mod:`.pairing`: colour/depth frames paired by stamp; :mod:`.ros_image`: sensor_msgs/Image <-> numpy;
+  :mod:`.diagnostics`: why no valve is confirmed (throttled counts).
+
+Synthetic RGB-D frames for tests are :mod:`coman_valve_ros.testing.synthetic`.
 """
 from coman_valve_ros.perception.detector import REASONS, Detection, DetectorParams, ValveDetector, ValveEstimate
 from coman_valve_ros.perception.geometry import PinholeCamera, valve_frame_rotation

@@ -21,13 +21,14 @@ sigma(z) = depth_noise_a + depth_noise_b z^2 [m] (structured-light sensors degra
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
 from coman_valve_ros.perception.geometry import (PinholeCamera, orthonormal_basis, transform_points,
                                                  valve_frame_rotation)
-from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, fit_rim
+from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, RimModelParams, fit_rim
 from coman_valve_ros.perception.segmentation import SegmentationParams, find_candidates, red_mask
 from coman_valve_ros.perception.spokes import SpokeParams, spoke_angles
 
@@ -41,45 +42,28 @@ PARTIAL_VIEW_MAX_COVERAGE = 0.9
 
 
 @dataclass(frozen=True)
-class DetectorParams:
-    """All detector parameters (flat, so a ROS node can declare one parameter per field).
+class DetectorParams(RimModelParams, SegmentationParams):
+    """All detector parameters, flat (a ROS node declares one parameter per field): the colour and component
+    fields of :class:`SegmentationParams` (hue_low_max ... border_margin_px), the valve model and fit effort of
+    :class:`RimModelParams` (tube_radius ... visible_residual), each declared once there, and
 
-    Colour: hue_low_max, hue_high_min [0..179], sat_min, val_min [0..255], open_px [px];
-    components: min_area_px [px], max_candidates [-], border_margin_px [px];
-    valve model: tube_radius [m], radius_min, radius_max [m]; sensor: min_range, max_range [m],
-    depth_noise_a [m], depth_noise_b [1/m]; fit: max_points [-], plane_iterations, circle_iterations,
-    refine_iterations [-], visible_residual (measure residuals along the camera ray to the visible tube
-    surface, instead of the distance to the tube: removes a noise-dependent bias), band_noise_factor [-] (RANSAC bands = factor*sigma + band_floor),
-    band_floor [m]; acceptance: max_residual [m] + residual_noise_factor [-] * sigma, min_inliers [-],
-    min_inlier_fraction [0..1], min_angular_coverage [0..1], allow_partial_views (fit rims that touch the
-    image border too; then only min_angular_coverage limits how much of the rim must be seen), max_hole_occupancy [0..1] (sectors
-    just inside the rim holding red points: a wheel has only its spokes there); min_rim_support [0..1]: share
-    of the fitted rim's centre line (where it projects into the image) that must land on red pixels (the
-    colour check of the depth fit: it also covers rim parts without depth, e.g. nearer than min_range);
-    spoke_count: spokes of the wheel whose directions are estimated (:mod:`coman_valve_ros.perception.spokes`;
-    0 = none) [-]; seed: RANSAC random seed [-].
+    sensor: min_range, max_range [m], depth_noise_a [m], depth_noise_b [1/m]; fit: max_points [-],
+    band_noise_factor [-] (RANSAC bands = factor*sigma + band_floor), band_floor [m]; acceptance: max_residual
+    [m] + residual_noise_factor [-] * sigma, min_inliers [-], min_inlier_fraction [0..1], min_angular_coverage
+    [0..1], allow_partial_views (fit rims that touch the image border too; then only min_angular_coverage
+    limits how much of the rim must be seen), max_hole_occupancy [0..1] (sectors just inside the rim holding
+    red points: a wheel has only its spokes there); min_rim_support [0..1]: share of the fitted rim's centre
+    line (where it projects into the image) that must land on red pixels (the colour check of the depth fit:
+    it also covers rim parts without depth, e.g. nearer than min_range); spoke_count: spokes of the wheel whose
+    directions are estimated (:mod:`coman_valve_ros.perception.spokes`; 0 = none) [-]; seed: RANSAC random
+    seed [-].
     """
 
-    hue_low_max: int = 10
-    hue_high_min: int = 170
-    sat_min: int = 120
-    val_min: int = 60
-    open_px: int = 3
-    min_area_px: int = 120
-    max_candidates: int = 3
-    border_margin_px: int = 2
-    tube_radius: float = 0.012
-    radius_min: float = 0.06
-    radius_max: float = 0.30
     min_range: float = 0.4
     max_range: float = 4.0
     depth_noise_a: float = 0.001
     depth_noise_b: float = 0.0015
     max_points: int = 1500
-    plane_iterations: int = 120
-    circle_iterations: int = 120
-    refine_iterations: int = 10
-    visible_residual: bool = True
     band_noise_factor: float = 3.0
     band_floor: float = 0.002
     max_residual: float = 0.003
@@ -93,12 +77,19 @@ class DetectorParams:
     spoke_count: int = 3
     seed: int = 0
 
+    def inconsistency(self) -> str:
+        """'' or why these parameters contradict each other (the per-field ranges are the node's)."""
+        if self.radius_min >= self.radius_max:
+            return f'radius_min {self.radius_min} must be < radius_max {self.radius_max}'
+        if self.min_range >= self.max_range:
+            return f'min_range {self.min_range} must be < max_range {self.max_range}'
+        if self.hue_low_max >= self.hue_high_min:
+            return 'hue_low_max must be < hue_high_min'
+        return ''
+
     def segmentation(self) -> SegmentationParams:
         """The colour/component part."""
-        return SegmentationParams(hue_low_max=self.hue_low_max, hue_high_min=self.hue_high_min,
-                                  sat_min=self.sat_min, val_min=self.val_min, open_px=self.open_px,
-                                  min_area_px=self.min_area_px, max_candidates=self.max_candidates,
-                                  border_margin_px=self.border_margin_px)
+        return SegmentationParams(**_values_of(self, SegmentationParams))
 
     def depth_sigma(self, z: float) -> float:
         """Expected depth noise [m] at range z [m]."""
@@ -108,12 +99,14 @@ class DetectorParams:
         """The rim-fit part, with bands scaled for the noise at median depth z [m] (focal length [px])."""
         sigma = self.depth_sigma(z)
         band = self.band_noise_factor * sigma + self.band_floor
-        return RimFitParams(tube_radius=self.tube_radius, radius_min=self.radius_min,
-                            radius_max=self.radius_max, plane_threshold=band, circle_threshold=band,
-                            plane_iterations=self.plane_iterations, circle_iterations=self.circle_iterations,
-                            refine_iterations=self.refine_iterations, inlier_threshold=band,
-                            lateral_tolerance=sigma + 2.0 * z / focal, visible_residual=self.visible_residual,
+        return RimFitParams(**_values_of(self, RimModelParams), plane_threshold=band, circle_threshold=band,
+                            inlier_threshold=band, lateral_tolerance=sigma + 2.0 * z / focal,
                             min_arc_coverage=self.min_angular_coverage)
+
+
+def _values_of(params: DetectorParams, part: type) -> dict[str, Any]:
+    """``params``' values of the fields of dataclass ``part`` (one of its bases)."""
+    return {f.name: getattr(params, f.name) for f in fields(part)}
 
 
 @dataclass

@@ -88,7 +88,11 @@ def orthonormal_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.array([y * e1[2] - z * e1[1], z * e1[0] - x * e1[2], x * e1[1] - y * e1[0]])
 
 
-def valve_frame_rotation(axis: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+#: the torso's up direction
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def valve_frame_rotation(axis: np.ndarray, up: np.ndarray = UP) -> np.ndarray:
     """Rotation matrix (columns x, y, z) of the valve frame: z = ``axis``, x horizontal where possible.
 
     x = normalize(up x z): for a valve facing the robot (z ~ -x_torso) this is x to the robot's right,

@@ -37,13 +37,32 @@ class RimFitRejected(RuntimeError):
 
 
 @dataclass(frozen=True)
-class RimFitParams:
-    """Parameters of the rim fit.
+class RimModelParams:
+    """The valve model and fit effort, shared with :class:`coman_valve_ros.perception.detector.DetectorParams`
+    (which configures them per node parameter and derives the bands below from the depth noise).
 
     tube_radius: rim tube radius r of the valve model [m]; radius_min/max: accepted rim radius R [m];
+    plane_iterations / circle_iterations: RANSAC hypotheses [-]; refine_iterations: Gauss-Newton iterations per
+    pass [-]; visible_residual: measure residuals along the camera ray to the visible tube surface, instead of
+    the distance to the tube (removes a noise-dependent bias, see ``_torus_terms``).
+    """
+
+    tube_radius: float = 0.012
+    radius_min: float = 0.06
+    radius_max: float = 0.30
+    plane_iterations: int = 120
+    circle_iterations: int = 120
+    refine_iterations: int = 10
+    visible_residual: bool = True
+
+
+@dataclass(frozen=True)
+class RimFitParams(RimModelParams):
+    """Parameters of the rim fit: the model (:class:`RimModelParams`) and
+
     plane_threshold / circle_threshold: RANSAC inlier bands beyond the tube radius [m] (the detector scales
-    them with the expected depth noise); plane_iterations / circle_iterations: RANSAC hypotheses [-];
-    refine_iterations: Gauss-Newton iterations per pass [-]; ransac_points: subsample scoring the hypotheses [-]; huber_k: Huber constant in units of the robust scale [-];
+    them with the expected depth noise); ransac_points: subsample scoring the hypotheses [-]; huber_k: Huber
+    constant in units of the robust scale [-]; tukey_k: Tukey constant, likewise [-];
     inlier_threshold: |residual| bound for a final inlier [m]; lateral_tolerance: in-plane position
     uncertainty of a point [m] (where the rim's hole begins); min_scale: floor of the robust scale [m];
     min_arc_coverage: smallest share of 10-deg sectors around the RANSAC circle holding its inliers, checked
@@ -52,16 +71,9 @@ class RimFitParams:
     max_step: trust region of one Gauss-Newton step, as a share of the current radius [-].
     """
 
-    tube_radius: float = 0.012
-    radius_min: float = 0.06
-    radius_max: float = 0.30
     plane_threshold: float = 0.01
     circle_threshold: float = 0.01
-    plane_iterations: int = 120
-    circle_iterations: int = 120
-    refine_iterations: int = 10
     ransac_points: int = 500
-    visible_residual: bool = True
     huber_k: float = 1.5
     tukey_k: float = 4.685
     inlier_threshold: float = 0.01
@@ -222,7 +234,8 @@ def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
 
     loss 'huber' (convex, for the first pass from the RANSAC guess) or 'tukey' (redescending: points beyond
     tukey_k robust scales get zero weight, e.g. the spokes where they join the rim); visible: residual model
-    (see ``_torus_terms``); iterations: cap (0 = params.refine_iterations). The axis is updated on its tangent plane (2 parameters), so it stays a unit vector.
+    (see ``_torus_terms``); iterations: cap (0 = params.refine_iterations). The axis is updated on its tangent
+    plane (2 parameters), so it stays a unit vector.
     Returns (centre, axis, radius, robust scale [m]).
     """
     r_t = params.tube_radius

@@ -11,6 +11,7 @@ with a lag of about (1 - alpha) / alpha frames.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,12 +22,12 @@ from coman_valve_ros.perception.detector import ValveEstimate
 @dataclass(frozen=True)
 class TrackerParams:
     """confirm_detections: consistent detections before 'confirmed' [-]; position_tolerance [m],
-    axis_tolerance [rad], radius_tolerance [m]: consistency gates; alpha: smoothing weight of a new
+    axis_tolerance_deg [deg], radius_tolerance [m]: consistency gates; alpha: smoothing weight of a new
     detection [0..1] (1 = no smoothing); max_missed: misses before the track is dropped [-]."""
 
     confirm_detections: int = 3
     position_tolerance: float = 0.03
-    axis_tolerance: float = np.radians(8.0)
+    axis_tolerance_deg: float = 8.0
     radius_tolerance: float = 0.015
     alpha: float = 0.5
     max_missed: int = 3
@@ -62,7 +63,8 @@ class ValveTracker:
         p = self.params
         cos = float(np.clip(a.axis @ b.axis, -1.0, 1.0))
         return (float(np.linalg.norm(a.center - b.center)) <= p.position_tolerance
-                and np.arccos(cos) <= p.axis_tolerance and abs(a.radius - b.radius) <= p.radius_tolerance)
+                and np.arccos(cos) <= math.radians(p.axis_tolerance_deg)
+                and abs(a.radius - b.radius) <= p.radius_tolerance)
 
     def update(self, est: ValveEstimate | None) -> TrackState:
         """Feed one frame's estimate (None = nothing detected)."""
@@ -82,7 +84,8 @@ class ValveTracker:
                 radius=(1.0 - a) * self._est.radius + a * est.radius, rms=est.rms,
                 inlier_count=est.inlier_count, point_count=est.point_count,
                 angular_coverage=est.angular_coverage, range=est.range, center_camera=est.center_camera,
-                axis_camera=est.axis_camera, quality=est.quality, partial_view=est.partial_view, rim_support=est.rim_support,
+                axis_camera=est.axis_camera, quality=est.quality, partial_view=est.partial_view,
+                rim_support=est.rim_support,
                 # The latest detection's spokes (not averaged: angles wrap); kept when this frame saw none.
                 spoke_angles=est.spoke_angles or self._est.spoke_angles)
             self._count += 1
