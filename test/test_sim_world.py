@@ -356,7 +356,7 @@ def test_command_apply_per_joint_in_any_order_with_ignored_legs_and_clamps(world
         assert rep.position_clamped == ['RElbj', 'LShSag']
         assert rep.stiffness_clamped == ['LWrj1']
         assert rep.damping_clamped == ['LShSag']
-        for j, n in enumerate(order):
+        for j in range(len(order)):
             if i[j] is None:
                 continue
             assert c.q_d[i[j]] == min(max(pos[j], b.q_min[i[j]]), b.q_max[i[j]])
