@@ -1,5 +1,5 @@
-# manipulation_node defaults (coman_valve_ros/nodes/manipulation_node.py declares the same values;
-# test/test_manipulation_node.py checks they agree). Paper: Ajoudani et al., Sec. III-A.
+# manipulation_node defaults (coman_valve_ros/manipulation/parameters.py specifies them, the motion ones from
+# MotionConfig; test/test_foundation_parameters.py checks they agree). Paper: Ajoudani et al., Sec. III-A.
 # Run: manipulation_node --ros-args --params-file config/manipulation.yaml
 manipulation_node:
   ros__parameters:
@@ -22,7 +22,7 @@ manipulation_node:
     disengage_retreat: 0.12             # Disengage: retreat from the rim along -approach [m]
     clik_gain: 20.0                     # CLIK task-error gain [1/s]
     arc_centering: 0.5                  # grasp points moved back by this fraction of the planned rotation (0.5 = arc centred on 3/9 o'clock, 0 = start there) [-]
-    adapt_grasp_to_height: true         # grasp valves above/below the torso height lower/higher on the rim, hands turned about the rim tangent (what walking_node plans stances for); false = always 9/3 o'clock
+    adapt_grasp_to_height: true         # grasp valves above/below the torso height lower/higher on the rim, hands turned about the rim tangent (core.grasp_planner.height_grasp_variant, what walking_node plans stances for); false = always 9/3 o'clock
     approach_closure: 0.15              # SoftHand pre-shape during Reach and the Grasp approach [0..1]
     reach_standoff: 0.08                # Reach passes this far behind the pre-grasp pose first [m]
     grasp_squeeze: -0.008               # approach end beyond the rim centre line along hand z [m] (< 0: stop short, the closing fingers pull the hand on)
@@ -30,7 +30,7 @@ manipulation_node:
     null_gain: 0.5                      # CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]
     approach_contact_force: 6.0         # Grasp approach: a wrist force change along hand y/z above this = blocked (e.g. a finger on a spoke): re-grasp further along the rim [N]
     regrasp_shift: 0.2617993877991494   # how far along the rim a re-grasp moves the grasp points [rad]
-    max_regrasps: 2.0                   # re-grasps before Grasp gives up [-]
+    max_regrasps: 2                     # re-grasps before Grasp gives up [-]
     spoke_clearance: 0.4363323129985824 # grasp points keep this angle from every spoke felt so far (spoke memory, advanced by the measured turn) [rad]
     max_grasp_shift: 0.6108652381980153 # largest shift of the grasp points along the rim from the nominal (arc_centering) plan to avoid spokes [rad]
     max_valve_radius: 0.3               # valve data with a larger radius is rejected [m]

@@ -2,17 +2,15 @@
 
 Checks the three ports (switch, valve data, command), rejections with reasons on the latched state, ArmTargets
 streaming at the control rate, SoftHand commands, stop = compliant hold at the measured pose, the impedance
-fault topic, and that config/manipulation.yaml equals the declared defaults.
+fault topic, and that the node declares its parameter spec (config/manipulation.yaml = spec = MotionConfig is
+test_foundation_parameters.py's check).
 """
 from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -20,11 +18,11 @@ from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 from coman_valve_ros import names
-from coman_valve_ros.manipulation.motion import matrix_to_quaternion
-from coman_valve_ros.nodes.manipulation_node import FLOAT_PARAMS, LATCHED, ManipulationNode
+from coman_valve_ros.core.rotations import matrix_to_quaternion
+from coman_valve_ros.nodes.manipulation_node import PARAMETERS, ManipulationNode
+from coman_valve_ros.nodes.qos import LATCHED
 from coman_valve_ros.simulation.world import DEFAULT_POSTURE
 
-ROOT = Path(__file__).resolve().parents[1]
 ARM = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
 # A valve 0.30 m in front of the torso, facing the robot (z = torso -x, x = torso -y, y = torso +z).
 VALVE_R = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -94,11 +92,19 @@ class FakeRobot:
         self.advance(0.05)
 
 
-def test_config_file_matches_declared_defaults() -> None:
-    cfg = yaml.safe_load((ROOT / 'config' / 'manipulation.yaml').read_text())['manipulation_node']['ros__parameters']
-    assert cfg.pop('use_sim_time') is True
-    assert cfg.pop('adapt_grasp_to_height') is True
-    assert cfg == {n: d for n, (d, _desc, _r) in FLOAT_PARAMS.items()}
+def test_the_node_declares_its_parameter_spec(ros) -> None:
+    """Every spec is declared with its default and type; rclpy refuses a float for the integer max_regrasps,
+    a value out of range and a change of the read-only control_rate."""
+    node = ros.add(ManipulationNode(context=ros.context))
+    for spec in PARAMETERS:
+        value = node.get_parameter(spec.name).value
+        assert value == spec.default and type(value) is type(spec.default), spec.name
+    assert node._planner.config.max_regrasps == 2 and node._planner.config.adapt_grasp_to_height is True
+    for name, value in (('max_regrasps', 2.5), ('max_regrasps', 11), ('clik_gain', float('nan')),
+                        ('control_rate', 100.0)):
+        assert not node.set_parameters([Parameter(name, value=value)])[0].successful, (name, value)
+    assert node.set_parameters([Parameter('max_regrasps', value=3)])[0].successful
+    assert node._monitor.config.max_regrasps == 3          # grasp supervision follows at once
 
 
 def test_ports_rejections_streaming_and_stop(ros) -> None:
@@ -253,7 +259,7 @@ def test_a_grasp_whose_hands_hold_nothing_is_retried_then_refused(ros) -> None:
     """Both SoftHands closed on air (no grip): the Grasp is not 'grasped'; it re-grasps along the rim
     max_regrasps times, then ends back in 'reached' with the reason."""
     r = FakeRobot(ros, grips=False, reach_min_duration=0.2, reach_speed=1.0, reach_standoff=0.0,
-                  approach_duration=0.2, close_duration=0.1, grasp_settle=0.0, max_regrasps=1.0)
+                  approach_duration=0.2, close_duration=0.1, grasp_settle=0.0, max_regrasps=1)
     r.say('switch', 'start')
     r.valve()
     r.say('cmd', 'reach')

@@ -26,93 +26,47 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
+from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
-from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, spin_events,
-                                         time_jump)
-from coman_valve_ros import names
-from coman_valve_ros.transport import cdr
-from coman_valve_ros.core.errors import all_finite
-from geometry_msgs.msg import Pose, WrenchStamped
-
+from coman_valve_ros import names, params
+from coman_valve_ros.core.rotations import matrix_to_quaternion
+from coman_valve_ros.interfaces import ArmPhase, ManipulationCommandWord
+from coman_valve_ros.manipulation.grasp_monitor import GraspMonitor, plan_regrasp
+from coman_valve_ros.manipulation.inputs import ArmJointReader, ControlClock, valve_from_data
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
-                                                 ValveEstimate, matrix_to_quaternion, valve_estimate)
+                                                 ValveEstimate)
+from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
 from coman_valve_ros.manipulation.state_machine import State, StateMachineError, ValveTurnStateMachine
-
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST)
-COMMANDS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# Valve estimates: best-effort subscription matches both reliable and best-effort publishers; only the latest counts.
-ESTIMATES = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-# Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
-# history is full of samples some reliable reader (the recorder, a test) has not acknowledged yet blocks
-# publish() in Fast DDS (up to its max_blocking_time: 160-240 ms measured with depth 1 under load, which
-# stalled the control tick); depth 20 rides out a 20 ms reader stall.
-STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# 1 kHz sensor streams (joint_states, wrenches): only the newest sample is worth acting on. Best effort, depth 1:
-# a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
-# tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
-LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+from coman_valve_ros.nodes.common import decode_raw, declare_specs, prefer_sim_time, spin_events, time_jump
+from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STREAM_OUT
+from coman_valve_ros.transport import cdr
 
 #: a gap between joint_states longer than this [s sim] pauses a running motion instead of advancing it: 20 ticks at
 #: 200 Hz, well beyond the few samples a busy node skips, and below the planner's target_timeout (0.5 s)
 MOTION_PAUSE = 0.1
+ARMS = ('left', 'right')
 
-# name: (default, description, (min, max)); defaults mirror config/manipulation.yaml.
-FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
-    'control_rate': (200.0, 'ArmTargets streaming rate [Hz], ticked by joint_states stamps (at most their rate)',
-                     (10.0, 2000.0)),
-    'default_rotate_angle': (math.pi / 2, 'Rotate angle when the command gives 0 [rad]', (-math.pi, math.pi)),
-    'max_rotate_angle': (math.pi, 'bound on |angle| of one Rotate [rad]', (0.05, 2 * math.pi)),
-    'reach_speed': (0.12, 'mean Cartesian hand speed of Reach/Disengage quintics [m/s]', (0.01, 1.0)),
-    'reach_min_duration': (1.5, 'shortest Reach/Disengage [s]', (0.1, 30.0)),
-    'pregrasp_offset': (0.08, 'pre-grasp distance of the hands from the rim along the approach [m]', (0.0, 0.3)),
-    'approach_duration': (1.5, 'Grasp: approach from pre-grasp to grasp pose [s]', (0.1, 30.0)),
-    'close_duration': (1.0, 'Grasp: SoftHand closing ramp [s]', (0.05, 10.0)),
-    'grasp_settle': (0.5, 'Grasp: wait after closing before grasped [s]', (0.0, 10.0)),
-    'grasp_closure': (1.0, 'SoftHand synergy set-point when grasping [0..1]', (0.0, 1.0)),
-    'grip_force': (0.0, 'SoftHand grip force bound [N]; <= 0 = simulator default', (-1.0, 500.0)),
-    'rotate_speed': (0.5, 'mean valve angular speed of Rotate [rad/s]', (0.01, 3.0)),
-    'rotate_settle': (2.0, 'Rotate: hold at the arc end before rotated (Eq. (6) keeps adapting) [s]', (0.0, 10.0)),
-    'open_duration': (0.8, 'Release: SoftHand opening ramp [s]', (0.05, 10.0)),
-    'release_settle': (0.3, 'Release: wait after opening [s]', (0.0, 10.0)),
-    'disengage_retreat': (0.12, 'Disengage: retreat from the rim along -approach [m]', (0.0, 0.5)),
-    'clik_gain': (20.0, 'CLIK task-error gain [1/s]', (0.1, 500.0)),
-    'arc_centering': (0.5, 'grasp points moved back by this fraction of the planned rotation (0.5 = arc '
-                      'centred on 3/9 o\'clock, 0 = start there) [-]', (-1.0, 1.0)),
-    'approach_closure': (0.15, 'SoftHand pre-shape during Reach and the Grasp approach [0..1]', (0.0, 0.55)),
-    'reach_standoff': (0.08, 'Reach passes this far behind the pre-grasp pose first [m]', (0.0, 0.3)),
-    'grasp_squeeze': (-0.008, 'approach end beyond the rim centre line along hand z [m] (< 0: stop short, '
-                      'the closing fingers pull the hand on)', (-0.02, 0.02)),
-    'grasp_pitch': (0.17, 'hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch '
-                    'range on the Rotate arc [rad]', (-0.5, 0.5)),
-    'null_gain': (0.5, 'CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]', (0.0, 50.0)),
-    'approach_contact_force': (6.0, 'Grasp approach: a wrist force change along hand y/z above this = blocked '
-                               '(e.g. a finger on a spoke): re-grasp further along the rim [N]', (0.5, 100.0)),
-    'regrasp_shift': (math.radians(15.0), 'how far along the rim a re-grasp moves the grasp points [rad]',
-                      (0.05, 1.5)),
-    'max_regrasps': (2.0, 're-grasps before Grasp gives up [-]', (0.0, 10.0)),
-    'spoke_clearance': (math.radians(25.0), 'grasp points keep this angle from every spoke felt so far (spoke '
-                        'memory, advanced by the measured turn) [rad]', (0.0, 1.5)),
-    'max_grasp_shift': (math.radians(35.0), 'largest shift of the grasp points along the rim from the nominal '
-                        '(arc_centering) plan to avoid spokes [rad]', (0.0, 1.5)),
-    'max_valve_radius': (0.3, 'valve data with a larger radius is rejected [m]', (0.01, 1.0)),
-    'grasp_min_grip_force': (1.0, 'Grasp ends only when both SoftHands report at least this grip (synergy joint '
-                             'effort, the motor current analog: 0 when the hand closed on air) [N]; otherwise '
-                             're-grasp further along the rim; 0 = no check', (0.0, 500.0)),
-}
+
+@dataclass(frozen=True)
+class Answer:
+    """The last command or switch word, whether it was accepted, and why not (ManipulationState fields)."""
+
+    command: str = ''
+    accepted: bool = False
+    reason: str = ''
 
 
 class ManipulationNode(Node):
@@ -121,39 +75,35 @@ class ManipulationNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('manipulation_node', **kwargs)
         prefer_sim_time(self)
-        declare_float_parameters(self, FLOAT_PARAMS, read_only={'control_rate'})  # the tick period is fixed
-        self.declare_parameter('adapt_grasp_to_height', True, ParameterDescriptor(
-            description='grasp valves above/below the torso height lower/higher on the rim, hands turned about '
-                        'the rim tangent (motion.height_grasp_variant, what walking_node plans stances for); '
-                        'false = always at 9/3 o\'clock'))
+        self._values = declare_specs(self, PARAMETERS)      # kept current by _on_params_set
         self.add_on_set_parameters_callback(self._validate_params)
-        p = self._params()
+        self.add_post_set_parameters_callback(self._on_params_set)
+        p = self._values
+        self._period = 1.0 / p['control_rate']     # control period [s]
+        if clik_gain_problem(p['clik_gain'], self._period):
+            raise ValueError(f"manipulation_node: {clik_gain_problem(p['clik_gain'], self._period)}")
 
         self._sm = ValveTurnStateMachine(p['default_rotate_angle'], p['max_rotate_angle'])
-        self._planner = MotionPlanner(self._motion_config(p))
-        self._joint_names = self._planner.arm_joint_names
-        self._names_list = list(self._joint_names)
-        self._q_meas: np.ndarray | None = None      # measured arm joints [rad], planner order
-        self._js_names: tuple[str, ...] = ()        # joint_states name order of the cached index maps
-        self._js_idx: np.ndarray | None = None
-        self._js_synergy: dict[str, int] = {}
+        self._planner = MotionPlanner(self._motion_config())
+        self._monitor = GraspMonitor(self._planner.config, p['grasp_min_grip_force'])
+        self._names_list = list(self._planner.arm_joint_names)
+        self._arm = ArmJointReader(self._planner.arm_joint_names)   # the measured arm and grips
         self._hold_poses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (q, left, right)
         # The 1 kHz streams go as bytes (transport/cdr.py): joint_states decoded straight into numpy, ArmTargets
         # encoded from a template per phase; rclpy's deserializer is the fallback.
         self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
         self._targets_enc: dict[str, cdr.Encoder] = {}
-        self._synergy = {'left': math.nan, 'right': math.nan}
-        self._grip = {'left': math.nan, 'right': math.nan}    # synergy joint effort = grip force [N]
         self._valve: ValveEstimate | None = None
         self._valve_msg = ValveData()
         self._motion: PhaseMotion | None = None
         self._motion_t0 = 0.0
         self._hold_q: np.ndarray | None = None      # compliant hold set-point [rad] after stop/fault/completion
         self._closure = (0.0, 0.0)                  # last hand set-points
-        self._last = ('', False, '')                # last command, accepted, reason
+        self._last = Answer()
         self._last_id = 0                           # its ManipulationCommand.command_id (0: a switch word)
         self._received = 0                          # commands and switch words received
         self._ignored_valve_logged = False
+        self._last_progress_pub = -1.0              # when the Rotate progress was last published [s]
 
         self._pub_state = self.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
         self._pub_targets = self.create_publisher(ArmTargets, names.ARM_TARGETS, STREAM_OUT)
@@ -165,78 +115,36 @@ class ManipulationNode(Node):
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
         self._wrench: dict[str, np.ndarray] = {}
         self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
-        self._contact_base: np.ndarray | None = None    # hand-frame wrist forces at the approach start [N]
-        self._contact_ticks = 0
-        self._regrasps = 0
-        self._period = 1.0 / p['control_rate']     # control period [s]
-        if self._clik_gain_problem(p['clik_gain']):
-            raise ValueError(f"manipulation_node: {self._clik_gain_problem(p['clik_gain'])}")
-        self._t_js: float | None = None             # stamp of the latest joint_states [s]: the control time
-        self._wall_js = 0.0                         # when it was received [s, monotonic]
-        self._stamp_js: tuple[int, int] | None = None   # ... as (sec, nanosec)
-        self._next_tick = -math.inf                 # control instant of the next tick [s]
+        self._timeline = ControlClock(self._period, MOTION_PAUSE)     # the joint_states timeline
         self._publish_state()
 
     # ------------------------------------------------------------------------------------ parameters
-    def _params(self) -> dict[str, float]:
-        p = {n: float(self.get_parameter(n).value) for n in FLOAT_PARAMS}
-        p['adapt_grasp_to_height'] = float(bool(self.get_parameter('adapt_grasp_to_height').value))
-        return p
+    def _motion_config(self) -> MotionConfig:
+        return params.build(MotionConfig, self._values, PARAMETERS)
 
-    @staticmethod
-    def _motion_config(p: dict[str, float]) -> MotionConfig:
-        return MotionConfig(
-            reach_speed=p['reach_speed'], reach_min_duration=p['reach_min_duration'],
-            pregrasp_offset=p['pregrasp_offset'], approach_duration=p['approach_duration'],
-            close_duration=p['close_duration'], grasp_settle=p['grasp_settle'], grasp_closure=p['grasp_closure'],
-            rotate_speed=p['rotate_speed'], rotate_settle=p['rotate_settle'], open_duration=p['open_duration'],
-            release_settle=p['release_settle'], disengage_retreat=p['disengage_retreat'],
-            clik_gain=p['clik_gain'], arc_centering=p['arc_centering'], approach_closure=p['approach_closure'],
-            reach_standoff=p['reach_standoff'], grasp_squeeze=p['grasp_squeeze'], grasp_pitch=p['grasp_pitch'],
-            null_gain=p['null_gain'], approach_contact_force=p['approach_contact_force'],
-            regrasp_shift=p['regrasp_shift'], max_regrasps=int(p['max_regrasps']),
-            spoke_clearance=p['spoke_clearance'], max_grasp_shift=p['max_grasp_shift'],
-            adapt_grasp_to_height=bool(p['adapt_grasp_to_height']))
-
-    def _clik_gain_problem(self, gain: float) -> str:
-        """'' or why ``gain`` [1/s] cannot run at this control period: the streaming CLIK corrects
-        (1 - gain x period) of the task error per tick; past 1 it overshoots, past 2 the set-points chatter at
-        about the joint speed limit."""
-        if gain * self._period < 1.0:
-            return ''
-        return (f'clik_gain {gain:g} 1/s x the control period {self._period:g} s must be < 1 (below '
-                f'{1.0 / self._period:g} 1/s at this control_rate)')
-
-    def _validate_params(self, params: list[Parameter]) -> SetParametersResult:
-        for prm in params:
-            if prm.name in FLOAT_PARAMS:
-                v = prm.value
-                if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-                    return SetParametersResult(successful=False, reason=f'{prm.name} must be a finite number')
-                if prm.name == 'default_rotate_angle' and float(v) == 0.0:
-                    return SetParametersResult(successful=False, reason='default_rotate_angle must be non-zero')
-        new = {prm.name: float(prm.value) for prm in params if prm.name in FLOAT_PARAMS}
-        if 'clik_gain' in new and self._clik_gain_problem(new['clik_gain']):
-            return SetParametersResult(successful=False, reason=self._clik_gain_problem(new['clik_gain']))
-        if 'default_rotate_angle' in new and self._sm.in_motion:
-            # it would re-define the angle of the Rotate running now, and what that Rotate counts as turned
-            return SetParametersResult(successful=False, reason='default_rotate_angle cannot change while a motion '
-                                       f'runs ({self._sm.state.value}); set it once it is done')
+    def _validate_params(self, parameters: list[Parameter]) -> SetParametersResult:
+        # rclpy already checked type, range and read-only; these are the rules between parameters.
+        new = {prm.name: prm.value for prm in parameters}
+        problem = parameter_problem(new, self._values['max_rotate_angle'], self._period,
+                                    self._sm.state.value if self._sm.in_motion else '')
+        if problem:
+            return SetParametersResult(successful=False, reason=problem)
         if 'default_rotate_angle' in new:
-            limit = new.get('max_rotate_angle', float(self.get_parameter('max_rotate_angle').value))
-            if abs(new['default_rotate_angle']) > limit:
-                return SetParametersResult(successful=False, reason=f"|default_rotate_angle| exceeds "
-                                                                    f"max_rotate_angle {limit:g} rad")
             # Setting it re-defines the angle a 'rotate' with angle 0 turns, as a rotate command with an angle does.
-            self._sm.rotate_angle = new['default_rotate_angle']
+            self._sm.rotate_angle = float(new['default_rotate_angle'])
         return SetParametersResult(successful=True)
+
+    def _on_params_set(self, parameters: list[Parameter]) -> None:
+        self._values.update({prm.name: prm.value for prm in parameters if prm.name in self._values})
+        # Grasp supervision follows its parameters at once; motions take theirs at the next command.
+        self._monitor.config = self._motion_config()
+        self._monitor.min_grip_force = float(self._values['grasp_min_grip_force'])
 
     def _apply_runtime_params(self) -> None:
         # Motion parameters take effect at the next planned motion (never in the middle of one: called once a
         # command is accepted, when no motion runs), the CLIK gains included.
-        p = self._params()
-        self._planner.config = self._motion_config(p)
-        self._planner.set_clik_gains(p['clik_gain'], p['null_gain'])
+        self._planner.config = self._motion_config()
+        self._planner.set_clik_gains(self._values['clik_gain'], self._values['null_gain'])
 
     # ------------------------------------------------------------------------------------ ports
     def _on_switch(self, msg: String) -> None:
@@ -252,7 +160,7 @@ class ManipulationNode(Node):
     def _on_command(self, msg: ManipulationCommand) -> None:
         cmd = msg.command.strip().lower()
         self._received, self._last_id = self._received + 1, int(msg.command_id)
-        self._sm.max_rotate_angle = float(self.get_parameter('max_rotate_angle').value)   # checked on this command
+        self._sm.max_rotate_angle = float(self._values['max_rotate_angle'])   # checked on this command
         angle_before = self._sm.rotate_angle
         d = self._sm.command(cmd, float(msg.angle))
         if not d.accepted:
@@ -260,14 +168,14 @@ class ManipulationNode(Node):
             return
         assert d.motion is not None
         self._apply_runtime_params()
-        if self._q_meas is None:
+        if self._arm.q is None:
             fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan', moved=False)
             self._sm.rotate_angle = angle_before
             self._report(cmd, False, fail.reason)
             return
         planning_started = time.monotonic()
         try:
-            motion = self._planner.plan(d.motion, self._q_meas, self._current_q_d(), self._valve,
+            motion = self._planner.plan(d.motion, self._arm.q, self._current_q_d(), self._valve,
                                         self._sm.rotate_angle, self._closure)
         except MotionPlanningError as exc:
             fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}', moved=False)
@@ -279,6 +187,10 @@ class ManipulationNode(Node):
                 self._planner.abandon(self._hold_q)
             self._report(cmd, False, fail.reason)
             return
+        self._start_motion(cmd, motion, time.monotonic() - planning_started)
+
+    def _start_motion(self, cmd: str, motion: PhaseMotion, planning_time: float) -> None:
+        """Run the planned ``motion`` from the next tick (planned in ``planning_time`` [s wall])."""
         if motion.rotation is not None and motion.rotation != self._sm.rotate_angle:
             self.get_logger().warning(f'{cmd}: the end of a {math.degrees(self._sm.rotate_angle):.1f} deg arc is not '
                                       f'reachable from the grasp: turning {math.degrees(motion.rotation):.1f} deg')
@@ -287,8 +199,7 @@ class ManipulationNode(Node):
         self._motion_t0 = self._now()
         self._hold_q = None
         self._listen_to_wrenches(motion.state == State.GRASPING)
-        self._regrasps = 0
-        self._contact_base, self._contact_ticks = None, 0
+        self._monitor.start()
         extra = ''
         if motion.state == State.REACHING:
             spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
@@ -296,12 +207,11 @@ class ManipulationNode(Node):
         # (while planning ran, this callback held the executor: joint_states queued, the sim went on; the motion
         # starts at the next tick, see _on_joint_states)
         self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from '
-                               f't={self._motion_t0:.3f}{extra}; planned in '
-                               f'{time.monotonic() - planning_started:.3f} s')
+                               f't={self._motion_t0:.3f}{extra}; planned in {planning_time:.3f} s')
         self._report(cmd, True, '')
 
     def _on_valve(self, msg: ValveData) -> None:
-        valve, why = self._convert_valve(msg)
+        valve, why = valve_from_data(msg, float(self._values['max_valve_radius']))
         ok, reason = self._sm.valve_data_allowed()
         if not ok:
             if not self._ignored_valve_logged:
@@ -323,63 +233,34 @@ class ManipulationNode(Node):
         msg = decode_raw(self, raw, self._js_dec, JointState)
         if msg is None:
             return
-        if len(msg['position']) != len(msg['name']):
-            self.get_logger().error(f"joint_states dropped: {len(msg['name'])} names but {len(msg['position'])} "
-                                    'positions', throttle_duration_sec=2.0)
+        read, problem = self._arm.read(msg['name'], msg['position'], msg['effort'])
+        if not read:
+            self.get_logger().error(problem, throttle_duration_sec=2.0)
             return
-        if msg['name'] != self._js_names:       # a sender keeps one order: map the names once
-            self._js_names = tuple(msg['name'])
-            pos_of = {n: i for i, n in enumerate(self._js_names)}
-            self._js_idx = (np.array([pos_of[n] for n in self._joint_names], dtype=np.intp)
-                            if all(n in pos_of for n in self._joint_names) else None)
-            self._js_synergy = {side: pos_of[jn] for side, jn in names.HAND_SYNERGY_JOINTS.items() if jn in pos_of}
-        if self._js_idx is None:
-            self.get_logger().error(f'joint_states dropped: an arm joint is missing (has {list(msg["name"])})',
-                                    throttle_duration_sec=2.0)
-            return
-        positions = np.asarray(msg['position'], dtype=float)
-        q = positions[self._js_idx]
-        if all_finite(q):
-            self._q_meas = q
-        else:
-            self.get_logger().error('non-finite arm joint_states: the measured arm keeps its last good value',
-                                    throttle_duration_sec=2.0)
-        effort = msg['effort']
-        has_effort = len(effort) == len(positions)
-        for side, i in self._js_synergy.items():
-            self._synergy[side] = float(positions[i])
-            self._grip[side] = float(effort[i]) if has_effort else math.nan
-        t = msg['sec'] + msg['nanosec'] * 1e-9
-        wall = time.monotonic()
-        what = time_jump(self._t_js, t, self._period, wall - self._wall_js) if self._t_js is not None else ''
+        if problem:
+            self.get_logger().error(problem, throttle_duration_sec=2.0)
+        clock, wall = self._timeline, time.monotonic()
+        what = ('' if clock.t is None else
+                time_jump(clock.t, msg['sec'] + msg['nanosec'] * 1e-9, self._period, wall - clock.wall))
         if what:
-            # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played
-            # over the sim. Either way the motion's clock is on another timeline (back: it would replay from its
-            # start; ahead: it would jump to its end, its last set-point becoming the hold).
-            self.get_logger().warn(f'joint_states time {what} (restarted robot or replayed bag?): control ticks '
-                                   'rescheduled, the arms held where they are measured')
-            self._next_tick = -math.inf
-            self._last_progress_pub = -math.inf
-            if self._motion is not None:
-                motion = self._motion
-                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} stopped: time {what}')
-                self._halt()
-                self._report(self._last[0], False, fail.reason)
-            elif self._hold_q is not None:
-                self._halt()            # the hold of the old timeline may be far from a restarted robot
-        elif self._motion is not None and t - self._t_js > MOTION_PAUSE:
-            # A pause on the same timeline: nothing came for a while (this node was planning, or starved) while
-            # the robot ran on. Nothing moved the set-point meanwhile (the planner held the last one), so the
-            # motion resumes where it was instead of leaping ahead by the gap: its clock skips the pause. (Shorter
-            # gaps are samples a busy node skipped, LATEST keeps only the newest: the motion keeps sim time.)
-            self._motion_t0 += t - self._t_js - self._period
-        self._t_js, self._stamp_js, self._wall_js = t, (msg['sec'], msg['nanosec']), wall
-        if t + 1e-6 >= self._next_tick:
-            # The next instant on the control grid; after a gap (robot paused, node late) the grid restarts at
-            # this stamp instead of firing a burst of catch-up ticks.
-            nxt = self._next_tick + self._period
-            self._next_tick = nxt if nxt > t + 1e-6 else t + self._period
+            self._on_time_jump(what)
+        tick, pause = clock.advance(msg['sec'], msg['nanosec'], wall, running=self._motion is not None)
+        self._motion_t0 += pause        # a running motion resumes where it was after a pause of this node
+        if tick:
             self._tick()
+
+    def _on_time_jump(self, what: str) -> None:
+        # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played over
+        # the sim. Either way the motion's clock is on another timeline (back: it would replay from its start;
+        # ahead: it would jump to its end, its last set-point becoming the hold).
+        self.get_logger().warn(f'joint_states time {what} (restarted robot or replayed bag?): control ticks '
+                               'rescheduled, the arms held where they are measured')
+        self._timeline.restart()
+        self._last_progress_pub = -math.inf
+        if self._motion is not None:
+            self._fail_motion(self._last.command, f'{self._motion.state.value} stopped: time {what}')
+        elif self._hold_q is not None:
+            self._halt()            # the hold of the old timeline may be far from a restarted robot
 
     def _listen_to_wrenches(self, on: bool) -> None:
         """Subscribe to the wrist wrenches only while a Grasp runs: its approach contact check is their only
@@ -389,7 +270,7 @@ class ManipulationNode(Node):
             self._wrench.clear()
             self._wrench_subs = [self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
                                                           lambda m, a=side: self._on_wrench(a, m),
-                                                          LATEST) for side in ('left', 'right')]
+                                                          LATEST) for side in ARMS]
         elif not on and self._wrench_subs:
             for sub in self._wrench_subs:
                 self.destroy_subscription(sub)
@@ -402,27 +283,11 @@ class ManipulationNode(Node):
         if np.all(np.isfinite(w)):
             self._wrench[arm] = w
 
-    def _approach_blocked(self) -> str:
-        """During the Grasp approach: the wrist force (hand frame) changed by more than approach_contact_force
-        along y or z for 3 ticks -> the reason, else ''."""
-        if self._q_meas is None or len(self._wrench) < 2:
-            return ''
-        w = self._planner.hand_wrenches(self._q_meas, self._wrench)
-        if self._contact_base is None:
-            self._contact_base = w
-            return ''
-        self._contact_delta = w - self._contact_base
-        d = np.abs(self._contact_delta)[:, 1:3]
-        lim = float(self.get_parameter('approach_contact_force').value)
-        if d.max() > lim:
-            self._contact_ticks += 1
-        else:
-            self._contact_ticks = 0
-        if self._contact_ticks < 3:
-            return ''
-        k, j = np.unravel_index(int(np.argmax(d)), d.shape)
-        self._contact_arm = ('left', 'right')[k]
-        return f"{d[k, j]:.1f} N along {self._contact_arm} hand {'yz'[j]} before the rim"
+    def _hand_wrenches(self) -> np.ndarray | None:
+        """Both wrist wrenches in the hand frames [2, 6] at the measured arm, None until both are measured."""
+        if self._arm.q is None or len(self._wrench) < 2:
+            return None
+        return self._planner.hand_wrenches(self._arm.q, self._wrench)
 
     def _on_fault(self, msg: String) -> None:
         if not msg.data:
@@ -437,105 +302,77 @@ class ManipulationNode(Node):
     # ------------------------------------------------------------------------------------ streaming
     def _tick(self) -> None:
         if self._motion is not None:
-            t = self._now() - self._motion_t0
-            motion = self._motion
-            try:
-                sp = motion.step(t, self._q_meas)
-            except MotionPlanningError as exc:
-                fail = self._sm.motion_failed(motion.state, f'{motion.state.value} failed: {exc}')
-                self._halt()
-                self._report(self._last[0], False, fail.reason)
-                return
-            if motion.in_approach(t):
-                blocked = self._approach_blocked()
-                if blocked:
-                    self._regrasp(motion, blocked)
-                    return
-            else:
-                self._contact_base, self._contact_ticks = None, 0
-            self._sm.set_rotate_progress(sp.progress)
-            self._send_hands(sp.closure)
-            self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
-            done = motion.done(t)
-            not_holding = self._grasp_not_holding() if done and motion.state == State.GRASPING else ''
-            if not_holding:
-                self._regrasp(motion, not_holding, felt=False)
-                return
-            if done:
-                self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
-                self._motion = None
-                self._hold_q = sp.q_d.copy()
-                self._listen_to_wrenches(False)
-                try:
-                    self._sm.motion_done(motion.state)
-                except StateMachineError as exc:  # a stop raced the completion: nothing to do
-                    self.get_logger().debug(str(exc))
-                self._publish_state()
-            elif motion.state == State.ROTATING:
-                self._publish_state_throttled()
-            return
-        if self._hold_q is not None:
+            self._step_motion(self._motion)
+        elif self._hold_q is not None:
             # The hold set-point is constant: forward kinematics once per set-point, not per tick (the
             # hold set-point is always replaced, never modified in place).
             hp = self._hold_poses
             if hp is None or hp[0] is not self._hold_q:
                 hp = self._hold_poses = (self._hold_q, *self._planner.hand_poses(self._hold_q))
-            self._publish_targets(ArmTargets.PHASE_HOLD, self._hold_q, np.zeros_like(self._hold_q), hp[1], hp[2],
-                                  False)
+            self._publish_targets(ArmPhase.HOLD, self._hold_q, np.zeros_like(self._hold_q), hp[1], hp[2], False)
 
-    def _grasp_not_holding(self) -> str:
-        """At the end of a Grasp: '' when both SoftHands report a grip (synergy effort >= grasp_min_grip_force),
-        else why not. A hand that closed on air (the rim not between the fingers) reports 0 N."""
-        need = float(self.get_parameter('grasp_min_grip_force').value)
-        if need <= 0.0:
-            return ''
-        weak = [f'{side} {self._grip[side]:.1f} N' for side in ('left', 'right')
-                if not self._grip[side] >= need]          # NaN (no effort reported) counts as no grip
-        return f"grip below {need:.1f} N ({', '.join(weak)}): the rim is not in the hand" if weak else ''
+    def _step_motion(self, motion: PhaseMotion) -> None:
+        """One control tick of the running ``motion``: its set-point, grasp supervision, its end."""
+        t = self._now() - self._motion_t0
+        try:
+            sp = motion.step(t, self._arm.q)
+        except MotionPlanningError as exc:
+            self._fail_motion(self._last.command, f'{motion.state.value} failed: {exc}')
+            return
+        if motion.in_approach(t):
+            blocked = self._monitor.approach_blocked(self._hand_wrenches())
+            if blocked:
+                self._regrasp(motion, blocked)
+                return
+        else:
+            self._monitor.reset_contact()
+        self._sm.set_rotate_progress(sp.progress)
+        self._send_hands(sp.closure)
+        self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
+        done = motion.done(t)
+        not_holding = self._monitor.not_holding(self._arm.grip) if done and motion.state == State.GRASPING else ''
+        if not_holding:
+            self._regrasp(motion, not_holding, felt=False)
+        elif done:
+            self.get_logger().info(f'{motion.state.value} done at t={self._now():.3f}')
+            self._motion = None
+            self._hold_q = sp.q_d.copy()
+            self._listen_to_wrenches(False)
+            try:
+                self._sm.motion_done(motion.state)
+            except StateMachineError as exc:  # a stop raced the completion: nothing to do
+                self.get_logger().debug(str(exc))
+            self._publish_state()
+        elif motion.state == State.ROTATING:
+            self._publish_state_throttled()
 
     def _regrasp(self, motion: PhaseMotion, blocked: str, felt: bool = True) -> None:
         """Re-grasp further along the rim: ``felt`` = the approach felt an obstacle (remembered as a spoke),
         else the closed hands hold nothing (shift against the turn)."""
-        self._contact_base, self._contact_ticks = None, 0
-        self._regrasps += 1
-        what = 'grasp approach blocked' if felt else 'grasp not holding'
-        if self._regrasps > int(self.get_parameter('max_regrasps').value):
-            fail = self._sm.motion_failed(motion.state, f'{what} ({blocked}) after {self._regrasps - 1} re-grasps')
-            self._halt()
-            self._report('grasp', False, fail.reason)
+        grasp = ManipulationCommandWord.GRASP.value
+        rg = self._monitor.next_regrasp(blocked, felt)
+        if rg.refused:
+            self._fail_motion(grasp, rg.refused, motion.state)
             return
         try:
-            if felt:
-                arm = getattr(self, '_contact_arm', 'left')
-                dw = self._contact_delta[('left', 'right').index(arm)]
-                direction = self._planner.regrasp_direction(arm, dw)
-                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps,
-                                                     direction, arm, dw, closure=self._closure)
-            else:
-                arm, dw, direction = 'none', np.zeros(6), 0.0
-                self._motion = self._planner.regrasp(self._q_meas, self._sm.rotate_angle, self._regrasps,
-                                                     closure=self._closure)
+            self._motion, direction = plan_regrasp(self._planner, rg, self._arm.q, self._sm.rotate_angle,
+                                                   self._closure)
         except MotionPlanningError as exc:
-            fail = self._sm.motion_failed(motion.state, f'{what} ({blocked}); no reachable re-grasp: {exc}')
-            self._halt()
-            self._report('grasp', False, fail.reason)
+            self._fail_motion(grasp, rg.unplannable(str(exc)), motion.state)
             return
         self._motion_t0 = self._now()
-        spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
-        self.get_logger().warning(f'{what} ({blocked}): re-grasp {self._regrasps}, grasp shift '
-                                  f'{math.degrees(self._planner.grasp_shift):+.0f} deg (obstacle side '
-                                  f'{direction:+.0f}; dF_z {dw[2]:.1f} N, dM_y {dw[4]:.2f} Nm; spokes felt at '
-                                  f'[{spokes}] deg)')
+        self.get_logger().warning(rg.log_line(self._planner.grasp_shift, direction, self._planner.known_spokes()))
 
-    def _publish_targets(self, phase: str, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
+    def _publish_targets(self, phase: ArmPhase, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
                          right: np.ndarray, reset: bool) -> None:
         enc = self._targets_enc.get(phase)
         if enc is None:
             n = len(self._names_list)
             enc = self._targets_enc[phase] = cdr.Encoder(cdr.ARM_TARGETS, names.FRAME_TORSO,
-                                                         {'position': n, 'velocity': n}, phase=phase,
+                                                         {'position': n, 'velocity': n}, phase=phase.value,
                                                          joint_names=self._names_list)
-        sec, nsec = self._stamp_js if self._stamp_js is not None else self.get_clock().now().seconds_nanoseconds()
+        stamp = self._timeline.stamp
+        sec, nsec = stamp if stamp is not None else self.get_clock().now().seconds_nanoseconds()
         self._pub_targets.publish(enc.encode(sec, nsec, position=q_d, velocity=qd_d, left_hand=_pose7(left),
                                              right_hand=_pose7(right), reset_stiffness_adaptation=bool(reset)))
 
@@ -546,14 +383,14 @@ class ManipulationNode(Node):
         msg = SoftHandCommand()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.left_closure, msg.right_closure = float(closure[0]), float(closure[1])
-        msg.max_grip_force = float(self.get_parameter('grip_force').value)
+        msg.max_grip_force = float(self._values['grip_force'])
         self._pub_hands.publish(msg)
 
     # ------------------------------------------------------------------------------------ helpers
     def _now(self) -> float:
         """Control time [s]: the stamp of the latest joint_states (the node clock before the first one)."""
-        if self._t_js is not None:
-            return self._t_js
+        if self._timeline.t is not None:
+            return self._timeline.t
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _current_q_d(self) -> np.ndarray | None:
@@ -564,39 +401,29 @@ class ManipulationNode(Node):
         """Stop the motion at once; hold the measured pose compliantly (no spring pre-load)."""
         self._motion = None
         self._listen_to_wrenches(False)
-        if self._q_meas is not None:
-            self._hold_q = self._q_meas.copy()
+        if self._arm.q is not None:
+            self._hold_q = self._arm.q.copy()
         self._planner.abandon(self._hold_q)
 
-    def _enter_stable_hold(self) -> None:
-        if self._hold_q is None and self._q_meas is not None:
-            self._hold_q = self._q_meas.copy()
+    def _fail_motion(self, command: str, reason: str, state: State | None = None) -> None:
+        """The running motion (``state``, default: the one running) failed for ``reason``: halt, hold the
+        measured pose, answer ``command`` as refused with it."""
+        assert state is not None or self._motion is not None
+        fail = self._sm.motion_failed(state if state is not None else self._motion.state, reason)
+        self._halt()
+        self._report(command, False, fail.reason)
 
-    def _convert_valve(self, msg: ValveData) -> tuple[ValveEstimate | None, str]:
-        if msg.header.frame_id not in ('', names.FRAME_TORSO):
-            return None, f"frame {msg.header.frame_id!r} is not '{names.FRAME_TORSO}'"
-        if not msg.confirmed:
-            return None, 'estimate not confirmed yet'
-        c = msg.center
-        try:
-            valve = valve_estimate(np.array([c.position.x, c.position.y, c.position.z]),
-                                   np.array([c.orientation.x, c.orientation.y, c.orientation.z, c.orientation.w]),
-                                   float(msg.radius), list(msg.spoke_angles))
-        except ValueError as exc:
-            return None, str(exc)
-        if valve.radius > float(self.get_parameter('max_valve_radius').value):
-            return None, f'radius {valve.radius:.3f} m larger than max_valve_radius'
-        return valve, ''
+    def _enter_stable_hold(self) -> None:
+        if self._hold_q is None and self._arm.q is not None:
+            self._hold_q = self._arm.q.copy()
 
     def _report(self, command: str, accepted: bool, reason: str) -> None:
-        self._last = (command, accepted, reason)
+        self._last = Answer(command, accepted, reason)
         if accepted:
             self.get_logger().info(f'{command}: accepted -> {self._sm.state.value}')
         else:
             self.get_logger().warning(f'{command}: rejected ({reason}) in state {self._sm.state.value}')
         self._publish_state()
-
-    _last_progress_pub = -1.0
 
     def _publish_state_throttled(self) -> None:
         now = self._now()
@@ -607,40 +434,27 @@ class ManipulationNode(Node):
     def _publish_state(self) -> None:
         msg = ManipulationState()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.state = self._sm.state.value
-        msg.enabled = self._sm.enabled
-        msg.last_command, msg.last_command_accepted, msg.reason = self._last
+        sm = self._sm
+        msg.state = sm.state.value
+        msg.enabled = sm.enabled
+        msg.last_command, msg.last_command_accepted = self._last.command, self._last.accepted
+        msg.reason = self._last.reason
         msg.last_command_id, msg.commands_received = self._last_id, self._received
-        if self._sm.state == State.FAULT and not msg.reason:
-            msg.reason = self._sm.fault_reason
-        msg.rotate_angle = float(self._sm.rotate_angle)
-        msg.angle_turned = float(self._sm.angle_turned + (self._sm.rotate_progress
-                                                           if self._sm.state == State.ROTATING else 0.0))
+        if sm.state == State.FAULT and not msg.reason:
+            msg.reason = sm.fault_reason
+        msg.rotate_angle = float(sm.rotate_angle)
+        msg.angle_turned = float(sm.angle_turned + (sm.rotate_progress if sm.state == State.ROTATING else 0.0))
         msg.angle_turned_measured = float(self._planner.turned_total)
-        msg.rotate_progress = float(self._sm.rotate_progress)
-        msg.cycles = int(self._sm.cycles)
+        msg.rotate_progress = float(sm.rotate_progress)
+        msg.cycles = int(sm.cycles)
         msg.valve_data_valid = self._valve is not None
         msg.valve = self._valve_msg
         self._pub_state.publish(msg)
 
 
-def matrix_to_pose(T: np.ndarray) -> Pose:
-    """geometry_msgs/Pose of a 4x4 homogeneous matrix [m]."""
-    return _fill_pose(Pose(), T)
-
-
 def _pose7(T: np.ndarray) -> list[float]:
     """A 4x4 homogeneous matrix [m] as geometry_msgs/Pose's 7 numbers (position, orientation x y z w)."""
     return [*T[:3, 3].tolist(), *matrix_to_quaternion(T[:3, :3])]
-
-
-def _fill_pose(pose: Pose, T: np.ndarray) -> Pose:
-    """Write a 4x4 homogeneous matrix [m] into ``pose`` in place (no new message objects at 1 kHz)."""
-    p = pose.position
-    p.x, p.y, p.z = T[:3, 3].tolist()
-    o = pose.orientation
-    o.x, o.y, o.z, o.w = matrix_to_quaternion(T[:3, :3])
-    return pose
 
 
 def main(args: list[str] | None = None) -> None:
