@@ -338,3 +338,22 @@ def test_domain_claims_differ_and_are_released_by_the_next(monkeypatch):
     assert 1 <= first <= 100 and second != first and dds._claim is not held
     third = dds.claim_domain(3)           # the first was released by the second claim
     assert third == first
+
+
+def test_composed_nodes_get_their_config_then_the_mission_profile_then_the_run_values(ros):
+    """Composed (no --processes): the same order as the processes' files: walking_node gets config/walking.yaml,
+    the mission's placement.distance_max over it, and the run's values over both."""
+    import yaml
+
+    from coman_valve_ros.tools.mission.launcher import ROBOT_NODES, ComposedNodes, config_file
+
+    composed = ComposedNodes(ros.context)
+    try:
+        composed.start('walking_node', ROBOT_NODES['walking_node'], {'use_sim_time': True, 'control_rate': 10.0})
+        node = composed.nodes['walking_node']
+        own = yaml.safe_load(config_file('walking_node').read_text())['walking_node']['ros__parameters']
+        assert node.get_parameter('placement.distance_max').value == 0.33 != own['placement.distance_max']
+        assert node.get_parameter('step.max_forward').value == own['step.max_forward']
+        assert node.get_parameter('control_rate').value == 10.0 != own['control_rate']
+    finally:
+        composed.shutdown()
