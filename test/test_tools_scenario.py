@@ -357,3 +357,58 @@ def test_composed_nodes_get_their_config_then_the_mission_profile_then_the_run_v
         assert node.get_parameter('control_rate').value == 10.0 != own['control_rate']
     finally:
         composed.shutdown()
+
+
+class _TurningPilot(_StateMachinePilot):
+    """The state-machine pilot with the module's turn counts: a Rotate adds its angle to ``angle_turned``, the
+    Release after it to ``angle_turned_measured`` (the hands measured it), as manipulation_node reports them.
+    ``grasp_fails``: that many Grasps end back in 'reached' (blocked), with a reason."""
+
+    def __init__(self, sm, grasp_fails: int = 0) -> None:
+        self.turned = self.measured = self.pending = 0.0
+        self.grasp_fails = grasp_fails
+        super().__init__(sm)
+
+    def _sync(self) -> None:
+        from types import SimpleNamespace
+        self.node.manipulation_state = SimpleNamespace(
+            state=self.sm.state.value, reason='blocked by a spoke' if self.grasp_fails else '',
+            angle_turned=self.turned, angle_turned_measured=self.measured)
+
+    def command(self, word, angle=0.0, timeout_sec=5.0):
+        from coman_valve_ros.manipulation.state_machine import State
+        from coman_valve_ros.tools.pilot import CommandOutcome
+        self.sent.append((word, round(math.degrees(angle), 6)))
+        d = self.sm.command(word, angle)
+        if d.accepted and word == 'grasp' and self.grasp_fails:
+            self.grasp_fails -= 1
+            self.sm.motion_failed(State.GRASPING, 'blocked by a spoke', moved=False)
+        elif d.accepted:
+            self.sm.motion_done(d.motion)
+            if word == 'rotate':
+                self.turned += angle
+                self.pending = angle
+            if word == 'release':
+                self.measured, self.pending = self.measured + self.pending, 0.0
+        self._sync()
+        return CommandOutcome(word, d.accepted, d.reason, self.sm.state.value)
+
+
+def test_the_cycle_sends_fig6_primitives_until_the_module_measured_the_target():
+    """Mission.cycle over the real transition table: 150 deg in 60 deg steps is two full cycles and a 30 deg one
+    (the last turns what is left); a grasp blocked once is retried and counted."""
+    from coman_valve_ros.manipulation.state_machine import ValveTurnStateMachine
+
+    sm = ValveTurnStateMachine()
+    sm.switch('start')
+    sm.set_valve_data(True)
+    pilot = _TurningPilot(sm, grasp_fails=1)
+    mission = _mission(pilot, target_angle=150.0, rotate_step=60.0)
+    mission.cycle()
+    words = [w for w, _ in pilot.sent]
+    assert words == ['reach', 'grasp', 'grasp', 'rotate', 'release', 'disengage'] + [
+        'reach', 'grasp', 'rotate', 'release', 'disengage'] * 2
+    assert [a for w, a in pilot.sent if w in ('reach', 'rotate')] == [60.0, 60.0, 60.0, 60.0, 30.0, 30.0]
+    result = mission.result
+    assert result.cycles == 3 and result.grasp_retries == 1 and not result.faults
+    assert result.angle_measured_deg == pytest.approx(150.0) and result.angle_commanded_deg == pytest.approx(150.0)
