@@ -1,5 +1,5 @@
-# impedance_planner_node defaults (coman_valve_ros/nodes/impedance_planner_node.py declares the same
-# values; test/test_impedance_planner_node.py checks they agree). Paper values: Sec. III-B and IV
+# impedance_planner_node defaults (coman_valve_ros/nodes/impedance_planner_node.py PARAMETERS, whose defaults are
+# ImpedanceConfig's and SafetyLimits'; test/test_foundation_parameters.py checks all three agree). Paper values: Sec. III-B and IV
 # (200 N/m + 50 Nm/rad in torso for Reach/Disengage; [200 100 100] N/m + 50 Nm/rad in the hand frames
 # for Rotate; xi = 0.7). Run: impedance_planner_node --ros-args --params-file config/impedance.yaml
 impedance_planner_node:
@@ -23,7 +23,7 @@ impedance_planner_node:
     d_joint_max: 12.0                   # upper joint damping bound [Nm s/rad]
     max_modal_mass: 1000.0              # cap of the modal masses in Eq. (8) [kg]
     eps_x: 0.005                        # Eq. (6) dead band on e_x [m]
-    c_x: 100000.0                        # Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)
+    c_x_per_s: 100000.0                 # Eq. (6) gain [N/m per m of e_x per s] (the paper's per-iteration c_x at 1 kHz: c_x_per_s/1000)
     k_x_max: 3000.0                     # Eq. (6) saturation of k_x_d [N/m]
     wrist_force_limit: 30.0             # fault above this wrist force along hand y or z [N]
     wrist_force_filter: 0.02            # low-pass time constant of the force check (after a 5-sample median) [s]

@@ -54,7 +54,7 @@ def test_kernel_matches_numpy_along_a_random_walk(kin_pair, mapping: str, phase:
     rng = np.random.default_rng(11)
     worst = dict.fromkeys(FIELDS, 0.0)
     kept = []
-    for i in range(400):
+    for _ in range(400):
         q = q + rng.normal(scale=3e-3, size=q.size)        # fast enough that the realized fit takes QP steps
         outs = [pl.cycle((joint_names, q), phase, desired, wrench if loaded else None) for pl in planners]
         for f in FIELDS:

@@ -192,7 +192,7 @@ def test_realized_fit_recovers_an_achievable_stiffness(kin):
 # ------------------------------------------------------------------------------------------ full cycle
 @pytest.mark.parametrize('mapping', ['paper', 'realized'])
 def test_planner_cycle_both_arms(kin, mapping):
-    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping, eps_x=0.005, c_x=100.0))
+    planner = ImpedancePlanner(kin, ImpedanceConfig(mapping=mapping, eps_x=0.005, c_x_per_s=100000.0))
     q = {n: 0.0 for n in kin.joint_names}
     q.update({'LElbj': -1.2, 'RElbj': -1.2, 'LShSag': -0.4, 'RShSag': -0.4})
     out = planner.cycle(q, 'reach')
@@ -327,7 +327,7 @@ def test_active_set_qp_matches_proxqp_and_satisfies_kkt(kin):
                                    eps_rel=0.0)
         assert x_ref is not None
 
-        def obj(v):
+        def obj(v, n=n):
             return 0.5 * v @ H[n] @ v - lin[n] @ v
         assert obj(x[n]) <= obj(x_ref) + 1e-7 * abs(obj(x_ref))
     # an instance with a known answer: unconstrained minimiser inside the box, and one pushed onto the bounds
@@ -368,7 +368,7 @@ def test_rotate_cycles_while_k_x_adapts_match_the_reference_formulas(kin):
     """During Rotate Eq. (6) changes k_x every cycle; each cycle's desired stiffness, damping (Eqs. (7)-(8) with
     the hand-frame Jacobian), joint stiffness and fit error follow the current k_x, and the arrays returned by
     earlier cycles are not changed afterwards."""
-    planner = ImpedancePlanner(kin, ImpedanceConfig(eps_x=0.005, c_x=500.0))
+    planner = ImpedancePlanner(kin, ImpedanceConfig(eps_x=0.005, c_x_per_s=500000.0))
     kin.update({n: 0.0 for n in kin.joint_names})
     kin.update({'LElbj': -1.1, 'RElbj': -1.3, 'LShSag': -0.5, 'RShSag': -0.3, 'LWrj1': 0.3})
     p, R, _ = kin.hands()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from coman_valve_ros.core.impedance import ImpedanceConfig
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
                                                          SafetyLimits, TargetError, Targets)
@@ -155,9 +156,8 @@ def test_update_law_gain_is_per_second(kin) -> None:
     """Eq. (6) with c_x per second: the same e_x for the same time raises k_x alike at 200 Hz and 1 kHz."""
     out = []
     for dt in (0.005, 0.001):
-        loop = ImpedanceLoop(kin, c_x_per_second=10000.0)
-        loop.config.eps_x = 0.005
-        loop.planner.update_law.eps_x = 0.005
+        loop = ImpedanceLoop(kin, ImpedanceConfig(k_min=np.array(K_JOINT_MIN), k_max=np.array(K_JOINT_MAX),
+                                                  eps_x=0.005, c_x_per_s=10000.0))
         loop.set_targets(targets(kin, 'rotate', 0.0, x_offset=0.02, reset=True))
         t = 0.0
         for _ in range(int(round(0.2 / dt)) + 1):
@@ -190,3 +190,67 @@ def test_wrist_wrench_reaches_the_planner_as_the_external_wrench_on_the_hand(kin
     kin.update(q_by())
     for a in ARMS:
         np.testing.assert_allclose(seen[a], kin.sensor_wrench_to_hand(a, w[a]), atol=1e-12)
+
+
+def test_node_default_loop_pins_the_eq6_stiffness_sequence(kin) -> None:
+    """The loop built with the node's defaults (eps_x 5 mm, c_x_per_s 1e5 N/m per m per s, k_x_max 3000 N/m:
+    ImpedanceConfig's defaults) raises k_x by c_x_per_s x dt x e_x per cycle, a gap counted as at most
+    MAX_CYCLE_STEP (50 ms): the exact sequence of the planner before its parameters moved to one spec."""
+    loop = ImpedanceLoop(kin)
+    assert (loop.config.eps_x, loop.config.c_x_per_s, loop.config.k_x_max, loop.config.d_max) == \
+        (0.005, 100000.0, 3000.0, 12.0)
+    loop.set_targets(targets(kin, 'rotate', 0.0, x_offset=0.01, reset=True))     # e_x = 1 cm
+    t, k_x = 0.0, []
+    for dt in (0.005, 0.005, 0.005, 0.001, 0.001, 0.2, 0.005, 0.005, 0.0):
+        cmd, _ = loop.cycle(q_by(), t)
+        k_x.append(cmd.cycle.k_x)
+        t += dt
+    np.testing.assert_allclose(k_x, [200.0, 205.0, 210.0, 215.0, 216.0, 217.0, 267.0, 272.0, 277.0], rtol=1e-12)
+    assert cmd.cycle.e_x == pytest.approx(0.01) and float(cmd.D.max()) == pytest.approx(6.4402685652366625)
+
+
+def test_answer_latches_a_planning_failure_and_plans_the_hold(kin) -> None:
+    """ImpedanceLoop.answer, the node's fallback: a core failure latches a fault with the measured pose and the
+    hold is planned in the same cycle (reported once); a hold that cannot be planned either gives no command
+    and reports the latched fault again."""
+    from coman_valve_ros.core.errors import SingularConfiguration
+    from coman_valve_ros.manipulation.impedance_loop import JointPositions
+
+    loop = ImpedanceLoop(kin)
+    loop.set_targets(targets(kin, 'reach', 0.0))
+    real_cycle = loop.planner.cycle
+    mode = {'fail': 'reach'}
+
+    def failing(q, phase, *args, **kwargs):
+        if mode['fail'] in (phase, 'all'):
+            raise SingularConfiguration('left', 1e-9, 'injected')
+        return real_cycle(q, phase, *args, **kwargs)
+
+    loop.planner.cycle = failing
+    q_meas = Q0 + 0.01
+    sample = JointPositions(list(ARM_JOINTS), q_meas)
+    ans = loop.answer(sample, 0.005)
+    assert ans.error == '' and ans.fault.startswith('impedance planning failed') and loop.fault == ans.fault
+    np.testing.assert_allclose(ans.command.q_d, q_meas, atol=1e-12)
+    assert np.all(ans.command.qd_d == 0.0) and ans.command.phase == 'hold'
+    ans2 = loop.answer(JointPositions(list(ARM_JOINTS), Q0), 0.010)     # latched: the hold of q_meas, no report
+    assert ans2.fault is None and ans2.error == ''
+    np.testing.assert_allclose(ans2.command.q_d, q_meas, atol=1e-12)
+    mode['fail'] = 'all'
+    ans3 = loop.answer(sample, 0.015)
+    assert ans3.command is None and ans3.fault == loop.fault and 'cannot be planned either' in ans3.error
+
+
+def test_read_joint_states_refuses_unusable_samples() -> None:
+    """Lengths that differ, a missing arm joint, a NaN anywhere (the waist too) are refused with the reason;
+    efforts are optional (None when there is not one per joint)."""
+    from coman_valve_ros.manipulation.impedance_loop import read_joint_states
+
+    names_ = [*ARM_JOINTS, 'WaistLat']
+    ok = read_joint_states(names_, [*Q0.tolist(), 0.1], [1.0] * 15)
+    assert ok.problem == '' and ok.q is not None and ok.effort.shape == (14,)
+    assert read_joint_states(names_, [*Q0.tolist(), 0.1], []).effort is None
+    assert 'names but' in read_joint_states(names_, Q0.tolist(), []).problem
+    assert 'arm joint is missing' in read_joint_states(list(ARM_JOINTS)[1:], Q0.tolist()[1:], []).problem
+    bad = read_joint_states(names_, [*Q0.tolist(), float('nan')], [])
+    assert bad.q is None and 'WaistLat' in bad.problem

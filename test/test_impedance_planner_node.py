@@ -15,8 +15,10 @@ from std_msgs.msg import String
 from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
 from coman_valve_ros import names
 from coman_valve_ros.manipulation.impedance_loop import ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN
-from coman_valve_ros.manipulation.motion import MotionPlanner, matrix_to_quaternion
-from coman_valve_ros.nodes.impedance_planner_node import ARRAY_PARAMS, FLOAT_PARAMS, LATCHED, ImpedancePlannerNode
+from coman_valve_ros.core.rotations import matrix_to_quaternion
+from coman_valve_ros.manipulation.motion import MotionPlanner
+from coman_valve_ros.nodes.impedance_planner_node import PARAMETERS, ImpedancePlannerNode
+from coman_valve_ros.nodes.qos import LATCHED
 from coman_valve_ros.simulation.world import DEFAULT_POSTURE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,12 +88,18 @@ def _fk(kin, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_config_file_matches_declared_defaults() -> None:
+    """(test_foundation_parameters compares every value and type; this pins the node's public names.)"""
     cfg = yaml.safe_load((ROOT / 'config' / 'impedance.yaml').read_text())['impedance_planner_node']['ros__parameters']
-    for n, (d, _desc, _r) in FLOAT_PARAMS.items():
-        assert cfg[n] == d, n
-    for n, (d, _desc, _s) in ARRAY_PARAMS.items():
-        assert cfg[n] == d, n
+    for spec in PARAMETERS:
+        assert cfg[spec.name] == (list(spec.default) if isinstance(spec.default, tuple) else spec.default), spec.name
     assert cfg['mapping'] == 'paper' and cfg['use_sim_time'] is True and cfg['state_rate'] == 100.0
+    assert cfg['c_x_per_s'] == 100000.0 and 'c_x' not in cfg
+
+
+def test_a_renamed_parameter_is_refused_by_name(ros) -> None:
+    """c_x (per second) is now c_x_per_s: an old override would otherwise be ignored silently by rclpy."""
+    with pytest.raises(ValueError, match='c_x .now c_x_per_s'):
+        ImpedancePlannerNode(context=ros.context, parameter_overrides=[Parameter('c_x', value=5000.0)])
 
 
 def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:
@@ -338,7 +346,7 @@ def test_wrench_read_from_cdr_bytes_matches_the_deserialized_message() -> None:
     errors: list[str] = []
 
     class _Node:  # decode_raw's view of a node: its logger
-        def get_logger(self):  # noqa: ANN202
+        def get_logger(self):
             return type('L', (), {'error': staticmethod(lambda text, **_: errors.append(text))})()
 
     dec = cdr.Decoder(cdr.WRENCH_STAMPED)

@@ -92,7 +92,7 @@ def test_loop_agrees_between_backends(mapping: str) -> None:
     t, trips = 0.0, {b: [] for b in loops}
     script = [('reach', 40, 5.0, 0.2), ('rotate', 80, None, 0.2), ('hold', 60, 0.0, 0.2), ('reach', 30, 0.0, 1.2)]
     for phase, n, f_start, eff_frac in script:
-        for b, loop in loops.items():
+        for loop in loops.values():
             loop.set_targets(_targets(loop.kin, Q0, phase, t, 0.01))
         for i in range(n):
             t += 0.001

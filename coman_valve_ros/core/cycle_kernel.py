@@ -28,9 +28,6 @@ import numpy as np
 
 #: doubles in the kernel's output block: k [2,7], d [2,7], D_des [2,6,6], K_real [2,6,6], err2 [2]
 OUT_SIZE = 2 * 7 + 2 * 7 + 2 * 36 + 2 * 36 + 2
-#: layout of the output block: name -> (start, stop, shape)
-OUT_LAYOUT = {'k': (0, 14, (2, 7)), 'd': (14, 28, (2, 7)), 'D_des': (28, 100, (2, 6, 6)),
-              'K_real': (100, 172, (2, 6, 6)), 'err2': (172, 174, (2,))}
 
 _MODULE = 'coman_valve_ros.core._cycle_kernel'
 #: values of the ``backend`` settings: the kernel if built ('auto'), the kernel or an error ('c'), numpy

@@ -70,6 +70,8 @@ K_JOINT_MIN_DEFAULT = 10.0    # [Nm/rad]
 K_JOINT_MAX_DEFAULT = 1000.0  # [Nm/rad]
 XI_DEFAULT = 0.7              # damping ratio of Eq. (8) [-]
 PHASE_ROTATE = 'rotate'
+#: the paper's control period [s] (1 kHz): the default time step of one planner cycle (Eq. (6))
+PAPER_PERIOD = 1e-3
 MAPPINGS = ('paper', 'realized')
 BACKENDS = cycle_kernel.BACKENDS
 
@@ -547,6 +549,19 @@ def _box_qp_pdas(H: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     return x[:, :, 0], mu[:, :, 0], conv
 
 
+class _FitPoint:
+    """A point of the realized fit's iteration (see :meth:`RealizedStiffnessQP.solve`): compliances ``c``
+    ``[n, 7]`` [rad/Nm], realized stiffness ``Kc`` and ``dK = Kc - K_d``, squared relative error ``f`` (None:
+    not computed yet), the step QP's ``grad = (W, lin)`` if known, ``done`` (KKT point: no step to take) and
+    ``kernel`` = ``(c, output block, its address)`` when the compiled kernel evaluated it."""
+
+    __slots__ = ('c', 'Kc', 'dK', 'f', 'grad', 'done', 'kernel')
+
+    def __init__(self, c: np.ndarray, Kc: np.ndarray, dK: np.ndarray, f: np.ndarray | None,
+                 grad: tuple[np.ndarray, np.ndarray] | None, done: bool, kernel: tuple | None) -> None:
+        self.c, self.Kc, self.dK, self.f, self.grad, self.done, self.kernel = c, Kc, dK, f, grad, done, kernel
+
+
 class RealizedStiffnessQP:
     """The realized-stiffness fit of :func:`joint_stiffness_realized` for both arms as a warm-started real-time
     iteration - the fast path of the 1 kHz cycle.
@@ -678,9 +693,12 @@ class RealizedStiffnessQP:
         ``k_paper``: the Eq. (1) solution and ``nrm2``: ``||K_d||_F^2`` per arm, if already computed (saves
         work; the paper solution is only needed on the check calls); ``K_address``: the address of ``K_d``'s data
         if the caller knows it (a C-contiguous float64 ``[n_arms, 6, 6]``; saves a lookup). After the call,
-        ``self.last_realized``
-        holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution (without external load) and
-        :attr:`last_objective` the squared relative errors.
+        ``self.last_realized`` holds the realized stiffness ``[n_arms, 6, 6]`` of the returned solution (without
+        external load) and :attr:`last_objective` the squared relative errors.
+
+        Steps: the start point (:meth:`_continue_point` from the previous solution, or :meth:`_start_point` on a
+        check call or when that is singular), then up to ``iterations`` Gauss-Newton steps (:meth:`_step` builds
+        and solves the step QP, :meth:`_backtrack` takes it), then :meth:`_finish`.
         """
         na = self.n_arms
         if J.shape != (na, 6, 7):
@@ -690,137 +708,164 @@ class RealizedStiffnessQP:
         if nrm2 is None:
             nrm2 = _fro2(np.ascontiguousarray(K))
         self._nrm2 = nrm2
-        JT = J.transpose(0, 2, 1)
         self._calls += 1
-        check = self._c_prev is None or self._calls % self.paper_check_every == 0
-        f = None  # squared relative error at c, computed when first needed
-        grad = None
-        n_iter = self.iterations if iterations is None else iterations
         use_kernel = (self._point is not None and J.flags.c_contiguous and K.flags.c_contiguous and J.dtype == float
                       and K.dtype == float and nrm2.dtype == float and nrm2.flags.c_contiguous)
-        from_kernel = None  # (c, output block, its address) of the kernel's last evaluation
+        K_ptr = 0
         if use_kernel:
             K_ptr = K_address if (K_address is not None and K is K_d) else self._addr('K', K)
-        if not check:  # continue from the previous solution (the configuration moved little)
-            c = self._c_prev
-            if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
-                self._box = (self._c_lo - c, self._c_hi - c)
-            if use_kernel:
-                # the same evaluation and KKT test as the numpy lines below, in one kernel call
-                res, res_ptr = self._point_pool.take()
-                kkt = self._point(na, self._addr('J', J), self._addr('c', c), K_ptr,
-                                  self._addr('nrm2', nrm2), *self._k_bounds_ptr, *self._c_bounds_ptr, res_ptr)
-                Kc, dK, f = self._kernel_result(res)
-                from_kernel = (c, res, res_ptr)
-                if kkt == 1:
-                    n_iter = 0
-                elif kkt < 0:
-                    check = True
-                else:
-                    grad = self._kernel_grad(res)
-            else:
-                Kc = _inv((J * c[:, None, :]) @ JT)
-                dK = Kc - K
-                grad = gauss_newton_gradient(J, Kc, dK)
-                if np.count_nonzero(_clip(grad[1], *self._box)) == 0:
-                    n_iter = 0  # already optimal for the step QP (see the loop below; NaN never passes this test)
-                elif not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
-                    check = True  # singular at the previous solution: restart from the paper's solution
-        if check and use_kernel and k_paper is None:
+        pt = None
+        if not (self._c_prev is None or self._calls % self.paper_check_every == 0):
+            pt = self._continue_point(J, K, nrm2, K_ptr if use_kernel else None)
+        if pt is None:   # a check call, or the previous solution is singular now: restart
+            pt = self._start_point(J, K, nrm2, k_paper, K_ptr if use_kernel else None)
+        if not pt.done:
+            self._iterate(pt, J, K, nrm2, self.iterations if iterations is None else iterations)
+        return self._finish(pt)
+
+    def _continue_point(self, J: np.ndarray, K: np.ndarray, nrm2: np.ndarray, K_ptr: int | None) -> _FitPoint | None:
+        """The fit evaluated at the previous solution (the configuration moved little), with its KKT test
+        (``done``: already optimal for the step QP); None when it is singular there (restart from the paper's
+        solution). ``K_ptr``: ``K``'s address for the compiled kernel, None = numpy."""
+        c = self._c_prev
+        if self._box is None:  # the step's bounds: the compliance box around c (kept while c is)
+            self._box = (self._c_lo - c, self._c_hi - c)
+        if K_ptr is not None:
+            # the same evaluation and KKT test as the numpy lines below, in one kernel call
+            na = self.n_arms
+            res, res_ptr = self._point_pool.take()
+            kkt = self._point(na, self._addr('J', J), self._addr('c', c), K_ptr,
+                              self._addr('nrm2', nrm2), *self._k_bounds_ptr, *self._c_bounds_ptr, res_ptr)
+            if kkt < 0:
+                return None
+            Kc, dK, f = self._kernel_result(res)
+            return _FitPoint(c, Kc, dK, f, None if kkt == 1 else self._kernel_grad(res), kkt == 1, (c, res, res_ptr))
+        Kc = _inv((J * c[:, None, :]) @ J.transpose(0, 2, 1))
+        dK = Kc - K
+        grad = gauss_newton_gradient(J, Kc, dK)
+        if np.count_nonzero(_clip(grad[1], *self._box)) == 0:
+            # already optimal for the step QP (see _iterate; NaN never passes this test)
+            return _FitPoint(c, Kc, dK, None, grad, True, None)
+        if not math.isfinite(grad[1].reshape(-1) @ grad[1].reshape(-1)):
+            return None
+        return _FitPoint(c, Kc, dK, None, grad, False, None)
+
+    def _start_point(self, J: np.ndarray, K: np.ndarray, nrm2: np.ndarray, k_paper: np.ndarray | None,
+                     K_ptr: int | None) -> _FitPoint:
+        """The better of the previous solution and the paper's Eq. (1) solution, per arm (``k_paper``: that
+        solution if the caller has it). ``K_ptr``: ``K``'s address for the compiled kernel, None = numpy."""
+        na = self.n_arms
+        if K_ptr is not None and k_paper is None:
             # the start below in one kernel call
             res, res_ptr = self._point_pool.take()
             kkt = self._start(na, self._addr('J', J), None if self._c_prev is None else self._addr('c', self._c_prev),
-                              K_ptr, self._addr('nrm2', nrm2), *self._k_bounds_ptr,
-                              *self._c_bounds_ptr, res_ptr)
+                              K_ptr, self._addr('nrm2', nrm2), *self._k_bounds_ptr, *self._c_bounds_ptr, res_ptr)
             Kc, dK, f = self._kernel_result(res)
             c = res[na * 122:na * 129].reshape(na, 7)
-            from_kernel = (c, res, res_ptr)
-            if kkt == 1:
-                n_iter = 0
-            else:
-                grad = self._kernel_grad(res)
-        elif check:
-            # Start from the better of the previous solution and the paper's (one batched inverse).
-            if k_paper is None:  # Eq. (1) without joint_stiffness_paper's input checks (bounds checked at init)
-                k_paper = _clip(np.einsum('nai,nab,nbi->ni', J, K, J), self.lo, self.hi)
-            c_paper = 1.0 / k_paper
-            cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
-            Kc_all = _inv((J * cands[..., None, :]) @ JT)
-            dK_all = Kc_all - K
-            f_all = np.einsum('...ij,...ij->...', dK_all, dK_all) / nrm2
-            if not np.isfinite(f_all).all():
-                f_all = np.where(np.isfinite(f_all), f_all, np.inf)
-            best = f_all.argmin(axis=0)
-            idx = self._arm_idx
-            c, f, Kc, dK = cands[best, idx], f_all[best, idx], Kc_all[best, idx], dK_all[best, idx]
-            grad = None
+            return _FitPoint(c, Kc, dK, f, None if kkt == 1 else self._kernel_grad(res), kkt == 1, (c, res, res_ptr))
+        if k_paper is None:  # Eq. (1) without joint_stiffness_paper's input checks (bounds checked at init)
+            k_paper = _clip(np.einsum('nai,nab,nbi->ni', J, K, J), self.lo, self.hi)
+        c_paper = 1.0 / k_paper
+        cands = c_paper[None] if self._c_prev is None else np.stack((c_paper, self._c_prev))
+        Kc_all = _inv((J * cands[..., None, :]) @ J.transpose(0, 2, 1))
+        dK_all = Kc_all - K
+        f_all = np.einsum('...ij,...ij->...', dK_all, dK_all) / nrm2
+        if not np.isfinite(f_all).all():
+            f_all = np.where(np.isfinite(f_all), f_all, np.inf)
+        best = f_all.argmin(axis=0)
+        idx = self._arm_idx
+        return _FitPoint(cands[best, idx], Kc_all[best, idx], dK_all[best, idx], f_all[best, idx], None, False, None)
+
+    def _iterate(self, pt: _FitPoint, J: np.ndarray, K: np.ndarray, nrm2: np.ndarray, n_iter: int) -> None:
+        """Up to ``n_iter`` Gauss-Newton steps from ``pt`` (updated in place)."""
+        JT = J.transpose(0, 2, 1)
         for _ in range(n_iter):
             # Build the Gauss-Newton step QP (bounds on the step: the compliance box around c) ...
-            W, lin = gauss_newton_gradient(J, Kc, dK) if grad is None else grad
-            grad = None
+            c = pt.c
+            W, lin = gauss_newton_gradient(J, pt.Kc, pt.dK) if pt.grad is None else pt.grad
+            pt.grad = None
             lo, hi = self._box if (c is self._c_prev and self._box is not None) else (self._c_lo - c, self._c_hi - c)
             if np.count_nonzero(_clip(lin, lo, hi)) == 0:
                 break  # ... delta = 0 solves it (KKT: each variable at a bound it pushes against): converged
-            H = gauss_newton_hessian(W)
-            # ... solve it
-            if self.solver == 'proxqp':  # the reference solver for every step
-                delta, ok = None, np.zeros(na, bool)
+            step = self._step(W, lin, lo, hi, c)
+            if step is None:
+                break
+            if pt.f is None:
+                pt.f = _fro2(pt.dK) / nrm2
+            if not self._backtrack(pt, J, JT, K, nrm2, *step, lin):
+                break
+
+    def _step(self, W: np.ndarray, lin: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              c: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Solve the step QP ``(W, lin)`` within the box ``[lo, hi]`` around ``c``: the active-set method, the
+        reference solver where it did not converge (or for every step with ``solver='proxqp'``). Returns
+        ``(delta, mu = H delta - lin)``, or None when there is no step (singular data, or delta = 0)."""
+        H = gauss_newton_hessian(W)
+        if self.solver == 'proxqp':  # the reference solver for every step
+            delta, ok = None, np.zeros(self.n_arms, bool)
+        else:
+            delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter)
+            self.last_solver = 'active_set'
+        if ok is not None:
+            if not (np.isfinite(H).all() and np.isfinite(lin).all()):
+                return None  # singular: keep the best iterate so far (the planner reports it)
+            ref = self._proxqp_step(H, lin, c)
+            delta = ref if delta is None else np.where(ok[:, None], delta, ref)
+            mu = (H @ delta[:, :, None])[:, :, 0] - lin
+            self.fallbacks += self.solver != 'proxqp'
+            self.last_solver = 'proxqp'
+        if np.count_nonzero(delta) == 0:
+            return None
+        return delta, mu
+
+    def _backtrack(self, pt: _FitPoint, J: np.ndarray, JT: np.ndarray, K: np.ndarray, nrm2: np.ndarray,
+                   delta: np.ndarray, mu: np.ndarray, lin: np.ndarray) -> bool:
+        """Backtracking on the true objective along ``delta`` (alpha = 1, 1/2, 1/4, 1/8); an arm keeps its
+        compliances if no step lowers f. Updates ``pt``; returns whether any arm progressed."""
+        na = self.n_arms
+        c, f = pt.c, pt.f
+        todo = None
+        progressed = False
+        alpha = 1.0
+        for ls in range(4):
+            cand = c + delta if ls == 0 else c + alpha * delta
+            Kn = _inv((J * cand[:, None, :]) @ JT)
+            dKn = Kn - K
+            fn = _fro2(dKn) / nrm2
+            better = fn < f if todo is None else todo & (fn < f)
+            n_better = np.count_nonzero(better)
+            if n_better == na:
+                pt.c, pt.f, pt.Kc, pt.dK = cand, fn, Kn, dKn
+                return True
+            if n_better:
+                b = better[:, None]
+                c = pt.c = np.where(b, cand, c)
+                f = pt.f = np.where(better, fn, f)
+                pt.Kc = np.where(b[:, :, None], Kn, pt.Kc)
+                pt.dK = np.where(b[:, :, None], dKn, pt.dK)
+                progressed = True
+            if ls == 0:
+                # Backtrack only where the Gauss-Newton model predicts a real decrease of f (its predicted
+                # decrease 2 lin.delta - delta^T H delta ~ 0: converged up to rounding, nothing to find).
+                pred = (delta[:, None, :] @ (lin - mu)[:, :, None]).reshape(na)
+                todo = ~better & (pred > (1e-13 * f) * nrm2)
             else:
-                delta, mu, ok = box_qp_active_set(H, lin, lo, hi, self.max_active_set_iter)
-                self.last_solver = 'active_set'
-            if ok is not None:
-                if not (np.isfinite(H).all() and np.isfinite(lin).all()):
-                    break  # singular: keep the best iterate so far (the planner reports it)
-                ref = self._proxqp_step(H, lin, c)
-                delta = ref if delta is None else np.where(ok[:, None], delta, ref)
-                mu = (H @ delta[:, :, None])[:, :, 0] - lin
-                self.fallbacks += self.solver != 'proxqp'
-                self.last_solver = 'proxqp'
-            if np.count_nonzero(delta) == 0:
+                todo = todo & ~better
+            if np.count_nonzero(todo) == 0:
                 break
-            # Backtracking on the true objective (alpha = 1, 1/2, 1/4, 1/8); an arm keeps its compliances if no
-            # step lowers f.
-            if f is None:
-                f = _fro2(dK) / nrm2
-            todo = None
-            progressed = False
-            alpha = 1.0
-            for ls in range(4):
-                cand = c + delta if ls == 0 else c + alpha * delta
-                Kn = _inv((J * cand[:, None, :]) @ JT)
-                dKn = Kn - K
-                fn = _fro2(dKn) / nrm2
-                better = fn < f if todo is None else todo & (fn < f)
-                n_better = np.count_nonzero(better)
-                if n_better == na:
-                    c, f, Kc, dK = cand, fn, Kn, dKn
-                    progressed = True
-                    break
-                if n_better:
-                    b = better[:, None]
-                    c = np.where(b, cand, c)
-                    f = np.where(better, fn, f)
-                    Kc = np.where(b[:, :, None], Kn, Kc)
-                    dK = np.where(b[:, :, None], dKn, dK)
-                    progressed = True
-                if ls == 0:
-                    # Backtrack only where the Gauss-Newton model predicts a real decrease of f (its predicted
-                    # decrease 2 lin.delta - delta^T H delta ~ 0: converged up to rounding, nothing to find).
-                    pred = (delta[:, None, :] @ (lin - mu)[:, :, None]).reshape(na)
-                    todo = ~better & (pred > (1e-13 * f) * nrm2)
-                else:
-                    todo = todo & ~better
-                if np.count_nonzero(todo) == 0:
-                    break
-                alpha *= 0.5
-            if not progressed:
-                break
+            alpha *= 0.5
+        return progressed
+
+    def _finish(self, pt: _FitPoint) -> np.ndarray:
+        """Keep ``pt`` as the previous solution and return its joint stiffness (the kernel's, when it evaluated
+        this very c; its address in :attr:`last_k_ptr`)."""
+        na, c = self.n_arms, pt.c
         if c is not self._c_prev:
             self._c_prev, self._box = c, None
-        self.last_realized = Kc
-        self._dK, self._f = dK, f
-        if from_kernel is not None and from_kernel[0] is c:  # the kernel evaluated this c: its k as well
-            res, res_ptr = from_kernel[1:]
+        self.last_realized = pt.Kc
+        self._dK, self._f = pt.dK, pt.f
+        if pt.kernel is not None and pt.kernel[0] is c:  # the kernel evaluated this c: its k as well
+            res, res_ptr = pt.kernel[1:]
             k, self.last_k_ptr = res[na * 129:].reshape(na, 7), res_ptr + 8 * na * 129
         else:
             k, self.last_k_ptr = self._k_pool.take()
@@ -878,7 +923,9 @@ class ImpedanceConfig:
         k_min, k_max: joint stiffness bounds [Nm/rad] (scalar or [7]).
         xi: damping ratio, Eq. (8) [-]; max_modal_mass: cap of the modal masses in Eq. (8) [kg].
         d_min, d_max: joint damping bounds [Nm s/rad].
-        eps_x [m], c_x [N/m per m per cycle], k_x_max [N/m]: Eq. (6).
+        eps_x [m], c_x_per_s [N/m per m of e_x per s], k_x_max [N/m]: Eq. (6). The gain is per second of
+            adaptation: a cycle of ``dt`` applies ``c_x_per_s * dt`` (the paper's per-iteration gain c_x at its
+            1 kHz rate is ``c_x_per_s / 1000``), so the adaptation does not depend on the joint_states rate.
         mapping: 'paper' | 'realized'.
         use_wrench: include the measured wrench (K_g) in the realized stiffness.
         backend: numeric core of the cycle: 'auto' (the compiled kernel of ``_cycle_kernel.c`` if built, else
@@ -892,10 +939,10 @@ class ImpedanceConfig:
     xi: float = XI_DEFAULT
     max_modal_mass: float = 1.0e3
     d_min: float = 0.0
-    d_max: float = 100.0
-    eps_x: float = 0.01
-    c_x: float = 2.0
-    k_x_max: float = 1000.0
+    d_max: float = 12.0
+    eps_x: float = 0.005
+    c_x_per_s: float = 100000.0
+    k_x_max: float = 3000.0
     mapping: str = 'paper'
     use_wrench: bool = True
     backend: str = 'auto'
@@ -957,7 +1004,10 @@ class ImpedancePlanner:
         if c.mapping not in MAPPINGS:
             raise ValueError(f'mapping must be one of {MAPPINGS}, got {c.mapping!r}')
         self.k_lo, self.k_hi = _bounds(c.k_min, c.k_max)
-        self.update_law = StiffnessUpdateLaw(c.k_rotate[0], c.eps_x, c.c_x, c.k_x_max)
+        if not (math.isfinite(c.c_x_per_s) and c.c_x_per_s >= 0.0):
+            raise InfeasibleStiffness('update law c_x_per_s must be finite and >= 0', c_x_per_s=c.c_x_per_s)
+        # (its per-iteration gain is set from c_x_per_s and the cycle's dt at every cycle)
+        self.update_law = StiffnessUpdateLaw(c.k_rotate[0], c.eps_x, c.c_x_per_s * PAPER_PERIOD, c.k_x_max)
         kf = check_finite('k_fixed', c.k_fixed)
         kr = check_finite('k_rotate', c.k_rotate)
         if kf.shape != (6,) or kr.shape != (6,) or np.any(kf <= 0.0) or np.any(kr <= 0.0):
@@ -1138,7 +1188,8 @@ class ImpedancePlanner:
     def cycle(self, q: Mapping[str, float] | tuple | None = None, phase: str = 'hold',
               desired: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
               wrenches: Mapping[str, np.ndarray] | None = None, mapping: str | None = None,
-              adapt: bool = True, hands: tuple[np.ndarray, np.ndarray] | None = None) -> ImpedanceCycle:
+              adapt: bool = True, hands: tuple[np.ndarray, np.ndarray] | None = None,
+              dt: float = PAPER_PERIOD) -> ImpedanceCycle:
         """Plan both arms' joint impedance for the current configuration.
 
         Args:
@@ -1156,6 +1207,7 @@ class ImpedancePlanner:
                 configuration, computed by the caller (the impedance loop's compiled sensing), which also wrote
                 the Jacobians into :attr:`jacobians` in the frame of K_d (the hand frame during Rotate);
                 None: from ``kin.hands``.
+            dt: the time this cycle adapts Eq. (6) over [s]: its gain is ``config.c_x_per_s * dt``.
         Raises:
             NonFiniteInput, SingularConfiguration, ValueError (unknown mapping).
         """
@@ -1163,48 +1215,25 @@ class ImpedancePlanner:
         mapping = c.mapping if mapping is None else mapping
         if mapping not in MAPPINGS:
             raise ValueError(f'mapping must be one of {MAPPINGS}, got {mapping!r}')
-        kin = self.kin
-        if isinstance(q, tuple):
-            kin.update_positions(q[0], q[1])
-        elif q is not None:
-            kin.update(q)
         rotate = phase == PHASE_ROTATE
-        # Kinematics: hand poses in torso and the Jacobians directly in the frame of K_d (Eqs. (3)-(4): during
-        # Rotate eJ = R_hat J, the hand-frame Jacobian), the arms' inverse inertias for Eqs. (7)-(8).
-        if hands is None:
-            p, R, Jf = kin.hands(rotate, self.jacobians)
-        else:
-            (p, R), Jf = hands, self.jacobians
-        Minv = kin.arm_inverse_inertias(False)
+        p, R, Jf = self._kinematics(q, rotate, hands)
+        Minv = self.kin.arm_inverse_inertias(False)
         x_err = self._zeros2
         if desired is not None:
             # Eq. (6) input: error along the desired hand x axis (NaN is caught by the law / the final check).
             x_err = _x_errors(p, desired['left'], desired['right'])
         if rotate:
             if adapt and desired is not None:
+                self.update_law.c_x = c.c_x_per_s * dt      # Eq. (6) gain of this cycle
                 self.update_law.update(x_err[0], x_err[1])
             prof = self._rotate_profile(self.update_law.k_x)
             frames = self._frames_rot
         else:
             prof = self._fixed_prof
             frames = self._frames_fixed
-        K_des, nrm2 = prof[1], prof[6]
-        k_in = None
-        if mapping == 'realized':
-            qp = self._realized_qp()
-            if rotate != self._last_rotate:  # new profile: the previous optimum is no longer a good start
-                qp.reset()
-            # (the paper's solution, its start and safeguard, is computed inside when it is needed)
-            kp = self._K_ptr
-            k_in = qp.solve(Jf, K_des, None, nrm2=nrm2, K_address=kp[1] if kp is not None and kp[0] is K_des else None)
+        k_in = self._realized_fit(Jf, prof, rotate) if mapping == 'realized' else None
         self._last_rotate = rotate
-        F = None
-        if c.use_wrench and wrenches is not None:
-            F = self._F
-            F[0] = wrenches['left']
-            F[1] = wrenches['right']
-            if rotate:  # into the hand frame like the Jacobian (rows: R^T f, R^T m)
-                F = np.matmul(F.reshape(2, 2, 3), R, out=self._F_frame)
+        F = self._wrench_in_frame(wrenches, R, rotate) if c.use_wrench and wrenches is not None else None
         if self._kernel is not None:
             k, d, D_des, K_real, err2, ok = self._core_kernel(Minv, prof, F, k_in)
         else:
@@ -1217,5 +1246,39 @@ class ImpedancePlanner:
         # torso profile's (diagonal) along them, sum_i kd_i x_i^2 averaged over the hands, not the k_x
         # the last Rotate adapted to (the next Rotate restarts Eq. (6) anyway).
         k_x = law.k_x if rotate else float(np.vdot(prof[0][:, :3], R[:, :, 0] * R[:, :, 0])) * 0.5
-        return ImpedanceCycle(phase, mapping, frames, k, d, K_des, K_real, D_des, err, x_err,
+        return ImpedanceCycle(phase, mapping, frames, k, d, prof[1], K_real, D_des, err, x_err,
                               law.e_x if rotate else 0.0, k_x, law.adapting if rotate else False)
+
+    def _kinematics(self, q: Mapping[str, float] | tuple | None, rotate: bool,
+                    hands: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hand poses in torso ``(p [2, 3], R [2, 3, 3])`` and the Jacobians directly in the frame of K_d
+        (Eqs. (3)-(4): during Rotate eJ = R_hat J, the hand-frame Jacobian), after taking ``q`` (see
+        :meth:`cycle`)."""
+        kin = self.kin
+        if isinstance(q, tuple):
+            kin.update_positions(q[0], q[1])
+        elif q is not None:
+            kin.update(q)
+        if hands is None:
+            return kin.hands(rotate, self.jacobians)
+        return hands[0], hands[1], self.jacobians
+
+    def _realized_fit(self, Jf: np.ndarray, prof: tuple, rotate: bool) -> np.ndarray:
+        """The realized fit's joint stiffness ``[2, 7]`` for the profile ``prof`` (restarted on a profile
+        change: the previous optimum is no longer a good start)."""
+        qp = self._realized_qp()
+        if rotate != self._last_rotate:
+            qp.reset()
+        # (the paper's solution, its start and safeguard, is computed inside when it is needed)
+        K_des, kp = prof[1], self._K_ptr
+        return qp.solve(Jf, K_des, None, nrm2=prof[6], K_address=kp[1] if kp is not None and kp[0] is K_des else None)
+
+    def _wrench_in_frame(self, wrenches: Mapping[str, np.ndarray], R: np.ndarray, rotate: bool) -> np.ndarray:
+        """The wrenches ``[2, 6]`` (torso), or ``[2, 2, 3]`` in the hand frames during Rotate (like the
+        Jacobian: rows R^T f, R^T m), in the planner's buffers."""
+        F = self._F
+        F[0] = wrenches['left']
+        F[1] = wrenches['right']
+        if rotate:
+            return np.matmul(F.reshape(2, 2, 3), R, out=self._F_frame)
+        return F

@@ -12,13 +12,18 @@ pure simulator. One :meth:`ImpedanceLoop.cycle` per joint_states sample:
    measured pose of that instant with the compliant fixed profile and zero velocity, until the manipulation
    module acknowledged the fault (a ``hold`` target) and then commands a new motion.
 
-Eq. (6) gain: ``c_x`` here is per second of adaptation [N/m per m of e_x per s]; each cycle applies
-``c_x * dt`` so the behaviour does not depend on the joint_states rate (the paper's per-iteration gain at 1 kHz
-is ``c_x / 1000``).
+Eq. (6) gain: ``ImpedanceConfig.c_x_per_s`` is per second of adaptation [N/m per m of e_x per s]; each cycle
+applies ``c_x_per_s * dt`` so the behaviour does not depend on the joint_states rate (the paper's per-iteration
+gain c_x at 1 kHz is ``c_x_per_s / 1000``).
+
+:meth:`ImpedanceLoop.answer` is what the node calls per joint_states sample (:func:`read_joint_states` validated
+it first): one cycle, and the fault fallback when the control core raises (latch the fault, plan the hold, or
+give up for this cycle).
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -27,7 +32,7 @@ import numpy as np
 
 from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
-from coman_valve_ros.core.errors import NonFiniteInput, all_finite
+from coman_valve_ros.core.errors import CoreError, NonFiniteInput, all_finite
 from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 
@@ -55,6 +60,48 @@ class JointPositions(NamedTuple):
 
     names: Sequence[str]
     positions: np.ndarray
+
+
+class JointSample(NamedTuple):
+    """A joint_states sample checked by :func:`read_joint_states`: ``q`` (None when the sample is unusable),
+    the arm efforts [Nm] in :data:`ARM_JOINTS` order (None when there is not one per joint), and ``problem``:
+    '' or why the sample is dropped (the last command stays)."""
+
+    q: JointPositions | None
+    effort: np.ndarray | None
+    problem: str
+
+
+def read_joint_states(joint_names: Sequence[str], position: Sequence[float],
+                      effort: Sequence[float]) -> JointSample:
+    """Check a joint_states sample before planning: one position per name, every arm joint present, every
+    position finite (all joints, not only the arms': the kinematic model reads the waist too, and a NaN there
+    is as wrong). Efforts are optional: without one per joint the effort limit is not checked."""
+    n = len(joint_names)
+    if len(position) != n:
+        return JointSample(None, None, f'{n} names but {len(position)} positions')
+    idx = arm_index(joint_names)
+    if idx is None:
+        return JointSample(None, None, f'an arm joint is missing (has {list(joint_names)})')
+    positions = np.asarray(position, dtype=float)
+    if not all_finite(positions):
+        bad = [j for j, v in zip(joint_names, positions.tolist()) if not math.isfinite(v)]
+        return JointSample(None, None, f'non-finite positions {bad}')
+    arm_effort = np.asarray(effort, dtype=float)[idx] if len(effort) == n else None
+    return JointSample(JointPositions(joint_names, positions), arm_effort, '')
+
+
+class Answer(NamedTuple):
+    """What :meth:`ImpedanceLoop.answer` gives for one sample.
+
+    ``command``: the command, or None (nothing commanded yet: answer with a keep-alive; or see ``error``);
+    ``fault``: a fault reason to report now (a trip of this cycle, or the latched fault when the hold cannot be
+    planned), else None; ``error``: '' or why there is no command at all this cycle (not even a keep-alive: the
+    robot keeps its last command, and its watchdog holds compliantly if this lasts)."""
+
+    command: JointCommand | None
+    fault: str | None
+    error: str
 
 
 def arm_index(joint_names: Sequence[str]) -> np.ndarray | None:
@@ -133,13 +180,16 @@ class SafetyLimits:
     """``wrist_force_limit`` [N] along hand y and z; ``force_filter`` low-pass time constant [s] applied after a
     running median over ``median_window`` samples (the lower middle one while an even number has been taken;
     single-sample contact impulses of the rigid-body simulator, hundreds of N for one step, are not interaction
-    forces); ``effort_fraction`` [-] of the URDF effort limit; ``effort_duration`` [s] it must be exceeded."""
+    forces); ``effort_fraction`` [-] of the URDF effort limit; ``effort_duration`` [s] it must be exceeded;
+    ``target_timeout`` [s]: a stale target stream is held, never extrapolated."""
 
     wrist_force_limit: float = 30.0
     force_filter: float = 0.02
     effort_fraction: float = 0.95
     effort_duration: float = 0.05
     median_window: int = 5
+    #: ArmTargets older than this [s] (sim time) are held: the last q_d with zero velocity
+    target_timeout: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -167,14 +217,16 @@ class ImpedanceLoop:
     """Per-cycle impedance planning + safety for both arms (see module docstring)."""
 
     def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None,
-                 limits: SafetyLimits | None = None, c_x_per_second: float = 100000.0,
-                 target_timeout: float = 0.5) -> None:
+                 limits: SafetyLimits | None = None, *, c_x_per_second: float | None = None) -> None:
+        """``config``: the planner's (default: :class:`ImpedanceConfig` with the per-joint bounds
+        :data:`K_JOINT_MIN`, :data:`K_JOINT_MAX`); ``c_x_per_second``: only for callers that still pass Eq. (6)'s
+        gain apart from the config, overrides ``config.c_x_per_s`` [N/m per m of e_x per s]."""
         self.kin = kin
         self.config = config if config is not None else ImpedanceConfig(
             k_min=np.array(K_JOINT_MIN), k_max=np.array(K_JOINT_MAX))
+        if c_x_per_second is not None:
+            self.config = dataclasses.replace(self.config, c_x_per_s=float(c_x_per_second))
         self.limits = limits if limits is not None else SafetyLimits()
-        self.c_x_per_second = float(c_x_per_second)
-        self.target_timeout = float(target_timeout)
         self.planner = ImpedancePlanner(kin, self.config)
         self.k_lo = np.tile(np.broadcast_to(np.asarray(self.config.k_min, float), (7,)), 2)
         self.k_hi = np.tile(np.broadcast_to(np.asarray(self.config.k_max, float), (7,)), 2)
@@ -292,6 +344,29 @@ class ImpedanceLoop:
             self.targets = dataclasses.replace(self.targets, stamp=t)
 
     # ---------------------------------------------------------------------------------- the cycle
+    def answer(self, q: Mapping[str, float] | JointPositions, t: float, effort: np.ndarray | None = None,
+               wrench_sensor: dict[str, np.ndarray] | None = None) -> Answer:
+        """:meth:`cycle` with the fault fallback, for one joint_states sample (arguments as there).
+
+        A planning failure (the control core raising :class:`CoreError`) is a fault like any other: it is
+        latched with the measured pose, which this cycle then holds compliantly (planned again without the
+        wrench); a fault latched already keeps its reason and pose (it was the cause), and one latched by this
+        very cycle's safety check before the planning failed is still reported. If not even the hold plans,
+        there is no command this cycle and the latched fault is reported again."""
+        latched_before = self.fault
+        try:
+            cmd, tripped = self.cycle(q, t, effort, wrench_sensor)
+        except CoreError as exc:
+            reason = f'impedance planning failed: {exc}'
+            self.latch_fault(reason, _arm_positions(q))
+            tripped = None if latched_before else self.fault
+            try:
+                cmd, _ = self.cycle(q, t, effort, None)
+            except CoreError as again:
+                return Answer(None, self.fault,
+                              f'SAFETY: {reason}; the hold cannot be planned either ({again}): no command')
+        return Answer(cmd, tripped, '')
+
     def cycle(self, q_by_name: Mapping[str, float] | JointPositions, t: float, effort: np.ndarray | None = None,
               wrench_sensor: dict[str, np.ndarray] | None = None) -> tuple[JointCommand | None, str | None]:
         """One planning cycle at sim time ``t`` [s].
@@ -305,21 +380,14 @@ class ImpedanceLoop:
                 (what hand + environment exert on the sensor).
         Returns:
             ``(command or None when nothing is commanded yet, fault reason when this cycle tripped or None)``.
+        Raises:
+            CoreError (see :meth:`answer` for the fallback), KeyError when an arm joint is missing.
         """
         # A gap in joint_states (a pause of this node, not another timeline) is not integrated: one filter or
         # Eq. (6) step over seconds would throw k_x to k_x_max on one sample.
         dt = 0.0 if self._t_last is None else min(max(0.0, t - self._t_last), MAX_CYCLE_STEP)
         self._t_last = t
-        if isinstance(q_by_name, JointPositions):
-            idx = arm_index(q_by_name.names)
-            if idx is None:
-                raise KeyError(f'joint_states lacks arm joints (has {list(q_by_name.names)})')
-            positions = np.asarray(q_by_name.positions, dtype=float)
-            self.kin.update_positions(q_by_name.names, positions)
-            q = positions[idx]
-        else:
-            self.kin.update(q_by_name)
-            q = np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
+        q = self._take_positions(q_by_name)
         both = wrench_sensor is not None and len(wrench_sensor) == 2
         # the phase planned unless this cycle's safety checks trip (then: hold)
         rotate_before = self._phase() == 'rotate'
@@ -327,43 +395,65 @@ class ImpedanceLoop:
             hands, hand_wrench, tripped = self._sense_compiled(q, t, dt, effort, wrench_sensor if both else None,
                                                                rotate_before)
         else:
-            # Sensor -> hand re-expression once per cycle, shared by the safety check and the planner.
-            hands, hand_wrench = None, None
-            if both:
-                try:
-                    hand_wrench = self.kin.sensor_wrenches_to_hands(wrench_sensor['left'], wrench_sensor['right'])
-                except NonFiniteInput:
-                    hand_wrench = None      # the safety check skips this cycle; the planner raises below
-            tripped = self._safety(q, t, dt, effort, hand_wrench)
+            hands, hand_wrench, tripped = self._sense_numpy(q, t, dt, effort, wrench_sensor if both else None)
         phase = self._phase()
         if phase is None:
             return None, tripped
+        if hand_wrench is None and both:
+            # Core convention (ImpedancePlanner.cycle, geometric_stiffness): the EXTERNAL wrench on the hand. The
+            # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
+            # values raise NonFiniteInput here, as before.)
+            hand_wrench = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
+        if hands is not None and (phase == 'rotate') != rotate_before:
+            # this cycle tripped during Rotate: the sensing wrote hand-frame Jacobians, the hold needs torso ones
+            J, R = self.planner.jacobians, hands[1]
+            J[:, :3], J[:, 3:] = R @ J[:, :3], R @ J[:, 3:]
+        return self._plan(phase, t, dt, hand_wrench, hands), tripped
+
+    def _take_positions(self, q_by_name: Mapping[str, float] | JointPositions) -> np.ndarray:
+        """Give the kinematics the measured positions; returns the arms' ``[14]`` [rad] (ARM_JOINTS order)."""
+        if isinstance(q_by_name, JointPositions):
+            idx = arm_index(q_by_name.names)
+            if idx is None:
+                raise KeyError(f'joint_states lacks arm joints (has {list(q_by_name.names)})')
+            positions = np.asarray(q_by_name.positions, dtype=float)
+            self.kin.update_positions(q_by_name.names, positions)
+            return positions[idx]
+        self.kin.update(q_by_name)
+        return np.array([q_by_name[j] for j in ARM_JOINTS], dtype=float)
+
+    def _sense_numpy(self, q: np.ndarray, t: float, dt: float, effort: np.ndarray | None,
+                     wrench_sensor: dict[str, np.ndarray] | None) -> tuple:
+        """The numpy reference of :meth:`_sense_compiled` (same returns; ``hands`` is None: the planner takes
+        them from the kinematics): the sensor -> hand re-expression once per cycle, shared by the safety check
+        and the planner, then the safety checks."""
+        hand_wrench = None
+        if wrench_sensor is not None:
+            try:
+                hand_wrench = self.kin.sensor_wrenches_to_hands(wrench_sensor['left'], wrench_sensor['right'])
+            except NonFiniteInput:
+                hand_wrench = None      # the safety check skips this cycle; the planner raises
+        return None, hand_wrench, self._safety(q, t, dt, effort, hand_wrench)
+
+    def _plan(self, phase: str, t: float, dt: float, hand_wrench: dict[str, np.ndarray] | None,
+              hands: tuple | None) -> JointCommand:
+        """The command of ``phase``: the fault's hold, or the targets (held with zero velocity once stale),
+        planned by the core and clipped to the joint bounds."""
         if self._holding_fault():
             q_d, qd_d, desired = self._fault_q, np.zeros(14), None
         else:
             tg = self.targets
             assert tg is not None
             q_d, qd_d, desired = tg.q_d, tg.qd_d, tg.desired
-            if t - tg.stamp > self.target_timeout:
+            if t - tg.stamp > self.limits.target_timeout:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
-        wrenches = hand_wrench
-        if wrenches is None and both:
-            # Core convention (ImpedancePlanner.cycle, geometric_stiffness): the EXTERNAL wrench on the hand. The
-            # sensor reports what the hand side exerts on it, i.e. that load itself: no sign change. (Non-finite
-            # values raise NonFiniteInput here, as before.)
-            wrenches = {a: self.kin.sensor_wrench_to_hand(a, wrench_sensor[a]) for a in ARMS}
-        if hands is not None and (phase == 'rotate') != rotate_before:
-            # this cycle tripped during Rotate: the sensing wrote hand-frame Jacobians, the hold needs torso ones
-            J, R = self.planner.jacobians, hands[1]
-            J[:, :3], J[:, 3:] = R @ J[:, :3], R @ J[:, 3:]
-        self.planner.update_law.c_x = self.c_x_per_second * dt   # Eq. (6) gain per cycle
-        cyc = self.planner.cycle(None, phase, desired, wrenches, hands=hands)
+        cyc = self.planner.cycle(None, phase, desired, hand_wrench, hands=hands, dt=dt)
         # (np.minimum/np.maximum: the same as np.clip, without its ~5 us of dispatch)
         K = np.minimum(np.maximum(cyc.K_joint.reshape(14), self.k_lo), self.k_hi)
         D = np.minimum(np.maximum(cyc.D_joint.reshape(14), self.config.d_min), self.config.d_max)
         if phase == 'rotate':
             self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
-        return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase), tripped
+        return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase)
 
     def _holding_fault(self) -> bool:
         """A tripped fault holds its pose (until a new motion clears it, see :meth:`set_targets`)."""
@@ -489,3 +579,10 @@ class ImpedanceLoop:
             return False
         self.fault, self._fault_q, self._fault_acked = reason, np.array(q, dtype=float), False
         return True
+
+
+def _arm_positions(q: Mapping[str, float] | JointPositions) -> np.ndarray:
+    """The ``[14]`` arm positions [rad] (ARM_JOINTS order) of a sample :meth:`ImpedanceLoop.cycle` took."""
+    if isinstance(q, JointPositions):
+        return np.asarray(q.positions, dtype=float)[arm_index(q.names)]
+    return np.array([q[j] for j in ARM_JOINTS], dtype=float)

@@ -23,9 +23,8 @@ joints (legs, waist, neck are never commanded here: the simulator holds them) an
 from __future__ import annotations
 
 import math
-from typing import Any
-
 import time
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -35,67 +34,93 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceCommand
 
-from coman_valve_ros.nodes.common import (declare_float_parameters, decode_raw, prefer_sim_time, spin_events,
-                                         time_jump)
 from coman_valve_ros import names
-from coman_valve_ros.core.errors import CoreError, all_finite
+from coman_valve_ros.core.errors import all_finite
 from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
-from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, ImpedanceLoop,
-                                                         JointCommand, JointPositions, SafetyLimits, TargetError,
-                                                         Targets, arm_index)
-from coman_valve_ros.manipulation.motion import quaternion_to_matrix
+from coman_valve_ros.core.rotations import quaternion_to_matrix
+from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, Answer,
+                                                         ImpedanceLoop, JointCommand, SafetyLimits, TargetError,
+                                                         Targets, read_joint_states)
+from coman_valve_ros.nodes.common import declare_specs, decode_raw, prefer_sim_time, spec_values, spin_events, time_jump
+from coman_valve_ros.nodes.qos import LATCHED, LATEST, STREAM_OUT
+from coman_valve_ros.params import ParamSpec, build, by_name, choice_problem, from_field
 from coman_valve_ros.transport import cdr
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST)
-# Publishers of the 1 kHz streams: reliable, and deep enough never to block. A reliable KEEP_LAST writer whose
-# history is full of samples some reliable reader (the recorder, a test) has not acknowledged yet blocks
-# publish() in Fast DDS (up to its max_blocking_time: 160-240 ms measured with depth 1 under load, which
-# stalled the control tick); depth 20 rides out a 20 ms reader stall.
-STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# 1 kHz input streams (joint_states, wrenches, ArmTargets): only the newest sample is worth acting on (ArmTargets
-# carries the whole target every tick; its one-off flags are implied by the phase change or repeated by the
-# stream, see ImpedanceLoop.set_targets). Best effort, depth 1:
-# a node that fell behind answers the latest state instead of working through stale ones (lockstep has one
-# tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged for them.
-LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-
-FLOAT_PARAMS: dict[str, tuple[float, str, tuple[float, float]]] = {
-    'xi': (0.7, 'damping ratio of Eq. (8) [-]', (0.0, 2.0)),
-    'd_joint_min': (0.0, 'lower joint damping bound [Nm s/rad]', (0.0, 100.0)),
-    'd_joint_max': (12.0, 'upper joint damping bound [Nm s/rad]', (0.0, 500.0)),
-    'max_modal_mass': (1000.0, 'cap of the modal masses in Eq. (8) [kg]', (0.01, 1e6)),
-    'eps_x': (0.005, 'Eq. (6) dead band on e_x [m]', (0.0, 0.5)),
-    'c_x': (100000.0, 'Eq. (6) gain [N/m per m of e_x per second] (per iteration at 1 kHz: c_x/1000)',
-            (0.0, 1e7)),
-    'k_x_max': (3000.0, 'Eq. (6) saturation of k_x_d [N/m]', (1.0, 1e5)),
-    'wrist_force_limit': (30.0, 'fault above this wrist force along hand y or z [N]', (0.1, 1000.0)),
-    'wrist_force_filter': (0.02, 'low-pass time constant of the force check (after a 5-sample median) [s]',
-                           (0.0, 1.0)),
-    'effort_limit_fraction': (0.95, 'fault when |effort| exceeds this fraction of the URDF limit [-]', (0.05, 2.0)),
-    'effort_limit_duration': (0.05, 'how long the effort must exceed the limit to fault [s]', (0.0, 5.0)),
-    'target_timeout': (0.5, 'ArmTargets older than this: hold q_d with zero velocity [s] (sim time)', (0.01, 60.0)),
-}
-ARRAY_PARAMS: dict[str, tuple[list[float], str, int]] = {
-    'k_fixed': ([200.0, 200.0, 200.0, 50.0, 50.0, 50.0],
-                'Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3]', 6),
-    'k_rotate': ([200.0, 100.0, 100.0, 50.0, 50.0, 50.0],
-                 'Rotate stiffness, diagonal in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]', 6),
-    'k_joint_min': (list(K_JOINT_MIN), 'lower joint stiffness bound per arm joint, shoulder->wrist [Nm/rad]', 7),
-    'k_joint_max': (list(K_JOINT_MAX), 'upper joint stiffness bound per arm joint (controller stability), '
-                    'shoulder->wrist [Nm/rad]', 7),
-}
+#: every parameter of the node (besides use_sim_time); the planning loop's defaults are ImpedanceConfig's and
+#: SafetyLimits' (the joint stiffness bounds: K_JOINT_MIN, K_JOINT_MAX)
+PARAMETERS: tuple[ParamSpec, ...] = (
+    from_field(ImpedanceConfig, 'mapping', "joint stiffness mapping: 'paper' (Eq. (1)/(5)) or 'realized' (fit of "
+               'the realized stiffness, beyond the paper)', choices=MAPPINGS),
+    from_field(ImpedanceConfig, 'use_wrench', 'include the measured wrist wrench in the realized stiffness '
+               '(Chen & Kao)'),
+    ParamSpec('state_rate', 100.0, 'ImpedanceState rate (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
+              'Hz', (1.0, 2000.0)),
+    ParamSpec('keepalive', True, 'answer joint_states with an empty command while nothing is commanded (drives '
+              'lockstep)'),
+    ParamSpec('diagnostics_period', 1.0, '/diagnostics period (cycle and ArmTargets rates, target age); 0 = off',
+              's wall', (0.0, 60.0), read_only=True),
+    from_field(ImpedanceConfig, 'k_fixed', 'Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso',
+               'N/m x3, Nm/rad x3'),
+    from_field(ImpedanceConfig, 'k_rotate', 'Rotate stiffness, diagonal in each hand frame, Eq. (2)',
+               'N/m x3, Nm/rad x3'),
+    ParamSpec('k_joint_min', K_JOINT_MIN, 'lower joint stiffness bound per arm joint, shoulder->wrist', 'Nm/rad'),
+    ParamSpec('k_joint_max', K_JOINT_MAX, 'upper joint stiffness bound per arm joint (controller stability), '
+              'shoulder->wrist', 'Nm/rad'),
+    from_field(ImpedanceConfig, 'xi', 'damping ratio of Eq. (8)', '-', range=(0.0, 2.0)),
+    from_field(ImpedanceConfig, 'd_min', 'lower joint damping bound', 'Nm s/rad', name='d_joint_min',
+               range=(0.0, 100.0)),
+    from_field(ImpedanceConfig, 'd_max', 'upper joint damping bound', 'Nm s/rad', name='d_joint_max',
+               range=(0.0, 500.0)),
+    from_field(ImpedanceConfig, 'max_modal_mass', 'cap of the modal masses in Eq. (8)', 'kg', range=(0.01, 1e6)),
+    from_field(ImpedanceConfig, 'eps_x', 'Eq. (6) dead band on e_x', 'm', range=(0.0, 0.5)),
+    from_field(ImpedanceConfig, 'c_x_per_s', 'Eq. (6) gain per second of adaptation (a cycle of dt applies '
+               'c_x_per_s x dt; the paper\'s per-iteration c_x at 1 kHz is c_x_per_s / 1000)',
+               'N/m per m of e_x per s', range=(0.0, 1e7)),
+    from_field(ImpedanceConfig, 'k_x_max', 'Eq. (6) saturation of k_x_d', 'N/m', range=(1.0, 1e5)),
+    from_field(SafetyLimits, 'wrist_force_limit', 'fault above this wrist force along hand y or z', 'N',
+               range=(0.1, 1000.0)),
+    from_field(SafetyLimits, 'force_filter', 'low-pass time constant of the force check (after a 5-sample median)',
+               's', name='wrist_force_filter', range=(0.0, 1.0)),
+    from_field(SafetyLimits, 'effort_fraction', 'fault when |effort| exceeds this fraction of the URDF limit', '-',
+               name='effort_limit_fraction', range=(0.05, 2.0)),
+    from_field(SafetyLimits, 'effort_duration', 'how long the effort must exceed the limit to fault', 's',
+               name='effort_limit_duration', range=(0.0, 5.0)),
+    from_field(SafetyLimits, 'target_timeout', 'ArmTargets older than this: hold q_d with zero velocity',
+               's sim', range=(0.01, 60.0)),
+)
+_SPECS = by_name(PARAMETERS)
 #: the parameters the planning loop is built from (a change rebuilds it; the others are only re-read)
-LOOP_PARAMS = frozenset((*FLOAT_PARAMS, *ARRAY_PARAMS, 'mapping', 'use_wrench'))
+LOOP_PARAMS = frozenset(_SPECS) - {'state_rate', 'keepalive', 'diagnostics_period'}
+#: the array parameters: their lengths (rclpy checks types and number ranges, not these)
+ARRAY_SIZES = {'k_fixed': 6, 'k_rotate': 6, 'k_joint_min': 7, 'k_joint_max': 7}
+#: parameter names this node had once: an override of one is refused by name rather than silently ignored
+RENAMED = {'c_x': 'c_x_per_s'}
+
+
+def parameter_problem(values: dict[str, Any]) -> str:
+    """'' or why the parameter ``values`` (``{name: value}``) cannot be used: a choice, an array's length or
+    positivity, and the cross-parameter rules (rclpy enforces the types and the number ranges)."""
+    for name, size in ARRAY_SIZES.items():
+        v = list(values[name])
+        if len(v) != size or not all(math.isfinite(float(x)) and float(x) > 0.0 for x in v):
+            return f'{name} needs {size} finite positive values'
+    problem = choice_problem(_SPECS, 'mapping', values['mapping'])
+    if problem:
+        return problem
+    if any(float(a) > float(b) for a, b in zip(values['k_joint_min'], values['k_joint_max'])):
+        return 'k_joint_min must be <= k_joint_max for every joint'
+    if float(values['d_joint_min']) > float(values['d_joint_max']):
+        return 'd_joint_min must be <= d_joint_max'
+    if float(list(values['k_rotate'])[0]) > float(values['k_x_max']):
+        return 'k_rotate[0] must be <= k_x_max'
+    return ''
 
 
 class ImpedancePlannerNode(Node):
@@ -104,24 +129,11 @@ class ImpedancePlannerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('impedance_planner_node', **kwargs)
         prefer_sim_time(self)
-        declare_float_parameters(self, FLOAT_PARAMS)
-        for name, (default, desc, _n) in ARRAY_PARAMS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=desc, type=ParameterType.PARAMETER_DOUBLE_ARRAY))
-        self.declare_parameter('mapping', 'paper', ParameterDescriptor(
-            description="joint stiffness mapping: 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized "
-                        'stiffness, beyond the paper)'))
-        self.declare_parameter('use_wrench', True, ParameterDescriptor(
-            description='include the measured wrist wrench in the realized stiffness (Chen & Kao)'))
-        self.declare_parameter('state_rate', 100.0, ParameterDescriptor(
-            description='ImpedanceState rate [Hz] (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
-            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=2000.0)]))
-        self.declare_parameter('diagnostics_period', 1.0, ParameterDescriptor(
-            description='[s wall] /diagnostics period (cycle and ArmTargets rates, target age); 0 = off',
-            read_only=True, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
-        self.declare_parameter('keepalive', True, ParameterDescriptor(
-            description='answer joint_states with an empty command while nothing is commanded (drives lockstep)'))
-        bad = self._check(dict(self._values()))
+        renamed = [f'{old} (now {new})' for old, new in RENAMED.items() if old in self._parameter_overrides]
+        if renamed:
+            raise ValueError(f'impedance_planner_node: renamed parameters given: {", ".join(renamed)}')
+        values = declare_specs(self, PARAMETERS)
+        bad = parameter_problem(values)
         if bad:
             raise ValueError(f'impedance_planner_node: invalid parameters: {bad}')
         self._dirty = False           # a parameter of the planning loop changed: rebuild it at the next cycle
@@ -132,7 +144,6 @@ class ImpedancePlannerNode(Node):
         self._kin = DualArmKinematics.from_urdf()
         self.loop = self._build_loop()
         self._wrench: dict[str, np.ndarray] = {}
-        self._cycles = 0
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
         self._wall_js = 0.0     # when it was received [s, monotonic]
         self._cycles_seen = False   # a joint_states was taken (the first one may be at any time)
@@ -155,6 +166,8 @@ class ImpedancePlannerNode(Node):
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
         self._pub_fault = self.create_publisher(String, names.IMPEDANCE_FAULT, LATCHED)
+        # ArmTargets carries the whole target every tick; its one-off flags are implied by the phase change or
+        # repeated by the stream (ImpedanceLoop.set_targets): the newest sample is all that counts, like a sensor's
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
         for arm in ARMS:
@@ -167,58 +180,27 @@ class ImpedancePlannerNode(Node):
         # joint_states period [s]: the smallest stamp step seen (a planner that falls behind skips samples, so
         # a plain last difference would read a multiple of it); kept across windows, as the robot's rate is fixed
         self._js_period = math.inf
-        if float(self._p('diagnostics_period')) > 0.0:
+        period = float(values['diagnostics_period'])
+        if period > 0.0:
             self._pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
-            self.create_timer(float(self._p('diagnostics_period')), self._publish_diagnostics,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(period, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ------------------------------------------------------------------------------------ parameters
-    def _p(self, name: str) -> Any:
-        return self.get_parameter(name).value
-
-    def _values(self) -> dict[str, Any]:
-        return {n: self._p(n) for n in (*FLOAT_PARAMS, *ARRAY_PARAMS, 'mapping')}
-
     def _build_loop(self) -> ImpedanceLoop:
-        cfg = ImpedanceConfig(
-            k_fixed=tuple(float(v) for v in self._p('k_fixed')), k_rotate=tuple(float(v) for v in self._p('k_rotate')),
-            k_min=np.array(self._p('k_joint_min'), float), k_max=np.array(self._p('k_joint_max'), float),
-            xi=float(self._p('xi')), max_modal_mass=float(self._p('max_modal_mass')),
-            d_min=float(self._p('d_joint_min')), d_max=float(self._p('d_joint_max')), eps_x=float(self._p('eps_x')),
-            k_x_max=float(self._p('k_x_max')), mapping=str(self._p('mapping')), use_wrench=bool(self._p('use_wrench')))
-        limits = SafetyLimits(float(self._p('wrist_force_limit')), float(self._p('wrist_force_filter')),
-                              float(self._p('effort_limit_fraction')), float(self._p('effort_limit_duration')))
-        loop = ImpedanceLoop(self._kin, cfg, limits, float(self._p('c_x')), float(self._p('target_timeout')))
+        values = spec_values(self, PARAMETERS)
+        cfg = build(ImpedanceConfig, values, PARAMETERS, k_min=np.array(values['k_joint_min'], float),
+                    k_max=np.array(values['k_joint_max'], float))
+        loop = ImpedanceLoop(self._kin, cfg, build(SafetyLimits, values, PARAMETERS))
         old = getattr(self, 'loop', None)
         if old is not None:   # a parameter change mid-motion: the running state goes on
             loop.carry_over(old)
         return loop
 
-    @staticmethod
-    def _check(values: dict[str, Any]) -> str:
-        for n, (_d, _desc, size) in ARRAY_PARAMS.items():
-            v = list(values[n])
-            if len(v) != size or not all(math.isfinite(float(x)) and float(x) > 0.0 for x in v):
-                return f'{n} needs {size} finite positive values'
-        if values['mapping'] not in MAPPINGS:
-            return f'mapping must be one of {MAPPINGS}'
-        if any(float(a) > float(b) for a, b in zip(values['k_joint_min'], values['k_joint_max'])):
-            return 'k_joint_min must be <= k_joint_max for every joint'
-        if float(values['d_joint_min']) > float(values['d_joint_max']):
-            return 'd_joint_min must be <= d_joint_max'
-        if float(list(values['k_rotate'])[0]) > float(values['k_x_max']):
-            return 'k_rotate[0] must be <= k_x_max'
-        for n, (_d, _desc, (lo, hi)) in FLOAT_PARAMS.items():
-            v = float(values[n])
-            if not (math.isfinite(v) and lo <= v <= hi):
-                return f'{n}={v} outside [{lo}, {hi}]'
-        return ''
-
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
-        values = self._values()
+        values = spec_values(self, PARAMETERS)
         for prm in params:
             values[prm.name] = prm.value
-        bad = self._check(values)
+        bad = parameter_problem(values)
         if bad:
             return SetParametersResult(successful=False, reason=bad)
         # Takes effect at the next cycle: a loop parameter rebuilds the planning loop, which takes over the
@@ -263,77 +245,60 @@ class ImpedancePlannerNode(Node):
 
     # ------------------------------------------------------------------------------------ the cycle
     def _on_joint_states(self, raw: bytes) -> None:
-        # 1 kHz path: positions stay arrays (cached name -> index map), parameters are cached (see _refresh).
+        """One cycle per joint_states: decode, check (read_joint_states), ImpedanceLoop.answer, publish."""
         msg = decode_raw(self, raw, self._js_dec, JointState)
         if msg is None:
             return
-        log = self.get_logger()
-        if len(msg['position']) != len(msg['name']):
-            log.error(f"joint_states dropped: {len(msg['name'])} names but {len(msg['position'])} positions "
-                      '(keeping the last command)', throttle_duration_sec=2.0)
+        sample = read_joint_states(msg['name'], msg['position'], msg['effort'])
+        if sample.q is None:
+            self.get_logger().error(f'joint_states dropped: {sample.problem}; keeping the last command',
+                                    throttle_duration_sec=2.0)
             return
-        idx = arm_index(msg['name'])
-        if idx is None:
-            log.error(f'joint_states dropped: an arm joint is missing (has {list(msg["name"])}); keeping the last '
-                      'command', throttle_duration_sec=2.0)
-            return
-        positions = np.asarray(msg['position'], dtype=float)
-        # every joint, not only the arms': the kinematic model reads the waist too (and a NaN there is as wrong)
-        if not all_finite(positions):
-            bad = [n for n, v in zip(msg['name'], positions.tolist()) if not math.isfinite(v)]
-            log.error(f'non-finite joint_states {bad}: keeping the last command', throttle_duration_sec=2.0)
-            return
-        effort = None
-        if len(msg['effort']) == len(msg['name']):
-            effort = np.asarray(msg['effort'], dtype=float)[idx]
-        elif self.loop.targets is not None:
-            log.warning(f"joint_states without one effort per joint ({len(msg['effort'])} for "
-                        f"{len(msg['name'])}): the joint effort limit is not checked", throttle_duration_sec=5.0)
+        if sample.effort is None and self.loop.targets is not None:
+            self.get_logger().warning(f"joint_states without one effort per joint ({len(msg['effort'])} for "
+                                      f"{len(msg['name'])}): the joint effort limit is not checked",
+                                      throttle_duration_sec=5.0)
         if self._dirty:
             self._dirty = False
             self.loop = self._build_loop()
         if self._refresh_due:
             self._refresh_due = False
             self._refresh()
-        q = JointPositions(msg['name'], positions)
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
+        self._follow_clock(t)
+        answer = self.loop.answer(sample.q, t, sample.effort, self._wrench if len(self._wrench) == 2 else None)
+        self._publish_answer(answer, sec, nsec, t)
+
+    def _follow_clock(self, t: float) -> None:
+        """Take the joint_states stamp ``t`` [s] as the loop's clock. A sim reset or a bag loop (back), wall-clock
+        stamps or another robot (far ahead): restart every clock of the loop from here (state throttle, target
+        age, effort timer, filter step). Back, they would wait until time caught up with the old timeline; ahead,
+        one step of c_x_per_s dt would throw k_x to k_x_max and the force filter would take a raw sample."""
         wall = time.monotonic()
         what = time_jump(self._t_js, t, 1e-9, wall - self._wall_js) if self._cycles_seen else ''
         if what:
-            # A sim reset or a bag loop (back), wall-clock stamps or another robot (far ahead): restart every clock
-            # of the loop from here (state throttle, target age, effort timer, filter step). Back, they would wait
-            # until time caught up with the old timeline; ahead, one step of c_x dt would throw k_x to k_x_max and
-            # the force filter would take a raw sample.
-            log.warning(f'joint_states time {what} (reset robot or replayed bag?): planner clocks restarted')
+            self.get_logger().warning(f'joint_states time {what} (reset robot or replayed bag?): planner clocks '
+                                      'restarted')
             self.loop.restart_clock(t)
             self._t_state = -math.inf
         elif t > self._t_js:
             self._js_period = min(self._js_period, t - self._t_js)
         self._t_js, self._wall_js = t, wall
         self._cycles_seen = True
-        latched_before = self.loop.fault
-        try:
-            cmd, tripped = self.loop.cycle(q, t, effort, self._wrench if len(self._wrench) == 2 else None)
-        except CoreError as exc:
-            # A planning failure is a fault like any other: hold compliantly and tell manipulation.
-            reason = f'impedance planning failed: {exc}'
-            # A fault latched already keeps its reason and hold pose (it was the cause). If this very cycle's
-            # safety check latched it before the planning failed, it is still to be reported.
-            self.loop.latch_fault(reason, positions[idx])
-            tripped = None if latched_before else self.loop.fault
-            try:
-                cmd, _ = self.loop.cycle(q, t, effort, None)
-            except CoreError as again:
-                # Not even the hold plans here: no command this cycle. The simulated robot keeps the last one
-                # and its watchdog holds compliantly if this lasts (a real robot's DSPs likewise).
-                log.error(f'SAFETY: {reason}; the hold cannot be planned either ({again}): no command',
-                          throttle_duration_sec=1.0)
-                self._pub_fault.publish(String(data=self.loop.fault))
-                return
-        if tripped:
-            self.get_logger().error(f'SAFETY: {tripped}; holding the measured pose compliantly')
-            self._pub_fault.publish(String(data=tripped))
+
+    def _publish_answer(self, answer: Answer, sec: int, nsec: int, t: float) -> None:
+        """The command answering joint_states stamped (sec, nsec) = ``t`` [s], the fault report, the state."""
+        if answer.error:
+            # Not even the hold plans here: no command this cycle. The simulated robot keeps the last one
+            # and its watchdog holds compliantly if this lasts (a real robot's DSPs likewise).
+            self.get_logger().error(answer.error, throttle_duration_sec=1.0)
+            self._pub_fault.publish(String(data=answer.fault))
+            return
+        if answer.fault:
+            self.get_logger().error(f'SAFETY: {answer.fault}; holding the measured pose compliantly')
+            self._pub_fault.publish(String(data=answer.fault))
+        cmd = answer.command
         if cmd is None:
             if self._keepalive:
                 # Arm names with empty arrays = "keep position, stiffness, damping" (the simulator's own hold):
@@ -341,7 +306,6 @@ class ImpedancePlannerNode(Node):
                 self._pub_cmd.publish(self._keepalive_enc.encode(sec, nsec))
             return
         self._publish_command(cmd, sec, nsec)
-        self._cycles += 1
         self._diag['cycles'] += 1
         if self._targets_stamp is not None:
             self._diag['ages'].append(t - self._targets_stamp)
@@ -376,8 +340,8 @@ class ImpedancePlannerNode(Node):
 
     def _refresh(self) -> None:
         """Cache the parameters the 1 kHz callback reads (get_parameter costs microseconds per call)."""
-        self._keepalive = bool(self._p('keepalive'))
-        self._state_period = 1.0 / float(self._p('state_rate'))
+        self._keepalive = bool(self.get_parameter('keepalive').value)
+        self._state_period = 1.0 / float(self.get_parameter('state_rate').value)
 
     def _publish_command(self, cmd: JointCommand, sec: int, nanosec: int) -> None:
         # stamp = the joint_states stamp: lockstep, the sim waits for the command answering its tick
@@ -407,9 +371,6 @@ class ImpedancePlannerNode(Node):
             numbers[f'{arm}.tracking_error_x'] = abs(float(cyc.x_error[k]))
             numbers[f'{arm}.stiffness_fit_error'] = float(cyc.fit_error[k])
         self._pub_state.publish(enc.encode(sec, nanosec, **numbers))
-
-    def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
 
 
 def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
