@@ -28,6 +28,7 @@ from typing import Any
 
 from coman_valve_ros import names
 from coman_valve_ros.recording import BagCorruptError, BagError, BagReader, TopicInfo
+from coman_valve_ros.recording.msgdefs import message_class
 from coman_valve_ros.recording.qos import QosDict
 
 VOLATILE_DEPTH = 1000  # keep bursts (e.g. a slow subscriber) without loss for reliable topics
@@ -68,8 +69,6 @@ def publisher_qos(offered: Sequence[QosDict]) -> Any:
 
 
 def _message_class(type_name: str) -> Any:
-    from coman_valve_ros.nodes.recorder_node import message_class
-
     try:
         return message_class(type_name)
     except (ImportError, AttributeError, ValueError, TypeError) as err:   # (TypeError: a name like /x/y)
