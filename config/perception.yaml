@@ -1,4 +1,5 @@
-# perception_node defaults (coman_valve_ros/nodes/perception_node.py declares the same values, with
+# perception_node defaults (coman_valve_ros/nodes/perception_node.py PARAMETERS, from perception.detector.DetectorParams
+# and perception.tracker.TrackerParams; test/test_foundation_parameters.py keeps them equal; the node adds
 # descriptions and ranges; coman_valve_ros/perception/detector.py documents the pipeline).
 # Run: perception_node --ros-args --params-file config/perception.yaml
 perception_node:

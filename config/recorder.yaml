@@ -1,4 +1,5 @@
-# recorder_node defaults (coman_valve_ros/nodes/recorder_node.py declares the same values).
+# recorder_node defaults (coman_valve_ros/nodes/recorder_node.py PARAMETERS, from recording.config.RecordingConfig
+# and recording.writer.RecorderOptions; test/test_foundation_parameters.py keeps them equal).
 # Run: recorder_node --ros-args --params-file config/recorder.yaml [-p run_name:=my_run]
 recorder_node:
   ros__parameters:

@@ -42,12 +42,12 @@ def stop(proc: subprocess.Popen, sig: int, timeout: float = 15.0) -> str:
 
 
 @pytest.fixture
-def publisher(ros):  # noqa: ANN001, ANN201
+def publisher(ros):
     node = ros.make_node('crash_publisher')
     return node, node.create_publisher(JointState, names.JOINT_STATES, QoSProfile(depth=100))
 
 
-def wait_subscribed(ros, pub, proc: subprocess.Popen) -> None:  # noqa: ANN001
+def wait_subscribed(ros, pub, proc: subprocess.Popen) -> None:
     ros.wait_until(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 30.0,
                    'recorder_node subscription')
     assert proc.poll() is None, proc.communicate()[0]
@@ -56,7 +56,7 @@ def wait_subscribed(ros, pub, proc: subprocess.Popen) -> None:  # noqa: ANN001
 
 @pytest.mark.parametrize(('sig', 'publish_times'), [(signal.SIGINT, True), (signal.SIGTERM, True),
                                                      (signal.SIGINT, False)])
-def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int, publish_times: bool) -> None:  # noqa: ANN001
+def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int, publish_times: bool) -> None:
     """publish_times false: the EventsExecutor path (publish time = log time, no sequence numbers)."""
     _, pub = publisher
     proc = start_recorder(tmp_path, 'sig', publish_times)
@@ -83,7 +83,7 @@ def test_signal_finalises_bag(ros, publisher, tmp_path: Path, sig: int, publish_
         assert all(m.publish_time == m.log_time and m.sequence == 0 for m in raw)
 
 
-def test_sigkill_keeps_everything_older_than_flush_period(ros, publisher, tmp_path: Path) -> None:  # noqa: ANN001
+def test_sigkill_keeps_everything_older_than_flush_period(ros, publisher, tmp_path: Path) -> None:
     _, pub = publisher
     proc = start_recorder(tmp_path, 'kill')
     sent: list[float] = []
@@ -137,7 +137,7 @@ recorder_node.main(sys.argv[1:])
 '''
 
 
-def test_a_stuck_dds_teardown_does_not_keep_the_recorder_alive(ros, publisher, tmp_path: Path) -> None:  # noqa: ANN001
+def test_a_stuck_dds_teardown_does_not_keep_the_recorder_alive(ros, publisher, tmp_path: Path) -> None:
     _, pub = publisher
     proc = subprocess.Popen(
         [sys.executable, '-c', _STUCK_TEARDOWN, '--ros-args', '-p', 'use_sim_time:=false',

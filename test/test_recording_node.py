@@ -23,7 +23,7 @@ from std_msgs.msg import String
 LATE = '/coman/late/topic'
 
 
-def recorder(ros, tmp_path: Path, **params) -> RecorderNode:  # noqa: ANN001
+def recorder(ros, tmp_path: Path, **params) -> RecorderNode:
     values = dict(use_sim_time=False, output_dir=str(tmp_path), run_name='run', discovery_period=0.1,
                   flush_period=0.5, exclude=['/coman/sim/**'], rate_limits=['/coman/camera/**=5.0'])
     values.update(params)
@@ -31,7 +31,7 @@ def recorder(ros, tmp_path: Path, **params) -> RecorderNode:  # noqa: ANN001
         Parameter(k, value=v) for k, v in values.items()]))
 
 
-def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: ANN001
+def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:
     pub_node = ros.make_node('publishers')
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     state_pub = pub_node.create_publisher(ManipulationState, names.MANIPULATION_STATE, latched)
@@ -63,7 +63,7 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
         late_pub.publish(String(data=f'late {i}'))
         hidden_pub.publish(String(data='hidden'))
         ros.spin_for(0.02)
-    for i in range(10):  # 10 Hz camera for 1 s, rate-limited to 5 Hz
+    for _ in range(10):  # 10 Hz camera for 1 s, rate-limited to 5 Hz
         img_pub.publish(Image(height=2, width=2, encoding='rgb8', step=6, data=bytes(range(12))))
         ros.spin_for(0.1)
     want = {names.JOINT_STATES: 40, names.IMPEDANCE_STATE: 20, LATE: 40, names.MANIPULATION_STATE: 1}
@@ -111,7 +111,7 @@ def test_round_trip_of_a_known_session(ros, tmp_path: Path) -> None:  # noqa: AN
     assert qos[names.WRIST_WRENCH['left']].reliability.name == 'BEST_EFFORT'
 
 
-def test_bad_parameters_are_refused(ros, tmp_path: Path) -> None:  # noqa: ANN001
+def test_bad_parameters_are_refused(ros, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match='compression'):
         recorder(ros, tmp_path, compression='gzip')
     rec = recorder(ros, tmp_path / 'ok')
@@ -128,7 +128,7 @@ def test_bad_parameters_are_refused(ros, tmp_path: Path) -> None:  # noqa: ANN00
     assert (tmp_path / 'ok' / 'run' / 'metadata.yaml').is_file()
 
 
-def test_config_yaml_matches_declared_defaults(ros, tmp_path: Path) -> None:  # noqa: ANN001
+def test_config_yaml_matches_declared_defaults(ros, tmp_path: Path) -> None:
     import yaml
 
     config = yaml.safe_load((Path(__file__).parents[1] / 'config' / 'recorder.yaml').read_text())

@@ -8,8 +8,8 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from coman_valve_ros import names
-from coman_valve_ros.recording import MessageDefinitionSource, Recorder, plot_bag
-from coman_valve_ros.recording.plots import plot_bag_report
+from coman_valve_ros.recording import MessageDefinitionSource, Recorder
+from coman_valve_ros.tools.plots import plot_bag, plot_bag_report
 from coman_valve_ros.tools import bag_plot
 
 IMP = 'coman_valve_msgs/msg/ImpedanceState'
@@ -19,7 +19,7 @@ JS = 'sensor_msgs/msg/JointState'
 
 
 @pytest.fixture(scope='module')
-def ts():  # noqa: ANN201
+def ts():
     store = get_typestore(Stores.ROS2_JAZZY)
     defs = MessageDefinitionSource()
     for name in (IMP, GT):
@@ -34,7 +34,7 @@ def stiffness(diag: tuple[float, float, float]) -> np.ndarray:
     return k.ravel()
 
 
-def make_bag(ts, path: Path, with_impedance: bool = True) -> Path:  # noqa: ANN001
+def make_bag(ts, path: Path, with_impedance: bool = True) -> Path:
     t = ts.types
     header = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
                                       frame_id='torso')
@@ -74,7 +74,7 @@ def make_bag(ts, path: Path, with_impedance: bool = True) -> Path:  # noqa: ANN0
     return path
 
 
-def test_all_figures(ts, tmp_path: Path) -> None:  # noqa: ANN001
+def test_all_figures(ts, tmp_path: Path) -> None:
     bag = make_bag(ts, tmp_path / 'bag')
     report = plot_bag_report(bag, tmp_path / 'plots')
     assert [p.name for p in report.paths] == ['fig7_wrist_forces_rotate.png', 'fig8_stiffness_right.png',
@@ -89,7 +89,7 @@ def test_all_figures(ts, tmp_path: Path) -> None:  # noqa: ANN001
     assert plot_bag(bag) == [bag / 'plots' / p.name for p in report.paths]  # default: <bag>/plots
 
 
-def test_missing_topics_are_named(ts, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # noqa: ANN001
+def test_missing_topics_are_named(ts, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = make_bag(ts, tmp_path / 'bag', with_impedance=False)
     report = plot_bag_report(bag, tmp_path / 'plots')
     assert [p.name for p in report.paths] == ['fig7_wrist_forces_rotate.png', 'valve_angle.png']

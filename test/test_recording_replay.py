@@ -64,7 +64,7 @@ def finish(proc: subprocess.Popen, timeout: float = 30.0) -> tuple[int, str]:
     return proc.returncode, err
 
 
-def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:  # noqa: ANN001
+def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:
     node = ros.make_node('replay_listener')
     got: list[tuple[float, JointState]] = []
     node.create_subscription(JointState, names.JOINT_STATES,
@@ -85,7 +85,7 @@ def test_replay_recreates_sequence_with_timing(ros, bag: Path) -> None:  # noqa:
     assert [s.data for s in status] == ['ready']
 
 
-def test_replay_topic_filter_and_start_offset(ros, bag: Path) -> None:  # noqa: ANN001
+def test_replay_topic_filter_and_start_offset(ros, bag: Path) -> None:
     got = ros.collect(JointState, names.JOINT_STATES, QoSProfile(depth=1000))
     status = ros.collect(String, STATUS, QoSProfile(depth=10))
     proc = run_replay(str(bag / 'bag_0.mcap'), '--rate', '10', '--delay', '0.5', '--start-offset', '1.0',
@@ -126,7 +126,7 @@ def test_bad_replay_requests_exit_2_with_the_reason(bag: Path, args: tuple, expe
     assert code == 2 and expect in err and 'Traceback' not in err, (code, err)
 
 
-def test_python_api_loop_and_clock(ros, bag: Path) -> None:  # noqa: ANN001
+def test_python_api_loop_and_clock(ros, bag: Path) -> None:
     """replay_bag from a node of this process: --loop repeats, --clock publishes bag time."""
     from rosgraph_msgs.msg import Clock
 

@@ -19,15 +19,13 @@ more than ``flush_period`` seconds (+ the 0.1 s flush-timer period) before the k
 """
 from __future__ import annotations
 
-import importlib
 import signal
 import sys
 import threading
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
@@ -36,23 +34,44 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from coman_valve_ros.nodes.common import exit_if_stuck, prefer_sim_time, spin_events
-from coman_valve_ros import names
+from coman_valve_ros.nodes.common import declare_specs, exit_if_stuck, prefer_sim_time, spin_events
+from coman_valve_ros.params import ParamSpec, build, from_field
 from coman_valve_ros.recording import (BagSummary, MessageDefinitionError, Recorder, RecorderError,
                                        RecorderOptions, adapt_subscription, make_qos)
-from coman_valve_ros.recording.topics import PatternError, RateLimiter, TopicFilter, parse_rate_limits
+from coman_valve_ros.recording.config import (DEFAULT_INCLUDE, DEFAULT_RATE_LIMITS, RecordingConfig,  # noqa: F401
+                                              is_hidden, make_selection)
+from coman_valve_ros.recording.msgdefs import message_class  # (tools import it from here too)
+from coman_valve_ros.recording.qos import unmatched_publishers
+from coman_valve_ros.recording.topics import PatternError
 
-DEFAULT_INCLUDE = [f'{names.NAMESPACE}/**', names.CLOCK]
-DEFAULT_RATE_LIMITS = ['/coman/camera/**=2.0', f'{names.PERCEPTION_OVERLAY}=2.0']
 #: [s wall] how long DDS teardown may take after the bag is complete before the process exits anyway
 TEARDOWN_TIMEOUT = 5.0
 FLUSH_TIMER_PERIOD = 0.1  # [s] steady clock: how late after flush_period an idle bag is flushed
+SELECTION = ('include', 'exclude', 'rate_limits')   # the parameters that may change at run time
 
-
-def message_class(type_name: str) -> Any:
-    """The Python message class of ``'pkg/msg/Name'``."""
-    pkg, ns, name = type_name.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{ns}'), name)
+PARAMETERS: tuple[ParamSpec, ...] = (
+    from_field(RecordingConfig, 'output_dir', 'root folder of the bags (relative: to the working dir)',
+               read_only=True),
+    from_field(RecordingConfig, 'run_name', 'bag folder name; empty = run_<YYYYmmdd_HHMMSS>', read_only=True),
+    from_field(RecordingConfig, 'include', 'topic patterns to record (** any, * one level)'),
+    from_field(RecordingConfig, 'exclude', 'topic patterns never recorded (empty entries ignored)'),
+    from_field(RecordingConfig, 'rate_limits',
+               'per-topic maximum rates "<pattern>=<Hz>" on the bag time axis; first match wins'),
+    from_field(RecorderOptions, 'compression', 'MCAP chunk compression: zstd | lz4 | none', read_only=True),
+    from_field(RecorderOptions, 'chunk_size', 'uncompressed chunk size that triggers a write', 'B',
+               read_only=True, range=(1024, 1 << 30)),
+    from_field(RecorderOptions, 'flush_period', 'max time a message is held in memory only (the SIGKILL loss '
+               'bound)', 's', read_only=True, range=(0.01, 3600.0)),
+    from_field(RecorderOptions, 'fsync', 'fsync at every flush (survive power loss)', read_only=True),
+    from_field(RecordingConfig, 'discovery_period', 'graph polling period for new topics', 's', read_only=True,
+               range=(0.01, 60.0)),
+    from_field(RecordingConfig, 'queue_depth', 'subscription history depth per topic', read_only=True,
+               range=(1, 100000)),
+    from_field(RecordingConfig, 'publish_times', 'store DDS source timestamps and sequence numbers (rosbag2); '
+               'false: publish time = log time, cheaper spinning (see the module doc)', read_only=True),
+    from_field(RecordingConfig, 'include_hidden_topics', 'also record hidden topics (a name part starting with '
+               '"_", e.g. action feedback/status), like rosbag2 --include-hidden-topics', read_only=True),
+)
 
 
 def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
@@ -67,50 +86,32 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
                     avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
 
 
+def subscription_qos(reliability: str, durability: str, depth: int) -> QoSProfile:
+    """The recording subscription's profile for the adapted ``reliability`` / ``durability`` words."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if durability == 'transient_local'
+                      else DurabilityPolicy.VOLATILE)
+
+
 class RecorderNode(Node):
     """Records discovered topics matching include/exclude patterns to an MCAP bag (see module doc)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder_node', **kwargs)
         prefer_sim_time(self)
-        self._declare('output_dir', 'bags', 'root folder of the bags (relative: to the working dir)',
-                      read_only=True)
-        self._declare('run_name', '', 'bag folder name; empty = run_<YYYYmmdd_HHMMSS>', read_only=True)
-        self._declare('include', DEFAULT_INCLUDE, 'topic patterns to record (** any, * one level)')
-        self._declare('exclude', [''], 'topic patterns never recorded (empty entries ignored)')
-        self._declare('rate_limits', DEFAULT_RATE_LIMITS,
-                      'per-topic maximum rates "<pattern>=<Hz>" on the bag time axis; first match wins')
-        self._declare('compression', 'zstd', 'MCAP chunk compression: zstd | lz4 | none', read_only=True)
-        self._declare('chunk_size', 4 * 1024 * 1024, 'uncompressed chunk size that triggers a write [B]',
-                      read_only=True, limits=(1024, 1 << 30))
-        self._declare('flush_period', 1.0, 'max time a message is held in memory only [s] '
-                      '(the SIGKILL loss bound)', read_only=True, limits=(0.01, 3600.0))
-        self._declare('fsync', False, 'fsync at every flush (survive power loss)', read_only=True)
-        self._declare('discovery_period', 0.5, 'graph polling period for new topics [s]', read_only=True,
-                      limits=(0.01, 60.0))
-        self._declare('queue_depth', 1000, 'subscription history depth per topic', read_only=True,
-                      limits=(1, 100000))
-        self._declare('publish_times', True, 'store DDS source timestamps and sequence numbers (rosbag2); '
-                      'false: publish time = log time, cheaper spinning (see the module doc)', read_only=True)
-        self._declare('include_hidden_topics', False, 'also record hidden topics (a name part starting '
-                      'with "_", e.g. action feedback/status), like rosbag2 --include-hidden-topics',
-                      read_only=True)
-
-        p = self.get_parameter
+        values = declare_specs(self, PARAMETERS)
         try:
-            self._filter, self._limiter = self._make_selection(
-                p('include').value, p('exclude').value, p('rate_limits').value)
-            options = RecorderOptions(compression=p('compression').value,
-                                      chunk_size=int(p('chunk_size').value),
-                                      flush_period=float(p('flush_period').value),
-                                      fsync=bool(p('fsync').value))
+            config = build(RecordingConfig, values, PARAMETERS)
+            self._filter, self._limiter = make_selection(config.include, config.exclude, config.rate_limits)
+            options = build(RecorderOptions, values, PARAMETERS)
         except (PatternError, RecorderError) as err:
             raise ValueError(f'recorder_node: bad parameter: {err}') from err
-        self._queue_depth = int(p('queue_depth').value)
-        self._hidden = bool(p('include_hidden_topics').value)
-        self.publish_times = bool(p('publish_times').value)
-        self.recorder = Recorder.create(p('output_dir').value, p('run_name').value or None,
-                                        options)
+        self._queue_depth = config.queue_depth
+        self._hidden = config.include_hidden_topics
+        self.publish_times = config.publish_times
+        self.recorder = Recorder.create(config.output_dir, config.run_name or None, options)
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._sub_qos: dict[str, tuple[str, str]] = {}
@@ -118,39 +119,20 @@ class RecorderNode(Node):
         self.qos_mismatches: set[str] = set()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._discovery_timer = self.create_timer(float(p('discovery_period').value), self.discover,
-                                                  clock=steady)
+        self._discovery_timer = self.create_timer(config.discovery_period, self.discover, clock=steady)
         self._flush_timer = self.create_timer(FLUSH_TIMER_PERIOD, self._flush_if_due, clock=steady)
         self.get_logger().info(f'recording to {self.recorder.path} ({options.compression}, flush every '
                                f'{options.flush_period:.2f} s)')
         self.discover()
 
     # --- parameters ---------------------------------------------------------------------------
-    def _declare(self, name: str, default: Any, description: str, read_only: bool = False,
-                 limits: tuple[float, float] | None = None) -> None:
-        kind = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-                float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
-                list: ParameterType.PARAMETER_STRING_ARRAY}[type(default)]
-        descriptor = ParameterDescriptor(description=description, type=kind, read_only=read_only)
-        if limits is not None and kind == ParameterType.PARAMETER_INTEGER:
-            descriptor.integer_range = [IntegerRange(from_value=int(limits[0]), to_value=int(limits[1]))]
-        elif limits is not None:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=limits[0], to_value=limits[1])]
-        self.declare_parameter(name, default, descriptor)
-
-    @staticmethod
-    def _make_selection(include: list[str], exclude: list[str],
-                        rate_limits: list[str]) -> tuple[TopicFilter, RateLimiter]:
-        topic_filter = TopicFilter([s for s in include if s], [s for s in exclude if s])
-        return topic_filter, RateLimiter(parse_rate_limits(rate_limits))
-
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        values = {n: self.get_parameter(n).value for n in ('include', 'exclude', 'rate_limits')}
+        values = {n: self.get_parameter(n).value for n in SELECTION}
         for param in params:
             if param.name in values:
                 values[param.name] = param.value
         try:
-            selection = self._make_selection(values['include'], values['exclude'], values['rate_limits'])
+            selection = make_selection(values['include'], values['exclude'], values['rate_limits'])
         except PatternError as err:
             return SetParametersResult(successful=False, reason=str(err))
         # New patterns apply to topics discovered from now on; already-recorded topics stay recorded.
@@ -166,54 +148,53 @@ class RecorderNode(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or (topic not in self._subs and not self._filter.matches(topic)):
                 continue
-            if not self._hidden and any(part.startswith('_') for part in topic.split('/')):
+            if not self._hidden and is_hidden(topic):
                 continue
             publishers = [i for i in self.get_publishers_info_by_topic(topic)
                           if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
             if topic in self._subs:
                 self._check_late_publishers(topic, publishers)
-                continue
-            if not publishers:
-                continue  # the offered QoS is unknown until someone publishes
-            type_name = publishers[0].topic_type if publishers[0].topic_type else types[0]
-            if len(types) > 1:
-                self.get_logger().warning(f'{topic} has several types {types}; recording {type_name}')
-            try:
-                msg_type = message_class(type_name)
-            except (ImportError, AttributeError, ValueError) as err:
-                self.get_logger().error(f'{topic}: cannot load type {type_name} ({err}); not recorded')
-                self._skipped.add(topic)
-                continue
-            offered = [qos_to_dict(i.qos_profile) for i in publishers]
-            type_hash = str(publishers[0].topic_type_hash) if publishers[0].topic_type_hash else None
-            if type_hash and not type_hash.startswith('RIHS'):
-                type_hash = None  # unknown hash representation: fall back to the installed .json
-            try:
-                self.recorder.add_topic(topic, type_name, offered, type_hash)
-            except (MessageDefinitionError, RecorderError) as err:
-                self.get_logger().error(f'{topic}: {err}; not recorded')
-                self._skipped.add(topic)
-                continue
-            except OSError as err:          # the channel records are flushed at once: disk full, I/O error
-                self._fail(f'cannot write to {self.recorder.path}: {err}')
-                return
-            for warning in self.recorder.warnings:
-                self.get_logger().warning(warning)
-            self.recorder.warnings.clear()
-            reliability, durability = adapt_subscription(offered)
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self._queue_depth,
-                             reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
-                             else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if durability == 'transient_local'
-                             else DurabilityPolicy.VOLATILE)
-            # No QoS event handlers: rclpy's SingleThreadedExecutor puts each in its wait set, which
-            # nearly doubles the cost of every recorded message (316 -> 180 us with 30 topics); QoS
-            # mismatches are reported by _check_late_publishers instead.
-            self._subs[topic] = self.create_subscription(
-                msg_type, topic, self._make_callback(topic), qos, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
-            self._sub_qos[topic] = (reliability, durability)
-            self.get_logger().info(f'recording {topic} [{type_name}] ({reliability}, {durability})')
+            elif publishers:    # (without one, the offered QoS is unknown)
+                if not self._record(topic, types, publishers):
+                    return
+
+    def _record(self, topic: str, types: list[str], publishers: list[Any]) -> bool:
+        """Add ``topic`` to the bag and subscribe it (or skip it, logged); False if the bag cannot be written."""
+        type_name = publishers[0].topic_type if publishers[0].topic_type else types[0]
+        if len(types) > 1:
+            self.get_logger().warning(f'{topic} has several types {types}; recording {type_name}')
+        try:
+            msg_type = message_class(type_name)
+        except (ImportError, AttributeError, ValueError) as err:
+            self.get_logger().error(f'{topic}: cannot load type {type_name} ({err}); not recorded')
+            self._skipped.add(topic)
+            return True
+        offered = [qos_to_dict(i.qos_profile) for i in publishers]
+        type_hash = str(publishers[0].topic_type_hash) if publishers[0].topic_type_hash else None
+        if type_hash and not type_hash.startswith('RIHS'):
+            type_hash = None  # unknown hash representation: fall back to the installed .json
+        try:
+            self.recorder.add_topic(topic, type_name, offered, type_hash)
+        except (MessageDefinitionError, RecorderError) as err:
+            self.get_logger().error(f'{topic}: {err}; not recorded')
+            self._skipped.add(topic)
+            return True
+        except OSError as err:          # the channel records are flushed at once: disk full, I/O error
+            self._fail(f'cannot write to {self.recorder.path}: {err}')
+            return False
+        for warning in self.recorder.warnings:
+            self.get_logger().warning(warning)
+        self.recorder.warnings.clear()
+        reliability, durability = adapt_subscription(offered)
+        # No QoS event handlers: rclpy's SingleThreadedExecutor puts each in its wait set, which
+        # nearly doubles the cost of every recorded message (316 -> 180 us with 30 topics); QoS
+        # mismatches are reported by _check_late_publishers instead.
+        self._subs[topic] = self.create_subscription(
+            msg_type, topic, self._make_callback(topic), subscription_qos(reliability, durability, self._queue_depth),
+            raw=True, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self._sub_qos[topic] = (reliability, durability)
+        self.get_logger().info(f'recording {topic} [{type_name}] ({reliability}, {durability})')
+        return True
 
     def _check_late_publishers(self, topic: str, publishers: list[Any]) -> None:
         """Warn (once) if a publisher that appeared after subscribing cannot match our QoS.
@@ -225,10 +206,7 @@ class RecorderNode(Node):
         if topic in self.qos_mismatches or not publishers:
             return
         reliability, durability = self._sub_qos[topic]
-        offered = [qos_to_dict(i.qos_profile) for i in publishers]
-        bad = [p for p in offered
-               if (reliability == 'reliable' and p['reliability'] != 'reliable')
-               or (durability == 'transient_local' and p['durability'] != 'transient_local')]
+        bad = unmatched_publishers(reliability, durability, [qos_to_dict(i.qos_profile) for i in publishers])
         if bad:
             self.qos_mismatches.add(topic)
             self.get_logger().warning(

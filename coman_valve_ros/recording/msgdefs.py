@@ -10,11 +10,13 @@ an ament prefix), so ros2cli is not needed.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 DELIMITER = '=' * 80 + '\n'
 
@@ -122,3 +124,10 @@ class MessageDefinitionSource:
             if entry.get('type_name') == f'{pkg}/{ns}/{name}':
                 return str(entry.get('hash_string', ''))
         return ''
+
+
+def message_class(type_name: str) -> Any:
+    """The Python message class of ``'pkg/msg/Name'`` (the generated package must be importable); ImportError,
+    AttributeError or ValueError when it is not."""
+    pkg, ns, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{ns}'), name)

@@ -83,3 +83,11 @@ def adapt_subscription(profiles: Sequence[QosDict]) -> tuple[str, str]:
     reliable = all(p.get('reliability') == 'reliable' for p in profiles)
     latched = all(p.get('durability') == 'transient_local' for p in profiles)
     return ('reliable' if reliable else 'best_effort'), ('transient_local' if latched else 'volatile')
+
+
+def unmatched_publishers(reliability: str, durability: str, offered: Sequence[QosDict]) -> list[QosDict]:
+    """The ``offered`` publisher profiles that a subscription with ``reliability`` and ``durability`` does not
+    match: a best-effort publisher for a reliable subscription, a volatile one for a transient-local one."""
+    return [p for p in offered
+            if (reliability == 'reliable' and p['reliability'] != 'reliable')
+            or (durability == 'transient_local' and p['durability'] != 'transient_local')]

@@ -228,7 +228,7 @@ class BagReader:
         if self.recover:
             self._preload_from_summary()
         try:
-            f = open(self.mcap_path, 'rb')
+            f = open(self.mcap_path, 'rb')  # noqa: SIM115 - opened apart from 'with' to report its OSError alone
         except OSError as err:        # permissions, a directory named *.mcap, ...: a user error, no traceback
             raise BagError(f'{self.mcap_path}: cannot read: {err.strerror or err}') from err
         with f:

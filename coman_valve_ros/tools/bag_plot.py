@@ -8,7 +8,7 @@ Usage::
 written and, for every figure, what the bag lacks. Exit status 2 if the bag cannot be read (a damaged
 bag is named with the byte offset; ``--recover`` plots its readable part) or the plots cannot be written, 1 if
 the bag has none of the figures' topics.
-See :mod:`coman_valve_ros.recording.plots` for the content of each figure.
+See :mod:`coman_valve_ros.tools.plots` for the content of each figure.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import struct
 import sys
 
 from coman_valve_ros.recording import BagCorruptError, BagError
-from coman_valve_ros.recording.plots import PlotReport, plot_bag, plot_bag_report  # noqa: F401 - API
+from coman_valve_ros.tools.plots import PlotReport, plot_bag, plot_bag_report
 
 __all__ = ['PlotReport', 'main', 'plot_bag', 'plot_bag_report']
 
