@@ -1,4 +1,4 @@
-"""Grasp supervision, the node's input readers and its parameter rules (pure, no ROS)."""
+"""Grasp supervision, the node's input readers, its ArmTargets writer and its parameter rules (pure, no ROS)."""
 from __future__ import annotations
 
 import math
@@ -11,8 +11,11 @@ from coman_valve_ros import names
 from coman_valve_ros.manipulation.grasp_monitor import CONTACT_TICKS, GraspMonitor
 from coman_valve_ros.manipulation.inputs import ArmJointReader, ControlClock, valve_from_data
 from coman_valve_ros.manipulation.motion import ARM_JOINT_NAMES, MotionConfig
+from coman_valve_ros.interfaces import ArmPhase
 from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
+from coman_valve_ros.manipulation.targets import ArmTargetsWriter
 from coman_valve_ros.params import by_name
+from coman_valve_ros.transport import cdr
 
 
 def _wrenches(left_y: float = 0.0, right_z: float = 0.0, left_x: float = 0.0) -> np.ndarray:
@@ -118,3 +121,26 @@ def test_parameter_rules() -> None:
     assert 'exceeds max_rotate_angle 0.5' in parameter_problem({'default_rotate_angle': 1.0}, 0.5, 0.005, '')
     assert parameter_problem({'default_rotate_angle': 1.0, 'max_rotate_angle': 1.5}, 0.5, 0.005, '') == ''
     assert parameter_problem({'reach_speed': 0.2}, 0.5, 0.005, 'reaching') == ''
+
+
+def test_the_hold_is_built_once_per_set_point_and_only_restamped() -> None:
+    calls = []
+
+    def hand_poses(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        calls.append(q)
+        left, right = np.eye(4), np.eye(4)
+        left[:3, 3], right[:3, 3] = (0.3, 0.1, 0.0), (0.3, -0.1, 0.0)
+        return left, right
+
+    writer = ArmTargetsWriter(ARM_JOINT_NAMES, hand_poses)
+    q = np.linspace(-0.5, 0.5, 14)
+    first, second = writer.hold(10, 5_000_000, q), writer.hold(11, 7, q)
+    assert len(calls) == 1
+    left, right = hand_poses(q)
+    assert second == writer.motion(ArmPhase.HOLD, 11, 7, q, np.zeros(14), left, right, False)
+    assert first == writer.motion(ArmPhase.HOLD, 10, 5_000_000, q, np.zeros(14), left, right, False)
+    msg = cdr.Decoder(cdr.ARM_TARGETS).decode(second)
+    assert (msg['sec'], msg['nanosec'], msg['phase']) == (11, 7, 'hold')
+    np.testing.assert_array_equal(msg['position'], q)
+    writer.hold(12, 0, q.copy())                    # another set-point: built again
+    assert len(calls) == 3                          # (one more was the call above)

@@ -11,7 +11,7 @@ import numpy as np
 
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import all_finite
-from coman_valve_ros.manipulation.motion import ValveEstimate, valve_estimate
+from coman_valve_ros.manipulation.motion import MotionPlanner, ValveEstimate, valve_estimate
 
 
 class ArmJointReader:
@@ -104,3 +104,24 @@ class ControlClock:
     def restart(self) -> None:
         """The next sample ticks whatever its stamp (after a time jump)."""
         self._next = -math.inf
+
+
+class WristWrenches:
+    """The latest finite wrist F/T wrench of each arm, in its sensor frame: ``sample[arm]`` [6] (force [N],
+    moment [Nm])."""
+
+    def __init__(self) -> None:
+        self.sample: dict[str, np.ndarray] = {}
+
+    def take(self, arm: str, force: Any, torque: Any) -> None:
+        """A geometry_msgs/Wrench's ``force`` and ``torque`` of ``arm``; a non-finite one is dropped."""
+        w = np.array([force.x, force.y, force.z, torque.x, torque.y, torque.z], dtype=float)
+        if all_finite(w):
+            self.sample[arm] = w
+
+    def in_hands(self, planner: MotionPlanner, q_meas: np.ndarray | None) -> np.ndarray | None:
+        """Both wrenches in the hand frames [2, 6] (0 = left) at the measured arm ``q_meas`` [14] [rad], None
+        until the arm and both wrenches are measured."""
+        if q_meas is None or len(self.sample) < 2:
+            return None
+        return planner.hand_wrenches(q_meas, self.sample)

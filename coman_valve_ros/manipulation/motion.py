@@ -904,6 +904,11 @@ class MotionPlanner:
         self._last_motion = None
         return self.plan(State.GRASPING, q0, q0, v, rotate_angle, closure, regrasp_from=back)
 
+    def grasp_summary(self) -> str:
+        """The current grasp plan in words: its shift along the rim and the spokes remembered [deg]."""
+        spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self.known_spokes())
+        return f'grasp shift {math.degrees(self.grasp_shift):+.0f} deg; spokes felt at [{spokes}] deg'
+
     def forget_spokes(self) -> None:
         """Clear the spoke memory and the measured turn (a new valve)."""
         self.spokes, self.turned_total, self._rotate_start = [], 0.0, None

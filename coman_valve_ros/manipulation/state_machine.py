@@ -121,6 +121,15 @@ class Decision:
     halt: bool = False
 
 
+@dataclass(frozen=True)
+class Answer:
+    """The last command or switch word, whether it was accepted, and why not (ManipulationState fields)."""
+
+    command: str = ''
+    accepted: bool = False
+    reason: str = ''
+
+
 def allowed_commands(state: State) -> tuple[Command, ...]:
     """Commands the table allows in ``state`` (ignoring the enable switch and the rule after an interrupted
     Grasp, :meth:`ValveTurnStateMachine.command`)."""

@@ -10,23 +10,20 @@ Ports (names from :mod:`coman_valve_ros.names`):
 * ``/coman/impedance/fault`` (std_msgs/String, latched, from impedance_planner_node): non-empty = a safety limit
   tripped (the planner already went compliant); the module enters ``fault``.
 
-Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` - quintic + CLIK for
-Reach/Disengage, approach + SoftHand closing for Grasp, the valve arc for Rotate, opening for Release, a fixed
-compliant hold after stop/fault - and SoftHandCommand on ``/coman/hands/command``. impedance_planner_node turns
-ArmTargets into joint impedance commands.
+Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` (quintic + CLIK for Reach/Disengage,
+approach + SoftHand closing for Grasp, the valve arc for Rotate, opening for Release, a compliant hold after
+stop/fault; impedance_planner_node turns them into joint impedance commands) and SoftHandCommand.
 
 Clock: the control loop is ticked by joint_states (like a ros2_control controller by its hardware read): a tick
 runs when a joint_states stamp reaches the next control instant, so ``control_rate`` is at most the robot's
 joint_states rate, every tick works on a fresh measurement, and ArmTargets carry the stamp of the joint_states
-they answer (the planner's staleness check compares the two on one timeline). No timer, and no dependence on
-how often /clock arrives: the simulator may publish /clock more slowly than joint_states (sim_node
-``clock_rate``). The node clock (sim time) stamps only the state and hand commands.
+they answer (the planner's staleness check compares the two on one timeline). No timer, and no dependence on how
+often /clock arrives (sim_node ``clock_rate``). The node clock (sim time) stamps only the state and hand commands.
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,14 +39,14 @@ from std_msgs.msg import String
 from coman_valve_msgs.msg import ArmTargets, ManipulationCommand, ManipulationState, SoftHandCommand, ValveData
 
 from coman_valve_ros import names, params
-from coman_valve_ros.core.rotations import matrix_to_quaternion
-from coman_valve_ros.interfaces import ArmPhase, ManipulationCommandWord
+from coman_valve_ros.interfaces import ManipulationCommandWord
 from coman_valve_ros.manipulation.grasp_monitor import GraspMonitor, plan_regrasp
-from coman_valve_ros.manipulation.inputs import ArmJointReader, ControlClock, valve_from_data
+from coman_valve_ros.manipulation.inputs import ArmJointReader, ControlClock, WristWrenches, valve_from_data
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
                                                  ValveEstimate)
 from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
-from coman_valve_ros.manipulation.state_machine import State, StateMachineError, ValveTurnStateMachine
+from coman_valve_ros.manipulation.state_machine import Answer, State, StateMachineError, ValveTurnStateMachine
+from coman_valve_ros.manipulation.targets import ArmTargetsWriter
 from coman_valve_ros.nodes.common import decode_raw, declare_specs, prefer_sim_time, spin_events, time_jump
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.transport import cdr
@@ -57,16 +54,6 @@ from coman_valve_ros.transport import cdr
 #: a gap between joint_states longer than this [s sim] pauses a running motion instead of advancing it: 20 ticks at
 #: 200 Hz, well beyond the few samples a busy node skips, and below the planner's target_timeout (0.5 s)
 MOTION_PAUSE = 0.1
-ARMS = ('left', 'right')
-
-
-@dataclass(frozen=True)
-class Answer:
-    """The last command or switch word, whether it was accepted, and why not (ManipulationState fields)."""
-
-    command: str = ''
-    accepted: bool = False
-    reason: str = ''
 
 
 class ManipulationNode(Node):
@@ -82,17 +69,14 @@ class ManipulationNode(Node):
         self._period = 1.0 / p['control_rate']     # control period [s]
         if clik_gain_problem(p['clik_gain'], self._period):
             raise ValueError(f"manipulation_node: {clik_gain_problem(p['clik_gain'], self._period)}")
-
         self._sm = ValveTurnStateMachine(p['default_rotate_angle'], p['max_rotate_angle'])
         self._planner = MotionPlanner(self._motion_config())
         self._monitor = GraspMonitor(self._planner.config, p['grasp_min_grip_force'])
-        self._names_list = list(self._planner.arm_joint_names)
         self._arm = ArmJointReader(self._planner.arm_joint_names)   # the measured arm and grips
-        self._hold_poses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (q, left, right)
         # The 1 kHz streams go as bytes (transport/cdr.py): joint_states decoded straight into numpy, ArmTargets
         # encoded from a template per phase; rclpy's deserializer is the fallback.
         self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
-        self._targets_enc: dict[str, cdr.Encoder] = {}
+        self._targets = ArmTargetsWriter(self._planner.arm_joint_names, self._planner.hand_poses)
         self._valve: ValveEstimate | None = None
         self._valve_msg = ValveData()
         self._motion: PhaseMotion | None = None
@@ -104,7 +88,6 @@ class ManipulationNode(Node):
         self._received = 0                          # commands and switch words received
         self._ignored_valve_logged = False
         self._last_progress_pub = -1.0              # when the Rotate progress was last published [s]
-
         self._pub_state = self.create_publisher(ManipulationState, names.MANIPULATION_STATE, LATCHED)
         self._pub_targets = self.create_publisher(ArmTargets, names.ARM_TARGETS, STREAM_OUT)
         self._pub_hands = self.create_publisher(SoftHandCommand, names.HANDS_COMMAND, COMMANDS)
@@ -113,7 +96,7 @@ class ManipulationNode(Node):
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
-        self._wrench: dict[str, np.ndarray] = {}
+        self._wrenches = WristWrenches()
         self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
         self._timeline = ControlClock(self._period, MOTION_PAUSE)     # the joint_states timeline
         self._publish_state()
@@ -153,8 +136,8 @@ class ManipulationNode(Node):
         d = self._sm.switch(word)
         if d.halt:
             self._halt()
-        if d.accepted and word == 'start':
-            self._enter_stable_hold()
+        if d.accepted and word == 'start' and self._hold_q is None and self._arm.q is not None:
+            self._hold_q = self._arm.q.copy()           # enabled: hold where the arms are
         self._report(word, d.accepted, d.reason)
 
     def _on_command(self, msg: ManipulationCommand) -> None:
@@ -168,17 +151,16 @@ class ManipulationNode(Node):
             return
         assert d.motion is not None
         self._apply_runtime_params()
-        if self._arm.q is None:
-            fail = self._sm.motion_failed(d.motion, 'no joint_states received yet: cannot plan', moved=False)
-            self._sm.rotate_angle = angle_before
-            self._report(cmd, False, fail.reason)
-            return
         planning_started = time.monotonic()
         try:
-            motion = self._planner.plan(d.motion, self._arm.q, self._current_q_d(), self._valve,
-                                        self._sm.rotate_angle, self._closure)
+            if self._arm.q is None:
+                raise MotionPlanningError(d.motion, 'no joint_states received yet: cannot plan')
+            # from the set-point in force (keeps the grasp squeeze across phases), else from the measured arm
+            motion = self._planner.plan(d.motion, self._arm.q, None if self._hold_q is None else self._hold_q.copy(),
+                                        self._valve, self._sm.rotate_angle, self._closure)
         except MotionPlanningError as exc:
-            fail = self._sm.motion_failed(d.motion, f'{cmd} could not be planned: {exc}', moved=False)
+            reason = exc.detail if self._arm.q is None else f'{cmd} could not be planned: {exc}'
+            fail = self._sm.motion_failed(d.motion, reason, moved=False)
             self._sm.rotate_angle = angle_before          # a refused command re-defines nothing
             # Nothing moved: the hold in force (a grasp's squeeze) stays; only without one hold the measured pose.
             if self._hold_q is None:
@@ -200,10 +182,7 @@ class ManipulationNode(Node):
         self._hold_q = None
         self._listen_to_wrenches(motion.state == State.GRASPING)
         self._monitor.start()
-        extra = ''
-        if motion.state == State.REACHING:
-            spokes = ', '.join(f'{math.degrees(a):.0f}' for a in self._planner.known_spokes())
-            extra = f' (grasp shift {math.degrees(self._planner.grasp_shift):+.0f} deg; spokes felt at [{spokes}] deg)'
+        extra = f' ({self._planner.grasp_summary()})' if motion.state == State.REACHING else ''
         # (while planning ran, this callback held the executor: joint_states queued, the sim went on; the motion
         # starts at the next tick, see _on_joint_states)
         self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from '
@@ -224,8 +203,7 @@ class ManipulationNode(Node):
             self.get_logger().warning(f'valve data rejected: {why}', throttle_duration_sec=5.0)
             return
         if d.accepted:
-            first = self._valve is None
-            self._valve, self._valve_msg = valve, msg
+            first, self._valve, self._valve_msg = self._valve is None, valve, msg
             if first:
                 self._publish_state()
 
@@ -234,11 +212,10 @@ class ManipulationNode(Node):
         if msg is None:
             return
         read, problem = self._arm.read(msg['name'], msg['position'], msg['effort'])
+        if problem:     # dropped, or the arm kept its last good value
+            self.get_logger().error(problem, throttle_duration_sec=2.0)
         if not read:
-            self.get_logger().error(problem, throttle_duration_sec=2.0)
             return
-        if problem:
-            self.get_logger().error(problem, throttle_duration_sec=2.0)
         clock, wall = self._timeline, time.monotonic()
         what = ('' if clock.t is None else
                 time_jump(clock.t, msg['sec'] + msg['nanosec'] * 1e-9, self._period, wall - clock.wall))
@@ -250,9 +227,8 @@ class ManipulationNode(Node):
             self._tick()
 
     def _on_time_jump(self, what: str) -> None:
-        # Back: a restarted robot or a looped bag. Far ahead: wall-clock stamps, another robot, a bag played over
-        # the sim. Either way the motion's clock is on another timeline (back: it would replay from its start;
-        # ahead: it would jump to its end, its last set-point becoming the hold).
+        # Back: a restarted robot, a looped bag; far ahead: wall-clock stamps, another robot, a bag over the sim. The
+        # motion's clock is on another timeline (it would replay from its start, or jump to its end).
         self.get_logger().warn(f'joint_states time {what} (restarted robot or replayed bag?): control ticks '
                                'rescheduled, the arms held where they are measured')
         self._timeline.restart()
@@ -263,31 +239,19 @@ class ManipulationNode(Node):
             self._halt()            # the hold of the old timeline may be far from a restarted robot
 
     def _listen_to_wrenches(self, on: bool) -> None:
-        """Subscribe to the wrist wrenches only while a Grasp runs: its approach contact check is their only
-        use here, and the rest of the time they are two 1 kHz streams to take and deserialize for nothing.
-        Samples from an earlier subscription are dropped (the check starts from fresh ones)."""
+        """Subscribe to the wrist wrenches only while a Grasp runs (its approach contact check is their only use:
+        otherwise two 1 kHz streams to take for nothing); earlier samples are dropped (fresh ones for the check)."""
         if on and not self._wrench_subs:
-            self._wrench.clear()
-            self._wrench_subs = [self.create_subscription(WrenchStamped, names.WRIST_WRENCH[side],
-                                                          lambda m, a=side: self._on_wrench(a, m),
-                                                          LATEST) for side in ARMS]
+            self._wrenches.sample.clear()
+            self._wrench_subs = [self.create_subscription(
+                WrenchStamped, names.WRIST_WRENCH[side],
+                lambda m, a=side: self._wrenches.take(a, m.wrench.force, m.wrench.torque), LATEST)
+                for side in ('left', 'right')]
         elif not on and self._wrench_subs:
             for sub in self._wrench_subs:
                 self.destroy_subscription(sub)
             self._wrench_subs = []
-            self._wrench.clear()
-
-    def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
-        f, m = msg.wrench.force, msg.wrench.torque
-        w = np.array([f.x, f.y, f.z, m.x, m.y, m.z], dtype=float)
-        if np.all(np.isfinite(w)):
-            self._wrench[arm] = w
-
-    def _hand_wrenches(self) -> np.ndarray | None:
-        """Both wrist wrenches in the hand frames [2, 6] at the measured arm, None until both are measured."""
-        if self._arm.q is None or len(self._wrench) < 2:
-            return None
-        return self._planner.hand_wrenches(self._arm.q, self._wrench)
+            self._wrenches.sample.clear()
 
     def _on_fault(self, msg: String) -> None:
         if not msg.data:
@@ -304,12 +268,7 @@ class ManipulationNode(Node):
         if self._motion is not None:
             self._step_motion(self._motion)
         elif self._hold_q is not None:
-            # The hold set-point is constant: forward kinematics once per set-point, not per tick (the
-            # hold set-point is always replaced, never modified in place).
-            hp = self._hold_poses
-            if hp is None or hp[0] is not self._hold_q:
-                hp = self._hold_poses = (self._hold_q, *self._planner.hand_poses(self._hold_q))
-            self._publish_targets(ArmPhase.HOLD, self._hold_q, np.zeros_like(self._hold_q), hp[1], hp[2], False)
+            self._pub_targets.publish(self._targets.hold(*self._stamp(), self._hold_q))
 
     def _step_motion(self, motion: PhaseMotion) -> None:
         """One control tick of the running ``motion``: its set-point, grasp supervision, its end."""
@@ -320,7 +279,7 @@ class ManipulationNode(Node):
             self._fail_motion(self._last.command, f'{motion.state.value} failed: {exc}')
             return
         if motion.in_approach(t):
-            blocked = self._monitor.approach_blocked(self._hand_wrenches())
+            blocked = self._monitor.approach_blocked(self._wrenches.in_hands(self._planner, self._arm.q))
             if blocked:
                 self._regrasp(motion, blocked)
                 return
@@ -328,7 +287,8 @@ class ManipulationNode(Node):
             self._monitor.reset_contact()
         self._sm.set_rotate_progress(sp.progress)
         self._send_hands(sp.closure)
-        self._publish_targets(motion.phase, sp.q_d, sp.qd_d, sp.left, sp.right, motion.take_reset_flag())
+        self._pub_targets.publish(self._targets.motion(motion.phase, *self._stamp(), sp.q_d, sp.qd_d, sp.left,
+                                                       sp.right, motion.take_reset_flag()))
         done = motion.done(t)
         not_holding = self._monitor.not_holding(self._arm.grip) if done and motion.state == State.GRASPING else ''
         if not_holding:
@@ -343,8 +303,9 @@ class ManipulationNode(Node):
             except StateMachineError as exc:  # a stop raced the completion: nothing to do
                 self.get_logger().debug(str(exc))
             self._publish_state()
-        elif motion.state == State.ROTATING:
-            self._publish_state_throttled()
+        elif motion.state == State.ROTATING and self._now() - self._last_progress_pub >= 0.1:
+            self._last_progress_pub = self._now()       # the Rotate's progress, at most every 0.1 s
+            self._publish_state()
 
     def _regrasp(self, motion: PhaseMotion, blocked: str, felt: bool = True) -> None:
         """Re-grasp further along the rim: ``felt`` = the approach felt an obstacle (remembered as a spoke),
@@ -363,18 +324,10 @@ class ManipulationNode(Node):
         self._motion_t0 = self._now()
         self.get_logger().warning(rg.log_line(self._planner.grasp_shift, direction, self._planner.known_spokes()))
 
-    def _publish_targets(self, phase: ArmPhase, q_d: np.ndarray, qd_d: np.ndarray, left: np.ndarray,
-                         right: np.ndarray, reset: bool) -> None:
-        enc = self._targets_enc.get(phase)
-        if enc is None:
-            n = len(self._names_list)
-            enc = self._targets_enc[phase] = cdr.Encoder(cdr.ARM_TARGETS, names.FRAME_TORSO,
-                                                         {'position': n, 'velocity': n}, phase=phase.value,
-                                                         joint_names=self._names_list)
+    def _stamp(self) -> tuple[int, int]:
+        """ArmTargets answer the latest joint_states: its stamp (the node clock before the first one)."""
         stamp = self._timeline.stamp
-        sec, nsec = stamp if stamp is not None else self.get_clock().now().seconds_nanoseconds()
-        self._pub_targets.publish(enc.encode(sec, nsec, position=q_d, velocity=qd_d, left_hand=_pose7(left),
-                                             right_hand=_pose7(right), reset_stiffness_adaptation=bool(reset)))
+        return stamp if stamp is not None else self.get_clock().now().seconds_nanoseconds()
 
     def _send_hands(self, closure: tuple[float, float]) -> None:
         if closure == self._closure:
@@ -389,13 +342,8 @@ class ManipulationNode(Node):
     # ------------------------------------------------------------------------------------ helpers
     def _now(self) -> float:
         """Control time [s]: the stamp of the latest joint_states (the node clock before the first one)."""
-        if self._timeline.t is not None:
-            return self._timeline.t
-        return self.get_clock().now().nanoseconds * 1e-9
-
-    def _current_q_d(self) -> np.ndarray | None:
-        """The joint set-point in force now (keeps the grasp squeeze across phases), else None."""
-        return None if self._hold_q is None else self._hold_q.copy()
+        t = self._timeline.t
+        return t if t is not None else self.get_clock().now().nanoseconds * 1e-9
 
     def _halt(self) -> None:
         """Stop the motion at once; hold the measured pose compliantly (no spring pre-load)."""
@@ -406,16 +354,11 @@ class ManipulationNode(Node):
         self._planner.abandon(self._hold_q)
 
     def _fail_motion(self, command: str, reason: str, state: State | None = None) -> None:
-        """The running motion (``state``, default: the one running) failed for ``reason``: halt, hold the
-        measured pose, answer ``command`` as refused with it."""
+        """The motion (``state``, default: the running one) failed: halt, answer ``command`` refused for ``reason``."""
         assert state is not None or self._motion is not None
         fail = self._sm.motion_failed(state if state is not None else self._motion.state, reason)
         self._halt()
         self._report(command, False, fail.reason)
-
-    def _enter_stable_hold(self) -> None:
-        if self._hold_q is None and self._arm.q is not None:
-            self._hold_q = self._arm.q.copy()
 
     def _report(self, command: str, accepted: bool, reason: str) -> None:
         self._last = Answer(command, accepted, reason)
@@ -425,36 +368,20 @@ class ManipulationNode(Node):
             self.get_logger().warning(f'{command}: rejected ({reason}) in state {self._sm.state.value}')
         self._publish_state()
 
-    def _publish_state_throttled(self) -> None:
-        now = self._now()
-        if now - self._last_progress_pub >= 0.1:
-            self._last_progress_pub = now
-            self._publish_state()
-
     def _publish_state(self) -> None:
         msg = ManipulationState()
         msg.header.stamp = self.get_clock().now().to_msg()
         sm = self._sm
-        msg.state = sm.state.value
-        msg.enabled = sm.enabled
+        msg.state, msg.enabled = sm.state.value, sm.enabled
         msg.last_command, msg.last_command_accepted = self._last.command, self._last.accepted
-        msg.reason = self._last.reason
+        msg.reason = self._last.reason or (sm.fault_reason if sm.state == State.FAULT else '')
         msg.last_command_id, msg.commands_received = self._last_id, self._received
-        if sm.state == State.FAULT and not msg.reason:
-            msg.reason = sm.fault_reason
         msg.rotate_angle = float(sm.rotate_angle)
         msg.angle_turned = float(sm.angle_turned + (sm.rotate_progress if sm.state == State.ROTATING else 0.0))
         msg.angle_turned_measured = float(self._planner.turned_total)
-        msg.rotate_progress = float(sm.rotate_progress)
-        msg.cycles = int(sm.cycles)
-        msg.valve_data_valid = self._valve is not None
-        msg.valve = self._valve_msg
+        msg.rotate_progress, msg.cycles = float(sm.rotate_progress), int(sm.cycles)
+        msg.valve_data_valid, msg.valve = self._valve is not None, self._valve_msg
         self._pub_state.publish(msg)
-
-
-def _pose7(T: np.ndarray) -> list[float]:
-    """A 4x4 homogeneous matrix [m] as geometry_msgs/Pose's 7 numbers (position, orientation x y z w)."""
-    return [*T[:3, 3].tolist(), *matrix_to_quaternion(T[:3, :3])]
 
 
 def main(args: list[str] | None = None) -> None:
