@@ -113,3 +113,20 @@ def sensor_depth(depth: np.ndarray, p: CameraParams, rng: np.random.Generator) -
         valid &= rng.random(out.shape) >= p.depth_dropout
     out[~valid] = np.nan
     return out.astype(np.float32)
+
+
+def image_fields(rgb: np.ndarray, depth: np.ndarray, k: Intrinsics) -> tuple[dict, dict]:
+    """The sensor_msgs/Image fields (all but the header) of a frame: colour ``rgb8`` (h, w, 3 uint8) and depth
+    ``32FC1`` (h, w) [m], little endian."""
+    color = {'height': k.height, 'width': k.width, 'encoding': 'rgb8', 'is_bigendian': 0, 'step': 3 * k.width,
+             'data': rgb.tobytes()}
+    z = {'height': k.height, 'width': k.width, 'encoding': '32FC1', 'is_bigendian': 0, 'step': 4 * k.width,
+         'data': np.ascontiguousarray(depth, dtype='<f4').tobytes()}
+    return color, z
+
+
+def camera_info_fields(k: Intrinsics) -> dict:
+    """The sensor_msgs/CameraInfo fields (all but the header) of the pinhole camera ``k``: no distortion."""
+    return {'height': k.height, 'width': k.width, 'distortion_model': 'plumb_bob', 'd': [0.0] * 5,
+            'k': [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0], 'r': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            'p': [k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]}

@@ -86,3 +86,11 @@ class ControllerLinkStats:
                'unmatched_commands': float(self.n_unmatched)}
         self.reset()
         return out
+
+
+def link_health(stats: dict) -> tuple[bool, str]:
+    """(healthy?, one-line summary) of a :meth:`ControllerLinkStats.summary`: healthy while every tick gets its
+    command (>= 99 %) or none is published; not when some go unanswered (a late controller is held to its last
+    command, and in lockstep it slows the sim down instead)."""
+    healthy = stats['fraction_answered'] >= 0.99 or stats['ticks_per_s'] == 0
+    return healthy, f"{stats['ticks_per_s']:.0f} ticks/s, {stats['fraction_answered']:.0%} answered"

@@ -24,6 +24,12 @@ from .world import (DEFAULT_D, DEFAULT_D_MAX, DEFAULT_K, DEFAULT_K_MAX, DEFAULT_
 
 #: ranges of a position in the world, as ResetWorld accepts them [m]
 _WORLD = (-WORLD_HALF_SIZE, WORLD_HALF_SIZE)
+#: stream of the sim's publication schedule -> its rate parameter [Hz sim] (0 = with every tick)
+STREAM_RATES = {'clock': 'clock_rate', 'wrench': 'wrench_rate', 'imu': 'imu_rate', 'gt': 'ground_truth_rate',
+                'cam': 'camera_rate', 'status': 'step_status_rate'}
+#: camera parameters settable at run time -> the CameraParams field they set
+CAMERA_RUNTIME_FIELDS = {'depth_min_range': 'min_range', 'depth_max_range': 'max_range',
+                         'depth_noise_std_1m': 'depth_noise_std_1m', 'depth_dropout': 'depth_dropout'}
 #: valve fields a spec configures (parameter name -> ValveParams field)
 _VALVE_FIELDS = ('radius', 'tube_radius', 'friction_torque', 'spring_stiffness', 'viscous_damping')
 

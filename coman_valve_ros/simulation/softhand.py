@@ -21,6 +21,7 @@ is the molded grasp; the palm still collides).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,15 @@ class HandParams:
     capture_distance: float = 0.02     # [m]
     break_distance: float = 0.04       # [m]
     min_alignment: float = 0.7         # |cos| between rim tangent and hand x
+
+
+def hand_command_problem(left: float, right: float, max_grip_force: float) -> str:
+    """'' or why a SoftHandCommand is refused: closures [0..1] outside [0, 1] or not finite, a grip force bound
+    [N] not finite."""
+    closures = (left, right)
+    if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in closures) or not math.isfinite(max_grip_force):
+        return f'closures {closures} must be in [0, 1] and max_grip_force finite ({max_grip_force})'
+    return ''
 
 
 class SoftHand:

@@ -69,6 +69,11 @@ class ValveParams:
         if self.friction_torque > MAX_FRICTION_TORQUE:
             raise ValveConfigError('friction_torque', self.friction_torque, f'<= {MAX_FRICTION_TORQUE:g} Nm')
 
+    def dynamics_text(self) -> str:
+        """The joint dynamics in one line (the SetValveDynamics answer)."""
+        return (f'valve friction {self.friction_torque:g} Nm, spring {self.spring_stiffness:g} Nm/rad, '
+                f'damping {self.viscous_damping:g} Nm s/rad')
+
     def check_stable(self, dt: float) -> None:
         """The spring and damper are applied as explicit joint torques each physics step of ``dt`` [s]: beyond
         k dt^2 / I = 1 or b dt / I = 1 (half the stability limits) the wheel angle diverges to inf/NaN within

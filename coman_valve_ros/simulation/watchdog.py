@@ -134,6 +134,14 @@ class CommandWatchdog:
             self._had_publisher = False     # a resumed controller must be seen again before "gone" counts
         return reason
 
+    def hold_description(self, joints: int) -> str:
+        """The warning of a trip that holds ``joints`` commanded joints (after :meth:`check` tripped)."""
+        cfg = self.config
+        return (f'WATCHDOG tripped at sim time {self.trip_time:.3f} s: {self.reason}. Holding the measured posture '
+                f'compliantly (K <= {cfg.hold_stiffness:g} Nm/rad, D {cfg.hold_damping:g} Nm s/rad, gravity '
+                f'compensated) on {joints} commanded joints; SoftHands keep their closure. The next valid '
+                f'JointImpedanceCommand is followed again.')
+
     def status(self) -> str:
         """The diagnostic: 'tripped: <reason> (sim time <t> s)', 'disabled' or 'ok'."""
         if self.tripped:

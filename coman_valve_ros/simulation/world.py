@@ -25,6 +25,7 @@ import copy
 import math
 import tempfile
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pybullet as pb
@@ -108,6 +109,12 @@ class ResetOptions:
     robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     valve: ValveParams | None = field(default_factory=ValveParams)
     seed: int = 0
+
+    def describe(self) -> str:
+        """One line for the log and the ResetWorld answer."""
+        valve = (f'valve r={self.valve.radius:.3f} m at {tuple(round(x, 3) for x in self.valve.position)}'
+                 if self.valve else 'no valve')
+        return f'{valve}, robot at {self.robot_start}, seed {self.seed}'
 
 
 @dataclass
@@ -644,6 +651,15 @@ class ResetRequest:
     spring_stiffness: float = 0.0        # [Nm/rad]
     viscous_damping: float = 0.0         # [Nm s/rad]
     seed: int = 0
+
+    @classmethod
+    def of(cls, req: Any) -> ResetRequest:
+        """The fields of a ``coman_valve_msgs/ResetWorld`` request (read by name: no message import here)."""
+        p, o, s = req.valve_pose.position, req.valve_pose.orientation, req.robot_start
+        return cls(robot_start=(s.x, s.y, s.theta), remove_valve=bool(req.remove_valve),
+                   valve_position=(p.x, p.y, p.z), valve_orientation=(o.x, o.y, o.z, o.w),
+                   valve_radius=req.valve_radius, stand_height=req.stand_height, friction_torque=req.friction_torque,
+                   spring_stiffness=req.spring_stiffness, viscous_damping=req.viscous_damping, seed=int(req.seed))
 
 
 def reset_options(req: ResetRequest, default_valve: ValveParams, default_position: tuple[float, float, float],
