@@ -32,8 +32,11 @@ def test_schedule_publishes_each_stream_at_its_rate():
     counts = {name: sum(due.due(name, t) for t in ticks) for name in ('clock', 'imu', 'cam')}
     assert counts == {'clock': 500, 'imu': 250, 'cam': 10}
     assert due.reached('cam', 1.1) and due.reached('cam', 1.1)               # looking does not take the slot
-    due.set_period('cam', 0.01, 1.0)
-    assert due.next['cam'] == pytest.approx(1.01)                             # a faster rate comes sooner
+    assert due.next['cam'] == pytest.approx(1.002)
+    due.set_period('cam', 0.01, 0.9)
+    assert due.next['cam'] == pytest.approx(0.91)                             # a faster rate comes sooner
+    due.set_period('cam', 1.0, 0.9)
+    assert due.next['cam'] == pytest.approx(0.91) and due.period['cam'] == 1.0   # a slower one after it
     due.restart(3.0)
     assert all(due.due(name, 3.0) for name in ('clock', 'imu', 'cam'))
 
