@@ -109,7 +109,9 @@ def valve_frame_rotation(axis: np.ndarray, up: np.ndarray = UP) -> np.ndarray:
 
 
 def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
-    """3x3 rotation matrix -> unit quaternion (x, y, z, w), w >= 0 (:mod:`coman_valve_ros.core.rotations`)."""
+    """3x3 rotation matrix -> unit quaternion (x, y, z, w), w >= 0, as an array: the conversion is
+    :func:`coman_valve_ros.core.rotations.matrix_to_quaternion` (a tuple); this only gives perception's callers
+    an ndarray."""
     return np.array(matrix_to_quaternion(rot))
 
 

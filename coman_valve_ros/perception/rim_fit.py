@@ -183,7 +183,7 @@ def torus_residuals(points: np.ndarray, center: np.ndarray, axis: np.ndarray, ra
 
 
 def _torus_terms(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float, tube_radius: float,
-                 visible: bool) -> tuple[np.ndarray, ...]:
+                 visible: bool, ray: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Residuals [m] and what their Jacobian needs.
 
     Each point is described in the tube cross-section through it: x = (rho - R, h). visible=False: the
@@ -192,7 +192,8 @@ def _torus_terms(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
     a + sqrt(r^2 - b^2) with a = x.w, b = x.w_perp: depth noise acts along the ray, so this residual is
     linear in it, where the plain distance folds noise that goes behind the tube centre line (that bias
     pulls the fit toward the camera). Beyond the silhouette (|b| >= r) the distance to the silhouette point,
-    signed by a, keeps it continuous. Returns (res, g1, g2, h, rho, q, v_hat) with g = d res / d x.
+    signed by a, keeps it continuous. ``ray``: the points' unit camera rays (:func:`unit_rays`), if known.
+    Returns (res, g1, g2, h, rho, q, v_hat) with g = d res / d x.
     """
     q = points - center
     h = q @ axis
@@ -203,7 +204,7 @@ def _torus_terms(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
     s = np.maximum(np.hypot(x1, x2), 1e-9)
     res, g1, g2 = s - tube_radius, x1 / s, x2 / s
     if visible:
-        ray = points / np.linalg.norm(points, axis=1, keepdims=True)
+        ray = unit_rays(points) if ray is None else ray
         w1, w2 = np.einsum('ij,ij->i', ray, v_hat), ray @ axis
         wn = np.hypot(w1, w2)
         # Rays nearly tangent to the rim have no usable cross-section direction: keep the distance there.
@@ -227,6 +228,11 @@ def _torus_terms(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
     return res, g1, g2, h, rho, q, v_hat
 
 
+def unit_rays(points: np.ndarray) -> np.ndarray:
+    """Unit vectors from the camera to Nx3 camera-frame points [m]."""
+    return points / np.linalg.norm(points, axis=1, keepdims=True)
+
+
 def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float,
                  params: RimFitParams, loss: str = 'huber', visible: bool = False,
                  iterations: int = 0) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -241,8 +247,9 @@ def refine_torus(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radiu
     r_t = params.tube_radius
     center, axis = center.astype(float).copy(), axis / np.linalg.norm(axis)
     scale = params.min_scale
+    ray = unit_rays(points) if visible else None      # the points do not move: their rays once per fit
     for _ in range(iterations or params.refine_iterations):
-        d, g1, g2, h, rho, q, v_hat = _torus_terms(points, center, axis, radius, r_t, visible)
+        d, g1, g2, h, rho, q, v_hat = _torus_terms(points, center, axis, radius, r_t, visible, ray)
         scale = max(params.min_scale, 1.4826 * float(np.median(np.abs(d - np.median(d)))))
         if loss == 'huber':
             k = params.huber_k * scale
