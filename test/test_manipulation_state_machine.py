@@ -49,10 +49,14 @@ def test_full_cycle_and_repeat_turns_further() -> None:
     assert sm.cycles == 1
     assert sm.angle_turned == pytest.approx(math.pi / 2)
     # Fig. 6: the cycle repeats from disengaged; two rotates in one grasp add up.
-    run(sm, 'reach'); run(sm, 'grasp'); run(sm, 'rotate', 0.3); run(sm, 'rotate')
+    run(sm, 'reach')
+    run(sm, 'grasp')
+    run(sm, 'rotate', 0.3)
+    run(sm, 'rotate')
     assert sm.state == State.ROTATED
     assert sm.angle_turned == pytest.approx(math.pi / 2 + 0.6)
-    run(sm, 'release'); run(sm, 'disengage')
+    run(sm, 'release')
+    run(sm, 'disengage')
     assert sm.cycles == 2
 
 
@@ -91,7 +95,8 @@ def test_unknown_command_and_switch_word_and_bad_angle() -> None:
     sm = started()
     assert 'unknown command' in sm.command('dance').reason
     assert 'unknown switch word' in sm.switch('go').reason
-    run(sm, 'reach'); run(sm, 'grasp')
+    run(sm, 'reach')
+    run(sm, 'grasp')
     assert 'finite' in sm.command('rotate', math.nan).reason
     assert 'exceeds' in sm.command('rotate', 10.0).reason
     assert sm.state == State.GRASPED
@@ -110,7 +115,8 @@ def test_rotate_angle_redefined_and_kept() -> None:
     sm = started()
     run(sm, 'reach', -0.5)
     assert sm.rotate_angle == -0.5
-    run(sm, 'grasp'); run(sm, 'rotate')
+    run(sm, 'grasp')
+    run(sm, 'rotate')
     assert sm.angle_turned == pytest.approx(-0.5)
     run(sm, 'rotate', 1.0)
     assert sm.angle_turned == pytest.approx(0.5) and sm.rotate_angle == 1.0
@@ -157,7 +163,8 @@ def test_after_an_interrupted_grasp_the_arms_move_away_only_once_the_hands_opene
     sm = started()
     run(sm, 'reach')
     if origin == 'released':
-        run(sm, 'grasp'); run(sm, 'release')
+        run(sm, 'grasp')
+        run(sm, 'release')
     assert sm.command('grasp').accepted
     sm.switch('stop')
     sm.switch('start')
@@ -220,7 +227,8 @@ def test_valve_data_ignored_in_contact() -> None:
 
 def test_stop_during_rotate_halts_and_resume_keeps_progress() -> None:
     sm = started()
-    run(sm, 'reach'); run(sm, 'grasp')
+    run(sm, 'reach')
+    run(sm, 'grasp')
     assert sm.command('rotate', 1.0).accepted
     sm.set_rotate_progress(0.4)
     d = sm.switch('stop')
@@ -239,15 +247,19 @@ def test_stop_during_reach_resumes_in_origin() -> None:
     sm.switch('stop')
     sm.switch('start')
     assert sm.state == State.IDLE
-    run(sm, 'reach'); run(sm, 'grasp'); run(sm, 'release')
+    run(sm, 'reach')
+    run(sm, 'grasp')
+    run(sm, 'release')
     assert sm.command('disengage').accepted
-    sm.switch('stop'); sm.switch('start')
+    sm.switch('stop')
+    sm.switch('start')
     assert sm.state == State.RELEASED
 
 
 def test_fault_halts_keeps_first_reason_and_start_acknowledges() -> None:
     sm = started()
-    run(sm, 'reach'); run(sm, 'grasp')
+    run(sm, 'reach')
+    run(sm, 'grasp')
     assert sm.command('rotate').accepted
     d = sm.fault('wrist force 41 N > 30 N along left hand y')
     assert d.accepted and d.halt and sm.state == State.FAULT
