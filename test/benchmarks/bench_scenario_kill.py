@@ -259,6 +259,40 @@ def bag_report(bag: Path) -> dict[str, Any]:
     return out
 
 
+def report_after_kill(out: dict[str, Any], mon: Monitor, t_kill: float, wall_kill: float,
+                      stderr_lines: list[tuple[float, str]], reader: threading.Thread, procs: dict[int, str],
+                      bag: Path) -> None:
+    """Fill ``out`` with what followed the kill: exit and notice times, the runner's notes, the sim after the
+    kill, orphans (killed here), the mission summary and the bag's state."""
+    out['runner_exit_wall_s_after_kill'] = round(time.monotonic() - wall_kill, 2)
+    out['sim_last_joint_states_wall_s_after_kill'] = round(mon.last_joints_wall - wall_kill, 2)
+    reader.join(timeout=5.0)
+    noticed = [(t, line) for t, line in stderr_lines if t >= wall_kill and 'MISSION FAILED' in line]
+    out['runner_failure_line'] = noticed[0][1] if noticed else None
+    out['runner_noticed_wall_s_after_kill'] = round(noticed[0][0] - wall_kill, 3) if noticed else None
+    # The runner's own notes after the kill (e.g. a node that needed SIGKILL), with wall s after the kill.
+    out['runner_notes'] = [f'{t - wall_kill:.1f} s: {line}' for t, line in stderr_lines
+                           if t >= wall_kill and line.startswith('scenario:')]
+    out['after_kill'] = window_stats(mon, t_kill, wall_kill)
+    time.sleep(1.0)   # let reparented children be reaped before counting orphans
+    orphans = {p: c for p, c in procs.items() if alive(p)}
+    out['orphans_after_exit'] = sorted(c.split()[1].rsplit('/', 1)[-1] if len(c.split()) > 1 else c
+                                       for c in orphans.values())
+    for p in orphans:
+        os.kill(p, signal.SIGKILL)
+    summary_path = bag / 'summary.json'
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        out['summary'] = {k: summary.get(k) for k in ('success', 'failure_reason', 'dead_nodes', 'sim_time',
+                                                      'wall_time', 'angle_turned_deg')}
+    else:
+        out['summary'] = None
+    try:
+        out['bag'] = bag_report(bag)
+    except Exception as exc:  # noqa: BLE001 - reported: the bag is unreadable
+        out['bag'] = {'error': f'{type(exc).__name__}: {exc}'}
+
+
 def run_case(victim: str, args: argparse.Namespace, mon: Monitor) -> dict[str, Any]:
     run_name = f'bench_kill_{victim}_{time.strftime("%Y%m%d_%H%M%S")}'   # the recorder refuses existing bags
     bags = Path(args.bags_dir).resolve()
@@ -308,33 +342,7 @@ def run_case(victim: str, args: argparse.Namespace, mon: Monitor) -> dict[str, A
             out['runner_exit_code'] = None
             out['runner_hung'] = f'no exit within {args.exit_timeout:.0f} s of the kill'
             interrupt_then_kill(proc)
-        out['runner_exit_wall_s_after_kill'] = round(time.monotonic() - wall_kill, 2)
-        out['sim_last_joint_states_wall_s_after_kill'] = round(mon.last_joints_wall - wall_kill, 2)
-        reader.join(timeout=5.0)
-        noticed = [(t, line) for t, line in stderr_lines if t >= wall_kill and 'MISSION FAILED' in line]
-        out['runner_failure_line'] = noticed[0][1] if noticed else None
-        out['runner_noticed_wall_s_after_kill'] = round(noticed[0][0] - wall_kill, 3) if noticed else None
-        # The runner's own notes after the kill (e.g. a node that needed SIGKILL), with wall s after the kill.
-        out['runner_notes'] = [f'{t - wall_kill:.1f} s: {line}' for t, line in stderr_lines
-                               if t >= wall_kill and line.startswith('scenario:')]
-        out['after_kill'] = window_stats(mon, t_kill, wall_kill)
-        time.sleep(1.0)   # let reparented children be reaped before counting orphans
-        orphans = {p: c for p, c in procs.items() if alive(p)}
-        out['orphans_after_exit'] = sorted(c.split()[1].rsplit('/', 1)[-1] if len(c.split()) > 1 else c
-                                           for c in orphans.values())
-        for p in orphans:
-            os.kill(p, signal.SIGKILL)
-        summary_path = bags / run_name / 'summary.json'
-        if summary_path.is_file():
-            summary = json.loads(summary_path.read_text())
-            out['summary'] = {k: summary.get(k) for k in ('success', 'failure_reason', 'dead_nodes', 'sim_time',
-                                                          'wall_time', 'angle_turned_deg')}
-        else:
-            out['summary'] = None
-        try:
-            out['bag'] = bag_report(bags / run_name)
-        except Exception as exc:  # noqa: BLE001 - reported: the bag is unreadable
-            out['bag'] = {'error': f'{type(exc).__name__}: {exc}'}
+        report_after_kill(out, mon, t_kill, wall_kill, stderr_lines, reader, procs, bags / run_name)
         return out
     finally:
         interrupt_then_kill(proc)    # aborted: let the runner stop its nodes, then make sure
