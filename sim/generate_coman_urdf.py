@@ -59,8 +59,8 @@ class Link:
     mass: float
     geoms: list[Geom] = field(default_factory=list)
     com: tuple[float, float, float] | None = None   # default: centre of the geometry's bounding box
-    # Reflected rotor inertia of the joint driving this link [kg m^2] (added isotropically). COMAN's geared motors make this dominate the distal joints; it also
-    # keeps the explicit 1 kHz joint impedance stable at realistic gains (see sim/README.md).
+    # Reflected rotor inertia of the joint driving this link [kg m^2] (added isotropically). COMAN's geared
+    # motors make this dominate the distal joints; it also keeps the explicit 1 kHz joint impedance stable at realistic gains (see sim/README.md).
     armature: float = 0.0
 
 
@@ -110,8 +110,8 @@ def _bbox(link: Link) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 def _inertial(link: Link) -> str:
     lo, hi = _bbox(link)
-    size = [max(h - l, 0.01) for l, h in zip(lo, hi)]
-    com = link.com or tuple((l + h) / 2 for l, h in zip(lo, hi))
+    size = [max(h - low, 0.01) for low, h in zip(lo, hi)]
+    com = link.com or tuple((low + h) / 2 for low, h in zip(lo, hi))
     m = link.mass
     inertia = [[m * (size[1] ** 2 + size[2] ** 2) / 12, 0.0, 0.0],
                [0.0, m * (size[0] ** 2 + size[2] ** 2) / 12, 0.0],
@@ -170,17 +170,24 @@ def segment(p0: tuple[float, float, float], p1: tuple[float, float, float], radi
     return Geom('cylinder', (radius, max(length, 1e-3)), mid, rpy, rgba, collide)
 
 
-def build() -> tuple[list[Link], list[Joint]]:
-    links: list[Link] = []
-    joints: list[Joint] = []
+class _Builder:
+    """Collects links and joints; ``rev`` / ``fixed`` append joints with the URDF fields in order."""
 
-    def rev(name, parent, child, xyz, axis, lower, upper, effort, velocity, rpy=(0.0, 0.0, 0.0)):
-        joints.append(Joint(name, 'revolute', parent, child, xyz, rpy, axis, lower, upper, effort,
-                            velocity))
+    def __init__(self) -> None:
+        self.links: list[Link] = []
+        self.joints: list[Joint] = []
 
-    def fixed(name, parent, child, xyz, rpy=(0.0, 0.0, 0.0)):
-        joints.append(Joint(name, 'fixed', parent, child, xyz, rpy))
+    def rev(self, name, parent, child, xyz, axis, lower, upper, effort, velocity, rpy=(0.0, 0.0, 0.0)):
+        self.joints.append(Joint(name, 'revolute', parent, child, xyz, rpy, axis, lower, upper, effort,
+                                 velocity))
 
+    def fixed(self, name, parent, child, xyz, rpy=(0.0, 0.0, 0.0)):
+        self.joints.append(Joint(name, 'fixed', parent, child, xyz, rpy))
+
+
+def _trunk(b: _Builder) -> None:
+    """Waist (the root), torso, neck, head and the camera mast."""
+    links, rev, fixed = b.links, b.rev, b.fixed
     # --- waist (root) and torso ---------------------------------------------------------------
     links.append(Link('base', 1.8, [Geom('box', (0.12, 0.20, 0.10), (0.0, 0.0, 0.04), rgba=GREY)],
                       com=(0.0, 0.0, 0.0)))  # COM at the link origin: PyBullet's base pose = link pose
@@ -188,7 +195,8 @@ def build() -> tuple[list[Link], list[Joint]]:
     fixed('imu_joint', 'base', 'imu_link', (0.0, 0.0, 0.05))
     links.append(Link('waist_lat_link', 0.1, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
     links.append(Link('waist_sag_link', 0.1, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
-    rev('WaistLat', 'base', 'waist_lat_link', (0.0203, 0.0, 0.1191), (math.cos(math.radians(20)), 0.0, math.sin(math.radians(20))), -0.52, 0.52,
+    rev('WaistLat', 'base', 'waist_lat_link', (0.0203, 0.0, 0.1191),
+        (math.cos(math.radians(20)), 0.0, math.sin(math.radians(20))), -0.52, 0.52,
         WAIST_EFFORT, WAIST_VELOCITY)
     rev('WaistSag', 'waist_lat_link', 'waist_sag_link', (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), -0.35, 0.87,
         WAIST_EFFORT, WAIST_VELOCITY)
@@ -218,76 +226,93 @@ def build() -> tuple[list[Link], list[Joint]]:
     links.append(Link('camera', 1e-3, []))
     fixed('camera_joint', 'torso', 'camera', CAMERA_XYZ, _camera_rpy())
 
-    # --- arms ------------------------------------------------------------------------------------
-    for side, s, P in (('right', -1.0, 'R'), ('left', 1.0, 'L')):
-        def lat(lo, hi):   # mirror lateral limits for the left side
-            return (lo, hi) if s < 0 else (-hi, -lo)
-        links.append(Link(f'{P}_shoulder_sag', 0.57, [Geom('cylinder', (0.04, 0.06), (0.0, s * 0.03, 0.0),
-                                                           (math.pi / 2, 0, 0), GREY, collide=False)]))
-        links.append(Link(f'{P}_shoulder_lat', 0.78, [segment((0, 0, 0), (0, 0, -0.04), 0.038, WHITE,
-                                                              collide=False)]))
-        links.append(Link(f'{P}_upper_arm', 1.05, [segment((0, 0, 0), (0.0, 0, -0.12), 0.035, WHITE)]))
-        links.append(Link(f'{P}_elbow', 0.63, [Geom('sphere', (0.035,), rgba=GREY, collide=False),
-                                               segment((0, 0, -0.02), (0, 0, -0.07), 0.032, WHITE)]))
-        links.append(Link(f'{P}_forearm', 0.83, [segment((0, 0, -0.01), (0, 0, -0.03), 0.032, WHITE)]))
-        links.append(Link(f'{side}_ft_sensor', 0.10, [segment((0, 0, 0.005), (0, 0, 0.045), 0.03, BLUE)],
-                          com=(0.0, 0.0, 0.0)))   # COM at the sensor origin (wrench reference point)
-        links.append(Link(f'{P}_wrist1', 0.26, [Geom('sphere', (0.025,), rgba=DARK, collide=False)]))
-        links.append(Link(f'{P}_wrist2', 0.05, [Geom('sphere', (0.02,), rgba=DARK, collide=False)]))
-        rev(f'{P}ShSag', 'torso', f'{P}_shoulder_sag', (-0.015, s * 0.0825, 0.1577), (0, 1, 0), -3.40, 1.66,
-            ARM_EFFORT['ShSag'], ARM_VELOCITY['ShSag'])
-        rev(f'{P}ShLat', f'{P}_shoulder_sag', f'{P}_shoulder_lat', (0.0, s * 0.0733, 0.0), (1, 0, 0),
-            *lat(-2.09, 0.31), ARM_EFFORT['ShLat'], ARM_VELOCITY['ShLat'])
-        rev(f'{P}ShYaw', f'{P}_shoulder_lat', f'{P}_upper_arm', (0.0, 0.0, -0.0448), (0, 0, 1), -1.57, 1.57,
-            ARM_EFFORT['ShYaw'], ARM_VELOCITY['ShYaw'])
-        rev(f'{P}Elbj', f'{P}_upper_arm', f'{P}_elbow', (0.015, 0.0, -0.1352), (0, 1, 0), -2.36, 0.0,
-            ARM_EFFORT['Elbj'], ARM_VELOCITY['Elbj'])
-        rev(f'{P}ForearmPlate', f'{P}_elbow', f'{P}_forearm', (-0.015, 0.0, -0.1078), (0, 0, 1), -1.57, 1.57,
-            ARM_EFFORT['ForearmPlate'], ARM_VELOCITY['ForearmPlate'])
-        # F/T sensor 0.057 m above Wrj1; frame oriented like the hand frame at zero wrist angles
-        # (z toward the fingers, x forward, y = z x x), see sim/README.md.
-        fixed(f'{P}_ft_sensor_joint', f'{P}_forearm', f'{side}_ft_sensor', (0.0, 0.0, -0.0869 + 0.057),
-              (math.pi, 0.0, 0.0))
-        # Wrj1 is 0.057 m along the sensor's z (= forearm -z) below the sensor; the sensor frame is
-        # rotated by pi about x, so the wrist joints are expressed back in forearm-aligned axes.
-        rev(f'{P}Wrj1', f'{side}_ft_sensor', f'{P}_wrist1', (0.0, 0.0, 0.057), (0, 1, 0), -0.52, 0.52,
-            ARM_EFFORT['Wrj1'], ARM_VELOCITY['Wrj1'], rpy=(math.pi, 0.0, 0.0))
-        rev(f'{P}Wrj2', f'{P}_wrist1', f'{P}_wrist2', (0.0, 0.0, 0.0), (1, 0, 0), *lat(-1.40, 0.79),
-            ARM_EFFORT['Wrj2'], ARM_VELOCITY['Wrj2'])
-        _soft_hand(links, joints, side, P, f'{P}_wrist2')
 
-    # --- legs ------------------------------------------------------------------------------------
+def _arm(b: _Builder, side: str, s: float, P: str) -> None:
+    """One arm (``s`` = -1 right, +1 left) down to its SoftHand."""
+    links, joints, rev, fixed = b.links, b.joints, b.rev, b.fixed
+
+    def lat(lo, hi):   # mirror lateral limits for the left side
+        return (lo, hi) if s < 0 else (-hi, -lo)
+    links.append(Link(f'{P}_shoulder_sag', 0.57, [Geom('cylinder', (0.04, 0.06), (0.0, s * 0.03, 0.0),
+                                                       (math.pi / 2, 0, 0), GREY, collide=False)]))
+    links.append(Link(f'{P}_shoulder_lat', 0.78, [segment((0, 0, 0), (0, 0, -0.04), 0.038, WHITE,
+                                                          collide=False)]))
+    links.append(Link(f'{P}_upper_arm', 1.05, [segment((0, 0, 0), (0.0, 0, -0.12), 0.035, WHITE)]))
+    links.append(Link(f'{P}_elbow', 0.63, [Geom('sphere', (0.035,), rgba=GREY, collide=False),
+                                           segment((0, 0, -0.02), (0, 0, -0.07), 0.032, WHITE)]))
+    links.append(Link(f'{P}_forearm', 0.83, [segment((0, 0, -0.01), (0, 0, -0.03), 0.032, WHITE)]))
+    links.append(Link(f'{side}_ft_sensor', 0.10, [segment((0, 0, 0.005), (0, 0, 0.045), 0.03, BLUE)],
+                      com=(0.0, 0.0, 0.0)))   # COM at the sensor origin (wrench reference point)
+    links.append(Link(f'{P}_wrist1', 0.26, [Geom('sphere', (0.025,), rgba=DARK, collide=False)]))
+    links.append(Link(f'{P}_wrist2', 0.05, [Geom('sphere', (0.02,), rgba=DARK, collide=False)]))
+    rev(f'{P}ShSag', 'torso', f'{P}_shoulder_sag', (-0.015, s * 0.0825, 0.1577), (0, 1, 0), -3.40, 1.66,
+        ARM_EFFORT['ShSag'], ARM_VELOCITY['ShSag'])
+    rev(f'{P}ShLat', f'{P}_shoulder_sag', f'{P}_shoulder_lat', (0.0, s * 0.0733, 0.0), (1, 0, 0),
+        *lat(-2.09, 0.31), ARM_EFFORT['ShLat'], ARM_VELOCITY['ShLat'])
+    rev(f'{P}ShYaw', f'{P}_shoulder_lat', f'{P}_upper_arm', (0.0, 0.0, -0.0448), (0, 0, 1), -1.57, 1.57,
+        ARM_EFFORT['ShYaw'], ARM_VELOCITY['ShYaw'])
+    rev(f'{P}Elbj', f'{P}_upper_arm', f'{P}_elbow', (0.015, 0.0, -0.1352), (0, 1, 0), -2.36, 0.0,
+        ARM_EFFORT['Elbj'], ARM_VELOCITY['Elbj'])
+    rev(f'{P}ForearmPlate', f'{P}_elbow', f'{P}_forearm', (-0.015, 0.0, -0.1078), (0, 0, 1), -1.57, 1.57,
+        ARM_EFFORT['ForearmPlate'], ARM_VELOCITY['ForearmPlate'])
+    # F/T sensor 0.057 m above Wrj1; frame oriented like the hand frame at zero wrist angles
+    # (z toward the fingers, x forward, y = z x x), see sim/README.md.
+    fixed(f'{P}_ft_sensor_joint', f'{P}_forearm', f'{side}_ft_sensor', (0.0, 0.0, -0.0869 + 0.057),
+          (math.pi, 0.0, 0.0))
+    # Wrj1 is 0.057 m along the sensor's z (= forearm -z) below the sensor; the sensor frame is
+    # rotated by pi about x, so the wrist joints are expressed back in forearm-aligned axes.
+    rev(f'{P}Wrj1', f'{side}_ft_sensor', f'{P}_wrist1', (0.0, 0.0, 0.057), (0, 1, 0), -0.52, 0.52,
+        ARM_EFFORT['Wrj1'], ARM_VELOCITY['Wrj1'], rpy=(math.pi, 0.0, 0.0))
+    rev(f'{P}Wrj2', f'{P}_wrist1', f'{P}_wrist2', (0.0, 0.0, 0.0), (1, 0, 0), *lat(-1.40, 0.79),
+        ARM_EFFORT['Wrj2'], ARM_VELOCITY['Wrj2'])
+    _soft_hand(links, joints, side, P, f'{P}_wrist2')
+
+
+def _leg(b: _Builder, side: str, s: float, P: str) -> None:
+    """One leg (``s`` = -1 right, +1 left) down to its sole frame."""
+    links, rev, fixed = b.links, b.rev, b.fixed
+
+    def lat(lo, hi):
+        return (lo, hi) if s < 0 else (-hi, -lo)
+    links.append(Link(f'{P}_hip_sag', 0.2, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
+    links.append(Link(f'{P}_hip_lat', 0.5, [segment((0, 0, 0), (0, 0, -0.06), 0.04, GREY, collide=False)]))
+    links.append(Link(f'{P}_thigh', 2.5, [segment((0, 0, 0.0), (0, 0, -0.12), 0.045, WHITE)]))
+    links.append(Link(f'{P}_shank', 1.8, [segment((0, 0, -0.01), (0, 0, -0.19), 0.04, WHITE)]))
+    links.append(Link(f'{P}_ankle', 0.2, [Geom('sphere', (0.025,), rgba=DARK, collide=False)]))
+    links.append(Link(f'{P}_foot', 1.2, [
+        segment((0, 0, 0), (0, 0, -0.06), 0.03, GREY, collide=False),
+        Geom('box', (0.20, 0.10, 0.03), (0.02, 0.0, -0.075), rgba=DARK)]))
+    links.append(Link(f'{side}_sole', 1e-3, []))
+    rev(f'{P}HipSag', 'base', f'{P}_hip_sag', (0.0, s * 0.023, 0.0), (0, 1, 0), -2.0, 0.8,
+        LEG_EFFORT, LEG_VELOCITY)
+    rev(f'{P}HipLat', f'{P}_hip_sag', f'{P}_hip_lat', (0.0, s * 0.0496, 0.0), (1, 0, 0), *lat(-0.6, 0.45),
+        LEG_EFFORT, LEG_VELOCITY)
+    rev(f'{P}HipYaw', f'{P}_hip_lat', f'{P}_thigh', (0.0, 0.0, -0.1024), (0, 0, 1), -0.8, 0.8,
+        LEG_EFFORT, LEG_VELOCITY)
+    rev(f'{P}KneeSag', f'{P}_thigh', f'{P}_shank', (0.0, 0.0, -0.1234), (0, 1, 0), 0.0, 2.2,
+        LEG_EFFORT, LEG_VELOCITY)
+    rev(f'{P}AnkLat', f'{P}_shank', f'{P}_ankle', (0.0, 0.0, -0.201), (1, 0, 0), *lat(-0.5, 0.5),
+        LEG_EFFORT, LEG_VELOCITY)
+    rev(f'{P}AnkSag', f'{P}_ankle', f'{P}_foot', (0.0, 0.0, 0.0), (0, 1, 0), -1.0, 0.7,
+        LEG_EFFORT, LEG_VELOCITY)
+    fixed(f'{P}_sole_joint', f'{P}_foot', f'{side}_sole', (0.0, 0.0, -0.09))
+
+
+def build() -> tuple[list[Link], list[Joint]]:
+    b = _Builder()
+    _trunk(b)
     for side, s, P in (('right', -1.0, 'R'), ('left', 1.0, 'L')):
-        def lat(lo, hi):
-            return (lo, hi) if s < 0 else (-hi, -lo)
-        links.append(Link(f'{P}_hip_sag', 0.2, [Geom('sphere', (0.03,), rgba=DARK, collide=False)]))
-        links.append(Link(f'{P}_hip_lat', 0.5, [segment((0, 0, 0), (0, 0, -0.06), 0.04, GREY, collide=False)]))
-        links.append(Link(f'{P}_thigh', 2.5, [segment((0, 0, 0.0), (0, 0, -0.12), 0.045, WHITE)]))
-        links.append(Link(f'{P}_shank', 1.8, [segment((0, 0, -0.01), (0, 0, -0.19), 0.04, WHITE)]))
-        links.append(Link(f'{P}_ankle', 0.2, [Geom('sphere', (0.025,), rgba=DARK, collide=False)]))
-        links.append(Link(f'{P}_foot', 1.2, [
-            segment((0, 0, 0), (0, 0, -0.06), 0.03, GREY, collide=False),
-            Geom('box', (0.20, 0.10, 0.03), (0.02, 0.0, -0.075), rgba=DARK)]))
-        links.append(Link(f'{side}_sole', 1e-3, []))
-        rev(f'{P}HipSag', 'base', f'{P}_hip_sag', (0.0, s * 0.023, 0.0), (0, 1, 0), -2.0, 0.8,
-            LEG_EFFORT, LEG_VELOCITY)
-        rev(f'{P}HipLat', f'{P}_hip_sag', f'{P}_hip_lat', (0.0, s * 0.0496, 0.0), (1, 0, 0), *lat(-0.6, 0.45),
-            LEG_EFFORT, LEG_VELOCITY)
-        rev(f'{P}HipYaw', f'{P}_hip_lat', f'{P}_thigh', (0.0, 0.0, -0.1024), (0, 0, 1), -0.8, 0.8,
-            LEG_EFFORT, LEG_VELOCITY)
-        rev(f'{P}KneeSag', f'{P}_thigh', f'{P}_shank', (0.0, 0.0, -0.1234), (0, 1, 0), 0.0, 2.2,
-            LEG_EFFORT, LEG_VELOCITY)
-        rev(f'{P}AnkLat', f'{P}_shank', f'{P}_ankle', (0.0, 0.0, -0.201), (1, 0, 0), *lat(-0.5, 0.5),
-            LEG_EFFORT, LEG_VELOCITY)
-        rev(f'{P}AnkSag', f'{P}_ankle', f'{P}_foot', (0.0, 0.0, 0.0), (0, 1, 0), -1.0, 0.7,
-            LEG_EFFORT, LEG_VELOCITY)
-        fixed(f'{P}_sole_joint', f'{P}_foot', f'{side}_sole', (0.0, 0.0, -0.09))
-    by_name = {l.name: l for l in links}
+        _arm(b, side, s, P)
+    for side, s, P in (('right', -1.0, 'R'), ('left', 1.0, 'L')):
+        _leg(b, side, s, P)
+    links, joints = b.links, b.joints
+    by_name = {link.name: link for link in links}
     for j in joints:
         if j.kind == 'revolute':
             child = by_name[j.child]
             child.armature = _armature(j.name)
     return links, joints
+
 
 
 # Reflected rotor inertia per joint [kg m^2] (geared brushless motors, COMAN-like ratios ~100).
@@ -320,7 +345,8 @@ def _camera_rpy() -> tuple[float, float, float]:
 # SoftHand geometry in the hand frame (z approach, x across the palm / along the grasped tube, y the
 # closing direction). The grasped tube sits at the hand-frame origin, 0.07 m below the wrist.
 PALM_SIZE = (0.085, 0.03, 0.057)          # [m] x, y, z
-PALM_CENTRE_Z = -0.0415                    # palm spans z in [-0.07, -0.013]: a 12 mm tube resting on it is centred at the hand origin
+# palm spans z in [-0.07, -0.013]: a 12 mm tube resting on it is centred at the hand origin
+PALM_CENTRE_Z = -0.0415
 KNUCKLE_Y = 0.03                           # finger bases at y = -+0.03 (main fingers at -y, thumb at +y)
 KNUCKLE_Z = -0.025
 PROX_LEN = 0.035
@@ -356,7 +382,7 @@ def render() -> str:
             '<!-- GENERATED by sim/generate_coman_urdf.py - edit that script, not this file. -->\n'
             '<!-- COMAN-like humanoid: 31 actuated joints (COMAN naming) + 4 SoftHand finger joints per hand. -->\n'
             '<robot name="coman">\n')
-    return head + ''.join(_link_xml(l) for l in links) + ''.join(_joint_xml(j) for j in joints) + '</robot>\n'
+    return head + ''.join(_link_xml(link) for link in links) + ''.join(_joint_xml(j) for j in joints) + '</robot>\n'
 
 
 def main() -> None:
