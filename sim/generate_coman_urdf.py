@@ -60,8 +60,8 @@ class Link:
     geoms: list[Geom] = field(default_factory=list)
     com: tuple[float, float, float] | None = None   # default: centre of the geometry's bounding box
     # Reflected rotor inertia of the joint driving this link [kg m^2] (added isotropically). COMAN's geared
-    # motors make this dominate the distal joints; it also keeps
-    # the explicit 1 kHz joint impedance stable at realistic gains (see sim/README.md).
+    # motors make this dominate the distal joints; it also keeps the explicit 1 kHz joint impedance stable at
+    # realistic gains (see sim/README.md).
     armature: float = 0.0
 
 
