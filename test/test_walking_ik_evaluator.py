@@ -60,3 +60,14 @@ def test_out_of_reach_and_partial_arcs_are_reported(kin):
     assert out[0].arc_fraction == 0.0
     assert not out[1].feasible and 0.0 < out[1].arc_fraction < 1.0, out[1]
     assert set(TASK_TARGETS) == {'manipulation', 'core'}
+
+
+def test_a_coordinate_search_result_is_pinned(kin):
+    """The stance, the candidates evaluated and the score of one search (a refactoring of the search or of the
+    batched IK must give them bit for bit; the figures are of main at 41f5a7f with nominal_distance 0.32)."""
+    valve = facing_valve([0.9, -0.2, 0.1], yaw=-0.2)
+    problem = build_placement_problem(valve, torso_in_base(kin), math.pi / 2)
+    result = plan_placement(problem, IkStanceEvaluator(kin), PlacementConfig())
+    assert (result.params.distance, result.params.lateral, result.params.heading) == (0.35, 0.0, 0.0)
+    assert result.feasible and result.evaluated == 33
+    assert result.score == pytest.approx(0.172799, abs=1e-6)

@@ -12,7 +12,7 @@ import pytest
 
 from coman_valve_ros.walking.placement import (CandidateEvaluation, PlacementConfig, PlacementError,
                                                StanceParams, ValveEstimate, build_placement_problem,
-                                               plan_placement, planar_matrix, stance_error, stance_pose,
+                                               plan_placement, stance_error, stance_pose,
                                                valve_in_stance_torso)
 from coman_valve_ros.walking.se2 import Pose2D
 
@@ -67,7 +67,7 @@ def test_search_finds_the_best_stance_and_the_displacement_is_consistent(search)
     assert abs(result.params.heading) < 1e-9
     # walking the displacement reproduces the planned valve pose (numerically via the SE(3) chain)
     T_valve_base = T_BT @ valve_torso.matrix()
-    T_after = np.linalg.inv(planar_matrix(result.displacement)) @ T_valve_base
+    T_after = np.linalg.inv(result.displacement.as_matrix()) @ T_valve_base
     assert np.allclose(T_after, result.valve_in_stance.matrix(), atol=1e-12)
     # the error w.r.t. the stance from where we are is the whole walk; at the stance it is zero
     err = stance_error(problem, result.params)
@@ -122,7 +122,7 @@ def test_stance_error_measures_offsets():
     params = StanceParams(0.33, 0.0, 0.0)
     assert stance_error(problem, params).position < 1e-9
     # robot 2 cm too far back and turned 3 deg: the errors say so
-    moved = problem.valve_base.transformed(np.linalg.inv(planar_matrix(Pose2D(-0.02, 0.0, math.radians(3)))))
+    moved = problem.valve_base.transformed(np.linalg.inv(Pose2D(-0.02, 0.0, math.radians(3)).as_matrix()))
     err = stance_error(build_placement_problem(moved, np.eye(4), 1.0), params)
     assert err.position == pytest.approx(math.hypot(0.02 + 0.33 * (1 - math.cos(math.radians(3))),
                                                     0.33 * math.sin(math.radians(3))), abs=1e-3)

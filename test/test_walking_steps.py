@@ -6,9 +6,9 @@ import random
 
 import pytest
 
-from coman_valve_ros.walking.executor import (DONE, IDLE, REJECTED, STATUS_ABORTED, STATUS_DONE,
-                                              STATUS_EXECUTING, STATUS_REJECTED, STOPPED, WALKING,
-                                              ExecutorConfig, StepRequest, StopRequest, WalkExecutor)
+from coman_valve_ros.interfaces import BaseStepStatusCode as Status
+from coman_valve_ros.interfaces import WalkingStateName as State
+from coman_valve_ros.walking.executor import ExecutorConfig, StepRequest, StopRequest, WalkExecutor
 from coman_valve_ros.walking.se2 import Pose2D, se2_exp, se2_fraction, se2_log, wrap_angle
 from coman_valve_ros.walking.step_planner import (AUTO, STRATEGIES, StepLimits, StepPlanningError,
                                                   plan_steps)
@@ -113,14 +113,14 @@ class FakeBase:
             done = Pose2D(action.forward * self.gain, action.lateral * self.gain, action.rotate * self.yaw_gain)
             self.now += action.duration
             self.pose = self.pose @ done
-            pending += self.ex.on_status(action.step_id, STATUS_DONE, done, '', self.now)
+            pending += self.ex.on_status(action.step_id, Status.DONE, done, '', self.now)
 
 
 def test_executor_walks_to_goal_closed_loop_on_odometry():
     ex = WalkExecutor()
     base = FakeBase(ex, gain=0.9, yaw_gain=0.93)  # the base executes only 90 % of each step
     base.run(ex.command(1.0, 0.3, 0.35, 0.0))
-    assert ex.state == DONE, ex.reason
+    assert ex.state == State.DONE, ex.reason
     goal = Pose2D(1.0, 0.3, 0.35)
     err = goal.inverse() @ base.pose
     assert err.distance < ex.config.position_tolerance + 1e-9
@@ -134,34 +134,34 @@ def test_executor_walks_to_goal_closed_loop_on_odometry():
 
 def test_executor_rejects_nan_and_absurd_and_stop_always_honoured():
     ex = WalkExecutor(ExecutorConfig(max_distance=5.0))
-    assert ex.state == IDLE
-    assert ex.command(math.nan, 0, 0, 0.0) == [] and ex.state == REJECTED and 'NaN' in ex.reason
-    assert ex.command(50.0, 0, 0, 0.0) == [] and ex.state == REJECTED and 'max_distance' in ex.reason
-    assert ex.command(0, 0, math.inf, 0.0) == [] and ex.state == REJECTED
+    assert ex.state == State.IDLE
+    assert ex.command(math.nan, 0, 0, 0.0) == [] and ex.state == State.REJECTED and 'NaN' in ex.reason
+    assert ex.command(50.0, 0, 0, 0.0) == [] and ex.state == State.REJECTED and 'max_distance' in ex.reason
+    assert ex.command(0, 0, math.inf, 0.0) == [] and ex.state == State.REJECTED
     # stop while idle: still sent to the base
-    assert isinstance(ex.command(0, 0, 0, 0.0)[0], StopRequest) and ex.state == STOPPED
+    assert isinstance(ex.command(0, 0, 0, 0.0)[0], StopRequest) and ex.state == State.STOPPED
     # stop while walking: aborts the step in flight, partial displacement enters the odometry
     actions = ex.command(0.5, 0, 0, 0.0)
-    assert ex.state == WALKING and isinstance(actions[0], StepRequest)
+    assert ex.state == State.WALKING and isinstance(actions[0], StepRequest)
     step = actions[0]
-    assert ex.on_status(step.step_id, STATUS_EXECUTING, Pose2D(0.03, 0, 0), '', 0.3) == []
+    assert ex.on_status(step.step_id, Status.EXECUTING, Pose2D(0.03, 0, 0), '', 0.3) == []
     assert ex.estimate().x == pytest.approx(0.03)
     stop = ex.command(0, 0, 0, 0.4)
-    assert len(stop) == 1 and isinstance(stop[0], StopRequest) and ex.state == STOPPED
-    assert ex.on_status(step.step_id, STATUS_ABORTED, Pose2D(0.04, 0, 0), 'stop', 0.5) == []
-    assert ex.odom.x == pytest.approx(0.04) and ex.state == STOPPED and not ex.busy
+    assert len(stop) == 1 and isinstance(stop[0], StopRequest) and ex.state == State.STOPPED
+    assert ex.on_status(step.step_id, Status.ABORTED, Pose2D(0.04, 0, 0), 'stop', 0.5) == []
+    assert ex.odom.x == pytest.approx(0.04) and ex.state == State.STOPPED and not ex.busy
     # an invalid command while walking stops the walk (safe state) and is reported
     step = ex.command(0.5, 0, 0, 1.0)[0]
     actions = ex.command(0, math.nan, 0, 1.1)
-    assert isinstance(actions[0], StopRequest) and ex.state == REJECTED
-    assert ex.on_status(step.step_id, STATUS_DONE, Pose2D(0.08, 0, 0), '', 1.5) == []  # no more steps
-    assert ex.state == REJECTED
+    assert isinstance(actions[0], StopRequest) and ex.state == State.REJECTED
+    assert ex.on_status(step.step_id, Status.DONE, Pose2D(0.08, 0, 0), '', 1.5) == []  # no more steps
+    assert ex.state == State.REJECTED
 
 
 def test_new_command_while_walking_replaces_goal_anchored_at_receipt():
     ex = WalkExecutor()
     first = ex.command(1.0, 0, 0, 0.0)[0]
-    ex.on_status(first.step_id, STATUS_EXECUTING, Pose2D(0.04, 0, 0), '', 0.4)
+    ex.on_status(first.step_id, Status.EXECUTING, Pose2D(0.04, 0, 0), '', 0.4)
     # New goal: 0.2 m to the left of where the robot is *now* (0.04 m along the first step).
     assert ex.command(0, 0.2, 0, 0.4) == []  # the step in flight finishes first
     base = FakeBase(ex)
@@ -169,8 +169,8 @@ def test_new_command_while_walking_replaces_goal_anchored_at_receipt():
     base.steps.append(first)
     done = Pose2D(first.forward, first.lateral, first.rotate)
     base.pose = done
-    base.run(ex.on_status(first.step_id, STATUS_DONE, done, '', 0.8))
-    assert ex.state == DONE
+    base.run(ex.on_status(first.step_id, Status.DONE, done, '', 0.8))
+    assert ex.state == State.DONE
     target = Pose2D(0.04, 0.2, 0.0)
     assert (target.inverse() @ base.pose).distance < 1e-6
     assert ex.steps_taken == len(base.steps) - 1  # the first goal's step is not counted for the new goal
@@ -183,21 +183,21 @@ def test_a_goal_accepted_while_a_stop_is_on_its_way_is_walked_once_the_base_stan
     stopped (before: 'walking' for ever, nothing sent)."""
     ex = WalkExecutor()
     first = ex.command(1.0, 0, 0, 0.0)[0]
-    ex.on_status(first.step_id, STATUS_EXECUTING, Pose2D(0.03, 0, 0), '', 0.3)
+    ex.on_status(first.step_id, Status.EXECUTING, Pose2D(0.03, 0, 0), '', 0.3)
     stop = ex.stop('approach cancelled', 0.35)
     assert isinstance(stop[0], StopRequest)
-    assert ex.command(0, 0.2, 0, 0.36) == [] and ex.state == WALKING      # waits for the base's answer
+    assert ex.command(0, 0.2, 0, 0.36) == [] and ex.state == State.WALKING      # waits for the base's answer
     if stop_ends_by == 'aborted report':
-        actions = ex.on_status(first.step_id, STATUS_ABORTED, Pose2D(0.04, 0, 0), 'stop', 0.4)
+        actions = ex.on_status(first.step_id, Status.ABORTED, Pose2D(0.04, 0, 0), 'stop', 0.4)
         start = Pose2D(0.04, 0, 0)
     else:                                   # the base never answered: after the timeout, from its last report
         actions = ex.tick(0.35 + ex.config.status_timeout + 3 * first.duration + 0.1)
         start = Pose2D(0.03, 0, 0)
-    assert actions and isinstance(actions[0], StepRequest) and ex.state == WALKING, (actions, ex.reason)
+    assert actions and isinstance(actions[0], StepRequest) and ex.state == State.WALKING, (actions, ex.reason)
     base = FakeBase(ex)
     base.pose = start
     base.run(actions)
-    assert ex.state == DONE, ex.reason
+    assert ex.state == State.DONE, ex.reason
     target = Pose2D(0.03, 0.2, 0.0)        # anchored where the estimate was when the command came
     assert (target.inverse() @ base.pose).distance < ex.config.position_tolerance + 1e-9
 
@@ -208,25 +208,25 @@ def test_an_implausible_step_report_stops_instead_of_planning_from_it(done):
     1e7 m planned ~10^8 steps): the walk stops with the reason, the odometry keeps the last plausible report."""
     ex = WalkExecutor()
     step = ex.command(0.3, 0, 0, 0.0)[0]
-    ex.on_status(step.step_id, STATUS_EXECUTING, Pose2D(0.02, 0, 0), '', 0.2)
-    actions = ex.on_status(step.step_id, STATUS_DONE, done, '', 0.5)
+    ex.on_status(step.step_id, Status.EXECUTING, Pose2D(0.02, 0, 0), '', 0.2)
+    actions = ex.on_status(step.step_id, Status.DONE, done, '', 0.5)
     assert len(actions) == 1 and isinstance(actions[0], StopRequest)
-    assert ex.state == STOPPED and 'implausible report' in ex.reason and not ex.busy
+    assert ex.state == State.STOPPED and 'implausible report' in ex.reason and not ex.busy
     assert ex.odom == Pose2D(0.02, 0, 0)
     # the executor is usable again
-    assert isinstance(ex.command(0.1, 0, 0, 1.0)[0], StepRequest) and ex.state == WALKING
+    assert isinstance(ex.command(0.1, 0, 0, 1.0)[0], StepRequest) and ex.state == State.WALKING
 
 
 def test_base_rejection_and_silence_stop_the_walk():
     ex = WalkExecutor()
     step = ex.command(0.3, 0, 0, 0.0)[0]
-    assert ex.on_status(step.step_id + 5, STATUS_DONE, Pose2D(1, 0, 0), '', 0.1) == []  # foreign id ignored
-    ex.on_status(step.step_id, STATUS_REJECTED, Pose2D(), 'too long', 0.1)
-    assert ex.state == STOPPED and 'too long' in ex.reason
+    assert ex.on_status(step.step_id + 5, Status.DONE, Pose2D(1, 0, 0), '', 0.1) == []  # foreign id ignored
+    ex.on_status(step.step_id, Status.REJECTED, Pose2D(), 'too long', 0.1)
+    assert ex.state == State.STOPPED and 'too long' in ex.reason
     step = ex.command(0.3, 0, 0, 1.0)[0]
     assert ex.tick(1.0 + 2.0) == []  # within status_timeout + 3 * duration
     actions = ex.tick(1.0 + ex.config.status_timeout + 3 * step.duration + 0.1)
-    assert isinstance(actions[0], StopRequest) and ex.state == STOPPED and 'no status' in ex.reason
+    assert isinstance(actions[0], StopRequest) and ex.state == State.STOPPED and 'no status' in ex.reason
 
 
 def test_a_held_step_times_out_only_after_it_was_sent():
@@ -234,14 +234,14 @@ def test_a_held_step_times_out_only_after_it_was_sent():
     step = ex.command(0.3, 0, 0, 0.0)[0]
     limit = ex.config.status_timeout + 3 * step.duration
     ex.not_sent_yet(5.0 * limit)          # held by the node until the base subscribed, long after planning
-    assert ex.tick(5.0 * limit + 0.5 * limit) == [] and ex.state != STOPPED
+    assert ex.tick(5.0 * limit + 0.5 * limit) == [] and ex.state != State.STOPPED
     actions = ex.tick(6.0 * limit + 0.1)
     assert isinstance(actions[0], StopRequest) and 'no status' in ex.reason
 
 
 def test_tiny_command_is_done_without_steps():
     ex = WalkExecutor()
-    assert ex.command(0.001, 0, 0.001, 0.0) == [] and ex.state == DONE and ex.steps_planned == 0
+    assert ex.command(0.001, 0, 0.001, 0.0) == [] and ex.state == State.DONE and ex.steps_planned == 0
 
 
 def test_a_pause_of_the_node_is_not_silence_of_the_base():
@@ -251,7 +251,7 @@ def test_a_pause_of_the_node_is_not_silence_of_the_base():
     step = ex.command(0.3, 0, 0, 0.0)[0]
     limit = ex.config.status_timeout + 3 * step.duration
     ex.paused(3.0 * limit, 3.0 * limit)
-    assert ex.tick(3.0 * limit + 0.5 * limit) == [] and ex.state != STOPPED
+    assert ex.tick(3.0 * limit + 0.5 * limit) == [] and ex.state != State.STOPPED
     actions = ex.tick(4.0 * limit + 0.1)
     assert isinstance(actions[0], StopRequest) and 'no status' in ex.reason
     ex.paused(1.0, 10.0)                   # nothing in flight: nothing to do

@@ -18,6 +18,10 @@ Cycle (one *iteration* per observation used):
 4. No fresh estimate within ``observe_timeout`` (close up the valve can leave the camera's field of view): the
    rest (at most ``blind_distance``) is walked once on leg odometry from the last estimate, and the approach
    ends on the odometry's error (the message says so).
+
+The result is ``success``, ``message`` (for people) and ``outcome`` (:class:`ApproachOutcome`, for programs).
+A success needs a stance from which the whole task is IK-feasible: one within tolerance of a stance that is
+only partly feasible (the planner's best partial one) ends ``INFEASIBLE``.
 """
 from __future__ import annotations
 
@@ -27,10 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coman_valve_ros.walking.executor import DONE, WALKING
-from coman_valve_ros.walking.placement import (PlacementConfig, PlacementError, PlacementProblem,
-                                               PlacementResult, StanceError, StanceParams, ValveEstimate,
-                                               build_placement_problem, stance_error)
+from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
+from coman_valve_ros.walking.placement import (NoFeasibleStance, PlacementConfig, PlacementError,
+                                               PlacementProblem, PlacementResult, StanceError, StanceParams,
+                                               ValveEstimate, build_placement_problem, stance_error)
 from coman_valve_ros.walking.se2 import Pose2D, se2_fraction
 
 OBSERVING = 'observing'
@@ -96,6 +100,7 @@ class ApproachController:
         self.phase = FINISHED
         self.success = False
         self.message = ''
+        self.outcome: ApproachOutcome | None = None   # why it ended; None before the first end
         self.iterations = 0
         self.steps_taken = 0
         self.params: StanceParams | None = None
@@ -117,14 +122,18 @@ class ApproachController:
         return self.phase != FINISHED
 
     def start(self, now: float, rotation_angle: float = 0.0, timeout: float = 0.0) -> None:
-        """Begin an approach [s]; 0 takes the defaults (rotation [rad], timeout [s])."""
+        """Begin an approach [s]; 0 takes the defaults (rotation [rad], timeout [s]). A non-finite goal raises
+        ValueError and leaves the controller finished with outcome ``INVALID_GOAL``."""
         self.rotation = rotation_angle if rotation_angle != 0.0 else self.config.default_rotation
         self._timeout = timeout if timeout > 0.0 else self.config.default_timeout
         if not (math.isfinite(self.rotation) and math.isfinite(self._timeout)):
-            raise ValueError(f'bad approach goal: rotation={rotation_angle}, timeout={timeout}')
+            self._finish(False, ApproachOutcome.INVALID_GOAL,
+                         f'bad approach goal: rotation={rotation_angle}, timeout={timeout}')
+            raise ValueError(self.message)
         self.phase = OBSERVING
         self.success = False
         self.message = ''
+        self.outcome = None
         self.iterations = 0
         self.steps_taken = 0
         self.params = None
@@ -137,9 +146,10 @@ class ApproachController:
         self._stance_odom = None
         self._blind_legs = 0
 
-    def cancel(self, message: str = 'canceled') -> ApproachOutput:
-        """Abort (cancel request, pilot override): stop walking."""
-        return self._finish(False, message, stop=True)
+    def cancel(self, message: str = 'canceled', outcome: ApproachOutcome = ApproachOutcome.CANCELED
+               ) -> ApproachOutput:
+        """Abort (cancel request, pilot override, the node's own reasons): stop walking."""
+        return self._finish(False, outcome, message, stop=True)
 
     # --- feedback ------------------------------------------------------------------------------
     def to_stance(self, odom: Pose2D | None = None) -> Pose2D | None:
@@ -156,14 +166,15 @@ class ApproachController:
         if not self.active:
             return ApproachOutput()
         if now - self._started > self._timeout:
-            return self._finish(False, f'timeout after {self._timeout:.1f} s (iteration {self.iterations})',
-                                stop=True)
+            return self._finish(False, ApproachOutcome.TIMEOUT,
+                                f'timeout after {self._timeout:.1f} s (iteration {self.iterations})', stop=True)
         if self.phase == WALKING_PHASE:
-            if walk_state == WALKING:
+            if walk_state == WalkingStateName.WALKING:
                 return ApproachOutput()
             self.steps_taken += walk_steps
-            if walk_state != DONE:
-                return self._finish(False, f'walk ended {walk_state}: {walk_reason}', stop=True)
+            if walk_state != WalkingStateName.DONE:
+                return self._finish(False, ApproachOutcome.WALK_FAILED, f'walk ended {walk_state}: {walk_reason}',
+                                    stop=True)
             self.phase = OBSERVING
             self._observe_after = now + self.config.settle_time
             return ApproachOutput()
@@ -179,16 +190,18 @@ class ApproachController:
         why = f'no fresh confirmed valve estimate within {self.config.observe_timeout:.1f} s'
         to = self.to_stance()
         if to is None or self.last_error is None:
-            return self._finish(False, why)
+            return self._finish(False, ApproachOutcome.NO_VALVE, why)
         planned = self.last_error
         if to.distance <= self.config.position_tolerance and abs(to.theta) <= self.config.heading_tolerance:
             self.last_error = StanceError(to.distance, to.theta, to)
-            return self._finish(True, f'within tolerance on odometry since the last estimate: '
-                                      f'{to.distance * 1000:.1f} mm, {math.degrees(to.theta):.2f} deg '
-                                      f'({why}; {self.iterations} iterations)')
+            return self._finish(True, ApproachOutcome.SUCCEEDED_ON_ODOMETRY,
+                                f'within tolerance on odometry since the last estimate: '
+                                f'{to.distance * 1000:.1f} mm, {math.degrees(to.theta):.2f} deg '
+                                f'({why}; {self.iterations} iterations)')
         if self._blind_legs >= 1 or to.distance > self.config.blind_distance:
-            return self._finish(False, f'{why}; {to.distance * 1000:.0f} mm from the stance '
-                                       f'(last estimate error {planned.position * 1000:.0f} mm)', stop=True)
+            return self._finish(False, ApproachOutcome.NO_VALVE,
+                                f'{why}; {to.distance * 1000:.0f} mm from the stance '
+                                f'(last estimate error {planned.position * 1000:.0f} mm)', stop=True)
         # Walk the rest on odometry (the last estimate was taken from farther away, where the valve was in view).
         self._blind_legs += 1
         self.phase = WALKING_PHASE
@@ -213,18 +226,21 @@ class ApproachController:
                                 and self.checker(problem, self.params)):
                             self._run_planner(problem)
         except PlacementError as err:
-            return self._finish(False, f'placement failed: {err}')
+            # no stance at all vs an estimate the search cannot use (a vertical valve above the base, ...)
+            outcome = ApproachOutcome.INFEASIBLE if isinstance(err, NoFeasibleStance) else ApproachOutcome.NO_VALVE
+            return self._finish(False, outcome, f'placement failed: {err}')
         assert self.params is not None
         error = stance_error(problem, self.params)
         self.last_error = error
         self._stance_odom = self._odom @ error.displacement
         if error.position <= self.config.position_tolerance and abs(error.heading) <= self.config.heading_tolerance:
-            return self._finish(True, f'within tolerance: {error.position * 1000:.1f} mm, '
-                                      f'{math.degrees(error.heading):.2f} deg after {self.iterations} iterations')
+            return self._finish(True, ApproachOutcome.SUCCEEDED,
+                                f'within tolerance: {error.position * 1000:.1f} mm, '
+                                f'{math.degrees(error.heading):.2f} deg after {self.iterations} iterations')
         if self.iterations >= self.config.max_iterations:
-            return self._finish(False, f'not within tolerance after {self.iterations} iterations: '
-                                       f'{error.position * 1000:.1f} mm, {math.degrees(error.heading):.2f} deg',
-                                stop=True)
+            return self._finish(False, ApproachOutcome.WALK_FAILED,
+                                f'not within tolerance after {self.iterations} iterations: '
+                                f'{error.position * 1000:.1f} mm, {math.degrees(error.heading):.2f} deg', stop=True)
         goal = error.displacement
         if goal.distance > self.config.max_leg_distance:
             goal = se2_fraction(goal, self.config.max_leg_distance / goal.distance)
@@ -236,8 +252,15 @@ class ApproachController:
         self.params = self.plan.params
         self._planned_from = self.plan.displacement.distance
 
-    def _finish(self, success: bool, message: str, stop: bool = False) -> ApproachOutput:
+    def _finish(self, success: bool, outcome: ApproachOutcome, message: str, stop: bool = False) -> ApproachOutput:
+        if success and self.plan is not None and not self.plan.feasible:
+            # At the stance, but it is the search's best partial one: the task cannot be done from here.
+            success, outcome = False, ApproachOutcome.INFEASIBLE
+            message += (f'; but the task is not fully IK-feasible from this stance (arc '
+                        f'{self.plan.evaluation.arc_fraction * 100:.0f} % of {math.degrees(self.rotation):.0f} deg: '
+                        f'{self.plan.evaluation.reason})')
         self.phase = FINISHED
         self.success = success
+        self.outcome = outcome
         self.message = message
         return ApproachOutput(stop=stop, finished=True)

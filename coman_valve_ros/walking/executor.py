@@ -22,22 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from coman_valve_ros.interfaces import BaseStepStatusCode, WalkingStateName
 from coman_valve_ros.walking.se2 import Pose2D
 from coman_valve_ros.walking.step_planner import AUTO, PlannedStep, StepLimits, plan_steps
-
-# WalkingState.state values (the message's constants, repeated here to keep this module rclpy-free).
-IDLE = 'idle'
-WALKING = 'walking'
-DONE = 'done'
-REJECTED = 'rejected'
-STOPPED = 'stopped'
-
-# BaseStepStatus.status values.
-STATUS_ACCEPTED = 0
-STATUS_EXECUTING = 1
-STATUS_DONE = 2
-STATUS_REJECTED = 3
-STATUS_ABORTED = 4
 
 _ZERO = 1e-12
 
@@ -134,7 +121,7 @@ class WalkExecutor:
     def __init__(self, config: ExecutorConfig | None = None) -> None:
         self.config = config or ExecutorConfig()
         self.config.limits.validate()
-        self.state: str = IDLE
+        self.state: str = WalkingStateName.IDLE.value   # WalkingState.state, as the plain string of the message
         self.reason: str = ''
         self.goal_command: Pose2D = Pose2D()   # the last accepted (or rejected) command, as given
         self.steps_taken = 0
@@ -160,7 +147,7 @@ class WalkExecutor:
 
     def remaining(self) -> Pose2D:
         """Displacement from the current estimate to the goal, in the current base frame [m, m, rad]."""
-        if self._goal_odom is None or self.state != WALKING:
+        if self._goal_odom is None or self.state != WalkingStateName.WALKING:
             return Pose2D()
         return self.estimate().inverse() @ self._goal_odom
 
@@ -185,7 +172,7 @@ class WalkExecutor:
         self._corrections = 0
         self._fresh_goal = True
         self._goal_first_id = self._next_id
-        self._set(WALKING, '')
+        self._set(WalkingStateName.WALKING, '')
         if self._active is not None:
             # Replace: the step in flight finishes, then the new goal is planned from where it ended.
             self._queue = []
@@ -198,14 +185,14 @@ class WalkExecutor:
         (a walk in progress is stopped), with ``reason``; returns the actions to send."""
         actions = self._halt(now)
         self._goal_odom = None
-        self._set(REJECTED, reason)
+        self._set(WalkingStateName.REJECTED, reason)
         return actions
 
     def stop(self, reason: str, now: float) -> list[Action]:
         """Stop now (always honoured): abort the step in flight; returns the stop action."""
         actions = self._halt(now, force=True)
         self._goal_odom = None
-        self._set(STOPPED, reason)
+        self._set(WalkingStateName.STOPPED, reason)
         return actions
 
     def on_status(self, step_id: int, status: int, done: Pose2D, reason: str, now: float) -> list[Action]:
@@ -224,33 +211,33 @@ class WalkExecutor:
             self._stop_pending = False
             self._goal_odom = None
             self._queue = []
-            self._set(STOPPED, f'implausible report for step {step_id}: {implausible}')
+            self._set(WalkingStateName.STOPPED, f'implausible report for step {step_id}: {implausible}')
             return [StopRequest(self.reason, self._take_id())]
         active.done = done
         active.last_heard = now
         active.answered = True
-        if status in (STATUS_ACCEPTED, STATUS_EXECUTING):
+        if status in (BaseStepStatusCode.ACCEPTED, BaseStepStatusCode.EXECUTING):
             return []
         self.odom = active.start @ done
         self._active = None
         self.version += 1
-        if status == STATUS_DONE and step_id >= self._goal_first_id:
+        if status == BaseStepStatusCode.DONE and step_id >= self._goal_first_id:
             self.steps_taken += 1
         if self._stop_pending:
             self._stop_pending = False
             # A goal accepted while the stop was on its way (a pilot taking over from an approach): the base
             # stands now, plan it from here. Otherwise the state said 'walking' with nothing ever sent.
             return self._resume_goal(now)
-        if self.state != WALKING:
+        if self.state != WalkingStateName.WALKING:
             return []
-        if status == STATUS_REJECTED:
-            self._set(STOPPED, f'base rejected step {step_id}: {reason or "no reason given"}')
+        if status == BaseStepStatusCode.REJECTED:
+            self._set(WalkingStateName.STOPPED, f'base rejected step {step_id}: {reason or "no reason given"}')
             return []
-        if status == STATUS_ABORTED:
-            self._set(STOPPED, f'base aborted step {step_id}: {reason or "no reason given"}')
+        if status == BaseStepStatusCode.ABORTED:
+            self._set(WalkingStateName.STOPPED, f'base aborted step {step_id}: {reason or "no reason given"}')
             return []
-        if status != STATUS_DONE:
-            self._set(STOPPED, f'unknown step status {status} for step {step_id}')
+        if status != BaseStepStatusCode.DONE:
+            self._set(WalkingStateName.STOPPED, f'unknown step status {status} for step {step_id}')
             return [StopRequest(self.reason, self._take_id())]
         deviation = active.planned_end.inverse() @ self.odom
         if (not self._queue or deviation.distance > self.config.replan_position
@@ -292,12 +279,12 @@ class WalkExecutor:
             self.version += 1
             return self._resume_goal(now)
         self._goal_odom = None
-        self._set(STOPPED, f'no status for step {active.request.step_id} within {limit:.1f} s')
+        self._set(WalkingStateName.STOPPED, f'no status for step {active.request.step_id} within {limit:.1f} s')
         return [StopRequest(self.reason, self._take_id())]
 
     # --- internals -----------------------------------------------------------------------------
-    def _set(self, state: str, reason: str) -> None:
-        self.state = state
+    def _set(self, state: WalkingStateName, reason: str) -> None:
+        self.state = state.value
         self.reason = reason
         self.version += 1
 
@@ -316,7 +303,7 @@ class WalkExecutor:
 
     def _resume_goal(self, now: float) -> list[Action]:
         """After a stop completed: plan the goal accepted meanwhile, if any."""
-        if self.state == WALKING and self._goal_odom is not None:
+        if self.state == WalkingStateName.WALKING and self._goal_odom is not None:
             return self._plan_and_send(now)
         return []
 
@@ -337,21 +324,21 @@ class WalkExecutor:
                 or abs(remaining.theta) > 2.0 * self.config.max_rotation):
             # Never plan thousands of steps from a corrupted odometry (a goal is at most max_distance away)
             self._goal_odom, self._queue = None, []
-            self._set(STOPPED, f'remaining displacement {remaining.distance:.3g} m / {remaining.theta:.3g} rad '
-                               'is beyond any goal: odometry corrupted?')
+            self._set(WalkingStateName.STOPPED, f'remaining displacement {remaining.distance:.3g} m / '
+                                                f'{remaining.theta:.3g} rad is beyond any goal: odometry corrupted?')
             return [StopRequest(self.reason, self._take_id())]
         if (remaining.distance <= self.config.position_tolerance
                 and abs(remaining.theta) <= self.config.heading_tolerance):
             self._queue = []
             self.steps_planned = self.steps_taken
-            self._set(DONE, '')
+            self._set(WalkingStateName.DONE, '')
             return []
         if self._fresh_goal or self._queue:
             self._fresh_goal = False  # a fresh plan, or a re-plan before the plan ran out
         else:
             self._corrections += 1
             if self._corrections > self.config.max_corrections:
-                self._set(DONE, f'residual {remaining.distance * 1000:.1f} mm / '
+                self._set(WalkingStateName.DONE, f'residual {remaining.distance * 1000:.1f} mm / '
                                 f'{math.degrees(remaining.theta):.2f} deg after '
                                 f'{self.config.max_corrections} corrections')
                 return []

@@ -44,6 +44,10 @@ class PlacementError(RuntimeError):
         self.data = data
 
 
+class NoFeasibleStance(PlacementError):
+    """The search found no stance from which the task is feasible (nor a partial one it may return)."""
+
+
 @dataclass(frozen=True)
 class ValveEstimate:
     """A valve: centre [m] (3,), rotation (3, 3) whose columns are its axes (z = rotation axis toward the
@@ -126,7 +130,7 @@ class PlacementConfig:
     lateral_step: float = 0.02
     heading_max: float = 0.2
     heading_step: float = 0.05
-    nominal_distance: float = 0.35
+    nominal_distance: float = 0.32
     w_margin: float = 1.0
     w_manip: float = 0.5
     w_offset: float = 0.1
@@ -209,15 +213,6 @@ def _check_valve(valve: ValveEstimate, what: str) -> None:
         raise PlacementError(f'{what}: rotation is not a rotation matrix', rotation=R.round(4).tolist())
 
 
-def planar_matrix(pose: Pose2D) -> np.ndarray:
-    """A planar pose as a 4x4 homogeneous transform (rotation about z, no height change)."""
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 3], T[1, 3] = pose.x, pose.y
-    return T
-
-
 def build_placement_problem(valve_torso: ValveEstimate, T_base_torso: np.ndarray, rotation_angle: float,
                             config: PlacementConfig | None = None) -> PlacementProblem:
     """The problem from a (confirmed) valve estimate in torso, the torso pose in base (4, 4) and the turn [rad]."""
@@ -252,13 +247,13 @@ def stance_pose(problem: PlacementProblem, params: StanceParams) -> Pose2D:
 
 def valve_in_stance_torso(problem: PlacementProblem, stance: Pose2D) -> ValveEstimate:
     """The valve in the torso frame of the robot standing at ``stance`` (same waist joints, same height)."""
-    T = np.linalg.inv(problem.T_base_torso) @ np.linalg.inv(planar_matrix(stance))
+    T = np.linalg.inv(problem.T_base_torso) @ np.linalg.inv(stance.as_matrix())
     return problem.valve_base.transformed(T)
 
 
 def valve_in_stance_base(problem: PlacementProblem, stance: Pose2D) -> ValveEstimate:
     """The valve in the base frame of the robot standing at ``stance``."""
-    return problem.valve_base.transformed(np.linalg.inv(planar_matrix(stance)))
+    return problem.valve_base.transformed(np.linalg.inv(stance.as_matrix()))
 
 
 def score_candidate(evaluation: CandidateEvaluation, params: StanceParams, config: PlacementConfig) -> float:
@@ -275,72 +270,99 @@ def score_candidate(evaluation: CandidateEvaluation, params: StanceParams, confi
             - config.w_offset * offset)
 
 
-def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
-                   config: PlacementConfig | None = None) -> PlacementResult:
-    """Search the stance grid (see the module docstring); raises :class:`PlacementError` if none is feasible."""
-    config = config or PlacementConfig()
-    if config.search not in ('coordinate', 'grid'):
-        raise PlacementError('unknown search', search=config.search)
-    started = time.perf_counter()
-    D, S, H = config.grids()
-    cache: dict[tuple[int, int, int], ScoredCandidate] = {}
-    batch = getattr(evaluator, 'evaluate_batch', None)
+class _Candidates:
+    """The evaluated candidates of one search, keyed by grid indices (distance, lateral, heading)."""
 
-    def evaluate(keys: list[tuple[int, int, int]]) -> None:
-        todo = [k for k in dict.fromkeys(keys) if k not in cache]
+    def __init__(self, problem: PlacementProblem, evaluator: StanceEvaluator, config: PlacementConfig) -> None:
+        self.problem = problem
+        self.evaluator = evaluator
+        self.config = config
+        self.distances, self.laterals, self.headings = config.grids()
+        self.cache: dict[tuple[int, int, int], ScoredCandidate] = {}
+        self._batch = getattr(evaluator, 'evaluate_batch', None)
+
+    def evaluate(self, keys: list[tuple[int, int, int]]) -> None:
+        """Evaluate the grid points ``keys`` not evaluated yet (in one batch when the evaluator has one)."""
+        todo = [k for k in dict.fromkeys(keys) if k not in self.cache]
         if not todo:
             return
-        params = [StanceParams(float(D[i]), float(S[j]), float(H[k])) for i, j, k in todo]
-        stances = [stance_pose(problem, p) for p in params]
-        valves = [valve_in_stance_torso(problem, s) for s in stances]
-        if batch is not None:
-            evaluations = batch(valves, problem.rotation_angle)
+        params = [StanceParams(float(self.distances[i]), float(self.laterals[j]), float(self.headings[k]))
+                  for i, j, k in todo]
+        stances = [stance_pose(self.problem, p) for p in params]
+        valves = [valve_in_stance_torso(self.problem, s) for s in stances]
+        rotation = self.problem.rotation_angle
+        if self._batch is not None:
+            evaluations = self._batch(valves, rotation)
         else:
-            evaluations = [evaluator.evaluate(v, problem.rotation_angle) for v in valves]
+            evaluations = [self.evaluator.evaluate(v, rotation) for v in valves]
         for key, p, s, e in zip(todo, params, stances, evaluations):
-            cache[key] = ScoredCandidate(p, s, e, score_candidate(e, p, config))
+            self.cache[key] = ScoredCandidate(p, s, e, score_candidate(e, p, self.config))
 
-    def full_grid() -> None:
-        evaluate([(i, j, k) for i in range(len(D)) for j in range(len(S)) for k in range(len(H))])
+    def full_grid(self) -> None:
+        self.evaluate([(i, j, k) for i in range(len(self.distances)) for j in range(len(self.laterals))
+                       for k in range(len(self.headings))])
 
-    if config.search == 'grid':
-        full_grid()
-    else:
-        best = (int(np.argmin(np.abs(D - config.nominal_distance))), int(np.argmin(np.abs(S))),
-                int(np.argmin(np.abs(H))))
+    def best_key(self) -> tuple[int, int, int]:
+        return max(((key, c) for key, c in self.cache.items()), key=lambda kc: kc[1].score)[0]
+
+    def coordinate_search(self) -> None:
+        """Sweep each axis through the best point so far, round after round, until nothing improves; fall back
+        to the full grid when no candidate is feasible (see the module docstring)."""
+        config = self.config
+        best = (int(np.argmin(np.abs(self.distances - config.nominal_distance))),
+                int(np.argmin(np.abs(self.laterals))), int(np.argmin(np.abs(self.headings))))
         for _ in range(max(1, config.max_rounds)):
             previous = best
-            for axis, grid in ((0, D), (1, S), (2, H)):
+            for axis, grid in enumerate((self.distances, self.laterals, self.headings)):
                 keys = []
                 for index in range(len(grid)):
                     key = list(best)
                     key[axis] = index
                     keys.append(tuple(key))
-                evaluate(keys)
-                best = max(((key, c) for key, c in cache.items()), key=lambda kc: kc[1].score)[0]
+                self.evaluate(keys)
+                best = self.best_key()
             if best == previous:
                 break
-        if not any(c.evaluation.feasible for c in cache.values()) and (
-                config.exhaustive_fallback or not any(c.score > -math.inf for c in cache.values())):
-            full_grid()
-    ranked = sorted(cache.values(), key=lambda c: c.score, reverse=True)
+        candidates = self.cache.values()
+        if not any(c.evaluation.feasible for c in candidates) and (
+                config.exhaustive_fallback or not any(c.score > -math.inf for c in candidates)):
+            self.full_grid()
+
+
+def _no_feasible_stance(ranked: list[ScoredCandidate]) -> NoFeasibleStance:
+    """The error, with the reasons summarised by kind (text before the first '(' holds no numbers), most
+    frequent first."""
+    counts: dict[str, int] = {}
+    for c in ranked:
+        kind = c.evaluation.reason.split('(')[0].strip()
+        counts[kind] = counts.get(kind, 0) + 1
+    reasons = dict(sorted(counts.items(), key=lambda kv: -kv[1])[:5])
+    return NoFeasibleStance('no feasible stance in the search grid', evaluated=len(ranked), reasons=reasons)
+
+
+def plan_placement(problem: PlacementProblem, evaluator: StanceEvaluator,
+                   config: PlacementConfig | None = None) -> PlacementResult:
+    """Search the stance grid (see the module docstring); raises :class:`NoFeasibleStance` if none is
+    feasible (and no partial one may be returned), :class:`PlacementError` on a bad configuration."""
+    config = config or PlacementConfig()
+    if config.search not in ('coordinate', 'grid'):
+        raise PlacementError('unknown search', search=config.search)
+    started = time.perf_counter()
+    candidates = _Candidates(problem, evaluator, config)
+    if config.search == 'grid':
+        candidates.full_grid()
+    else:
+        candidates.coordinate_search()
+    ranked = sorted(candidates.cache.values(), key=lambda c: c.score, reverse=True)
     feasible = [c for c in ranked if c.evaluation.feasible]
-    if not feasible and config.allow_partial and ranked and ranked[0].score > -math.inf:
+    if feasible:
+        chosen = feasible[0]
+    elif config.allow_partial and ranked and ranked[0].score > -math.inf:
         chosen = ranked[0]
-        return PlacementResult(chosen.params, chosen.stance, chosen.evaluation, chosen.score,
-                               valve_in_stance_base(problem, chosen.stance), len(cache), 0,
-                               time.perf_counter() - started, ranked)
-    if not feasible:
-        # Summarise by kind (text before the first '(' holds no numbers), most frequent first.
-        counts: dict[str, int] = {}
-        for c in ranked:
-            kind = c.evaluation.reason.split('(')[0].strip()
-            counts[kind] = counts.get(kind, 0) + 1
-        reasons = dict(sorted(counts.items(), key=lambda kv: -kv[1])[:5])
-        raise PlacementError('no feasible stance in the search grid', evaluated=len(cache), reasons=reasons)
-    chosen = feasible[0]
+    else:
+        raise _no_feasible_stance(ranked)
     return PlacementResult(chosen.params, chosen.stance, chosen.evaluation, chosen.score,
-                           valve_in_stance_base(problem, chosen.stance), len(cache), len(feasible),
+                           valve_in_stance_base(problem, chosen.stance), len(ranked), len(feasible),
                            time.perf_counter() - started, ranked)
 
 

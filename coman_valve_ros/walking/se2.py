@@ -1,13 +1,16 @@
 """Planar rigid motions (SE(2)) for step planning and leg odometry.
 
-Pure numpy-free helpers. A :class:`Pose2D` is a planar pose ``(x [m], y [m], theta [rad])``; ``theta`` is
-kept *unwrapped* (continuous) so that "turn 4 rad counter-clockwise" stays a 4 rad turn and odometry heading
-accumulates without jumps. Composition ``a @ b`` is "b expressed in the frame of a" (a then b).
+Pure helpers (numpy only for :meth:`Pose2D.as_matrix`). A :class:`Pose2D` is a planar pose
+``(x [m], y [m], theta [rad])``; ``theta`` is kept *unwrapped* (continuous) so that "turn 4 rad
+counter-clockwise" stays a 4 rad turn and odometry heading accumulates without jumps. Composition ``a @ b`` is
+"b expressed in the frame of a" (a then b).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 
 def wrap_angle(angle: float) -> float:
@@ -40,6 +43,14 @@ class Pose2D:
         """A point [m] given in this pose's frame, expressed in the parent frame [m]."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         return self.x + c * px - s * py, self.y + s * px + c * py
+
+    def as_matrix(self) -> np.ndarray:
+        """This pose as a 4x4 homogeneous transform [m] (a rotation about z, no height change)."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[0, 3], T[1, 3] = self.x, self.y
+        return T
 
     @property
     def distance(self) -> float:

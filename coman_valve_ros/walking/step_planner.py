@@ -134,9 +134,8 @@ def _translation_steps(dx: float, dy: float, limits: StepLimits) -> list[Planned
 
 def _plan_rotate_then_translate(goal: Pose2D, limits: StepLimits) -> list[PlannedStep]:
     # After turning by theta the goal translation, seen from the turned base, is R(-theta) t.
-    c, s = math.cos(goal.theta), math.sin(goal.theta)
-    return (_rotation_steps(goal.theta, limits)
-            + _translation_steps(c * goal.x + s * goal.y, -s * goal.x + c * goal.y, limits))
+    dx, dy = Pose2D(0.0, 0.0, -goal.theta).transform_point(goal.x, goal.y)
+    return _rotation_steps(goal.theta, limits) + _translation_steps(dx, dy, limits)
 
 
 def _plan_translate_then_rotate(goal: Pose2D, limits: StepLimits) -> list[PlannedStep]:
