@@ -1,4 +1,4 @@
-# walking_node parameters (defaults; descriptions and ranges are declared in coman_valve_ros/nodes/walking_node.py).
+# walking_node parameters (defaults; descriptions, units and ranges are declared in coman_valve_ros/walking/parameters.py).
 # Step limits are COMAN scale; the simulator lengthens steps to its own velocity/acceleration limits.
 walking_node:
   ros__parameters:
@@ -15,7 +15,7 @@ walking_node:
     goal.replan_position: 0.005             # executed-step deviation that triggers a re-plan [m]
     goal.replan_heading: 0.005              # executed-step heading deviation that triggers a re-plan [rad]
     max_distance: 5.0                       # walk commands farther than this are rejected [m]
-    max_rotation: 6.283185307               # walk commands turning more than this are rejected [rad]
+    max_rotation: 6.283185307179586             # walk commands turning more than this are rejected [rad]
     status_timeout: 2.0                     # stop when the base stays silent this long (+3 step durations) [s]
     control_rate: 20.0                      # tick rate: timeouts, approach, odometry [Hz] (sim time)
     approach.position_tolerance: 0.01       # approach succeeds within this valve position error [m]
@@ -24,7 +24,7 @@ walking_node:
     approach.settle_time: 0.5               # estimates must be captured this long after the walk stopped [s]
     approach.max_leg_distance: 0.6          # walk at most this far between observations [m]
     approach.replan_distance: 0.6           # re-plan the stance once when closer than this [m]
-    approach.default_rotation: 1.570796327  # rotation the stance must allow when the goal gives 0 [rad]
+    approach.default_rotation: 1.5707963267948966  # rotation the stance must allow when the goal gives 0 [rad]
     approach.default_timeout: 240.0         # approach timeout when the goal gives 0 [s] (sim time)
     approach.blind_distance: 0.6            # no fresh estimate: walk at most this far on odometry (once) [m]
     dead_reckoning.rate: 2.0                # after an approach finished on odometry: rate of the dead-reckoned ValveData [Hz]

@@ -247,6 +247,7 @@ def test_approach_valve_with_ground_truth_valve_data(ros, graph):
     print(f'approach: {result.message}; steps {result.steps_taken}, iterations {result.iterations}, '
           f'truth error {pos_err * 1000:.1f} mm / {math.degrees(head_err):.2f} deg, wall {wall:.1f} s')
     assert result.success, result.message
+    assert result.outcome == ApproachValve.Result.OUTCOME_SUCCEEDED, result.outcome
     assert pos_err < 0.02 and abs(head_err) < math.radians(3.0)
     assert result.steps_taken >= 10 and result.iterations >= 2
     assert feedback and {f.feedback.phase for f in feedback} >= {'walking'}
@@ -263,6 +264,9 @@ def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
     TruthValvePublisher(helper, sim)
     action = ActionClient(helper, ApproachValve, names.WALK_APPROACH_VALVE)
     ros.wait_until(lambda: action.server_is_ready(), 10.0, 'approach action server')
+    invalid = action.send_goal_async(ApproachValve.Goal(rotation_angle=1.0, timeout=-1.0))
+    ros.wait_until(invalid.done, 10.0, 'invalid goal response')
+    assert not invalid.result().accepted                       # an invalid goal is refused, never started
     feedback: list = []
     goal_future = action.send_goal_async(ApproachValve.Goal(), feedback_callback=feedback.append)
     ros.wait_until(goal_future.done, 10.0, 'goal response')
@@ -281,6 +285,8 @@ def test_approach_cancel_stops_and_second_goal_is_rejected(ros, graph):
     result_future = handle.get_result_async()
     ros.wait_until(result_future.done, 10.0, 'canceled result')
     assert result_future.result().status == 5                  # GoalStatus.STATUS_CANCELED
+    canceled = result_future.result().result
+    assert canceled.outcome == ApproachValve.Result.OUTCOME_CANCELED and canceled.message == 'canceled'
     assert walking._executor.state == 'stopped'
     ros.wait_until(lambda: not sim.world.walker.busy, 5.0, 'base standing')
     p_stop, _ = sim.world.link_pose(names.FRAME_BASE)
@@ -315,17 +321,17 @@ def test_steps_are_held_until_the_base_subscribes(ros):
     advance(0.3)
     command(pub, 0.10, 0.0, 0.0)
     advance(0.5)
-    assert walking._executor.state == 'walking' and len(walking._unsent_steps) == 1
+    assert walking._executor.state == 'walking' and len(walking._handover.unsent) == 1
     steps: list[BaseStep] = []
     helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
     advance(0.5)
-    assert not steps and len(walking._unsent_steps) == 1        # statuses could not come back yet
+    assert not steps and len(walking._handover.unsent) == 1        # statuses could not come back yet
     helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
     end = time.monotonic() + 10.0
     while not steps and time.monotonic() < end:
         advance(0.05)
     assert steps, 'the held step was never sent'
-    assert steps[0].forward > 0.0 and not steps[0].stop and not walking._unsent_steps
+    assert steps[0].forward > 0.0 and not steps[0].stop and not walking._handover.unsent
 
 
 def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):

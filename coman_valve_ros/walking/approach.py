@@ -33,8 +33,9 @@ import numpy as np
 
 from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
 from coman_valve_ros.walking.placement import (NoFeasibleStance, PlacementConfig, PlacementError,
-                                               PlacementProblem, PlacementResult, StanceError, StanceParams,
-                                               ValveEstimate, build_placement_problem, stance_error)
+                                               PlacementProblem, PlacementResult, StanceError, StanceEvaluator,
+                                               StanceParams, ValveEstimate, build_placement_problem, plan_placement,
+                                               stance_error, stance_pose, valve_in_stance_torso)
 from coman_valve_ros.walking.se2 import Pose2D, se2_fraction
 
 OBSERVING = 'observing'
@@ -264,3 +265,14 @@ class ApproachController:
         self.outcome = outcome
         self.message = message
         return ApproachOutput(stop=stop, finished=True)
+
+
+def approach_controller(evaluator: StanceEvaluator, config: ApproachConfig) -> ApproachController:
+    """A controller whose planner is :func:`plan_placement` with ``evaluator`` and ``config.placement``, and
+    whose checker re-evaluates the kept stance with ``evaluator`` (from a closer estimate)."""
+    def still_feasible(problem: PlacementProblem, params: StanceParams) -> bool:
+        valve = valve_in_stance_torso(problem, stance_pose(problem, params))
+        return evaluator.evaluate(valve, problem.rotation_angle).feasible
+
+    return ApproachController(lambda problem: plan_placement(problem, evaluator, config.placement), config,
+                              still_feasible)
