@@ -217,15 +217,12 @@ class ImpedanceLoop:
     """Per-cycle impedance planning + safety for both arms (see module docstring)."""
 
     def __init__(self, kin: DualArmKinematics, config: ImpedanceConfig | None = None,
-                 limits: SafetyLimits | None = None, *, c_x_per_second: float | None = None) -> None:
+                 limits: SafetyLimits | None = None) -> None:
         """``config``: the planner's (default: :class:`ImpedanceConfig` with the per-joint bounds
-        :data:`K_JOINT_MIN`, :data:`K_JOINT_MAX`); ``c_x_per_second``: only for callers that still pass Eq. (6)'s
-        gain apart from the config, overrides ``config.c_x_per_s`` [N/m per m of e_x per s]."""
+        :data:`K_JOINT_MIN`, :data:`K_JOINT_MAX`)."""
         self.kin = kin
         self.config = config if config is not None else ImpedanceConfig(
             k_min=np.array(K_JOINT_MIN), k_max=np.array(K_JOINT_MAX))
-        if c_x_per_second is not None:
-            self.config = dataclasses.replace(self.config, c_x_per_s=float(c_x_per_second))
         self.limits = limits if limits is not None else SafetyLimits()
         self.planner = ImpedancePlanner(kin, self.config)
         self.k_lo = np.tile(np.broadcast_to(np.asarray(self.config.k_min, float), (7,)), 2)

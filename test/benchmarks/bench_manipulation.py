@@ -50,9 +50,9 @@ class Runner:
         # arc_centering 2/3: the default wheel's spokes sit at 90/210/330 deg (see the integration test).
         self.mp = MotionPlanner(MotionConfig(arc_centering=2.0 / 3.0, rotate_settle=args.settle))
         cfg = ImpedanceConfig(k_min=np.array(K_JOINT_MIN), k_max=np.array(K_JOINT_MAX), mapping=args.mapping,
-                              eps_x=args.eps_x, k_x_max=args.k_x_max, d_max=12.0)
+                              eps_x=args.eps_x, c_x_per_s=args.c_x, k_x_max=args.k_x_max, d_max=12.0)
         self.limits = SafetyLimits(wrist_force_limit=args.force_limit)
-        self.loop = ImpedanceLoop(DualArmKinematics.from_urdf(), cfg, self.limits, c_x_per_second=args.c_x)
+        self.loop = ImpedanceLoop(DualArmKinematics.from_urdf(), cfg, self.limits)
         self.sm = ValveTurnStateMachine()
         self.sm.switch('start')
         self.sm.set_valve_data(True)
