@@ -72,7 +72,7 @@ def test_valve_arc_on_rim_and_tangent(rotation):
     arc = ValveArc(c, R_v, 0.15, {'left': 0.3, 'right': 0.3 + np.pi}, rotation, 4.0)
     z = R_v[:, 2]
     for t in np.linspace(0.0, 4.0, 41):
-        for arm, (p, R, v, w) in arc.sample(t).items():
+        for p, R, v, w in arc.sample(t).values():
             r = p - c
             assert abs(np.linalg.norm(r) - 0.15) < 1e-3                     # on the rim, 1 mm
             assert abs(r @ z) < 1e-3                                         # in the valve plane

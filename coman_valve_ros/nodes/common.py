@@ -6,7 +6,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Container, Iterable, Mapping
+from collections.abc import Iterable
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
@@ -27,15 +27,6 @@ def prefer_sim_time(node: Any) -> None:
     """
     if 'use_sim_time' not in getattr(node, '_parameter_overrides', {}):
         node.set_parameters([Parameter('use_sim_time', value=True)])
-
-
-def declare_float_parameters(node: Any, table: Mapping[str, tuple[float, str, tuple[float, float]]],
-                             read_only: Container[str] = ()) -> None:
-    """Declare ``name: (default, description, (min, max))`` float parameters with range descriptors."""
-    for name, (default, description, (low, high)) in table.items():
-        node.declare_parameter(name, float(default), ParameterDescriptor(
-            description=description, read_only=name in read_only,
-            floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))]))
 
 
 def descriptor_of(spec: ParamSpec) -> ParameterDescriptor:

@@ -89,7 +89,8 @@ def build() -> str:
     # rpy = (-pi/2 - pitch, 0, -pi/2) maps optical z to forward-and-down.
     pitch = 0.5
     out += [link('camera'),
-            joint('CameraFixed', 'torso', 'camera', '0.08 0 0.40', None, rpy=f'{-math.pi / 2 - pitch} 0 {-math.pi / 2}')]
+            joint('CameraFixed', 'torso', 'camera', '0.08 0 0.40', None,
+                  rpy=f'{-math.pi / 2 - pitch} 0 {-math.pi / 2}')]
     out.append('</robot>')
     return '\n'.join(out) + '\n'
 
