@@ -8,3 +8,8 @@ walking_node:
     # Stand where manipulation_node's grasp and arcs are validated (valve about 0.30 m ahead of the torso);
     # farther stances are IK-feasible but the hands' approach meets the spokes.
     placement.distance_max: 0.33            # stance search: farthest base-to-valve distance [m]
+sim_node:
+  ros__parameters:
+    # Lockstep missions: /clock with every tick, so each node's clock (and what it stamps: states, hand
+    # commands) follows the tick the sim is at. By hand the sim thins /clock to 50 Hz (config/sim.yaml).
+    clock_rate: 0.0                         # [Hz sim] /clock rate; 0 = with every joint_states tick

@@ -14,7 +14,7 @@ sim_node:
     lockstep_wait_for_controller: false     # lockstep: do not start before a command publisher and a joint_states subscriber are matched (reproducible starts in tests)
     physics_rate: 1000.0                    # [Hz] physics and joint impedance rate
     joint_states_rate: 500.0                # [Hz sim] paced mode: joint_states/wrench/clock rate (lockstep: per tick)
-    clock_rate: 0.0                         # [Hz sim] /clock rate; 0 = with every joint_states tick
+    clock_rate: 50.0                        # [Hz sim] /clock rate (node clocks in 20 ms steps); 0 = with every joint_states tick
     wrench_rate: 0.0                        # [Hz sim] wrist F/T wrench rate; 0 = with every joint_states tick
     imu_rate: 200.0                         # [Hz sim] IMU rate
     ground_truth_rate: 50.0                 # [Hz sim] ground-truth topics rate

@@ -87,8 +87,11 @@ def test_run_parameters_go_in_a_yaml_file_after_the_config_and_the_mission_profi
     assert profile['walking_node']['ros__parameters']['placement.distance_max'] == 0.33
     sim_files = [a for a in runner.command('sim_node', node_parameters('sim_node', config, tmp_path / 'run'))
                  if a.endswith('.yaml')]
-    assert len(sim_files) == 2 and 'mission' not in sim_files[0]       # no section for sim_node: not passed
-    assert yaml.safe_load(Path(sim_files[1]).read_text())['sim_node']['ros__parameters'] == {
+    assert sim_files[1] == str(config_path('mission.yaml'))           # lockstep missions: /clock every tick
+    assert profile['sim_node']['ros__parameters']['clock_rate'] == 0.0
+    perception_files = [a for a in runner.command('perception_node', {}) if a.endswith('.yaml')]
+    assert len(perception_files) == 2 and 'mission' not in ''.join(perception_files)   # no section: not passed
+    assert yaml.safe_load(Path(sim_files[2]).read_text())['sim_node']['ros__parameters'] == {
         'use_sim_time': True, 'gui': False, 'seed': 12, 'clock_mode': 'paced', 'real_time_factor': 0.5}
 
 

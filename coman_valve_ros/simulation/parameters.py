@@ -48,10 +48,10 @@ _CLOCK = (
                range=(200.0, 5000.0), read_only=True),
     ParamSpec('joint_states_rate', 500.0, 'paced mode: joint_states/wrench/clock rate (lockstep: per tick)',
               'Hz sim', range=(10.0, 1000.0), read_only=True),
-    ParamSpec('clock_rate', 0.0, '/clock rate; 0 = with every joint_states tick. Lower it at high joint_states '
-              'rates: every /clock costs each sim-time node a delivery, and controllers are ticked by joint_states '
-              "stamps, not by /clock (nodes' sim-time clocks then advance in steps of 1/clock_rate)", 'Hz sim',
-              range=(0.0, 1000.0), read_only=True),
+    ParamSpec('clock_rate', 50.0, '/clock rate; 0 = with every joint_states tick. Every /clock costs each sim-time '
+              "node a delivery, and controllers are ticked by joint_states stamps, not by /clock (nodes' sim-time "
+              'clocks advance in steps of 1/clock_rate: 20 ms by default)', 'Hz sim', range=(0.0, 1000.0),
+              read_only=True),
     ParamSpec('wrench_rate', 0.0, 'wrist F/T wrench rate; 0 = with every joint_states tick', 'Hz sim',
               range=(0.0, 1000.0), read_only=True),
     ParamSpec('imu_rate', 200.0, 'IMU rate', 'Hz sim', range=(1.0, 1000.0), read_only=True),
