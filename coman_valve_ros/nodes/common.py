@@ -221,3 +221,35 @@ def sample_of(msg: Any, layout: Any) -> dict:
             f, t = v.force, v.torque
             out[name] = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
     return out
+
+
+class LatestMessage:
+    """The newest message of a high-rate topic, taken only when the node needs it (no callback per message).
+
+    For a node that needs e.g. joint_states (200-1000 Hz) only at the moments something else happens (a valve
+    estimate, a 20 Hz tick): a subscription with a callback costs the executor a dispatch per message, ~30-60 us
+    each here. This reader lives on a hidden helper node (``_<node>_latest_<n>``) that no executor spins: DDS
+    keeps the newest sample (depth 1) and :meth:`take` reads it, as ``rclpy.wait_for_message`` does.
+    """
+
+    _count = 0
+
+    def __init__(self, node: Any, msg_type: type, topic: str, qos: Any, *, raw: bool = False) -> None:
+        from rclpy.node import Node
+
+        LatestMessage._count += 1
+        self._reader_node = Node(f'_{node.get_name()}_latest_{LatestMessage._count}', context=node.context,
+                                 namespace=node.get_namespace(), start_parameter_services=False,
+                                 enable_rosout=False)
+        self._sub = self._reader_node.create_subscription(msg_type, topic, lambda _msg: None, qos, raw=raw)
+
+    def take(self) -> Any:
+        """The newest message received since the last take (bytes if ``raw``), or None if none came since."""
+        newest = None
+        with self._sub.handle:
+            while (taken := self._sub.handle.take_message(self._sub.msg_type, self._sub.raw)) is not None:
+                newest = taken[0]
+        return newest
+
+    def destroy(self) -> None:
+        self._reader_node.destroy_node()

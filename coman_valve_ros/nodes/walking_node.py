@@ -36,10 +36,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
@@ -47,8 +45,9 @@ from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, FlatWalkCommand, ValveData, WalkingState
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
-from coman_valve_ros.nodes.common import decode_raw, declare_specs, prefer_sim_time, spec_values, spin_events
-from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, STATUS, with_depth
+from coman_valve_ros.nodes.common import (LatestMessage, decode_raw, declare_specs, prefer_sim_time, spec_values,
+                                         spin_events)
+from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATUS, with_depth
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.walking.approach import (ApproachController, ApproachOutput, ValveObservation,
                                               approach_controller)
@@ -113,10 +112,8 @@ class WalkingNode(Node):
         self._no_base_warned = -math.inf
         self._sub_status = self.create_subscription(BaseStepStatus, names.BASE_STEP_STATUS, self._on_status, STATUS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, with_depth(ESTIMATES, 2))
-        # joint_states (200-1000 Hz) only for the waist: as bytes (no message objects), no QoS event handlers,
-        # and the torso pose is computed only when a valve estimate needs it.
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, qos_profile_sensor_data,
-                                 raw=True, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        # joint_states (200-1000 Hz) only for the waist, read when a valve estimate or a tick needs the torso pose
+        self._joint_states = LatestMessage(self, JointState, names.JOINT_STATES, LATEST, raw=True)
         self._action = ActionServer(self, ApproachValve, names.WALK_APPROACH_VALVE, self._execute_approach,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
         self._period = 1.0 / float(values['control_rate'])    # tick period [s]
@@ -221,13 +218,14 @@ class WalkingNode(Node):
         if self._executor.state == WalkingStateName.STOPPED and state_before == WALKING:  # rejected, aborted, ...
             self.get_logger().warn(f'walk stopped: {self._executor.reason}')
 
-    def _on_joint_states(self, raw: bytes) -> None:
-        msg = decode_raw(self, raw, self._js_decoder, JointState)
-        if msg is None:
-            return
-        for name in self._torso.update(msg['name'], msg['position']):
+    def _torso_pose(self) -> Any:
+        """The torso in base (4, 4) from the newest joint_states (the last good waist angles if none is new)."""
+        raw = self._joint_states.take()
+        msg = decode_raw(self, raw, self._js_decoder, JointState) if raw is not None else None
+        for name in self._torso.update(msg['name'], msg['position']) if msg is not None else ():
             self.get_logger().warning(f'non-finite {name} in joint_states: the torso pose keeps its last good '
                                       'value', throttle_duration_sec=5.0)
+        return self._torso.matrix()
 
     def _on_valve(self, msg: ValveData) -> None:
         if not msg.confirmed:
@@ -240,7 +238,7 @@ class WalkingNode(Node):
                 self.get_logger().warn(why + ' (ignored)')
                 self._valve_warned = why
             return
-        self._valve = valve_observation(msg, self._torso.matrix())
+        self._valve = valve_observation(msg, self._torso_pose())
         if self._executor.state != WALKING:
             # Source of a later dead-reckoned estimate: only one captured standing still, where the
             # odometry at reception is the odometry at capture.
@@ -372,7 +370,7 @@ class WalkingNode(Node):
         if not dead.carrying:
             return
         rate = float(self.get_parameter('dead_reckoning.rate').value)
-        T = dead.due(now, self._executor.state == WALKING, rate, self._executor.estimate(), self._torso.matrix())
+        T = dead.due(now, self._executor.state == WALKING, rate, self._executor.estimate(), self._torso_pose())
         if T is None:
             return
         msg = ValveData()
@@ -385,6 +383,7 @@ class WalkingNode(Node):
 
     def destroy_node(self) -> None:
         self._action.destroy()
+        self._joint_states.destroy()
         super().destroy_node()
 
 
@@ -392,7 +391,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = WalkingNode()
     try:
-        spin_events(node)   # SingleThreadedExecutor: a third of a core idle, for /clock and joint_states alone
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
