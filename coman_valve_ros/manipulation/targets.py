@@ -1,4 +1,5 @@
-"""ArmTargets as bytes (pure, no rclpy): one CDR template per phase (transport/cdr.py), patched per tick.
+"""manipulation_node's outgoing messages (pure, no rclpy): ArmTargets as bytes, one CDR template per phase
+(transport/cdr.py) patched per tick, and the fields of ManipulationState.
 
 The compliant hold streams one constant set-point: its hand poses (forward kinematics) and its message are
 built once per set-point, and each tick only re-stamps the bytes.
@@ -7,12 +8,14 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from coman_valve_ros import names
 from coman_valve_ros.core.rotations import matrix_to_quaternion
 from coman_valve_ros.interfaces import ArmPhase
+from coman_valve_ros.manipulation.state_machine import Answer, State, ValveTurnStateMachine
 from coman_valve_ros.transport import cdr
 
 #: the header stamp (int32 sec, uint32 nanosec) right after the 4-byte CDR encapsulation header
@@ -61,3 +64,18 @@ class ArmTargetsWriter:
         buf = self._hold[1]
         _STAMP.pack_into(buf, _STAMP_OFFSET, sec, nanosec)
         return bytes(buf)
+
+
+def fill_state(msg: Any, sm: ValveTurnStateMachine, last: Answer, last_id: int, received: int,
+               turned_measured: float, valve_valid: bool, valve_msg: Any) -> None:
+    """Fill a ManipulationState ``msg`` (all but its stamp): the state machine, the last answer (and its
+    ``last_id`` command_id), the ``received`` command count, the measured turn [rad] and the valve data."""
+    msg.state, msg.enabled = sm.state.value, sm.enabled
+    msg.last_command, msg.last_command_accepted = last.command, last.accepted
+    msg.reason = last.reason or (sm.fault_reason if sm.state == State.FAULT else '')
+    msg.last_command_id, msg.commands_received = last_id, received
+    msg.rotate_angle = float(sm.rotate_angle)
+    msg.angle_turned = float(sm.angle_turned + (sm.rotate_progress if sm.state == State.ROTATING else 0.0))
+    msg.angle_turned_measured = float(turned_measured)
+    msg.rotate_progress, msg.cycles = float(sm.rotate_progress), int(sm.cycles)
+    msg.valve_data_valid, msg.valve = valve_valid, valve_msg

@@ -242,10 +242,21 @@ class LatestMessage:
                                  namespace=node.get_namespace(), start_parameter_services=False,
                                  enable_rosout=False)
         self._sub = self._reader_node.create_subscription(msg_type, topic, lambda _msg: None, qos, raw=raw)
+        self._owner, self._args = node, (msg_type, topic, qos, raw)
+        self.followed: Any = None      # the owner's own subscription, once it follows every message
+
+    def follow(self, callback: Any) -> None:
+        """From now on deliver every message to ``callback`` on the owner node (once; later calls do nothing)."""
+        if self.followed is None:
+            msg_type, topic, qos, raw = self._args
+            self.followed = self._owner.create_subscription(msg_type, topic, callback, qos, raw=raw)
 
     def take(self) -> Any:
-        """The newest message received since the last take (bytes if ``raw``), or None if none came since."""
+        """The newest message received since the last take (bytes if ``raw``), or None if none came since (always
+        None once :meth:`follow` was called: the callback gets them)."""
         newest = None
+        if self.followed is not None:
+            return None
         with self._sub.handle:
             while (taken := self._sub.handle.take_message(self._sub.msg_type, self._sub.raw)) is not None:
                 newest = taken[0]

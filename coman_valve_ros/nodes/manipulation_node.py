@@ -10,15 +10,13 @@ Ports (names from :mod:`coman_valve_ros.names`):
 * ``/coman/impedance/fault`` (std_msgs/String, latched, from impedance_planner_node): non-empty = a safety limit
   tripped (the planner already went compliant); the module enters ``fault``.
 
-Output: ArmTargets on ``/coman/manipulation/arm_targets`` at ``control_rate`` (quintic + CLIK for Reach/Disengage,
-approach + SoftHand closing for Grasp, the valve arc for Rotate, opening for Release, a compliant hold after
-stop/fault; impedance_planner_node turns them into joint impedance commands) and SoftHandCommand.
+Output: ArmTargets (``/coman/manipulation/arm_targets``, ``control_rate``; the planner turns them into joint
+impedance commands) and SoftHandCommand: the phase motions of motion.py, a compliant hold after stop/fault.
 
-Clock: the control loop is ticked by joint_states (like a ros2_control controller by its hardware read): a tick
-runs when a joint_states stamp reaches the next control instant, so ``control_rate`` is at most the robot's
-joint_states rate, every tick works on a fresh measurement, and ArmTargets carry the stamp of the joint_states
-they answer (the planner's staleness check compares the two on one timeline). No timer, and no dependence on how
-often /clock arrives (sim_node ``clock_rate``). The node clock (sim time) stamps only the state and hand commands.
+Clock: the control loop is ticked by joint_states (like a ros2_control controller by its hardware read), from
+the first port that makes it stream: a tick runs when a stamp reaches the next control instant, and ArmTargets
+carry the stamp of the joint_states they answer. Before that, only the newest joint_states is read, when a port
+needs the measured arm. The node clock (sim time) stamps only the state and hand commands.
 """
 from __future__ import annotations
 
@@ -46,8 +44,9 @@ from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, Mo
                                                  ValveEstimate)
 from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
 from coman_valve_ros.manipulation.state_machine import Answer, State, StateMachineError, ValveTurnStateMachine
-from coman_valve_ros.manipulation.targets import ArmTargetsWriter
-from coman_valve_ros.nodes.common import decode_raw, declare_specs, prefer_sim_time, spin_events, time_jump
+from coman_valve_ros.manipulation.targets import ArmTargetsWriter, fill_state
+from coman_valve_ros.nodes.common import (LatestMessage, decode_raw, declare_specs, prefer_sim_time, spin_events,
+                                         time_jump)
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.transport import cdr
 
@@ -94,7 +93,7 @@ class ManipulationNode(Node):
         self.create_subscription(String, names.MANIPULATION_SWITCH, self._on_switch, COMMANDS)
         self.create_subscription(ManipulationCommand, names.MANIPULATION_COMMAND, self._on_command, COMMANDS)
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
+        self._joint_states = LatestMessage(self, JointState, names.JOINT_STATES, LATEST, raw=True)
         self.create_subscription(String, names.IMPEDANCE_FAULT, self._on_fault, LATCHED)
         self._wrenches = WristWrenches()
         self._wrench_subs: list[Any] = []           # only while a Grasp runs, see _listen_to_wrenches
@@ -124,13 +123,13 @@ class ManipulationNode(Node):
         self._monitor.min_grip_force = float(self._values['grasp_min_grip_force'])
 
     def _apply_runtime_params(self) -> None:
-        # Motion parameters take effect at the next planned motion (never in the middle of one: called once a
-        # command is accepted, when no motion runs), the CLIK gains included.
+        # Motion parameters (CLIK gains included) take effect at the next planned motion, never in one.
         self._planner.config = self._motion_config()
         self._planner.set_clik_gains(self._values['clik_gain'], self._values['null_gain'])
 
     # ------------------------------------------------------------------------------------ ports
     def _on_switch(self, msg: String) -> None:
+        self._measure()
         word = msg.data.strip().lower()
         self._received, self._last_id = self._received + 1, 0
         d = self._sm.switch(word)
@@ -141,6 +140,7 @@ class ManipulationNode(Node):
         self._report(word, d.accepted, d.reason)
 
     def _on_command(self, msg: ManipulationCommand) -> None:
+        self._measure()
         cmd = msg.command.strip().lower()
         self._received, self._last_id = self._received + 1, int(msg.command_id)
         self._sm.max_rotate_angle = float(self._values['max_rotate_angle'])   # checked on this command
@@ -183,8 +183,7 @@ class ManipulationNode(Node):
         self._listen_to_wrenches(motion.state == State.GRASPING)
         self._monitor.start()
         extra = f' ({self._planner.grasp_summary()})' if motion.state == State.REACHING else ''
-        # (while planning ran, this callback held the executor: joint_states queued, the sim went on; the motion
-        # starts at the next tick, see _on_joint_states)
+        # (planning held the executor while the sim went on: the motion starts at the next tick)
         self.get_logger().info(f'{cmd}: {motion.state.value} for {motion.duration:.2f} s from '
                                f't={self._motion_t0:.3f}{extra}; planned in {planning_time:.3f} s')
         self._report(cmd, True, '')
@@ -193,9 +192,8 @@ class ManipulationNode(Node):
         valve, why = valve_from_data(msg, float(self._values['max_valve_radius']))
         ok, reason = self._sm.valve_data_allowed()
         if not ok:
-            if not self._ignored_valve_logged:
-                self.get_logger().info(reason)
-                self._ignored_valve_logged = True
+            if not self._ignored_valve_logged:      # once per run of ignored estimates
+                self._ignored_valve_logged = self.get_logger().info(reason) or True
             return
         self._ignored_valve_logged = False
         d = self._sm.set_valve_data(valve is not None)
@@ -256,6 +254,7 @@ class ManipulationNode(Node):
     def _on_fault(self, msg: String) -> None:
         if not msg.data:
             return
+        self._measure()
         d = self._sm.fault(msg.data)
         if d.accepted:
             self.get_logger().error(f'safety fault: {msg.data}; holding compliantly')
@@ -333,10 +332,9 @@ class ManipulationNode(Node):
         if closure == self._closure:
             return
         self._closure = closure
-        msg = SoftHandCommand()
+        msg = SoftHandCommand(left_closure=float(closure[0]), right_closure=float(closure[1]),
+                              max_grip_force=float(self._values['grip_force']))
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.left_closure, msg.right_closure = float(closure[0]), float(closure[1])
-        msg.max_grip_force = float(self._values['grip_force'])
         self._pub_hands.publish(msg)
 
     # ------------------------------------------------------------------------------------ helpers
@@ -360,7 +358,13 @@ class ManipulationNode(Node):
         self._halt()
         self._report(command, False, fail.reason)
 
+    def _measure(self) -> None:     # until joint_states are followed: the newest, for this port's decision
+        if (raw := self._joint_states.take()) is not None:
+            self._on_joint_states(raw)
+
     def _report(self, command: str, accepted: bool, reason: str) -> None:
+        if self._motion is not None or self._hold_q is not None:     # streaming: ticked by every joint_states
+            self._joint_states.follow(self._on_joint_states)
         self._last = Answer(command, accepted, reason)
         if accepted:
             self.get_logger().info(f'{command}: accepted -> {self._sm.state.value}')
@@ -371,17 +375,13 @@ class ManipulationNode(Node):
     def _publish_state(self) -> None:
         msg = ManipulationState()
         msg.header.stamp = self.get_clock().now().to_msg()
-        sm = self._sm
-        msg.state, msg.enabled = sm.state.value, sm.enabled
-        msg.last_command, msg.last_command_accepted = self._last.command, self._last.accepted
-        msg.reason = self._last.reason or (sm.fault_reason if sm.state == State.FAULT else '')
-        msg.last_command_id, msg.commands_received = self._last_id, self._received
-        msg.rotate_angle = float(sm.rotate_angle)
-        msg.angle_turned = float(sm.angle_turned + (sm.rotate_progress if sm.state == State.ROTATING else 0.0))
-        msg.angle_turned_measured = float(self._planner.turned_total)
-        msg.rotate_progress, msg.cycles = float(sm.rotate_progress), int(sm.cycles)
-        msg.valve_data_valid, msg.valve = self._valve is not None, self._valve_msg
+        fill_state(msg, self._sm, self._last, self._last_id, self._received, self._planner.turned_total,
+                   self._valve is not None, self._valve_msg)
         self._pub_state.publish(msg)
+
+    def destroy_node(self) -> None:
+        self._joint_states.destroy()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
