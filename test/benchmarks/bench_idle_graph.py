@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from coman_valve_ros.testing.proc_tree import descendants
+
 REPO = Path(__file__).resolve().parents[2]
 #: node executable -> its config file (config/<x>.yaml), in start order
 NODES = {'sim_node': 'sim.yaml', 'perception_node': 'perception.yaml', 'walking_node': 'walking.yaml',
@@ -85,22 +87,6 @@ def stop_nodes(procs: dict[str, subprocess.Popen]) -> dict[str, int | None]:
     return {name: proc.poll() for name, proc in procs.items()}
 
 
-def _children(pid: int) -> list[int]:
-    """Every live descendant of ``pid`` (children of each of its threads, recursively)."""
-    found: list[int] = []
-    todo = [pid]
-    while todo:
-        parent = todo.pop()
-        for children in Path(f'/proc/{parent}/task').glob('*/children'):
-            try:
-                kids = [int(k) for k in children.read_text().split()]
-            except (OSError, ValueError):
-                continue
-            found.extend(k for k in kids if k not in found)
-            todo.extend(kids)
-    return found
-
-
 def _cpu_seconds_of(pid: int) -> float:
     """utime + stime [s] of one process (all its threads) so far; 0 when it is gone."""
     try:
@@ -113,7 +99,7 @@ def _cpu_seconds_of(pid: int) -> float:
 def cpu_seconds(pid: int) -> float:
     """CPU time [s] of ``pid`` and of its live descendants so far. The console script re-executes Python in
     place (same pid, the rclpy wheels' bootstrap), so ``pid`` is the node's own interpreter."""
-    return sum(_cpu_seconds_of(p) for p in (pid, *_children(pid)))
+    return sum(_cpu_seconds_of(p) for p in (pid, *descendants(pid)))
 
 
 def _alive(pid: int) -> bool:
@@ -251,7 +237,7 @@ def run(warmup: float, seconds: float, repeat: int) -> dict[str, Any]:
     finally:
         if probe is not None:
             probe.close()
-        spawned = [pid for proc in procs.values() for pid in (proc.pid, *_children(proc.pid))]
+        spawned = [pid for proc in procs.values() for pid in (proc.pid, *descendants(proc.pid))]
         exit_codes = stop_nodes(procs)
     leftovers = [pid for pid in spawned if _alive(pid)]
     out = summarize(windows, seconds, warmup, ready_s)
