@@ -158,6 +158,23 @@ def spin_events(*nodes: Any, single_threaded: bool = False) -> None:
         executor.shutdown()
 
 
+def run_node(node_class: type, args: list[str] | None = None) -> None:
+    """A node executable's ``main()``, the Jazzy pattern: init, build ``node_class()``, spin it
+    (:func:`spin_events`) until Ctrl-C or a shutdown, destroy it, shut down."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = node_class()
+    try:
+        spin_events(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def exit_if_stuck(seconds: float, exit_code: int, what: str) -> threading.Event:
     """Guard a teardown that may never return: unless the returned event is set within ``seconds`` [s wall],
     print why on stderr and end the process with ``exit_code`` at once (``os._exit``: no further clean-up).

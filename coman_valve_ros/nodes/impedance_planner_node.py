@@ -27,11 +27,9 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import SetParametersResult
@@ -48,7 +46,8 @@ from coman_valve_ros.core.rotations import quaternion_to_matrix
 from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, Answer,
                                                          ImpedanceLoop, JointCommand, SafetyLimits, TargetError,
                                                          Targets, read_joint_states)
-from coman_valve_ros.nodes.common import declare_specs, decode_raw, prefer_sim_time, spec_values, spin_events, time_jump
+from coman_valve_ros.nodes.common import (declare_specs, decode_raw, prefer_sim_time, run_node, spec_values,
+                                          time_jump)
 from coman_valve_ros.nodes.qos import LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.params import ParamSpec, build, by_name, choice_problem, from_field
 from coman_valve_ros.transport import cdr
@@ -381,15 +380,7 @@ def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = ImpedancePlannerNode()
-    try:
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ImpedancePlannerNode, args)
 
 
 if __name__ == '__main__':

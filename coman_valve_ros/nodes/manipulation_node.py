@@ -25,9 +25,7 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import SetParametersResult
@@ -45,8 +43,8 @@ from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, Mo
 from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
 from coman_valve_ros.manipulation.state_machine import Answer, State, StateMachineError, ValveTurnStateMachine
 from coman_valve_ros.manipulation.targets import ArmTargetsWriter, fill_state
-from coman_valve_ros.nodes.common import (LatestMessage, decode_raw, declare_specs, prefer_sim_time, spin_events,
-                                         time_jump)
+from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
+                                          time_jump)
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.transport import cdr
 
@@ -385,15 +383,7 @@ class ManipulationNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = ManipulationNode()
-    try:
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ManipulationNode, args)
 
 
 if __name__ == '__main__':

@@ -28,9 +28,7 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -39,7 +37,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from coman_valve_msgs.msg import ValveData
 from coman_valve_ros import names
-from coman_valve_ros.nodes.common import declare_specs, prefer_sim_time, spec_values, spin_events
+from coman_valve_ros.nodes.common import declare_specs, prefer_sim_time, run_node, spec_values
 from coman_valve_ros.params import ParamSpec, build, from_field
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
                                         ValveTracker)
@@ -345,12 +343,4 @@ def valve_data(colour: Image, state: Any) -> ValveData:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = PerceptionNode()
-    try:
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PerceptionNode, args)

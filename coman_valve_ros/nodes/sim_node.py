@@ -20,18 +20,16 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from coman_valve_msgs.msg import BaseStep, JointImpedanceCommand, SoftHandCommand
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import BaseStepStatusCode
-from coman_valve_ros.nodes.common import decode_raw, declare_specs, spin_events
+from coman_valve_ros.nodes.common import declare_specs, decode_raw, run_node
 from coman_valve_ros.nodes.qos import COMMANDS, with_depth
 from coman_valve_ros.nodes.sim_outputs import SimOutputs
 from coman_valve_ros.params import by_name, choice_problem
@@ -385,15 +383,7 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = SimNode()
-    try:
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, args)
 
 
 if __name__ == '__main__':

@@ -30,13 +30,11 @@ import math
 import time
 from typing import Any
 
-import rclpy
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -45,8 +43,8 @@ from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, FlatWalkCommand, ValveData, WalkingState
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
-from coman_valve_ros.nodes.common import (LatestMessage, decode_raw, declare_specs, prefer_sim_time, spec_values,
-                                         spin_events)
+from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
+                                          spec_values)
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATUS, with_depth
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.walking.approach import (ApproachController, ApproachOutput, ValveObservation,
@@ -388,12 +386,4 @@ class WalkingNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = WalkingNode()
-    try:
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(WalkingNode, args)
