@@ -334,23 +334,32 @@ def test_steps_are_held_until_the_base_subscribes(ros):
     assert steps[0].forward > 0.0 and not steps[0].stop and not walking._handover.unsent
 
 
-def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
-    """A restarted sim or a replayed bag: the status and approach timeouts counted from a time now in the
-    future, and the estimates belong to the old timeline. The walk stops with the reason; estimates are gone."""
+def _walking_on_a_test_clock(ros, helper_name: str, extra=lambda helper: None):
+    """walking_node and a helper node (``extra(helper)`` adds its other ports) that sets /clock and sends walk
+    commands, both matched; returns (walking, the command publisher, ``at(seconds, wall)``: hold the clock)."""
     from rosgraph_msgs.msg import Clock
 
     walking = ros.add(WalkingNode(context=ros.context))
-    helper = ros.make_node('time_back_helper')
+    helper = ros.make_node(helper_name)
     clock = helper.create_publisher(Clock, names.CLOCK, 10)
     pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
-    states: list[WalkingState] = []
-    helper.create_subscription(WalkingState, names.WALK_STATE, states.append, LATCHED)
+    extra(helper)
 
     def at(seconds: float, wall: float = 0.3) -> None:
         hold_clock_at(ros, clock, seconds, wall)
 
     ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
                    'walking_node subscribed')
+    return walking, pub, at
+
+
+def test_time_going_back_stops_the_walk_and_drops_the_valve_estimates(ros):
+    """A restarted sim or a replayed bag: the status and approach timeouts counted from a time now in the
+    future, and the estimates belong to the old timeline. The walk stops with the reason; estimates are gone."""
+    states: list[WalkingState] = []
+    walking, pub, at = _walking_on_a_test_clock(
+        ros, 'time_back_helper', lambda helper: helper.create_subscription(WalkingState, names.WALK_STATE,
+                                                                           states.append, LATCHED))
     at(20.0)
     command(pub, 0.10, 0.0, 0.0)
     at(20.1)
@@ -373,23 +382,16 @@ def test_a_pause_of_the_node_is_not_the_base_falling_silent(ros, monkeypatch):
     time are still queued, so the walk goes on (it stopped with 'no status for step 1'); a base that really stays
     silent still stops it."""
     from coman_valve_msgs.msg import BaseStep, BaseStepStatus
-    from rosgraph_msgs.msg import Clock
 
     from coman_valve_ros.nodes import walking_node
     monkeypatch.setattr(walking_node, 'STEP_HOLD_TIMEOUT', 0.05)    # [s wall] for the first status
-    walking = ros.add(WalkingNode(context=ros.context))
-    helper = ros.make_node('pause_helper')
-    clock = helper.create_publisher(Clock, names.CLOCK, 10)
-    pub = helper.create_publisher(FlatWalkCommand, names.WALK_COMMAND, 10)
     steps: list[BaseStep] = []
-    helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
-    helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
 
-    def at(seconds: float, wall: float = 0.3) -> None:
-        hold_clock_at(ros, clock, seconds, wall)
+    def base(helper) -> None:           # a base that hears the steps and never answers
+        helper.create_subscription(BaseStep, names.BASE_STEP, steps.append, 10)
+        helper.create_publisher(BaseStepStatus, names.BASE_STEP_STATUS, 10)
 
-    ros.wait_until(lambda: pub.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 10.0,
-                   'walking_node subscribed')
+    walking, pub, at = _walking_on_a_test_clock(ros, 'pause_helper', base)
     at(20.0)
     command(pub, 0.10, 0.0, 0.0)
     at(20.05)
