@@ -41,9 +41,14 @@ class Case:
     warm starts)."""
 
     def __init__(self, mapping: str, phase: str, seed: int = 0, k_min: float | None = None,
-                 backend: str = 'auto') -> None:
+                 backend: str = 'auto', node_config: bool = False) -> None:
         kin = DualArmKinematics.from_urdf()
-        config = ImpedanceConfig(mapping=mapping, backend=backend)
+        # Fixed Eq. (6) inputs, so that the figures stay comparable over time (ImpedanceConfig's defaults until
+        # 2026-12-22); node_config: the node's defaults (config/impedance.yaml), under which this 1 cm task
+        # error adapts k_x up to 3000 N/m, and the realized fit then steps every cycle.
+        fixed = {} if node_config else {'eps_x': 0.01, 'c_x_per_s': 2000.0, 'k_x_max': 1000.0, 'd_max': 100.0}
+        config = ImpedanceConfig(mapping=mapping, backend=backend, **fixed)
+        self.node_config = node_config
         if k_min is not None:
             config.k_min = k_min
         self.mapping, self.phase = mapping, phase
@@ -101,6 +106,7 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     cases = [Case(m, ph, backend=args.backend) for m in ('paper', 'realized') for ph in ('reach', 'rotate')]
     cases += [Case('realized', ph, k_min=1.0, backend=args.backend) for ph in ('reach', 'rotate')]
+    cases += [Case('realized', 'rotate', backend=args.backend, node_config=True)]
     rounds = max(2, -(-args.cycles // args.block))
     ref = []
     # Round-robin: every case runs one block per round, so the machine's slow and fast phases (seconds long on
@@ -122,6 +128,7 @@ def main() -> None:
         blocks = np.array([np.median(b) for b in c.wall[1:]]) * 1e6
         tq = np.concatenate([b for b, q in zip(c.wall[1:], quiet) if q]) * 1e6
         out = {'mapping': c.mapping, 'phase': c.phase, 'k_min': c.planner.config.k_min, 'backend': c.planner.backend,
+               'node_config': c.node_config,
                'cycles': int(t.size),
                'median_us': r(np.median(t)), 'p99_us': r(np.percentile(t, 99)), 'mean_us': r(t.mean()),
                'min_us': r(t.min()), 'cpu_median_us': r(np.median(cp)), 'cpu_p99_us': r(np.percentile(cp, 99)),
@@ -133,7 +140,7 @@ def main() -> None:
 
     def key(r: dict) -> str:
         suffix = '' if r['k_min'] == ImpedanceConfig.k_min else f"/k_min={r['k_min']:g}"
-        return f"{r['mapping']}/{r['phase']}{suffix}"
+        return f"{r['mapping']}/{r['phase']}{suffix}" + ('/node_config' if r['node_config'] else '')
     out = {'benchmark': 'core_speed', 'targets': targets, 'results': results,
            'meets_targets': {key(r): r['median_us'] <= 100.0 and r['p99_us'] <= 300.0 for r in results},
            'meets_targets_quiet_rounds': {key(r): r['quiet_rounds_median_us'] <= 100.0
