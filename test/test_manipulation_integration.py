@@ -165,6 +165,7 @@ def test_turns_valve_90_deg_rejects_wrong_commands_and_stop_halts_rotate(ros):
           f'{math.degrees(a_stop - a0) - 90.0:.1f} deg of the -90')
     assert abs(math.degrees(rig.angle() - a_braked)) < 0.3, 'valve kept turning after stop'
     assert abs(math.degrees(rig.angle() - a_stop)) < 5.0, 'stop did not brake the valve'
-    assert math.degrees(rig.angle() - a0) > 90.0 - 80.0       # it did not complete the -90 deg turn
+    turned_back = 90.0 - math.degrees(rig.angle() - a0)         # of the -90 deg Rotate the stop cut short [deg]
+    assert turned_back < 80.0, f'the stop did not cut the -90 deg Rotate short ({turned_back:.1f} deg turned back)'
     st = rig.command('rotate')
     assert not st.last_command_accepted and 'disabled' in st.reason
