@@ -275,16 +275,20 @@ def test_lockstep_timeout_advances_without_answers(ros):
     assert 3 <= n <= 20, n
 
 
-def test_paced_mode_tracks_wall_time(ros):
+@pytest.mark.parametrize('factor, slowest', [(1.0, 0.2), (0.25, 0.8)])
+def test_paced_mode_tracks_wall_time(ros, factor, slowest):
+    """Paced: sim time runs at ``real_time_factor`` x wall time, never faster. At 1.0 a loaded machine may not
+    keep up (lower bound 0.2 x); at 0.25 the sim needs a quarter of real time, so it must stay within 80 % of
+    the factor: a pacing slower than asked (e.g. 4x) fails there."""
     import time
     sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
-        Parameter('clock_mode', value='paced'), Parameter('real_time_factor', value=1.0),
+        Parameter('clock_mode', value='paced'), Parameter('real_time_factor', value=factor),
         Parameter('camera_enabled', value=False)]))
     ros.spin_for(0.2)
     s0, w0 = sim.world.time, time.monotonic()
-    ros.spin_for(1.0)
+    ros.spin_for(2.0)
     sim_dt, wall_dt = sim.world.time - s0, time.monotonic() - w0
-    assert 0.2 * wall_dt < sim_dt <= 1.05 * wall_dt + 0.01, (sim_dt, wall_dt)
+    assert slowest * factor * wall_dt < sim_dt <= 1.05 * factor * wall_dt + 0.01, (sim_dt, wall_dt)
 
 
 def test_clock_mode_switch_at_run_time_restarts_the_pacing(ros):
