@@ -58,7 +58,7 @@ def run_cycles(rig, ros, step: float, target: float, max_cycles: int) -> dict:
                 ros.wait_until(lambda done=done: rig.state.state in (done, 'fault')
                                or not rig.state.last_command_accepted, tmi.SIM_TIME_BUDGET, f'{cmd} -> {done}')
             if cmd == 'grasp':
-                rec['regrasps'] = int(rig.manip._regrasps)
+                rec['regrasps'] = int(rig.manip._monitor.regrasps)
                 rec['grasp_shift_deg'] = round(math.degrees(rig.manip._planner.grasp_shift), 1)
             if not st.last_command_accepted or rig.state.state != done:
                 failure = f'cycle {rec["cycle"]} {cmd}: {rig.state.state}: {rig.state.reason}'
