@@ -89,6 +89,21 @@ def test_all_figures(ts, tmp_path: Path) -> None:
     assert plot_bag(bag) == [bag / 'plots' / p.name for p in report.paths]  # default: <bag>/plots
 
 
+def test_stiffness_ratios_during_rotate(ts, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The median realized / desired diagonal over the Rotate samples only (desired x 200 + i, realized 190 + i,
+    i = 100..200 in the window; y 105/100, z 98/100), per arm; bag_plot prints them."""
+    bag = make_bag(ts, tmp_path / 'bag')
+    report = plot_bag_report(bag, tmp_path / 'plots')
+    for side in ('left', 'right'):
+        ratio = report.stiffness_ratio_rotate[side]
+        assert ratio['x'] == pytest.approx(340.0 / 350.0, abs=1e-3)     # the median sample, i = 150
+        assert ratio['y'] == pytest.approx(1.05) and ratio['z'] == pytest.approx(0.98)
+    bag_plot.main([str(bag), '--out', str(tmp_path / 'p3')])
+    assert 'realized / desired stiffness during Rotate (median): left x 0.971 y 1.05 z 0.98' in capsys.readouterr().out
+    no_imp = plot_bag_report(make_bag(ts, tmp_path / 'no_imp', with_impedance=False), tmp_path / 'p4')
+    assert no_imp.stiffness_ratio_rotate == {}
+
+
 def test_missing_topics_are_named(ts, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = make_bag(ts, tmp_path / 'bag', with_impedance=False)
     report = plot_bag_report(bag, tmp_path / 'plots')

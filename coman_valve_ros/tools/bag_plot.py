@@ -45,6 +45,10 @@ def main(args: list[str] | None = None) -> None:
         sys.exit(2)
     for path in report.paths:
         print(f'wrote {path}')
+    if report.stiffness_ratio_rotate:
+        print('realized / desired stiffness during Rotate (median): ' + '; '.join(
+            f'{side} ' + ' '.join(f'{axis} {ratio:g}' for axis, ratio in axes.items())
+            for side, axes in report.stiffness_ratio_rotate.items()))
     for line in report.missing:
         print(f'missing: {line}')
     for line in report.problems:

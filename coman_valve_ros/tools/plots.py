@@ -42,6 +42,9 @@ class PlotReport:
     problems: list[str] = field(default_factory=list)
     rotate_windows: list[tuple[float, float]] = field(default_factory=list)  # [s] bag time
     counts: dict[str, int] = field(default_factory=dict)  # messages decoded per topic
+    #: median realized / desired translational stiffness diagonal during Rotate, per arm and axis of the
+    #: ArmImpedance frame (the hand frames in Rotate) [-]; {} = no Rotate in the bag
+    stiffness_ratio_rotate: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -143,6 +146,7 @@ def plot_bag_report(path: str | Path, out_dir: str | Path | None = None,
     report = PlotReport(problems=problems, counts={t: len(v.t) for t, v in series.items()})
     save = _Saver(plt, out, report)
     windows = _rotate_phase(series, report)
+    report.stiffness_ratio_rotate = stiffness_ratios(series, windows)
     _fig7(plt, series, windows, report, save)
     _fig8_9(plt, series, windows, report, save)
     _valve_angle(plt, series, windows, report, save)
@@ -162,6 +166,27 @@ def _rotate_phase(series: dict[str, _Series], report: PlotReport) -> list[tuple[
         report.missing.append(f'Fig. 7: no phase {PHASE_ROTATE!r} in {names.IMPEDANCE_STATE}; '
                               'showing the whole run')
     return windows
+
+
+def stiffness_ratios(series: dict[str, _Series], windows: list[tuple[float, float]]) -> dict[str, dict[str, float]]:
+    """Median realized / desired stiffness diagonal (k_xx, k_yy, k_zz) of each arm over the samples inside the
+    Rotate ``windows`` [-] (samples with a desired value <= 0 are left out); {} without Rotate samples."""
+    imp = series.get(names.IMPEDANCE_STATE)
+    if imp is None or not windows:
+        return {}
+    inside = _in_windows(np.asarray(imp.t), windows)
+    out: dict[str, dict[str, float]] = {}
+    for side, d_idx, r_idx in (('left', 3, 4), ('right', 5, 6)):
+        desired = np.array([v[d_idx] for v in imp.v], dtype=float)[inside]
+        realized = np.array([v[r_idx] for v in imp.v], dtype=float)[inside]
+        ratios = {}
+        for k, axis in enumerate('xyz'):
+            ok = desired[:, k] > 0.0 if desired.size else np.zeros(0, bool)
+            if ok.any():
+                ratios[axis] = round(float(np.median(realized[ok, k] / desired[ok, k])), 3)
+        if ratios:
+            out[side] = ratios
+    return out
 
 
 def _window_mask(t: np.ndarray, windows: list[tuple[float, float]]) -> np.ndarray:

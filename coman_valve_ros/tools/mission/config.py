@@ -130,4 +130,6 @@ class MissionResult:
     domain_id: int = -1                      # ROS_DOMAIN_ID the mission ran on
     bag: str = ''
     plots: list[str] = field(default_factory=list)
+    #: median realized / desired translational stiffness during Rotate, per arm and hand axis [-] (from the bag)
+    stiffness_ratio_rotate: dict[str, dict[str, float]] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)

@@ -153,17 +153,19 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     if config.record:
         result.bag = str(run_dir)
         if config.plots and run_dir.exists():
-            result.plots = _plot(run_dir)
+            result.plots, result.stiffness_ratio_rotate = _plot(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / 'summary.json').write_text(json.dumps(asdict(result), indent=2, default=float))
     return result
 
 
-def _plot(run_dir: Path) -> list[str]:
+def _plot(run_dir: Path) -> tuple[list[str], dict[str, dict[str, float]]]:
+    """The plots of the run's bag, and its realized / desired stiffness ratios during Rotate."""
     try:
-        from coman_valve_ros.tools.bag_plot import plot_bag
+        from coman_valve_ros.tools.plots import plot_bag_report
 
-        return [str(p) for p in plot_bag(run_dir, run_dir)]
+        report = plot_bag_report(run_dir, run_dir)
+        return [str(p) for p in report.paths], report.stiffness_ratio_rotate
     except Exception as exc:  # noqa: BLE001 - plots are a convenience; the bag is the record
         print(f'plots failed: {exc}', file=sys.stderr)
-        return []
+        return [], {}
