@@ -32,8 +32,8 @@ How to run
     .venv/bin/python test/benchmarks/bench_sim_joint_impedance_bounds.py [--joints LShSag,RElbj]
         [--stiffness 0.1,1,10,100] [--seconds 2] [--step 0.05] [--damping default,ratio] [--zeta 0.7]
         [--static-seconds 1] [--static-deflection 0.01] [--margin 2]
-    One JSON object on stdout, progress on stderr. Default run: 14 joints x 10 K x 2 rules, about 2 minutes
-    on one core of the 2-core VM (``runtime_s`` in the output).
+    One JSON object on stdout, progress on stderr. Default run: 14 joints x 10 K x 2 rules, about 2.5 minutes
+    on one core of the 2-core VM (150 s measured; ``runtime_s`` in the output).
 
 How to read the figures (per joint, ``trials``: one entry per K and damping rule; t = 0 at the step)
     K [Nm/rad], D [Nm s/rad], M_ii [kg m^2], step_rad [rad] (signed), zeta_effective [-] = D / (2 sqrt(K M_ii)).
