@@ -16,7 +16,7 @@ from std_msgs.msg import String
 from coman_valve_msgs.msg import ManipulationCommand, ManipulationState, ValveData, ValveGroundTruth
 from coman_valve_msgs.srv import ResetWorld
 from coman_valve_ros import names
-from coman_valve_ros.manipulation.motion import matrix_to_quaternion, quaternion_to_matrix
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from coman_valve_ros.nodes.impedance_planner_node import ImpedancePlannerNode
 from coman_valve_ros.nodes.manipulation_node import LATCHED, ManipulationNode
 from coman_valve_ros.nodes.sim_node import SimNode

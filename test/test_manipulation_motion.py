@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from coman_valve_ros.core.kinematics import ARMS
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from coman_valve_ros.manipulation.motion import (ARM_JOINT_NAMES, MotionConfig, MotionPlanner, MotionPlanningError,
-                                                 ValveEstimate, matrix_to_quaternion, plan_grasp_geometry,
-                                                 quaternion_to_matrix, valve_estimate)
+                                                 ValveEstimate, plan_grasp_geometry, valve_estimate)
 from coman_valve_ros.manipulation.state_machine import State
 from coman_valve_ros.simulation.world import DEFAULT_POSTURE
 

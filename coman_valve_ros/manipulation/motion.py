@@ -28,7 +28,7 @@ from coman_valve_ros.core.errors import CoreError, ModelError, all_finite
 from coman_valve_ros.core.grasp_planner import (GraspGeometry, GraspVariant, grasp_variants,
                                                 height_grasp_variant, plan_grasp_geometry)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
-from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
+from coman_valve_ros.core.rotations import quaternion_to_matrix
 from coman_valve_ros.core.trajectories import CartesianQuintic, ValveArc, quintic_profile
 from coman_valve_ros.interfaces import ArmPhase
 from coman_valve_ros.manipulation.state_machine import State

@@ -191,7 +191,8 @@ class ManipulationNode(Node):
         ok, reason = self._sm.valve_data_allowed()
         if not ok:
             if not self._ignored_valve_logged:      # once per run of ignored estimates
-                self._ignored_valve_logged = self.get_logger().info(reason) or True
+                self.get_logger().info(reason)
+                self._ignored_valve_logged = True
             return
         self._ignored_valve_logged = False
         d = self._sm.set_valve_data(valve is not None)

@@ -118,7 +118,7 @@ def _valve_message():
     """The valve estimate both ROS parts send manipulation_node: 0.15 m radius, 0.30 m ahead of the torso,
     confirmed."""
     from coman_valve_msgs.msg import ValveData
-    from coman_valve_ros.manipulation.motion import matrix_to_quaternion
+    from coman_valve_ros.core.rotations import matrix_to_quaternion
 
     v = ValveData(radius=0.15, confidence=1.0, confirmed=True)
     v.header.frame_id = 'torso'
