@@ -35,9 +35,10 @@ from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.errors import CoreError, NonFiniteInput, all_finite
 from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+from coman_valve_ros.interfaces import ArmPhase
 
 ARM_JOINTS: tuple[str, ...] = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
-PHASES = ('hold', 'reach', 'grasp', 'rotate', 'release', 'disengage')
+PHASES = tuple(phase.value for phase in ArmPhase)     # ArmTargets.phase values, in the .msg's order
 #: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
 K_JOINT_MIN = (10.0,) * 7
 K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)

@@ -50,6 +50,11 @@ def descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
     return desc
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value with arrays (list, array.array, numpy) as tuples, as the specs' defaults are."""
+    return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+
+
 def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     """Declare every spec on ``node`` (overrides from the command line / a params file / ``parameter_overrides``
     apply; rclpy checks type, range and read-only) and return ``{name: value}``. A value outside its choices
@@ -62,7 +67,7 @@ def declare_specs(node: Any, specs: Iterable[ParamSpec]) -> dict[str, Any]:
         problem = choice_problem(table, name, value)
         if problem:
             raise ValueError(f'parameter {problem}')
-        values[name] = tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+        values[name] = _plain(value)
     return values
 
 
@@ -71,7 +76,7 @@ def spec_values(node: Any, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     out = {}
     for spec in specs:
         v = node.get_parameter(spec.name).value
-        out[spec.name] = tuple(v) if isinstance(v, (list, tuple)) or hasattr(v, 'tolist') else v
+        out[spec.name] = _plain(v)
     return out
 
 

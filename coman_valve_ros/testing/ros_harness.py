@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from coman_valve_ros.dds import DOMAIN_ID_ENV, isolate_dds  # noqa: F401 - the harness's DDS isolation (re-exported)
+from coman_valve_ros.dds import isolate_dds  # noqa: F401 - the harness's DDS isolation (re-exported)
 
 
 class WaitTimeout(AssertionError):

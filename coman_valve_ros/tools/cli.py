@@ -26,15 +26,13 @@ from typing import Any
 
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import ManipulationCommandWord
-from coman_valve_ros.manipulation.state_machine import State
+from coman_valve_ros.manipulation.state_machine import COMPLETIONS, TRANSITIONS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 #: status waits at most this long for the latched states [s] (they arrive once discovery matched)
 STATUS_TIMEOUT = 5.0
 #: the stable state each primitive ends in when it finished (``command --wait``)
-PRIMITIVE_ENDS_IN = {ManipulationCommandWord.REACH: State.REACHED, ManipulationCommandWord.GRASP: State.GRASPED,
-                     ManipulationCommandWord.ROTATE: State.ROTATED, ManipulationCommandWord.RELEASE: State.RELEASED,
-                     ManipulationCommandWord.DISENGAGE: State.DISENGAGED}
+PRIMITIVE_ENDS_IN = {command: COMPLETIONS[motion] for (_, command), motion in TRANSITIONS.items()}
 
 
 def _add_pilot_commands(sub: argparse._SubParsersAction) -> None:

@@ -33,7 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from coman_valve_ros.testing.proc_tree import descendants
+from coman_valve_ros.testing.proc_tree import alive, descendants
+from coman_valve_ros.tools.mission.launcher import terminate_with_parent
 
 REPO = Path(__file__).resolve().parents[2]
 #: node executable -> its config file (config/<x>.yaml), in start order
@@ -45,17 +46,6 @@ READY_TIMEOUT = 120.0   # [s wall] from start until every node is up and joint_s
 STOP_TIMEOUT = 10.0     # [s wall] from SIGINT to SIGTERM, and again from SIGTERM to SIGKILL
 
 
-def _terminate_with_parent() -> None:
-    """In the child, before exec: SIGTERM it when this benchmark dies, however it dies (Linux
-    PR_SET_PDEATHSIG), so a killed benchmark leaves no node running."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass    # not Linux: the teardown in main() still stops the nodes
-
-
 def start_nodes(log_dir: Path) -> dict[str, subprocess.Popen]:
     """Start every node of :data:`NODES` from the console script next to this interpreter; stdout and
     stderr go to ``log_dir/<node>.log``."""
@@ -65,7 +55,7 @@ def start_nodes(log_dir: Path) -> dict[str, subprocess.Popen]:
         cmd = [str(bindir / name), '--ros-args', '--params-file', str(REPO / 'config' / config)]
         with open(log_dir / f'{name}.log', 'w') as log:     # the child keeps its own copy of the descriptor
             procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
-                                           env=dict(os.environ), preexec_fn=_terminate_with_parent)
+                                           env=dict(os.environ), preexec_fn=terminate_with_parent)
     return procs
 
 
@@ -102,15 +92,6 @@ def cpu_seconds(pid: int) -> float:
     return sum(_cpu_seconds_of(p) for p in (pid, *descendants(pid)))
 
 
-def _alive(pid: int) -> bool:
-    """True while ``pid`` exists and is not a zombie."""
-    try:
-        stat = Path(f'/proc/{pid}/stat').read_text()
-    except OSError:
-        return False
-    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
-
-
 def _dead(procs: dict[str, subprocess.Popen]) -> list[str]:
     return sorted(name for name, proc in procs.items() if proc.poll() is not None)
 
@@ -124,7 +105,7 @@ class Probe:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from coman_valve_ros.nodes.qos import LATCHED
         from sensor_msgs.msg import JointState
 
         from coman_valve_msgs.msg import WalkingState
@@ -139,13 +120,11 @@ class Probe:
         self.seen: set[str] = set()
         self.sim_ticks_per_s: list[float] = []
         self.recording = False
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._startup_subscriptions = [
             self.node.create_subscription(JointState, names.JOINT_STATES, lambda _m: self.seen.add('joint_states'),
                                           10),
             self.node.create_subscription(WalkingState, names.WALK_STATE, lambda _m: self.seen.add('walking_state'),
-                                          latched)]
+                                          LATCHED)]
         self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, 10)
 
     def _on_diagnostics(self, msg: Any) -> None:
@@ -239,7 +218,7 @@ def run(warmup: float, seconds: float, repeat: int) -> dict[str, Any]:
             probe.close()
         spawned = [pid for proc in procs.values() for pid in (proc.pid, *descendants(proc.pid))]
         exit_codes = stop_nodes(procs)
-    leftovers = [pid for pid in spawned if _alive(pid)]
+    leftovers = [pid for pid in spawned if alive(pid)]
     out = summarize(windows, seconds, warmup, ready_s)
     ticks = probe.sim_ticks_per_s
     out.update({'sim_joint_states_per_wall_s': round(statistics.mean(ticks), 1) if ticks else None,

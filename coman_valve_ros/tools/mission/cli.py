@@ -105,7 +105,3 @@ def run_montecarlo(args: argparse.Namespace) -> int:
     return montecarlo.run_montecarlo(args.trials, args.seed, args.target_angle, args.processes, args.record,
                                      args.output)
 
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """The parsed ``scenario`` / ``demo`` / ``montecarlo`` command (its ``func``)."""
-    return args.func(args)

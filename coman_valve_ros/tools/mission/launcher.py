@@ -259,10 +259,10 @@ def _prepare_child(niceness: int) -> None:
             os.nice(niceness)
         except OSError:
             pass    # not permitted: same priority as the loop, only slower
-    _terminate_with_parent()
+    terminate_with_parent()
 
 
-def _terminate_with_parent() -> None:
+def terminate_with_parent() -> None:
     """In the child, before exec: SIGTERM it when the runner dies, however it dies (Linux PR_SET_PDEATHSIG).
     A runner killed by SIGKILL or an unhandled SIGTERM otherwise leaves its nodes running, still driving a
     simulator and using the CPU."""

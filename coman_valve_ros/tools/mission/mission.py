@@ -18,7 +18,7 @@ from typing import Any
 
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import ApproachOutcome, ManipulationCommandWord
-from coman_valve_ros.manipulation.state_machine import State
+from coman_valve_ros.manipulation.state_machine import STABLE_STATES, State
 from coman_valve_ros.tools.mission.config import ANGLE_TOLERANCE_DEG, MissionFailed, MissionResult, ScenarioConfig
 from coman_valve_ros.tools.mission.launcher import RECORDER_NODE
 from coman_valve_ros.tools.mission.observer import Observer
@@ -28,8 +28,6 @@ from coman_valve_ros.tools.pilot import TaskResult, walk_result
 NEXT_PRIMITIVE = {State.IDLE: ManipulationCommandWord.REACH, State.DISENGAGED: ManipulationCommandWord.REACH,
                   State.REACHED: ManipulationCommandWord.GRASP, State.GRASPED: ManipulationCommandWord.ROTATE,
                   State.ROTATED: ManipulationCommandWord.RELEASE, State.RELEASED: ManipulationCommandWord.DISENGAGE}
-#: the stable states: where a primitive (or an acknowledged fault) leaves the module
-STABLE_STATES = set(NEXT_PRIMITIVE)
 #: Headings [deg] relative to the start, looked from in turn while perception has not confirmed the valve.
 SEARCH_HEADINGS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
 #: flatWalk limits one rotate to 0.8 rad: the search turns this much at most per command [deg]

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from coman_valve_ros.dds import DOMAIN_ID_ENV
 from coman_valve_ros.tools.mission.config import MissionResult, ScenarioConfig
 from coman_valve_ros.tools.mission.launcher import trial_domain
 from coman_valve_ros.tools.mission.runner import run_mission
@@ -53,7 +54,7 @@ def run_montecarlo(trials: int, seed: int, target_angle: float, processes: bool,
     """Run the trials (one JSON line each as they end), print the report (and write it to ``output``)."""
     results = []
     # A domain per trial, unless the user chose one ($ROS_DOMAIN_ID).
-    own_domains = not os.environ.get('ROS_DOMAIN_ID', '').strip()
+    own_domains = not os.environ.get(DOMAIN_ID_ENV, '').strip()
     for k, config in enumerate(montecarlo_configs(trials, seed, target_angle)):
         config.processes = processes
         config.record = record
