@@ -146,7 +146,8 @@ class WalkingNode(Node):
 
     def _send_unsent_steps(self) -> None:
         """Publish the held BaseSteps once the base is matched both ways (walking/handover.py)."""
-        matched = self._pub_step.get_subscription_count() > 0 and self._sub_status.get_publisher_count() > 0
+        matched = (bool(self._handover.unsent) and self._pub_step.get_subscription_count() > 0
+                   and self._sub_status.get_publisher_count() > 0)     # (the graph is asked only with steps held)
         verdict, steps = self._handover.flush(matched, time.monotonic(), STEP_HOLD_TIMEOUT)
         if verdict == Handover.HELD:
             self._executor.not_sent_yet(self._now())
@@ -368,7 +369,7 @@ class WalkingNode(Node):
         if not dead.carrying:
             return
         rate = float(self.get_parameter('dead_reckoning.rate').value)
-        T = dead.due(now, self._executor.state == WALKING, rate, self._executor.estimate(), self._torso_pose())
+        T = dead.due(now, self._executor.state == WALKING, rate, self._executor.estimate(), self._torso_pose)
         if T is None:
             return
         msg = ValveData()

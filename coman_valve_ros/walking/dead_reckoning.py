@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -76,10 +77,10 @@ class ValveDeadReckoning:
         self._last_sent = -math.inf
 
     def due(self, now: float, walking: bool, rate: float, odom: Pose2D,
-            T_base_torso: np.ndarray) -> np.ndarray | None:
+            torso_in_base: Callable[[], np.ndarray]) -> np.ndarray | None:
         """The carried valve pose in the current torso frame (4, 4) when one is due at ``rate`` [Hz] at ``now``
-        [s], else None. ``odom``: the odometry now [m, m, rad]; walking ends the carrying (the robot leaves the
-        stance)."""
+        [s], else None. ``odom``: the odometry now [m, m, rad]; ``torso_in_base()``: the torso pose in base
+        (4, 4), asked only when an estimate is due; walking ends the carrying (the robot leaves the stance)."""
         if self.valve_in_odom is None or self.source is None:
             return None
         if walking:
@@ -88,5 +89,5 @@ class ValveDeadReckoning:
         if now - self._last_sent < 1.0 / rate:
             return None
         self._last_sent = now
-        T_odom_torso = odom.as_matrix() @ T_base_torso
+        T_odom_torso = odom.as_matrix() @ torso_in_base()
         return np.linalg.solve(T_odom_torso, self.valve_in_odom)
