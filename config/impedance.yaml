@@ -5,7 +5,9 @@
 impedance_planner_node:
   ros__parameters:
     use_sim_time: true
-    mapping: paper                      # 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized stiffness)
+    mapping: realized                   # 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized stiffness)
+    fit_weights: [1.0, 2.0, 2.0, 1.0, 1.0, 1.0]
+      # realized fit's weights per direction of K_d's frame: translation x y z [-], rotation 1/L [1/m]
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
     state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)
     keepalive: true                     # answer joint_states while nothing is commanded (lockstep)
@@ -14,8 +16,8 @@ impedance_planner_node:
       # Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso [N/m x3, Nm/rad x3]
     k_rotate: [200.0, 100.0, 100.0, 50.0, 50.0, 50.0]
       # Rotate stiffness, diagonal in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]
-    k_joint_min: [10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0]
-      # lower joint stiffness bound per arm joint, shoulder->wrist [Nm/rad]
+    k_joint_min: [2.0, 2.0, 0.6, 0.6, 0.2, 0.2, 0.2]
+      # lower joint stiffness bound per arm joint, shoulder->wrist [Nm/rad] (bench_sim_joint_impedance_bounds, margin 2)
     k_joint_max: [1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0]
       # upper joint stiffness bound per arm joint (controller stability), shoulder->wrist [Nm/rad]
     xi: 0.7                             # damping ratio of Eq. (8) [-]

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from coman_valve_ros.core.errors import InfeasibleStiffness, NonFiniteInput
-from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, ImpedanceConfig, ImpedancePlanner,
+from coman_valve_ros.core.impedance import (K_FIXED_DEFAULT, K_JOINT_MAX_DEFAULT, K_JOINT_MIN_DEFAULT, ImpedanceConfig,
+                                            ImpedancePlanner,
                                             RealizedStiffnessQP, StiffnessUpdateLaw, box_qp_active_set,
                                             cartesian_damping, cartesian_damping_from_mobility, cartesian_inertia,
                                             double_diagonalization, end_effector_stiffness, gauss_newton_step_qp,
@@ -164,7 +165,8 @@ def test_realized_mapping_beats_the_paper_and_both_solvers_agree(kin):
         _, J = _random_J(kin, rng)
         k_p = plan_joint_impedance(J, KD, 'paper')
         k_r = plan_joint_impedance(J, KD, 'realized')
-        assert np.all(k_r >= 10.0 - 1e-9) and np.all(k_r <= 1000.0 + 1e-9)
+        assert np.all(k_r >= np.array(K_JOINT_MIN_DEFAULT) - 1e-9)
+        assert np.all(k_r <= np.array(K_JOINT_MAX_DEFAULT) + 1e-9)
         e_p = stiffness_fit_error(realized_stiffness(J, k_p), KD)
         e_r = stiffness_fit_error(realized_stiffness(J, k_r), KD)
         assert e_r <= e_p + 1e-12
@@ -184,9 +186,9 @@ def test_realized_fit_recovers_an_achievable_stiffness(kin):
     _, J = _random_J(kin, rng)
     k_true = rng.uniform(50.0, 400.0, 7)
     K_d = realized_stiffness(J, k_true)
-    k = joint_stiffness_realized(J, K_d, iterations=40)
+    k = joint_stiffness_realized(J, K_d, 10.0, 1000.0, iterations=40)   # bounds that contain k_true
     assert stiffness_fit_error(realized_stiffness(J, k), K_d) < 1e-3
-    assert stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, K_d)), K_d) > 0.05
+    assert stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, K_d, 10.0, 1000.0)), K_d) > 0.05
 
 
 # ------------------------------------------------------------------------------------------ full cycle
@@ -345,9 +347,11 @@ def test_realized_fit_with_the_proxqp_fallback_gives_the_same_stiffness(kin):
     (within ProxQP's tolerance, after the first cycles from the cold start, where one less accurate ProxQP step
     takes another path); all beat the paper."""
     rng = np.random.default_rng(12)
-    fast = RealizedStiffnessQP(n_arms=2, iterations=1)
-    ref = RealizedStiffnessQP(n_arms=2, iterations=1, solver='proxqp')
-    fb = RealizedStiffnessQP(n_arms=2, iterations=1, max_active_set_iter=0)
+    # bounds of 10-1000 Nm/rad: most joints at a bound, one optimum the three paths all track (at the softer
+    # default bounds more joints are free and a path from a slightly different early step can settle 1 % away)
+    fast = RealizedStiffnessQP(10.0, 1000.0, n_arms=2, iterations=1)
+    ref = RealizedStiffnessQP(10.0, 1000.0, n_arms=2, iterations=1, solver='proxqp')
+    fb = RealizedStiffnessQP(10.0, 1000.0, n_arms=2, iterations=1, max_active_set_iter=0)
     lims = [kin.joint_limits(a) for a in ARMS]
     q = np.stack([lo + 0.5 * (hi - lo) for lo, hi in lims])
     K_d = np.broadcast_to(KD, (2, 6, 6))
@@ -358,7 +362,8 @@ def test_realized_fit_with_the_proxqp_fallback_gives_the_same_stiffness(kin):
         if i >= 5:
             np.testing.assert_allclose(e[0], e[1], rtol=1e-3)
             np.testing.assert_allclose(e[0], e[2], rtol=1e-3)
-        assert np.all(e[0] <= stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, KD)), KD))
+        assert np.all(e[0] <= stiffness_fit_error(realized_stiffness(J, joint_stiffness_paper(J, KD, 10.0, 1000.0)),
+                                                  KD))
     assert fast.fallbacks == 0 and fast.last_solver == 'active_set'
     assert ref.fallbacks == 0 and ref.last_solver == 'proxqp'
     assert fb.fallbacks > 0
@@ -368,7 +373,7 @@ def test_rotate_cycles_while_k_x_adapts_match_the_reference_formulas(kin):
     """During Rotate Eq. (6) changes k_x every cycle; each cycle's desired stiffness, damping (Eqs. (7)-(8) with
     the hand-frame Jacobian), joint stiffness and fit error follow the current k_x, and the arrays returned by
     earlier cycles are not changed afterwards."""
-    planner = ImpedancePlanner(kin, ImpedanceConfig(eps_x=0.005, c_x_per_s=500000.0))
+    planner = ImpedancePlanner(kin, ImpedanceConfig(eps_x=0.005, c_x_per_s=500000.0, mapping='paper'))
     kin.update({n: 0.0 for n in kin.joint_names})
     kin.update({'LElbj': -1.1, 'RElbj': -1.3, 'LShSag': -0.5, 'RShSag': -0.3, 'LWrj1': 0.3})
     p, R, _ = kin.hands()

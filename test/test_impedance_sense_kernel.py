@@ -111,7 +111,9 @@ def test_loop_agrees_between_backends(mapping: str) -> None:
             assert ra == rn
             np.testing.assert_allclose(ca.K, cn.K, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(ca.D, cn.D, rtol=1e-9, atol=1e-9)
-            np.testing.assert_allclose(ca.cycle.K_realized, cn.cycle.K_realized, rtol=1e-9, atol=1e-9)
+            # (K_realized inverts J K_J^-1 J^T: with joints at 0.2 Nm/rad it is ill-conditioned, and rounding of
+            # the two backends' different operation orders shows at 1e-9 relative; still 1e-8)
+            np.testing.assert_allclose(ca.cycle.K_realized, cn.cycle.K_realized, rtol=1e-8, atol=1e-8)
             assert ca.phase == cn.phase
             for attr in ('_force_filt', 'last_hand_force'):
                 np.testing.assert_allclose(getattr(loops['auto'], attr), getattr(loops['numpy'], attr), atol=1e-9)

@@ -66,8 +66,19 @@ for _e in _EYE.values():
 K_FIXED_DEFAULT = (200.0, 200.0, 200.0, 50.0, 50.0, 50.0)
 #: Rotate: diagonal stiffness in each hand frame, Eq. (2) [N/m x3, Nm/rad x3]; k_x is adapted by Eq. (6).
 K_ROTATE_DEFAULT = (200.0, 100.0, 100.0, 50.0, 50.0, 50.0)
-K_JOINT_MIN_DEFAULT = 10.0    # [Nm/rad]
-K_JOINT_MAX_DEFAULT = 1000.0  # [Nm/rad]
+#: joint stiffness bounds per arm joint, shoulder -> wrist (ShSag ShLat ShYaw Elbj ForeArmPlate Wrj1 Wrj2)
+#: [Nm/rad]. Lower: from test/benchmarks/bench_sim_joint_impedance_bounds.py, twice (the margin) the softest
+#: K whose set-point step the simulated 1 kHz joint impedance settles within 2 s at the planner's damping
+#: ratio (1, 0.3 and 0.1 Nm/rad); every K of that sweep (0.1-3000) is stable and passive, so stability is not
+#: what bounds it here. Upper: the simulator's stiffness limits where they are lower (WorldConfig.k_max).
+K_JOINT_MIN_DEFAULT = (2.0, 2.0, 0.6, 0.6, 0.2, 0.2, 0.2)
+K_JOINT_MAX_DEFAULT = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+#: weights of the realized fit per direction of K_d's frame (translation x, y, z [-]; rotation x, y, z
+#: [1/m] = 1 / the characteristic length L that makes a rotational stiffness [Nm/rad] comparable with a
+#: translational one [N/m]): the fit minimises ||S (K_c - K_d) S||_F with S = diag(weights). Hand y and z
+#: (the grasp's constrained directions in Rotate) count twice; rotation at L = 1 m counts little, as the
+#: grasp transmits no torque (the hand rolls about the rim). Chosen by measurement: issue 20's closing note.
+FIT_WEIGHTS_DEFAULT = (1.0, 2.0, 2.0, 1.0, 1.0, 1.0)
 XI_DEFAULT = 0.7              # damping ratio of Eq. (8) [-]
 PHASE_ROTATE = 'rotate'
 #: the paper's control period [s] (1 kHz): the default time step of one planner cycle (Eq. (6))
@@ -401,7 +412,8 @@ def _line_search(J: np.ndarray, c: np.ndarray, c_new: np.ndarray, K_d: np.ndarra
 
 def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.ndarray = K_JOINT_MIN_DEFAULT,
                              k_max: float | np.ndarray = K_JOINT_MAX_DEFAULT, warm_start: np.ndarray | None = None,
-                             solver: str = 'proxqp', iterations: int = 15, tol: float = 1e-10) -> np.ndarray:
+                             solver: str = 'proxqp', iterations: int = 15, tol: float = 1e-10,
+                             weights: np.ndarray | tuple[float, ...] | None = None) -> np.ndarray:
     """Beyond the paper: diagonal joint stiffness whose *realized* Cartesian stiffness
     ``(J K_J^-1 J^T)^-1`` best matches ``K_d`` (relative Frobenius error), by Gauss-Newton steps, each a
     bounded QP in joint compliances solved through qpsolvers (default ProxQP), warm-started.
@@ -411,6 +423,8 @@ def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.n
         k_min, k_max: joint stiffness bounds [Nm/rad]; warm_start: previous joint stiffness [Nm/rad]
             (the better of it and the paper's Eq. (1) solution starts the iterations).
         iterations: maximum Gauss-Newton steps; tol: stop when f decreases by less than this.
+        weights: ``[6]`` per direction of K_d's frame (see :data:`FIT_WEIGHTS_DEFAULT`): the error minimised
+            is that of ``S K S``, ``S = diag(weights)``; None = unweighted.
     Returns:
         ``[7]`` joint stiffness [Nm/rad].
     """
@@ -419,6 +433,9 @@ def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.n
     lo, hi = _bounds(k_min, k_max, J.shape[-1])
     K = _as_stiffness_matrix(K_d)
     J = check_finite('Jacobian', J)
+    if weights is not None:   # S K_c S = ((S^-1 J) C (S^-1 J)^T)^-1: the plain fit of scaled data
+        w = check_finite('weights', weights)
+        J, K = J / w[:, None], K * (w[:, None] * w[None, :])
     nrm2 = np.asarray(np.sum(K ** 2))
     c_scale = float(1.0 / np.min(lo))
     lb, ub = 1.0 / (hi * c_scale), 1.0 / (lo * c_scale)
@@ -927,6 +944,8 @@ class ImpedanceConfig:
             adaptation: a cycle of ``dt`` applies ``c_x_per_s * dt`` (the paper's per-iteration gain c_x at its
             1 kHz rate is ``c_x_per_s / 1000``), so the adaptation does not depend on the joint_states rate.
         mapping: 'paper' | 'realized'.
+        fit_weights: per direction of K_d's frame, the realized fit's weights (see :data:`FIT_WEIGHTS_DEFAULT`;
+            translation [-], rotation [1/m]); all ones = the plain relative Frobenius error.
         use_wrench: include the measured wrench (K_g) in the realized stiffness.
         backend: numeric core of the cycle: 'auto' (the compiled kernel of ``_cycle_kernel.c`` if built, else
             numpy), 'c' (the kernel; ModelError if it is not built) or 'numpy' (the reference path).
@@ -943,7 +962,8 @@ class ImpedanceConfig:
     eps_x: float = 0.005
     c_x_per_s: float = 100000.0
     k_x_max: float = 3000.0
-    mapping: str = 'paper'
+    mapping: str = 'realized'
+    fit_weights: tuple[float, ...] = FIT_WEIGHTS_DEFAULT
     use_wrench: bool = True
     backend: str = 'auto'
 
@@ -1031,6 +1051,16 @@ class ImpedancePlanner:
         self._lc9_neg = -lc.reshape(3, 9)
         self._qp: RealizedStiffnessQP | None = None
         self._last_rotate: bool | None = None
+        w = check_finite('fit_weights', c.fit_weights)
+        if w.shape != (6,) or np.any(w <= 0.0):
+            raise InfeasibleStiffness('fit_weights needs 6 positive entries', fit_weights=w.tolist())
+        # The weighted fit is the plain fit of S K_c S to S K_d S, and S K_c S = ((S^-1 J) C (S^-1 J)^T)^-1:
+        # the fit runs on row-scaled Jacobians (a buffer) and the scaled K_d (cached per K_d array).
+        self._fit_w: tuple[np.ndarray, np.ndarray] | None = None
+        if np.any(w != 1.0):
+            self._fit_w = ((1.0 / w)[None, :, None], w[:, None] * w[None, :])
+        self._fit_J = np.empty((2, 6, 7))
+        self._fit_K: tuple[np.ndarray | None, np.ndarray, np.ndarray] = (None, np.empty(0), np.empty(0))
         # The numeric core: the compiled kernel (one ctypes call for Eq. (1)/(5), Eqs. (7)-(8), realized
         # stiffness and fit error of both arms) or the numpy reference below. The kernel reads persistent
         # buffers whose addresses are taken once (an address lookup costs as much as a small numpy call).
@@ -1178,7 +1208,7 @@ class ImpedancePlanner:
             Kq.reshape(2, 49)[:, ::8] += k                          # K_J - K_g
             K_real = _inv(Jf @ _solve(Kq, JfT))
         elif realized:
-            K_real = self._qp.last_realized  # type: ignore[union-attr]  # already computed by the fit
+            K_real = self._fit_realized()  # already computed by the fit
         else:
             K_real = _inv(Jf @ (JfT / k[:, :, None]))
         err2 = _fro2(K_real - K_des) / nrm2
@@ -1269,9 +1299,23 @@ class ImpedancePlanner:
         qp = self._realized_qp()
         if rotate != self._last_rotate:
             qp.reset()
-        # (the paper's solution, its start and safeguard, is computed inside when it is needed)
+        # (the paper's solution, its start and safeguard, is computed inside when it is needed; J^T K_d J and
+        # hence that solution are the same for the weighted data)
         K_des, kp = prof[1], self._K_ptr
-        return qp.solve(Jf, K_des, None, nrm2=prof[6], K_address=kp[1] if kp is not None and kp[0] is K_des else None)
+        if self._fit_w is None:
+            return qp.solve(Jf, K_des, None, nrm2=prof[6],
+                            K_address=kp[1] if kp is not None and kp[0] is K_des else None)
+        w_rows, w2 = self._fit_w
+        Jw = np.multiply(Jf, w_rows, out=self._fit_J)
+        if self._fit_K[0] is not K_des:   # a new K_d (Rotate while Eq. (6) adapts): scale it once
+            Kw = K_des * w2
+            self._fit_K = (K_des, Kw, _fro2(Kw))
+        return qp.solve(Jw, self._fit_K[1], None, nrm2=self._fit_K[2])
+
+    def _fit_realized(self) -> np.ndarray:
+        """The realized stiffness ``[2, 6, 6]`` of the fit's solution (no load), in the frame of K_d."""
+        K = self._qp.last_realized  # type: ignore[union-attr]
+        return K if self._fit_w is None else K / self._fit_w[1]
 
     def _wrench_in_frame(self, wrenches: Mapping[str, np.ndarray], R: np.ndarray, rotate: bool) -> np.ndarray:
         """The wrenches ``[2, 6]`` (torso), or ``[2, 2, 3]`` in the hand frames during Rotate (like the

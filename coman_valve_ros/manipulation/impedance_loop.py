@@ -33,15 +33,15 @@ import numpy as np
 from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
 from coman_valve_ros.core.errors import CoreError, NonFiniteInput, all_finite
-from coman_valve_ros.core.impedance import ImpedanceConfig, ImpedanceCycle, ImpedancePlanner
+from coman_valve_ros.core.impedance import (K_JOINT_MAX_DEFAULT, K_JOINT_MIN_DEFAULT, ImpedanceConfig, ImpedanceCycle,
+                                            ImpedancePlanner)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.interfaces import ArmPhase
 
 ARM_JOINTS: tuple[str, ...] = (*names.ARM_JOINTS['left'], *names.ARM_JOINTS['right'])
 PHASES = tuple(phase.value for phase in ArmPhase)     # ArmTargets.phase values, in the .msg's order
-#: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]; upper = the simulator's stable bounds
-K_JOINT_MIN = (10.0,) * 7
-K_JOINT_MAX = (1000.0, 1000.0, 600.0, 600.0, 300.0, 300.0, 300.0)
+#: joint stiffness bounds per arm joint (shoulder -> wrist) [Nm/rad]: the core's (where they are measured)
+K_JOINT_MIN, K_JOINT_MAX = K_JOINT_MIN_DEFAULT, K_JOINT_MAX_DEFAULT
 #: longest step a cycle integrates (force filter, Eq. (6)) [s]: 10 cycles at 200 Hz; a longer gap between
 #: joint_states is a pause of the loop, not a time to integrate over
 MAX_CYCLE_STEP = 0.05

@@ -46,8 +46,8 @@ from coman_valve_ros.core.rotations import quaternion_to_matrix
 from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, Answer,
                                                          ImpedanceLoop, JointCommand, SafetyLimits, TargetError,
                                                          Targets, read_joint_states)
-from coman_valve_ros.nodes.common import (declare_specs, decode_raw, prefer_sim_time, run_node, spec_values,
-                                          time_jump)
+from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
+                                          spec_values, time_jump)
 from coman_valve_ros.nodes.qos import LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.params import ParamSpec, build, by_name, choice_problem, from_field
 from coman_valve_ros.transport import cdr
@@ -57,6 +57,8 @@ from coman_valve_ros.transport import cdr
 PARAMETERS: tuple[ParamSpec, ...] = (
     from_field(ImpedanceConfig, 'mapping', "joint stiffness mapping: 'paper' (Eq. (1)/(5)) or 'realized' (fit of "
                'the realized stiffness, beyond the paper)', choices=MAPPINGS),
+    from_field(ImpedanceConfig, 'fit_weights', "weights of the realized fit per direction of K_d's frame "
+               '(translation x y z; rotation = 1 / characteristic length)', '- x3, 1/m x3'),
     from_field(ImpedanceConfig, 'use_wrench', 'include the measured wrist wrench in the realized stiffness '
                '(Chen & Kao)'),
     ParamSpec('state_rate', 100.0, 'ImpedanceState rate (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
@@ -98,7 +100,7 @@ _SPECS = by_name(PARAMETERS)
 #: the parameters the planning loop is built from (a change rebuilds it; the others are only re-read)
 LOOP_PARAMS = frozenset(_SPECS) - {'state_rate', 'keepalive', 'diagnostics_period'}
 #: the array parameters: their lengths (rclpy checks types and number ranges, not these)
-ARRAY_SIZES = {'k_fixed': 6, 'k_rotate': 6, 'k_joint_min': 7, 'k_joint_max': 7}
+ARRAY_SIZES = {'k_fixed': 6, 'k_rotate': 6, 'fit_weights': 6, 'k_joint_min': 7, 'k_joint_max': 7}
 #: parameter names this node had once: an override of one is refused by name rather than silently ignored
 RENAMED = {'c_x': 'c_x_per_s'}
 
@@ -169,10 +171,11 @@ class ImpedancePlannerNode(Node):
         # repeated by the stream (ImpedanceLoop.set_targets): the newest sample is all that counts, like a sensor's
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
-        for arm in ARMS:
-            # raw: the six numbers are read straight from the CDR bytes (transport/cdr.py)
-            self.create_subscription(WrenchStamped, names.WRIST_WRENCH[arm],
-                                     lambda m, a=arm: self._on_wrench(a, m), LATEST, raw=True)
+        # The wrenches are read when a cycle needs them, the newest sample each (LatestMessage): a callback per
+        # 500 Hz message and arm was two thirds of this node's executor work, idle or not. Raw: the six numbers
+        # are read straight from the CDR bytes (transport/cdr.py).
+        self._wrench_readers = {arm: LatestMessage(self, WrenchStamped, names.WRIST_WRENCH[arm], LATEST, raw=True)
+                                for arm in ARMS}
         self._pub_fault.publish(String(data=''))
         self._targets_stamp: float | None = None   # header stamp of the latest ArmTargets [s]
         self._diag = {'cycles': 0, 'targets': 0, 'ages': [], 'wall': time.monotonic()}
@@ -266,6 +269,10 @@ class ImpedancePlannerNode(Node):
         sec, nsec = msg['sec'], msg['nanosec']
         t = sec + nsec * 1e-9
         self._follow_clock(t)
+        for arm, reader in self._wrench_readers.items():
+            raw_wrench = reader.take()
+            if raw_wrench is not None:
+                self._on_wrench(arm, raw_wrench)
         answer = self.loop.answer(sample.q, t, sample.effort, self._wrench if len(self._wrench) == 2 else None)
         self._publish_answer(answer, sec, nsec, t)
 
@@ -370,6 +377,11 @@ class ImpedancePlannerNode(Node):
             numbers[f'{arm}.tracking_error_x'] = abs(float(cyc.x_error[k]))
             numbers[f'{arm}.stiffness_fit_error'] = float(cyc.fit_error[k])
         self._pub_state.publish(enc.encode(sec, nanosec, **numbers))
+
+    def destroy_node(self) -> None:
+        for reader in self._wrench_readers.values():
+            reader.destroy()
+        super().destroy_node()
 
 
 def _pose(pose7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
