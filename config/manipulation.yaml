@@ -28,6 +28,9 @@ manipulation_node:
     grasp_squeeze: -0.008               # approach end beyond the rim centre line along hand z [m] (< 0: stop short, the closing fingers pull the hand on)
     grasp_pitch: 0.17                   # hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch range on the Rotate arc [rad]
     null_gain: 0.5                      # CLIK Chan & Dubey joint-limit gradient gain [rad^2/s]
+    posture_gain: 1.0                   # Rotate: null-space pull towards the best-realizing arm posture [1/s]; 0 = off
+    posture_stiffness: [1000.0, 100.0, 100.0, 50.0, 50.0, 50.0]
+      # hand-frame stiffness diagonal the Rotate posture is chosen for [N/m x3, Nm/rad x3]
     approach_contact_force: 6.0         # Grasp approach: a wrist force change along hand y/z above this = blocked (e.g. a finger on a spoke): re-grasp further along the rim [N]
     regrasp_shift: 0.2617993877991494   # how far along the rim a re-grasp moves the grasp points [rad]
     max_regrasps: 2                     # re-grasps before Grasp gives up [-]

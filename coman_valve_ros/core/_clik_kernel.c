@@ -2,7 +2,8 @@
  * Numeric core of one streaming CLIK step of both arms (coman_valve_ros.manipulation.motion, paper Sec. III-A):
  *   forward kinematics and geometric Jacobian of each 7-joint arm chain in torso (core.kinematics.ArmChain.fk),
  *   e = [p_d - p ; log(R_d R^T)],  xdot = twist_ff + [k_pos e_p ; k_rot e_r],
- *   qdot = J# xdot + N qdot_0,  qdot_0 = clip(-k_null grad H(q), +-null_max)          (Chan & Dubey)
+ *   qdot = J# xdot + N qdot_0,  qdot_0 = clip(-k_null grad H(q) + k_posture (q_pref - q), +-null_max)
+ *                               (Chan & Dubey, and a preferred posture)
  *   J# = V diag(s / (s^2 + lambda^2)) U^T, lambda^2 = (1 - (s/eps)^2) lambda_max^2 for s < eps  (Chiaverini)
  *   N  = I - V_r V_r^T (exact projector onto the null space of J),
  *   joint clamping: a joint that would leave its limit within one step is removed from J (up to 3 passes),
@@ -139,10 +140,10 @@ static double chan_dubey(double q, double lo, double hi)
 /* Clamped CLIK velocity of one arm (motion.clamped_clik_velocity), fk given. */
 static void clik_arm(const double *g, const double *q, const double *p, const double *R, const double *J,
                      const double *target, double dt, const double *lo, const double *hi, const double *qd_max,
-                     double *qdot)
+                     const double *posture, double *qdot)
 {
     const double k_pos = g[0], k_rot = g[1], k_null = g[2], null_max = g[3], sigma_eps = g[4],
-                 lambda_max = g[5], velocity_scale = g[6];
+                 lambda_max = g[5], velocity_scale = g[6], k_posture = g[7];
     const double *p_d = target, *R_d = target + 3, *twist = target + 12; /* v [3], w [3] */
     double M[9], e_r[3], xdot[NC], qd0[NJ], free_[NJ], Jf[NC * NJ], Jp[NJ * NC], N[NJ * NJ];
     /* M = R_d R^T */
@@ -156,6 +157,8 @@ static void clik_arm(const double *g, const double *q, const double *p, const do
     }
     for (int j = 0; j < NJ; ++j) {
         double v = -k_null * chan_dubey(q[j], lo[j], hi[j]);
+        if (k_posture > 0.0)
+            v += k_posture * (posture[j] - q[j]);
         qd0[j] = v < -null_max ? -null_max : (v > null_max ? null_max : v);
         free_[j] = 1.0;
     }
@@ -202,12 +205,13 @@ static void clik_arm(const double *g, const double *q, const double *p, const do
  * One streaming CLIK step of both arms. Inputs:
  *   chains  [2][CHAIN_SIZE]  the arm chains (ArmChain: rot0 [7][3][3], pos0 [7][3], axes [7][3], hand_rot [3][3],
  *                            hand_pos [3]), 0 = left, 1 = right
- *   gains   [7]              k_pos, k_rot [1/s], k_null [rad^2/s], null_max [rad/s], sigma_eps, lambda_max,
- *                            velocity_scale
+ *   gains   [8]              k_pos, k_rot [1/s], k_null [rad^2/s], null_max [rad/s], sigma_eps, lambda_max,
+ *                            velocity_scale, k_posture [1/s] (0: no posture term)
  *   q       [2][7]           current joint set-point [rad]
  *   targets [2][18]          per hand p_d [3] [m], R_d [3][3], v [3] [m/s], w [3] [rad/s] (torso)
  *   dt                       integration step [s] (>= 0)
- *   limits  [3][2][7]        lower, upper [rad], |qdot| max [rad/s]
+ *   limits  [4][2][7]        lower, upper [rad], |qdot| max [rad/s], the preferred posture [rad] (read when
+ *                            k_posture > 0: the null-space motion adds k_posture (posture - q))
  * Output `out` (2 * 14 + 2 * 12 doubles): q_next [2][7], qdot [2][7], then the hand poses at q (p [3], R [3][3])
  * per arm, for callers that report the tracking error.
  * Returns 0 when every output is finite, else 1.
@@ -215,13 +219,14 @@ static void clik_arm(const double *g, const double *q, const double *p, const do
 int cvr_clik_step(const double *chains, const double *gains, const double *q, const double *targets, double dt,
                   const double *limits, double *out)
 {
-    const double *lo = limits, *hi = limits + 14, *qd_max = limits + 28;
+    const double *lo = limits, *hi = limits + 14, *qd_max = limits + 28, *posture = limits + 42;
     double J[NC * NJ];
     for (int a = 0; a < 2; ++a) {
         double *q_next = out + 7 * a, *qdot = out + 14 + 7 * a, *p = out + 28 + 12 * a, *R = p + 3;
         const double *qa = q + 7 * a;
         chain_fk(chains + CHAIN_SIZE * a, qa, p, R, J);
-        clik_arm(gains, qa, p, R, J, targets + 18 * a, dt, lo + 7 * a, hi + 7 * a, qd_max + 7 * a, qdot);
+        clik_arm(gains, qa, p, R, J, targets + 18 * a, dt, lo + 7 * a, hi + 7 * a, qd_max + 7 * a, posture + 7 * a,
+                 qdot);
         for (int j = 0; j < NJ; ++j) {
             double v = qa[j] + dt * qdot[j];
             q_next[j] = v < lo[7 * a + j] ? lo[7 * a + j] : (v > hi[7 * a + j] ? hi[7 * a + j] : v);

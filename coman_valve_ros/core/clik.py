@@ -44,6 +44,8 @@ class ClikGains:
         solve_step: fraction of the error corrected per :meth:`DualArmClik.solve` iteration [-] (0, 1].
         solve_max_dq: largest joint step per solve iteration [rad].
         solve_null: null-space step gain per solve iteration [rad^2].
+        k_posture: gain [1/s] of the pull towards a preferred posture in the null space (streaming, when a
+            posture is given: ``qdot_0 += k_posture (q_pref - q)``; see core/posture.py).
     """
 
     k_pos: float = 20.0
@@ -56,6 +58,7 @@ class ClikGains:
     solve_step: float = 1.0
     solve_max_dq: float = 0.3
     solve_null: float = 0.02
+    k_posture: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from coman_valve_ros.core.errors import CoreError, ModelError, all_finite
 from coman_valve_ros.core.grasp_planner import (GraspGeometry, GraspVariant, grasp_variants,
                                                 height_grasp_variant, plan_grasp_geometry)
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics, axis_angle_matrix
+from coman_valve_ros.core.posture import realizable_posture
 from coman_valve_ros.core.rotations import quaternion_to_matrix
 from coman_valve_ros.core.trajectories import CartesianQuintic, ValveArc, quintic_profile
 from coman_valve_ros.interfaces import ArmPhase
@@ -140,6 +141,10 @@ class MotionConfig:
         clik_gain: streaming CLIK task-error gain [1/s].
         null_gain: Chan & Dubey joint-limit gradient gain in the CLIK null space [rad^2/s].
         null_max: clamp of that null-space joint velocity [rad/s].
+        posture_gain: Rotate: pull of the CLIK null space towards the arm posture that best realizes
+            ``posture_stiffness`` (core/posture.py, chosen when the Rotate is planned) [1/s]; 0 = off.
+        posture_stiffness: the hand-frame stiffness diagonal that posture is chosen for [N/m x3, Nm/rad x3]
+            (the Rotate profile with k_x where Eq. (6) takes it at the default friction).
         grasp_squeeze: how far past the rim centre line the approach ends along hand z [m] (< 0: stop short, the
             closing fingers pull the hand onto the tube).
         min_elbow_bend: Reach first bends an elbow straighter than this [rad] ...
@@ -187,6 +192,8 @@ class MotionConfig:
     clik_gain: float = 20.0
     null_gain: float = 0.5
     null_max: float = 0.5
+    posture_gain: float = 1.0
+    posture_stiffness: tuple[float, ...] = (1000.0, 100.0, 100.0, 50.0, 50.0, 50.0)
     grasp_squeeze: float = -0.008
     min_elbow_bend: float = 0.3
     preshape_elbow: float = -0.6
@@ -281,7 +288,7 @@ class PhaseMotion:
     """A running primitive: a timeline of :class:`Segment` and the CLIK-integrated joint set-point."""
 
     def __init__(self, state: State, segments: list[Segment], q_d0: np.ndarray, clik: DualArmClik,
-                 compiled: CompiledClikStep | None = None) -> None:
+                 compiled: CompiledClikStep | None = None, posture: np.ndarray | None = None) -> None:
         if not segments:
             raise MotionPlanningError(state, 'empty motion')
         self.state = state
@@ -296,6 +303,8 @@ class PhaseMotion:
         self._limits = (np.stack([clik.limits[a][0] for a in ARMS]), np.stack([clik.limits[a][1] for a in ARMS]),
                         np.stack([clik.qdot_max[a] for a in ARMS]))
         self._q = {'left': np.array(q_d0[:7], float), 'right': np.array(q_d0[7:], float)}
+        #: the preferred arm posture [2, 7] [rad] the CLIK's null-space motion is pulled towards, or None
+        self.posture = None if posture is None else np.asarray(posture, float).reshape(2, 7)
         self._t_last: float | None = None
         self._reset_flag = state == State.ROTATING
         self._approach_index: int | None = None    # Grasp: index of the approach segment (set_approach_segment)
@@ -354,7 +363,7 @@ class PhaseMotion:
         twist = np.stack((np.concatenate((tl_[2], tl_[3])), np.concatenate((tr_[2], tr_[3]))))
         q2 = np.stack((self._q['left'], self._q['right']))
         lo, hi, qd_max = self._limits
-        qdot = clamped_clik_velocity_both(self._clik.gains, q2, fk, p_d, R_d, twist, dt, lo, hi, qd_max)
+        qdot = clamped_clik_velocity_both(self._clik.gains, q2, fk, p_d, R_d, twist, dt, lo, hi, qd_max, self.posture)
         q2 = np.clip(q2 + dt * qdot, lo, hi)
         self._q = {'left': q2[0], 'right': q2[1]}
         return ArmSetpoint(q2.reshape(14).copy(), qdot.reshape(14), homogeneous(*tl_[:2]), homogeneous(*tr_[:2]),
@@ -364,6 +373,9 @@ class PhaseMotion:
         """The 1 kHz path: CLIK stepped in C, the targets sampled in C too when the segment has a block."""
         k = self._compiled
         assert k is not None
+        if k.posture_of is not self:     # one kernel buffer for every motion of the planner
+            k.set_posture(self.posture)
+            k.posture_of = self
         k.q[:7], k.q[7:] = self._q['left'], self._q['right']
         if seg.block is not None:
             ok = k.sample(seg.block_ptr, tl)
@@ -417,21 +429,32 @@ class PhaseMotion:
         return flag
 
 
+def _null_motion(g: ClikGains, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 posture: np.ndarray | None) -> np.ndarray:
+    """qdot_0 [rad/s]: the Chan & Dubey limit avoidance, plus the pull towards ``posture`` [rad] if given."""
+    qd0 = -g.k_null * chan_dubey_gradient(q, lo, hi)
+    if posture is not None and g.k_posture > 0.0:
+        qd0 = qd0 + g.k_posture * (posture - q)
+    return np.clip(qd0, -g.null_max, g.null_max)
+
+
 def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[np.ndarray, np.ndarray, np.ndarray],
-                          p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float) -> np.ndarray:
+                          p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float,
+                          posture: np.ndarray | None = None) -> np.ndarray:
     """Streaming CLIK joint velocity [rad/s] of one arm with joint-limit clamping.
 
     ``qdot = J# (xdot_ff + K e) + N qdot_0`` as in :meth:`DualArmClik.velocity` (SR inverse of Chiaverini,
     Chan & Dubey gradient in the null space), but a joint that sits at a limit and would be driven outward is
     removed from the Jacobian and the step recomputed, so the other joints take over instead of the clipped
-    integration drifting away from the target. ``fk`` = (p [m], R, J [6,7]) of the hand at ``q`` in torso.
+    integration drifting away from the target. ``fk`` = (p [m], R, J [6,7]) of the hand at ``q`` in torso;
+    ``posture`` [7] [rad]: a preferred posture the null-space motion is pulled towards (``gains.k_posture``).
     """
     g = clik.gains
     lo, hi = clik.limits[arm]
     p, R, J = fk
     e = np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
     xdot = twist_ff + np.concatenate((g.k_pos * e[:3], g.k_rot * e[3:]))
-    qd0_full = np.clip(-g.k_null * chan_dubey_gradient(q, lo, hi), -g.null_max, g.null_max)
+    qd0_full = _null_motion(g, q, lo, hi, posture)
     free = np.ones(7)
     margin = max(dt, 1e-3)
     qdot = np.zeros(7)
@@ -455,14 +478,15 @@ def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[
 
 def clamped_clik_velocity_both(gains: ClikGains, q: np.ndarray, fk: tuple[np.ndarray, np.ndarray, np.ndarray],
                                p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float, lo: np.ndarray,
-                               hi: np.ndarray, qdot_max: np.ndarray) -> np.ndarray:
+                               hi: np.ndarray, qdot_max: np.ndarray, posture: np.ndarray | None = None) -> np.ndarray:
     """:func:`clamped_clik_velocity` of both arms in one pass (the 1 kHz path of :meth:`PhaseMotion.step`).
 
     ``q`` [2, 7] [rad] (left, right); ``fk`` = (p [2, 3] [m], R [2, 3, 3], J [2, 6, 7]) in torso as
     :meth:`DualArmKinematics.hands` returns them; ``p_d`` [2, 3] [m], ``R_d`` [2, 3, 3], ``twist_ff`` [2, 6]
-    [m/s, rad/s]; ``lo``/``hi`` [2, 7] [rad] and ``qdot_max`` [2, 7] [rad/s] the per-arm limits. Returns qdot
-    [2, 7] [rad/s]. Same algorithm as two calls of :func:`clamped_clik_velocity` (test_manipulation_motion
-    checks they agree): the numpy work is batched, halving the per-call overhead that dominates at this size.
+    [m/s, rad/s]; ``lo``/``hi`` [2, 7] [rad] and ``qdot_max`` [2, 7] [rad/s] the per-arm limits; ``posture``
+    [2, 7] [rad] or None as there. Returns qdot [2, 7] [rad/s]. Same algorithm as two calls of
+    :func:`clamped_clik_velocity` (test_manipulation_motion checks they agree): the numpy work is batched,
+    halving the per-call overhead that dominates at this size.
     An arm whose clamped set stopped changing is recomputed with the same mask (same result) while the other
     one still iterates.
     """
@@ -470,7 +494,7 @@ def clamped_clik_velocity_both(gains: ClikGains, q: np.ndarray, fk: tuple[np.nda
     p, R, J = fk
     e_rot = np.stack((pin.log3(R_d[0] @ R[0].T), pin.log3(R_d[1] @ R[1].T)))
     xdot = twist_ff + np.concatenate((g.k_pos * (p_d - p), g.k_rot * e_rot), axis=1)
-    qd0_full = np.clip(-g.k_null * chan_dubey_gradient(q, lo, hi), -g.null_max, g.null_max)
+    qd0_full = _null_motion(g, q, lo, hi, posture)
     free = np.ones((2, 7))
     margin = max(dt, 1e-3)
     qdot = np.zeros((2, 7))
@@ -505,9 +529,11 @@ class CompiledClikStep:
         self._fn = fn
         self._chains = cycle_kernel.pack_chains(clik.chains)
         self._gains = np.array([g.k_pos, g.k_rot, g.k_null, g.null_max, g.sigma_eps, g.lambda_max,
-                                g.velocity_scale], float)
+                                g.velocity_scale, 0.0], float)
+        self._k_posture = g.k_posture
+        # lower, upper [rad], |qdot| max [rad/s], the preferred posture [rad] (row 3, read when gains[7] > 0)
         self._limits = np.stack([np.concatenate([clik.limits[a][i] for a in ARMS]) for i in (0, 1)]
-                                + [np.concatenate([clik.qdot_max[a] for a in ARMS])])
+                                + [np.concatenate([clik.qdot_max[a] for a in ARMS]), np.zeros(14)])
         #: inputs: the joint set-point [14] [rad]; per hand p_d [3] [m], R_d [9], v [3] [m/s], w [3] [rad/s]
         self.q = np.zeros(14)
         self.targets = np.zeros((2, 18))
@@ -517,10 +543,23 @@ class CompiledClikStep:
         self._limits_ptr, self._out_ptr = self._limits.ctypes.data, self.out.ctypes.data
         self._targets_ptr = self.targets.ctypes.data
         self._sample = cycle_kernel.load_sample_targets()
+        #: the PhaseMotion whose posture the buffers hold
+        self.posture_of: object = None
 
     def set_gains(self, g: ClikGains) -> None:
         """Take over ``g`` (the kernel reads its gains buffer at every step)."""
-        self._gains[:] = (g.k_pos, g.k_rot, g.k_null, g.null_max, g.sigma_eps, g.lambda_max, g.velocity_scale)
+        on = self._gains[7] > 0.0
+        self._gains[:7] = (g.k_pos, g.k_rot, g.k_null, g.null_max, g.sigma_eps, g.lambda_max, g.velocity_scale)
+        self._k_posture = g.k_posture
+        self._gains[7] = g.k_posture if on else 0.0
+
+    def set_posture(self, posture: np.ndarray | None) -> None:
+        """The preferred posture [2, 7] [rad] of the next steps, or None (no posture term)."""
+        if posture is None:
+            self._gains[7] = 0.0
+        else:
+            self._limits[3] = np.asarray(posture, float).reshape(14)
+            self._gains[7] = self._k_posture
 
     def set_target(self, i: int, sample: Sample) -> None:
         """Hand ``i`` (0 = left, 1 = right) target: a trajectory :data:`Sample` (p, R, v, w)."""
@@ -563,6 +602,7 @@ class _PhasePlan:
     q0: np.ndarray
     rotation: float | None = None
     approach_index: int | None = None
+    posture: np.ndarray | None = None
 
 
 class MotionPlanner:
@@ -576,7 +616,8 @@ class MotionPlanner:
         self.config = config if config is not None else MotionConfig()
         self.kin = kin if kin is not None else DualArmKinematics.from_urdf()
         self.clik = DualArmClik(self.kin, ClikGains(k_pos=self.config.clik_gain, k_rot=self.config.clik_gain,
-                                                    k_null=self.config.null_gain, null_max=self.config.null_max))
+                                                    k_null=self.config.null_gain, null_max=self.config.null_max,
+                                                    k_posture=self.config.posture_gain))
         if self.config.backend not in cycle_kernel.BACKENDS:
             raise ValueError(f'backend must be one of {cycle_kernel.BACKENDS}, got {self.config.backend!r}')
         self._compiled: CompiledClikStep | None = None
@@ -687,7 +728,7 @@ class MotionPlanner:
         if planner is None:
             raise MotionPlanningError(motion, 'not a motion state')
         phase = planner(self, _PlanRequest(motion, q0, q_meas, valve, rotate_angle, closure, regrasp_from))
-        pm = PhaseMotion(motion, phase.segments, phase.q0, self.clik, self._compiled)
+        pm = PhaseMotion(motion, phase.segments, phase.q0, self.clik, self._compiled, phase.posture)
         pm.rotation = phase.rotation
         if phase.approach_index is not None:
             pm.set_approach_segment(phase.approach_index)
@@ -789,7 +830,19 @@ class MotionPlanner:
         if c.rotate_settle > 0:
             fin = {a: (end[a][0], end[a][1]) for a in ARMS}
             segs.append(_hold_segment(c.rotate_settle, fin, lambda t: closure, lambda t: float(rotation)))
-        return _PhasePlan(segs, req.q0, rotation=float(rotation))
+        return _PhasePlan(segs, req.q0, rotation=float(rotation), posture=self._rotate_posture(req.q0))
+
+    def _rotate_posture(self, q0: np.ndarray) -> np.ndarray | None:
+        """Per arm the self-motion of ``q0`` [14] [rad] (same hand poses) whose realized stiffness best fits
+        ``posture_stiffness`` in the hand frame (core.posture.realizable_posture), as [2, 7] [rad]; None when
+        ``posture_gain`` is 0."""
+        c = self.config
+        if c.posture_gain <= 0.0:
+            return None
+        K_d = np.diag(np.asarray(c.posture_stiffness, float))
+        q = np.asarray(q0, float)
+        return np.stack([realizable_posture(self.kin.chains[a], q[7 * k:7 * k + 7], K_d, self.kin.joint_limits(a)).q
+                         for k, a in enumerate(ARMS)])
 
     def _plan_release(self, req: _PlanRequest) -> _PhasePlan:
         """Release: open the SoftHands in place, settle; the hands' turn since the Rotate start is counted."""
@@ -913,13 +966,17 @@ class MotionPlanner:
         """Clear the spoke memory and the measured turn (a new valve)."""
         self.spokes, self.turned_total, self._rotate_start = [], 0.0, None
 
-    def set_clik_gains(self, gain: float, null_gain: float) -> None:
-        """Streaming CLIK task-error gain ``gain`` [1/s] (position and orientation) and null-space gain
-        ``null_gain`` [rad^2/s], for both CLIK paths; call it between motions (the running one uses them too)."""
-        if not (math.isfinite(gain) and gain > 0.0 and math.isfinite(null_gain) and null_gain >= 0.0):
-            raise ValueError(f'CLIK gains must be finite, gain > 0 and null gain >= 0, got {gain}, {null_gain}')
+    def set_clik_gains(self, gain: float, null_gain: float, posture_gain: float | None = None) -> None:
+        """Streaming CLIK task-error gain ``gain`` [1/s] (position and orientation), null-space gain
+        ``null_gain`` [rad^2/s] and posture gain ``posture_gain`` [1/s] (None: unchanged), for both CLIK paths;
+        call it between motions (the running one uses them too)."""
+        k_post = self.clik.gains.k_posture if posture_gain is None else posture_gain
+        if not (math.isfinite(gain) and gain > 0.0 and math.isfinite(null_gain) and null_gain >= 0.0
+                and math.isfinite(k_post) and k_post >= 0.0):
+            raise ValueError('CLIK gains must be finite, gain > 0 and the null and posture gains >= 0, got '
+                             f'{gain}, {null_gain}, {k_post}')
         self.clik.gains = dataclasses.replace(self.clik.gains, k_pos=float(gain), k_rot=float(gain),
-                                              k_null=float(null_gain))
+                                              k_null=float(null_gain), k_posture=float(k_post))
         if self._compiled is not None:
             self._compiled.set_gains(self.clik.gains)
 

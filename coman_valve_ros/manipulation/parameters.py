@@ -51,6 +51,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _motion('grasp_pitch', 'hand tilt about its y axis at the grasp (+left/-right) to centre the wrist pitch range '
             'on the Rotate arc', 'rad', -0.5, 0.5),
     _motion('null_gain', 'CLIK Chan & Dubey joint-limit gradient gain', 'rad^2/s', 0.0, 50.0),
+    _motion('posture_gain', 'Rotate: CLIK null-space pull towards the arm posture that best realizes '
+            'posture_stiffness (0 = off)', '1/s', 0.0, 20.0),
+    from_field(MotionConfig, 'posture_stiffness', 'the hand-frame stiffness diagonal the Rotate posture is chosen '
+               'for', 'N/m x3, Nm/rad x3'),
     _motion('approach_contact_force', 'Grasp approach: a wrist force change along hand y/z above this = blocked '
             '(e.g. a finger on a spoke): re-grasp further along the rim', 'N', 0.5, 100.0),
     _motion('regrasp_shift', 'how far along the rim a re-grasp moves the grasp points', 'rad', 0.05, 1.5),

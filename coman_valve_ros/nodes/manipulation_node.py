@@ -123,7 +123,8 @@ class ManipulationNode(Node):
     def _apply_runtime_params(self) -> None:
         # Motion parameters (CLIK gains included) take effect at the next planned motion, never in one.
         self._planner.config = self._motion_config()
-        self._planner.set_clik_gains(self._values['clik_gain'], self._values['null_gain'])
+        self._planner.set_clik_gains(self._values['clik_gain'], self._values['null_gain'],
+                                     self._values['posture_gain'])
 
     # ------------------------------------------------------------------------------------ ports
     def _on_switch(self, msg: String) -> None:
