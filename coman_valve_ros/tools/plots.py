@@ -11,6 +11,8 @@ recorded by the project can be plotted without a ROS installation. Produced file
   vs realized (red, solid) translational stiffness diagonal k_xx, k_yy, k_zz [N/m] of each arm
   (ArmImpedance.desired/realized_stiffness, 6x6 row-major, in ArmImpedance.frame_id), Rotate shaded.
 - ``valve_angle.png``: valve angle [deg] from /coman/sim/ground_truth/valve.
+- Fig. 10 compares runs: :func:`plot_update_law_comparison` (``bag_plot --compare``) puts e_x and k_x_d of the
+  first Rotate of several bags (e.g. two valve frictions) on common axes.
 
 Whatever a figure needs and the bag lacks is listed in :attr:`PlotReport.missing` (and no file is
 written for a figure with no data at all).
@@ -290,6 +292,56 @@ def _valve_angle(plt: Any, series: dict[str, _Series], windows: list[tuple[float
     ax.set_ylabel('angle [deg]')
     ax.grid(True, alpha=0.3)
     save(fig, 'valve_angle.png')
+
+
+def first_rotate_update_law(path: str | Path, recover: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (6) in the first Rotate of the bag at ``path``: (time since the Rotate began [s], e_x [m], k_x_d
+    [N/m]); empty arrays when the bag has no Rotate."""
+    series, _, _ = _load(path, recover)
+    imp = series.get(names.IMPEDANCE_STATE)
+    if imp is None:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    t = np.asarray(imp.t)
+    windows = _rotate_windows(t, [v[0] for v in imp.v])
+    if not windows:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    a, b = windows[0]
+    phases = np.array([v[0] for v in imp.v])
+    inside = (t >= a) & (t <= b) & (phases == PHASE_ROTATE)    # (b is the first sample after it, if any)
+    e_x = np.array([v[1] for v in imp.v])[inside]
+    k_x = np.array([v[2] for v in imp.v])[inside]
+    return t[inside] - a, e_x, k_x
+
+
+def plot_update_law_comparison(bags: dict[str, str | Path], out: str | Path) -> Path:
+    """Fig. 10: e_x [mm] and k_x_d [N/m] of Eq. (6) over the first Rotate of each bag (``{label: path}``, e.g.
+    the valve friction of each run), on common axes; writes ``out`` (a PNG path) and returns it. Raises
+    ValueError when a bag has no Rotate."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    axes[0].set_title('Fig. 10: Eq. (6) in the first Rotate of each run')
+    for label, path in bags.items():
+        t, e_x, k_x = first_rotate_update_law(path)
+        if t.size == 0:
+            plt.close(fig)
+            raise ValueError(f'{path}: no Rotate in {names.IMPEDANCE_STATE}')
+        axes[0].plot(t, e_x * 1e3, '.', ms=2, label=label)
+        axes[1].plot(t, k_x, '.', ms=2, label=label)
+    axes[0].set_ylabel('e_x [mm]')
+    axes[1].set_ylabel('k_x_d [N/m]')
+    axes[1].set_xlabel('time since the Rotate began [s]')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='best', fontsize=8, markerscale=5)
+    target = Path(out)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(target, dpi=110)
+    plt.close(fig)
+    return target
 
 
 def plot_bag(path: str | Path, out_dir: str | Path | None = None, recover: bool = False) -> list[Path]:

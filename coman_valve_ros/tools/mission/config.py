@@ -132,4 +132,6 @@ class MissionResult:
     plots: list[str] = field(default_factory=list)
     #: median realized / desired translational stiffness during Rotate, per arm and hand axis [-] (from the bag)
     stiffness_ratio_rotate: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: hand position errors |p_d - p_m| [mm] at the end of each Reach and during Rotate (tools.hand_errors)
+    hand_position_error: dict[str, Any] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)

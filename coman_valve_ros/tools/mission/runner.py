@@ -154,9 +154,21 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
         result.bag = str(run_dir)
         if config.plots and run_dir.exists():
             result.plots, result.stiffness_ratio_rotate = _plot(run_dir)
+            result.hand_position_error = _hand_errors(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / 'summary.json').write_text(json.dumps(asdict(result), indent=2, default=float))
     return result
+
+
+def _hand_errors(run_dir: Path) -> dict[str, Any]:
+    """The run's hand position errors at the Reach ends and during Rotate [mm] (from the bag)."""
+    try:
+        from coman_valve_ros.tools.hand_errors import hand_position_errors
+
+        return hand_position_errors(run_dir)
+    except Exception as exc:  # noqa: BLE001 - a convenience, like the plots; the bag is the record
+        print(f'hand position errors failed: {exc}', file=sys.stderr)
+        return {}
 
 
 def _plot(run_dir: Path) -> tuple[list[str], dict[str, dict[str, float]]]:
