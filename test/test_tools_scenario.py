@@ -84,7 +84,7 @@ def test_run_parameters_go_in_a_yaml_file_after_the_config_and_the_mission_profi
     assert yaml.safe_load(Path(files[2]).read_text()) == {'walking_node': {'ros__parameters': {
         'use_sim_time': True, 'odd': ['a:1', 'true'], 'name': '007'}}}
     profile = yaml.safe_load(Path(files[1]).read_text())
-    assert profile['walking_node']['ros__parameters']['placement.distance_max'] == 0.33
+    assert profile['walking_node']['ros__parameters']['placement.distance_max'] == 0.28
     sim_files = [a for a in runner.command('sim_node', node_parameters('sim_node', config, tmp_path / 'run'))
                  if a.endswith('.yaml')]
     assert sim_files[1] == str(config_path('mission.yaml'))           # lockstep missions: /clock every tick
@@ -355,7 +355,7 @@ def test_composed_nodes_get_their_config_then_the_mission_profile_then_the_run_v
         composed.start('walking_node', ROBOT_NODES['walking_node'], {'use_sim_time': True, 'control_rate': 10.0})
         node = composed.nodes['walking_node']
         own = yaml.safe_load(config_file('walking_node').read_text())['walking_node']['ros__parameters']
-        assert node.get_parameter('placement.distance_max').value == 0.33 != own['placement.distance_max']
+        assert node.get_parameter('placement.distance_max').value == 0.28 != own['placement.distance_max']
         assert node.get_parameter('step.max_forward').value == own['step.max_forward']
         assert node.get_parameter('control_rate').value == 10.0 != own['control_rate']
     finally:
