@@ -9,6 +9,7 @@ impedance_planner_node:
     fit_weights: [1.0, 2.0, 2.0, 1.0, 1.0, 1.0]
       # realized fit's weights per direction of K_d's frame: translation x y z [-], rotation 1/L [1/m]
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
+    contact_wrench_only: true           # ... minus the weight below each F/T sensor (gravity-compensated)
     state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)
     keepalive: true                     # answer joint_states while nothing is commanded (lockstep)
     diagnostics_period: 1.0             # [s wall] /diagnostics period (cycle and ArmTargets rates, target age); 0 = off

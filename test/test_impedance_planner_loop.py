@@ -1,6 +1,8 @@
 """ImpedanceLoop (the impedance planner node's cycle, pure): bounds, safety filter/latch, Eq. (6) rate."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -188,6 +190,23 @@ def test_wrist_wrench_reaches_the_planner_as_the_external_wrench_on_the_hand(kin
     cmd, trip = loop.cycle(q_by(), 0.005, wrench_sensor=w)
     assert trip is None and cmd is not None
     kin.update(q_by())
+    loads = kin.sensor_loads()       # contact_wrench_only: the weight below the sensor is taken out first
+    for k, a in enumerate(ARMS):
+        np.testing.assert_allclose(seen[a], kin.sensor_wrench_to_hand(a, w[a]) - loads[k], atol=1e-12)
+    # The reading of a hand that touches nothing is its weight: no contact load reaches the planner.
+    seen.clear()
+    hanging = {}
+    for k, a in enumerate(ARMS):   # the weight's moment about the sensor = about the hand + (p_h - p_s) x f
+        p_s, R_s = kin.ft_sensor_pose(a)
+        m_sensor = loads[k, 3:] + np.cross(kin.hand_pose(a)[0] - p_s, loads[k, :3])
+        hanging[a] = np.concatenate((R_s.T @ loads[k, :3], R_s.T @ m_sensor))
+    loop.cycle(q_by(), 0.010, wrench_sensor=hanging)
+    for a in ARMS:
+        np.testing.assert_allclose(seen[a], np.zeros(6), atol=1e-9)
+    off = ImpedanceLoop(kin, dataclasses.replace(loop.config, contact_wrench_only=False))
+    off.set_targets(targets(kin, 'rotate', 0.0))
+    off.planner.cycle = spy
+    off.cycle(q_by(), 0.005, wrench_sensor=w)
     for a in ARMS:
         np.testing.assert_allclose(seen[a], kin.sensor_wrench_to_hand(a, w[a]), atol=1e-12)
 

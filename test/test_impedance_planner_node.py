@@ -92,7 +92,7 @@ def test_config_file_matches_declared_defaults() -> None:
     cfg = yaml.safe_load((ROOT / 'config' / 'impedance.yaml').read_text())['impedance_planner_node']['ros__parameters']
     for spec in PARAMETERS:
         assert cfg[spec.name] == (list(spec.default) if isinstance(spec.default, tuple) else spec.default), spec.name
-    assert cfg['mapping'] == 'paper' and cfg['use_sim_time'] is True and cfg['state_rate'] == 100.0
+    assert cfg['mapping'] == 'realized' and cfg['use_sim_time'] is True and cfg['state_rate'] == 100.0
     assert cfg['c_x_per_s'] == 100000.0 and 'c_x' not in cfg
 
 
@@ -121,7 +121,7 @@ def test_keepalive_then_commands_within_bounds_and_fault_latch(ros) -> None:
         np.testing.assert_array_equal(a.joint_stiffness, K[7 * k:7 * k + 7])
         np.testing.assert_array_equal(a.joint_damping, np.array(cmd.damping)[7 * k:7 * k + 7])
         assert np.all(np.isfinite(a.realized_stiffness)) and a.tracking_error_x >= 0.0
-    assert st.mapping == 'paper' and st.k_x_d > 0.0
+    assert st.mapping == 'realized' and st.k_x_d > 0.0
 
     # 60 N along the hand z of both hands, sustained: fault, hold the measured pose compliantly.
     q_moved = Q0 + 0.05

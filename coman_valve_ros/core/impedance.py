@@ -947,6 +947,9 @@ class ImpedanceConfig:
         fit_weights: per direction of K_d's frame, the realized fit's weights (see :data:`FIT_WEIGHTS_DEFAULT`;
             translation [-], rotation [1/m]); all ones = the plain relative Frobenius error.
         use_wrench: include the measured wrench (K_g) in the realized stiffness.
+        contact_wrench_only: the impedance loop takes the weight of what hangs below each F/T sensor out of
+            its reading before K_g (DualArmKinematics.sensor_loads): the joint gravity compensation already
+            carries that weight at every posture, so only the contact load adds a geometric stiffness.
         backend: numeric core of the cycle: 'auto' (the compiled kernel of ``_cycle_kernel.c`` if built, else
             numpy), 'c' (the kernel; ModelError if it is not built) or 'numpy' (the reference path).
     """
@@ -965,6 +968,7 @@ class ImpedanceConfig:
     mapping: str = 'realized'
     fit_weights: tuple[float, ...] = FIT_WEIGHTS_DEFAULT
     use_wrench: bool = True
+    contact_wrench_only: bool = True
     backend: str = 'auto'
 
 

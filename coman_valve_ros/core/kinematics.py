@@ -245,6 +245,8 @@ class DualArmKinematics:
                 fr.placement = t_inv * fr.placement
                 ma.frames[i] = fr
         self._am, self._ad = ma, ma.createData()
+        self._loads: tuple | None = None     # what sensor_loads needs, on first use
+        self._gravity: tuple | None = None   # (waist joint angles, gravity in torso [m/s^2]) of sensor_loads
         self._am_fid = (ma.getFrameId(HAND_FRAMES['left']), ma.getFrameId(HAND_FRAMES['right']))
         # F/T sensor frames (on the forearms) for the 1 kHz wrench re-expression; None = full-model path
         self._am_ft_fid = ({a: ma.getFrameId(f) for a, f in FT_FRAMES.items()}
@@ -451,6 +453,53 @@ class DualArmKinematics:
         b = self.data.oMf[self._fid[names.FRAME_BASE]] if names.FRAME_BASE in self._fid else pin.SE3.Identity()
         rel = b.actInv(self.data.oMf[self._fid[names.FRAME_TORSO]])
         return rel.translation.copy(), rel.rotation.copy()
+
+    def sensor_loads(self) -> np.ndarray:
+        """``[2, 6]`` per arm (0 = left) the load its own weight puts on the forearm F/T sensor: what hangs below
+        the sensor (the sensor link, the wrist links, the hand with its fingers) under gravity, in torso at the
+        hand origin [N, Nm], the convention of :meth:`sensor_wrench_to_hand` (force m g, moment (c - p_hand) x m g).
+
+        A reading minus this is the contact load alone. Gravity is taken along -z of the link ``base`` (the
+        simulator's fixed, upright base; a floating base would take the IMU's); the torso's tilt from the waist
+        joints is included. Inertial loads of the moving hand are not (the motions are slow).
+        """
+        m, d = self._am, self._ad
+        if self._loads is None:
+            self._loads = self._load_model()
+        wrist_ids, sensor_fids, sensor_mass = self._loads
+        # (centerOfMass runs the forward kinematics of the same q: oMi stay what the Jacobians were made with)
+        pin.centerOfMass(m, d, self._arms_q(), True)
+        waist = tuple(self.q[self._idx_q[n]] for n in names.WAIST_JOINTS if n in self._idx_q)
+        if self._gravity is None or self._gravity[0] != waist:   # the torso's tilt changes with the waist only
+            self._gravity = (waist, self.torso_pose_in_base()[1].T @ np.array([0.0, 0.0, -9.81]))
+        gx, gy, gz = self._gravity[1]
+        out = np.empty((2, 6))
+        for k in range(2):
+            j = wrist_ids[k]
+            p_s = pin.updateFramePlacement(m, d, sensor_fids[k]).translation
+            mass = d.mass[j] + sensor_mass[k]
+            c = (d.mass[j] * d.oMi[j].act(d.com[j]) + sensor_mass[k] * p_s) / mass
+            rx, ry, rz = (c - pin.updateFramePlacement(m, d, self._am_fid[k]).translation).tolist()
+            fx, fy, fz = mass * gx, mass * gy, mass * gz
+            # (written out: np.cross costs ~20 us per call at this size)
+            out[k] = (fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
+        return out
+
+    def _load_model(self) -> tuple[tuple[int, int], tuple[int, int], tuple[float, float]]:
+        """(first joint after each sensor, the sensor frames, the sensor links' masses [kg] from the URDF: the
+        model merged them into the forearms)."""
+        import xml.etree.ElementTree as ET
+
+        m = self._am
+        if self._am_ft_fid is None:
+            raise ModelError('URDF lacks the F/T sensor frames')
+        wrists = tuple(m.getJointId(names.ARM_JOINTS[a][5]) for a in ARMS)
+        masses = []
+        root = ET.parse(self.urdf_path).getroot() if self.urdf_path else None
+        for a in ARMS:
+            link = None if root is None else root.find(f"link[@name='{FT_FRAMES[a]}']/inertial/mass")
+            masses.append(0.0 if link is None else float(link.get('value', 0.0)))
+        return wrists, (self._am_ft_fid['left'], self._am_ft_fid['right']), (masses[0], masses[1])
 
     def sensor_wrench_to_hand(self, arm: str, wrench_sensor: np.ndarray) -> np.ndarray:
         """Re-express a wrench measured in the F/T sensor frame (at its origin) in torso at the hand origin.

@@ -45,6 +45,8 @@ K_JOINT_MIN, K_JOINT_MAX = K_JOINT_MIN_DEFAULT, K_JOINT_MAX_DEFAULT
 #: longest step a cycle integrates (force filter, Eq. (6)) [s]: 10 cycles at 200 Hz; a longer gap between
 #: joint_states is a pause of the loop, not a time to integrate over
 MAX_CYCLE_STEP = 0.05
+#: how often the weight below the F/T sensors is recomputed for the contact wrench [s sim]
+SENSOR_LOAD_PERIOD = 0.02
 #: how far a set-point may lie outside the URDF joint range [rad] (a hold of a measured pose at a limit)
 TARGET_POSITION_MARGIN = 0.1
 #: a velocity set-point may reach this multiple of the URDF joint speed [-]
@@ -244,6 +246,7 @@ class ImpedanceLoop:
         self._force_n = 0                         # samples taken (the buffer is full from median_window on)
         self._effort_since: float | None = None
         self._t_last: float | None = None
+        self._loads: tuple[float, np.ndarray] | None = None   # (sim time [s], kin.sensor_loads() then)
         self._prev_phase = ''
         self.stats = LoopStats()
         self.last_hand_force = np.zeros((2, 3))   # measured wrist force in the hand frames [N]
@@ -445,6 +448,9 @@ class ImpedanceLoop:
             q_d, qd_d, desired = tg.q_d, tg.qd_d, tg.desired
             if t - tg.stamp > self.limits.target_timeout:
                 qd_d = np.zeros(14)   # stale stream: hold the last set-point, never extrapolate
+        if hand_wrench is not None and self.config.use_wrench and self.config.contact_wrench_only:
+            loads = self._sensor_loads(t)
+            hand_wrench = {a: hand_wrench[a] - loads[k] for k, a in enumerate(ARMS)}
         cyc = self.planner.cycle(None, phase, desired, hand_wrench, hands=hands, dt=dt)
         # (np.minimum/np.maximum: the same as np.clip, without its ~5 us of dispatch)
         K = np.minimum(np.maximum(cyc.K_joint.reshape(14), self.k_lo), self.k_hi)
@@ -452,6 +458,13 @@ class ImpedanceLoop:
         if phase == 'rotate':
             self.stats.peak_e_x = max(self.stats.peak_e_x, float(cyc.e_x))
         return JointCommand(q_d.copy(), qd_d.copy(), K, D, cyc, phase)
+
+    def _sensor_loads(self, t: float) -> np.ndarray:
+        """The arms' own weight below the F/T sensors (kin.sensor_loads, [2, 6] [N, Nm]), recomputed every
+        SENSOR_LOAD_PERIOD of sim time (it changes with the wrist posture only; one evaluation is ~60 us)."""
+        if self._loads is None or not 0.0 <= t - self._loads[0] < SENSOR_LOAD_PERIOD:
+            self._loads = (t, self.kin.sensor_loads())
+        return self._loads[1]
 
     def _holding_fault(self) -> bool:
         """A tripped fault holds its pose (until a new motion clears it, see :meth:`set_targets`)."""

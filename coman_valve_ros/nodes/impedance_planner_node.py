@@ -61,6 +61,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
                '(translation x y z; rotation = 1 / characteristic length)', '- x3, 1/m x3'),
     from_field(ImpedanceConfig, 'use_wrench', 'include the measured wrist wrench in the realized stiffness '
                '(Chen & Kao)'),
+    from_field(ImpedanceConfig, 'contact_wrench_only', 'K_g from the contact load only (the weight below the F/T '
+               'sensor, which the gravity compensation carries, taken out)'),
     ParamSpec('state_rate', 100.0, 'ImpedanceState rate (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
               'Hz', (1.0, 2000.0)),
     ParamSpec('keepalive', True, 'answer joint_states with an empty command while nothing is commanded (drives '
@@ -171,9 +173,8 @@ class ImpedancePlannerNode(Node):
         # repeated by the stream (ImpedanceLoop.set_targets): the newest sample is all that counts, like a sensor's
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
-        # The wrenches are read when a cycle needs them, the newest sample each (LatestMessage): a callback per
-        # 500 Hz message and arm was two thirds of this node's executor work, idle or not. Raw: the six numbers
-        # are read straight from the CDR bytes (transport/cdr.py).
+        # Wrenches: the newest sample each cycle (LatestMessage): a callback per 500 Hz message and arm was two
+        # thirds of this node's executor work. Raw: the six numbers read from the CDR bytes (transport/cdr.py).
         self._wrench_readers = {arm: LatestMessage(self, WrenchStamped, names.WRIST_WRENCH[arm], LATEST, raw=True)
                                 for arm in ARMS}
         self._pub_fault.publish(String(data=''))
