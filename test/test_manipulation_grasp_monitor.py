@@ -121,6 +121,10 @@ def test_parameter_rules() -> None:
     assert 'exceeds max_rotate_angle 0.5' in parameter_problem({'default_rotate_angle': 1.0}, 0.5, 0.005, '')
     assert parameter_problem({'default_rotate_angle': 1.0, 'max_rotate_angle': 1.5}, 0.5, 0.005, '') == ''
     assert parameter_problem({'reach_speed': 0.2}, 0.5, 0.005, 'reaching') == ''
+    assert 'posture_stiffness needs 6' in parameter_problem({'posture_stiffness': [1.0] * 5}, 0.5, 0.005, '')
+    assert 'posture_stiffness needs 6' in parameter_problem({'posture_stiffness': [1.0] * 5 + [float('nan')]}, 0.5,
+                                                            0.005, '')
+    assert parameter_problem({'posture_stiffness': [900.0, 100.0, 100.0, 50.0, 50.0, 50.0]}, 0.5, 0.005, '') == ''
 
 
 def test_the_hold_is_built_once_per_set_point_and_only_restamped() -> None:

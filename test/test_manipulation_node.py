@@ -98,6 +98,8 @@ def test_the_node_declares_its_parameter_spec(ros) -> None:
     node = ros.add(ManipulationNode(context=ros.context))
     for spec in PARAMETERS:
         value = node.get_parameter(spec.name).value
+        if isinstance(spec.default, tuple):      # an array parameter comes back as a list
+            value = tuple(value)
         assert value == spec.default and type(value) is type(spec.default), spec.name
     assert node._planner.config.max_regrasps == 2 and node._planner.config.adapt_grasp_to_height is True
     for name, value in (('max_regrasps', 2.5), ('max_regrasps', 11), ('clik_gain', float('nan')),

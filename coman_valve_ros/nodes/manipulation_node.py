@@ -40,7 +40,7 @@ from coman_valve_ros.manipulation.grasp_monitor import GraspMonitor, plan_regras
 from coman_valve_ros.manipulation.inputs import ArmJointReader, ControlClock, WristWrenches, valve_from_data
 from coman_valve_ros.manipulation.motion import (MotionConfig, MotionPlanner, MotionPlanningError, PhaseMotion,
                                                  ValveEstimate)
-from coman_valve_ros.manipulation.parameters import PARAMETERS, clik_gain_problem, parameter_problem
+from coman_valve_ros.manipulation.parameters import PARAMETERS, parameter_problem
 from coman_valve_ros.manipulation.state_machine import Answer, State, StateMachineError, ValveTurnStateMachine
 from coman_valve_ros.manipulation.targets import ArmTargetsWriter, fill_state
 from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
@@ -64,8 +64,9 @@ class ManipulationNode(Node):
         self.add_post_set_parameters_callback(self._on_params_set)
         p = self._values
         self._period = 1.0 / p['control_rate']     # control period [s]
-        if clik_gain_problem(p['clik_gain'], self._period):
-            raise ValueError(f"manipulation_node: {clik_gain_problem(p['clik_gain'], self._period)}")
+        problem = parameter_problem(p, p['max_rotate_angle'], self._period, '')
+        if problem:
+            raise ValueError(f'manipulation_node: {problem}')
         self._sm = ValveTurnStateMachine(p['default_rotate_angle'], p['max_rotate_angle'])
         self._planner = MotionPlanner(self._motion_config())
         self._monitor = GraspMonitor(self._planner.config, p['grasp_min_grip_force'])
