@@ -34,8 +34,10 @@ def test_two_consecutive_same_direction_cycles_turn_the_valve_120_deg(ros, monke
               f'{math.degrees(rig.manip._planner.grasp_shift):+.0f} deg, spokes felt at '
               f'{[round(math.degrees(a)) for a in rig.manip._planner.known_spokes()]} deg')
     for t in turned:
-        assert abs(t - 60.0) <= 5.0, turned
-    assert math.degrees(rig.angle() - a0) >= 110.0
+        # The compliant hands end a Rotate e_x behind the arc (8-13 mm at 2 Nm, 3-5 deg at r = 0.15 m): the
+        # valve turns a little less than commanded, never more.
+        assert -8.0 <= t - 60.0 <= 3.0, turned
+    assert math.degrees(rig.angle() - a0) >= 2 * (60.0 - 8.0)
     assert rig.state.cycles == 2
     # The module's own measure of the turn (hands on the rim) agrees with the ground truth.
     assert abs(math.degrees(rig.manip._planner.turned_total) - sum(turned)) <= 5.0

@@ -85,6 +85,11 @@ def test_run_parameters_go_in_a_yaml_file_after_the_config_and_the_mission_profi
         'use_sim_time': True, 'odd': ['a:1', 'true'], 'name': '007'}}}
     profile = yaml.safe_load(Path(files[1]).read_text())
     assert profile['walking_node']['ros__parameters']['placement.distance_max'] == 0.28
+    # every robot node finds its own file (the planner's is config/impedance.yaml, not named after the node)
+    for node, name in (('sim_node', 'sim.yaml'), ('perception_node', 'perception.yaml'),
+                       ('walking_node', 'walking.yaml'), ('manipulation_node', 'manipulation.yaml'),
+                       ('impedance_planner_node', 'impedance.yaml'), ('recorder_node', 'recorder.yaml')):
+        assert config_file(node) is not None and config_file(node).name == name, node
     sim_files = [a for a in runner.command('sim_node', node_parameters('sim_node', config, tmp_path / 'run'))
                  if a.endswith('.yaml')]
     assert sim_files[1] == str(config_path('mission.yaml'))           # lockstep missions: /clock every tick
@@ -367,9 +372,10 @@ class _TurningPilot(_StateMachinePilot):
     Release after it to ``angle_turned_measured`` (the hands measured it), as manipulation_node reports them.
     ``grasp_fails``: that many Grasps end back in 'reached' (blocked), with a reason."""
 
-    def __init__(self, sm, grasp_fails: int = 0) -> None:
+    def __init__(self, sm, grasp_fails: int = 0, lag: float = 0.0) -> None:
         self.turned = self.measured = self.pending = 0.0
         self.grasp_fails = grasp_fails
+        self.lag = lag            # [rad] each Rotate turns this much less than commanded (compliant hands)
         super().__init__(sm)
 
     def _sync(self) -> None:
@@ -390,7 +396,7 @@ class _TurningPilot(_StateMachinePilot):
             self.sm.motion_done(d.motion)
             if word == 'rotate':
                 self.turned += angle
-                self.pending = angle
+                self.pending = angle - self.lag
             if word == 'release':
                 self.measured, self.pending = self.measured + self.pending, 0.0
         self._sync()
@@ -415,3 +421,19 @@ def test_the_cycle_sends_fig6_primitives_until_the_module_measured_the_target():
     result = mission.result
     assert result.cycles == 3 and result.grasp_retries == 1 and not result.faults
     assert result.angle_measured_deg == pytest.approx(150.0) and result.angle_commanded_deg == pytest.approx(150.0)
+
+
+def test_the_last_cycle_adds_what_the_rotates_fell_short_by():
+    """Compliant hands end each Rotate behind the arc: with 3 deg short per Rotate, 120 deg is two 60 deg cycles
+    (114 measured) and a last one of the 6 deg left + 3 deg, not a 6 deg one and another top-up."""
+    from coman_valve_ros.manipulation.state_machine import ValveTurnStateMachine
+
+    sm = ValveTurnStateMachine()
+    sm.switch('start')
+    sm.set_valve_data(True)
+    pilot = _TurningPilot(sm, lag=math.radians(3.0))
+    mission = _mission(pilot, target_angle=120.0, rotate_step=60.0)
+    mission.cycle()
+    assert [a for w, a in pilot.sent if w == 'rotate'] == pytest.approx([60.0, 60.0, 9.0])
+    assert mission.result.cycles == 3
+    assert mission.result.angle_measured_deg == pytest.approx(120.0)

@@ -69,9 +69,15 @@ def config_path(*filenames: str) -> Path | None:
                 None)
 
 
+#: nodes whose config file is not named after them
+CONFIG_NAMES = {'impedance_planner_node': 'impedance.yaml'}
+
+
 def config_file(node_name: str) -> Path | None:
-    """config/<node>.yaml or config/<node without _node>.yaml, from the source tree or an install."""
-    return config_path(f'{node_name}.yaml', f'{node_name.removesuffix("_node")}.yaml')
+    """config/<node>.yaml, config/<node without _node>.yaml or its :data:`CONFIG_NAMES` entry, from the source
+    tree or an install."""
+    return config_path(f'{node_name}.yaml', f'{node_name.removesuffix("_node")}.yaml',
+                       *([CONFIG_NAMES[node_name]] if node_name in CONFIG_NAMES else []))
 
 
 @cache

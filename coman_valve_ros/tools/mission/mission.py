@@ -290,6 +290,14 @@ class Mission:
         self._report_turn()
         self.result.angle_turned_deg = self.turned()
 
+    def _shortfall(self) -> float:
+        """[deg] per completed Rotate of this mission, how much less the hands measured turned than commanded
+        (0 before the first, never negative)."""
+        rotates = self.result.cycles
+        if rotates <= 0:
+            return 0.0
+        return max(0.0, ((self.commanded() - self._commanded0) - self._turned_so_far()) / rotates)
+
     def _turned_so_far(self) -> float:
         """[deg] the module measured turned in this mission."""
         return self.module_turned() - self._turned0
@@ -307,7 +315,9 @@ class Mission:
         primitive = NEXT_PRIMITIVE[current].value
         if primitive == REACH:
             remaining = self.config.target_angle - self._turned_so_far()
-            self._step = min(self.rotate_step, max(remaining, MIN_CYCLE_TURN_DEG))   # the last cycle: what is left
+            # The last cycle: what is left, plus what each Rotate so far fell short of its arc by (the compliant
+            # hands end e_x behind the arc, about 3 deg at 2 Nm): a 5 deg top-up would otherwise turn 2.
+            self._step = min(self.rotate_step, max(remaining + self._shortfall(), MIN_CYCLE_TURN_DEG))
             self._grasp_attempts = 0
         if primitive == GRASP:
             decision = self._before_grasp(state)
