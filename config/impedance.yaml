@@ -8,6 +8,7 @@ impedance_planner_node:
     mapping: realized                   # 'paper' (Eq. (1)/(5)) or 'realized' (fit of the realized stiffness)
     fit_weights: [1.0, 2.0, 2.0, 1.0, 1.0, 1.0]
       # realized fit's weights per direction of K_d's frame: translation x y z [-], rotation 1/L [1/m]
+    fit_under_load: false               # realized fit under the measured contact load (off: issue 20's note)
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
     contact_wrench_only: true           # ... minus the weight below each F/T sensor (gravity-compensated)
     state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)

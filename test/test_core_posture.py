@@ -140,3 +140,48 @@ def test_weighted_fit_is_the_plain_fit_of_scaled_data_and_reports_the_unscaled_s
 
 def test_clik_gains_posture_default_is_off() -> None:
     assert ClikGains().k_posture == 0.0 and MotionConfig().posture_gain > 0.0
+
+
+def test_the_fit_under_load_realizes_the_stiffness_with_the_contact_wrench(kin) -> None:
+    """With a contact load (7 N along the rim tangent, 3 N into the valve) the unloaded fit's joints realize
+    another stiffness under that load; refine_under_load's answer is closer to K_d there (weighted error), stays
+    in the bounds and stable under the load, and the planner reports that loaded realized stiffness."""
+    from coman_valve_ros.core.impedance import geometric_stiffness, refine_under_load
+
+    kin.update({n: 0.0 for n in kin.joint_names})
+    kin.update(dict(zip(names.ARM_JOINTS['right'], Q_RIGHT_ROTATE)))
+    kin.update(dict(zip(names.ARM_JOINTS['left'], Q_RIGHT_ROTATE * MIRROR)))
+    p, R, _ = kin.hands()
+    eJ = np.stack([rotate_jacobian(R[n], kin.hand_jacobian(a)) for n, a in enumerate(ARMS)])
+    F_hand = np.array([[7.0, 0.5, 3.0, 0.0, 0.0, 0.0], [-7.0, -0.5, 3.0, 0.0, 0.0, 0.0]])   # in the hand frames
+    K_g = geometric_stiffness(eJ, F_hand)
+    K_d = np.broadcast_to(K_ROTATE_ADAPTED, (2, 6, 6))
+    lo, hi = np.array(K_JOINT_MIN_DEFAULT), np.array(K_JOINT_MAX_DEFAULT)
+    w = np.asarray(FIT_WEIGHTS_DEFAULT)
+    k_free = np.stack([joint_stiffness_realized(eJ[n], K_ROTATE_ADAPTED, lo, hi, weights=w) for n in range(2)])
+    k_load = refine_under_load(eJ, K_d, K_g, k_free, lo, hi, w, iterations=6)
+    W2 = np.outer(w, w)
+    for n in range(2):
+        err = [np.linalg.norm((realized_stiffness(eJ[n], k, F_hand[n]) - K_ROTATE_ADAPTED) * W2)
+               for k in (k_free[n], k_load[n])]
+        assert err[1] < err[0], err
+        # the grasp's constrained directions (hand y, z) closer to the desired 100 N/m under the load
+        dev = [np.abs(np.log(np.diag(realized_stiffness(eJ[n], k, F_hand[n]))[1:3] / 100.0)).max()
+               for k in (k_free[n], k_load[n])]
+        assert dev[1] <= dev[0] + 1e-9, dev
+        assert np.all(k_load[n] >= lo - 1e-12) and np.all(k_load[n] <= hi + 1e-12)
+        A = np.diag(k_load[n]) - K_g[n]
+        assert np.all(np.linalg.eigvalsh(0.5 * (A + A.T)) > 0.0)
+    # the planner: the same refinement inside the cycle, and K_realized is the loaded realized stiffness
+    planner = ImpedancePlanner(kin, ImpedanceConfig(c_x_per_s=0.0, k_rotate=(1000.0, 100.0, 100.0, 50.0, 50.0, 50.0),
+                                                    k_x_max=3000.0, fit_under_load=True, backend='numpy'))
+    desired = {a: (p[n], R[n]) for n, a in enumerate(ARMS)}
+    torso = {a: np.concatenate((R[n] @ F_hand[n, :3], R[n] @ F_hand[n, 3:])) for n, a in enumerate(ARMS)}
+    for _ in range(10):
+        out = planner.cycle(None, 'rotate', desired, torso)
+    for n in range(2):
+        np.testing.assert_allclose(out.K_realized[n], realized_stiffness(eJ[n], out.K_joint[n], F_hand[n]),
+                                   rtol=1e-6, atol=1e-6)
+        err_planner = np.linalg.norm((out.K_realized[n] - K_ROTATE_ADAPTED) * W2)
+        err_free = np.linalg.norm((realized_stiffness(eJ[n], k_free[n], F_hand[n]) - K_ROTATE_ADAPTED) * W2)
+        assert err_planner < err_free

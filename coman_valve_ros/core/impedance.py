@@ -462,6 +462,102 @@ def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.n
     return np.clip(1.0 / c, lo, hi)
 
 
+def _load_fit_objective(J: np.ndarray, k: np.ndarray, K_d: np.ndarray, K_g: np.ndarray,
+                        W2: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Per arm ``f = ||W2 o (K_c - K_d)||_F^2`` with ``K_c = (J (diag(k) - K_g)^-1 J^T)^-1``, and ``(A^-1, K_c)``
+    (None where not defined). ``f`` is inf for an arm whose ``diag(k) - K_g`` is not positive definite: under
+    that load the arm would not be statically stable."""
+    n = J.shape[0]
+    A = -K_g.copy()
+    A.reshape(n, -1)[:, ::8] += k
+    f = np.full(n, np.inf)
+    try:
+        ok = np.all(np.linalg.eigvalsh(0.5 * (A + A.transpose(0, 2, 1))) > 0.0, axis=1)
+    except np.linalg.LinAlgError:       # non-finite data
+        return f, None, None
+    if not ok.any():
+        return f, None, None
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        try:
+            A_inv = np.linalg.inv(np.where(ok[:, None, None], A, np.eye(7)))
+            K_c = np.linalg.inv(J @ A_inv @ J.transpose(0, 2, 1))
+        except np.linalg.LinAlgError:
+            return f, None, None
+        f = np.where(ok, np.sum(((K_c - K_d) * W2) ** 2, axis=(1, 2)), np.inf)
+    return np.where(np.isfinite(f), f, np.inf), A_inv, K_c
+
+
+def refine_under_load(J: np.ndarray, K_d: np.ndarray, K_g: np.ndarray, k0: np.ndarray, k_min: np.ndarray,
+                      k_max: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2) -> np.ndarray:
+    """Beyond the paper: the joint stiffness ``[n, 7]`` [Nm/rad] whose realized stiffness UNDER THE MEASURED LOAD,
+    ``(J (diag(k) - K_g)^-1 J^T)^-1`` (Chen & Kao, :func:`realized_stiffness` with the wrench), fits ``K_d``.
+
+    The realized fit (:class:`RealizedStiffnessQP`) matches the unloaded ``(J diag(k)^-1 J^T)^-1``; with joints
+    of 0.2-2 Nm/rad a contact load of a few N x 0.1-0.4 m levers (K_g) is of the same size, so the arm under load
+    realizes something else. From ``k0`` (that fit's answer) a few Gauss-Newton steps in the joint compliances
+    1/k: the derivative of K_c along k_i is ``u_i v_i^T`` with ``u_i = K_c J A^-1 e_i``,
+    ``v_i^T = e_i^T A^-1 J^T K_c`` (A = diag(k) - K_g); each step a bounded QP (:func:`box_qp_active_set`) and a
+    backtracking line search on the true objective; a step that would leave A not positive definite is refused.
+    Never worse than ``k0``; when the arm is not stable under the load at ``k0``, its joints are first stiffened
+    to the Gershgorin bound of A (positive definite from there).
+
+    Args:
+        J: ``[n, 6, 7]`` Jacobians in the frame of K_d; K_d: ``[n, 6, 6]``; K_g: ``[n, 7, 7]`` [Nm/rad]
+            (:func:`geometric_stiffness` of the wrench in that frame); k0: ``[n, 7]``; k_min, k_max: ``[7]``.
+        weights: ``[6]`` per direction of K_d's frame (see :data:`FIT_WEIGHTS_DEFAULT`), None = unweighted.
+        iterations: Gauss-Newton steps.
+    """
+    w = np.ones(6) if weights is None else np.asarray(weights, dtype=float)
+    W2 = w[:, None] * w[None, :]
+    k = np.clip(np.asarray(k0, dtype=float), k_min, k_max)
+    f, A_inv, K_c = _load_fit_objective(J, k, K_d, K_g, W2)
+    if not np.isfinite(f).all():
+        # Not stable under this load (soft joints, a load on long levers): first stiffen each joint of such an
+        # arm to the Gershgorin bound of diag(k) - K_g (positive definite from there), then fit.
+        S = 0.5 * (K_g + K_g.transpose(0, 2, 1))
+        off = np.sum(np.abs(S), axis=2) - np.abs(np.diagonal(S, axis1=1, axis2=2))
+        need = np.diagonal(S, axis1=1, axis2=2) + off + 0.05 * np.maximum(k_min, 1.0)
+        k = np.where(np.isfinite(f)[:, None], k, np.clip(np.maximum(k, need), k_min, k_max))
+        f, A_inv, K_c = _load_fit_objective(J, k, K_d, K_g, W2)
+    n = k.shape[0]
+    for _ in range(iterations):
+        if A_inv is None or K_c is None or not np.isfinite(f).any():
+            break
+        P = K_c @ J @ A_inv                                    # [n, 6, 7]: column i = u_i
+        Q = A_inv @ J.transpose(0, 2, 1) @ K_c                 # [n, 7, 6]: row i = v_i^T
+        # In joint compliances c = 1/k, as the unloaded fit (K_c^-1 is linear in them there, and nearly so under
+        # a load): dK_c/dc_i = -k_i^2 dK_c/dk_i.
+        M = (P.transpose(0, 2, 1)[:, :, :, None] * Q[:, :, None, :]) * W2   # [n, 7, 6, 6]: W2 o dK_c/dk_i
+        Jr = M.reshape(n, 7, 36) * (-k * k)[:, :, None]
+        r = ((K_c - K_d) * W2).reshape(n, 36, 1)
+        H = Jr @ Jr.transpose(0, 2, 1)
+        g = (Jr @ r)[:, :, 0]
+        scale = np.maximum(np.max(np.diagonal(H, axis1=1, axis2=2), axis=1), 1e-300)[:, None]
+        c = 1.0 / k
+        # (a little Levenberg damping: a joint that hardly moves the hand makes H singular)
+        Hs = H / scale[:, :, None] + 1e-9 * np.eye(7)
+        delta, _, bad = box_qp_active_set(Hs, -g / scale, 1.0 / k_max - c, 1.0 / k_min - c, 30)
+        if bad is not None:
+            delta = np.where(bad[:, None], 0.0, delta)
+        delta = np.where(np.isfinite(f)[:, None] & np.isfinite(delta), delta, 0.0)
+        improved = np.zeros(n, bool)
+        for alpha in (1.0, 0.5, 0.25, 0.125):
+            cand = np.clip(1.0 / np.maximum(c + alpha * delta, 1e-12), k_min, k_max)
+            f_c, A_c, K_cc = _load_fit_objective(J, cand, K_d, K_g, W2)
+            better = (f_c < f) & ~improved
+            if better.any() and A_c is not None and K_cc is not None:
+                k = np.where(better[:, None], cand, k)
+                f = np.where(better, f_c, f)
+                A_inv = np.where(better[:, None, None], A_c, A_inv)
+                K_c = np.where(better[:, None, None], K_cc, K_c)
+                improved |= better
+            if improved.all():
+                break
+        if not improved.any():
+            break
+    return k
+
+
 def _fro2(A: np.ndarray) -> np.ndarray:
     """Squared Frobenius norms of a stack ``[n, a, b]`` -> ``[n]`` (one matmul, cheaper than einsum)."""
     n = A.shape[0]
@@ -946,6 +1042,11 @@ class ImpedanceConfig:
         mapping: 'paper' | 'realized'.
         fit_weights: per direction of K_d's frame, the realized fit's weights (see :data:`FIT_WEIGHTS_DEFAULT`;
             translation [-], rotation [1/m]); all ones = the plain relative Frobenius error.
+        fit_under_load: with the realized mapping and a measured wrench, refine the fit so that the realized
+            stiffness under that load matches (:func:`refine_under_load`, two Gauss-Newton steps per cycle).
+            Off by default: in the default demo it brought the left hand's z from 0.66 to 1.02 x desired but
+            not the right's (1.42 -> 1.48), cost the mission's real-time factor 1.37 -> 1.08 and let one wrist
+            peak reach 35 N (issue 20's closing note).
         use_wrench: include the measured wrench (K_g) in the realized stiffness.
         contact_wrench_only: the impedance loop takes the weight of what hangs below each F/T sensor out of
             its reading before K_g (DualArmKinematics.sensor_loads): the joint gravity compensation already
@@ -967,6 +1068,7 @@ class ImpedanceConfig:
     k_x_max: float = 3000.0
     mapping: str = 'realized'
     fit_weights: tuple[float, ...] = FIT_WEIGHTS_DEFAULT
+    fit_under_load: bool = False
     use_wrench: bool = True
     contact_wrench_only: bool = True
     backend: str = 'auto'
@@ -1064,6 +1166,7 @@ class ImpedancePlanner:
         if np.any(w != 1.0):
             self._fit_w = ((1.0 / w)[None, :, None], w[:, None] * w[None, :])
         self._fit_J = np.empty((2, 6, 7))
+        self._k_load: np.ndarray | None = None      # the last refine_under_load answer [2, 7]
         self._fit_K: tuple[np.ndarray | None, np.ndarray, np.ndarray] = (None, np.empty(0), np.empty(0))
         # The numeric core: the compiled kernel (one ctypes call for Eq. (1)/(5), Eqs. (7)-(8), realized
         # stiffness and fit error of both arms) or the numpy reference below. The kernel reads persistent
@@ -1266,8 +1369,10 @@ class ImpedancePlanner:
             prof = self._fixed_prof
             frames = self._frames_fixed
         k_in = self._realized_fit(Jf, prof, rotate) if mapping == 'realized' else None
-        self._last_rotate = rotate
         F = self._wrench_in_frame(wrenches, R, rotate) if c.use_wrench and wrenches is not None else None
+        if k_in is not None and F is not None and c.fit_under_load:
+            k_in = self._fit_load(Jf, prof[1], F, k_in, rotate)
+        self._last_rotate = rotate
         if self._kernel is not None:
             k, d, D_des, K_real, err2, ok = self._core_kernel(Minv, prof, F, k_in)
         else:
@@ -1315,6 +1420,24 @@ class ImpedancePlanner:
             Kw = K_des * w2
             self._fit_K = (K_des, Kw, _fro2(Kw))
         return qp.solve(Jw, self._fit_K[1], None, nrm2=self._fit_K[2])
+
+    def _fit_load(self, Jf: np.ndarray, K_des: np.ndarray, F: np.ndarray, k_fit: np.ndarray,
+                  rotate: bool) -> np.ndarray:
+        """:func:`refine_under_load` of the realized fit's ``k_fit`` [2, 7] for the wrench ``F`` (in the frame of
+        K_d), warm-started from the previous cycle's answer when it fits better (same profile)."""
+        if not math.isfinite(float(np.add.reduce(F, None))):
+            return k_fit          # (the cycle's finiteness check names the wrench)
+        K_g = geometric_stiffness(Jf, F.reshape(2, 6))
+        k0 = k_fit
+        prev = self._k_load if rotate == self._last_rotate else None
+        if prev is not None:
+            W2 = self._fit_w[1] if self._fit_w is not None else np.ones((6, 6))
+            f_fit = _load_fit_objective(Jf, k_fit, K_des, K_g, W2)[0]
+            f_prev = _load_fit_objective(Jf, prev, K_des, K_g, W2)[0]
+            k0 = np.where((f_prev < f_fit)[:, None], prev, k_fit)
+        weights = None if self._fit_w is None else np.asarray(self.config.fit_weights, dtype=float)
+        self._k_load = refine_under_load(Jf, K_des, K_g, k0, self.k_lo, self.k_hi, weights)
+        return self._k_load
 
     def _fit_realized(self) -> np.ndarray:
         """The realized stiffness ``[2, 6, 6]`` of the fit's solution (no load), in the frame of K_d."""

@@ -61,8 +61,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
                '(translation x y z; rotation = 1 / characteristic length)', '- x3, 1/m x3'),
     from_field(ImpedanceConfig, 'use_wrench', 'include the measured wrist wrench in the realized stiffness '
                '(Chen & Kao)'),
-    from_field(ImpedanceConfig, 'contact_wrench_only', 'K_g from the contact load only (the weight below the F/T '
-               'sensor, which the gravity compensation carries, taken out)'),
+    from_field(ImpedanceConfig, 'fit_under_load', 'realized fit under the measured contact load (2 GN steps)'),
+    from_field(ImpedanceConfig, 'contact_wrench_only', 'K_g from the contact load only (weight below the F/T out)'),
     ParamSpec('state_rate', 100.0, 'ImpedanceState rate (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
               'Hz', (1.0, 2000.0)),
     ParamSpec('keepalive', True, 'answer joint_states with an empty command while nothing is commanded (drives '
