@@ -104,6 +104,15 @@ def choice_problem(specs: Mapping[str, ParamSpec], name: str, value: Any) -> str
     return f'{name}: {value!r} not in {list(spec.choices)}'
 
 
+def array_problem(name: str, value: Any, size: int) -> str:
+    """'' or why ``value`` cannot be the array parameter ``name``: not ``size`` finite positive numbers (rclpy
+    checks an array's element type, not its length or range)."""
+    v = list(value)
+    if len(v) != size or not all(math.isfinite(float(x)) and float(x) > 0.0 for x in v):
+        return f'{name} needs {size} finite positive values'
+    return ''
+
+
 def by_name(specs: Iterable[ParamSpec]) -> dict[str, ParamSpec]:
     """``{name: spec}``; ValueError on a name given twice."""
     out: dict[str, ParamSpec] = {}

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from coman_valve_ros.manipulation.motion import MotionConfig
-from coman_valve_ros.params import ParamSpec, from_field
+from coman_valve_ros.params import ParamSpec, array_problem, from_field
 
 
 def _motion(field: str, description: str, unit: str, low: float, high: float) -> ParamSpec:
@@ -86,10 +86,9 @@ def parameter_problem(new: Mapping[str, Any], max_rotate_angle: float, period: f
     [s] (:func:`clik_gain_problem`); ``default_rotate_angle`` set while a motion runs (``in_motion``: its state,
     '' when none runs: it would re-define the angle of the Rotate running now, and what that Rotate counts as
     turned); ``|default_rotate_angle|`` above ``max_rotate_angle`` [rad] (the new one when it is set too)."""
-    if 'posture_stiffness' in new:
-        k = list(new['posture_stiffness'])
-        if len(k) != 6 or not all(math.isfinite(float(v)) and float(v) > 0.0 for v in k):
-            return 'posture_stiffness needs 6 finite positive values [N/m x3, Nm/rad x3]'
+    problem = array_problem('posture_stiffness', new['posture_stiffness'], 6) if 'posture_stiffness' in new else ''
+    if problem:
+        return problem
     angle = new.get('default_rotate_angle')
     if angle is not None and float(angle) == 0.0:
         return 'default_rotate_angle must be non-zero'

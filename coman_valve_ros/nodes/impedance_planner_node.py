@@ -49,7 +49,7 @@ from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX
 from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
                                           spec_values, time_jump)
 from coman_valve_ros.nodes.qos import LATCHED, LATEST, STREAM_OUT
-from coman_valve_ros.params import ParamSpec, build, by_name, choice_problem, from_field
+from coman_valve_ros.params import ParamSpec, array_problem, build, by_name, choice_problem, from_field
 from coman_valve_ros.transport import cdr
 
 #: every parameter of the node (besides use_sim_time); the planning loop's defaults are ImpedanceConfig's and
@@ -110,11 +110,8 @@ RENAMED = {'c_x': 'c_x_per_s'}
 def parameter_problem(values: dict[str, Any]) -> str:
     """'' or why the parameter ``values`` (``{name: value}``) cannot be used: a choice, an array's length or
     positivity, and the cross-parameter rules (rclpy enforces the types and the number ranges)."""
-    for name, size in ARRAY_SIZES.items():
-        v = list(values[name])
-        if len(v) != size or not all(math.isfinite(float(x)) and float(x) > 0.0 for x in v):
-            return f'{name} needs {size} finite positive values'
-    problem = choice_problem(_SPECS, 'mapping', values['mapping'])
+    problem = next(filter(None, (array_problem(n, values[n], size) for n, size in ARRAY_SIZES.items())), '')
+    problem = problem or choice_problem(_SPECS, 'mapping', values['mapping'])
     if problem:
         return problem
     if any(float(a) > float(b) for a, b in zip(values['k_joint_min'], values['k_joint_max'])):
