@@ -87,6 +87,14 @@ MAPPINGS = ('paper', 'realized')
 BACKENDS = cycle_kernel.BACKENDS
 
 
+def _fit_weights(weights: np.ndarray | tuple[float, ...]) -> np.ndarray:
+    """The realized fit's direction weights ``[6]`` (see :data:`FIT_WEIGHTS_DEFAULT`), checked."""
+    w = check_finite('fit_weights', weights)
+    if w.shape != (6,) or np.any(w <= 0.0):
+        raise InfeasibleStiffness('fit_weights needs 6 positive entries', fit_weights=w.tolist())
+    return w
+
+
 def _as_stiffness_matrix(K: np.ndarray) -> np.ndarray:
     K = np.asarray(K, dtype=float)
     if K.shape[-1:] == (6,) and (K.ndim == 1 or K.shape[-2:] != (6, 6)):
@@ -434,7 +442,7 @@ def joint_stiffness_realized(J: np.ndarray, K_d: np.ndarray, k_min: float | np.n
     K = _as_stiffness_matrix(K_d)
     J = check_finite('Jacobian', J)
     if weights is not None:   # S K_c S = ((S^-1 J) C (S^-1 J)^T)^-1: the plain fit of scaled data
-        w = check_finite('weights', weights)
+        w = _fit_weights(weights)
         J, K = J / w[:, None], K * (w[:, None] * w[None, :])
     nrm2 = np.asarray(np.sum(K ** 2))
     c_scale = float(1.0 / np.min(lo))
@@ -488,7 +496,8 @@ def _load_fit_objective(J: np.ndarray, k: np.ndarray, K_d: np.ndarray, K_g: np.n
 
 
 def refine_under_load(J: np.ndarray, K_d: np.ndarray, K_g: np.ndarray, k0: np.ndarray, k_min: np.ndarray,
-                      k_max: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2) -> np.ndarray:
+                      k_max: np.ndarray, weights: np.ndarray | None = None, iterations: int = 2,
+                      k_alt: np.ndarray | None = None) -> np.ndarray:
     """Beyond the paper: the joint stiffness ``[n, 7]`` [Nm/rad] whose realized stiffness UNDER THE MEASURED LOAD,
     ``(J (diag(k) - K_g)^-1 J^T)^-1`` (Chen & Kao, :func:`realized_stiffness` with the wrench), fits ``K_d``.
 
@@ -506,11 +515,20 @@ def refine_under_load(J: np.ndarray, K_d: np.ndarray, K_g: np.ndarray, k0: np.nd
             (:func:`geometric_stiffness` of the wrench in that frame); k0: ``[n, 7]``; k_min, k_max: ``[7]``.
         weights: ``[6]`` per direction of K_d's frame (see :data:`FIT_WEIGHTS_DEFAULT`), None = unweighted.
         iterations: Gauss-Newton steps.
+        k_alt: another start ``[n, 7]`` (e.g. the previous cycle's answer): per arm the better of it and k0.
     """
-    w = np.ones(6) if weights is None else np.asarray(weights, dtype=float)
+    w = np.ones(6) if weights is None else _fit_weights(weights)
     W2 = w[:, None] * w[None, :]
     k = np.clip(np.asarray(k0, dtype=float), k_min, k_max)
     f, A_inv, K_c = _load_fit_objective(J, k, K_d, K_g, W2)
+    if k_alt is not None:
+        k_b = np.clip(np.asarray(k_alt, dtype=float), k_min, k_max)
+        f_b, A_b, K_b = _load_fit_objective(J, k_b, K_d, K_g, W2)
+        pick = f_b < f
+        if pick.any() and A_b is not None and K_b is not None:
+            k, f = np.where(pick[:, None], k_b, k), np.where(pick, f_b, f)
+            A_inv = A_b if A_inv is None else np.where(pick[:, None, None], A_b, A_inv)
+            K_c = K_b if K_c is None else np.where(pick[:, None, None], K_b, K_c)
     if not np.isfinite(f).all():
         # Not stable under this load (soft joints, a load on long levers): first stiffen each joint of such an
         # arm to the Gershgorin bound of diag(k) - K_g (positive definite from there), then fit.
@@ -1157,9 +1175,7 @@ class ImpedancePlanner:
         self._lc9_neg = -lc.reshape(3, 9)
         self._qp: RealizedStiffnessQP | None = None
         self._last_rotate: bool | None = None
-        w = check_finite('fit_weights', c.fit_weights)
-        if w.shape != (6,) or np.any(w <= 0.0):
-            raise InfeasibleStiffness('fit_weights needs 6 positive entries', fit_weights=w.tolist())
+        w = _fit_weights(c.fit_weights)
         # The weighted fit is the plain fit of S K_c S to S K_d S, and S K_c S = ((S^-1 J) C (S^-1 J)^T)^-1:
         # the fit runs on row-scaled Jacobians (a buffer) and the scaled K_d (cached per K_d array).
         self._fit_w: tuple[np.ndarray, np.ndarray] | None = None
@@ -1428,15 +1444,9 @@ class ImpedancePlanner:
         if not math.isfinite(float(np.add.reduce(F, None))):
             return k_fit          # (the cycle's finiteness check names the wrench)
         K_g = geometric_stiffness(Jf, F.reshape(2, 6))
-        k0 = k_fit
         prev = self._k_load if rotate == self._last_rotate else None
-        if prev is not None:
-            W2 = self._fit_w[1] if self._fit_w is not None else np.ones((6, 6))
-            f_fit = _load_fit_objective(Jf, k_fit, K_des, K_g, W2)[0]
-            f_prev = _load_fit_objective(Jf, prev, K_des, K_g, W2)[0]
-            k0 = np.where((f_prev < f_fit)[:, None], prev, k_fit)
-        weights = None if self._fit_w is None else np.asarray(self.config.fit_weights, dtype=float)
-        self._k_load = refine_under_load(Jf, K_des, K_g, k0, self.k_lo, self.k_hi, weights)
+        self._k_load = refine_under_load(Jf, K_des, K_g, k_fit, self.k_lo, self.k_hi, self.config.fit_weights,
+                                         k_alt=prev)
         return self._k_load
 
     def _fit_realized(self) -> np.ndarray:
