@@ -96,6 +96,17 @@ def chan_dubey_gradient(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> 
     return rng ** 2 * (2.0 * q - upper - lower) / (4.0 * a ** 2 * b ** 2)
 
 
+def null_space_velocity(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, gain: float, clamp: float,
+                        posture: np.ndarray | None = None, k_posture: float = 0.0) -> np.ndarray:
+    """The CLIK's null-space joint velocity ``qdot_0`` [rad/s] (any leading shape): the Chan & Dubey limit
+    avoidance ``-gain grad H(q)`` [gain: rad^2/s], plus ``k_posture (posture - q)`` [1/s] towards a preferred
+    posture [rad] when one is given, clipped to +-``clamp`` [rad/s]."""
+    qd0 = -gain * chan_dubey_gradient(q, lower, upper)
+    if posture is not None and k_posture > 0.0:
+        qd0 = qd0 + k_posture * (posture - q)
+    return np.clip(qd0, -clamp, clamp)
+
+
 def sr_inverse(J: np.ndarray, sigma_eps: float, lambda_max: float,
                rank_tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Singularity-robust inverse of ``J[..., m, n]`` (Chiaverini 1997).
@@ -154,8 +165,7 @@ class DualArmClik:
         return p, R, ff
 
     def _null_velocity(self, q: np.ndarray, arm: str, gain: float, clamp: float) -> np.ndarray:
-        lo, hi = self.limits[arm]
-        return np.clip(-gain * chan_dubey_gradient(q, lo, hi), -clamp, clamp)
+        return null_space_velocity(q, *self.limits[arm], gain, clamp)
 
     # ---------------------------------------------------------------------------------- streaming
     def velocity(self, q: Mapping[str, float] | ArmQ, targets: Mapping[str, tuple]) -> dict[str, np.ndarray]:

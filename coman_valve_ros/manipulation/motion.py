@@ -23,7 +23,7 @@ import pinocchio as pin
 
 from coman_valve_ros import names
 from coman_valve_ros.core import cycle_kernel
-from coman_valve_ros.core.clik import ClikGains, DualArmClik, chan_dubey_gradient, sr_inverse
+from coman_valve_ros.core.clik import ClikGains, DualArmClik, null_space_velocity, sr_inverse
 from coman_valve_ros.core.errors import CoreError, ModelError, all_finite
 from coman_valve_ros.core.grasp_planner import (GraspGeometry, GraspVariant, grasp_variants,
                                                 height_grasp_variant, plan_grasp_geometry)
@@ -429,15 +429,6 @@ class PhaseMotion:
         return flag
 
 
-def _null_motion(g: ClikGains, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                 posture: np.ndarray | None) -> np.ndarray:
-    """qdot_0 [rad/s]: the Chan & Dubey limit avoidance, plus the pull towards ``posture`` [rad] if given."""
-    qd0 = -g.k_null * chan_dubey_gradient(q, lo, hi)
-    if posture is not None and g.k_posture > 0.0:
-        qd0 = qd0 + g.k_posture * (posture - q)
-    return np.clip(qd0, -g.null_max, g.null_max)
-
-
 def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[np.ndarray, np.ndarray, np.ndarray],
                           p_d: np.ndarray, R_d: np.ndarray, twist_ff: np.ndarray, dt: float,
                           posture: np.ndarray | None = None) -> np.ndarray:
@@ -454,7 +445,7 @@ def clamped_clik_velocity(clik: DualArmClik, arm: str, q: np.ndarray, fk: tuple[
     p, R, J = fk
     e = np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
     xdot = twist_ff + np.concatenate((g.k_pos * e[:3], g.k_rot * e[3:]))
-    qd0_full = _null_motion(g, q, lo, hi, posture)
+    qd0_full = null_space_velocity(q, lo, hi, g.k_null, g.null_max, posture, g.k_posture)
     free = np.ones(7)
     margin = max(dt, 1e-3)
     qdot = np.zeros(7)
@@ -494,7 +485,7 @@ def clamped_clik_velocity_both(gains: ClikGains, q: np.ndarray, fk: tuple[np.nda
     p, R, J = fk
     e_rot = np.stack((pin.log3(R_d[0] @ R[0].T), pin.log3(R_d[1] @ R[1].T)))
     xdot = twist_ff + np.concatenate((g.k_pos * (p_d - p), g.k_rot * e_rot), axis=1)
-    qd0_full = _null_motion(g, q, lo, hi, posture)
+    qd0_full = null_space_velocity(q, lo, hi, g.k_null, g.null_max, posture, g.k_posture)
     free = np.ones((2, 7))
     margin = max(dt, 1e-3)
     qdot = np.zeros((2, 7))
