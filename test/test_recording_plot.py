@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from coman_valve_ros import names
-from coman_valve_ros.recording import MessageDefinitionSource, Recorder
+from coman_valve_ros.recording import Recorder
+from coman_valve_ros.testing.bags import typestore
 from coman_valve_ros.tools.plots import plot_bag, plot_bag_report
 from coman_valve_ros.tools import bag_plot
 
@@ -20,11 +20,7 @@ JS = 'sensor_msgs/msg/JointState'
 
 @pytest.fixture(scope='module')
 def ts():
-    store = get_typestore(Stores.ROS2_JAZZY)
-    defs = MessageDefinitionSource()
-    for name in (IMP, GT):
-        store.register(get_types_from_msg(defs.full_text(name), name))
-    return store
+    return typestore(IMP, GT)
 
 
 def stiffness(diag: tuple[float, float, float]) -> np.ndarray:

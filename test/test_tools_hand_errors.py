@@ -5,11 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from coman_valve_ros import names
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
-from coman_valve_ros.recording import MessageDefinitionSource, Recorder
+from coman_valve_ros.recording import Recorder
+from coman_valve_ros.testing.bags import typestore
 from coman_valve_ros.tools import bag_plot
 from coman_valve_ros.tools.hand_errors import hand_position_errors
 from coman_valve_ros.tools.plots import first_rotate_update_law
@@ -23,11 +23,7 @@ OFFSETS = {'reach': (0.004, 0.001), 'grasp': (0.02, 0.02), 'rotate': (0.010, 0.0
 
 @pytest.fixture(scope='module')
 def ts():
-    store = get_typestore(Stores.ROS2_JAZZY)
-    defs = MessageDefinitionSource()
-    for name in (TG, IMP):
-        store.register(get_types_from_msg(defs.full_text(name), name))
-    return store
+    return typestore(TG, IMP)
 
 
 @pytest.fixture(scope='module')

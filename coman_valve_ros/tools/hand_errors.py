@@ -20,10 +20,11 @@ import numpy as np
 
 from coman_valve_ros import names
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
+from coman_valve_ros.interfaces import ArmPhase
 from coman_valve_ros.recording import BagReader
+from coman_valve_ros.tools.plots import bag_decoders
 
-PHASE_REACH = 'reach'
-PHASE_ROTATE = 'rotate'
+PHASE_REACH, PHASE_ROTATE = ArmPhase.REACH.value, ArmPhase.ROTATE.value
 
 
 def _stats(values: list[float]) -> dict[str, float]:
@@ -82,10 +83,8 @@ def hand_position_errors(path: str | Path, recover: bool = False, period: float 
     """The hand position errors of the bag at ``path`` (see module doc): ``{'reach_end_mm': {arm: [per Reach]},
     'rotate_mm': {arm: {median, p95, max, samples}}}`` [mm]; {} when the bag lacks either topic (or both
     phases)."""
-    from coman_valve_ros.tools.plots import _decoders
-
     reader = BagReader(path, recover=recover)
-    decoders = _decoders(reader, {names.ARM_TARGETS, names.JOINT_STATES})
+    decoders = bag_decoders(reader, {names.ARM_TARGETS, names.JOINT_STATES})
     if len(decoders) < 2:
         return {}
     tracker = _Tracker(kin if kin is not None else DualArmKinematics.from_urdf(), period)

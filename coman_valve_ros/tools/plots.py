@@ -28,10 +28,11 @@ from typing import Any
 import numpy as np
 
 from coman_valve_ros import names
+from coman_valve_ros.interfaces import ArmPhase
 
 from coman_valve_ros.recording import BagReader
 
-PHASE_ROTATE = 'rotate'
+PHASE_ROTATE = ArmPhase.ROTATE.value
 DIAG = (0, 7, 14)  # k_xx, k_yy, k_zz in a row-major 6x6
 
 
@@ -55,7 +56,7 @@ class _Series:
     v: list[Any] = field(default_factory=list)
 
 
-def _decoders(reader: BagReader, wanted: set[str]) -> dict[str, Callable[[bytes], Any]]:
+def bag_decoders(reader: BagReader, wanted: set[str]) -> dict[str, Callable[[bytes], Any]]:
     """A CDR decoder per wanted topic that has a ``ros2msg`` schema in the bag."""
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
@@ -76,7 +77,7 @@ def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], list[str
     wanted = {names.WRIST_WRENCH['left'], names.WRIST_WRENCH['right'], names.IMPEDANCE_STATE,
               names.GROUND_TRUTH_VALVE}
     reader = BagReader(path, recover=recover)
-    decoders = _decoders(reader, wanted)
+    decoders = bag_decoders(reader, wanted)
     series: dict[str, _Series] = defaultdict(_Series)
     t0: int | None = reader.summary().start_ns
     for raw in reader.messages(set(decoders)):
