@@ -30,6 +30,13 @@ class WalkingStateName(str, Enum):
     STOPPED = 'stopped'
 
 
+class ClockMode(str, Enum):
+    """sim_node's ``clock_mode`` parameter, latched on ``/coman/sim/clock_mode`` (std_msgs/String: no .msg)."""
+
+    PACED = 'paced'          # real_time_factor x wall time; commands are taken when they come
+    LOCKSTEP = 'lockstep'    # every tick waits for the controller's command answering it
+
+
 class ArmPhase(str, Enum):
     """``ArmTargets.phase`` (manipulation_node -> impedance_planner_node)."""
 

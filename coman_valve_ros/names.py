@@ -67,5 +67,6 @@ HAND_SYNERGY_JOINTS = {'left': 'LSoftHandSynergy', 'right': 'RSoftHandSynergy'}
 
 MANIPULATION_SWITCH_WORDS = ('start', 'stop')
 SIM_WATCHDOG = '/coman/sim/watchdog'                      # std_msgs/String (latched): ok|disabled|tripped: why
+SIM_CLOCK_MODE = '/coman/sim/clock_mode'                  # std_msgs/String (latched): interfaces.ClockMode
 # diagnostic_msgs/DiagnosticArray, sim -> users: controller link statistics (1 Hz wall, see simulation/link_stats.py)
 DIAGNOSTICS = '/diagnostics'

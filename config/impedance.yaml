@@ -12,6 +12,7 @@ impedance_planner_node:
     use_wrench: true                    # measured wrench in the realized stiffness (Chen & Kao)
     contact_wrench_only: true           # ... minus the weight below each F/T sensor (gravity-compensated)
     state_rate: 100.0                   # ImpedanceState rate [Hz] (sim time)
+    idle_cycle_rate: 50.0               # whole cycles (safety checks) per second [Hz] while nothing is commanded
     keepalive: true                     # answer joint_states while nothing is commanded (lockstep)
     diagnostics_period: 1.0             # [s wall] /diagnostics period (cycle and ArmTargets rates, target age); 0 = off
     k_fixed: [200.0, 200.0, 200.0, 50.0, 50.0, 50.0]

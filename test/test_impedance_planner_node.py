@@ -405,3 +405,66 @@ def test_diagnostics_report_cycles_and_target_age(ros) -> None:
     assert values['cycles_per_s'] > 0.0 and values['arm_targets_per_s'] > 0.0
     assert values['joint_states_period_ms'] == pytest.approx(5.0, abs=1e-6)
     assert values['target_age_ticks_median'] == 2.0 and values['fraction_targets_within_1_tick'] == 0.0
+
+
+def test_idle_answers_every_joint_states_and_runs_whole_cycles_at_idle_cycle_rate(ros) -> None:
+    """Nothing commanded: every joint_states is answered (the keepalive, with its stamp: lockstep goes on), but
+    the whole cycle runs only idle_cycle_rate times per second of sim time; once targets arrive, every tick."""
+    b = Bench(ros, idle_cycle_rate=20.0)           # one whole cycle per 0.05 s = per 10 ticks of 5 ms
+    calls: list[float] = []
+    real_answer = b.node.loop.answer
+
+    def counting(q, t, *args, **kwargs):
+        calls.append(t)
+        return real_answer(q, t, *args, **kwargs)
+
+    b.node.loop.answer = counting
+    for _ in range(40):
+        cmd = b.tick()
+        assert len(cmd.position) == 0 and list(cmd.name) == list(ARM_JOINTS)
+    assert 3 <= len(calls) <= 5, calls               # 0.2 s of sim time at 20 Hz (+ the first joint_states)
+    assert all(b2 - a2 >= 0.05 - 1e-6 for a2, b2 in zip(calls, calls[1:]))
+    b.targets('hold')
+    n = len(calls)
+    for _ in range(5):
+        assert len(b.tick().position) == 14
+    assert len(calls) == n + 5
+
+
+def test_idle_safety_checks_still_trip(ros) -> None:
+    """The idle whole cycles keep the wrist force check: 60 N sustained while nothing is commanded latches the
+    fault (and the planner then holds the measured pose compliantly)."""
+    b = Bench(ros)                                     # default idle_cycle_rate
+    b.tick()
+    for _ in range(60):
+        cmd = b.tick(wrench=np.array([0.0, 0.0, 60.0]))
+        if b.faults[-1].data:
+            break
+    ros.wait_until(lambda: b.faults[-1].data != '', 5.0, 'fault published while idle')
+    assert 'wrist force' in b.faults[-1].data
+    cmd = b.tick()
+    np.testing.assert_allclose(cmd.position, Q0, atol=1e-12)
+
+
+def test_no_keepalive_when_the_sim_clock_is_paced(ros) -> None:
+    """A paced sim waits for no answer: while nothing is commanded the planner stays silent; commands go out as
+    soon as something is commanded; back in lockstep the keepalive resumes."""
+    from coman_valve_ros.nodes.qos import LATCHED as latched
+    b = Bench(ros)
+    b.tick()                                           # unknown mode: answered
+    mode = ros.make_node('clock_mode_source').create_publisher(String, names.SIM_CLOCK_MODE, latched)
+    mode.publish(String(data='paced'))
+    ros.wait_until(lambda: b.node._sim_paced, 5.0, 'planner saw the paced clock')
+    n = len(b.cmds)
+    for k in range(12):
+        b.t += 0.005
+        js = JointState(name=list(ARM_JOINTS), position=[float(v) for v in Q0], velocity=[0.0] * 14,
+                        effort=[0.0] * 14)
+        js.header.stamp.sec, js.header.stamp.nanosec = int(b.t), int(round((b.t % 1) * 1e9))
+        b.pub_js.publish(js)
+        ros.spin_for(0.02)
+    assert len(b.cmds) == n                            # 12 idle joint_states (whole cycles among them), no answer
+    b.targets('hold')
+    assert len(b.tick().position) == 14                # commanded: every joint_states answered, paced or not
+    mode.publish(String(data='lockstep'))
+    ros.wait_until(lambda: not b.node._sim_paced, 5.0, 'planner saw the lockstep clock')

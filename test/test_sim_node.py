@@ -303,6 +303,19 @@ def test_clock_mode_switch_at_run_time_restarts_the_pacing(ros):
     assert sim.world.time - s0 > 0.1, (s0, sim.world.time)
 
 
+def test_clock_mode_is_latched_for_controllers_and_follows_the_parameter(ros):
+    """/coman/sim/clock_mode tells a controller whether each tick waits for its answer; a late joiner gets it."""
+    from std_msgs.msg import String
+    from coman_valve_ros.nodes.qos import LATCHED
+    sim = _sim(ros)
+    ros.spin_for(0.2)
+    modes = ros.collect(String, names.SIM_CLOCK_MODE, LATCHED)       # joins after the first publication
+    ros.wait_until(lambda: modes, 10.0, 'latched clock mode')
+    assert modes[-1].data == 'lockstep'
+    assert sim.set_parameters([Parameter('clock_mode', value='paced')])[0].successful
+    ros.wait_until(lambda: modes[-1].data == 'paced', 10.0, 'clock mode after the switch')
+
+
 def test_hands_command_and_valve_dynamics_service(ros):
     from coman_valve_msgs.msg import SoftHandCommand
     from coman_valve_msgs.srv import SetValveDynamics

@@ -10,7 +10,8 @@ joints (legs, waist, neck are never commanded here: the simulator holds them) an
   update law Eq. (6) raising k_x_d from the measured e_x of both hands (restarted on every new Rotate).
 * Damping: Eqs. (7)-(8) with the arm's Cartesian inertia, projected to the joints.
 * One command per joint_states message, stamped with that message's stamp: in lockstep that is what advances
-  the simulator (an empty command answers while nothing is commanded yet).
+  the simulator (an empty command answers while nothing is commanded, unless ``/coman/sim/clock_mode`` says
+  paced). Idle, a whole cycle (its safety checks) runs ``idle_cycle_rate`` times per second (sim time).
 * Safety: joint stiffness clipped to [k_joint_min, k_joint_max]; a wrist force along hand y or z above
   ``wrist_force_limit`` or a joint effort above ``effort_limit_fraction`` x the URDF limit trips a fault: the
   planner at once holds the measured pose with the compliant fixed profile (zero velocity), publishes the reason
@@ -40,14 +41,16 @@ from coman_valve_msgs.msg import ArmTargets, ImpedanceState, JointImpedanceComma
 
 from coman_valve_ros import names
 from coman_valve_ros.core.errors import all_finite
-from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig, ImpedanceCycle
+from coman_valve_ros.core.impedance import MAPPINGS, ImpedanceConfig
 from coman_valve_ros.core.kinematics import ARMS, DualArmKinematics
 from coman_valve_ros.core.rotations import quaternion_to_matrix
-from coman_valve_ros.manipulation.impedance_loop import (ARM_JOINTS, K_JOINT_MAX, K_JOINT_MIN, Answer,
+from coman_valve_ros.interfaces import ClockMode
+from coman_valve_ros.manipulation.impedance_loop import (K_JOINT_MAX, K_JOINT_MIN, Answer,
                                                          ImpedanceLoop, JointCommand, SafetyLimits, TargetError,
                                                          Targets, read_joint_states)
 from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
                                           spec_values, time_jump)
+from coman_valve_ros.nodes.planner_outputs import CommandEncoder, ImpedanceStateEncoder
 from coman_valve_ros.nodes.qos import LATCHED, LATEST, STREAM_OUT
 from coman_valve_ros.params import ParamSpec, array_problem, build, by_name, choice_problem, from_field
 from coman_valve_ros.transport import cdr
@@ -65,8 +68,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     from_field(ImpedanceConfig, 'contact_wrench_only', 'K_g from the contact load only (weight below the F/T out)'),
     ParamSpec('state_rate', 100.0, 'ImpedanceState rate (sim time; it is the heaviest message: 3 x 2 x 36 doubles)',
               'Hz', (1.0, 2000.0)),
-    ParamSpec('keepalive', True, 'answer joint_states with an empty command while nothing is commanded (drives '
-              'lockstep)'),
+    ParamSpec('idle_cycle_rate', 50.0, 'whole cycles (the safety checks) per second while nothing is commanded; '
+              'the other joint_states get the keepalive from their stamp alone', 'Hz', (1.0, 2000.0)),
+    ParamSpec('keepalive', True, 'answer joint_states with an empty command while nothing is commanded, unless '
+              'the sim says its clock is paced (the answer drives lockstep)'),
     ParamSpec('diagnostics_period', 1.0, '/diagnostics period (cycle and ArmTargets rates, target age); 0 = off',
               's wall', (0.0, 60.0), read_only=True),
     from_field(ImpedanceConfig, 'k_fixed', 'Reach/Grasp/Release/Disengage/Hold stiffness, diagonal in torso',
@@ -100,7 +105,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 )
 _SPECS = by_name(PARAMETERS)
 #: the parameters the planning loop is built from (a change rebuilds it; the others are only re-read)
-LOOP_PARAMS = frozenset(_SPECS) - {'state_rate', 'keepalive', 'diagnostics_period'}
+LOOP_PARAMS = frozenset(_SPECS) - {'state_rate', 'idle_cycle_rate', 'keepalive', 'diagnostics_period'}
 #: the array parameters: their lengths (rclpy checks types and number ranges, not these)
 ARRAY_SIZES = {'k_fixed': 6, 'k_rotate': 6, 'fit_weights': 6, 'k_joint_min': 7, 'k_joint_max': 7}
 #: parameter names this node had once: an override of one is refused by name rather than silently ignored
@@ -147,21 +152,15 @@ class ImpedancePlannerNode(Node):
         self._t_js = 0.0   # stamp of the latest joint_states [s]: the loop's clock (sim time)
         self._wall_js = 0.0     # when it was received [s, monotonic]
         self._cycles_seen = False   # a joint_states was taken (the first one may be at any time)
+        self._t_cycle = -math.inf   # stamp of the latest whole cycle [s] (idle: see _idle_answer)
         self._t_state = -math.inf
-        self._names = list(ARM_JOINTS)
-        self._arm_names = {a: list(names.ARM_JOINTS[a]) for a in ARMS}
-        self._zeros = np.zeros(len(self._names))
         # The 1 kHz streams go as bytes (transport/cdr.py): joint_states and ArmTargets are decoded straight
-        # into numpy, the commands encoded from templates; rclpy's deserializer is the fallback.
-        fields = ('position', 'velocity', 'stiffness', 'damping', 'effort')
-        self._cmd_enc = cdr.Encoder(cdr.JOINT_IMPEDANCE_COMMAND, '', dict.fromkeys(fields, len(self._names)),
-                                    name=self._names)
-        self._keepalive_enc = cdr.Encoder(cdr.JOINT_IMPEDANCE_COMMAND, '', dict.fromkeys(fields, 0),
-                                          name=self._names)
+        # into numpy, the outputs encoded from templates (planner_outputs); rclpy's deserializer is the fallback.
+        self._cmd_enc = CommandEncoder()
         self._js_dec = cdr.Decoder(cdr.JOINT_STATE)
         self._targets_dec = cdr.Decoder(cdr.ARM_TARGETS)
         self._wrench_dec = {a: cdr.Decoder(cdr.WRENCH_STAMPED) for a in ARMS}   # one per sender (frame id)
-        self._state_enc: dict[tuple[str, ...], cdr.Encoder] = {}   # ImpedanceState templates (see _publish_state)
+        self._state_enc = ImpedanceStateEncoder()
 
         self._pub_cmd = self.create_publisher(JointImpedanceCommand, names.JOINT_IMPEDANCE_CMD, STREAM_OUT)
         self._pub_state = self.create_publisher(ImpedanceState, names.IMPEDANCE_STATE, STREAM_OUT)
@@ -170,6 +169,9 @@ class ImpedancePlannerNode(Node):
         # repeated by the stream (ImpedanceLoop.set_targets): the newest sample is all that counts, like a sensor's
         self.create_subscription(ArmTargets, names.ARM_TARGETS, self._on_targets, LATEST, raw=True)
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joint_states, LATEST, raw=True)
+        # A paced sim does not wait for answers: no keepalive then (unknown mode, e.g. another robot: answer).
+        self._sim_paced = False
+        self.create_subscription(String, names.SIM_CLOCK_MODE, self._on_clock_mode, LATCHED)
         # Wrenches: the newest sample each cycle (LatestMessage): a callback per 500 Hz message and arm was two
         # thirds of this node's executor work. Raw: the six numbers read from the CDR bytes (transport/cdr.py).
         self._wrench_readers = {arm: LatestMessage(self, WrenchStamped, names.WRIST_WRENCH[arm], LATEST, raw=True)
@@ -235,6 +237,9 @@ class ImpedancePlannerNode(Node):
             self.get_logger().info(note)
             self._pub_fault.publish(String(data=''))
 
+    def _on_clock_mode(self, msg: String) -> None:
+        self._sim_paced = msg.data == ClockMode.PACED
+
     def _on_wrench(self, arm: str, raw: bytes) -> None:
         msg = decode_raw(self, raw, self._wrench_dec[arm], WrenchStamped)
         if msg is None:
@@ -246,6 +251,8 @@ class ImpedancePlannerNode(Node):
     # ------------------------------------------------------------------------------------ the cycle
     def _on_joint_states(self, raw: bytes) -> None:
         """One cycle per joint_states: decode, check (read_joint_states), ImpedanceLoop.answer, publish."""
+        if self._idle_answer(raw):
+            return
         msg = decode_raw(self, raw, self._js_dec, JointState)
         if msg is None:
             return
@@ -272,7 +279,26 @@ class ImpedancePlannerNode(Node):
             if raw_wrench is not None:
                 self._on_wrench(arm, raw_wrench)
         answer = self.loop.answer(sample.q, t, sample.effort, self._wrench if len(self._wrench) == 2 else None)
+        self._t_cycle = t
         self._publish_answer(answer, sec, nsec, t)
+
+    def _idle_answer(self, raw: bytes) -> bool:
+        """Nothing commanded, no fault: answer joint_states from its stamp alone (the keepalive that drives
+        lockstep) and leave the whole cycle, whose answer would be the same, to ``idle_cycle_rate``. Its safety
+        checks still run at that rate. True when this joint_states was answered so."""
+        if self.loop.targets is not None or self.loop.fault or not self._cycles_seen or self._dirty:
+            return False
+        try:
+            sec, nsec = cdr.peek_stamp(raw)
+        except cdr.CdrError:
+            return False            # the whole cycle reports it
+        t = sec + nsec * 1e-9
+        if not 0.0 <= t - self._t_cycle < self._idle_period - 1e-9:
+            return False            # due, or time went back (a reset: the whole cycle restarts the clocks)
+        self._follow_clock(t)
+        if self._keepalive and not self._sim_paced:
+            self._pub_cmd.publish(self._cmd_enc.keepalive(sec, nsec))
+        return True
 
     def _follow_clock(self, t: float) -> None:
         """Take the joint_states stamp ``t`` [s] as the loop's clock. A sim reset or a bag loop (back), wall-clock
@@ -304,10 +330,8 @@ class ImpedancePlannerNode(Node):
             self._pub_fault.publish(String(data=answer.fault))
         cmd = answer.command
         if cmd is None:
-            if self._keepalive:
-                # Arm names with empty arrays = "keep position, stiffness, damping" (the simulator's own hold):
-                # a valid answer that advances lockstep without commanding anything.
-                self._pub_cmd.publish(self._keepalive_enc.encode(sec, nsec))
+            if self._keepalive and not self._sim_paced:
+                self._pub_cmd.publish(self._cmd_enc.keepalive(sec, nsec))
             return
         self._publish_command(cmd, sec, nsec)
         self._diag['cycles'] += 1
@@ -346,35 +370,14 @@ class ImpedancePlannerNode(Node):
         """Cache the parameters the 1 kHz callback reads (get_parameter costs microseconds per call)."""
         self._keepalive = bool(self.get_parameter('keepalive').value)
         self._state_period = 1.0 / float(self.get_parameter('state_rate').value)
+        self._idle_period = 1.0 / float(self.get_parameter('idle_cycle_rate').value)
 
     def _publish_command(self, cmd: JointCommand, sec: int, nanosec: int) -> None:
         # stamp = the joint_states stamp: lockstep, the sim waits for the command answering its tick
-        self._pub_cmd.publish(self._cmd_enc.encode(sec, nanosec, position=cmd.q_d, velocity=cmd.qd_d,
-                                                   stiffness=cmd.K, damping=cmd.D, effort=self._zeros))
+        self._pub_cmd.publish(self._cmd_enc.command(cmd, sec, nanosec))
 
     def _publish_state(self, cmd: JointCommand, sec: int, nanosec: int) -> None:
-        # Serialized from a template per (phase, mapping, frames) like the 1 kHz streams: the typed message
-        # (3 x 2 x 36 doubles) cost ~300 us to build and convert, a spike every state_rate period.
-        cyc: ImpedanceCycle = cmd.cycle  # type: ignore[assignment]
-        key = (cyc.phase, cyc.mapping, *cyc.frames)
-        enc = self._state_enc.get(key)
-        if enc is None:
-            text: dict[str, Any] = {'phase': cyc.phase, 'mapping': cyc.mapping}
-            lengths = {}
-            for k, arm in enumerate(ARMS):
-                text[f'{arm}.frame_id'], text[f'{arm}.joint_names'] = cyc.frames[k], self._arm_names[arm]
-                lengths[f'{arm}.joint_stiffness'] = lengths[f'{arm}.joint_damping'] = 7
-            enc = self._state_enc[key] = cdr.Encoder(cdr.IMPEDANCE_STATE, '', lengths, **text)
-        numbers: dict[str, Any] = {'e_x': float(cyc.e_x), 'k_x_d': float(cyc.k_x), 'adapting': bool(cyc.adapting)}
-        for k, arm in enumerate(ARMS):
-            numbers[f'{arm}.desired_stiffness'] = cyc.K_desired[k]       # 6x6, written row-major
-            numbers[f'{arm}.realized_stiffness'] = cyc.K_realized[k]
-            numbers[f'{arm}.desired_damping'] = cyc.D_desired[k]
-            numbers[f'{arm}.joint_stiffness'] = cmd.K[7 * k:7 * k + 7]
-            numbers[f'{arm}.joint_damping'] = cmd.D[7 * k:7 * k + 7]
-            numbers[f'{arm}.tracking_error_x'] = abs(float(cyc.x_error[k]))
-            numbers[f'{arm}.stiffness_fit_error'] = float(cyc.fit_error[k])
-        self._pub_state.publish(enc.encode(sec, nanosec, **numbers))
+        self._pub_state.publish(self._state_enc.encode(cmd, sec, nanosec))
 
     def destroy_node(self) -> None:
         for reader in self._wrench_readers.values():

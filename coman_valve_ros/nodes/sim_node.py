@@ -6,7 +6,8 @@ Topics (names from coman_valve_ros.names; QoS RELIABLE unless noted):
              /coman/imu (frame base), camera colour rgb8 / depth 32FC1 / camera_info (BEST_EFFORT, depth 5:
              subscribe with qos_profile_sensor_data), /coman/base/step_status,
              ground truth /coman/sim/ground_truth/{valve,base_pose} (tests and benchmarks only),
-             /coman/sim/watchdog (std_msgs/String, latched: 'ok' | 'disabled' | 'tripped: <reason> ...')
+             /coman/sim/watchdog (std_msgs/String, latched: 'ok' | 'disabled' | 'tripped: <reason> ...'),
+             /coman/sim/clock_mode (std_msgs/String, latched: 'paced' | 'lockstep')
   subscribes /coman/joint_impedance_cmd, /coman/hands/command, /coman/base/step
   services   /coman/sim/reset (ResetWorld), /coman/sim/set_valve_dynamics (SetValveDynamics)
 
@@ -28,7 +29,7 @@ from rclpy.node import Node
 from coman_valve_msgs.msg import BaseStep, JointImpedanceCommand, SoftHandCommand
 from coman_valve_msgs.srv import ResetWorld, SetValveDynamics
 from coman_valve_ros import names
-from coman_valve_ros.interfaces import BaseStepStatusCode
+from coman_valve_ros.interfaces import BaseStepStatusCode, ClockMode
 from coman_valve_ros.nodes.common import declare_specs, decode_raw, run_node
 from coman_valve_ros.nodes.qos import COMMANDS, with_depth
 from coman_valve_ros.nodes.sim_outputs import SimOutputs
@@ -93,6 +94,7 @@ class SimNode(Node):
         self.intake = CommandIntake(self.watchdog)
         self._lockstep_unanswered: float | None = None    # lockstep timeout [s wall] that just expired
         self._publish_watchdog()
+        self.out.clock_mode(self.mode)
         self._create_timers(float(values['diagnostics_period']))
         self.get_logger().info(
             f'sim_node up: {self.mode} clock, physics {self.physics_hz:.0f} Hz, camera '
@@ -136,6 +138,7 @@ class SimNode(Node):
             self.mode = value
             self._pacer.restart(time.monotonic(), self.world.time)
             self._wait_start = time.monotonic()
+            self.out.clock_mode(value)
         elif name == 'real_time_factor':
             self._pacer.restart(time.monotonic(), self.world.time)
         elif name.startswith('watchdog.') and name != 'watchdog.resume_ramp':   # read at each resume
@@ -158,7 +161,7 @@ class SimNode(Node):
     # ---------------------------------------------------------------------------------- loop
     def _on_timer(self) -> None:
         budget_end = time.monotonic() + 0.015      # leave the executor to other callbacks regularly
-        if self.mode == 'lockstep':
+        if self.mode == ClockMode.LOCKSTEP:
             self._run_lockstep(budget_end)
             return
         rtf = float(self.params['real_time_factor'])
@@ -181,7 +184,7 @@ class SimNode(Node):
             self._timer.reset()
 
     def _on_slow_timer(self) -> None:
-        if self.mode == 'lockstep':
+        if self.mode == ClockMode.LOCKSTEP:
             if self._timer.is_canceled():
                 self._run_lockstep(time.monotonic() + 0.015)
         elif self._timer.is_canceled():
@@ -277,7 +280,7 @@ class SimNode(Node):
             self._warn_throttled(refusal.kind, 1.0, refusal.text)
         else:
             self._follow(msg, stamp_ns)
-        if self.mode == 'lockstep':
+        if self.mode == ClockMode.LOCKSTEP:
             self._run_lockstep(time.monotonic() + 0.015)
 
     def _follow(self, msg: dict, stamp_ns: int) -> None:

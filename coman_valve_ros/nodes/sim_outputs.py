@@ -56,6 +56,8 @@ class SimOutputs:
         self._gt_base = pub(PoseStamped, names.GROUND_TRUTH_BASE, STREAM_OUT)
         # Latched: a supervisor joining late still sees whether the robot is in the watchdog hold.
         self._watchdog = pub(String, names.SIM_WATCHDOG, LATCHED)
+        # Latched: a controller learns whether its answer to every tick is awaited (lockstep) or not (paced).
+        self._clock_mode = pub(String, names.SIM_CLOCK_MODE, LATCHED)
         self._diag = pub(DiagnosticArray, names.DIAGNOSTICS, 10) if diagnostics else None
 
     # ------------------------------------------------------------------------ every tick (bytes)
@@ -105,6 +107,9 @@ class SimOutputs:
 
     def watchdog(self, text: str) -> None:
         self._watchdog.publish(String(data=text))
+
+    def clock_mode(self, mode: str) -> None:
+        self._clock_mode.publish(String(data=mode))
 
     def diagnostics(self, stamp: TimeMsg, healthy: bool, text: str, stats: dict, rejected: int) -> None:
         status = DiagnosticStatus(name='sim_node: controller link', hardware_id='coman_sim', message=text,

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..interfaces import ClockMode
 from ..params import ParamSpec, build, from_field
 from .camera import CameraParams
 from .softhand import HandParams
@@ -35,7 +36,7 @@ _VALVE_FIELDS = ('radius', 'tube_radius', 'friction_torque', 'spring_stiffness',
 
 _CLOCK = (
     ParamSpec('clock_mode', 'paced', "'paced' (real-time factor) or 'lockstep' (driven by the controller)",
-              choices=('paced', 'lockstep')),
+              choices=tuple(m.value for m in ClockMode)),
     ParamSpec('real_time_factor', 1.0, 'paced mode: sim seconds per wall second; 0 = as fast as possible',
               range=(0.0, 100.0)),
     ParamSpec('steps_per_tick', 5, 'lockstep: physics steps per control tick (5 at 1 kHz = 200 Hz)',
