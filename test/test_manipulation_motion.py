@@ -331,3 +331,46 @@ def test_a_rotate_whose_arc_end_is_out_of_reach_turns_what_is_reachable() -> Non
     p.hand_goal, p._last_motion = None, grasp
     with pytest.raises(MotionPlanningError, match='nor 50% of the turn'):
         p.plan(State.ROTATING, sp.q_d, sp.q_d, VALVE, math.radians(250.0), sp.closure)
+
+
+def test_a_clear_grasp_for_part_of_the_turn_beats_a_grasp_on_a_spoke(planner, monkeypatch) -> None:
+    """Spokes known: a grasp clear of them whose arc end is reachable only for part of the turn (the Rotate
+    then turns that part) is chosen before one on a spoke that reaches the whole arc; the one on the spoke is
+    the last resort, and none at all raises."""
+    import coman_valve_ros.manipulation.motion as motion_module
+    p = MotionPlanner(MotionConfig(), kin=planner.kin)
+    rot = math.radians(60.0)
+    nominal = p.grasp_geometry(VALVE, rot)
+    p.valve = VALVE
+    p.spokes = [(p.rim_angle(nominal.grasp['left'][0]), 0.0)]     # a spoke at the nominal left grasp
+    tried: list[tuple[float, bool, float, float]] = []      # (shift, clear, arc angle, clearance) in order
+
+    def fake(motion, q0, valve, Re, batch, errors, check_arc, memo=None):
+        angle = math.acos(max(-1.0, min(1.0, (np.trace(Re) - 1.0) / 2.0)))
+        for s, geo, _ in batch:
+            gap = p.spoke_clearance(geo)
+            clear = gap >= p.config.spoke_clearance - 1e-6
+            tried.append((s, clear, angle, gap))
+            if fake.reach(clear, angle):
+                return geo, s
+            errors.append('unreachable')
+        return None
+
+    # Only grasps on the spoke reach the whole arc; clear ones reach 70 % of it.
+    fake.reach = lambda clear, angle: (not clear) or angle <= 0.7 * rot + 1e-9
+    monkeypatch.setattr(p, '_first_reachable_grasp', fake)
+    geo, shift = p.choose_grasp(State.REACHING, Q0, VALVE, rot)
+    assert p.spoke_clearance(geo) >= p.config.spoke_clearance - 1e-6
+    assert tried[-1][2] == pytest.approx(0.7 * rot) and tried[-1][1]
+    assert all(clear for _, clear, _, _ in tried)                  # no grasp on the spoke was even tried
+    assert motion_module.ROTATE_FRACTIONS[:3] == (0.9, 0.8, 0.7)
+    # No clear grasp reachable at any fraction: the one on the spoke with the most clearance, for the whole arc.
+    tried.clear()
+    fake.reach = lambda clear, angle: not clear
+    geo, shift = p.choose_grasp(State.REACHING, Q0, VALVE, rot)
+    assert p.spoke_clearance(geo) < p.config.spoke_clearance and tried[-1][2] == pytest.approx(rot)
+    unclear = [gap for _, clear, _, gap in tried if not clear]
+    assert unclear[0] == pytest.approx(max(unclear))
+    fake.reach = lambda clear, angle: False
+    with pytest.raises(MotionPlanningError, match='no reachable grasp'):
+        p.choose_grasp(State.REACHING, Q0, VALVE, rot)

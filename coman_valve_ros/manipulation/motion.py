@@ -1143,9 +1143,11 @@ class MotionPlanner:
         """The grasp geometry and its shift [rad] for a Rotate of ``rotate_angle`` [rad]: the smallest shift
         (multiples of ``grasp_shift_step`` up to ``max_grasp_shift``) whose grasp points clear every remembered
         spoke by ``spoke_clearance`` and whose pre-grasp, grasp and arc-end poses are reachable from ``q0``
-        (shifts within a step of ``avoid`` [rad] are skipped: they were blocked already). Without a clear
-        shift: the reachable one with the largest clearance. Raises :class:`MotionPlanningError` if none is
-        reachable."""
+        (shifts within a step of ``avoid`` [rad] are skipped: they were blocked already), in every grasp variant
+        before any grasp that is not clear. Then a clear grasp whose arc end is reachable for only part of the
+        turn (:data:`ROTATE_FRACTIONS`, largest first: the Rotate then turns that much, the next cycle the rest),
+        since a grasp on a spoke fails in the approach. Without a clear shift: the reachable one with the largest
+        clearance. Raises :class:`MotionPlanningError` if none is reachable."""
         c = self.config
         prev_valve = self.valve
         self.valve = valve
@@ -1156,70 +1158,91 @@ class MotionPlanner:
             shifts = sorted((k * c.grasp_shift_step for k in range(-n, n + 1)), key=lambda s: (abs(s), sgn * s))
             shifts = [s for s in shifts if all(abs(s - b) >= 0.99 * c.grasp_shift_step for b in avoid)]
             errors: list[str] = []
-            Re = axis_angle_matrix(valve.R[:, 2], rotate_angle)
-            candidates = []
+            spokes_known = bool(self.known_spokes() or avoid)
+            clear, rest = [], []
             for k, variant in enumerate(self.variants(valve)):
-                cand = [(s, self.grasp_geometry(valve, rotate_angle, s, variant)) for s in shifts]
-                scored = [(s, g, self.spoke_clearance(g)) for s, g in cand]
-                clear = [x for x in scored if x[2] >= c.spoke_clearance - 1e-6]
-                rest = sorted((x for x in scored if x[2] < c.spoke_clearance - 1e-6), key=lambda x: -x[2])
-                if not self.known_spokes() and not avoid:
-                    candidates += [(0.0, self.grasp_geometry(valve, rotate_angle, 0.0, variant), k)]
-                else:
-                    candidates += [(s, g, k) for s, g, _ in clear + rest]
-            first, size = 0, 1
-            while first < len(candidates):
-                # In order, a batch at a time: the first candidate passing every check wins, as if one by one.
-                batch = candidates[first:first + size]
-                found = self._first_reachable_grasp(motion, q0, valve, Re, batch, errors,
-                                                    check_arc=bool(self.known_spokes() or avoid))
+                if not spokes_known:
+                    clear.append((0.0, self.grasp_geometry(valve, rotate_angle, 0.0, variant), k))
+                    continue
+                for sh in shifts:
+                    geo = self.grasp_geometry(valve, rotate_angle, sh, variant)
+                    gap = self.spoke_clearance(geo)
+                    (clear if gap >= c.spoke_clearance - 1e-6 else rest).append((sh, geo, k, gap))
+            rest.sort(key=lambda x: -x[3])       # stable: variant, then shift order among equals
+            passes = [(clear, rotate_angle)]
+            if spokes_known:
+                passes += [(clear, f * rotate_angle) for f in ROTATE_FRACTIONS] + [(rest, rotate_angle)]
+            memo: dict[int, tuple[np.ndarray | None, str]] = {}   # pre-grasp and grasp checks, once per grasp
+            for cands, angle in passes:
+                found = self._first_reachable_candidate(motion, q0, valve, angle, [x[:3] for x in cands], errors,
+                                                        spokes_known, memo)
                 if found is not None:
                     return found
-                first, size = first + size, GRASP_CANDIDATE_BATCH
         finally:
             self.valve = prev_valve
         raise MotionPlanningError(motion, 'no reachable grasp: ' + ('; '.join(errors[:3]) or 'no candidate'),
                                   spokes_deg=[round(math.degrees(a), 1) for a in self.known_spokes()])
 
+    def _first_reachable_candidate(self, motion: State, q0: np.ndarray, valve: ValveEstimate, angle: float,
+                                   candidates: list[tuple[float, GraspGeometry, int]], errors: list[str],
+                                   check_arc: bool, memo: dict[int, tuple[np.ndarray | None, str]]
+                                   ) -> tuple[GraspGeometry, float] | None:
+        """In order, a batch at a time (the best alone, then :data:`GRASP_CANDIDATE_BATCH` at once: the same
+        first-passing choice as one by one), the first candidate of :meth:`_first_reachable_grasp` for an arc of
+        ``angle`` [rad] (``memo``: see there); None if none passes."""
+        Re = axis_angle_matrix(valve.R[:, 2], angle)
+        first, size = 0, 1
+        while first < len(candidates):
+            found = self._first_reachable_grasp(motion, q0, valve, Re, candidates[first:first + size], errors,
+                                                check_arc, memo)
+            if found is not None:
+                return found
+            first, size = first + size, GRASP_CANDIDATE_BATCH
+        return None
+
     def _first_reachable_grasp(self, motion: State, q0: np.ndarray, valve: ValveEstimate, Re: np.ndarray,
                                batch: list[tuple[float, GraspGeometry, int]], errors: list[str],
-                               check_arc: bool) -> tuple[GraspGeometry, float] | None:
+                               check_arc: bool, memo: dict[int, tuple[np.ndarray | None, str]] | None = None
+                               ) -> tuple[GraspGeometry, float] | None:
         """The first of ``batch`` (shift [rad], geometry, variant index) whose pre-grasp and grasp poses are
         reachable from ``q0`` [14] [rad] and, with ``check_arc`` (spokes felt or grasps to avoid) or for a
         fallback variant, whose arc end (``Re``: the turn's rotation) is reachable from the grasp solution; else None,
-        with why each failed appended to ``errors``.
+        with why each failed appended to ``errors``. ``memo`` (by geometry): the pre-grasp and grasp checks of
+        candidates seen before, ``(grasp solution [14] or None, why not)``: another arc for them checks only its end.
 
         Nothing felt yet, the height's variant: the nominal plan with the original checks (pre-grasp, grasp; the
         arc end is checked at the Rotate, from the grasped arm: from the start posture the local solver misses
         the nominal 90 deg arc end by ~5 cm / 14 deg, yet the Rotate plans and turns it). Else (spokes felt, or
         a fallback variant) the arc end too, from the grasp solution."""
+        memo = {} if memo is None else memo
         what = [f'(grasp shift {math.degrees(s):+.0f} deg, variant {k})' for s, _, k in batch]
-        why: list[str] = [''] * len(batch)
-        ok_pre, _, err_pre = self._reachable_rows(q0, [geo.pregrasp for _, geo, _ in batch])
-        rows = [i for i in range(len(batch)) if ok_pre[i]]
-        ok_grasp, q_grasp, err_grasp = (self._reachable_rows(q0, [batch[i][1].grasp for i in rows]) if rows
-                                        else (np.zeros(0, bool), np.zeros((0, 14)), []))
-        passed: dict[int, bool] = {}
-        arc_rows = []
-        for j, i in enumerate(rows):
-            if not ok_grasp[j]:
-                why[i] = _unreachable_text(motion, f'grasp pose {what[i]}', err_grasp[j])
-            elif check_arc or batch[i][2] > 0:
-                arc_rows.append((i, j))
-            else:
-                passed[i] = True
+        todo = [i for i, (_, geo, _) in enumerate(batch) if id(geo) not in memo]
+        if todo:
+            ok_pre, _, err_pre = self._reachable_rows(q0, [batch[i][1].pregrasp for i in todo])
+            rows = [i for m, i in enumerate(todo) if ok_pre[m]]
+            ok_grasp, q_grasp, err_grasp = (self._reachable_rows(q0, [batch[i][1].grasp for i in rows]) if rows
+                                            else (np.zeros(0, bool), np.zeros((0, 14)), []))
+            for m, i in enumerate(todo):
+                memo[id(batch[i][1])] = (None, _unreachable_text(motion, f'pre-grasp pose {what[i]}', err_pre[m]))
+            for j, i in enumerate(rows):
+                memo[id(batch[i][1])] = ((q_grasp[j], '') if ok_grasp[j] else
+                                         (None, _unreachable_text(motion, f'grasp pose {what[i]}', err_grasp[j])))
+        why = [memo[id(geo)][1] for _, geo, _ in batch]
+        passed = [memo[id(geo)][0] is not None and not (check_arc or k > 0) for _, geo, k in batch]
+        arc_rows = [i for i, (_, geo, k) in enumerate(batch) if memo[id(geo)][0] is not None and (check_arc or k > 0)]
         if arc_rows:
             ends = [{a: (valve.center + Re @ (batch[i][1].grasp[a][0] - valve.center), Re @ batch[i][1].grasp[a][1])
-                     for a in ARMS} for i, _ in arc_rows]
-            ok_arc, _, err_arc = self._reachable_rows(q_grasp[[j for _, j in arc_rows]], ends, retry_seed=False)
-            for m, (i, _) in enumerate(arc_rows):
+                     for a in ARMS} for i in arc_rows]
+            q_start = np.array([memo[id(batch[i][1])][0] for i in arc_rows])
+            ok_arc, _, err_arc = self._reachable_rows(q_start, ends, retry_seed=False)
+            for m, i in enumerate(arc_rows):
                 passed[i] = bool(ok_arc[m])
                 if not ok_arc[m]:
                     why[i] = _unreachable_text(motion, f'arc end {what[i]}', err_arc[m])
         for i, (s, geo, _) in enumerate(batch):
-            if passed.get(i):
+            if passed[i]:
                 return geo, s
-            errors.append(why[i] or _unreachable_text(motion, f'pre-grasp pose {what[i]}', err_pre[i]))
+            errors.append(why[i])
         return None
 
 
