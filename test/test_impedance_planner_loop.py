@@ -273,3 +273,45 @@ def test_read_joint_states_refuses_unusable_samples() -> None:
     assert 'arm joint is missing' in read_joint_states(list(ARM_JOINTS)[1:], Q0.tolist()[1:], []).problem
     bad = read_joint_states(names_, [*Q0.tolist(), float('nan')], [])
     assert bad.q is None and 'WaistLat' in bad.problem
+
+
+def test_after_a_clear_a_decaying_force_has_a_grace_a_rising_or_lasting_one_trips(kin) -> None:
+    """The filtered force that tripped a fault still lies above the limit when manipulation acknowledges and starts
+    the next motion (Monte Carlo: release, re-trip, 4 faults in 40 ms). Within FAULT_DECAY_GRACE of the clear a
+    force that only decays does not trip again; one that rises by more than FAULT_DECAY_MARGIN does at once, and
+    one that stays above the limit trips when the grace ends."""
+    from coman_valve_ros.manipulation.impedance_loop import FAULT_DECAY_GRACE
+
+    def tripped_fault(loop, t):
+        quiet = {a: sensor_force_for_hand_z(kin, a, 0.0) for a in ARMS}
+        push = dict(quiet, right=sensor_force_for_hand_z(kin, 'right', 45.0))
+        for _ in range(30):
+            t += 0.005
+            loop.cycle(q_by(), t, None, push)
+        assert loop.fault
+        loop.set_targets(targets(kin, 'hold', t))
+        assert 'cleared' in loop.set_targets(targets(kin, 'release', t)) and not loop.fault
+        return t, quiet
+
+    def run(loop, t, forces):
+        out = []
+        for f in forces:
+            t += 0.005
+            w = {a: sensor_force_for_hand_z(kin, a, 0.0) for a in ARMS}
+            w['right'] = sensor_force_for_hand_z(kin, 'right', f)
+            out.append(loop.cycle(q_by(), t, None, w)[1])
+        return t, out
+
+    loop = ImpedanceLoop(kin, limits=SafetyLimits(wrist_force_limit=30.0))
+    loop.set_targets(targets(kin, 'grasp', 0.0))
+    t, _ = tripped_fault(loop, 0.0)
+    t, out = run(loop, t, np.linspace(44.0, 20.0, 30))              # decays through the limit: no trip
+    assert not any(out) and not loop.fault
+    t, _ = tripped_fault(loop, t)
+    t, out = run(loop, t, [44.0] * 5 + [60.0] * 10)                  # rises while above the limit: trips
+    assert any(out) and 'right hand z' in loop.fault
+    t, _ = tripped_fault(loop, t)
+    n = int(round(FAULT_DECAY_GRACE / 0.005)) + 10
+    t, out = run(loop, t, [45.0] * n)                                # stays above: trips once the grace is over
+    k = next(i for i, r in enumerate(out) if r)
+    assert FAULT_DECAY_GRACE - 0.02 <= (k + 1) * 0.005 <= FAULT_DECAY_GRACE + 0.02

@@ -45,6 +45,11 @@ K_JOINT_MIN, K_JOINT_MAX = K_JOINT_MIN_DEFAULT, K_JOINT_MAX_DEFAULT
 #: longest step a cycle integrates (force filter, Eq. (6)) [s]: 10 cycles at 200 Hz; a longer gap between
 #: joint_states is a pause of the loop, not a time to integrate over
 MAX_CYCLE_STEP = 0.05
+#: after a fault is cleared, how long [s sim] a wrist force still above the limit may decay (the filter's tail of
+#: the force that tripped it) without tripping again, as long as it does not rise by FAULT_DECAY_MARGIN [N]
+#: above its lowest value since: the ack, release and re-trip cascade counted 4 faults in 40 ms otherwise
+FAULT_DECAY_GRACE = 0.25
+FAULT_DECAY_MARGIN = 0.5
 #: how often the weight below the F/T sensors is recomputed for the contact wrench [s sim]
 SENSOR_LOAD_PERIOD = 0.02
 #: how far a set-point may lie outside the URDF joint range [rad] (a hold of a measured pose at a limit)
@@ -240,6 +245,8 @@ class ImpedanceLoop:
         self.fault = ''
         self._fault_q: np.ndarray | None = None
         self._fault_acked = False
+        # after a clear: (sim time of the clear [s] or None, lowest filtered |force| per channel since [N])
+        self._decay: tuple[float | None, np.ndarray] = (None, np.zeros((2, 2)))
         self._force_filt = np.zeros((2, 2))
         # ring buffer of the last median_window |hand-frame force| samples along y, z [N]: (window, arm, y|z)
         self._force_hist = np.zeros((max(1, self.limits.median_window), 2, 2))
@@ -293,6 +300,7 @@ class ImpedanceLoop:
             elif self._fault_acked:
                 msg = f'fault cleared by a new {targets.phase} motion (was: {self.fault})'
                 self.fault, self._fault_q, self._fault_acked = '', None, False
+                self._decay = (self._t_last, self._force_filt.copy())
                 return msg
         return None
 
@@ -325,6 +333,7 @@ class ImpedanceLoop:
         it a parameter set mid-Rotate restarted k_x at k_rotate[0] and the force filter at zero."""
         self.targets, self._prev_phase = old.targets, old._prev_phase
         self.fault, self._fault_q, self._fault_acked = old.fault, old._fault_q, old._fault_acked
+        self._decay = old._decay
         self._force_filt[...] = old._force_filt           # in place: the compiled sensing holds these buffers
         if old._force_hist.shape == self._force_hist.shape:
             self._force_hist[...] = old._force_hist
@@ -562,6 +571,7 @@ class ImpedanceLoop:
         Trips the loop (holds ``q``) on the first violation; returns its reason, else None."""
         lim = self.limits
         reason = None
+        force_over = self._past_decay(t, force_over)
         if force_over:
             c = (force_over & -force_over).bit_length() - 1        # the first channel over the limit
             k, j = divmod(c, 2)
@@ -580,6 +590,24 @@ class ImpedanceLoop:
         if reason is not None and self.latch_fault(reason, q):
             return reason
         return None
+
+    def _past_decay(self, t: float, force_over: int) -> int:
+        """``force_over`` (bit mask: left y, left z, right y, right z) without the channels still decaying after a
+        cleared fault: within :data:`FAULT_DECAY_GRACE` of the clear, a filtered force above the limit that has
+        not risen more than :data:`FAULT_DECAY_MARGIN` above its lowest value since does not trip again."""
+        t_clear, low = self._decay
+        if t_clear is None:
+            return force_over
+        if t - t_clear > FAULT_DECAY_GRACE or t < t_clear:
+            self._decay = (None, low)
+            return force_over
+        f = self._force_filt.ravel()
+        lowest = low.ravel()
+        np.minimum(lowest, f, out=lowest)
+        for c in range(4):
+            if force_over >> c & 1 and f[c] <= lowest[c] + FAULT_DECAY_MARGIN:
+                force_over &= ~(1 << c)
+        return force_over
 
     def latch_fault(self, reason: str, q: np.ndarray) -> bool:
         """Trip the loop: from now on (this cycle's plan included) it holds ``q`` [14] [rad] (ARM_JOINTS order)
