@@ -19,7 +19,7 @@ from coman_valve_msgs.msg import WalkingState
 from coman_valve_ros import names
 from coman_valve_ros.recording import BagReader
 from coman_valve_ros.testing.proc_tree import alive, descendants, find_node
-from coman_valve_ros.tools.mission.launcher import NodeProcesses
+from coman_valve_ros.tools.mission.launcher import NodeProcesses, terminate_with_parent
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -84,7 +84,9 @@ def test_shutdown_signals_all_nodes_at_once_and_kills_those_that_ignore_sigint(t
     obey = 'import time; print("up", flush=True); time.sleep(60)'
     for name, code in (('stubborn_a', ignore), ('polite', obey), ('stubborn_b', ignore)):
         runner.logs[name] = open(tmp_path / f'{name}.log', 'w')  # noqa: SIM115 - closed by the runner
-        runner.procs[name] = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+        # (terminate_with_parent: SIGINT at its default even when this test runs where it is ignored)
+        runner.procs[name] = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True,
+                                              preexec_fn=terminate_with_parent)
     procs = dict(runner.procs)
     for proc in procs.values():
         assert proc.stdout.readline().strip() == 'up'     # SIGINT handler installed
@@ -99,3 +101,18 @@ def test_shutdown_signals_all_nodes_at_once_and_kills_those_that_ignore_sigint(t
     assert 'stubborn_a did not exit within 3 s' in err and 'stubborn_b did not exit' in err and 'polite' not in err
     for proc in procs.values():
         proc.stdout.close()
+
+
+def test_node_children_hear_sigint_even_when_the_runner_ignores_it() -> None:
+    """A runner started with SIGINT ignored (nohup, a background job without job control) must not pass that on
+    to its nodes: the preexec of every node child (terminate_with_parent) restores the default."""
+    probe = 'import signal; print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)'
+    code = ('import signal, subprocess, sys\n'
+            'from coman_valve_ros.tools.mission.launcher import terminate_with_parent\n'
+            'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+            f'plain = subprocess.run([sys.executable, "-c", {probe!r}], capture_output=True, text=True).stdout\n'
+            f'node = subprocess.run([sys.executable, "-c", {probe!r}], capture_output=True, text=True,\n'
+            '                      preexec_fn=terminate_with_parent).stdout\n'
+            'print(plain.strip(), node.strip())\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ['False', 'True'], (out.stdout, out.stderr)

@@ -271,7 +271,10 @@ def _prepare_child(niceness: int) -> None:
 def terminate_with_parent() -> None:
     """In the child, before exec: SIGTERM it when the runner dies, however it dies (Linux PR_SET_PDEATHSIG).
     A runner killed by SIGKILL or an unhandled SIGTERM otherwise leaves its nodes running, still driving a
-    simulator and using the CPU."""
+    simulator and using the CPU. And SIGINT back to its default: a runner started where SIGINT is ignored (a
+    background job of a non-interactive shell, nohup) would pass that on, and its nodes would not hear the
+    polite stop; each would wait out the stop timeout and be killed."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         import ctypes
 
