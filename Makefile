@@ -11,6 +11,7 @@ VPY := $(VENV)/bin/python
 STAMPS := $(VENV)/.stamps
 MSG_SRC ?= msg_defs
 MSG_BUILD ?= build/coman_valve_msgs
+TF2_BUILD ?= $(dir $(MSG_BUILD))tf2_msgs
 MSG_PREFIX ?= $(abspath $(VENV))
 PYTEST_ARGS ?=
 
@@ -55,9 +56,16 @@ $(STAMPS)/deps: requirements.txt requirements-lock.txt $(STAMPS)/venv
 
 # 3. The interface package coman_valve_msgs, built with CMake from the pip-installed rosidl/ament wheels
 #    into the venv prefix. On failure the old stamp stays stale, so nothing downstream runs on a half build.
+#    Then tf2_msgs (TFMessage of /tf, /tf_static) from msg_defs/tf2_msgs, only where none is installed outside
+#    the venv (the PyPI wheels have none; a ROS 2 install does).
 $(STAMPS)/msgs: $(MSG_SOURCES) $(STAMPS)/deps .ci/build_msgs.sh
 	@env -u _ROS_WHEELS_BOOTSTRAP_COMPLETE VENV=$(VENV) MSG_SRC=$(MSG_SRC) MSG_BUILD=$(MSG_BUILD) \
 	  MSG_PREFIX=$(MSG_PREFIX) bash .ci/build_msgs.sh
+	@if env -u _ROS_WHEELS_BOOTSTRAP_COMPLETE $(VPY) -c 'import os, sys, tf2_msgs.msg; \
+	    sys.exit(os.path.realpath(tf2_msgs.__file__).startswith(os.path.realpath(sys.prefix)))' 2>/dev/null; \
+	  then echo "tf2_msgs: using the one installed outside $(VENV)"; \
+	  else env -u _ROS_WHEELS_BOOTSTRAP_COMPLETE VENV=$(VENV) MSG_SRC=$(MSG_SRC)/tf2_msgs MSG_PKG=tf2_msgs \
+	    MSG_BUILD=$(TF2_BUILD) MSG_IMPORT=tf2_msgs.msg MSG_PREFIX=$(MSG_PREFIX) bash .ci/build_msgs.sh; fi
 	@touch $@
 
 # 4. coman_valve_ros itself: editable, with its console scripts in lib/coman_valve_ros/ (where `ros2 run`

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Build and install the interface package msg_defs/ (coman_valve_msgs) into the venv prefix with CMake.
-# Called by `make msgs`; prints a clear error (and the relevant log lines) on any failure.
+# Build and install an interface package (default msg_defs/: coman_valve_msgs) into the venv prefix with CMake.
+# Called by `make msgs` (also for msg_defs/tf2_msgs where no tf2_msgs is installed); prints a clear error (and
+# the relevant log lines) on any failure. MSG_PKG: the package name; MSG_IMPORT: the modules the smoke test imports.
 set -euo pipefail
-: "${VENV:=.venv}" "${MSG_SRC:=msg_defs}" "${MSG_BUILD:=build/coman_valve_msgs}"
+: "${VENV:=.venv}" "${MSG_SRC:=msg_defs}" "${MSG_PKG:=coman_valve_msgs}" "${MSG_BUILD:=build/$MSG_PKG}"
+: "${MSG_IMPORT:=coman_valve_msgs.msg, coman_valve_msgs.srv, coman_valve_msgs.action}"
 VENV=$(cd "$VENV" && pwd)
 : "${MSG_PREFIX:=$VENV}"
-fail() { echo "ERROR: coman_valve_msgs: $*" >&2; exit 1; }
+fail() { echo "ERROR: $MSG_PKG: $*" >&2; exit 1; }
 
 for tool in cmake "${CC:-cc}" "${CXX:-c++}"; do
   command -v "$tool" >/dev/null 2>&1 || fail "'$tool' not found: building the interfaces needs CMake and a C/C++ compiler (Debian: apt-get install cmake build-essential)"
@@ -19,7 +21,7 @@ fi
 mkdir -p "$MSG_BUILD"
 log="$MSG_BUILD/build.log"
 : > "$log"
-echo "building coman_valve_msgs ($MSG_SRC) into $MSG_PREFIX (log: $log)"
+echo "building $MSG_PKG ($MSG_SRC) into $MSG_PREFIX (log: $log)"
 export PATH="$VENV/bin:$PATH"
 # ament_index look-ups (e.g. the available rosidl type supports) search AMENT_PREFIX_PATH.
 export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
@@ -38,5 +40,5 @@ run cmake --build "$MSG_BUILD" --parallel "$(nproc 2>/dev/null || echo 2)"
 run cmake --install "$MSG_BUILD"
 # Smoke test: the generated Python types import in the venv.
 PYTHONPATH="$MSG_PREFIX/lib/python$("$VENV/bin/python" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')/site-packages${PYTHONPATH:+:$PYTHONPATH}" \
-  run "$VENV/bin/python" -c 'import coman_valve_msgs.msg, coman_valve_msgs.srv, coman_valve_msgs.action'
-echo "coman_valve_msgs installed into $MSG_PREFIX"
+  run "$VENV/bin/python" -c "import $MSG_IMPORT"
+echo "$MSG_PKG installed into $MSG_PREFIX"

@@ -67,6 +67,11 @@ HAND_SYNERGY_JOINTS = {'left': 'LSoftHandSynergy', 'right': 'RSoftHandSynergy'}
 
 MANIPULATION_SWITCH_WORDS = ('start', 'stop')
 SIM_WATCHDOG = '/coman/sim/watchdog'                      # std_msgs/String (latched): ok|disabled|tripped: why
+# ROS conventions (REP 105; robot_state_publisher's and tf2's topics): the URDF, and the frames of the robot
+ROBOT_DESCRIPTION = '/robot_description'                  # std_msgs/String (latched): the URDF text
+TF = '/tf'                                                # tf2_msgs/TFMessage: the moving joints' transforms
+TF_STATIC = '/tf_static'                                  # tf2_msgs/TFMessage (latched): the fixed joints'
+FRAME_VALVE_ESTIMATE = 'valve_estimate'                   # perception's valve frame (ValveData.center), in torso
 SIM_CLOCK_MODE = '/coman/sim/clock_mode'                  # std_msgs/String (latched): interfaces.ClockMode
 # diagnostic_msgs/DiagnosticArray, sim -> users: controller link statistics (1 Hz wall, see simulation/link_stats.py)
 DIAGNOSTICS = '/diagnostics'

@@ -6,7 +6,8 @@ recorder_node:
     use_sim_time: true              # log times on the sim clock (sim_node publishes /clock)
     output_dir: bags                # relative paths are relative to the working directory
     run_name: ''                    # '' = run_<YYYYmmdd_HHMMSS>; the bag is <output_dir>/<run_name>/
-    include: ['/coman/**', '/clock']  # '**' any depth, '*' one name level, '?' one character
+    include: ['/coman/**', '/clock', '/tf', '/tf_static', '/robot_description']
+      # patterns: '**' any depth, '*' one name level, '?' one character; /tf*, /robot_description: the robot's frames
     exclude: ['']                   # e.g. ['/coman/camera/depth/**']; empty entries are ignored
     # Max rate per topic on the bag time axis, '<pattern>=<Hz>' (first match wins). An RGB-D frame pair
     # is ~2 MB, so camera streams are kept at 2 Hz; control topics are recorded in full.

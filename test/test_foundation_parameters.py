@@ -22,6 +22,7 @@ NODES = {   # node name: (module with PARAMETERS, config file)
     'impedance_planner_node': ('coman_valve_ros.nodes.impedance_planner_node', 'impedance.yaml'),
     'perception_node': ('coman_valve_ros.nodes.perception_node', 'perception.yaml'),
     'recorder_node': ('coman_valve_ros.nodes.recorder_node', 'recorder.yaml'),
+    'robot_state_node': ('coman_valve_ros.nodes.robot_state_node', 'robot_state.yaml'),
 }
 
 

@@ -456,7 +456,7 @@ def test_no_keepalive_when_the_sim_clock_is_paced(ros) -> None:
     mode.publish(String(data='paced'))
     ros.wait_until(lambda: b.node._sim_paced, 5.0, 'planner saw the paced clock')
     n = len(b.cmds)
-    for k in range(12):
+    for _ in range(12):
         b.t += 0.005
         js = JointState(name=list(ARM_JOINTS), position=[float(v) for v in Q0], velocity=[0.0] * 14,
                         effort=[0.0] * 14)

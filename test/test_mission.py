@@ -12,13 +12,19 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
+from coman_valve_ros import names
+from coman_valve_ros.core.kinematics import DualArmKinematics
+from coman_valve_ros.recording import BagReader
 from coman_valve_ros.testing.cpu_load import cpu_bound_processes
+from coman_valve_ros.tools.bag_tf import load_tf
+from coman_valve_ros.tools.plots import bag_decoders
 
 VENV_BIN = Path(sys.executable).parent
 TARGET_DEG = 120.0
 MISSION_TOPICS = {'/coman/joint_states', '/coman/joint_impedance_cmd', '/coman/manipulation/state',
                   '/coman/manipulation/command', '/coman/manipulation/arm_targets', '/coman/walk/state',
-                  '/coman/valve/data', '/coman/impedance/state', '/coman/sim/ground_truth/valve', '/clock'}
+                  '/coman/valve/data', '/coman/impedance/state', '/coman/sim/ground_truth/valve', '/clock',
+                  '/tf', '/tf_static', '/robot_description'}
 
 
 pytestmark = pytest.mark.mission
@@ -37,10 +43,49 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     assert abs(summary['angle_turned_deg'] - TARGET_DEG) <= 5.0, summary['angle_turned_deg']
     assert 2 <= summary['cycles'] <= 3, summary['cycles']   # two 60 deg cycles (+ a top-up when the hands felt less)
     codes = summary['node_exit_codes']
-    assert len(codes) == 6 and all(c == 0 for c in codes.values()), codes     # 5 robot nodes + the recorder
+    assert len(codes) == 7 and all(c == 0 for c in codes.values()), codes     # 6 robot nodes + the recorder
     for log in (tmp_path / 'mission_logs').glob('*.log'):
         assert 'Traceback' not in log.read_text(), log.name
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     missing = MISSION_TOPICS - {t for t, n in counts.items() if n > 0}
     assert not missing, (missing, counts)
+    if load == 0:
+        _frames_from_the_bag_alone(bag)
+
+
+def _frames_from_the_bag_alone(bag: Path) -> None:
+    """The bag alone gives the robot's frames (issue 23): the URDF, and torso -> hands at a recorded /tf stamp
+    equal to the control core's FK of the joint_states of that stamp; torso -> valve_estimate equal to the
+    confirmed ValveData it came from; world -> base (the sim's ground truth)."""
+    buf, urdf = load_tf(bag)
+    assert urdf is not None and '<robot' in urdf
+    reader = BagReader(bag)
+    dec = bag_decoders(reader, {names.TF, names.JOINT_STATES, names.VALVE_DATA})
+    tf_stamps, joint_states, valves = set(), {}, []
+    for raw in reader.messages(set(dec)):
+        msg = dec[raw.topic](raw.data)
+        if raw.topic == names.TF:
+            tf_stamps |= {(t.header.stamp.sec, t.header.stamp.nanosec) for t in msg.transforms
+                          if t.child_frame_id == 'L_wrist2'}
+        elif raw.topic == names.JOINT_STATES:
+            joint_states[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
+        elif msg.confirmed and msg.detections > 0:
+            valves.append(msg)
+    stamps = sorted(tf_stamps & set(joint_states))
+    assert len(stamps) > 100, len(stamps)
+    kin = DualArmKinematics.from_urdf()
+    for stamp in stamps[:: max(1, len(stamps) // 5)]:
+        js = joint_states[stamp]
+        kin.update(dict(zip(js.name, js.position)))
+        t = stamp[0] + stamp[1] * 1e-9
+        for arm, frame in (('left', names.FRAME_LEFT_HAND), ('right', names.FRAME_RIGHT_HAND)):
+            p, R = kin.hand_pose(arm)
+            T = buf.lookup(names.FRAME_TORSO, frame, t)
+            assert abs(T[:3, 3] - p).max() < 1e-6 and abs(T[:3, :3] - R).max() < 1e-6, (arm, t)
+    assert valves, 'no confirmed valve estimate in the bag'
+    v = valves[-1]
+    T = buf.lookup(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, v.header.stamp.sec + v.header.stamp.nanosec * 1e-9)
+    c = v.center.position
+    assert abs(T[:3, 3] - [c.x, c.y, c.z]).max() < 1e-9
+    assert buf.parent(names.FRAME_BASE) == names.FRAME_WORLD

@@ -35,9 +35,13 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
+from tf2_msgs.msg import TFMessage
+
 from coman_valve_msgs.msg import ValveData
 from coman_valve_ros import names
 from coman_valve_ros.nodes.common import declare_specs, prefer_sim_time, run_node, spec_values
+from coman_valve_ros.nodes.frames import pose_transform
+from coman_valve_ros.nodes.qos import TF_STREAM
 from coman_valve_ros.params import ParamSpec, build, from_field
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
                                         ValveTracker)
@@ -155,6 +159,7 @@ class PerceptionNode(Node):
             self.get_logger().error(self._pose_error)
 
         self.pub_valve = self.create_publisher(ValveData, names.VALVE_DATA, 10)
+        self.pub_tf = self.create_publisher(TFMessage, names.TF, TF_STREAM)   # torso -> valve_estimate
         self.pub_overlay = self.create_publisher(Image, names.PERCEPTION_OVERLAY, qos_profile_sensor_data)
         self.create_subscription(Image, names.CAMERA_COLOR, self._on_colour, qos_profile_sensor_data)
         self.create_subscription(Image, names.CAMERA_DEPTH, self._on_depth, qos_profile_sensor_data)
@@ -277,7 +282,13 @@ class PerceptionNode(Node):
                  t_torso_camera: np.ndarray) -> None:
         est = state.estimate
         if est is not None or self.get_parameter('publish_empty').value:
-            self.pub_valve.publish(valve_data(colour, state))
+            data = valve_data(colour, state)
+            self.pub_valve.publish(data)
+            if est is not None and state.confirmed:     # the frame consumers act on (ValveData.center)
+                p, o = data.center.position, data.center.orientation
+                self.pub_tf.publish(TFMessage(transforms=[pose_transform(
+                    names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
+                    data.header.stamp)]))
         self.why.confirmed += int(est is not None and state.confirmed)
         # Drawing and sending a frame nobody receives is the overlay's whole cost at idle.
         if self.get_parameter('publish_overlay').value and self.pub_overlay.get_subscription_count() > 0:

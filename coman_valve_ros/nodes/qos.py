@@ -26,6 +26,13 @@ STREAM_OUT = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, histor
 #: (lockstep has one tick in flight at a time, so it loses nothing), and no acknowledgements are exchanged.
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 
+#: /tf (tf2's dynamic broadcaster profile): reliable, volatile, deep enough for a reader's short stall
+TF_STREAM = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                       history=HistoryPolicy.KEEP_LAST)
+#: /tf_static (tf2's static broadcaster profile): every static transform in one latched message
+TF_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                        history=HistoryPolicy.KEEP_LAST)
+
 
 def with_depth(profile: QoSProfile, depth: int) -> QoSProfile:
     """``profile`` with another history depth (e.g. two valve estimates kept instead of one)."""

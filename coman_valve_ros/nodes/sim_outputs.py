@@ -18,9 +18,12 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
 from std_msgs.msg import Header, String
 
+from tf2_msgs.msg import TFMessage
+
 from coman_valve_msgs.msg import BaseStepStatus, ValveGroundTruth
 from coman_valve_ros import names
-from coman_valve_ros.nodes.qos import LATCHED, STREAM_OUT
+from coman_valve_ros.nodes.frames import pose_transform
+from coman_valve_ros.nodes.qos import LATCHED, STREAM_OUT, TF_STREAM
 from coman_valve_ros.simulation.camera import camera_info_fields, image_fields
 from coman_valve_ros.transport import cdr
 
@@ -54,6 +57,8 @@ class SimOutputs:
         self._status = pub(BaseStepStatus, names.BASE_STEP_STATUS, STREAM_OUT)
         self._gt_valve = pub(ValveGroundTruth, names.GROUND_TRUTH_VALVE, STREAM_OUT)
         self._gt_base = pub(PoseStamped, names.GROUND_TRUTH_BASE, STREAM_OUT)
+        # world -> base on /tf too (sim only: the ground truth; the robot's own frames start at base)
+        self._tf = pub(TFMessage, names.TF, TF_STREAM)
         # Latched: a supervisor joining late still sees whether the robot is in the watchdog hold.
         self._watchdog = pub(String, names.SIM_WATCHDOG, LATCHED)
         # Latched: a controller learns whether its answer to every tick is awaited (lockstep) or not (paced).
@@ -80,7 +85,9 @@ class SimOutputs:
     # ------------------------------------------------------------------------------- messages
     def ground_truth(self, stamp: TimeMsg, world: Any) -> None:
         header = Header(stamp=stamp, frame_id=names.FRAME_WORLD)
-        self._gt_base.publish(PoseStamped(header=header, pose=pose_msg(*world.base_pose())))
+        base = world.base_pose()
+        self._gt_base.publish(PoseStamped(header=header, pose=pose_msg(*base)))
+        self._tf.publish(TFMessage(transforms=[pose_transform(names.FRAME_WORLD, names.FRAME_BASE, *base, stamp)]))
         valve = world.valve
         if valve is None:
             self._gt_valve.publish(ValveGroundTruth(header=header, present=False))

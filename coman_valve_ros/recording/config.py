@@ -11,7 +11,7 @@ from coman_valve_ros import names
 
 from .topics import RateLimiter, TopicFilter, parse_rate_limits
 
-DEFAULT_INCLUDE = (f'{names.NAMESPACE}/**', names.CLOCK)
+DEFAULT_INCLUDE = (f'{names.NAMESPACE}/**', names.CLOCK, names.TF, names.TF_STATIC, names.ROBOT_DESCRIPTION)
 # An RGB-D frame pair is ~2 MB: camera streams at 2 Hz; control topics are recorded in full.
 DEFAULT_RATE_LIMITS = ('/coman/camera/**=2.0', f'{names.PERCEPTION_OVERLAY}=2.0')
 
