@@ -31,9 +31,15 @@ def test_approach_valve_with_perception(ros):
     reset(ros, client, valve_xy=(1.5 * math.cos(bearing), 1.5 * math.sin(bearing)),
           stand_height=TORSO_HEIGHT, seed=5)
     from coman_valve_msgs.msg import ValveData
+    from tf2_msgs.msg import TFMessage
+    from coman_valve_ros.nodes.qos import TF_STREAM
     carried = []   # dead-reckoned estimates (detections 0), see the end of the test
     helper.create_subscription(ValveData, names.VALVE_DATA,
                                lambda m: carried.append(m) if m.confirmed and m.detections == 0 else None, 10)
+    valve_tf = {}  # stamp -> torso -> valve_estimate on /tf (perception's and walking's)
+    helper.create_subscription(TFMessage, names.TF, lambda m: valve_tf.update(
+        {(t.header.stamp.sec, t.header.stamp.nanosec): t for t in m.transforms
+         if t.child_frame_id == names.FRAME_VALVE_ESTIMATE}), TF_STREAM)
     started = time.monotonic()
     result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
     wall = time.monotonic() - started
@@ -59,3 +65,8 @@ def test_approach_valve_with_perception(ros):
         print(f'dead-reckoned valve centre error {err * 1000:.1f} mm')
         assert err < 0.01
         assert abs(msg.radius - sim.world.valve.params.radius) < 0.005
+        # ... and on /tf, as torso -> valve_estimate with the same stamp and pose (a viewer keeps the valve frame)
+        ros.wait_until(lambda: (msg.header.stamp.sec, msg.header.stamp.nanosec) in valve_tf, 5.0, 'carried /tf')
+        tf = valve_tf[(msg.header.stamp.sec, msg.header.stamp.nanosec)]
+        assert tf.header.frame_id == names.FRAME_TORSO and tf.transform.translation.x == c.x
+        assert tf.transform.rotation.w == msg.center.orientation.w

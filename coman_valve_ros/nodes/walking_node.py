@@ -38,6 +38,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
+from tf2_msgs.msg import TFMessage
 
 from coman_valve_msgs.action import ApproachValve
 from coman_valve_msgs.msg import BaseStep, BaseStepStatus, FlatWalkCommand, ValveData, WalkingState
@@ -45,7 +46,8 @@ from coman_valve_ros import names
 from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
 from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
                                           spec_values)
-from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATUS, with_depth
+from coman_valve_ros.nodes.frames import pose_transform
+from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATUS, TF_STREAM, with_depth
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.walking.approach import (ApproachController, ApproachOutput, ValveObservation,
                                               approach_controller)
@@ -104,6 +106,7 @@ class WalkingNode(Node):
         # Close up the valve is below the camera's view: after an approach that finished on odometry, the last
         # confirmed estimate is carried over by leg odometry and republished for manipulation_node.
         self._pub_valve = self.create_publisher(ValveData, names.VALVE_DATA, COMMANDS)
+        self._pub_tf = self.create_publisher(TFMessage, names.TF, TF_STREAM)    # ... and its torso -> valve_estimate
         self.create_subscription(FlatWalkCommand, names.WALK_COMMAND, self._on_command, COMMANDS)
         self._pub_step = self.create_publisher(BaseStep, names.BASE_STEP, COMMANDS)
         self._handover = StepHandover()             # steps held until the base is matched
@@ -378,6 +381,10 @@ class WalkingNode(Node):
                            float(self.get_parameter('dead_reckoning.confidence_factor').value))
         self._own_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
         self._pub_valve.publish(msg)
+        p, o = msg.center.position, msg.center.orientation
+        self._pub_tf.publish(TFMessage(transforms=[pose_transform(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE,
+                                                                  (p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
+                                                                  msg.header.stamp)]))
         self._publish_state()
 
     def destroy_node(self) -> None:
