@@ -62,12 +62,14 @@ def _frames_from_the_bag_alone(bag: Path) -> None:
     assert urdf is not None and '<robot' in urdf
     reader = BagReader(bag)
     dec = bag_decoders(reader, {names.TF, names.JOINT_STATES, names.VALVE_DATA})
-    tf_stamps, joint_states, valves = set(), {}, []
+    tf_stamps, valve_stamps, joint_states, valves = set(), set(), {}, []
     for raw in reader.messages(set(dec)):
         msg = dec[raw.topic](raw.data)
         if raw.topic == names.TF:
             tf_stamps |= {(t.header.stamp.sec, t.header.stamp.nanosec) for t in msg.transforms
                           if t.child_frame_id == 'L_wrist2'}
+            valve_stamps |= {(t.header.stamp.sec, t.header.stamp.nanosec) for t in msg.transforms
+                             if t.child_frame_id == names.FRAME_VALVE_ESTIMATE}
         elif raw.topic == names.JOINT_STATES:
             joint_states[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = msg
         elif msg.confirmed and msg.detections > 0:
@@ -83,7 +85,8 @@ def _frames_from_the_bag_alone(bag: Path) -> None:
             p, R = kin.hand_pose(arm)
             T = buf.lookup(names.FRAME_TORSO, frame, t)
             assert abs(T[:3, 3] - p).max() < 1e-6 and abs(T[:3, :3] - R).max() < 1e-6, (arm, t)
-    assert valves, 'no confirmed valve estimate in the bag'
+    valves = [v for v in valves if (v.header.stamp.sec, v.header.stamp.nanosec) in valve_stamps]
+    assert valves, 'no confirmed valve estimate with its transform in the bag'
     v = valves[-1]
     T = buf.lookup(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, v.header.stamp.sec + v.header.stamp.nanosec * 1e-9)
     c = v.center.position

@@ -32,14 +32,14 @@ def test_approach_valve_with_perception(ros):
           stand_height=TORSO_HEIGHT, seed=5)
     from coman_valve_msgs.msg import ValveData
     from tf2_msgs.msg import TFMessage
-    from coman_valve_ros.nodes.qos import TF_STREAM
+    from coman_valve_ros.nodes.qos import TF_STREAM, with_depth
     carried = []   # dead-reckoned estimates (detections 0), see the end of the test
     helper.create_subscription(ValveData, names.VALVE_DATA,
                                lambda m: carried.append(m) if m.confirmed and m.detections == 0 else None, 10)
     valve_tf = {}  # stamp -> torso -> valve_estimate on /tf (perception's and walking's)
     helper.create_subscription(TFMessage, names.TF, lambda m: valve_tf.update(
         {(t.header.stamp.sec, t.header.stamp.nanosec): t for t in m.transforms
-         if t.child_frame_id == names.FRAME_VALVE_ESTIMATE}), TF_STREAM)
+         if t.child_frame_id == names.FRAME_VALVE_ESTIMATE}), with_depth(TF_STREAM, 1000))
     started = time.monotonic()
     result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
     wall = time.monotonic() - started
@@ -65,8 +65,12 @@ def test_approach_valve_with_perception(ros):
         print(f'dead-reckoned valve centre error {err * 1000:.1f} mm')
         assert err < 0.01
         assert abs(msg.radius - sim.world.valve.params.radius) < 0.005
-        # ... and on /tf, as torso -> valve_estimate with the same stamp and pose (a viewer keeps the valve frame)
-        ros.wait_until(lambda: (msg.header.stamp.sec, msg.header.stamp.nanosec) in valve_tf, 5.0, 'carried /tf')
-        tf = valve_tf[(msg.header.stamp.sec, msg.header.stamp.nanosec)]
-        assert tf.header.frame_id == names.FRAME_TORSO and tf.transform.translation.x == c.x
-        assert tf.transform.rotation.w == msg.center.orientation.w
+        # ... and on /tf, as torso -> valve_estimate with the same stamp and pose (a viewer keeps the valve frame).
+        # (The lockstep sim floods /tf with world -> base: a carried estimate whose transform got through is taken.)
+        def stamp(m):
+            return m.header.stamp.sec, m.header.stamp.nanosec
+        ros.wait_until(lambda: any(stamp(m) in valve_tf for m in carried), 10.0, 'a carried estimate on /tf')
+        m = next(m for m in carried if stamp(m) in valve_tf)
+        tf = valve_tf[stamp(m)]
+        assert tf.header.frame_id == names.FRAME_TORSO and tf.transform.translation.x == m.center.position.x
+        assert tf.transform.rotation.w == m.center.orientation.w
