@@ -15,7 +15,7 @@ from coman_valve_ros.core.kinematics import DualArmKinematics
 from coman_valve_ros.nodes.qos import LATCHED, TF_LATCHED, TF_STREAM
 from coman_valve_ros.nodes.robot_state_node import RobotStateNode
 from coman_valve_ros.robot_state.tf_buffer import TfBuffer
-from coman_valve_ros.tools.bag_tf import _matrix
+from coman_valve_ros.tools.bag_tf import transform_matrix
 
 
 def _node(ros, **params):
@@ -51,9 +51,9 @@ def test_description_static_and_moving_frames(ros) -> None:
     # Composed like tf2 would: torso -> left hand equals the control core's forward kinematics.
     buf = TfBuffer()
     for t in static[-1].transforms:
-        buf.add(t.header.frame_id, t.child_frame_id, 0.0, _matrix(t.transform), static=True)
+        buf.add(t.header.frame_id, t.child_frame_id, 0.0, transform_matrix(t.transform), static=True)
     for t in msg.transforms:
-        buf.add(t.header.frame_id, t.child_frame_id, 12.345, _matrix(t.transform))
+        buf.add(t.header.frame_id, t.child_frame_id, 12.345, transform_matrix(t.transform))
     kin = DualArmKinematics.from_urdf()
     kin.update(q)
     p, R = kin.hand_pose('left')

@@ -1,5 +1,5 @@
 """geometry_msgs/TransformStamped for /tf and /tf_static, built in one place (robot_state_node, sim_node's ground
-truth, perception_node's valve estimate)."""
+truth, the valve estimate of perception_node and walking_node)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -7,7 +7,9 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped
+from tf2_msgs.msg import TFMessage
 
+from coman_valve_ros import names
 from coman_valve_ros.core.rotations import matrix_to_quaternion
 
 
@@ -26,3 +28,10 @@ def pose_transform(parent: str, child: str, position: Sequence[float], quaternio
 def matrix_transform(parent: str, child: str, T: np.ndarray, stamp: Any) -> TransformStamped:
     """``parent -> child`` = ``T`` [4, 4] ([m]), stamped ``stamp``."""
     return pose_transform(parent, child, T[:3, 3], matrix_to_quaternion(T[:3, :3]), stamp)
+
+
+def valve_estimate_tf(data: Any) -> TFMessage:
+    """``torso -> valve_estimate`` of a coman_valve_msgs/ValveData (its ``center``, stamped with its stamp)."""
+    p, o = data.center.position, data.center.orientation
+    return TFMessage(transforms=[pose_transform(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, (p.x, p.y, p.z),
+                                                (o.x, o.y, o.z, o.w), data.header.stamp)])

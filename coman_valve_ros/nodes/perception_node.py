@@ -40,7 +40,7 @@ from tf2_msgs.msg import TFMessage
 from coman_valve_msgs.msg import ValveData
 from coman_valve_ros import names
 from coman_valve_ros.nodes.common import declare_specs, prefer_sim_time, run_node, spec_values
-from coman_valve_ros.nodes.frames import pose_transform
+from coman_valve_ros.nodes.frames import valve_estimate_tf
 from coman_valve_ros.nodes.qos import TF_STREAM
 from coman_valve_ros.params import ParamSpec, build, from_field
 from coman_valve_ros.perception import (DetectorParams, PinholeCamera, TrackerParams, ValveDetector,
@@ -285,10 +285,7 @@ class PerceptionNode(Node):
             data = valve_data(colour, state)
             self.pub_valve.publish(data)
             if est is not None and state.confirmed:     # the frame consumers act on (ValveData.center)
-                p, o = data.center.position, data.center.orientation
-                self.pub_tf.publish(TFMessage(transforms=[pose_transform(
-                    names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
-                    data.header.stamp)]))
+                self.pub_tf.publish(valve_estimate_tf(data))
         self.why.confirmed += int(est is not None and state.confirmed)
         # Drawing and sending a frame nobody receives is the overlay's whole cost at idle.
         if self.get_parameter('publish_overlay').value and self.pub_overlay.get_subscription_count() > 0:

@@ -46,7 +46,7 @@ from coman_valve_ros import names
 from coman_valve_ros.interfaces import ApproachOutcome, WalkingStateName
 from coman_valve_ros.nodes.common import (LatestMessage, declare_specs, decode_raw, prefer_sim_time, run_node,
                                           spec_values)
-from coman_valve_ros.nodes.frames import pose_transform
+from coman_valve_ros.nodes.frames import valve_estimate_tf
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATUS, TF_STREAM, with_depth
 from coman_valve_ros.transport import cdr
 from coman_valve_ros.walking.approach import (ApproachController, ApproachOutput, ValveObservation,
@@ -381,10 +381,7 @@ class WalkingNode(Node):
                            float(self.get_parameter('dead_reckoning.confidence_factor').value))
         self._own_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
         self._pub_valve.publish(msg)
-        p, o = msg.center.position, msg.center.orientation
-        self._pub_tf.publish(TFMessage(transforms=[pose_transform(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE,
-                                                                  (p.x, p.y, p.z), (o.x, o.y, o.z, o.w),
-                                                                  msg.header.stamp)]))
+        self._pub_tf.publish(valve_estimate_tf(msg))
         self._publish_state()
 
     def destroy_node(self) -> None:

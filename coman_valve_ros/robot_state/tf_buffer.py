@@ -86,7 +86,7 @@ class TfBuffer:
         link = self._links.get(frame)
         return None if link is None else link.parent
 
-    def _pose(self, child: str, t: float | None, target: str, source: str, asked: float | None) -> np.ndarray:
+    def _pose(self, child: str, t: float | None, target: str, source: str) -> np.ndarray:
         link = self._links[child]
         if link.static or t is None:
             return link.poses[-1]
@@ -94,10 +94,10 @@ class TfBuffer:
         if k == len(link.times):
             if link.times[-1] == t:
                 return link.poses[-1]
-            raise TfLookupError(target, source, asked, f'{link.parent} -> {child} known only until '
+            raise TfLookupError(target, source, t, f'{link.parent} -> {child} known only until '
                                 f'{link.times[-1]:.6f} s (no extrapolation)')
         if k == 0:
-            raise TfLookupError(target, source, asked, f'{link.parent} -> {child} known only from '
+            raise TfLookupError(target, source, t, f'{link.parent} -> {child} known only from '
                                 f'{link.times[0]:.6f} s')
         t0, t1 = link.times[k - 1], link.times[k]
         return _slerp(link.poses[k - 1], link.poses[k], (t - t0) / (t1 - t0))
@@ -124,7 +124,7 @@ class TfBuffer:
         def to_common(chain: list[str]) -> np.ndarray:
             T = np.eye(4)
             for child in chain[:chain.index(common)]:
-                T = self._pose(child, time, target, source, time) @ T
+                T = self._pose(child, time, target, source) @ T
             return T
 
         return np.linalg.inv(to_common(up_t)) @ to_common(up_s)

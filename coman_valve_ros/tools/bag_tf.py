@@ -26,7 +26,8 @@ from coman_valve_ros.robot_state.tf_buffer import TfBuffer, TfLookupError
 from coman_valve_ros.tools.plots import bag_decoders
 
 
-def _matrix(transform: object) -> np.ndarray:
+def transform_matrix(transform: object) -> np.ndarray:
+    """A geometry_msgs/Transform as ``[4, 4]`` ([m])."""
     tr, q = transform.translation, transform.rotation  # type: ignore[attr-defined]
     T = np.eye(4)
     T[:3, :3] = quaternion_to_matrix(q.x, q.y, q.z, q.w)
@@ -46,7 +47,7 @@ def load_tf(path: str | Path, recover: bool = False) -> tuple[TfBuffer, str | No
             continue
         for tf in msg.transforms:
             stamp = tf.header.stamp.sec + tf.header.stamp.nanosec * 1e-9
-            buf.add(tf.header.frame_id, tf.child_frame_id, stamp, _matrix(tf.transform),
+            buf.add(tf.header.frame_id, tf.child_frame_id, stamp, transform_matrix(tf.transform),
                     static=raw.topic == names.TF_STATIC)
     return buf, urdf
 

@@ -314,9 +314,7 @@ class Decoder:
 def peek_stamp(raw: bytes) -> tuple[int, int]:
     """``(sec [s], nanosec [ns])`` of a serialized message that starts with a std_msgs/Header, without decoding
     the rest. Raises :class:`CdrError` on bytes that are not little-endian CDR or too short for a stamp."""
-    if len(raw) < 12 or raw[0] != 0 or raw[1] != 1:
-        raise CdrError('no little-endian CDR header stamp', 0, len(raw))
-    return _STAMP.unpack_from(raw, 4)
+    return _Reader(raw).stamp()
 
 
 def encode_clock(sec: int, nanosec: int) -> bytes:
