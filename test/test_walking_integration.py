@@ -31,15 +31,18 @@ def test_approach_valve_with_perception(ros):
     reset(ros, client, valve_xy=(1.5 * math.cos(bearing), 1.5 * math.sin(bearing)),
           stand_height=TORSO_HEIGHT, seed=5)
     from coman_valve_msgs.msg import ValveData
-    from tf2_msgs.msg import TFMessage
-    from coman_valve_ros.nodes.qos import TF_STREAM, with_depth
     carried = []   # dead-reckoned estimates (detections 0), see the end of the test
     helper.create_subscription(ValveData, names.VALVE_DATA,
                                lambda m: carried.append(m) if m.confirmed and m.detections == 0 else None, 10)
-    valve_tf = {}  # stamp -> torso -> valve_estimate on /tf (perception's and walking's)
-    helper.create_subscription(TFMessage, names.TF, lambda m: valve_tf.update(
-        {(t.header.stamp.sec, t.header.stamp.nanosec): t for t in m.transforms
-         if t.child_frame_id == names.FRAME_VALVE_ESTIMATE}), with_depth(TF_STREAM, 1000))
+    # torso -> valve_estimate as walking_node hands it to its /tf publisher. (Read at the publisher: the lockstep sim
+    # floods /tf with world -> base many times real time, and a loaded CI machine's reader drops from that flood.)
+    valve_tf = {}  # stamp -> TransformStamped
+    publish_tf = walking._pub_tf.publish
+    def spy_tf(m):
+        valve_tf.update({(t.header.stamp.sec, t.header.stamp.nanosec): t for t in m.transforms
+                         if t.child_frame_id == names.FRAME_VALVE_ESTIMATE})
+        publish_tf(m)
+    walking._pub_tf.publish = spy_tf
     started = time.monotonic()
     result, feedback = run_approach(ros, helper, math.pi / 2, timeout_wall=240.0)
     wall = time.monotonic() - started
@@ -66,7 +69,6 @@ def test_approach_valve_with_perception(ros):
         assert err < 0.01
         assert abs(msg.radius - sim.world.valve.params.radius) < 0.005
         # ... and on /tf, as torso -> valve_estimate with the same stamp and pose (a viewer keeps the valve frame).
-        # (The lockstep sim floods /tf with world -> base: a carried estimate whose transform got through is taken.)
         def stamp(m):
             return m.header.stamp.sec, m.header.stamp.nanosec
         ros.wait_until(lambda: any(stamp(m) in valve_tf for m in carried), 10.0, 'a carried estimate on /tf')
