@@ -17,6 +17,7 @@ EXECUTABLES = {
     'control_container': 'coman_valve_ros.nodes.control_container:main',
     'recorder_node': 'coman_valve_ros.nodes.recorder_node:main',
     'robot_state_node': 'coman_valve_ros.nodes.robot_state_node:main',
+    'markers_node': 'coman_valve_ros.nodes.markers_node:main',
     'bag_replay': 'coman_valve_ros.tools.bag_replay:main',
     'bag_plot': 'coman_valve_ros.tools.bag_plot:main',
     'bag_tf': 'coman_valve_ros.tools.bag_tf:main',

@@ -29,6 +29,7 @@ MANIPULATION_COMMAND = '/coman/manipulation/command'      # coman_valve_msgs/Man
 MANIPULATION_STATE = '/coman/manipulation/state'          # coman_valve_msgs/ManipulationState (latched)
 ARM_TARGETS = '/coman/manipulation/arm_targets'           # coman_valve_msgs/ArmTargets, manip -> planner
 IMPEDANCE_STATE = '/coman/impedance/state'                # coman_valve_msgs/ImpedanceState
+MARKERS = '/coman/markers'                                # visualization_msgs/MarkerArray, markers_node -> viewers
 IMPEDANCE_FAULT = '/coman/impedance/fault'                # std_msgs/String (latched): safety stop reason, '' = ok
 CLOCK = '/clock'                                          # rosgraph_msgs/Clock, sim -> all
 # Ground truth: tests and benchmarks only. No robot node subscribes to these.

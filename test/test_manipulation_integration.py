@@ -120,7 +120,14 @@ def test_turns_valve_90_deg_rejects_wrong_commands_and_stop_halts_rotate(ros):
     assert not st.last_command_accepted and "not allowed in state 'idle'" in st.reason
 
     a0 = rig.angle()
+    assert rig.state.grasp_poses == []                       # none planned yet
     rig.run('reach', 'reached', angle=math.pi / 2)
+    # The planned grasp points (markers_node draws them) lie on the rim: left, then right.
+    v = rig.state.valve
+    c = np.array([v.center.position.x, v.center.position.y, v.center.position.z])
+    pts = [np.array([p.position.x, p.position.y, p.position.z]) for p in rig.state.grasp_poses]
+    assert len(pts) == 2 and pts[0][1] > pts[1][1]
+    assert all(abs(np.linalg.norm(p - c) - v.radius) < 0.01 for p in pts)
     st = rig.command('release')
     assert not st.last_command_accepted and 'release' in st.reason
     rig.run('grasp', 'grasped')

@@ -24,7 +24,7 @@ TARGET_DEG = 120.0
 MISSION_TOPICS = {'/coman/joint_states', '/coman/joint_impedance_cmd', '/coman/manipulation/state',
                   '/coman/manipulation/command', '/coman/manipulation/arm_targets', '/coman/walk/state',
                   '/coman/valve/data', '/coman/impedance/state', '/coman/sim/ground_truth/valve', '/clock',
-                  '/tf', '/tf_static', '/robot_description'}
+                  '/tf', '/tf_static', '/robot_description', '/coman/markers'}
 
 
 pytestmark = pytest.mark.mission
@@ -43,7 +43,7 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     assert abs(summary['angle_turned_deg'] - TARGET_DEG) <= 5.0, summary['angle_turned_deg']
     assert 2 <= summary['cycles'] <= 3, summary['cycles']   # two 60 deg cycles (+ a top-up when the hands felt less)
     codes = summary['node_exit_codes']
-    assert len(codes) == 7 and all(c == 0 for c in codes.values()), codes     # 6 robot nodes + the recorder
+    assert len(codes) == 8 and all(c == 0 for c in codes.values()), codes     # 7 nodes + the recorder
     for log in (tmp_path / 'mission_logs').glob('*.log'):
         assert 'Traceback' not in log.read_text(), log.name
     with AnyReader([bag]) as reader:
@@ -52,6 +52,20 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     assert not missing, (missing, counts)
     if load == 0:
         _frames_from_the_bag_alone(bag)
+        _markers_in_the_bag(bag)
+
+
+def _markers_in_the_bag(bag: Path) -> None:
+    """markers_node's MarkerArrays are in the bag (issue 23): the valve estimate, the ground truth, the grasp
+    points, the hand targets, the wrist forces, and both arms' desired and realized stiffness ellipsoids."""
+    reader = BagReader(bag)
+    dec = bag_decoders(reader, {names.MARKERS})
+    drawn: set[tuple[str, int]] = set()
+    for raw in reader.messages(set(dec)):
+        drawn |= {(m.ns, m.id) for m in dec[raw.topic](raw.data).markers if m.action == 0}   # ADD
+    expected = {('valve_estimate', 0), ('ground_truth', 0), ('grasp_points', 0), ('hand_targets', 0),
+                *((ns, i) for ns in ('wrist_wrench', 'stiffness_desired', 'stiffness_realized') for i in (0, 1))}
+    assert expected <= drawn, expected - drawn
 
 
 def _frames_from_the_bag_alone(bag: Path) -> None:

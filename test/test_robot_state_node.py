@@ -14,8 +14,7 @@ from coman_valve_ros import names
 from coman_valve_ros.core.kinematics import DualArmKinematics
 from coman_valve_ros.nodes.qos import LATCHED, TF_LATCHED, TF_STREAM
 from coman_valve_ros.nodes.robot_state_node import RobotStateNode
-from coman_valve_ros.robot_state.tf_buffer import TfBuffer
-from coman_valve_ros.tools.bag_tf import transform_matrix
+from coman_valve_ros.robot_state.tf_buffer import TfBuffer, transform_matrix
 
 
 def _node(ros, **params):

@@ -98,3 +98,18 @@ def test_buffer_interpolates_holds_statics_and_refuses_to_extrapolate() -> None:
         buf.lookup('base', 'marker')
     with pytest.raises(ValueError, match="frame 'hand': parent 'base'"):
         buf.add('base', 'hand', 3.0, np.eye(4))
+
+
+def test_buffer_cache_time_drops_old_samples_and_keeps_the_window() -> None:
+    """A live buffer (markers_node) keeps ``cache_time`` of history, as tf2's does: older samples are gone, the
+    window still interpolates; a bag reader's buffer (None) keeps everything."""
+    live, full = TfBuffer(cache_time=2.0), TfBuffer()
+    for k in range(101):                         # 0 .. 10 s at 10 Hz, x = t
+        T = np.eye(4)
+        T[0, 3] = 0.1 * k
+        live.add('torso', 'hand', 0.1 * k, T)
+        full.add('torso', 'hand', 0.1 * k, T)
+    assert live.lookup('torso', 'hand', 9.05)[0, 3] == pytest.approx(9.05)
+    with pytest.raises(TfLookupError, match='known only from'):
+        live.lookup('torso', 'hand', 7.5)
+    assert full.lookup('torso', 'hand', 0.55)[0, 3] == pytest.approx(0.55)

@@ -67,9 +67,11 @@ class ArmTargetsWriter:
 
 
 def fill_state(msg: Any, sm: ValveTurnStateMachine, last: Answer, last_id: int, received: int,
-               turned_measured: float, valve_valid: bool, valve_msg: Any) -> None:
+               turned_measured: float, valve_valid: bool, valve_msg: Any,
+               grasp: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> None:
     """Fill a ManipulationState ``msg`` (all but its stamp): the state machine, the last answer (and its
-    ``last_id`` command_id), the ``received`` command count, the measured turn [rad] and the valve data."""
+    ``last_id`` command_id), the ``received`` command count, the measured turn [rad], the valve data and the
+    planned ``grasp`` (arm -> (position [3] [m], rotation [3, 3]) in torso; None: none planned)."""
     msg.state, msg.enabled = sm.state.value, sm.enabled
     msg.last_command, msg.last_command_accepted = last.command, last.accepted
     msg.reason = last.reason or (sm.fault_reason if sm.state == State.FAULT else '')
@@ -79,3 +81,12 @@ def fill_state(msg: Any, sm: ValveTurnStateMachine, last: Answer, last_id: int, 
     msg.angle_turned_measured = float(turned_measured)
     msg.rotate_progress, msg.cycles = float(sm.rotate_progress), int(sm.cycles)
     msg.valve_data_valid, msg.valve = valve_valid, valve_msg
+    pose_type = type(msg.valve.center)     # geometry_msgs/Pose, without importing ROS here
+    msg.grasp_poses = [] if grasp is None else [_pose(pose_type(), *grasp[arm]) for arm in ('left', 'right')]
+
+
+def _pose(pose: Any, p: np.ndarray, R: np.ndarray) -> Any:
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+    q = pose.orientation
+    q.x, q.y, q.z, q.w = matrix_to_quaternion(R)
+    return pose

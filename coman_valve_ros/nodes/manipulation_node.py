@@ -374,10 +374,10 @@ class ManipulationNode(Node):
         self._publish_state()
 
     def _publish_state(self) -> None:
-        msg = ManipulationState()
+        msg, geo = ManipulationState(), self._planner.geometry
         msg.header.stamp = self.get_clock().now().to_msg()
         fill_state(msg, self._sm, self._last, self._last_id, self._received, self._planner.turned_total,
-                   self._valve is not None, self._valve_msg)
+                   self._valve is not None, self._valve_msg, None if geo is None else geo.grasp)
         self._pub_state.publish(msg)
 
     def destroy_node(self) -> None:

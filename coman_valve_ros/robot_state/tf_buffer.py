@@ -50,11 +50,31 @@ def _slerp(T0: np.ndarray, T1: np.ndarray, a: float) -> np.ndarray:
     return T
 
 
-class TfBuffer:
-    """Transforms by child frame; :meth:`lookup` composes them along the tree."""
+def transform_matrix(transform: object) -> np.ndarray:
+    """A geometry_msgs/Transform (anything with ``translation`` x y z and ``rotation`` x y z w) as ``[4, 4]`` [m]."""
+    tr, q = transform.translation, transform.rotation  # type: ignore[attr-defined]
+    T = np.eye(4)
+    T[:3, :3] = quaternion_to_matrix(q.x, q.y, q.z, q.w)
+    T[:3, 3] = (tr.x, tr.y, tr.z)
+    return T
 
-    def __init__(self) -> None:
+
+class TfBuffer:
+    """Transforms by child frame; :meth:`lookup` composes them along the tree.
+
+    ``cache_time`` [s]: a dynamic transform's samples older than its newest minus this are dropped (tf2's buffer
+    keeps 10 s); None keeps all (a bag reader's whole history).
+    """
+
+    def __init__(self, cache_time: float | None = None) -> None:
         self._links: dict[str, _Link] = {}
+        self.cache_time = cache_time
+
+    def add_message(self, transform: object, static: bool = False) -> None:
+        """Record a geometry_msgs/TransformStamped (its header frame -> child frame at its stamp)."""
+        h = transform.header  # type: ignore[attr-defined]
+        self.add(h.frame_id, transform.child_frame_id, h.stamp.sec + h.stamp.nanosec * 1e-9,  # type: ignore[attr-defined]
+                 transform_matrix(transform.transform), static)  # type: ignore[attr-defined]
 
     def add(self, parent: str, child: str, stamp: float, T: np.ndarray, static: bool = False) -> None:
         """Record ``parent -> child`` = ``T`` [4, 4] at ``stamp`` [s]. A child that changes parent, or that is
@@ -78,6 +98,9 @@ class TfBuffer:
         else:
             link.times.insert(k, stamp)
             link.poses.insert(k, np.array(T, dtype=float))
+        if self.cache_time is not None and link.times[0] < link.times[-1] - self.cache_time:
+            drop = bisect.bisect_left(link.times, link.times[-1] - self.cache_time)
+            del link.times[:drop], link.poses[:drop]
 
     def frames(self) -> set[str]:
         return set(self._links) | {link.parent for link in self._links.values()}

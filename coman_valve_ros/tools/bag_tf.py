@@ -17,22 +17,12 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from coman_valve_ros import names
-from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from coman_valve_ros.core.rotations import matrix_to_quaternion
 from coman_valve_ros.recording import BagError, BagReader
 from coman_valve_ros.robot_state.tf_buffer import TfBuffer, TfLookupError
 from coman_valve_ros.tools.plots import bag_decoders
-
-
-def transform_matrix(transform: object) -> np.ndarray:
-    """A geometry_msgs/Transform as ``[4, 4]`` ([m])."""
-    tr, q = transform.translation, transform.rotation  # type: ignore[attr-defined]
-    T = np.eye(4)
-    T[:3, :3] = quaternion_to_matrix(q.x, q.y, q.z, q.w)
-    T[:3, 3] = (tr.x, tr.y, tr.z)
-    return T
 
 
 def load_tf(path: str | Path, recover: bool = False) -> tuple[TfBuffer, str | None]:
@@ -46,9 +36,7 @@ def load_tf(path: str | Path, recover: bool = False) -> tuple[TfBuffer, str | No
             urdf = msg.data
             continue
         for tf in msg.transforms:
-            stamp = tf.header.stamp.sec + tf.header.stamp.nanosec * 1e-9
-            buf.add(tf.header.frame_id, tf.child_frame_id, stamp, transform_matrix(tf.transform),
-                    static=raw.topic == names.TF_STATIC)
+            buf.add_message(tf, static=raw.topic == names.TF_STATIC)
     return buf, urdf
 
 

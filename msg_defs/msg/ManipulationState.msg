@@ -17,3 +17,5 @@ float64 rotate_progress         # angle of the current Rotate completed so far [
 uint32 cycles                   # completed Reach-Grasp-Rotate-Release-Disengage cycles [-]
 bool valve_data_valid           # a confirmed ValveData is held
 ValveData valve                 # the valve estimate in use (torso frame)
+geometry_msgs/Pose[] grasp_poses  # the hands' planned grasp poses on the rim, torso frame [m]: left, then right
+                                  # (empty: none planned since the start). Chosen in Reach, moved by a re-grasp.

@@ -34,6 +34,7 @@ ROBOT_NODES = {
     'perception_node': 'coman_valve_ros.nodes.perception_node',
     'walking_node': 'coman_valve_ros.nodes.walking_node',
     'robot_state_node': 'coman_valve_ros.nodes.robot_state_node',
+    'markers_node': 'coman_valve_ros.nodes.markers_node',       # for viewers: the bag shows the task in Foxglove
 }
 RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
 #: --processes: scheduler niceness of the nodes off the control loop. The lockstep loop (sim_node ->
@@ -41,7 +42,8 @@ RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
 #: serial; on two cores every message it publishes wakes these subscribers too, and the kernel lets a woken
 #: process preempt the publisher. Niced, they run while the loop waits instead of in its way (as on a robot,
 #: where the joint loop has the real-time priority).
-BACKGROUND_NICENESS = {'recorder_node': 10, 'perception_node': 10, 'walking_node': 10, 'robot_state_node': 10}
+BACKGROUND_NICENESS = {'recorder_node': 10, 'perception_node': 10, 'walking_node': 10, 'robot_state_node': 10,
+                       'markers_node': 10}
 #: config/ file of the per-node parameters every mission applies on top of the nodes' own files
 MISSION_PROFILE = 'mission.yaml'
 

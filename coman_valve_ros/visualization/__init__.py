@@ -1,0 +1,1 @@
+"""What a viewer shows of the robot and its task: marker shapes (pure, :mod:`.geometry`)."""
