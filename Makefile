@@ -20,12 +20,12 @@ PKG_SOURCES := setup.py setup.cfg package.xml resource/coman_valve_ros \
                $(wildcard coman_valve_ros/*/*.c coman_valve_ros/*/*.h) $(wildcard config/*.yaml) \
                $(shell find sim -type f 2>/dev/null)
 
-.PHONY: setup test lint demo bench msgs clean distclean
+.PHONY: setup test lint demo bench msgs browser clean distclean
 .DELETE_ON_ERROR:
 
 setup: $(STAMPS)/package
 
-test: setup lint
+test: setup lint browser
 	$(VPY) -m pytest test $(PYTEST_ARGS)
 
 # ruff.toml: pyflakes, pycodestyle, bugbear, complexity <= 15 (documented numeric hot paths say why in a noqa)
@@ -39,6 +39,19 @@ bench: setup
 	@for b in test/benchmarks/bench_*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done
 
 msgs: $(STAMPS)/msgs
+
+# Chromium + chromedriver for the web console's browser test (Debian's packages; installing needs root, as CI
+# runs). Without them, and not root, the test is skipped and says how to install them.
+browser:
+	@if command -v chromium >/dev/null 2>&1 && command -v chromedriver >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing chromium and chromium-driver (apt-get) for the browser test"; \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  apt-get install -y -q --no-install-recommends chromium chromium-driver >/dev/null 2>&1 || \
+	  { apt-get update -q >/dev/null 2>&1 && \
+	    apt-get install -y -q --no-install-recommends chromium chromium-driver >/dev/null 2>&1; } || \
+	  echo "WARNING: chromium could not be installed; the browser test will be skipped"; \
+	else echo "NOTE: no chromium/chromedriver and not root: the browser test will be skipped (sudo make browser)"; fi
 
 # 1. The venv, from a supported interpreter (the ROS wheels exist for CPython 3.10-3.13 on x86_64).
 $(STAMPS)/venv:

@@ -18,6 +18,7 @@ EXECUTABLES = {
     'recorder_node': 'coman_valve_ros.nodes.recorder_node:main',
     'robot_state_node': 'coman_valve_ros.nodes.robot_state_node:main',
     'markers_node': 'coman_valve_ros.nodes.markers_node:main',
+    'console_node': 'coman_valve_ros.nodes.console_node:main',
     'bag_replay': 'coman_valve_ros.tools.bag_replay:main',
     'bag_plot': 'coman_valve_ros.tools.bag_plot:main',
     'bag_tf': 'coman_valve_ros.tools.bag_tf:main',
@@ -51,6 +52,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
     ext_modules=[CYCLE_KERNEL],
+    package_data={'coman_valve_ros.console': ['static/*']},   # the web console's page, script and style
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

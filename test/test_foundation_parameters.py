@@ -24,6 +24,7 @@ NODES = {   # node name: (module with PARAMETERS, config file)
     'recorder_node': ('coman_valve_ros.nodes.recorder_node', 'recorder.yaml'),
     'robot_state_node': ('coman_valve_ros.nodes.robot_state_node', 'robot_state.yaml'),
     'markers_node': ('coman_valve_ros.nodes.markers_node', 'markers.yaml'),
+    'console_node': ('coman_valve_ros.nodes.console_node', 'console.yaml'),
 }
 
 

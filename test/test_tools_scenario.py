@@ -48,7 +48,7 @@ def test_every_robot_node_is_started_by_its_executable_and_named_after_it(monkey
 
     from rclpy.node import Node
 
-    from coman_valve_ros.tools.mission.launcher import RECORDER_NODE, ROBOT_NODES
+    from coman_valve_ros.tools.mission.launcher import CONSOLE_NODE, RECORDER_NODE, ROBOT_NODES
 
     class Named(Exception):
         pass
@@ -58,7 +58,7 @@ def test_every_robot_node_is_started_by_its_executable_and_named_after_it(monkey
 
     setup = (Path(__file__).resolve().parents[1] / 'setup.py').read_text()
     monkeypatch.setattr(Node, '__init__', capture_name)
-    for executable, module in (*ROBOT_NODES.items(), RECORDER_NODE):
+    for executable, module in (*ROBOT_NODES.items(), RECORDER_NODE, CONSOLE_NODE):
         assert re.search(rf"'{executable}': '{re.escape(module)}:main'", setup), executable
         with pytest.raises(Named) as named:
             node_class(module)()

@@ -134,3 +134,62 @@ class RobotTree:
             if q is not None and math.isfinite(q):
                 out.append((j.parent, j.child, j.transform(float(q))))
         return out
+
+
+def link_poses(tree: RobotTree, positions: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """Every link's pose [4, 4] [m] in the tree's (first) root link at joint ``positions`` (name -> [rad] or
+    [m]); a moving joint without a finite position is drawn at zero (a viewer shows the robot whole)."""
+    children: dict[str, list[UrdfJoint]] = {}
+    for j in tree.joints:
+        children.setdefault(j.parent, []).append(j)
+    root = tree.root[0] if tree.root else ''
+    poses, todo = {root: np.eye(4)}, [root]
+    while todo:
+        parent = todo.pop()
+        for j in children.get(parent, []):
+            q = positions.get(j.name, 0.0)
+            poses[j.child] = poses[parent] @ j.transform(float(q) if math.isfinite(q) else 0.0)
+            todo.append(j.child)
+    return poses
+
+
+@dataclass(frozen=True)
+class UrdfVisual:
+    """One ``<visual>`` of a link: ``shape`` 'box' (``size`` x y z), 'cylinder' (radius, length; along z) or
+    'sphere' (radius), at ``origin`` [4, 4] in the link frame [m], colour ``rgba`` [0..1]."""
+
+    link: str
+    shape: str
+    size: tuple[float, ...]
+    origin: np.ndarray
+    rgba: tuple[float, float, float, float]
+
+
+def parse_visuals(urdf_xml: str) -> list[UrdfVisual]:
+    """The box, cylinder and sphere visuals of a URDF (meshes are skipped: this model has none)."""
+    try:
+        root = ET.fromstring(urdf_xml)
+    except ET.ParseError as exc:
+        raise UrdfTreeError(f'URDF is not XML: {exc}') from exc
+    out = []
+    for link in root.findall('link'):
+        name = link.get('name', '')
+        for vis in link.findall('visual'):
+            geo = vis.find('geometry')
+            shape = next(iter(geo), None) if geo is not None else None
+            if shape is None or shape.tag not in ('box', 'cylinder', 'sphere'):
+                continue
+            if shape.tag == 'box':
+                size = tuple(_floats(shape.get('size'), 3, 'box size', name))
+            elif shape.tag == 'cylinder':
+                size = (float(shape.get('radius', 0)), float(shape.get('length', 0)))
+            else:
+                size = (float(shape.get('radius', 0)),)
+            origin = vis.find('origin')
+            T = np.eye(4)
+            T[:3, :3] = _rpy(*_floats(origin.get('rpy') if origin is not None else None, 3, 'visual rpy', name))
+            T[:3, 3] = _floats(origin.get('xyz') if origin is not None else None, 3, 'visual xyz', name)
+            color = vis.find('material/color')
+            rgba = tuple(_floats(color.get('rgba'), 4, 'rgba', name)) if color is not None else (0.7, 0.7, 0.7, 1.0)
+            out.append(UrdfVisual(name, shape.tag, size, T, rgba))  # type: ignore[arg-type]
+    return out

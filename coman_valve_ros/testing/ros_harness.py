@@ -8,8 +8,10 @@ destroys nodes, executor and context. DDS isolation (a unique ``ROS_DOMAIN_ID`` 
 """
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,6 +70,24 @@ class RosHarness:
                 raise WaitTimeout(what, timeout_sec)
             self.executor.spin_once(timeout_sec=0.05)
 
+    @contextmanager
+    def spinning(self) -> Iterator[None]:
+        """Spin the executor on a background thread for the ``with`` block, for a test whose own thread blocks
+        (a browser, an HTTP request). Inside it, wait with :func:`poll_until`, not :meth:`wait_until`."""
+        stop = threading.Event()
+
+        def spin() -> None:
+            while not stop.is_set():
+                self.executor.spin_once(timeout_sec=0.02)
+
+        thread = threading.Thread(target=spin, name='harness-spin', daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(timeout=10.0)
+
     def collect(self, msg_type: Any, topic: str, qos: Any = 10) -> list[Any]:
         """Subscribe ``topic`` from a helper node; returns the (growing) list of received messages."""
         received: list[Any] = []
@@ -101,3 +121,15 @@ class RosHarness:
         self.nodes.clear()
         self.executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown(context=self.context)
+
+
+def poll_until(predicate: Callable[[], Any], timeout_sec: float, what: str = 'condition',
+               period: float = 0.02) -> Any:
+    """Wait (without spinning: :meth:`RosHarness.spinning` does) until ``predicate()`` is truthy; returns it.
+    Raises :class:`WaitTimeout` after ``timeout_sec`` [s wall]."""
+    deadline = time.monotonic() + timeout_sec
+    while not (value := predicate()):
+        if time.monotonic() >= deadline:
+            raise WaitTimeout(what, timeout_sec)
+        time.sleep(period)
+    return value

@@ -48,6 +48,10 @@ OPTION_HELP: dict[str, str] = {
     'plots': 'write the plots (paper Figs. 7-9, valve angle) beside the bag',
     'after_death': 'after a node died, how long the others keep running so the bag shows the robot come to '
                    'rest [s sim]',
+    'console': 'serve the web pilot console (console_node) during the mission; its URL is printed',
+    'console_port': 'TCP port of the console [-]; 0 = a free one',
+    'screenshots': 'save screenshots of the console at three phases (at the stance, in the first Rotate, at the '
+                   'end) under the bag folder (needs Chromium; starts the console)',
 }
 
 

@@ -60,6 +60,9 @@ class ScenarioConfig:
     plots: bool = True
     after_death: float = 3.0         # [s sim] after a node died, the others keep running this long, so the
                                      # bag records how the robot comes to rest (bounded in wall time)
+    console: bool = False            # serve the web pilot console (console_node) during the mission
+    console_port: int = 8080         # its TCP port (0: a free one)
+    screenshots: bool = False        # console screenshots at three phases into <bag>/screenshots (a console too)
 
     def valve_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The valve centre [m] and rotation (columns x, y, z; z out of the face, toward the start position turned
@@ -134,4 +137,6 @@ class MissionResult:
     stiffness_ratio_rotate: dict[str, dict[str, float]] = field(default_factory=dict)
     #: hand position errors |p_d - p_m| [mm] at the end of each Reach and during Rotate (tools.hand_errors)
     hand_position_error: dict[str, Any] = field(default_factory=dict)
+    console_url: str = ''                    # where the console was served ('' = no console)
+    screenshots: list[str] = field(default_factory=list)     # console screenshots saved (--screenshots)
     config: dict[str, Any] = field(default_factory=dict)

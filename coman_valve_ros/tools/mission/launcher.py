@@ -37,13 +37,15 @@ ROBOT_NODES = {
     'markers_node': 'coman_valve_ros.nodes.markers_node',       # for viewers: the bag shows the task in Foxglove
 }
 RECORDER_NODE = ('recorder_node', 'coman_valve_ros.nodes.recorder_node')
+#: --console / --screenshots: the web pilot console, started after the robot's nodes
+CONSOLE_NODE = ('console_node', 'coman_valve_ros.nodes.console_node')
 #: --processes: scheduler niceness of the nodes off the control loop. The lockstep loop (sim_node ->
 #: joint_states -> impedance_planner_node -> command -> sim_node, with manipulation_node's set-points) is
 #: serial; on two cores every message it publishes wakes these subscribers too, and the kernel lets a woken
 #: process preempt the publisher. Niced, they run while the loop waits instead of in its way (as on a robot,
 #: where the joint loop has the real-time priority).
 BACKGROUND_NICENESS = {'recorder_node': 10, 'perception_node': 10, 'walking_node': 10, 'robot_state_node': 10,
-                       'markers_node': 10}
+                       'markers_node': 10, 'console_node': 10}
 #: config/ file of the per-node parameters every mission applies on top of the nodes' own files
 MISSION_PROFILE = 'mission.yaml'
 
@@ -97,6 +99,15 @@ def params_files(node_name: str) -> list[Path]:
     own = config_file(node_name)
     profile, profiled = _mission_profile()
     return [p for p in (own, profile if node_name in profiled else None) if p is not None]
+
+
+def free_tcp_port(host: str = '127.0.0.1') -> int:
+    """A TCP port free on ``host`` now (the OS's pick), for a node that must listen on a port the runner knows."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[str, Any]:

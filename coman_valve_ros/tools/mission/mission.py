@@ -114,6 +114,9 @@ class Mission:
         self._step = self.rotate_step
         self._grasp_attempts = 0
         self._last_grasp_failure = ''   # a fault acknowledged later clears the state's reason: kept for the report
+        #: called with a phase name at the stance ('approached'), half-way through the first Rotate ('rotating')
+        #: and at the end ('done'): --screenshots takes a picture of the console there
+        self.snapshot: Callable[[str], None] = lambda phase: None
 
     def run(self) -> None:
         """The whole mission; raises :class:`MissionFailed` where it stops."""
@@ -122,8 +125,10 @@ class Mission:
         self.reset()
         self.result.search_turns_deg = self.search()
         self.rotate_step = self.approach(self.config.rotate_step)
+        self.snapshot('approached')
         self.start_manipulation()
         self.cycle()
+        self.snapshot('done')
         if self.config.progress and self.printer.live:
             print()         # end the live line
 
@@ -131,9 +136,12 @@ class Mission:
     def progress(self, text: str = '') -> None:
         """Check the nodes and the time, then show the progress line (``text``: what is going on)."""
         self.check_alive()
+        state = self.node.manipulation_state
+        if state is not None and state.state == State.ROTATING and \
+                state.rotate_progress >= 0.5 * state.rotate_angle > 0:
+            self.snapshot('rotating')
         if not self.config.progress:
             return
-        state = self.node.manipulation_state
         angle = self.observer.valve_angle
         phase = f'{state.state if state else "-":<12} cycle {self.result.cycles + 1}'
         k_x_d = self.observer.k_x_d[-1] if self.observer.k_x_d else float('nan')

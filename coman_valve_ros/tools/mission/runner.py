@@ -10,9 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from coman_valve_ros.tools.mission.config import ANGLE_TOLERANCE_DEG, MissionFailed, MissionResult, ScenarioConfig
-from coman_valve_ros.tools.mission.launcher import (BACKGROUND_NICENESS, RECORDER_NODE, ROBOT_NODES, ComposedNodes,
-                                                    NodeProcesses, mission_domain, nice_this_thread,
-                                                    node_parameters)
+from coman_valve_ros.tools.mission.launcher import (BACKGROUND_NICENESS, CONSOLE_NODE, RECORDER_NODE, ROBOT_NODES,
+                                                    ComposedNodes, NodeProcesses, free_tcp_port, mission_domain,
+                                                    nice_this_thread, node_parameters)
 from coman_valve_ros.tools.mission.mission import Mission
 from coman_valve_ros.tools.mission.observer import Observer
 
@@ -33,6 +33,7 @@ class MissionRig:
         self.recorder_started = False
         self._pilot_niceness: int | None = None
         self.executor: Any = None
+        self.screenshots: Any = None        # --screenshots: the ConsoleScreenshots browser
 
     def __enter__(self) -> MissionRig:
         import rclpy
@@ -68,6 +69,11 @@ class MissionRig:
             self.recorder_started = True
         for name, module in ROBOT_NODES.items():
             self.runner.start(name, module, node_parameters(name, config, self.run_dir))
+        if config.console or config.screenshots:
+            port = config.console_port if config.console and config.console_port > 0 else free_tcp_port()
+            self.runner.start(*CONSOLE_NODE, {**node_parameters(CONSOLE_NODE[0], config, self.run_dir), 'port': port})
+            self.result.console_url = f'http://127.0.0.1:{port}/'
+            print(f'web pilot console: {self.result.console_url}', flush=True)
         if config.processes:
             # The pilot is off the control loop too: its thread (the one spinning it) yields to the loop.
             self._pilot_niceness = nice_this_thread(BACKGROUND_NICENESS['recorder_node'])
@@ -99,6 +105,11 @@ class MissionRig:
         if self._pilot_niceness is not None:
             nice_this_thread(self._pilot_niceness, absolute=True)   # nodes started later must not inherit it
         self._measure()
+        if self.screenshots is not None:
+            self.screenshots.close()
+            self.result.screenshots = list(self.screenshots.saved)
+            for problem in self.screenshots.problems:
+                print(f'WARNING: {problem}', file=sys.stderr)
         if self.recorder_started and self.config.processes:
             self.runner.stop(RECORDER_NODE[0])  # SIGINT: the recorder finalizes the bag while the robot still runs
         self.runner.shutdown()
@@ -142,7 +153,13 @@ def run_mission(config: ScenarioConfig) -> MissionResult:
     with MissionRig(config, run_dir, result, wall_start) as rig:
         try:
             rig.start_nodes()
-            Mission(config, rig.pilot, rig.observer, result, rig.check_alive).run()
+            mission = Mission(config, rig.pilot, rig.observer, result, rig.check_alive)
+            if config.screenshots:
+                from coman_valve_ros.tools.mission.screenshots import ConsoleScreenshots
+
+                shots = rig.screenshots = ConsoleScreenshots(result.console_url, run_dir / 'screenshots')
+                mission.snapshot = shots.take
+            mission.run()
             _judge(config, result)
         except MissionFailed as exc:
             result.failure_reason = str(exc)
