@@ -35,6 +35,8 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     cmd = [str(VENV_BIN / 'coman-valve'), 'scenario', '--processes', '--no-progress', '--no-plots',
            '--clock-mode', 'lockstep', '--target-angle', str(TARGET_DEG), '--mission-timeout', '420',
            '--bags-dir', str(tmp_path), '--run-name', 'mission']
+    if load == 0:
+        cmd.append('--screenshots')         # the web console too, and a headless Chromium taking its pictures
     with cpu_bound_processes(load):
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, timeout=480)
     bag = tmp_path / 'mission'
@@ -43,7 +45,8 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     assert abs(summary['angle_turned_deg'] - TARGET_DEG) <= 5.0, summary['angle_turned_deg']
     assert 2 <= summary['cycles'] <= 3, summary['cycles']   # two 60 deg cycles (+ a top-up when the hands felt less)
     codes = summary['node_exit_codes']
-    assert len(codes) == 8 and all(c == 0 for c in codes.values()), codes     # 7 nodes + the recorder
+    # 7 nodes + the recorder (+ the console with --screenshots)
+    assert len(codes) == 8 + (load == 0) and all(c == 0 for c in codes.values()), codes
     for log in (tmp_path / 'mission_logs').glob('*.log'):
         assert 'Traceback' not in log.read_text(), log.name
     with AnyReader([bag]) as reader:
@@ -53,6 +56,21 @@ def test_a_whole_mission_succeeds(tmp_path: Path, load: int) -> None:
     if load == 0:
         _frames_from_the_bag_alone(bag)
         _markers_in_the_bag(bag)
+        _console_screenshots(summary)
+
+
+def _console_screenshots(summary: dict) -> None:
+    """--screenshots: the console at three phases, PNG files under the bag folder (where Chromium exists)."""
+    from coman_valve_ros.testing.browser import BrowserUnavailable, find_chromium
+    try:
+        find_chromium()
+    except BrowserUnavailable:
+        assert summary['screenshots'] == []          # said on stderr; the mission is not failed for it
+        return
+    shots = [Path(p) for p in summary['screenshots']]
+    assert [p.stem for p in shots] == ['1_approached', '2_rotating', '3_done'], shots
+    assert all(p.parent == Path(summary['bag']) / 'screenshots' and p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+               for p in shots)
 
 
 def _markers_in_the_bag(bag: Path) -> None:

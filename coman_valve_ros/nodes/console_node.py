@@ -206,7 +206,13 @@ class ConsoleNode(Node):
         fault = self._latest.get('fault')
         if imp is not None:
             state['impedance'] = {'phase': imp.phase, 'k_x_d': imp.k_x_d, 'e_x': imp.e_x, 'adapting': imp.adapting,
-                                  'fault': fault.data if fault is not None else ''}
+                                  'fault': fault.data if fault is not None else '',
+                                  # translational diagonal, desired and realized [N/m], in each arm's frame_id
+                                  'stiffness': {s: {'frame': getattr(imp, s).frame_id,
+                                                    'desired': [round(getattr(imp, s).desired_stiffness[i], 1)
+                                                                for i in (0, 7, 14)],
+                                                    'realized': [round(getattr(imp, s).realized_stiffness[i], 1)
+                                                                 for i in (0, 7, 14)]} for s in ('left', 'right')}}
         valve = self._latest.get('valve')
         if valve is not None and valve.confirmed:
             T = T_torso @ _pose_matrix(valve.center)

@@ -30,6 +30,7 @@ import numpy as np
 from coman_valve_ros import names
 from coman_valve_ros.interfaces import ArmPhase
 
+from coman_valve_ros.tools.progress import progress_bar
 from coman_valve_ros.recording import BagReader
 
 PHASE_ROTATE = ArmPhase.ROTATE.value
@@ -79,8 +80,10 @@ def _load(path: str | Path, recover: bool) -> tuple[dict[str, _Series], list[str
     reader = BagReader(path, recover=recover)
     decoders = bag_decoders(reader, wanted)
     series: dict[str, _Series] = defaultdict(_Series)
-    t0: int | None = reader.summary().start_ns
-    for raw in reader.messages(set(decoders)):
+    summary = reader.summary()
+    t0: int | None = summary.start_ns
+    total = sum(info.count for topic, info in summary.topics.items() if topic in decoders)
+    for raw in progress_bar(reader.messages(set(decoders)), total, f'reading {Path(path).name}', 'msg'):
         t0 = raw.log_time if t0 is None else t0
         msg = decoders[raw.topic](raw.data)
         s = series[raw.topic]

@@ -212,6 +212,10 @@ function showState(s) {
   html += row('walking', esc(`${w.state || '?'}${w.reason ? ': ' + w.reason : ''}`));
   if (s.approach) html += row('approach', esc(s.approach));
   html += row('impedance', esc(`${i.phase || '-'}, k_x_d ${(i.k_x_d || 0).toFixed(0)} N/m, e_x ${((i.e_x || 0) * 1000).toFixed(1)} mm${i.adapting ? ' (adapting)' : ''}`));
+  for (const [arm, k] of Object.entries(i.stiffness || {})) {
+    const fmt = (v) => v.map((x) => x.toFixed(0)).join(' / ');
+    html += row(`${arm} K x/y/z`, esc(`desired ${fmt(k.desired)}, realized ${fmt(k.realized)} N/m (${k.frame})`));
+  }
   if (i.fault) html += row('fault', esc(i.fault), 'bad');
   document.getElementById('state').innerHTML = html;
   if (i.phase === 'rotate') series.push([s.t, i.k_x_d || 0, (i.e_x || 0) * 1000]);

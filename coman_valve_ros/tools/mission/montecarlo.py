@@ -13,6 +13,7 @@ from coman_valve_ros.dds import DOMAIN_ID_ENV
 from coman_valve_ros.tools.mission.config import MissionResult, ScenarioConfig
 from coman_valve_ros.tools.mission.launcher import trial_domain
 from coman_valve_ros.tools.mission.runner import run_mission
+from coman_valve_ros.tools.progress import progress_bar
 
 
 def montecarlo_configs(trials: int, seed: int, target_angle: float) -> list[ScenarioConfig]:
@@ -55,7 +56,9 @@ def run_montecarlo(trials: int, seed: int, target_angle: float, processes: bool,
     results = []
     # A domain per trial, unless the user chose one ($ROS_DOMAIN_ID).
     own_domains = not os.environ.get(DOMAIN_ID_ENV, '').strip()
-    for k, config in enumerate(montecarlo_configs(trials, seed, target_angle)):
+    configs = montecarlo_configs(trials, seed, target_angle)
+    bar = progress_bar(None, len(configs), 'Monte Carlo', 'trial')
+    for k, config in enumerate(configs):
         config.processes = processes
         config.record = record
         if own_domains:
@@ -65,6 +68,9 @@ def run_montecarlo(trials: int, seed: int, target_angle: float, processes: bool,
         print(json.dumps({'trial': len(results), 'success': r.success, 'reason': r.failure_reason,
                           'angle_deg': round(r.angle_turned_deg, 1), 'wall_s': round(r.wall_time, 1)}),
               flush=True)
+        bar.set_postfix_str(f'{sum(x.success for x in results)}/{len(results)} succeeded', refresh=False)
+        bar.update(1)
+    bar.close()
     text = json.dumps(montecarlo_report(results), indent=2, default=float)
     print(text)
     if output:
