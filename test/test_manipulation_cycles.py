@@ -1,6 +1,6 @@
 """Fig. 6 repeated: two consecutive Reach-Grasp-Rotate-Release-Disengage cycles in the SAME direction (+60 deg each).
 
-sim_node (lockstep) + impedance_planner_node + manipulation_node, the rig of test_manipulation_integration.py.
+sim_node (lockstep) + impedance_planner_node + manipulation_node: coman_valve_ros/testing/manipulation_rig.py.
 THE VALVE DATA IS GROUND TRUTH PUBLISHED BY THE TEST (see that module); the measure is the ground-truth valve
 angle. The default wheel has 3 spokes: each cycle's approach may hit one (tactile re-grasp); the spoke memory
 must let every cycle find a clear, reachable grasp. The full 360 deg: test/benchmarks/bench_manipulation_cycles.py.
@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import math
 
-import test_manipulation_integration as tmi
+from coman_valve_ros.testing.manipulation_rig import Rig
 
 STEP = math.radians(60.0)
 
 
-def test_two_consecutive_same_direction_cycles_turn_the_valve_120_deg(ros, monkeypatch):
-    monkeypatch.setattr(tmi, 'FRICTION', 2.0)
-    rig = tmi.Rig(ros)
+def test_two_consecutive_same_direction_cycles_turn_the_valve_120_deg(ros):
+    rig = Rig(ros, friction=2.0)
     rig.switch('start')
     a0 = rig.angle()
     turned = []

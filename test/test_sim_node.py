@@ -163,7 +163,20 @@ def test_reset_places_valve_and_robot_and_base_step_walks(ros):
     bad.valve_pose.orientation.w = 1.0
     res = ros.call_service(cli, bad, 10.0)
     assert not res.success and 'valve_pose.position.x' in res.message, res.message
+    for field_name, value in (('scene', 'garden'), ('valve_material', 'chrome')):   # unknown choices, by name
+        bad = ResetWorld.Request()
+        setattr(bad, field_name, value)
+        res = ros.call_service(cli, bad, 10.0)
+        assert not res.success and field_name in res.message, res.message
     assert sim.world.valve is v and abs(v.params.radius - 0.12) < 1e-12
+    scene = ResetWorld.Request(scene='cluttered_wall', valve_material='grey', clutter_seed=4)
+    scene.spring_stiffness = scene.viscous_damping = scene.friction_torque = -1.0
+    res = ros.call_service(cli, scene, 10.0)
+    assert res.success and 'cluttered_wall' in res.message and 'grey' in res.message, res.message
+    assert len(sim.world.scene_bodies) >= 8 and sim.world.valve.params.mount == 'wall'
+    assert ros.call_service(cli, req, 10.0).success          # back to the valve on its post
+    assert sim.world.scene_bodies == [] and sim.world.valve.params.mount == 'post'
+    v = sim.world.valve
 
     status = ros.collect(BaseStepStatus, names.BASE_STEP_STATUS)
     base = ros.collect(PoseStamped, names.GROUND_TRUTH_BASE)

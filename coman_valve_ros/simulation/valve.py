@@ -8,8 +8,9 @@ Joint dynamics, applied every physics step:
     (it holds the wheel still below the friction torque and brakes with exactly that torque above it);
   * torsional spring ``-k theta`` and viscous damping ``-b theta_dot`` as joint torques.
 
-Colours: rim and spokes saturated red (RGB 200, 30, 30); stand and hub dark grey. Nothing else in the
-world is red (perception segments red).
+Colours: rim and spokes painted ``material`` (simulation/scene.py: red RGB 200, 30, 30 by default, grey,
+black, yellow); stand and hub dark grey. Mount: on a post from the ground (``mount`` 'post'), or only an axle
+stub, the scene's wall and pipe holding it (``mount`` 'wall').
 """
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-RIM_RGBA = (200 / 255, 30 / 255, 30 / 255, 1.0)
+from coman_valve_ros.simulation.scene import MATERIALS
+
 STAND_RGBA = (0.25, 0.25, 0.27, 1.0)
 RADIUS_RANGE = (0.08, 0.25)          # [m]
 MAX_FRICTION_TORQUE = 100.0          # [Nm] (sim_node's valve.friction_torque range)
@@ -52,6 +54,8 @@ class ValveParams:
     spring_stiffness: float = 0.0        # [Nm/rad]
     viscous_damping: float = 0.05        # [Nm s/rad]
     wheel_mass: float = 1.5              # [kg]
+    material: str = 'red'                # rim and spoke paint: a key of simulation.scene.MATERIALS
+    mount: str = 'post'                  # 'post' (stand on the ground) | 'wall' (the scene's wall holds it)
 
     def validate(self) -> None:
         if not all(math.isfinite(float(v)) for v in self.position):
@@ -66,6 +70,10 @@ class ValveParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValveConfigError(name, v, 'finite, >= 0')
+        if self.material not in MATERIALS:
+            raise ValveConfigError('material', float('nan'), ' | '.join(MATERIALS))
+        if self.mount not in ('post', 'wall'):
+            raise ValveConfigError('mount', float('nan'), 'post | wall')
         if self.friction_torque > MAX_FRICTION_TORQUE:
             raise ValveConfigError('friction_torque', self.friction_torque, f'<= {MAX_FRICTION_TORQUE:g} Nm')
 
@@ -131,9 +139,11 @@ def valve_urdf(p: ValveParams) -> str:
     height = p.position[2]
     geoms_stand: list[str] = []
 
+    rim_rgba = MATERIALS[p.material]
+
     def geom(kind: str, dims: str, xyz, rpy, rgba) -> tuple[str, str]:
         origin = f'<origin xyz="{_f(xyz)}" rpy="{_f(rpy)}"/>'
-        mat = 'rim' if rgba == RIM_RGBA else 'stand'   # PyBullet's parser trips over some long names
+        mat = 'rim' if rgba == rim_rgba else 'stand'   # PyBullet's parser trips over some long names
         vis = (f'<visual>{origin}<geometry><{kind} {dims}/></geometry>'
                f'<material name="{mat}"><color rgba="{_f(rgba)}"/></material></visual>')
         col = f'<collision>{origin}<geometry><{kind} {dims}/></geometry></collision>'
@@ -141,11 +151,15 @@ def valve_urdf(p: ValveParams) -> str:
 
     # Stand: an axle from the hub back to a vertical post, the post down to the ground, a foot plate.
     back = np.array([0.0, 0.0, -0.10])
-    geoms_stand.append(geom('cylinder', 'radius="0.02" length="0.10"', (0, 0, -0.05), (0, 0, 0), STAND_RGBA))
-    post_mid = back - up * (height / 2)
-    geoms_stand.append(geom('cylinder', f'radius="0.03" length="{height:.6g}"', post_mid, _z_to(up), STAND_RGBA))
-    plate = back - up * (height - 0.01)
-    geoms_stand.append(geom('box', 'size="0.3 0.3 0.02"', plate, _z_to(up), STAND_RGBA))
+    if p.mount == 'wall':       # an axle stub only: the scene's pipe reaches it from the wall
+        geoms_stand.append(geom('cylinder', 'radius="0.02" length="0.05"', (0, 0, -0.025), (0, 0, 0), STAND_RGBA))
+    else:
+        geoms_stand.append(geom('cylinder', 'radius="0.02" length="0.10"', (0, 0, -0.05), (0, 0, 0), STAND_RGBA))
+        post_mid = back - up * (height / 2)
+        geoms_stand.append(geom('cylinder', f'radius="0.03" length="{height:.6g}"', post_mid, _z_to(up),
+                                STAND_RGBA))
+        plate = back - up * (height - 0.01)
+        geoms_stand.append(geom('box', 'size="0.3 0.3 0.02"', plate, _z_to(up), STAND_RGBA))
 
     wheel: list[tuple[str, str]] = []
     wheel.append(geom('cylinder', 'radius="0.035" length="0.05"', (0, 0, 0), (0, 0, 0), STAND_RGBA))
@@ -155,13 +169,13 @@ def valve_urdf(p: ValveParams) -> str:
         phi = 2 * math.pi * (k + 0.5) / n_seg
         c = (p.radius * math.cos(phi), p.radius * math.sin(phi), 0.0)
         wheel.append(geom('capsule', f'radius="{p.tube_radius:.6g}" length="{seg_len:.6g}"', c,
-                          (-math.pi / 2, 0.0, phi), RIM_RGBA))
+                          (-math.pi / 2, 0.0, phi), rim_rgba))
     for k in range(p.spokes):
         phi = math.pi / 2 + 2 * math.pi * k / p.spokes
         r0 = 0.03
         mid = (r0 + p.radius) / 2
         wheel.append(geom('cylinder', f'radius="0.008" length="{p.radius - r0:.6g}"',
-                          (mid * math.cos(phi), mid * math.sin(phi), 0.0), (0.0, math.pi / 2, phi), RIM_RGBA))
+                          (mid * math.cos(phi), mid * math.sin(phi), 0.0), (0.0, math.pi / 2, phi), rim_rgba))
     m = p.wheel_mass
     izz = m * p.radius ** 2
     link_stand = ('<link name="stand"><inertial><origin xyz="0 0 0"/><mass value="0"/>'

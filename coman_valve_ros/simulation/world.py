@@ -37,6 +37,7 @@ from .impedance import ClampReport, ImpedanceCommand, JointBounds, JointImpedanc
 from ..model import coman_urdf_path
 from .softhand import FINGER_JOINT_SUFFIXES, HandParams, SoftHand
 from ..core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from .scene import SceneSpec, scene_light, scene_primitives, wall_frame
 from .valve import ValveParams, facing_rotation, write_valve_urdf
 from .walker import BaseWalker, StepEvent, WalkerLimits
 
@@ -109,12 +110,15 @@ class ResetOptions:
     robot_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     valve: ValveParams | None = field(default_factory=ValveParams)
     seed: int = 0
+    scene: SceneSpec = field(default_factory=SceneSpec)
 
     def describe(self) -> str:
         """One line for the log and the ResetWorld answer."""
-        valve = (f'valve r={self.valve.radius:.3f} m at {tuple(round(x, 3) for x in self.valve.position)}'
-                 if self.valve else 'no valve')
-        return f'{valve}, robot at {self.robot_start}, seed {self.seed}'
+        valve = (f'valve r={self.valve.radius:.3f} m ({self.valve.material}) at '
+                 f'{tuple(round(x, 3) for x in self.valve.position)}' if self.valve else 'no valve')
+        scene = ('' if self.scene.scene == 'open' else
+                 f', scene {self.scene.scene} (clutter seed {self.scene.clutter_seed})')
+        return f'{valve}, robot at {self.robot_start}, seed {self.seed}{scene}'
 
 
 @dataclass
@@ -247,6 +251,7 @@ class ComanWorld:
         self._index_robot()
         self._init_robot_state()
         self.valve = _Valve(cid, opts.valve, self._tmp.name, self.dt) if opts.valve is not None else None
+        self._build_scene(opts)
         self.rng = np.random.default_rng(opts.seed)
         self.events.clear()
         self.step_events.clear()
@@ -257,6 +262,29 @@ class ComanWorld:
             if hits:   # tests placing the valve: tell why the arm jumps at the first step
                 links = sorted({self._link_name(h[3]) for h in hits})
                 self.events.append(f'warning: the valve intersects the robot at reset (links {links})')
+
+    def _build_scene(self, opts: ResetOptions) -> None:
+        """The static bodies of the scene around the valve (simulation/scene.py) and the renderer's lamp."""
+        self.scene = opts.scene
+        self.light = scene_light(opts.scene)
+        self.scene_bodies: list[int] = []
+        if self.valve is None or not opts.scene.on_wall:
+            return
+        cid = self.cid
+        for prim in scene_primitives(opts.scene, self.valve.position, self.valve.rotation, self.valve.params.radius):
+            if prim.shape == 'box':
+                half = [0.5 * s for s in prim.size]
+                col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=cid)
+                vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=prim.rgba, physicsClientId=cid)
+            else:
+                r, h = prim.size
+                col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=cid)
+                vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=h, rgbaColor=prim.rgba,
+                                           physicsClientId=cid)
+            body = pb.createMultiBody(0, col, vis, prim.position.tolist(), list(matrix_to_quaternion(prim.rotation)),
+                                      physicsClientId=cid)
+            pb.setCollisionFilterPair(body, self.valve.body, -1, -1, 0, physicsClientId=cid)  # the stub holds it
+            self.scene_bodies.append(body)
 
     def _index_robot(self) -> None:
         cid, r = self.cid, self.robot
@@ -581,9 +609,12 @@ class ComanWorld:
         """Render RGB + registered depth from the torso camera (TinyRenderer, no shadows)."""
         cp = self.config.camera
         pos, rot = self.link_pose(names.FRAME_CAMERA)
+        light = {} if self.light is None else {
+            'lightDirection': list(self.light.direction), 'lightAmbientCoeff': self.light.ambient,
+            'lightDiffuseCoeff': self.light.diffuse, 'lightSpecularCoeff': self.light.specular}
         _, _, rgba, zbuf, _ = pb.getCameraImage(
             cp.width, cp.height, view_matrix(pos, rot), projection_matrix(cp), shadow=0,
-            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
+            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid, **light)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(cp.height, cp.width, 4)[:, :, :3].copy()
         depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cp.height, cp.width), cp)
         return CameraFrame(rgb, sensor_depth(depth, cp, self.rng), intrinsics(cp), pos, rot)
@@ -651,6 +682,9 @@ class ResetRequest:
     spring_stiffness: float = 0.0        # [Nm/rad]
     viscous_damping: float = 0.0         # [Nm s/rad]
     seed: int = 0
+    valve_material: str = ''             # '' = red (simulation/scene.py MATERIALS)
+    scene: str = ''                      # '' = open (simulation/scene.py SCENES)
+    clutter_seed: int = 0
 
     @classmethod
     def of(cls, req: Any) -> ResetRequest:
@@ -659,7 +693,8 @@ class ResetRequest:
         return cls(robot_start=(s.x, s.y, s.theta), remove_valve=bool(req.remove_valve),
                    valve_position=(p.x, p.y, p.z), valve_orientation=(o.x, o.y, o.z, o.w),
                    valve_radius=req.valve_radius, stand_height=req.stand_height, friction_torque=req.friction_torque,
-                   spring_stiffness=req.spring_stiffness, viscous_damping=req.viscous_damping, seed=int(req.seed))
+                   spring_stiffness=req.spring_stiffness, viscous_damping=req.viscous_damping, seed=int(req.seed),
+                   valve_material=str(req.valve_material), scene=str(req.scene), clutter_seed=int(req.clutter_seed))
 
 
 def reset_options(req: ResetRequest, default_valve: ValveParams, default_position: tuple[float, float, float],
@@ -676,8 +711,10 @@ def reset_options(req: ResetRequest, default_valve: ValveParams, default_positio
            if math.isfinite(v) and abs(v) > WORLD_HALF_SIZE]
     if far:
         raise ValueError(f'outside the +-{WORLD_HALF_SIZE:g} m world: {", ".join(far)}')
+    spec = SceneSpec(req.scene or 'open', req.valve_material or 'red', int(req.clutter_seed))
+    spec.validate()
     if req.remove_valve:
-        return ResetOptions(robot_start=start, valve=None, seed=int(req.seed))
+        return ResetOptions(robot_start=start, valve=None, seed=int(req.seed), scene=spec)
     # A NaN would fail the "given?" tests below and silently become the default: refuse it instead.
     fields = {'valve_radius': (req.valve_radius,), 'friction_torque': (req.friction_torque,),
               'spring_stiffness': (req.spring_stiffness,), 'viscous_damping': (req.viscous_damping,),
@@ -693,6 +730,7 @@ def reset_options(req: ResetRequest, default_valve: ValveParams, default_positio
         raise ValueError(f'negative: {", ".join(negative)} m (0 = the default)')
     base = ValveParams(**{**default_valve.__dict__})
     base.position = default_position
+    base.material, base.mount = spec.material, 'wall' if spec.on_wall else 'post'
     if req.valve_radius > 0.0:
         base.radius = float(req.valve_radius)
     for field_name in ('friction_torque', 'spring_stiffness', 'viscous_damping'):
@@ -703,7 +741,9 @@ def reset_options(req: ResetRequest, default_valve: ValveParams, default_positio
                                float(req.stand_height), start, base)
     valve.validate()
     valve.check_stable(dt)
-    return ResetOptions(robot_start=start, valve=valve, seed=int(req.seed))
+    if spec.on_wall:
+        wall_frame(np.asarray(valve.position), np.asarray(valve.rotation))     # refuses a vertical valve axis
+    return ResetOptions(robot_start=start, valve=valve, seed=int(req.seed), scene=spec)
 
 TORSO_X_IN_BASE = 0.0203    # [m] torso origin ahead of the base (waist) origin at zero waist angles
 

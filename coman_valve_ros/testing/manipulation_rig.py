@@ -33,7 +33,7 @@ def _pose_matrix(p) -> tuple[np.ndarray, np.ndarray]:
 class Rig:
     """The three nodes + a test helper that publishes ground-truth valve data and commands."""
 
-    def __init__(self, ros) -> None:
+    def __init__(self, ros, friction: float = FRICTION) -> None:
         self.ros = ros
         self.sim = ros.add(SimNode(context=ros.context, parameter_overrides=[
             Parameter('clock_mode', value='lockstep'), Parameter('camera_enabled', value=False),
@@ -43,7 +43,7 @@ class Rig:
         req = ResetWorld.Request()
         req.valve_pose.position.x, req.valve_pose.position.z = VALVE_X, VALVE_Z
         req.valve_pose.orientation.w = 1.0          # identity: the valve faces the robot start
-        req.friction_torque = FRICTION
+        req.friction_torque = float(friction)
         req.spring_stiffness = req.viscous_damping = -1.0
         req.robot_start.x = ROBOT_X
         res = ros.call_service(cli, req, 20.0)

@@ -1,6 +1,6 @@
 """Benchmark: repeated Reach-Grasp-Rotate-Release-Disengage cycles in ONE direction (paper Fig. 6, "repeated until
 the valve is open") through the ROS nodes: sim_node (lockstep) + impedance_planner_node + manipulation_node, the
-rig of test/test_manipulation_integration.py (robot placed in front of the valve, default 3-spoke wheel).
+rig of coman_valve_ros/testing/manipulation_rig.py (robot placed in front of the valve, default 3-spoke wheel).
 
 THE VALVE DATA IS GROUND TRUTH PUBLISHED BY THE TEST RIG (perception is benchmarked elsewhere); the turned angle is
 the simulator's ground-truth valve angle, which no robot node reads. Cycles run until the valve has turned
@@ -32,7 +32,7 @@ def run_cycles(rig, ros, step: float, target: float, max_cycles: int) -> dict:
     """Cycles of ``step`` [rad] until ``target`` [rad] turned (ground truth); returns the per-cycle record."""
     from coman_valve_msgs.msg import ImpedanceState
     from coman_valve_ros import names
-    import test_manipulation_integration as tmi
+    import coman_valve_ros.testing.manipulation_rig as tmi
 
     imp = ros.collect(ImpedanceState, names.IMPEDANCE_STATE)
     loop = rig.planner.loop
@@ -91,12 +91,12 @@ def main() -> None:
     sys.stdout.flush()
     fd = os.dup(1)
     os.dup2(2, 1)       # PyBullet prints on stdout: keep it for the JSON only
-    import test_manipulation_integration as tmi
-    tmi.FRICTION = args.friction
+    import coman_valve_ros.testing.manipulation_rig as tmi
+    friction_nm = args.friction
     w0 = time.perf_counter()
     ros = RosHarness.create()
     try:
-        rig = tmi.Rig(ros)
+        rig = tmi.Rig(ros, friction=friction_nm)
         s0 = rig.sim.world.time
         rig.switch('start')
         out = run_cycles(rig, ros, math.radians(args.step), math.radians(args.target), args.max_cycles)

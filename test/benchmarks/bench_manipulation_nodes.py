@@ -1,5 +1,5 @@
 """Benchmark: Figs. 7 and 10 through the ROS nodes (sim_node lockstep + impedance_planner_node +
-manipulation_node in one process, the rig of test/test_manipulation_integration.py). Prints JSON.
+manipulation_node in one process, the rig of coman_valve_ros/testing/manipulation_rig.py). Prints JSON.
 
 Per friction: start, Reach, Grasp, Rotate +90 deg, Release, Disengage with default parameters. Reported: valve
 angle turned (ground truth), ImpedanceState during Rotate (k_x_d, e_x: converged values and a time series), the
@@ -27,14 +27,13 @@ isolate_dds(1 + (os.getpid() * 53 + 29) % 100)
 
 
 def run(friction: float, series_hz: float) -> dict:
-    import test_manipulation_integration as tmi
+    import coman_valve_ros.testing.manipulation_rig as tmi
     from coman_valve_msgs.msg import ImpedanceState
     from coman_valve_ros import names
 
-    tmi.FRICTION = friction
     ros = RosHarness.create()
     try:
-        rig = tmi.Rig(ros)
+        rig = tmi.Rig(ros, friction=friction)
         imp = ros.collect(ImpedanceState, names.IMPEDANCE_STATE)
         rig.switch('start')
         rig.publish_valve_from_ground_truth()

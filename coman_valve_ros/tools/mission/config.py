@@ -27,6 +27,9 @@ class ScenarioConfig:
     valve_face_yaw: float = 0.0      # valve face turned away from the start direction [deg]
     friction: float = 2.0            # Coulomb friction torque of the valve joint [Nm]
     spring: float = 0.0              # torsional spring [Nm/rad]
+    valve_material: str = 'red'      # rim paint: red | grey | black | yellow (simulation/scene.py)
+    scene: str = 'open'              # open | wall | cluttered_wall
+    clutter_seed: int = 0            # layout of the clutter and the light of the wall scenes
     start_x: float = 0.0             # robot base start in world [m]
     start_y: float = 0.0
     start_yaw: float = 0.0           # [deg]
@@ -101,6 +104,7 @@ class ScenarioConfig:
         request.robot_start = Pose2D(x=float(self.start_x), y=float(self.start_y),
                                      theta=math.radians(self.start_yaw))
         request.seed = int(self.seed)
+        request.valve_material, request.scene, request.clutter_seed = self.valve_material, self.scene, self.clutter_seed
         return request
 
 
