@@ -39,8 +39,8 @@ from coman_valve_ros import names
 from coman_valve_ros.console import scene
 from coman_valve_ros.console.commands import ConsoleAction
 from coman_valve_ros.console.server import ConsoleServer
-from coman_valve_ros.core.rotations import quaternion_to_matrix
 from coman_valve_ros.model import coman_urdf_path
+from coman_valve_ros.nodes.frames import pose_matrix
 from coman_valve_ros.nodes.common import LatestMessage, declare_specs, prefer_sim_time, run_node
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATCHED, LATEST, STATES
 from coman_valve_ros.params import ParamSpec
@@ -61,13 +61,6 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 )
 COMMAND_POLL_PERIOD = 0.02      # [s wall] the executor takes the web page's commands this often
 
-
-def _pose_matrix(pose: Any) -> np.ndarray:
-    T = np.eye(4)
-    o, p = pose.orientation, pose.position
-    T[:3, :3] = quaternion_to_matrix(o.x, o.y, o.z, o.w)
-    T[:3, 3] = (p.x, p.y, p.z)
-    return T
 
 
 class ConsoleNode(Node):
@@ -215,7 +208,7 @@ class ConsoleNode(Node):
                                                                  for i in (0, 7, 14)]} for s in ('left', 'right')}}
         valve = self._latest.get('valve')
         if valve is not None and valve.confirmed:
-            T = T_torso @ _pose_matrix(valve.center)
+            T = T_torso @ pose_matrix(valve.center)
             state['valve'] = scene.valve_json(T[:3, 3], T[:3, :3], valve.radius, valve.detections == 0)
         self.server.publish('state', state)
         self.build_ms.append((time.perf_counter() - started) * 1000.0)

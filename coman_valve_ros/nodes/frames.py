@@ -1,16 +1,16 @@
 """geometry_msgs/TransformStamped for /tf and /tf_static, built in one place (robot_state_node, sim_node's ground
-truth, the valve estimate of perception_node and walking_node)."""
+truth, the valve estimate of perception_node and walking_node); geometry_msgs/Pose <-> 4x4 matrices."""
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import TransformStamped
+from geometry_msgs.msg import Pose, TransformStamped
 from tf2_msgs.msg import TFMessage
 
 from coman_valve_ros import names
-from coman_valve_ros.core.rotations import matrix_to_quaternion
+from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 
 
 def pose_transform(parent: str, child: str, position: Sequence[float], quaternion: Sequence[float],
@@ -35,3 +35,21 @@ def valve_estimate_tf(data: Any) -> TFMessage:
     p, o = data.center.position, data.center.orientation
     return TFMessage(transforms=[pose_transform(names.FRAME_TORSO, names.FRAME_VALVE_ESTIMATE, (p.x, p.y, p.z),
                                                 (o.x, o.y, o.z, o.w), data.header.stamp)])
+
+
+def pose_matrix(pose: Any) -> np.ndarray:
+    """A geometry_msgs/Pose as ``[4, 4]`` ([m])."""
+    T = np.eye(4)
+    o, p = pose.orientation, pose.position
+    T[:3, :3] = quaternion_to_matrix(o.x, o.y, o.z, o.w)
+    T[:3, 3] = (p.x, p.y, p.z)
+    return T
+
+
+def pose_msg(T: np.ndarray) -> Pose:
+    """A ``[4, 4]`` ([m]) as geometry_msgs/Pose."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    q = pose.orientation
+    q.x, q.y, q.z, q.w = matrix_to_quaternion(T[:3, :3])
+    return pose

@@ -32,7 +32,8 @@ from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from coman_valve_ros import names
-from coman_valve_ros.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from coman_valve_ros.core.rotations import quaternion_to_matrix
+from coman_valve_ros.nodes.frames import pose_matrix, pose_msg
 from coman_valve_ros.nodes.common import LatestMessage, declare_specs, prefer_sim_time, run_node
 from coman_valve_ros.nodes.qos import COMMANDS, ESTIMATES, LATEST, STATES, TF_LATCHED, TF_STREAM
 from coman_valve_ros.params import ParamSpec
@@ -69,20 +70,6 @@ def _points(xyz: Iterable[Iterable[float]]) -> list[Point]:
     return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in xyz]
 
 
-def _pose(T: np.ndarray) -> Pose:
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
-    q = pose.orientation
-    q.x, q.y, q.z, q.w = matrix_to_quaternion(T[:3, :3])
-    return pose
-
-
-def _pose_matrix(pose: Any) -> np.ndarray:
-    T = np.eye(4)
-    o, p = pose.orientation, pose.position
-    T[:3, :3] = quaternion_to_matrix(o.x, o.y, o.z, o.w)
-    T[:3, 3] = (p.x, p.y, p.z)
-    return T
 
 
 def _marker(ns: str, mid: int, kind: int, frame: str, stamp: Any, rgba: tuple[float, ...],
@@ -192,11 +179,11 @@ class MarkersNode(Node):
         gt = self._fresh('ground_truth', now)
         if gt is None or not gt.present or not self.values['show_ground_truth']:
             return []
-        T = _pose_matrix(gt.pose)
+        T = pose_matrix(gt.pose)
         R_turn = quaternion_to_matrix(0.0, 0.0, np.sin(gt.angle / 2.0), np.cos(gt.angle / 2.0))
         T[:3, :3] = T[:3, :3] @ R_turn        # the wheel as turned (its spokes move with it)
         torus = _marker('ground_truth', 0, Marker.TRIANGLE_LIST, gt.header.frame_id or names.FRAME_WORLD,
-                        gt.header.stamp, _GREY, pose=_pose(T))
+                        gt.header.stamp, _GREY, pose=pose_msg(T))
         torus.points = _points(torus_triangles(gt.radius, float(self.values['valve_tube_radius'])))
         return [torus]
 
@@ -218,7 +205,7 @@ class MarkersNode(Node):
                        t.header.stamp, _AXES[0], (0.006, 0.0, 0.0))
         length = float(self.values['hand_axis_length'])
         for pose in (t.left_hand, t.right_hand):
-            T = _pose_matrix(pose)
+            T = pose_matrix(pose)
             for k in range(3):
                 axes.points += _points([T[:3, 3], T[:3, 3] + length * T[:3, k]])
                 axes.colors += [ColorRGBA(r=_AXES[k][0], g=_AXES[k][1], b=_AXES[k][2], a=1.0)] * 2
