@@ -29,6 +29,15 @@ sim_node:
     depth_max_range: 4.0                    # [m] farther depth -> NaN
     depth_noise_std_1m: 0.0015              # [m] depth noise std at 1 m (scales with z^2)
     depth_dropout: 0.01                     # probability that a valid depth pixel is NaN
+    # structured light (Xtion-like; sim/README.md "Sensors")
+    depth_baseline: 0.075                   # [m] projector to IR camera
+    depth_ir_focal_px: 570.0                # [px] IR camera focal length at its native 640x480
+    depth_disparity_step_px: 0.125          # [px] disparity resolution (1/8 px); 0 = not quantised
+    depth_dark_luminance: 0.08              # rendered luminance below which the IR pattern is lost
+    depth_dark_dropout: 0.8                 # probability that a dark pixel returns no depth
+    depth_max_incidence_deg: 80.0           # [deg] surfaces seen more obliquely return no depth (90: no limit)
+    depth_flying_pixel_jump: 0.03           # [m/m] depth edge: a neighbour this much farther, per metre of range
+    depth_flying_pixel_rate: 0.5            # probability that an edge pixel returns a depth in between
     diagnostics_period: 1.0                 # [s wall] /diagnostics period (controller link statistics); 0 = off
     gui: false                              # PyBullet GUI instead of DIRECT
     seed: 0                                 # random seed (sensor noise) of the initial world; ResetWorld sets its own

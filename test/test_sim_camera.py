@@ -47,14 +47,21 @@ def test_known_point_reprojects_within_one_pixel(world):
 
 
 def test_rim_depth_matches_ray_cast_within_noise(world):
+    """The geometry of the depth image: each rim pixel's depth is the ray cast's within the noise and the
+    disparity step (flying pixels off: they are the edge effect tested in test_structured_light_effects)."""
     world.reset(ResetOptions(valve=ValveParams(), seed=3))
-    f = world.render_camera()
+    cam = world.config.camera
+    rate, cam.flying_pixel_rate = cam.flying_pixel_rate, 0.0
+    try:
+        f = world.render_camera()
+    finally:
+        cam.flying_pixel_rate = rate
     rgb = f.rgb.astype(int)
     red = (rgb[:, :, 0] > 120) & (rgb[:, :, 1] < 60) & (rgb[:, :, 2] < 60)
     assert red.sum() > 200, 'valve rim not in view'
     vs, us = np.nonzero(red)
     k = f.intrinsics
-    errs, sigmas = [], []
+    errs, sigmas, steps = [], [], []
     for u, v in list(zip(us, vs))[::max(1, len(us) // 60)]:
         ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
         d_world = f.rotation @ (ray / np.linalg.norm(ray))
@@ -65,11 +72,13 @@ def test_rim_depth_matches_ray_cast_within_noise(world):
         if not np.isfinite(f.depth[v, u]):
             continue
         errs.append(f.depth[v, u] - z_geo)
-        sigmas.append(world.config.camera.depth_noise_std_1m * z_geo ** 2)
+        sigmas.append(cam.depth_noise_std_1m * z_geo ** 2)
+        steps.append(z_geo ** 2 * cam.disparity_step_px / (cam.ir_focal_px * cam.baseline))
     assert len(errs) > 20
-    errs, sigmas = np.array(errs), np.array(sigmas)
-    # Noise model: N(0, sigma(z)); allow a few mm for the rim's curvature within one pixel.
-    assert np.all(np.abs(errs) < 4 * sigmas + 0.004), np.max(np.abs(errs))
+    errs, sigmas, steps = np.array(errs), np.array(sigmas), np.array(steps)
+    # Noise model: N(0, sigma(z)), then the depth of the nearest disparity step; a few mm for the rim's curvature
+    # within one pixel.
+    assert np.all(np.abs(errs) < 4 * sigmas + steps + 0.004), np.max(np.abs(errs))
     assert abs(np.mean(errs)) < 0.003
 
 
@@ -100,3 +109,48 @@ def test_floor_can_be_hidden_from_the_camera(world):
         assert f.rgb[-1, 0].tolist() == [255, 255, 255]
     finally:
         world.set_ground_visible(True)
+
+
+def test_structured_light_effects() -> None:
+    """The Xtion-like model on synthetic depth: disparity steps that grow with z^2, no return from oblique or
+    dark surfaces, flying pixels between the two sides of a depth edge only, and the parameters checked."""
+    from coman_valve_ros.simulation.camera import CameraParams, intrinsics, sensor_depth
+
+    quiet = dict(depth_noise_std_1m=0.0, depth_dropout=0.0, flying_pixel_rate=0.0, dark_dropout=0.0,
+                 max_incidence_deg=90.0)
+    p = CameraParams(**quiet)
+    rng = np.random.default_rng(0)
+    ramp = np.linspace(0.8, 3.0, 240 * 320, dtype=np.float32).reshape(240, 320)
+    levels = np.unique(sensor_depth(ramp, p, rng))
+    gaps = np.diff(levels)
+    step = lambda z: z ** 2 * p.disparity_step_px / (p.ir_focal_px * p.baseline)
+    assert gaps[0] == pytest.approx(step(0.8), rel=0.05) and gaps[-1] == pytest.approx(step(3.0), rel=0.05)
+    # A wall seen ever more obliquely (tilted about the camera's y axis): no return beyond max_incidence_deg.
+    k = intrinsics(p)
+    u = (np.arange(320) - k.cx) / k.fx
+    oblique = CameraParams(**{**quiet, 'max_incidence_deg': 70.0, 'disparity_step_px': 0.0})
+    for tilt, returned in ((40.0, True), (80.0, False)):
+        t = np.tan(np.radians(tilt))              # plane z = 1.5 + x t  ->  z = 1.5 / (1 - u t)
+        z = np.tile((1.5 / (1.0 - u * t)).astype(np.float32), (240, 1))
+        z[(z <= 0) | (z > 3.5)] = np.nan
+        centre = sensor_depth(z, oblique, rng)[120, 150:170]
+        assert np.isfinite(centre).all() == returned, tilt
+    # Dark paint: mostly no return; bright paint: all returns.
+    flat = np.full((240, 320), 1.2, np.float32)
+    dark = CameraParams(**{**quiet, 'dark_dropout': 0.8})
+    black, white = np.full((240, 320, 3), 10, np.uint8), np.full((240, 320, 3), 200, np.uint8)
+    assert 0.7 < np.isnan(sensor_depth(flat, dark, rng, black)).mean() < 0.9
+    assert np.isfinite(sensor_depth(flat, dark, rng, white)).all()
+    # A box 0.8 m in front of a wall at 2 m: flying pixels on the box's border only, between 0.8 and 2 m.
+    scene = np.full((240, 320), 2.0, np.float32)
+    scene[80:160, 100:220] = 0.8
+    fly = CameraParams(**{**quiet, 'flying_pixel_rate': 1.0, 'disparity_step_px': 0.0})
+    out = sensor_depth(scene, fly, rng)
+    moved = np.abs(out - scene) > 1e-6
+    assert moved.any() and ((out[moved] > 0.8) & (out[moved] < 2.0)).all()
+    border = np.zeros_like(moved)
+    border[80:160, 100:220] = True
+    border[81:159, 101:219] = False
+    assert (moved <= border).all()                # inside the box and on the wall: untouched
+    with pytest.raises(ValueError, match='baseline'):
+        CameraParams(baseline=0.0).validate()

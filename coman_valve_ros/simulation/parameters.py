@@ -30,7 +30,12 @@ STREAM_RATES = {'clock': 'clock_rate', 'wrench': 'wrench_rate', 'imu': 'imu_rate
                 'cam': 'camera_rate', 'status': 'step_status_rate'}
 #: camera parameters settable at run time -> the CameraParams field they set
 CAMERA_RUNTIME_FIELDS = {'depth_min_range': 'min_range', 'depth_max_range': 'max_range',
-                         'depth_noise_std_1m': 'depth_noise_std_1m', 'depth_dropout': 'depth_dropout'}
+                         'depth_noise_std_1m': 'depth_noise_std_1m', 'depth_dropout': 'depth_dropout',
+                         'depth_baseline': 'baseline', 'depth_ir_focal_px': 'ir_focal_px',
+                         'depth_disparity_step_px': 'disparity_step_px', 'depth_dark_luminance': 'dark_luminance',
+                         'depth_dark_dropout': 'dark_dropout', 'depth_max_incidence_deg': 'max_incidence_deg',
+                         'depth_flying_pixel_jump': 'flying_pixel_jump',
+                         'depth_flying_pixel_rate': 'flying_pixel_rate'}
 #: valve fields a spec configures (parameter name -> ValveParams field)
 _VALVE_FIELDS = ('radius', 'tube_radius', 'friction_torque', 'spring_stiffness', 'viscous_damping')
 
@@ -77,6 +82,22 @@ _CAMERA = (
     from_field(CameraParams, 'depth_noise_std_1m', 'depth noise std at 1 m (scales with z^2)', 'm',
                range=(0.0, 0.1)),
     from_field(CameraParams, 'depth_dropout', 'probability that a valid depth pixel is NaN', range=(0.0, 0.99)),
+    from_field(CameraParams, 'baseline', 'structured light: projector to IR camera', 'm', name='depth_baseline',
+               range=(0.01, 0.5)),
+    from_field(CameraParams, 'ir_focal_px', 'structured light: IR camera focal length at its native 640x480', 'px',
+               name='depth_ir_focal_px', range=(50.0, 5000.0)),
+    from_field(CameraParams, 'disparity_step_px', 'disparity resolution (depth steps of z^2 step / (f b)); 0 = '
+               'not quantised', 'px', name='depth_disparity_step_px', range=(0.0, 2.0)),
+    from_field(CameraParams, 'dark_luminance', 'rendered luminance below which the IR pattern is lost',
+               name='depth_dark_luminance', range=(0.0, 1.0)),
+    from_field(CameraParams, 'dark_dropout', 'probability that a dark pixel returns no depth',
+               name='depth_dark_dropout', range=(0.0, 1.0)),
+    from_field(CameraParams, 'max_incidence_deg', 'surfaces seen more obliquely return no depth (90: no limit)',
+               'deg', name='depth_max_incidence_deg', range=(1.0, 90.0)),
+    from_field(CameraParams, 'flying_pixel_jump', 'depth edge: a neighbour this much farther, per metre of range',
+               'm/m', name='depth_flying_pixel_jump', range=(0.001, 1.0)),
+    from_field(CameraParams, 'flying_pixel_rate', 'probability that a pixel on a depth edge returns a depth in '
+               'between (flying pixel)', name='depth_flying_pixel_rate', range=(0.0, 1.0)),
 )
 _WORLD_SETUP = (
     ParamSpec('diagnostics_period', 1.0, '/diagnostics period: controller link statistics (ticks and commands '

@@ -617,7 +617,7 @@ class ComanWorld:
             renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid, **light)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(cp.height, cp.width, 4)[:, :, :3].copy()
         depth = depth_from_zbuffer(np.asarray(zbuf).reshape(cp.height, cp.width), cp)
-        return CameraFrame(rgb, sensor_depth(depth, cp, self.rng), intrinsics(cp), pos, rot)
+        return CameraFrame(rgb, sensor_depth(depth, cp, self.rng, rgb), intrinsics(cp), pos, rot)
 
     def grasped(self, side: str) -> bool:
         return self.hands[side].grasped
