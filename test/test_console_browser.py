@@ -40,11 +40,18 @@ def browser():
     driver.quit()
 
 
-def _foreign_page(console_port: int) -> ThreadingHTTPServer:
-    """Another local web page: its script posts a rotate to the console, as a malicious page would."""
-    script = (f"fetch('http://127.0.0.1:{console_port}/command', {{method: 'POST', headers: {{'Content-Type': "
-              "'text/plain'}, body: JSON.stringify({kind: 'command', word: 'rotate', angle_deg: 90})})"
-              ".then(r => document.title = 'status ' + r.status).catch(e => document.title = 'blocked ' + e);")
+def _foreign_page(console_port: int, token: str) -> ThreadingHTTPServer:
+    """Another local web page: its script posts a rotate to the console twice, as a malicious page would: as a
+    'simple' request the browser sends without asking (no token), and with the console's token (as if it had
+    leaked), which makes the browser ask first (a CORS pre-flight)."""
+    body = "JSON.stringify({kind: 'command', word: 'rotate', angle_deg: 90})"
+    url = f'http://127.0.0.1:{console_port}/command'
+    script = (f"const a = fetch('{url}', {{method: 'POST', headers: {{'Content-Type': 'text/plain'}}, body: {body}}})"
+              ".then(r => 'status ' + r.status).catch(e => 'blocked');"
+              f"const b = fetch('{url}', {{method: 'POST', headers: {{'Content-Type': 'application/json', "
+              f"'X-Console-Token': '{token}'}}, body: {body}}}).then(r => 'status ' + r.status)"
+              ".catch(e => 'blocked');"
+              "Promise.all([a, b]).then(v => document.title = 'done ' + v.join(' / '));")
     page = f'<html><body><script>{script}</script></body></html>'.encode()
 
     class Page(BaseHTTPRequestHandler):
@@ -100,10 +107,11 @@ def test_clicking_through_a_cycle_turns_the_valve_60_deg(ros, browser, tmp_path)
 
         # A page of another origin in the same browser posts a rotate: refused, nothing moves.
         refused, n = console.server.commands_refused, rig.state.commands_received
-        foreign = _foreign_page(console.server.port)
+        foreign = _foreign_page(console.server.port, console.server.access.token)
         try:
             browser.get(f'http://127.0.0.1:{foreign.server_address[1]}/')
-            poll_until(lambda: browser.title.startswith(('status', 'blocked')), 10.0, 'the foreign fetch settled')
+            poll_until(lambda: browser.title.startswith('done'), 10.0, 'the foreign fetches settled')
+            print(f'foreign page: {browser.title}')
         finally:
             foreign.shutdown()
         poll_until(lambda: console.server.commands_refused > refused, 5.0, 'the foreign command refused')

@@ -44,7 +44,9 @@ def test_requests_are_checked_field_by_field() -> None:
            ({'kind': 'command', 'word': 'rotate', 'angle_deg': True}, 'angle_deg'),
            ({'kind': 'command', 'word': 'rotate', 'angle_deg': 1e4}, 'angle_deg'),
            ({'kind': 'walk', 'forward': 5.0}, 'forward'), ({'kind': 'walk', 'speed': 1.0}, 'speed'),
-           ({'kind': 'approach', 'rotation_deg': float('inf')}, 'rotation_deg')]
+           ({'kind': 'approach', 'rotation_deg': float('inf')}, 'rotation_deg'),
+           ({'kind': []}, 'kind'), ({'kind': 'switch', 'word': ['start']}, 'word'),
+           ({'kind': 'walk', 'forward': 10 ** 400}, 'forward')]
     for payload, field in bad:
         with pytest.raises(ConsoleRequestError) as err:
             parse_request(payload)
@@ -62,6 +64,11 @@ def test_only_the_console_origin_with_its_token_passes() -> None:
     assert 'token' in access.refusal('http://127.0.0.1:8080', 'guess')
     assert 'token' in access.refusal('http://127.0.0.1:8080', '')
     assert ConsoleAccess('127.0.0.1', 8080).token != access.token                   # new at every start
+    assert access.host_refusal('127.0.0.1:8080') == '' and access.host_refusal('robot-pc:8080') == ''
+    assert 'not this console' in access.host_refusal('evil.example:8080')           # DNS rebinding
+    assert 'not this console' in access.host_refusal(None)
+    wildcard = ConsoleAccess('0.0.0.0', 8080)          # every interface: its own page on the loopback still works
+    assert 'http://127.0.0.1:8080' in wildcard.origins and not wildcard.loopback_only
 
 
 def test_scene_data_from_the_urdf_and_the_depth_image() -> None:
@@ -105,9 +112,9 @@ def _post(port: int, body: bytes, headers: dict) -> tuple[int, dict]:
     return out
 
 
-def _get(port: int, path: str) -> tuple[int, bytes]:
+def _get(port: int, path: str, host: str | None = None) -> tuple[int, bytes]:
     conn = http.client.HTTPConnection('127.0.0.1', port, timeout=10)
-    conn.request('GET', path)
+    conn.request('GET', path, headers={} if host is None else {'Host': host})
     r = conn.getresponse()
     status = r.status
     body = r.read(2000) if r.getheader('Content-Type', '').startswith('text/event-stream') else r.read()
@@ -143,13 +150,42 @@ def test_commands_only_from_the_console_page(ros) -> None:
         assert r.status == 403 and 'Access-Control-Allow-Origin' not in r.headers
         r.read()
         conn.close()
-        assert node.server.commands_refused == 4
+        # DNS rebinding: a page of another name resolving to 127.0.0.1 gets neither the page (token) nor the state,
+        # and cannot command even with the token and a faked own Origin.
+        status, page = _get(port, '/', host=f'evil.example:{port}')
+        assert status == 403 and token.encode() not in page
+        assert _get(port, f'/events?token={token}', host=f'evil.example:{port}')[0] == 403
+        conn = http.client.HTTPConnection('127.0.0.1', port, timeout=10)
+        conn.putrequest('POST', '/command', skip_host=True)
+        for k, v in (('Host', f'evil.example:{port}'), ('Origin', own), ('X-Console-Token', token),
+                     ('Content-Type', 'application/json'), ('Content-Length', str(len(rotate)))):
+            conn.putheader(k, v)
+        conn.endheaders(rotate)
+        assert conn.getresponse().status == 403
+        conn.close()
+        # A refused request's body is never read as a second request (one request per connection).
+        inner = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: {own}\r\n'
+                 f'X-Console-Token: {token}\r\nContent-Type: application/json\r\n'
+                 f'Content-Length: {len(rotate)}\r\n\r\n').encode() + rotate
+        outer = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: http://evil.example\r\n'
+                 f'Content-Length: {len(inner)}\r\n\r\n').encode() + inner
+        with socket.create_connection(('127.0.0.1', port), timeout=10) as s:
+            s.sendall(outer)
+            reply = b''
+            while chunk := s.recv(65536):
+                reply += chunk
+        assert reply.startswith(b'HTTP/1.0 403') and reply.count(b'HTTP/1.') == 1, reply[:300]
+        assert node.server.commands_refused == 6
         # Bad fields from the console's own page: 400, by field; nothing published.
         ok = {'Origin': own, 'X-Console-Token': token}
         status, answer = _post(port, b'{"kind": "command", "word": "rotate", "angle_deg": NaN}', ok)
         assert status == 400 and answer['field'] == 'angle_deg'
         assert _post(port, b'not json', ok)[0] == 400
         assert _post(port, b'{"kind": "command", "word": "fly"}', ok)[1]['field'] == 'word'
+        assert _post(port, b'[' * 5000, ok)[0] == 400                       # nested past the parser's limit
+        assert _post(port, b'{"kind": []}', ok)[1]['field'] == 'kind'
+        assert _post(port, rotate, {**ok, 'Content-Length': 'abc'})[0] == 400
+        assert _post(port, rotate, {'Origin': own})[0] == 403               # own origin, no token header
         time.sleep(0.3)
         assert commands == [] and switches == []
         # Accepted: on the topic, with its command id.
@@ -163,6 +199,13 @@ def test_commands_only_from_the_console_page(ros) -> None:
         assert switches[-1].data == 'start'
         status, events = _get(port, f'/events?token={token}')
         assert status == 200 and b'event: model' in events
+    # A command the executor did not take in time is withdrawn: the page was told "not sent", so it never goes.
+    node.set_parameters([Parameter('command_timeout', value=0.2)])
+    n = len(commands)
+    answer = node._on_command(parse_request({'kind': 'command', 'word': 'reach'}))   # nothing spins: times out
+    assert not answer['ok'] and 'not sent' in answer['message']
+    ros.spin_for(0.5)                                                                 # the executor runs now
+    assert len(commands) == n
 
 
 def test_the_executable_serves_and_takes_commands(tmp_path) -> None:
@@ -174,15 +217,17 @@ def test_the_executable_serves_and_takes_commands(tmp_path) -> None:
     import sys
 
     exe = Path(sys.executable).with_name('console_node')
-    proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'port:=0', '-p', 'use_sim_time:=false'],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / 'console_node.log'
+    with log.open('w') as out:                  # a file, not a pipe: a chatty node never blocks on a full pipe
+        proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'port:=0', '-p', 'use_sim_time:=false'],
+                                stdout=out, stderr=subprocess.STDOUT, text=True)
     try:
         url = None
         deadline = time.monotonic() + 30.0
         while url is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if m := re.search(r'open (http://127\.0\.0\.1:(\d+)/)', line):
+            if m := re.search(r'open (http://127\.0\.0\.1:(\d+)/)', log.read_text()):
                 url, port = m.group(1), int(m.group(2))
+            time.sleep(0.1)
         assert url, 'no URL logged'
         status, page = _get(port, '/')
         token = re.search(rb"CONSOLE_TOKEN = '([^']+)'", page).group(1).decode()

@@ -144,16 +144,18 @@ def test_stale_streams_are_deleted_and_a_carried_valve_stays(ros) -> None:
 
 
 def test_a_nan_stiffness_is_refused_and_the_rest_still_drawn(ros) -> None:
+    """A NaN in the left arm's matrix: its ellipsoids are not drawn; the right arm's and the valve still are."""
     b = Bench(ros)
     ros.wait_until(lambda: b.impedance.get_subscription_count() and b.valve.get_subscription_count(), 10.0,
                    'markers_node subscribed')
     st = ImpedanceState()
     st.header.stamp = b.stamp()
-    st.left.frame_id = st.right.frame_id = names.FRAME_LEFT_HAND
+    st.left.frame_id, st.right.frame_id = names.FRAME_LEFT_HAND, names.FRAME_RIGHT_HAND
     st.left.desired_stiffness = st.left.realized_stiffness = _K([float('nan'), 1.0, 1.0])
     st.right.desired_stiffness = st.right.realized_stiffness = _K([100, 100, 100])
     b.impedance.publish(st)
     b.valve.publish(_valve(b.stamp()))
     b.wait_for(('valve_estimate', 0), 'the valve, despite the bad stiffness')
+    b.wait_for(('stiffness_desired', 1), "the right arm's ellipsoid, despite the left arm's NaN")
     ros.spin_for(0.3)
-    assert not any(ns.startswith('stiffness') for ns, _ in b.latest())
+    assert ('stiffness_desired', 0) not in b.latest() and ('stiffness_realized', 0) not in b.latest()

@@ -22,7 +22,7 @@ def _in_wall_coords(p: np.ndarray) -> np.ndarray:
 
 
 def test_open_scene_has_no_bodies_and_the_default_light() -> None:
-    assert scene_primitives(SceneSpec(), HUB, ROT, RADIUS) == [] and scene_light(SceneSpec()) is None
+    assert scene_primitives(SceneSpec(), HUB, ROT, RADIUS) == [] and scene_light(SceneSpec(), ROT[:, 2]) is None
 
 
 def test_wall_behind_the_hub_and_a_stub_holding_it() -> None:
@@ -55,8 +55,19 @@ def test_clutter_by_seed_clear_of_the_rim_on_the_wall_and_not_red(seed: int) -> 
         [p.position.tolist() for p in scene_primitives(spec, HUB, ROT, RADIUS)]          # same seed, same layout
     other = scene_primitives(SceneSpec('cluttered_wall', 'grey', seed + 100), HUB, ROT, RADIUS)
     assert [p.position.tolist() for p in prims] != [p.position.tolist() for p in other]
-    light = scene_light(spec)
+    light = scene_light(spec, wall_frame(HUB, ROT)[2])
     assert light is not None and np.isclose(np.linalg.norm(light.direction), 1.0) and light.direction[2] > 0.4
+    assert np.dot(light.direction[:2], wall_frame(HUB, ROT)[2][:2]) > 0.0        # in front of the wall
+    assert all(np.isclose(np.linalg.det(p.rotation), 1.0) for p in prims)      # proper rotations
+    for p in clutter:                                 # pipes lie along the wall; all on the panel, off the ground
+        if p.what.startswith('pipe') and 'flange' not in p.what:
+            assert abs(p.rotation[:, 2] @ wall_frame(HUB, ROT)[1]) > 0.999, p.what
+        half = (np.abs(p.rotation) @ (np.array(p.size) / 2) if p.shape == 'box' else
+                np.abs(p.rotation[:, 2]) * p.size[1] / 2 + p.size[0] * np.sqrt(1 - p.rotation[:, 2] ** 2))
+        uvw = _in_wall_coords(p.position)
+        extent_u = abs(half @ wall_frame(HUB, ROT)[1])
+        assert abs(uvw[0]) + extent_u <= 1.2 + 1e-6, p.what                       # on the panel
+        assert p.position[2] - half[2] > 0.05, p.what                             # above the ground
 
 
 def test_bad_choices_are_refused_by_name() -> None:
@@ -66,8 +77,12 @@ def test_bad_choices_are_refused_by_name() -> None:
             spec.validate()
         assert err.value.field_name == field
     vertical = np.eye(3)     # hub z = world up: a valve lying flat cannot hang on a wall
-    with pytest.raises(SceneConfigError, match='vertical'):
+    with pytest.raises(SceneConfigError, match='horizontal'):
         scene_primitives(SceneSpec('wall'), HUB, vertical, RADIUS)
+    c, s = np.cos(np.radians(20.0)), np.sin(np.radians(20.0))
+    tilted = ROT @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])      # axis 20 deg off horizontal
+    with pytest.raises(SceneConfigError, match='20.0 deg'):
+        scene_primitives(SceneSpec('wall'), HUB, tilted, RADIUS)
     assert is_reddish(MATERIALS['red']) and not any(is_reddish(MATERIALS[m]) for m in ('grey', 'black', 'yellow'))
 
 
@@ -89,7 +104,17 @@ def test_the_world_builds_a_cluttered_wall_and_paints_the_valve() -> None:
         rim = [v for v in vis if v[1] == 0]                  # the wheel link's shapes
         assert any(np.allclose(v[7], MATERIALS['grey'], atol=1e-3) for v in rim)
         frame = world.render_camera()
-        assert np.isfinite(frame.depth).mean() > 0.5         # the wall fills the view behind the valve
+        pipe = world.scene_bodies[world.scene_parts.index('pipe 0')]
+        lo, hi = (np.array(v) for v in pb.getAABB(pipe, physicsClientId=world.cid))
+        axis = world.valve.rotation[:, 2]
+        along = np.cross([0.0, 0.0, 1.0], axis / np.linalg.norm(axis[:2]))
+        assert abs((hi - lo) @ along) > 0.45 and (hi - lo)[2] < 0.15      # PyBullet's pipe lies along the wall
+        open_world = ComanWorld(WorldConfig())
+        try:
+            open_share = np.isfinite(open_world.render_camera().depth).mean()
+        finally:
+            open_world.close()
+        assert np.isfinite(frame.depth).mean() > open_share + 0.1   # the wall fills the view behind the valve
         axis = world.valve.rotation[:, 2]
         for _ in range(300):                                 # 4 Nm about the axis, against 2 Nm of friction
             pb.applyExternalTorque(world.valve.body, 0, (4.0 * axis).tolist(), pb.WORLD_FRAME,

@@ -53,6 +53,9 @@ def test_stiffness_ellipsoid_axes_are_the_eigenvectors_and_diameters_the_scaled_
     assert sorted(big.scale) == pytest.approx([0.005, 0.1, 0.3])
     with pytest.raises(MarkerGeometryError, match='stiffness'):
         stiffness_ellipsoid(np.full((3, 3), np.nan), 0.001, 1.0)
+    saddle = stiffness_ellipsoid(np.diag([200.0, -50.0, 100.0]), 0.001, 1.0)   # indefinite: no ellipsoid
+    assert saddle.indefinite and sorted(saddle.scale) == pytest.approx([0.005, 0.1, 0.2])
+    assert not e.indefinite
     with pytest.raises(MarkerGeometryError):
         translational_block(list(range(35)))
     assert translational_block(np.arange(36.0)).tolist() == [[0, 1, 2], [6, 7, 8], [12, 13, 14]]

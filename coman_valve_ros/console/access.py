@@ -6,10 +6,16 @@ Any web page open in the operator's browser can send requests to ``localhost``. 
   (``Origin: http://evil.example`` or ``http://127.0.0.1:9999``); a command is taken only when it equals one of
   the console's own origins (``http://<host>:<port>``, and the ``localhost`` / ``127.0.0.1`` aliases when bound to
   the loopback).
+* **Host.** Every request must name the console itself in its ``Host`` header: a page of another name that its DNS
+  points at 127.0.0.1 (DNS rebinding) gets neither the page, nor the token, nor the state.
 * **Per-start token.** The page the console serves carries a random token (``secrets.token_urlsafe``, 128 bits),
   new at every start, that each command must echo in the ``X-Console-Token`` header. A foreign page cannot read
   the console's page (the browser's same-origin policy) and so never learns it; a custom header also makes the
   browser ask first (a CORS pre-flight), which the console never grants.
+
+These keep out web pages, not people: a program on a machine that reaches the port can send any header. Bound to
+the loopback (the default), that is only this machine's users; for remote piloting, tunnel the port (ssh -L)
+rather than binding to every interface.
 """
 from __future__ import annotations
 
@@ -17,7 +23,8 @@ import hmac
 import secrets
 from dataclasses import dataclass, field
 
-LOOPBACK_NAMES = ('127.0.0.1', 'localhost', '::1', '[::1]')
+LOOPBACK_NAMES = ('127.0.0.1', 'localhost')
+WILDCARD_HOSTS = ('0.0.0.0', '')
 
 
 def new_token() -> str:
@@ -36,11 +43,27 @@ class ConsoleAccess:
     token: str = field(default_factory=new_token, repr=False)
 
     @property
+    def hosts(self) -> frozenset[str]:
+        """The ``Host`` headers (``name:port``) the console answers to."""
+        names = {self.host} - set(WILDCARD_HOSTS)
+        if self.host in LOOPBACK_NAMES or self.host in WILDCARD_HOSTS:
+            names |= set(LOOPBACK_NAMES)
+        extra = {o.rstrip('/').split('://', 1)[-1] for o in self.extra_origins}
+        return frozenset({f'{h}:{self.port}' for h in names} | extra)
+
+    @property
     def origins(self) -> frozenset[str]:
-        hosts = {self.host}
-        if self.host in LOOPBACK_NAMES:
-            hosts |= {'127.0.0.1', 'localhost'}
-        return frozenset({f'http://{h}:{self.port}' for h in hosts} | {o.rstrip('/') for o in self.extra_origins})
+        return frozenset(f'http://{h}' for h in self.hosts)
+
+    @property
+    def loopback_only(self) -> bool:
+        return self.host in LOOPBACK_NAMES
+
+    def host_refusal(self, host: str | None) -> str:
+        """'' when a request naming ``host`` (its Host header) is for this console, else why not."""
+        if host is None or host.strip().lower() not in self.hosts:
+            return f'host {host!r} is not this console ({", ".join(sorted(self.hosts))})'
+        return ''
 
     def refusal(self, origin: str | None, token: str | None) -> str:
         """'' when a command with this ``Origin`` header and ``X-Console-Token`` may pass, else why not."""

@@ -63,9 +63,13 @@ class ConsoleAction:
 
 
 def _number(payload: dict[str, Any], field: str, bound: float) -> float:
-    value = payload.get(field, 0.0)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConsoleRequestError(field, f'must be a number, got {value!r}')
+    raw = payload.get(field, 0.0)
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ConsoleRequestError(field, f'must be a number, got {raw!r:.40}')
+    try:
+        value = float(raw)
+    except OverflowError:
+        raise ConsoleRequestError(field, 'is too large a number') from None
     if not math.isfinite(value):
         raise ConsoleRequestError(field, f'must be finite, got {value!r}')
     if abs(value) > bound:
@@ -78,20 +82,20 @@ def parse_request(payload: Any) -> ConsoleAction:
     if not isinstance(payload, dict):
         raise ConsoleRequestError('', f'a request is a JSON object, got {type(payload).__name__}')
     kind = payload.get('kind')
-    if kind not in _FIELDS:
+    if not isinstance(kind, str) or kind not in _FIELDS:
         raise ConsoleRequestError('kind', f'{kind!r} is not one of {", ".join(_FIELDS)}')
     unknown = set(payload) - _FIELDS[kind] - {'kind'}
     if unknown:
         raise ConsoleRequestError(sorted(unknown)[0], f'not a field of a {kind} request')
     if kind == 'switch':
         word = payload.get('word')
-        if word not in SWITCH_WORDS:
+        if not isinstance(word, str) or word not in SWITCH_WORDS:
             raise ConsoleRequestError('word', f'{word!r} is not start or stop')
         return ConsoleAction('switch', word=word)
     if kind == 'command':
         word = payload.get('word')
         words = [w.value for w in ManipulationCommandWord]
-        if word not in words:
+        if not isinstance(word, str) or word not in words:
             raise ConsoleRequestError('word', f'{word!r} is not one of {", ".join(words)}')
         angle = _number(payload, 'angle_deg', MAX_ROTATE_DEG)
         if word != ManipulationCommandWord.ROTATE and angle != 0.0:

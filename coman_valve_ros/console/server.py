@@ -5,7 +5,11 @@
   then ``state``, ``cloud``, ``overlay`` whenever the node publishes a new one): the page's EventSource;
 * ``POST /command``: one JSON request (:mod:`.commands`), taken only from the console's own page
   (:mod:`.access`: Origin and token); the answer is JSON ``{"ok": bool, "message": str, ...}``;
-* anything else, and every CORS pre-flight (``OPTIONS``), is refused.
+* anything else, every CORS pre-flight (``OPTIONS``) and any request naming another host (DNS rebinding), is
+  refused.
+
+One request per connection (HTTP/1.0): nothing a refused request carried can be read as a second request on the
+same connection, and an event stream ends with its connection.
 
 Requests are served on threads (``ThreadingHTTPServer``); a command is handed to ``on_command`` (called on the
 request's thread; the node passes it to its executor) and its answer returned to the page.
@@ -65,6 +69,8 @@ class ConsoleServer:
         self.channels = _Channels()
         self.on_command, self.log = on_command, log
         self.commands_refused = 0
+        self._lock = threading.Lock()
+        self.streams: set[Any] = set()      # sockets of the open event streams (closed by close())
         handler = type('Handler', (_Handler,), {'console': self})
         try:
             self.httpd = ThreadingHTTPServer((host, port), handler)
@@ -92,17 +98,32 @@ class ConsoleServer:
         """Send ``payload`` (JSON-able) on ``channel`` to every open page (and to pages that connect later)."""
         self.channels.put(channel, payload)
 
+    def refused(self, why: str) -> None:
+        with self._lock:
+            self.commands_refused += 1
+        self.log(f'console: command refused: {why}')
+
     def close(self) -> None:
+        import socket
+
         with self.channels.cond:
             self.channels.closed = True
             self.channels.cond.notify_all()
+        with self._lock:
+            streams = list(self.streams)
+        for s in streams:                       # the pages see the end of their stream at once
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
         self.httpd.shutdown()
         self.httpd.server_close()
 
 
 class _Handler(BaseHTTPRequestHandler):
     console: ConsoleServer
-    protocol_version = 'HTTP/1.1'
+    protocol_version = 'HTTP/1.0'      # one request per connection (see the module doc)
+    timeout = 10.0                     # [s] a client that sends nothing (or reads nothing) is dropped
 
     def log_message(self, format: str, *args: Any) -> None:
         pass                                                     # requests are not logged one by one
@@ -121,7 +142,16 @@ class _Handler(BaseHTTPRequestHandler):
     def _json(self, status: int, **fields: Any) -> None:
         self._reply(status, json.dumps(fields).encode())
 
+    def _foreign_host(self) -> bool:
+        """Refuse (403) a request naming another host; True when refused."""
+        refusal = self.console.access.host_refusal(self.headers.get('Host'))
+        if refusal:
+            self._json(403, ok=False, message=refusal)
+        return bool(refusal)
+
     def do_GET(self) -> None:
+        if self._foreign_host():
+            return
         url = urlsplit(self.path)
         if url.path in ('/', '/index.html'):
             # the page may not be framed by another site (it holds the token)
@@ -151,6 +181,8 @@ class _Handler(BaseHTTPRequestHandler):
         ch, sent = self.console.channels, dict.fromkeys(CHANNELS, 0)
         with ch.cond:
             ch.clients += 1
+        with self.console._lock:
+            self.console.streams.add(self.connection)
         try:
             while True:
                 with ch.cond:
@@ -162,31 +194,41 @@ class _Handler(BaseHTTPRequestHandler):
                 out = b''.join(b'event: ' + c.encode() + b'\ndata: ' + body + b'\n\n' for c, body in due)
                 self.wfile.write(out or b': keepalive\n\n')
                 self.wfile.flush()
-        except (BrokenPipeError, ConnectionResetError, TimeoutError):
-            return                                   # the page went away
+        except OSError:            # BrokenPipe, ConnectionReset, a write timeout: the page went away
+            return
         finally:
             with ch.cond:
                 ch.clients -= 1
+            with self.console._lock:
+                self.console.streams.discard(self.connection)
 
     def do_POST(self) -> None:
         if urlsplit(self.path).path != '/command':
             self._json(404, ok=False, message=f'no such endpoint {self.path}')
             return
-        refusal = self.console.access.refusal(self.headers.get('Origin'), self.headers.get('X-Console-Token'))
+        refusal = (self.console.access.host_refusal(self.headers.get('Host')) or
+                   self.console.access.refusal(self.headers.get('Origin'), self.headers.get('X-Console-Token')))
         if refusal:
-            self.console.commands_refused += 1
-            self.console.log(f'console: command refused: {refusal}')
+            self.console.refused(refusal)
             self._json(403, ok=False, message=refusal)
             return
-        length = int(self.headers.get('Content-Length') or 0)
+        try:
+            length = int(self.headers.get('Content-Length') or 0)
+        except ValueError:
+            length = -1
         if not 0 < length <= MAX_BODY:
-            self._json(400, ok=False, message=f'a command body is 1-{MAX_BODY} bytes, got {length}')
+            self._json(400, ok=False, message=f'a command body is 1-{MAX_BODY} bytes (Content-Length), got '
+                                              f'{self.headers.get("Content-Length")!r:.20}')
             return
         try:
             action = parse_request(json.loads(self.rfile.read(length)))
-        except (ValueError, UnicodeDecodeError) as exc:    # ConsoleRequestError and JSONDecodeError are ValueErrors
-            field = exc.field if isinstance(exc, ConsoleRequestError) else ''
-            self._json(400, ok=False, field=field, message=f'refused: {exc}')
+        except (ValueError, TypeError, RecursionError, UnicodeDecodeError) as exc:
+            # ConsoleRequestError and JSONDecodeError are ValueErrors; a deeply nested body is a RecursionError
+            if isinstance(exc, ConsoleRequestError):
+                self._json(400, ok=False, field=exc.field, message=f'refused: {exc}')
+            else:
+                self._json(400, ok=False, field='', message=f'refused: not a JSON request ({type(exc).__name__}: '
+                                                            f'{exc!s:.200})')
             return
         self._json(200, **self.console.on_command(action))
 

@@ -21,6 +21,7 @@ import queue
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +64,17 @@ COMMAND_POLL_PERIOD = 0.02      # [s wall] the executor takes the web page's com
 
 
 
+@dataclass
+class _Pending:
+    """A command from the page on its way to the executor; ``withdrawn`` once its page stopped waiting."""
+
+    action: ConsoleAction
+    answer: dict[str, Any] = field(default_factory=dict)
+    done: threading.Event = field(default_factory=threading.Event)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    withdrawn: bool = False
+
+
 class ConsoleNode(Node):
     """Web page <-> the pilot's topics, services and action (see module doc)."""
 
@@ -92,10 +104,15 @@ class ConsoleNode(Node):
             'overlay': LatestMessage(self, Image, names.PERCEPTION_OVERLAY, LATEST)}
         self._next_id = 1
         self.build_ms: deque[float] = deque(maxlen=1000)     # [ms wall] to build each state update (benchmark)
-        self._pending: queue.Queue[tuple[ConsoleAction, dict[str, Any], threading.Event]] = queue.Queue()
+        self._pending: queue.Queue[_Pending] = queue.Queue()
         self.server = ConsoleServer(str(self.values['host']), int(self.values['port']), self._on_command,
                                     tuple(o for o in self.values['extra_origins'] if o),
-                                    log=self.get_logger().warning)
+                                    log=lambda m: self.get_logger().warning(m, throttle_duration_sec=2.0))
+        if not self.server.access.loopback_only:
+            self.get_logger().warning(
+                f'console bound to {self.values["host"]}: any program that reaches port {self.server.port} can read '
+                'the page and send commands (Origin and token keep out web pages, not programs); bind to 127.0.0.1 '
+                'and tunnel the port (ssh -L) for remote piloting')
         self.server.publish('model', scene.model(self._visuals))
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / float(self.values['update_rate']), self._publish_state, clock=wall)
@@ -107,25 +124,31 @@ class ConsoleNode(Node):
 
     # --- commands: web thread -> executor ---------------------------------------------------------------
     def _on_command(self, action: ConsoleAction) -> dict[str, Any]:
-        """Called on a web server thread: queue ``action`` for the executor and wait for it to be published."""
-        answer: dict[str, Any] = {}
-        done = threading.Event()
-        self._pending.put((action, answer, done))
-        if not done.wait(float(self.values['command_timeout'])):
-            return {'ok': False, 'message': f'{action.describe()}: not sent (console_node busy)'}
-        return answer
+        """Called on a web server thread: queue ``action`` for the executor and wait for it to be published. One
+        that waited too long is withdrawn, so that the page's "not sent" stays true (no late duplicate)."""
+        item = _Pending(action)
+        self._pending.put(item)
+        if not item.done.wait(float(self.values['command_timeout'])):
+            with item.lock:
+                if not item.done.is_set():
+                    item.withdrawn = True
+                    return {'ok': False, 'message': f'{action.describe()}: not sent (console_node busy); try again'}
+        return item.answer
 
     def _run_pending(self) -> None:
         while True:
             try:
-                action, answer, done = self._pending.get_nowait()
+                item = self._pending.get_nowait()
             except queue.Empty:
                 return
-            try:
-                answer.update(self._send(action))
-            except Exception as exc:  # noqa: BLE001 - the page gets an answer whatever happened; the node stays up
-                answer.update(ok=False, message=f'{action.describe()}: not sent: {exc}')
-            done.set()
+            with item.lock:
+                if item.withdrawn:
+                    continue
+                try:
+                    item.answer.update(self._send(item.action))
+                except Exception as exc:  # noqa: BLE001 - the page gets an answer whatever happened; node stays up
+                    item.answer.update(ok=False, message=f'{item.action.describe()}: not sent: {exc}')
+                item.done.set()
 
     def _send(self, action: ConsoleAction) -> dict[str, Any]:
         stamp = self.get_clock().now().to_msg()
@@ -156,13 +179,23 @@ class ConsoleNode(Node):
                                f'deg to the stance, {f.steps_taken} steps')
 
     def _on_approach_goal(self, future: Any) -> None:
-        handle = future.result()
+        try:
+            handle = future.result()
+        except Exception as exc:  # noqa: BLE001 - a failed goal request is shown, never raised into the executor
+            self._approach_text = f'goal not sent: {exc}'
+            return
         if not handle.accepted:
             self._approach_text = 'goal rejected by walking_node'
             return
-        handle.get_result_async().add_done_callback(
-            lambda f: setattr(self, '_approach_text', f'{"done" if f.result().result.success else "failed"}: '
-                                                      f'{f.result().result.message}'))
+        handle.get_result_async().add_done_callback(self._on_approach_result)
+
+    def _on_approach_result(self, future: Any) -> None:
+        try:
+            result = future.result().result
+        except Exception as exc:  # noqa: BLE001 - shown on the page, never raised into the executor
+            self._approach_text = f'no result: {exc}'
+            return
+        self._approach_text = f'{"done" if result.success else "failed"}: {result.message}'
 
     # --- the page's data --------------------------------------------------------------------------------
     def _take(self, key: str) -> Any:
@@ -220,14 +253,15 @@ class ConsoleNode(Node):
         if depth is not None and info is not None:
             try:
                 d = image_to_depth(depth)
-                rgb = image_to_rgb(color) if color is not None and color.width == depth.width else None
+                rgb = (image_to_rgb(color) if color is not None and (color.width, color.height) ==
+                       (depth.width, depth.height) else None)
                 T_cam = self._links().get(names.FRAME_CAMERA)
                 if T_cam is not None:
                     pts, cols = scene.depth_cloud(d, info.k[0], info.k[4], info.k[2], info.k[5], T_cam,
                                                   int(self.values['cloud_stride']),
                                                   float(self.values['cloud_max_range']), rgb)
                     self.server.publish('cloud', scene.cloud_json(pts, cols))
-            except ValueError as exc:
+            except Exception as exc:  # noqa: BLE001 - a bad frame costs one cloud, never the node
                 self.get_logger().warning(f'point cloud: {exc}', throttle_duration_sec=10.0)
         overlay = self._readers['overlay'].take()
         if overlay is not None:
@@ -237,7 +271,7 @@ class ConsoleNode(Node):
                 if ok:
                     self.server.publish('overlay', {'jpeg': 'data:image/jpeg;base64,' +
                                                     base64.b64encode(jpg.tobytes()).decode()})
-            except ValueError as exc:
+            except Exception as exc:  # noqa: BLE001 - a bad overlay costs one picture, never the node
                 self.get_logger().warning(f'overlay: {exc}', throttle_duration_sec=10.0)
 
     def destroy_node(self) -> None:

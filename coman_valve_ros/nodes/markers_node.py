@@ -244,8 +244,15 @@ class MarkersNode(Node):
                     continue                                # no /tf yet: nothing drawn for this arm
             for ns, K6, rgba in (('stiffness_desired', arm.desired_stiffness, _DESIRED),
                                  ('stiffness_realized', arm.realized_stiffness, _REALIZED)):
-                K = translational_block(K6)
-                e = stiffness_ellipsoid(R @ K @ R.T, scale, largest)
+                try:        # one arm's bad matrix must not hide the other's ellipsoids
+                    e = stiffness_ellipsoid(R @ translational_block(K6) @ R.T, scale, largest)
+                except MarkerGeometryError as exc:
+                    self.get_logger().warning(f'{ns} {side}: not drawn: {exc}', throttle_duration_sec=10.0)
+                    continue
+                if e.indefinite:
+                    self.get_logger().warning(f'{ns} {side}: eigenvalues {np.round(e.eigenvalues, 1).tolist()} N/m '
+                                              'include a negative one (drawn at the smallest size)',
+                                              throttle_duration_sec=10.0)
                 pose = Pose()
                 q = pose.orientation
                 q.x, q.y, q.z, q.w = e.quaternion

@@ -130,11 +130,12 @@ def _rays(k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
 _RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def incidence_cos(depth: np.ndarray, k: Intrinsics, edge_jump: float = 0.1) -> np.ndarray:
+def incidence_cos(depth: np.ndarray, k: Intrinsics) -> np.ndarray:
     """|cos| of the angle between each pixel's viewing ray and the surface normal [-], from the depth image's
     back-projected points (central differences); NaN where a neighbour is missing, on the border, and across a
-    depth edge (a central difference beyond ``edge_jump`` x range: two surfaces, no normal; a thin spoke seen
-    against the wall is not an oblique surface)."""
+    depth edge: where the forward and the backward difference disagree (on one surface, however oblique, they
+    are alike; at an edge one of them jumps; a thin spoke against the wall is two edges, not an oblique
+    surface)."""
     z = np.asarray(depth, np.float32)
     rx, ry = _rays(k)
     x, y = rx * z, ry * z
@@ -147,7 +148,8 @@ def incidence_cos(depth: np.ndarray, k: Intrinsics, edge_jump: float = 0.1) -> n
     with np.errstate(invalid='ignore', divide='ignore'):
         cos = np.abs(nx * px + ny * py + nz * pz) / np.sqrt((nx * nx + ny * ny + nz * nz)
                                                              * (px * px + py * py + pz * pz))
-        cos[(np.abs(az) > edge_jump * pz) | (np.abs(bz) > edge_jump * pz)] = np.nan
+        for fwd, bwd in ((z[1:-1, 2:] - pz, pz - z[1:-1, :-2]), (z[2:, 1:-1] - pz, pz - z[:-2, 1:-1])):
+            cos[np.abs(fwd - bwd) > 0.5 * (np.abs(fwd) + np.abs(bwd)) + 1e-4 * pz] = np.nan
     out[1:-1, 1:-1] = cos
     return out
 

@@ -6,7 +6,8 @@
   gauge, boxes and a lever, laid out by ``clutter_seed`` (round things that are not handwheels among them).
 
 The valve's paint is ``material``: red, grey (steel), black or yellow. The light (direction and strength of the
-renderer's lamp) varies with ``clutter_seed`` in the wall scenes; the open scene keeps the renderer's default.
+renderer's lamp, in front of the wall) varies with ``clutter_seed`` in the wall scenes; the open scene keeps the
+renderer's default. A wall valve's axis must be horizontal within ``MAX_AXIS_TILT_DEG``.
 
 Everything is a :class:`Primitive` (box or cylinder, world pose, colour) that :mod:`.world` turns into static
 bodies. The wall stands ``wall_gap`` behind the hub, parallel to the valve face; clutter stays at least
@@ -29,6 +30,7 @@ MATERIALS: dict[str, tuple[float, float, float, float]] = {
     'yellow': (0.86, 0.72, 0.12, 1.0),
 }
 WALL_GAP = 0.15              # [m] hub centre to the wall's face
+MAX_AXIS_TILT_DEG = 5.0      # [deg] a wall valve's axis within this of horizontal (else its rim meets the wall)
 WALL_SIZE = (2.4, 2.0)       # [m] width, height of the panel
 WALL_THICKNESS = 0.05        # [m]
 CLEAR_MARGIN = 0.15          # [m] clutter keeps this far outside the rim (in the wall plane)
@@ -81,6 +83,11 @@ class Primitive:
     rotation: np.ndarray
     rgba: tuple[float, float, float, float]
 
+    def __post_init__(self) -> None:
+        R = np.asarray(self.rotation, float)
+        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0.0):
+            raise ValueError(f'{self.what}: rotation is not a proper rotation (det {np.linalg.det(R):.3f})')
+
 
 @dataclass(frozen=True)
 class Light:
@@ -98,22 +105,21 @@ def wall_frame(hub: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.nd
     height [m], u, n)."""
     z = np.asarray(rotation, float)[:, 2]
     n = np.array([z[0], z[1], 0.0])
-    if np.linalg.norm(n) < 1e-6:
-        raise SceneConfigError('valve orientation', z.round(3).tolist(), 'a wall needs a valve axis that is not '
-                               'vertical')
+    tilt = math.degrees(math.atan2(abs(z[2]), float(np.linalg.norm(n))))
+    if tilt > MAX_AXIS_TILT_DEG:
+        raise SceneConfigError('valve orientation', z.round(3).tolist(), f'a wall valve needs an axis within '
+                               f'{MAX_AXIS_TILT_DEG:g} deg of horizontal (vertical walls), not {tilt:.1f} deg')
     n /= np.linalg.norm(n)
     u = np.cross(np.array([0.0, 0.0, 1.0]), n)
     return np.asarray(hub, float) - WALL_GAP * n, u, n
 
 
 def _frame(u: np.ndarray, n: np.ndarray, axis: str) -> np.ndarray:
-    """A rotation whose z axis is the wall's ``n`` ('normal'), ``u`` ('along') or up ('up')."""
+    """A (right-handed) rotation whose z axis is the wall's ``n`` ('normal') or ``u`` ('along')."""
     up = np.array([0.0, 0.0, 1.0])
     if axis == 'normal':
         return np.column_stack([u, up, n])
-    if axis == 'along':
-        return np.column_stack([n, up, u])
-    return np.column_stack([u, n, up])
+    return np.column_stack([up, n, u])
 
 
 def wall_primitives(hub: np.ndarray, rotation: np.ndarray) -> list[Primitive]:
@@ -153,18 +159,36 @@ def clutter_primitives(hub: np.ndarray, rotation: np.ndarray, radius: float, see
     def at(uv: np.ndarray, depth: float) -> np.ndarray:     # wall coords (u, height above the hub) -> world
         return face + uv[0] * u + np.array([0.0, 0.0, uv[1]]) + depth * n
 
-    def place(reach: float, tries: int = 60) -> np.ndarray | None:
+    def place(reach: float, tries: int = 200) -> np.ndarray | None:
+        """A free spot for a thing of extent ``reach`` [m], wholly on the panel and 0.1 m above the ground."""
+        half_w = 0.5 * WALL_SIZE[0] - reach
+        low, high = 0.1 + reach - hub_h, WALL_SIZE[1] - reach - hub_h
+        if half_w <= 0.0 or high <= low:
+            return None
         for _ in range(tries):
-            uv = np.array([rng.uniform(-1.0, 1.0), rng.uniform(0.15 - hub_h, WALL_SIZE[1] - 0.15 - hub_h)])
+            uv = np.array([rng.uniform(-half_w, half_w), rng.uniform(low, high)])
             if _clear(uv, reach, taken, radius):
                 taken.append((uv, reach))
                 return uv
         return None
 
     colour = lambda: CLUTTER_RGBA[int(rng.integers(len(CLUTTER_RGBA)))]
+    # A lever: a pivot block and a 0.3 m arm from it, tilted within +-0.6 rad of the wall's horizontal (its whole
+    # sweep, 0.33 m around the pivot, is kept clear).
+    uv = place(0.33)
+    if uv is not None:
+        tilt = rng.uniform(-0.6, 0.6)
+        arm_dir = math.cos(tilt) * u + math.sin(tilt) * np.array([0.0, 0.0, 1.0])
+        base = at(uv, 0.04)
+        out.append(Primitive('lever pivot', 'box', (0.06, 0.06, 0.08), base, _frame(u, n, 'normal'),
+                             (0.25, 0.25, 0.27, 1.0)))
+        axis = arm_dir / np.linalg.norm(arm_dir)
+        R = np.column_stack([np.cross(n, axis), n, axis])          # z along the arm, right-handed
+        out.append(Primitive('lever arm', 'cylinder', (0.012, 0.3), base + 0.15 * axis + 0.03 * n, R,
+                             (0.86, 0.72, 0.12, 1.0) if rng.uniform() < 0.5 else (0.2, 0.2, 0.22, 1.0)))
     # Two pipes along the wall (horizontal), with a flange ring at each end of their visible run.
     for k in range(2):
-        r_pipe, length, stand_off = rng.uniform(0.025, 0.05), rng.uniform(0.5, 1.0), rng.uniform(0.06, 0.12)
+        r_pipe, length, stand_off = rng.uniform(0.025, 0.05), rng.uniform(0.4, 0.8), rng.uniform(0.06, 0.12)
         uv = place(0.5 * length)
         if uv is None:
             continue
@@ -190,18 +214,6 @@ def clutter_primitives(hub: np.ndarray, rotation: np.ndarray, radius: float, see
         uv = place(0.5 * math.hypot(w, h))
         if uv is not None:
             out.append(Primitive(f'box {k}', 'box', (w, h, d), at(uv, 0.5 * d), _frame(u, n, 'normal'), colour()))
-    # A lever: a pivot block, and an arm angled down the wall with a ball-less grip bar.
-    uv = place(0.2)
-    if uv is not None:
-        tilt = rng.uniform(-0.6, 0.6)
-        arm_dir = math.cos(tilt) * u + math.sin(tilt) * np.array([0.0, 0.0, 1.0])
-        base = at(uv, 0.04)
-        out.append(Primitive('lever pivot', 'box', (0.06, 0.06, 0.08), base, _frame(u, n, 'normal'),
-                             (0.25, 0.25, 0.27, 1.0)))
-        axis = arm_dir / np.linalg.norm(arm_dir)
-        R = np.column_stack([n, np.cross(axis, n), axis])
-        out.append(Primitive('lever arm', 'cylinder', (0.012, 0.3), base + 0.15 * axis + 0.03 * n, R,
-                             (0.86, 0.72, 0.12, 1.0) if rng.uniform() < 0.5 else (0.2, 0.2, 0.22, 1.0)))
     return out
 
 
@@ -216,15 +228,17 @@ def scene_primitives(spec: SceneSpec, hub: np.ndarray, rotation: np.ndarray, rad
     return out
 
 
-def scene_light(spec: SceneSpec) -> Light | None:
-    """The lamp of a wall scene, drawn from ``clutter_seed`` (from above, 30-80 deg elevation, any side; ambient
-    0.35-0.7); None for the open scene (the renderer's default light, as before)."""
+def scene_light(spec: SceneSpec, normal: np.ndarray) -> Light | None:
+    """The lamp of a wall scene, drawn from ``clutter_seed``: in front of the wall (within 60 deg of its
+    ``normal`` in azimuth; a lamp behind the wall would leave its face in ambient light only), 30-80 deg above
+    the horizon, ambient 0.45-0.7. None for the open scene (the renderer's default light, as before)."""
     if not spec.on_wall:
         return None
     rng = np.random.default_rng([spec.clutter_seed, 1])
-    el, az = math.radians(rng.uniform(30.0, 80.0)), rng.uniform(-math.pi, math.pi)
+    el = math.radians(rng.uniform(30.0, 80.0))
+    az = math.atan2(normal[1], normal[0]) + math.radians(rng.uniform(-60.0, 60.0))
     d = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
-    return Light(d, float(rng.uniform(0.35, 0.7)), float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.0, 0.3)))
+    return Light(d, float(rng.uniform(0.45, 0.7)), float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.0, 0.3)))
 
 
 def is_reddish(rgba: tuple[float, ...]) -> bool:

@@ -266,11 +266,13 @@ class ComanWorld:
     def _build_scene(self, opts: ResetOptions) -> None:
         """The static bodies of the scene around the valve (simulation/scene.py) and the renderer's lamp."""
         self.scene = opts.scene
-        self.light = scene_light(opts.scene)
+        self.light = None
         self.scene_bodies: list[int] = []
+        self.scene_parts: list[str] = []          # what each body is (Primitive.what)
         if self.valve is None or not opts.scene.on_wall:
             return
         cid = self.cid
+        self.light = scene_light(opts.scene, wall_frame(self.valve.position, self.valve.rotation)[2])
         for prim in scene_primitives(opts.scene, self.valve.position, self.valve.rotation, self.valve.params.radius):
             if prim.shape == 'box':
                 half = [0.5 * s for s in prim.size]
@@ -283,8 +285,8 @@ class ComanWorld:
                                            physicsClientId=cid)
             body = pb.createMultiBody(0, col, vis, prim.position.tolist(), list(matrix_to_quaternion(prim.rotation)),
                                       physicsClientId=cid)
-            pb.setCollisionFilterPair(body, self.valve.body, -1, -1, 0, physicsClientId=cid)  # the stub holds it
             self.scene_bodies.append(body)
+            self.scene_parts.append(prim.what)
 
     def _index_robot(self) -> None:
         cid, r = self.cid, self.robot

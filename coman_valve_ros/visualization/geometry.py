@@ -59,13 +59,19 @@ class Ellipsoid:
     quaternion: tuple[float, float, float, float]
     eigenvalues: np.ndarray          # the stiffness along those axes [N/m]
 
+    @property
+    def indefinite(self) -> bool:
+        """A negative eigenvalue: no stiffness ellipsoid exists (drawn at ``min_diameter`` along that axis)."""
+        return bool(np.any(self.eigenvalues < 0.0))
+
 
 def stiffness_ellipsoid(K: np.ndarray, metres_per_unit: float, max_diameter: float,
                         min_diameter: float = 0.005) -> Ellipsoid:
     """The stiffness ellipsoid of a translational stiffness ``K`` [3, 3] [N/m] (the upper-left block of a 6x6
     Cartesian stiffness): its axes are K's eigenvectors, and its diameter along each is that eigenvalue times
     ``metres_per_unit`` [m per N/m], clipped to [``min_diameter``, ``max_diameter``] [m] so that both a planned
-    100 N/m and a realized 20,000 N/m stay visible. ``K`` is symmetrized first (a realized stiffness is symmetric
+    100 N/m and a realized 20,000 N/m stay visible (a negative eigenvalue, along which K pushes away, gets the
+    smallest: see :attr:`Ellipsoid.indefinite`). ``K`` is symmetrized first (a realized stiffness is symmetric
     only to rounding); a non-finite ``K`` raises :class:`MarkerGeometryError`."""
     K = np.asarray(K, dtype=float)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -73,7 +79,7 @@ def stiffness_ellipsoid(K: np.ndarray, metres_per_unit: float, max_diameter: flo
     w, V = np.linalg.eigh(0.5 * (K + K.T))
     if np.linalg.det(V) < 0.0:
         V[:, 2] = -V[:, 2]           # a rotation, not a reflection
-    scale = np.clip(np.abs(w) * metres_per_unit, min_diameter, max_diameter)
+    scale = np.clip(np.maximum(w, 0.0) * metres_per_unit, min_diameter, max_diameter)
     return Ellipsoid(scale, matrix_to_quaternion(V), w)
 
 
