@@ -14,6 +14,13 @@ perception_node:
     min_area_px: 120              # [px] smallest red component tried
     max_candidates: 3             # largest components tried per frame
     border_margin_px: 2           # [px] a component this close to the border is a partial view
+    # --- candidate pixels: colour (red), depth (thin structures in front of their surroundings), or both ---
+    mask_source: colour           # colour | depth | both
+    thin_width: 0.05              # [m] widest structure taken as thin (rim tube, spoke), at thin_range
+    thin_range: 0.5               # [m] the range the depth mask's square element is sized for
+    thin_rise: 0.04               # [m] how far a thin structure stands in front of its surroundings
+    thin_max_candidates: 8        # largest thin components tried per frame
+    thin_max_residual: 0.008      # [m] RMS cap of a fit on thin structures (no colour check to back it)
     # --- valve model and sensor ---
     tube_radius: 0.012            # [m] rim tube radius of the valve model (sim: ValveParams.tube_radius)
     radius_min: 0.06              # [m] accepted rim radius range

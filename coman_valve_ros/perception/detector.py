@@ -29,7 +29,7 @@ import numpy as np
 from coman_valve_ros.perception.geometry import (PinholeCamera, orthonormal_basis, transform_points,
                                                  valve_frame_rotation)
 from coman_valve_ros.perception.rim_fit import RimFit, RimFitParams, RimFitRejected, RimModelParams, fit_rim
-from coman_valve_ros.perception.segmentation import SegmentationParams, find_candidates, red_mask
+from coman_valve_ros.perception.segmentation import MASK_SOURCES, SegmentationParams, find_candidates, valve_mask
 from coman_valve_ros.perception.spokes import SpokeParams, spoke_angles
 
 # Reasons a frame yields no valve (``Detection.reason``); 'ok' when it does.
@@ -85,6 +85,8 @@ class DetectorParams(RimModelParams, SegmentationParams):
             return f'min_range {self.min_range} must be < max_range {self.max_range}'
         if self.hue_low_max >= self.hue_high_min:
             return 'hue_low_max must be < hue_high_min'
+        if self.mask_source not in MASK_SOURCES:
+            return f'mask_source {self.mask_source!r} is not one of {", ".join(MASK_SOURCES)}'
         return ''
 
     def segmentation(self) -> SegmentationParams:
@@ -172,10 +174,11 @@ class ValveDetector:
                              f'camera {camera.width}x{camera.height}')
         if t_torso_camera.shape != (4, 4) or not np.all(np.isfinite(t_torso_camera)):
             return Detection(None, 'bad_input', 'camera pose is not a finite 4x4 transform')
-        mask = red_mask(rgb, p.segmentation())
+        mask = valve_mask(rgb, depth, min(camera.fx, camera.fy), p.segmentation(), p.max_range)
         red = int(np.count_nonzero(mask))
         if red == 0:
-            return Detection(None, 'no_red_pixels', 'no red pixels in the image')
+            return Detection(None, 'no_red_pixels', 'no red pixels in the image' if p.mask_source == 'colour' else
+                             f'no candidate pixels ({p.mask_source})')
         cands = find_candidates(mask, p.segmentation())
         if not cands:
             return Detection(None, 'no_candidate', f'{red} red pixels but no component >= {p.min_area_px} px',
@@ -224,8 +227,15 @@ class ValveDetector:
         except RimFitRejected as exc:
             return Detection(None, exc.reason, exc.detail)
         max_rms = p.max_residual + p.residual_noise_factor * p.depth_sigma(z_med)
+        if p.mask_source != 'colour':
+            max_rms = min(max_rms, p.thin_max_residual)     # without the colour check, a tighter fit is required
         reason = self._reject(fit, max_rms)
         support = rim_support(fit, camera, mask, depth, p.tube_radius + 3.0 * p.depth_sigma(z_med) + 0.005)
+        if reason is None and p.mask_source != 'colour':
+            fill = interior_fill(fit, camera, depth, 0.5 * p.thin_rise)
+            if fill > p.max_hole_occupancy:
+                reason = ('filled_shape', f'{100 * fill:.0f} % of the depth between hub and rim lies in the rim\'s '
+                          f'plane (> {100 * p.max_hole_occupancy:.0f} %): a disc, a plate or a box, not a wheel')
         if reason is None:
             if support < p.min_rim_support:
                 reason = ('rim_not_in_image', f'{100 * support:.0f} % of the fitted rim (in the image) lies on red '
@@ -266,6 +276,27 @@ class ValveDetector:
             return 'low_angular_coverage', (f'rim seen over {100 * fit.angular_coverage:.0f} % of its '
                                             f'circumference, need {100 * p.min_angular_coverage:.0f} %')
         return None
+
+
+def interior_fill(fit: RimFit, camera: PinholeCamera, depth: np.ndarray, band: float, samples: int = 48) -> float:
+    """Depth check of a wheel: share [0..1] of points between hub and rim (rings at 0.45 and 0.7 of the radius,
+    in the fitted plane) whose measured depth lies within ``band`` [m] of that plane, among those that project
+    into the image with a return. A wheel shows what is behind it there (the wall, the floor: farther), save
+    for its spokes; a disc (a gauge's dial), a plate or the frame of a box's edges fill it."""
+    e1, e2 = orthonormal_basis(fit.axis)
+    t = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    ring = np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
+    pts = np.concatenate([fit.center + s * fit.radius * ring for s in (0.45, 0.7)])
+    pts = pts[pts[:, 2] > 0.05]
+    uv = np.round(camera.project(pts)).astype(int) if len(pts) else np.zeros((0, 2), int)
+    h, w = depth.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    d = depth[uv[inside, 1], uv[inside, 0]]
+    ok = np.isfinite(d)
+    if ok.sum() < 10:
+        return 0.0
+    # along each pixel's ray, the plane's depth: z_plane = z_pt (the sample lies on the plane at that pixel)
+    return float((np.abs(d[ok] - pts[inside][ok, 2]) < band).mean())
 
 
 def rim_support(fit: RimFit, camera: PinholeCamera, mask: np.ndarray, depth: np.ndarray, margin: float,

@@ -29,6 +29,13 @@ class SegmentationParams:
     min_area_px: int = 120
     max_candidates: int = 3
     border_margin_px: int = 2
+    mask_source: str = 'colour'          # 'colour' (red pixels) | 'depth' (thin near structures) | 'both'
+    thin_width: float = 0.05             # [m] widest structure taken as thin (a rim tube, a spoke), at thin_range
+    thin_range: float = 0.5              # [m] the range the structuring element is sized for
+    thin_rise: float = 0.04              # [m] how far a thin structure stands in front of what surrounds it
+    thin_max_candidates: int = 8         # largest thin components tried (clutter makes many: pipes, a lever)
+    thin_max_residual: float = 0.008     # [m] rms cap of a fit on thin structures (wheels fit within 5.3 mm at
+                                         # 0.6-2 m; circles forced through box edges or a pipe and lever, 10-12)
 
 
 @dataclass
@@ -54,6 +61,43 @@ def red_mask(rgb: np.ndarray, params: SegmentationParams) -> np.ndarray:
     return mask
 
 
+MASK_SOURCES = ('colour', 'depth', 'both')
+
+
+def thin_near_mask(depth: np.ndarray, focal_px: float, params: SegmentationParams,
+                   max_range: float = 4.0) -> np.ndarray:
+    """HxW uint8 mask (255) of thin structures standing in front of what surrounds them, from depth alone: a
+    morphological closing of the depth image with a square of side ``thin_width`` at ``thin_range`` fills every nearer
+    valley narrower than it (a rim tube, a spoke, a pipe, a lever) with the depth around it; pixels it raised by
+    more than ``thin_rise`` are kept. Small holes (no return: dropout, dark paint) take their nearest neighbour's
+    depth first (a far value there would spread through the closing); large ones count as far (``max_range``).
+    Wide surfaces (a wall, a box face, a gauge's dial) are not thin and stay out. Which of the thin things is a
+    wheel is the rim fit's question."""
+    z = np.where(np.isfinite(depth), depth, np.inf).astype(np.float32)
+    small = np.ones((3, 3), np.uint8)
+    for _ in range(3):
+        z = np.where(np.isinf(z), cv2.erode(z, small), z)
+    z[np.isinf(z)] = max_range
+    k = int(np.clip(round(params.thin_width * focal_px / params.thin_range), 3, 151)) | 1
+    # a square element: separable, ~30x faster than a disc at 640x480 (2 ms instead of 67)
+    closed = cv2.morphologyEx(z, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
+    mask = (closed - z) > params.thin_rise
+    # Within half the element of the border the closing sees only one side: a surface sloping toward the border
+    # would look raised there. Those pixels are left out.
+    h = k // 2
+    mask[:h], mask[-h:], mask[:, :h], mask[:, -h:] = False, False, False, False
+    return mask.astype(np.uint8) * 255
+
+
+def valve_mask(rgb: np.ndarray, depth: np.ndarray, focal_px: float, params: SegmentationParams,
+               max_range: float = 4.0) -> np.ndarray:
+    """The candidate pixels of ``params.mask_source``: red, thin near structures, or either."""
+    if params.mask_source == 'colour':
+        return red_mask(rgb, params)
+    thin = thin_near_mask(depth, focal_px, params, max_range)
+    return thin if params.mask_source == 'depth' else cv2.bitwise_or(thin, red_mask(rgb, params))
+
+
 def find_candidates(mask: np.ndarray, params: SegmentationParams) -> list[Candidate]:
     """The ``max_candidates`` largest 8-connected components of ``mask`` with area >= ``min_area_px``."""
     h, w = mask.shape
@@ -68,7 +112,8 @@ def find_candidates(mask: np.ndarray, params: SegmentationParams) -> list[Candid
     m = params.border_margin_px
     order = sorted(range(1, count), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
     out: list[Candidate] = []
-    for i in order[:params.max_candidates]:
+    limit = params.max_candidates if params.mask_source == 'colour' else params.thin_max_candidates
+    for i in order[:limit]:
         x, y, bw, bh, area = (int(s) for s in stats[i])
         if area < params.min_area_px:
             break

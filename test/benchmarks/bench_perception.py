@@ -213,6 +213,8 @@ def main() -> None:
     ap.add_argument('--width', type=int, default=640, help='image width [px] (sim_node default: 320)')
     ap.add_argument('--height', type=int, default=480, help='image height [px] (sim_node default: 240)')
     ap.add_argument('--compare-bare', action='store_true', help='also fit a bare circle (no tube model)')
+    ap.add_argument('--mask-source', default=None, help="detector's candidate pixels: colour | depth | both "
+                    '(default: the DetectorParams default)')
     args = ap.parse_args()
     with CStdoutToStderr():
         out = run(args)
@@ -286,8 +288,9 @@ def run(args: argparse.Namespace) -> dict:
     k = world.camera_intrinsics()
     cam = PinholeCamera.from_k(k.k, k.width, k.height)
     t_torso_cam = CameraPoseSource().pose()
-    detector = ValveDetector(DetectorParams() if args.min_angular_coverage is None else
-                             DetectorParams(min_angular_coverage=args.min_angular_coverage))
+    overrides = {k: v for k, v in (('min_angular_coverage', args.min_angular_coverage),
+                                   ('mask_source', args.mask_source)) if v is not None}
+    detector = ValveDetector(DetectorParams(**overrides))
     bare = ValveDetector(DetectorParams(tube_radius=0.0, visible_residual=False, band_floor=0.015,
                                         max_residual=0.015, max_hole_occupancy=1.0))
     tally = random_poses(world, cam, t_torso_cam, detector, bare if args.compare_bare else None, rng,

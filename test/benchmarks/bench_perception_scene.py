@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> dict:
         k = w.camera_intrinsics()
         cams[size] = PinholeCamera.from_k(k.k, k.width, k.height)
     t_torso_cam = CameraPoseSource().pose()
-    detector = ValveDetector(DetectorParams())
+    detector = ValveDetector(DetectorParams(mask_source=args.mask_source))
     times: dict[str, list[float]] = {f'{w}x{h}': [] for w, h in SIZES}
     per_material = {}
     for material in MATERIALS:
@@ -112,6 +112,7 @@ def run(args: argparse.Namespace) -> dict:
     for w in worlds.values():
         w.close()
     return {'benchmark': 'perception_scene', 'poses': args.poses, 'seed': args.seed, 'scene': 'cluttered_wall',
+            'mask_source': args.mask_source,
             'materials': per_material, 'empty_walls': args.empty, 'false_detections_empty_walls': false,
             'time_per_frame_ms': {k: {'median': float(np.median(v)), 'p95': float(np.percentile(v, 95))}
                                   for k, v in times.items()},
@@ -126,6 +127,7 @@ def main() -> None:
     ap.add_argument('--poses', type=int, default=200)
     ap.add_argument('--empty', type=int, default=100)
     ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--mask-source', default='colour', help="detector's candidate pixels: colour | depth | both")
     args = ap.parse_args()
     with CStdoutToStderr():
         out = run(args)
