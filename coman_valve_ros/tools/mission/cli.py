@@ -21,6 +21,7 @@ OPTION_HELP: dict[str, str] = {
     'valve_material': 'paint of the rim and spokes: red, grey, black or yellow',
     'scene': 'open (valve on a post), wall (on a wall panel) or cluttered_wall (pipes, a gauge, boxes, a lever)',
     'clutter_seed': 'layout of the clutter and the light of the wall scenes [-]',
+    'mask_source': "perception's candidate pixels: colour (red), depth (thin structures, any paint) or both",
     'start_x': 'robot base start x in the world [m]',
     'start_y': 'robot base start y in the world [m]',
     'start_yaw': 'robot base start heading in the world [deg]',

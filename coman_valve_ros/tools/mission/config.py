@@ -30,6 +30,7 @@ class ScenarioConfig:
     valve_material: str = 'red'      # rim paint: red | grey | black | yellow (simulation/scene.py)
     scene: str = 'open'              # open | wall | cluttered_wall
     clutter_seed: int = 0            # layout of the clutter and the light of the wall scenes
+    mask_source: str = 'colour'      # perception_node's candidate pixels: colour | depth | both
     start_x: float = 0.0             # robot base start in world [m]
     start_y: float = 0.0
     start_yaw: float = 0.0           # [deg]

@@ -116,6 +116,8 @@ def node_parameters(name: str, config: ScenarioConfig, run_dir: Path) -> dict[st
     if name == 'sim_node':
         params.update(gui=config.gui, seed=int(config.seed), clock_mode=config.clock_mode,
                       real_time_factor=float(config.real_time_factor))
+    if name == 'perception_node':
+        params['mask_source'] = config.mask_source
     if name == 'recorder_node':
         # publish_times off: the recorder spins the EventsExecutor (a third of the CPU per message); the
         # mission's analysis uses log times only.
