@@ -122,6 +122,36 @@ def _get(port: int, path: str, host: str | None = None) -> tuple[int, bytes]:
     return status, body
 
 
+def _rebinding_and_smuggling_are_refused(port: int, token: str, own: str, rotate: bytes) -> None:
+    """Two ways around the Origin check, both refused: a rebinding page, and a request hidden in a refused one's
+    body."""
+    # DNS rebinding: a page of another name resolving to 127.0.0.1 gets neither the page (token) nor the state,
+    # and cannot command even with the token and a faked own Origin.
+    status, page = _get(port, '/', host=f'evil.example:{port}')
+    assert status == 403 and token.encode() not in page
+    assert _get(port, f'/events?token={token}', host=f'evil.example:{port}')[0] == 403
+    conn = http.client.HTTPConnection('127.0.0.1', port, timeout=10)
+    conn.putrequest('POST', '/command', skip_host=True)
+    for k, v in (('Host', f'evil.example:{port}'), ('Origin', own), ('X-Console-Token', token),
+                 ('Content-Type', 'application/json'), ('Content-Length', str(len(rotate)))):
+        conn.putheader(k, v)
+    conn.endheaders(rotate)
+    assert conn.getresponse().status == 403
+    conn.close()
+    # A refused request's body is never read as a second request (one request per connection).
+    inner = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: {own}\r\n'
+             f'X-Console-Token: {token}\r\nContent-Type: application/json\r\n'
+             f'Content-Length: {len(rotate)}\r\n\r\n').encode() + rotate
+    outer = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: http://evil.example\r\n'
+             f'Content-Length: {len(inner)}\r\n\r\n').encode() + inner
+    with socket.create_connection(('127.0.0.1', port), timeout=10) as s:
+        s.sendall(outer)
+        reply = b''
+        while chunk := s.recv(65536):
+            reply += chunk
+    assert reply.startswith(b'HTTP/1.0 403') and reply.count(b'HTTP/1.') == 1, reply[:300]
+
+
 def test_commands_only_from_the_console_page(ros) -> None:
     node = ros.add(ConsoleNode(context=ros.context, parameter_overrides=[
         Parameter('use_sim_time', value=False), Parameter('port', value=0)]))
@@ -150,31 +180,7 @@ def test_commands_only_from_the_console_page(ros) -> None:
         assert r.status == 403 and 'Access-Control-Allow-Origin' not in r.headers
         r.read()
         conn.close()
-        # DNS rebinding: a page of another name resolving to 127.0.0.1 gets neither the page (token) nor the state,
-        # and cannot command even with the token and a faked own Origin.
-        status, page = _get(port, '/', host=f'evil.example:{port}')
-        assert status == 403 and token.encode() not in page
-        assert _get(port, f'/events?token={token}', host=f'evil.example:{port}')[0] == 403
-        conn = http.client.HTTPConnection('127.0.0.1', port, timeout=10)
-        conn.putrequest('POST', '/command', skip_host=True)
-        for k, v in (('Host', f'evil.example:{port}'), ('Origin', own), ('X-Console-Token', token),
-                     ('Content-Type', 'application/json'), ('Content-Length', str(len(rotate)))):
-            conn.putheader(k, v)
-        conn.endheaders(rotate)
-        assert conn.getresponse().status == 403
-        conn.close()
-        # A refused request's body is never read as a second request (one request per connection).
-        inner = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: {own}\r\n'
-                 f'X-Console-Token: {token}\r\nContent-Type: application/json\r\n'
-                 f'Content-Length: {len(rotate)}\r\n\r\n').encode() + rotate
-        outer = (f'POST /command HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: http://evil.example\r\n'
-                 f'Content-Length: {len(inner)}\r\n\r\n').encode() + inner
-        with socket.create_connection(('127.0.0.1', port), timeout=10) as s:
-            s.sendall(outer)
-            reply = b''
-            while chunk := s.recv(65536):
-                reply += chunk
-        assert reply.startswith(b'HTTP/1.0 403') and reply.count(b'HTTP/1.') == 1, reply[:300]
+        _rebinding_and_smuggling_are_refused(port, token, own, rotate)
         assert node.server.commands_refused == 6
         # Bad fields from the console's own page: 400, by field; nothing published.
         ok = {'Origin': own, 'X-Console-Token': token}

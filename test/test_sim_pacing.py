@@ -75,7 +75,7 @@ def test_texts():
     assert ResetOptions(robot_start=(1.0, 0.0, 0.0), valve=None, seed=3).describe() == \
         'no valve, robot at (1.0, 0.0, 0.0), seed 3'
     valve = ValveParams(position=(1.23456, 0.0, 0.85), radius=0.2)
-    assert ResetOptions(valve=valve).describe().startswith('valve r=0.200 m at (1.235, 0.0, 0.85)')
+    assert ResetOptions(valve=valve).describe().startswith('valve r=0.200 m (red) at (1.235, 0.0, 0.85)')
     assert ValveParams().dynamics_text() == 'valve friction 2 Nm, spring 0 Nm/rad, damping 0.05 Nm s/rad'
     wd = CommandWatchdog()
     wd.command_accepted(0.0)
