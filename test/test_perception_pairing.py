@@ -78,7 +78,7 @@ def test_rejection_report_is_throttled_and_counts_since_the_last_one():
 def test_detector_params_compose_the_segmentation_and_rim_model_fields():
     """Each shared field is declared once (SegmentationParams, RimModelParams); DetectorParams takes them flat."""
     names = [f.name for f in fields(DetectorParams)]
-    assert len(names) == len(set(names)) == 32
+    assert len(names) == len(set(names)) == 38
     p = DetectorParams(sat_min=100, tube_radius=0.02, refine_iterations=7, min_angular_coverage=0.6)
     assert p.segmentation() == SegmentationParams(sat_min=100)
     rim = p.rim_fit(1.0, 500.0)
@@ -96,6 +96,7 @@ def test_detector_params_compose_the_segmentation_and_rim_model_fields():
     ({'radius_min': 0.3}, 'radius_min 0.3 must be < radius_max 0.3'),
     ({'min_range': 5.0}, 'min_range 5.0 must be < max_range 4.0'),
     ({'hue_low_max': 170}, 'hue_low_max must be < hue_high_min'),
+    ({'mask_source': 'sonar'}, "mask_source 'sonar' is not one of colour, depth, both"),
     ({}, ''),
 ])
 def test_detector_params_inconsistency(kwargs, problem):
