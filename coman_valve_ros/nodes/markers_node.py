@@ -14,8 +14,10 @@ it draws what is current, each kind in its own namespace:
   (ImpedanceState, paper Figs. 8-9): axes along K's eigenvectors, diameters ``stiffness_scale`` x eigenvalue.
   A stiffness given in torso (Reach, Disengage) is turned into the hand frame with /tf.
 
-A marker that no longer applies (valve lost, no wrench for 1 s sim) is deleted, once. Inputs of the high-rate
-streams are read as the newest sample at each tick (:class:`LatestMessage`), not one callback per message.
+A marker that no longer applies (valve lost, no wrench for 1 s sim) is deleted, once. An unchanged marker is sent
+again only every ``RESEND_PERIOD`` (a viewer keeps it until replaced); the torus meshes are built once per size.
+Inputs of the high-rate streams are read as the newest sample at each tick (:class:`LatestMessage`), not one
+callback per message.
 """
 from __future__ import annotations
 
@@ -56,6 +58,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 )
 
 SIDES = ('left', 'right')
+RESEND_PERIOD = 1.0          # [s sim] an unchanged marker is sent again this often (viewers that join late)
 _GREEN, _BLUE, _GREY = (0.1, 0.8, 0.2, 0.8), (0.2, 0.5, 1.0, 0.8), (0.6, 0.6, 0.6, 0.35)
 _DESIRED, _REALIZED = (0.2, 0.6, 1.0, 0.35), (1.0, 0.45, 0.1, 0.35)
 _GRASP, _WRENCH = (1.0, 0.9, 0.1, 1.0), (1.0, 0.2, 0.6, 1.0)
@@ -95,6 +98,8 @@ class MarkersNode(Node):
         self._manipulation: ManipulationState | None = None
         self._latest: dict[str, Any] = {}           # stream -> its newest message
         self._shown: set[tuple[str, int]] = set()    # markers drawn at the last tick
+        self._sent: dict[tuple[str, int], tuple[Any, float]] = {}   # (ns, id) -> (content key, when sent [s sim])
+        self._meshes: dict[tuple[float, float], list[Point]] = {}
         self.create_subscription(ValveData, names.VALVE_DATA, self._on_valve, ESTIMATES)
         self.create_subscription(ManipulationState, names.MANIPULATION_STATE, self._on_manipulation, STATES)
         self.create_subscription(TFMessage, names.TF, lambda m: self._on_tf(m, False), TF_STREAM)
@@ -151,13 +156,40 @@ class MarkersNode(Node):
             except MarkerGeometryError as exc:
                 self.get_logger().warning(f'{build.__name__[1:]}: not drawn: {exc}', throttle_duration_sec=10.0)
         keys = {(m.ns, m.id) for m in markers}
+        markers = self._due(markers, now)
         for ns, mid in sorted(self._shown - keys):
             gone = Marker(ns=ns, id=mid, action=Marker.DELETE)
             gone.header.stamp = stamp
             markers.append(gone)
+            self._sent.pop((ns, mid), None)
         self._shown = keys
         if markers:
             self._pub.publish(MarkerArray(markers=markers))
+
+    def _torus(self, radius: float) -> list[Point]:
+        """The torus mesh of a rim ``radius`` [m], built once per size (1152 points: ~3 ms to build)."""
+        key = (round(float(radius), 4), float(self.values['valve_tube_radius']))
+        if key not in self._meshes:
+            if len(self._meshes) > 8:
+                self._meshes.clear()
+            self._meshes[key] = _points(torus_triangles(key[0], key[1], n_major=24, n_minor=8))
+        return self._meshes[key]
+
+    def _due(self, markers: list[Marker], now: float) -> list[Marker]:
+        """The markers to send: those whose content changed since they were last sent, and the others every
+        ``RESEND_PERIOD`` (a viewer keeps a marker until it is replaced; late joiners get it within that)."""
+        out = []
+        for m in markers:
+            p, o, c = m.pose.position, m.pose.orientation, m.color
+            key = (m.type, m.header.frame_id, round(p.x, 4), round(p.y, 4), round(p.z, 4), round(o.x, 4),
+                   round(o.y, 4), round(o.z, 4), round(o.w, 4), round(m.scale.x, 4), round(m.scale.y, 4),
+                   round(m.scale.z, 4), c.r, c.g, c.b, c.a, id(m.points) if len(m.points) > 100 else
+                   tuple((round(q.x, 4), round(q.y, 4), round(q.z, 4)) for q in m.points))
+            last = self._sent.get((m.ns, m.id))
+            if last is None or last[0] != key or now - last[1] >= RESEND_PERIOD:
+                self._sent[(m.ns, m.id)] = (key, now)
+                out.append(m)
+        return out
 
     def _valve_markers(self, now: float) -> list[Marker]:
         v = self._valve
@@ -166,7 +198,7 @@ class MarkersNode(Node):
         rgba = _BLUE if v.detections == 0 else _GREEN
         torus = _marker('valve_estimate', 0, Marker.TRIANGLE_LIST, v.header.frame_id, v.header.stamp, rgba,
                         pose=v.center)
-        torus.points = _points(torus_triangles(v.radius, float(self.values['valve_tube_radius'])))
+        torus.points = self._torus(v.radius)
         out = [torus]
         if len(v.spoke_angles):
             spokes = _marker('valve_estimate', 1, Marker.LINE_LIST, v.header.frame_id, v.header.stamp, rgba,
@@ -184,7 +216,7 @@ class MarkersNode(Node):
         T[:3, :3] = T[:3, :3] @ R_turn        # the wheel as turned (its spokes move with it)
         torus = _marker('ground_truth', 0, Marker.TRIANGLE_LIST, gt.header.frame_id or names.FRAME_WORLD,
                         gt.header.stamp, _GREY, pose=pose_msg(T))
-        torus.points = _points(torus_triangles(gt.radius, float(self.values['valve_tube_radius'])))
+        torus.points = self._torus(gt.radius)
         return [torus]
 
     def _grasp_markers(self, now: float) -> list[Marker]:
