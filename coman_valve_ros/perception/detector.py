@@ -278,25 +278,37 @@ class ValveDetector:
         return None
 
 
+def _circle_pixels(fit: RimFit, scales: tuple[float, ...], samples: int, camera: PinholeCamera,
+                   shape: tuple[int, int], margin_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points [N, 3] (camera frame) on circles of ``scales`` x the fitted radius in the fitted plane, ``samples``
+    per circle, and their pixels [N, 2] (u, v), keeping those in front of the camera that land at least
+    ``margin_px`` inside an image of ``shape`` (h, w)."""
+    e1, e2 = orthonormal_basis(fit.axis)
+    t = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    ring = np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
+    pts = np.concatenate([fit.center + s * fit.radius * ring for s in scales])
+    pts = pts[pts[:, 2] > 0.05]
+    if not len(pts):
+        return pts, np.zeros((0, 2), int)
+    uv = np.round(camera.project(pts)).astype(int)
+    h, w = shape
+    m = margin_px
+    inside = (uv[:, 0] >= m) & (uv[:, 0] < w - m) & (uv[:, 1] >= m) & (uv[:, 1] < h - m)
+    return pts[inside], uv[inside]
+
+
 def interior_fill(fit: RimFit, camera: PinholeCamera, depth: np.ndarray, band: float, samples: int = 48) -> float:
     """Depth check of a wheel: share [0..1] of points between hub and rim (rings at 0.45 and 0.7 of the radius,
     in the fitted plane) whose measured depth lies within ``band`` [m] of that plane, among those that project
     into the image with a return. A wheel shows what is behind it there (the wall, the floor: farther), save
     for its spokes; a disc (a gauge's dial), a plate or the frame of a box's edges fill it."""
-    e1, e2 = orthonormal_basis(fit.axis)
-    t = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    ring = np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
-    pts = np.concatenate([fit.center + s * fit.radius * ring for s in (0.45, 0.7)])
-    pts = pts[pts[:, 2] > 0.05]
-    uv = np.round(camera.project(pts)).astype(int) if len(pts) else np.zeros((0, 2), int)
-    h, w = depth.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    d = depth[uv[inside, 1], uv[inside, 0]]
+    pts, uv = _circle_pixels(fit, (0.45, 0.7), samples, camera, depth.shape, 0)
+    d = depth[uv[:, 1], uv[:, 0]]
     ok = np.isfinite(d)
     if ok.sum() < 10:
         return 0.0
     # along each pixel's ray, the plane's depth: z_plane = z_pt (the sample lies on the plane at that pixel)
-    return float((np.abs(d[ok] - pts[inside][ok, 2]) < band).mean())
+    return float((np.abs(d[ok] - pts[ok, 2]) < band).mean())
 
 
 def rim_support(fit: RimFit, camera: PinholeCamera, mask: np.ndarray, depth: np.ndarray, margin: float,
@@ -305,16 +317,8 @@ def rim_support(fit: RimFit, camera: PinholeCamera, mask: np.ndarray, depth: np.
     frame) that land on the red ``mask`` (one pixel of slack), among those that project into the image and are
     not hidden: a non-red pixel whose depth is more than ``margin`` [m] nearer than the rim point is an
     occluder in front (a hand), not evidence against the fit. 0 when fewer than 10 points are left."""
-    e1, e2 = orthonormal_basis(fit.axis)
-    t = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    pts = fit.center + fit.radius * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
-    pts = pts[pts[:, 2] > 0.05]
-    if len(pts) < 10:
-        return 0.0
-    uv = np.round(camera.project(pts)).astype(int)
-    h, w = mask.shape
-    inside = (uv[:, 0] >= 1) & (uv[:, 0] < w - 1) & (uv[:, 1] >= 1) & (uv[:, 1] < h - 1)
-    u, v, z = uv[inside, 0], uv[inside, 1], pts[inside, 2]
+    pts, uv = _circle_pixels(fit, (1.0,), samples, camera, mask.shape, 1)   # 1 px in: the slack below
+    u, v, z = uv[:, 0], uv[:, 1], pts[:, 2]
     hit = np.zeros(len(u), bool)
     for du in (-1, 0, 1):
         for dv in (-1, 0, 1):

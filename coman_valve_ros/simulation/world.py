@@ -265,7 +265,6 @@ class ComanWorld:
 
     def _build_scene(self, opts: ResetOptions) -> None:
         """The static bodies of the scene around the valve (simulation/scene.py) and the renderer's lamp."""
-        self.scene = opts.scene
         self.light = None
         self.scene_bodies: list[int] = []
         self.scene_parts: list[str] = []          # what each body is (Primitive.what)
